@@ -1,0 +1,1 @@
+//! Grasp representations (SPEC §2). Written by the lead.
