@@ -1,4 +1,22 @@
 //! Point-cloud geometry core of multigrasp: the kernels every planner stage rests on.
+//!
+//! Points are `[f32; 3]` in metres; every fallible function returns [`GeometryError`].
 pub use nalgebra;
 
+pub mod coords;
+pub mod cylinder;
+pub mod depth;
+pub mod error;
+pub mod fps;
 pub mod grasp;
+pub mod instances;
+pub mod io;
+pub mod kernel_map;
+pub mod neighbors;
+pub mod normals;
+pub mod voxel;
+
+pub use error::{GeometryError, Result};
+
+/// A 3D point in metres.
+pub type Point = [f32; 3];

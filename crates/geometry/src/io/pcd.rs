@@ -1,0 +1,240 @@
+//! PCD (Point Cloud Library) reading: `DATA ascii`, `binary` and `binary_compressed` (LZF).
+
+use super::{Cursor, PointCloudData, Scalar, bounded_capacity};
+use crate::error::Result;
+
+const FORMAT: &str = "PCD";
+
+struct Field {
+    name: String,
+    ty: Scalar,
+    count: usize,
+}
+
+fn scalar(ty: &str, size: usize) -> Option<Scalar> {
+    Some(match (ty, size) {
+        ("I", 1) => Scalar::I8,
+        ("I", 2) => Scalar::I16,
+        ("I", 4) => Scalar::I32,
+        ("I", 8) => Scalar::I64,
+        ("U", 1) => Scalar::U8,
+        ("U", 2) => Scalar::U16,
+        ("U", 4) => Scalar::U32,
+        ("U", 8) => Scalar::U64,
+        ("F", 4) => Scalar::F32,
+        ("F", 8) => Scalar::F64,
+        _ => return None,
+    })
+}
+
+/// Reads `x y z` (and `normal_x normal_y normal_z` when present) from a PCD file.
+pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
+    let mut cur = Cursor::new(bytes, FORMAT);
+    let (mut names, mut sizes, mut types, mut counts) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut width, mut height, mut points_n) = (None, None, None);
+    let parse = |cur: &Cursor, v: &str| v.parse::<usize>().map_err(|_| cur.error(format!("bad number `{v}`")));
+    let data = loop {
+        let line = cur.line()?;
+        let mut words = line.split_whitespace();
+        let Some(key) = words.next() else { continue };
+        let rest: Vec<&str> = words.collect();
+        match key {
+            k if k.starts_with('#') => {}
+            "VERSION" | "VIEWPOINT" => {}
+            "FIELDS" => names = rest.iter().map(|s| s.to_string()).collect(),
+            "SIZE" => sizes = rest.iter().map(|v| parse(&cur, v)).collect::<Result<_>>()?,
+            "TYPE" => types = rest.iter().map(|s| s.to_string()).collect(),
+            "COUNT" => counts = rest.iter().map(|v| parse(&cur, v)).collect::<Result<_>>()?,
+            "WIDTH" => width = rest.first().map(|v| parse(&cur, v)).transpose()?,
+            "HEIGHT" => height = rest.first().map(|v| parse(&cur, v)).transpose()?,
+            "POINTS" => points_n = rest.first().map(|v| parse(&cur, v)).transpose()?,
+            "DATA" => break rest.first().map(|s| s.to_string()).unwrap_or_default(),
+            other => return Err(cur.error(format!("unknown header key `{other}`"))),
+        }
+    };
+    if counts.is_empty() {
+        counts = vec![1; names.len()];
+    }
+    if names.is_empty() || sizes.len() != names.len() || types.len() != names.len() || counts.len() != names.len() {
+        return Err(cur.error("FIELDS, SIZE, TYPE and COUNT disagree in length"));
+    }
+    let fields: Vec<Field> = names
+        .into_iter()
+        .zip(sizes.iter().zip(types.iter()).zip(counts.iter()))
+        .map(|(name, ((&size, ty), &count))| {
+            scalar(ty, size).map(|ty| Field { name, ty, count }).ok_or_else(|| cur.error(format!("unsupported TYPE {ty} SIZE {size}")))
+        })
+        .collect::<Result<_>>()?;
+    let n = match (points_n, width, height) {
+        (Some(n), _, _) => n,
+        (None, Some(w), Some(h)) => w.checked_mul(h).ok_or_else(|| cur.error("WIDTH × HEIGHT overflows"))?,
+        _ => return Err(cur.error("missing POINTS")),
+    };
+    // Column of the first value of each field in a row of values.
+    let mut column = Vec::with_capacity(fields.len());
+    let mut acc = 0;
+    for f in &fields {
+        column.push(acc);
+        acc += f.count;
+    }
+    let values_per_row = acc;
+    let find = |name: &str| fields.iter().position(|f| f.name == name);
+    let (Some(ix), Some(iy), Some(iz)) = (find("x"), find("y"), find("z")) else {
+        return Err(cur.error("no x, y, z fields"));
+    };
+    let normal_fields = match (find("normal_x"), find("normal_y"), find("normal_z")) {
+        (Some(a), Some(b), Some(c)) => Some([a, b, c]),
+        _ => None,
+    };
+
+    let rest = cur.rest();
+    let row_bytes: usize = fields.iter().map(|f| f.ty.size() * f.count).sum();
+    let mut rows: Vec<f64> = Vec::with_capacity(bounded_capacity(n, row_bytes.max(1), rest.len()) * values_per_row);
+    match data.as_str() {
+        "ascii" => {
+            let text = std::str::from_utf8(rest).map_err(|_| cur.error("ascii body is not UTF-8"))?;
+            let mut tokens = text.split_ascii_whitespace();
+            for _ in 0..n * values_per_row {
+                let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
+                rows.push(t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))?);
+            }
+        }
+        "binary" => {
+            let body = n.checked_mul(row_bytes).filter(|&b| b <= rest.len()).ok_or_else(|| cur.error("binary body shorter than POINTS × row size"))?;
+            let mut c = Cursor::new(&rest[..body], FORMAT);
+            for _ in 0..n {
+                for f in &fields {
+                    for _ in 0..f.count {
+                        rows.push(f.ty.decode(c.take(f.ty.size())?, true));
+                    }
+                }
+            }
+        }
+        "binary_compressed" => {
+            let mut c = Cursor::new(rest, FORMAT);
+            let word = |c: &mut Cursor| -> Result<usize> {
+                let b = c.take(4)?;
+                Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+            };
+            let (compressed, raw_len) = (word(&mut c)?, word(&mut c)?);
+            if n.checked_mul(row_bytes) != Some(raw_len) {
+                return Err(cur.error("uncompressed size disagrees with POINTS × row size"));
+            }
+            let raw = lzf_decompress(c.take(compressed)?, raw_len).ok_or_else(|| cur.error("corrupt LZF data"))?;
+            // Compressed PCD stores each field's values contiguously (column-major).
+            rows.resize(n * values_per_row, 0.0);
+            let mut offset = 0;
+            for (fi, f) in fields.iter().enumerate() {
+                for i in 0..n {
+                    for k in 0..f.count {
+                        let at = offset + (i * f.count + k) * f.ty.size();
+                        rows[i * values_per_row + column[fi] + k] = f.ty.decode(&raw[at..at + f.ty.size()], true);
+                    }
+                }
+                offset += n * f.count * f.ty.size();
+            }
+        }
+        other => return Err(cur.error(format!("unknown DATA `{other}`"))),
+    }
+    let pick = |i: usize, fi: usize| rows[i * values_per_row + column[fi]] as f32;
+    let points = (0..n).map(|i| [pick(i, ix), pick(i, iy), pick(i, iz)]).collect();
+    let normals = normal_fields.map(|[a, b, c]| (0..n).map(|i| [pick(i, a), pick(i, b), pick(i, c)]).collect());
+    Ok(PointCloudData::from_raw(points, normals))
+}
+
+/// LZF decompression (liblzf format, as PCL writes it); `None` on corrupt input.
+fn lzf_decompress(input: &[u8], out_len: usize) -> Option<Vec<u8>> {
+    let mut out = Vec::with_capacity(out_len);
+    let mut i = 0;
+    while i < input.len() {
+        let ctrl = input[i] as usize;
+        i += 1;
+        if ctrl < 32 {
+            // Literal run of ctrl + 1 bytes.
+            let run = ctrl + 1;
+            out.extend_from_slice(input.get(i..i + run)?);
+            i += run;
+        } else {
+            // Back reference: length (ctrl >> 5) + 2, extended by one byte when 7.
+            let mut len = ctrl >> 5;
+            if len == 7 {
+                len += *input.get(i)? as usize;
+                i += 1;
+            }
+            len += 2;
+            let back = ((ctrl & 0x1f) << 8) + *input.get(i)? as usize + 1;
+            i += 1;
+            let start = out.len().checked_sub(back)?;
+            for k in 0..len {
+                let b = out[start + k];
+                out.push(b);
+            }
+        }
+        if out.len() > out_len {
+            return None;
+        }
+    }
+    (out.len() == out_len).then_some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::GeometryError;
+
+    const HEADER: &str = "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\n";
+
+    #[test]
+    fn ascii_and_binary() {
+        let text = format!("{HEADER}DATA ascii\n1 2 3 0\nnan nan nan 0\n");
+        let c = read_pcd(text.as_bytes()).unwrap();
+        assert_eq!(c.points, vec![[1.0, 2.0, 3.0]]);
+        assert_eq!(c.dropped_non_finite, 1);
+
+        let mut bin = format!("{HEADER}DATA binary\n").into_bytes();
+        for (p, rgb) in [([0.5f32, 1.0, -1.0], 7u32), ([2.0, 3.0, 4.0], 9)] {
+            for v in p {
+                bin.extend_from_slice(&v.to_le_bytes());
+            }
+            bin.extend_from_slice(&rgb.to_le_bytes());
+        }
+        assert_eq!(read_pcd(&bin).unwrap().points, vec![[0.5, 1.0, -1.0], [2.0, 3.0, 4.0]]);
+    }
+
+    #[test]
+    fn binary_compressed_with_literals_and_back_references() {
+        // Column-major: x x, y y, z z, rgb rgb, then LZF: one literal run, then a back reference
+        // repeating the last 8 bytes (the rgb column reuses the z column's bytes).
+        let mut raw = Vec::new();
+        for v in [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0] {
+            raw.extend_from_slice(&v.to_le_bytes());
+        }
+        let mut lzf = vec![23u8];
+        lzf.extend_from_slice(&raw);
+        // Back reference of 8 bytes (len field 6 → 6 + 2) at distance 8 (offset field 7).
+        lzf.extend_from_slice(&[(6 << 5) as u8, 7]);
+        let mut full_raw = raw.clone();
+        full_raw.extend_from_slice(&raw[16..24]);
+        assert_eq!(lzf_decompress(&lzf, full_raw.len()).unwrap(), full_raw);
+
+        let mut file = format!("{HEADER}DATA binary_compressed\n").into_bytes();
+        file.extend_from_slice(&(lzf.len() as u32).to_le_bytes());
+        file.extend_from_slice(&(full_raw.len() as u32).to_le_bytes());
+        file.extend_from_slice(&lzf);
+        assert_eq!(read_pcd(&file).unwrap().points, vec![[1.0, 3.0, 5.0], [2.0, 4.0, 6.0]]);
+    }
+
+    #[test]
+    fn malformed_files_are_errors() {
+        for bad in [
+            format!("{HEADER}DATA binary\n\x01\x02"),
+            format!("{HEADER}DATA ascii\n1 2 3\n"),
+            format!("{HEADER}DATA zip\n"),
+            "FIELDS x y\nSIZE 4 4\nTYPE F F\nPOINTS 0\nDATA ascii\n".to_string(),
+            "FIELDS x y z\nSIZE 4 4\nTYPE F F F\nPOINTS 0\nDATA ascii\n".to_string(),
+        ] {
+            assert!(matches!(read_pcd(bad.as_bytes()), Err(GeometryError::Parse { .. })), "{bad}");
+        }
+        assert!(lzf_decompress(&[0xE0, 0xFF, 0x00], 10).is_none());
+    }
+}

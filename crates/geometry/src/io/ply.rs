@@ -1,0 +1,232 @@
+//! PLY reading (ascii, binary_little_endian, binary_big_endian) and binary PLY writing.
+
+use super::{Cursor, PointCloudData, Scalar, bounded_capacity};
+use crate::Point;
+use crate::error::{GeometryError, Result};
+
+const FORMAT: &str = "PLY";
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Encoding {
+    Ascii,
+    Binary { little: bool },
+}
+
+#[derive(Debug, Clone)]
+enum Property {
+    Scalar { name: String, ty: Scalar },
+    List { count: Scalar, item: Scalar },
+}
+
+#[derive(Debug, Clone)]
+struct Element {
+    name: String,
+    count: usize,
+    properties: Vec<Property>,
+}
+
+fn scalar(name: &str) -> Option<Scalar> {
+    Some(match name {
+        "char" | "int8" => Scalar::I8,
+        "uchar" | "uint8" => Scalar::U8,
+        "short" | "int16" => Scalar::I16,
+        "ushort" | "uint16" => Scalar::U16,
+        "int" | "int32" => Scalar::I32,
+        "uint" | "uint32" => Scalar::U32,
+        "float" | "float32" => Scalar::F32,
+        "double" | "float64" => Scalar::F64,
+        _ => return None,
+    })
+}
+
+/// Reads the `vertex` element's `x y z` (and `nx ny nz` when present) from a PLY file.
+pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
+    let mut cur = Cursor::new(bytes, FORMAT);
+    if cur.line()?.trim() != "ply" {
+        return Err(cur.error("missing `ply` magic"));
+    }
+    let mut encoding = None;
+    let mut elements: Vec<Element> = Vec::new();
+    loop {
+        let line = cur.line()?;
+        let words: Vec<&str> = line.split_whitespace().collect();
+        match words.as_slice() {
+            ["end_header"] => break,
+            ["format", f, _version] => {
+                encoding = Some(match *f {
+                    "ascii" => Encoding::Ascii,
+                    "binary_little_endian" => Encoding::Binary { little: true },
+                    "binary_big_endian" => Encoding::Binary { little: false },
+                    other => return Err(cur.error(format!("unknown format `{other}`"))),
+                })
+            }
+            ["comment", ..] | ["obj_info", ..] | [] => {}
+            ["element", name, count] => elements.push(Element {
+                name: name.to_string(),
+                count: count.parse().map_err(|_| cur.error(format!("bad element count `{count}`")))?,
+                properties: Vec::new(),
+            }),
+            ["property", "list", c, i, _name] => {
+                let (Some(count), Some(item)) = (scalar(c), scalar(i)) else {
+                    return Err(cur.error(format!("bad list property `{line}`")));
+                };
+                elements.last_mut().ok_or_else(|| cur.error("property before element"))?.properties.push(Property::List { count, item });
+            }
+            ["property", t, name] => {
+                let ty = scalar(t).ok_or_else(|| cur.error(format!("unknown property type `{t}`")))?;
+                elements
+                    .last_mut()
+                    .ok_or_else(|| cur.error("property before element"))?
+                    .properties
+                    .push(Property::Scalar { name: name.to_string(), ty });
+            }
+            _ => return Err(cur.error(format!("unexpected header line `{line}`"))),
+        }
+    }
+    let encoding = encoding.ok_or_else(|| cur.error("missing format line"))?;
+    let vertex_pos = elements.iter().position(|e| e.name == "vertex").ok_or_else(|| cur.error("no vertex element"))?;
+    let vertex = &elements[vertex_pos];
+    let find = |n: &str| {
+        vertex.properties.iter().position(|p| matches!(p, Property::Scalar { name, .. } if name == n))
+    };
+    let (Some(ix), Some(iy), Some(iz)) = (find("x"), find("y"), find("z")) else {
+        return Err(cur.error("vertex element lacks x, y or z"));
+    };
+    let normal_idx = match (find("nx"), find("ny"), find("nz")) {
+        (Some(a), Some(b), Some(c)) => Some([a, b, c]),
+        _ => None,
+    };
+
+    let mut ascii_tokens = match encoding {
+        Encoding::Ascii => Some(
+            std::str::from_utf8(cur.rest())
+                .map_err(|_| cur.error("ascii body is not UTF-8"))?
+                .split_ascii_whitespace(),
+        ),
+        Encoding::Binary { .. } => None,
+    };
+    let mut next_value = |ty: Scalar, cur: &mut Cursor| -> Result<f64> {
+        match (&mut ascii_tokens, encoding) {
+            (Some(tokens), _) => {
+                let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
+                t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))
+            }
+            (None, Encoding::Binary { little }) => Ok(ty.decode(cur.take(ty.size())?, little)),
+            (None, Encoding::Ascii) => Err(cur.error("internal: ascii without tokens")),
+        }
+    };
+
+    let available = bytes.len();
+    let mut points = Vec::new();
+    let mut normals = Vec::new();
+    for (e_idx, element) in elements.iter().enumerate() {
+        if e_idx > vertex_pos {
+            // Faces and the like after the vertices are not needed.
+            break;
+        }
+        let is_vertex = e_idx == vertex_pos;
+        if is_vertex {
+            points.reserve(bounded_capacity(element.count, 3, available));
+        }
+        let mut row = vec![0.0f64; element.properties.len()];
+        for _ in 0..element.count {
+            for (p_idx, prop) in element.properties.iter().enumerate() {
+                match prop {
+                    Property::Scalar { ty, .. } => row[p_idx] = next_value(*ty, &mut cur)?,
+                    Property::List { count, item } => {
+                        let n = next_value(*count, &mut cur)?;
+                        if !(n >= 0.0 && n <= available as f64) {
+                            return Err(cur.error(format!("bad list length {n}")));
+                        }
+                        for _ in 0..n as usize {
+                            next_value(*item, &mut cur)?;
+                        }
+                    }
+                }
+            }
+            if is_vertex {
+                points.push([row[ix] as f32, row[iy] as f32, row[iz] as f32]);
+                if let Some([a, b, c]) = normal_idx {
+                    normals.push([row[a] as f32, row[b] as f32, row[c] as f32]);
+                }
+            }
+        }
+    }
+    Ok(PointCloudData::from_raw(points, normal_idx.map(|_| normals)))
+}
+
+/// Encodes a binary little-endian PLY with float `x y z` (and `nx ny nz`).
+pub fn write_ply(points: &[Point], normals: Option<&[Point]>) -> Result<Vec<u8>> {
+    if let Some(n) = normals {
+        if n.len() != points.len() {
+            return Err(GeometryError::LengthMismatch { what: "normals", expected: points.len(), actual: n.len() });
+        }
+    }
+    let mut header = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment written by multigrasp-geometry\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
+        points.len()
+    );
+    if normals.is_some() {
+        header.push_str("property float nx\nproperty float ny\nproperty float nz\n");
+    }
+    header.push_str("end_header\n");
+    let per_point = if normals.is_some() { 24 } else { 12 };
+    let mut out = Vec::with_capacity(header.len() + points.len() * per_point);
+    out.extend_from_slice(header.as_bytes());
+    for (i, p) in points.iter().enumerate() {
+        for c in p {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+        if let Some(n) = normals {
+            for c in &n[i] {
+                out.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ascii_with_faces_and_extra_properties() {
+        let text = "ply\nformat ascii 1.0\ncomment hi\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0 255\n1 2 3 0\nnan 1 1 7\n3 0 1 2\n";
+        let c = read_ply(text.as_bytes()).unwrap();
+        assert_eq!(c.points, vec![[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]]);
+        assert_eq!(c.dropped_non_finite, 1);
+        assert!(c.normals.is_none());
+    }
+
+    #[test]
+    fn binary_roundtrip_and_big_endian() {
+        let pts = vec![[0.5, -1.0, 2.0], [1.0e-3, 4.0, -0.25]];
+        let ns = vec![[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]];
+        let bytes = write_ply(&pts, Some(&ns)).unwrap();
+        let c = read_ply(&bytes).unwrap();
+        assert_eq!(c.points, pts);
+        assert_eq!(c.normals.unwrap(), ns);
+
+        let mut be = b"ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty double x\nproperty double y\nproperty double z\nend_header\n".to_vec();
+        for v in [1.5f64, -2.0, 0.25] {
+            be.extend_from_slice(&v.to_be_bytes());
+        }
+        assert_eq!(read_ply(&be).unwrap().points, vec![[1.5, -2.0, 0.25]]);
+    }
+
+    #[test]
+    fn malformed_files_are_errors() {
+        for bad in [
+            &b""[..],
+            b"plx\n",
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n",
+            b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n",
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty foo x\nend_header\n",
+        ] {
+            assert!(matches!(read_ply(bad), Err(GeometryError::Parse { .. })), "{:?}", std::str::from_utf8(bad));
+        }
+        assert!(write_ply(&[[0.0; 3]], Some(&[])).is_err());
+    }
+}
