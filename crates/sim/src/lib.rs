@@ -1,0 +1,11 @@
+//! Simulated dual-gripper world of multigrasp: a procedural object library with hidden
+//! materials, physics-settled clutter (rapier3d), a RealSense-like depth camera, the grasp
+//! physics shared by labels, evaluator and simulated arm, GSNet/SuctionNet-style labels, a
+//! GraspNet-like dataset on disk and the AP evaluator.
+pub mod error;
+pub mod materials;
+pub mod math;
+pub mod mesh;
+pub mod objects;
+
+pub use error::{Result, SimError};

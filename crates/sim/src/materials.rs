@@ -1,0 +1,47 @@
+//! Hidden material properties: what the model never sees but grasp success depends on.
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Material {
+    pub name: String,
+    /// Coulomb friction coefficient against a rubber finger pad / the table.
+    pub friction: f32,
+    /// 0 = airtight surface, 1 = fully porous (no vacuum seal possible). Scales the seal score
+    /// by `1 - porosity`, so deformable or woven surfaces lose suction partially.
+    pub porosity: f32,
+    /// Effective density in kg/m³ of the closed mesh volume (hollow goods such as cans and
+    /// bottles are modelled by a low effective density rather than a shell).
+    pub density: f32,
+}
+
+impl Material {
+    fn new(name: &str, friction: f32, porosity: f32, density: f32) -> Self {
+        Material { name: name.to_string(), friction, porosity, density }
+    }
+    pub fn cardboard() -> Self {
+        Self::new("cardboard", 0.5, 0.0, 180.0)
+    }
+    pub fn plastic() -> Self {
+        Self::new("plastic", 0.35, 0.0, 350.0)
+    }
+    pub fn metal() -> Self {
+        Self::new("metal", 0.3, 0.0, 400.0)
+    }
+    pub fn rubber() -> Self {
+        Self::new("rubber", 0.9, 0.0, 250.0)
+    }
+    pub fn ceramic() -> Self {
+        Self::new("ceramic", 0.4, 0.0, 2300.0)
+    }
+    pub fn wood() -> Self {
+        Self::new("wood", 0.5, 0.1, 600.0)
+    }
+    /// Open-cell foam (sponges, packing foam): suction cannot seal.
+    pub fn foam() -> Self {
+        Self::new("foam", 0.8, 1.0, 40.0)
+    }
+    /// Woven fabric or mesh bags: mostly leaks.
+    pub fn fabric() -> Self {
+        Self::new("fabric", 0.7, 0.85, 120.0)
+    }
+}

@@ -1,0 +1,254 @@
+//! Triangle meshes: procedural builders, surface sampling, mass properties, ray casting.
+use crate::math::{pt_from_glam, pt_to_glam, to_glam, from_glam};
+use nalgebra::{Point3, Vector3};
+use rand::Rng;
+use rapier3d::parry::query::{Ray, RayCast};
+use rapier3d::parry::shape::TriMesh as ParryTriMesh;
+use serde::{Deserialize, Serialize};
+use std::f32::consts::TAU;
+
+/// A closed (or union-of-closed) triangle mesh in its object frame, metres.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Mesh {
+    pub vertices: Vec<Point3<f32>>,
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// A ray hit on a mesh: distance along the (unit) ray and the surface normal facing the ray.
+#[derive(Clone, Copy, Debug)]
+pub struct MeshHit {
+    pub toi: f32,
+    pub normal: Vector3<f32>,
+}
+
+impl Mesh {
+    pub fn append(&mut self, other: &Mesh) {
+        let base = self.vertices.len() as u32;
+        self.vertices.extend_from_slice(&other.vertices);
+        self.triangles
+            .extend(other.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+    }
+
+    pub fn translated(mut self, t: Vector3<f32>) -> Mesh {
+        for v in &mut self.vertices {
+            *v += t;
+        }
+        self
+    }
+
+    /// Axis-aligned box with half extents `h`, centred at the origin.
+    pub fn cuboid(h: Vector3<f32>) -> Mesh {
+        let mut vertices = Vec::with_capacity(8);
+        for i in 0..8u32 {
+            let sx = if i & 1 == 0 { -h.x } else { h.x };
+            let sy = if i & 2 == 0 { -h.y } else { h.y };
+            let sz = if i & 4 == 0 { -h.z } else { h.z };
+            vertices.push(Point3::new(sx, sy, sz));
+        }
+        // Outward counter-clockwise faces.
+        let triangles = vec![
+            [0, 2, 1], [1, 2, 3], // -z
+            [4, 5, 6], [5, 7, 6], // +z
+            [0, 1, 4], [1, 5, 4], // -y
+            [2, 6, 3], [3, 6, 7], // +y
+            [0, 4, 2], [2, 4, 6], // -x
+            [1, 3, 5], [3, 7, 5], // +x
+        ];
+        Mesh { vertices, triangles }
+    }
+
+    /// Surface of revolution about the z axis of a profile of (radius, z) points. A closed
+    /// profile (`closed = true`, e.g. a torus cross-section) is joined end to start; points on
+    /// the axis (radius 0) collapse into a single vertex.
+    pub fn revolve(profile: &[(f32, f32)], segments: usize, closed: bool) -> Mesh {
+        let segments = segments.max(3);
+        let mut vertices = Vec::new();
+        // Per profile point: index of its first vertex and whether it is on the axis.
+        let mut rings: Vec<(u32, bool)> = Vec::with_capacity(profile.len());
+        for &(r, z) in profile {
+            let start = vertices.len() as u32;
+            if r <= 1e-7 {
+                vertices.push(Point3::new(0.0, 0.0, z));
+                rings.push((start, true));
+            } else {
+                for s in 0..segments {
+                    let a = TAU * s as f32 / segments as f32;
+                    vertices.push(Point3::new(r * a.cos(), r * a.sin(), z));
+                }
+                rings.push((start, false));
+            }
+        }
+        let idx = |ring: (u32, bool), s: usize| -> u32 {
+            if ring.1 { ring.0 } else { ring.0 + (s % segments) as u32 }
+        };
+        let mut triangles = Vec::new();
+        let n = profile.len();
+        let pairs = if closed { n } else { n.saturating_sub(1) };
+        for i in 0..pairs {
+            let a = rings[i];
+            let b = rings[(i + 1) % n];
+            for s in 0..segments {
+                let (a0, a1, b0, b1) = (idx(a, s), idx(a, s + 1), idx(b, s), idx(b, s + 1));
+                // Profile runs bottom to top on the outside: (a0, a1, b1) faces outwards.
+                if a0 != a1 {
+                    triangles.push([a0, a1, b1]);
+                }
+                if b0 != b1 {
+                    triangles.push([a0, b1, b0]);
+                }
+            }
+        }
+        Mesh { vertices, triangles }
+    }
+
+    /// Convex hull of points (parry's quickhull).
+    pub fn convex_hull(points: &[Point3<f32>]) -> Mesh {
+        let pts: Vec<_> = points.iter().map(pt_to_glam).collect();
+        let (v, t) = rapier3d::parry::transformation::convex_hull(&pts);
+        Mesh { vertices: v.into_iter().map(pt_from_glam).collect(), triangles: t }
+    }
+
+    fn tri(&self, t: &[u32; 3]) -> [Point3<f32>; 3] {
+        [
+            self.vertices[t[0] as usize],
+            self.vertices[t[1] as usize],
+            self.vertices[t[2] as usize],
+        ]
+    }
+
+    pub fn area(&self) -> f32 {
+        self.triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = self.tri(t);
+                0.5 * (b - a).cross(&(c - a)).norm()
+            })
+            .sum()
+    }
+
+    /// Signed volume and centroid by the divergence theorem (exact for closed, consistently
+    /// oriented meshes).
+    pub fn volume_and_centroid(&self) -> (f32, Point3<f32>) {
+        let mut vol = 0.0f64;
+        let mut c = Vector3::<f64>::zeros();
+        for t in &self.triangles {
+            let [a, b, cc] = self.tri(t);
+            let (a, b, cc) = (a.coords.cast::<f64>(), b.coords.cast::<f64>(), cc.coords.cast::<f64>());
+            let v = a.dot(&b.cross(&cc)) / 6.0;
+            vol += v;
+            c += (a + b + cc) * (v / 4.0);
+        }
+        if vol.abs() < 1e-15 {
+            return (0.0, Point3::origin());
+        }
+        (vol as f32, Point3::from((c / vol).cast::<f32>()))
+    }
+
+    pub fn bounds(&self) -> (Point3<f32>, Point3<f32>) {
+        let mut lo = Point3::new(f32::MAX, f32::MAX, f32::MAX);
+        let mut hi = Point3::new(f32::MIN, f32::MIN, f32::MIN);
+        for v in &self.vertices {
+            lo = lo.inf(v);
+            hi = hi.sup(v);
+        }
+        (lo, hi)
+    }
+
+    /// Area-weighted uniform samples on the surface with their geometric normals.
+    pub fn sample_surface<R: Rng>(&self, n: usize, rng: &mut R) -> Vec<(Point3<f32>, Vector3<f32>)> {
+        let mut cdf = Vec::with_capacity(self.triangles.len());
+        let mut acc = 0.0f32;
+        for t in &self.triangles {
+            let [a, b, c] = self.tri(t);
+            acc += 0.5 * (b - a).cross(&(c - a)).norm();
+            cdf.push(acc);
+        }
+        if acc <= 0.0 {
+            return Vec::new();
+        }
+        (0..n)
+            .map(|_| {
+                let x = rng.random::<f32>() * acc;
+                let i = cdf.partition_point(|&c| c < x).min(cdf.len() - 1);
+                let [a, b, c] = self.tri(&self.triangles[i]);
+                let (mut u, mut v) = (rng.random::<f32>(), rng.random::<f32>());
+                if u + v > 1.0 {
+                    u = 1.0 - u;
+                    v = 1.0 - v;
+                }
+                let p = a + (b - a) * u + (c - a) * v;
+                let nrm = (b - a).cross(&(c - a)).normalize();
+                (p, nrm)
+            })
+            .collect()
+    }
+
+    pub fn to_parry(&self) -> Option<ParryTriMesh> {
+        let v: Vec<_> = self.vertices.iter().map(pt_to_glam).collect();
+        ParryTriMesh::new(v, self.triangles.clone()).ok()
+    }
+}
+
+/// A mesh prepared for ray queries (parry BVH), shared by camera, grasp physics and labels.
+pub struct RayMesh {
+    shape: ParryTriMesh,
+}
+
+impl std::fmt::Debug for RayMesh {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RayMesh").field("triangles", &self.shape.indices().len()).finish()
+    }
+}
+
+impl RayMesh {
+    pub fn new(mesh: &Mesh) -> Option<Self> {
+        mesh.to_parry().map(|shape| RayMesh { shape })
+    }
+
+    /// First hit of a ray in the mesh frame (`dir` unit). The normal is flipped to face the
+    /// ray: for a closed mesh the first hit from outside is on an outward face, and this also
+    /// makes unions of touching parts behave.
+    pub fn cast(&self, origin: &Point3<f32>, dir: &Vector3<f32>, max_toi: f32) -> Option<MeshHit> {
+        let ray = Ray::new(pt_to_glam(origin), to_glam(dir));
+        self.shape.cast_local_ray_and_get_normal(&ray, max_toi, false).map(|hit| {
+            let mut n = from_glam(hit.normal);
+            if n.dot(dir) > 0.0 {
+                n = -n;
+            }
+            MeshHit { toi: hit.time_of_impact, normal: n }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cuboid_volume_area_centroid() {
+        let m = Mesh::cuboid(Vector3::new(0.1, 0.05, 0.02));
+        let (v, c) = m.volume_and_centroid();
+        assert!((v - 0.2 * 0.1 * 0.04).abs() < 1e-7, "{v}");
+        assert!(c.coords.norm() < 1e-6);
+        let a = 2.0 * (0.2 * 0.1 + 0.2 * 0.04 + 0.1 * 0.04);
+        assert!((m.area() - a).abs() < 1e-6);
+    }
+
+    #[test]
+    fn revolved_cylinder_volume_is_outward() {
+        let r = 0.03;
+        let h = 0.1;
+        let m = Mesh::revolve(&[(0.0, -h / 2.0), (r, -h / 2.0), (r, h / 2.0), (0.0, h / 2.0)], 64, false);
+        let (v, _) = m.volume_and_centroid();
+        let exact = std::f32::consts::PI * r * r * h;
+        assert!(v > 0.0 && (v - exact).abs() / exact < 0.01, "{v} vs {exact}");
+    }
+
+    #[test]
+    fn ray_hits_box_face() {
+        let m = RayMesh::new(&Mesh::cuboid(Vector3::new(0.05, 0.05, 0.05))).unwrap();
+        let hit = m.cast(&Point3::new(0.0, 0.0, 1.0), &-Vector3::z(), 2.0).unwrap();
+        assert!((hit.toi - 0.95).abs() < 1e-5);
+        assert!((hit.normal - Vector3::z()).norm() < 1e-5);
+    }
+}
