@@ -7,5 +7,7 @@ pub mod materials;
 pub mod math;
 pub mod mesh;
 pub mod objects;
+pub mod physics;
+pub mod scene;
 
 pub use error::{Result, SimError};
