@@ -2,12 +2,14 @@
 //! materials, physics-settled clutter (rapier3d), a RealSense-like depth camera, the grasp
 //! physics shared by labels, evaluator and simulated arm, GSNet/SuctionNet-style labels, a
 //! GraspNet-like dataset on disk and the AP evaluator.
+pub mod camera;
 pub mod error;
 pub mod materials;
 pub mod math;
 pub mod mesh;
 pub mod objects;
 pub mod physics;
+pub mod raycast;
 pub mod scene;
 
 pub use error::{Result, SimError};

@@ -3,7 +3,7 @@
 use crate::error::{Result, SimError};
 use crate::objects::{ObjectLibrary, ObjectModel, ObjectSplit};
 use crate::physics::{self, Body, PhysicsConfig, SettleSetup};
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
