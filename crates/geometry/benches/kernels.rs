@@ -1,1 +1,98 @@
-fn main() {}
+//! Criterion benchmarks of every kernel on a 20 000-point synthetic tabletop frame
+//! (SPEC §3: N = 20 000, voxel 5 mm, M = 1024 seeds).
+//!
+//! `cargo bench -p multigrasp-geometry --bench kernels`
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use multigrasp_geometry::Point;
+use multigrasp_geometry::cylinder::{CylinderQuery, cylinder_query};
+use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud, sample_indices};
+use multigrasp_geometry::fps::farthest_point_sampling;
+use multigrasp_geometry::instances::{ClusterConfig, euclidean_clusters};
+use multigrasp_geometry::kernel_map::CoordinatePyramid;
+use multigrasp_geometry::nalgebra::Matrix3;
+use multigrasp_geometry::neighbors::KdTree;
+use multigrasp_geometry::normals::{NeighbourhoodSearch, NormalConfig, estimate_normals, estimate_normals_at};
+use multigrasp_geometry::synthetic::tabletop_scene;
+use multigrasp_geometry::voxel::Voxelization;
+
+const N: usize = 20_000;
+const SEEDS: usize = 1024;
+const VOXEL_M: f32 = 0.005;
+const NOISE_M: f64 = 0.0005;
+/// MinkUNet14: strides 1, 2, 4, 8, 16.
+const LEVELS: usize = 5;
+
+fn cloud() -> Vec<Point> {
+    match tabletop_scene(N, NOISE_M, 1) {
+        Ok(s) => s.points,
+        Err(e) => panic!("scene generation failed: {e}"),
+    }
+}
+
+/// Voxelisation plus every kernel map of MinkUNet14's forward pass.
+fn unet_maps(points: &[Point]) -> usize {
+    let vox = Voxelization::new(points, VOXEL_M).unwrap_or_else(|e| panic!("{e}"));
+    let pyramid = CoordinatePyramid::new(vox.coords(), LEVELS).unwrap_or_else(|e| panic!("{e}"));
+    let mut pairs = 0;
+    let base = pyramid.level(0).map(|l| l.submanifold_map(5));
+    if let Some(Ok(stem)) = base {
+        pairs += stem.num_pairs();
+    }
+    for l in 0..LEVELS {
+        if let Some(Ok(m)) = pyramid.level(l).map(|s| s.submanifold_map(3)) {
+            pairs += m.num_pairs();
+        }
+        if let Some(down) = pyramid.down_map(l) {
+            pairs += down.transposed().num_pairs();
+        }
+    }
+    pairs
+}
+
+fn benches(c: &mut Criterion) {
+    let pts = cloud();
+    let tree = KdTree::new(&pts).unwrap_or_else(|e| panic!("{e}"));
+    let seeds: Vec<Point> = farthest_point_sampling(&pts, SEEDS)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .iter()
+        .map(|&i| pts[i as usize])
+        .collect();
+
+    c.bench_function("voxelize_20k", |b| b.iter(|| Voxelization::new(black_box(&pts), VOXEL_M)));
+    c.bench_function("voxelize_and_unet_kernel_maps_20k", |b| b.iter(|| unet_maps(black_box(&pts))));
+    c.bench_function("fps_1024_of_20k", |b| b.iter(|| farthest_point_sampling(black_box(&pts), SEEDS)));
+    c.bench_function("kdtree_build_20k", |b| b.iter(|| KdTree::new(black_box(&pts))));
+    c.bench_function("knn16_20k_queries", |b| b.iter(|| tree.knn_batch(black_box(&pts), 16)));
+    c.bench_function("radius_0.015_20k_queries", |b| b.iter(|| tree.radius_batch(black_box(&pts), 0.015)));
+    let radius = NormalConfig { search: NeighbourhoodSearch::Radius { radius_m: 0.015 }, ..Default::default() };
+    let hybrid = NormalConfig { search: NeighbourhoodSearch::Hybrid { radius_m: 0.015, max_nn: 30 }, ..Default::default() };
+    c.bench_function("normals_radius_0.015_20k", |b| b.iter(|| estimate_normals(black_box(&pts), &tree, &radius)));
+    c.bench_function("normals_hybrid_0.015_30_20k", |b| b.iter(|| estimate_normals(black_box(&pts), &tree, &hybrid)));
+    c.bench_function("normals_radius_0.015_1024_queries", |b| {
+        b.iter(|| estimate_normals_at(black_box(&pts), &tree, &seeds, &radius))
+    });
+    let rots = vec![Matrix3::identity(); SEEDS];
+    let seed_tree = KdTree::new(&seeds).unwrap_or_else(|e| panic!("{e}"));
+    let cyl = CylinderQuery::default();
+    c.bench_function("cylinder_1024_seeds_on_1024", |b| {
+        b.iter(|| cylinder_query(black_box(&seeds), &seed_tree, &seeds, &rots, &cyl))
+    });
+    c.bench_function("cylinder_1024_seeds_on_20k", |b| b.iter(|| cylinder_query(black_box(&pts), &tree, &seeds, &rots, &cyl)));
+    c.bench_function("euclidean_clusters_20k", |b| b.iter(|| euclidean_clusters(black_box(&pts), &ClusterConfig::default())));
+
+    let k = Intrinsics { width: 1280, height: 720, fx: 927.17, fy: 927.37, cx: 651.32, cy: 349.62 };
+    let depth: Vec<u16> = (0..k.num_pixels()).map(|i| 500 + (i % 997) as u16).collect();
+    c.bench_function("depth_to_cloud_1280x720", |b| b.iter(|| depth_to_cloud(black_box(&depth), &k, &DepthConfig::default())));
+    c.bench_function("sample_20k_of_900k", |b| b.iter(|| sample_indices(black_box(921_600), N, 7)));
+}
+
+criterion_group! {
+    name = kernels;
+    config = Criterion::default().sample_size(20).measurement_time(Duration::from_secs(2)).warm_up_time(Duration::from_millis(500));
+    targets = benches
+}
+criterion_main!(kernels);

@@ -93,6 +93,25 @@ impl BlockedSampler {
     }
 
     fn run(mut self, points: &[Point], num_samples: usize) -> Vec<u32> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of
+            // `run_avx2`; the code is the same as `run_portable`, compiled for wider vectors.
+            return unsafe { self.run_avx2(points, num_samples) };
+        }
+        self.run_portable(points, num_samples)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(&mut self, points: &[Point], num_samples: usize) -> Vec<u32> {
+        self.run_portable(points, num_samples)
+    }
+
+    /// The sampler loop; inlined into each instruction-set variant. No FMA is enabled, so
+    /// distances round exactly as in the reference greedy.
+    #[inline(always)]
+    fn run_portable(&mut self, points: &[Point], num_samples: usize) -> Vec<u32> {
         let mut out = Vec::with_capacity(num_samples);
         let mut last = 0u32;
         out.push(last);
@@ -152,7 +171,7 @@ fn split(points: &[Point], order: &mut [u32], offset: usize, ranges: &mut Vec<(u
     split(points, right, offset + mid, ranges);
 }
 
-#[inline]
+#[inline(always)]
 fn box_distance_sq(lo: &[f32; 3], hi: &[f32; 3], p: &Point) -> f32 {
     let mut d = 0.0;
     for a in 0..3 {
@@ -163,7 +182,7 @@ fn box_distance_sq(lo: &[f32; 3], hi: &[f32; 3], p: &Point) -> f32 {
 }
 
 /// `dist = min(dist, |x − p|²)` over one block; returns the block's new largest distance.
-#[inline]
+#[inline(always)]
 fn update_block(xs: &[f32], ys: &[f32], zs: &[f32], dist: &mut [f32], p: Point) -> f32 {
     let mut lanes = [f32::NEG_INFINITY; LANES];
     let n = dist.len();

@@ -9,11 +9,13 @@ pub mod depth;
 pub mod error;
 pub mod fps;
 pub mod grasp;
+pub mod grid;
 pub mod instances;
 pub mod io;
 pub mod kernel_map;
 pub mod neighbors;
 pub mod normals;
+pub mod synthetic;
 pub mod voxel;
 
 pub use error::{GeometryError, Result};

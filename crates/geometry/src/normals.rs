@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Point;
 use crate::error::{GeometryError, Result, check_cloud, check_finite, check_positive};
+use crate::grid::RadiusGrid;
 use crate::neighbors::KdTree;
 
 /// How each query's neighbourhood is gathered.
@@ -112,7 +113,8 @@ fn check_nonzero(name: &'static str, v: usize) -> Result<()> {
     }
 }
 
-/// Normals of every point of `cloud`; `tree` must index `cloud`.
+/// Normals of every point of `cloud`; `tree` must index `cloud` (radius searches use a grid
+/// built here instead; the tree serves the kNN and hybrid searches).
 pub fn estimate_normals(cloud: &[Point], tree: &KdTree, config: &NormalConfig) -> Result<Vec<NormalEstimate>> {
     estimate_normals_at(cloud, tree, cloud, config)
 }
@@ -131,13 +133,20 @@ pub fn estimate_normals_at(
     if tree.len() != cloud.len() {
         return Err(GeometryError::LengthMismatch { what: "kd-tree", expected: cloud.len(), actual: tree.len() });
     }
+    // Same-radius queries run on a uniform grid (several times faster than the tree here).
+    let grid = match config.search {
+        NeighbourhoodSearch::Radius { radius_m } => Some(RadiusGrid::new(cloud, radius_m)?),
+        _ => None,
+    };
     Ok(queries
         .par_iter()
         .map(|q| {
             let mut acc = Covariance::new(*q);
             match config.search {
-                NeighbourhoodSearch::Radius { radius_m } => {
-                    tree.radius_visit_unchecked(q, radius_m, &mut |i, _| acc.add(&cloud[i as usize]));
+                NeighbourhoodSearch::Radius { .. } => {
+                    if let Some(grid) = &grid {
+                        grid.visit(q, |_, p, _| acc.add(&p));
+                    }
                 }
                 NeighbourhoodSearch::Knn { k } => {
                     // Validated non-zero above.
