@@ -4,6 +4,8 @@
 //! GraspNet-like dataset on disk and the AP evaluator.
 pub mod camera;
 pub mod error;
+pub mod grasp;
+pub mod grasp_physics;
 pub mod materials;
 pub mod math;
 pub mod mesh;

@@ -18,7 +18,10 @@ pub struct Mesh {
 #[derive(Clone, Copy, Debug)]
 pub struct MeshHit {
     pub toi: f32,
+    /// Outward unit normal of the hit triangle (meshes are wound counter-clockwise outward).
     pub normal: Vector3<f32>,
+    /// False when the ray hit a triangle from behind, i.e. the ray started inside the object.
+    pub front_facing: bool,
 }
 
 impl Mesh {
@@ -192,6 +195,7 @@ impl Mesh {
 /// A mesh prepared for ray queries (parry BVH), shared by camera, grasp physics and labels.
 pub struct RayMesh {
     shape: ParryTriMesh,
+    outward: Vec<Vector3<f32>>,
 }
 
 impl std::fmt::Debug for RayMesh {
@@ -202,20 +206,31 @@ impl std::fmt::Debug for RayMesh {
 
 impl RayMesh {
     pub fn new(mesh: &Mesh) -> Option<Self> {
-        mesh.to_parry().map(|shape| RayMesh { shape })
+        let outward = mesh
+            .triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = mesh.tri(t);
+                (b - a).cross(&(c - a)).try_normalize(1e-20).unwrap_or_else(Vector3::z)
+            })
+            .collect();
+        mesh.to_parry().map(|shape| RayMesh { shape, outward })
     }
 
-    /// First hit of a ray in the mesh frame (`dir` unit). The normal is flipped to face the
-    /// ray: for a closed mesh the first hit from outside is on an outward face, and this also
-    /// makes unions of touching parts behave.
+    /// First hit of a ray in the mesh frame (`dir` unit), with the hit triangle's outward
+    /// normal.
     pub fn cast(&self, origin: &Point3<f32>, dir: &Vector3<f32>, max_toi: f32) -> Option<MeshHit> {
         let ray = Ray::new(pt_to_glam(origin), to_glam(dir));
         self.shape.cast_local_ray_and_get_normal(&ray, max_toi, false).map(|hit| {
-            let mut n = from_glam(hit.normal);
-            if n.dot(dir) > 0.0 {
-                n = -n;
-            }
-            MeshHit { toi: hit.time_of_impact, normal: n }
+            let n = self
+                .outward
+                .get(hit.subshape as usize)
+                .copied()
+                .unwrap_or_else(|| {
+                    let n = from_glam(hit.normal);
+                    if n.dot(dir) > 0.0 { -n } else { n }
+                });
+            MeshHit { toi: hit.time_of_impact, normal: n, front_facing: n.dot(dir) < 0.0 }
         })
     }
 }
@@ -250,5 +265,8 @@ mod tests {
         let hit = m.cast(&Point3::new(0.0, 0.0, 1.0), &-Vector3::z(), 2.0).unwrap();
         assert!((hit.toi - 0.95).abs() < 1e-5);
         assert!((hit.normal - Vector3::z()).norm() < 1e-5);
+        assert!(hit.front_facing);
+        let inside = m.cast(&Point3::origin(), &Vector3::x(), 1.0).unwrap();
+        assert!(!inside.front_facing);
     }
 }

@@ -15,7 +15,7 @@ pub enum HitTarget {
 pub struct SceneHit {
     pub toi: f32,
     pub point: Point3<f32>,
-    /// World-frame unit normal facing the ray.
+    /// World-frame outward unit normal.
     pub normal: Vector3<f32>,
     pub target: HitTarget,
 }
@@ -51,7 +51,7 @@ impl<'a> SceneRaycaster<'a> {
         let inv = o.pose.inverse();
         let lo = inv * origin;
         let ld = inv.rotation * dir;
-        o.model.ray.cast(&lo, &ld, max_toi).map(|h| MeshHit { toi: h.toi, normal: o.pose.rotation * h.normal })
+        o.model.ray.cast(&lo, &ld, max_toi).map(|h| MeshHit { normal: o.pose.rotation * h.normal, ..h })
     }
 
     /// Nearest hit among the table and all objects.

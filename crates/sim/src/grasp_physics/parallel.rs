@@ -1,0 +1,351 @@
+//! Parallel-jaw grasp physics: contacts by ray casting along the closing line, antipodal
+//! force closure, finger/palm collision with the scene points and the table (graspnetAPI's
+//! gripper model), width limit.
+use super::{nearest_object, ScenePoints};
+use crate::grasp::ParallelGrasp;
+use crate::mesh::MeshHit;
+use crate::raycast::SceneRaycaster;
+use crate::scene::Scene;
+use nalgebra::{Matrix3, Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Two-finger gripper geometry (graspnetAPI's collision model, SPEC §5).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GripperModel {
+    /// Finger extent along the gripper z axis, m.
+    pub height: f32,
+    /// Finger thickness along the closing axis, m.
+    pub finger_width: f32,
+    /// Length of the finger behind the grasp centre, up to the palm, m.
+    pub depth_base: f32,
+    /// Largest opening, m (graspnetAPI clips widths to [0, 0.1]).
+    pub max_width: f32,
+    /// Added to the contact distance to give the labelled opening, m.
+    pub width_margin: f32,
+    /// Free space required behind the palm along the approach (GSNet's label-time
+    /// "shifting" volume; 0 in the evaluator), m.
+    pub approach_clearance: f32,
+    /// Fewer object points than this between the fingers is an empty grasp.
+    pub min_points_between: usize,
+    /// Scene points farther than this from the gripper's reach are ignored (graspnetAPI
+    /// `outlier`), m.
+    pub outlier: f32,
+    /// A gripper point lower than this below the table top collides with it, m.
+    pub table_tolerance: f32,
+}
+
+impl Default for GripperModel {
+    fn default() -> Self {
+        GripperModel {
+            height: 0.02,
+            finger_width: 0.01,
+            depth_base: 0.02,
+            max_width: 0.1,
+            width_margin: 0.01,
+            approach_clearance: 0.0,
+            min_points_between: 10,
+            outlier: 0.05,
+            table_tolerance: 0.001,
+        }
+    }
+}
+
+impl GripperModel {
+    /// The label-time model of GSNet: a 5 cm free approach corridor behind the palm.
+    pub fn for_labels() -> Self {
+        GripperModel { approach_clearance: 0.05, ..Self::default() }
+    }
+
+    /// Radius of a sphere about the grasp centre that contains the gripper at `width`/`depth`.
+    pub fn reach(&self, width: f32, depth: f32) -> f32 {
+        let x = (self.depth_base + self.finger_width + self.approach_clearance).max(depth);
+        let y = width / 2.0 + self.finger_width;
+        let z = self.height / 2.0;
+        (x * x + y * y + z * z).sqrt()
+    }
+}
+
+/// Why a parallel grasp fails.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ParallelFailure {
+    /// No object near the grasp centre.
+    NoObject,
+    /// The closing line misses the object.
+    NoContact,
+    /// A jaw starts inside the object (the opening is narrower than the object).
+    ObjectWiderThanOpening,
+    /// The contacts are farther apart than the gripper opens.
+    ExceedsMaxWidth,
+    /// Fingers or palm hit scene points.
+    Collision,
+    /// Fingers or palm go below the table top.
+    TableCollision,
+    /// Too few object points between the fingers.
+    Empty,
+    /// The contact normals make a friction angle of 90° or more with the closing line.
+    NotForceClosed,
+}
+
+/// The two contacts of an antipodal grasp and the friction it needs.
+#[derive(Clone, Copy, Debug)]
+pub struct Contacts {
+    pub points: [Point3<f32>; 2],
+    pub normals: [Vector3<f32>; 2],
+    /// Distance between the contacts along the closing axis, m.
+    pub contact_width: f32,
+    /// Smallest friction coefficient at which the grasp is force-closed:
+    /// tan of the larger angle between a contact's inward normal and the closing line.
+    pub mu_min: f32,
+}
+
+/// How far beyond the opening a jaw's ray looks to detect that it starts inside, m.
+const JAW_INSIDE_PROBE: f32 = 0.5;
+
+/// Finds the contacts of jaws closing from `opening` along the closing line through
+/// `centre + approach · depth / 2` (the middle of the finger pads' reach past the centre).
+/// `cast` ray-casts the target object in the grasp's frame of reference.
+pub fn find_contacts(
+    cast: &dyn Fn(&Point3<f32>, &Vector3<f32>, f32) -> Option<MeshHit>,
+    center: &Point3<f32>,
+    rotation: &Matrix3<f32>,
+    opening: f32,
+    depth: f32,
+) -> Result<Contacts, ParallelFailure> {
+    let x: Vector3<f32> = rotation.column(0).into();
+    let y: Vector3<f32> = rotation.column(1).into();
+    let origin = center + x * (depth * 0.5);
+    let half = opening * 0.5;
+    let mut points = [Point3::origin(); 2];
+    let mut normals = [Vector3::zeros(); 2];
+    let mut cos_worst = 1.0f32;
+    for (k, dir) in [y, -y].into_iter().enumerate() {
+        let start = origin - dir * half;
+        // Cast past the opening so a jaw that starts inside the object sees the exit face.
+        let hit = cast(&start, &dir, opening + JAW_INSIDE_PROBE).ok_or(ParallelFailure::NoContact)?;
+        if !hit.front_facing {
+            return Err(ParallelFailure::ObjectWiderThanOpening);
+        }
+        if hit.toi > opening {
+            return Err(ParallelFailure::NoContact);
+        }
+        points[k] = start + dir * hit.toi;
+        normals[k] = hit.normal;
+        // The jaw pushes along `dir`; the inward normal is −n.
+        cos_worst = cos_worst.min(-hit.normal.dot(&dir));
+    }
+    let contact_width = (points[1] - points[0]).dot(&y);
+    if contact_width < 0.0 {
+        return Err(ParallelFailure::NoContact);
+    }
+    if cos_worst <= 1e-6 {
+        return Err(ParallelFailure::NotForceClosed);
+    }
+    let cos = cos_worst.min(1.0);
+    let mu_min = (1.0 - cos * cos).max(0.0).sqrt() / cos;
+    Ok(Contacts { points, normals, contact_width, mu_min })
+}
+
+/// Result of the gripper-volume test.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct VolumeCheck {
+    pub collision: bool,
+    /// Points strictly between the fingers.
+    pub points_between: usize,
+}
+
+/// graspnetAPI's collision masks for points already in the gripper frame (x approach,
+/// y closing, z height, origin at the grasp centre).
+pub fn check_volume<I: IntoIterator<Item = [f32; 3]>>(local: I, width: f32, depth: f32, g: &GripperModel) -> VolumeCheck {
+    let (hh, w2, fw, db) = (g.height / 2.0, width / 2.0, g.finger_width, g.depth_base);
+    let mut points_between = 0;
+    for [x, y, z] in local {
+        if z <= -hh || z >= hh {
+            continue;
+        }
+        let along_fingers = x > -db && x < depth;
+        let outer = y > -(w2 + fw) && y < w2 + fw;
+        let in_left = along_fingers && y > -(w2 + fw) && y < -w2;
+        let in_right = along_fingers && y < w2 + fw && y > w2;
+        let in_palm = outer && x <= -db && x > -(db + fw);
+        let in_corridor = outer && x <= -(db + fw) && x > -(db + fw + g.approach_clearance);
+        if in_left || in_right || in_palm || in_corridor {
+            return VolumeCheck { collision: true, points_between };
+        }
+        if along_fingers && y >= -w2 && y <= w2 {
+            points_between += 1;
+        }
+    }
+    VolumeCheck { collision: false, points_between }
+}
+
+/// Lowest world z of the gripper's bounding box (every corner of it is a finger-tip or palm
+/// corner, so this is the gripper's lowest point).
+pub fn lowest_z(center: &Point3<f32>, rotation: &Matrix3<f32>, width: f32, depth: f32, g: &GripperModel) -> f32 {
+    let xs = [-(g.depth_base + g.finger_width + g.approach_clearance), depth];
+    let ys = [-(width / 2.0 + g.finger_width), width / 2.0 + g.finger_width];
+    let zs = [-g.height / 2.0, g.height / 2.0];
+    let mut low = f32::MAX;
+    for x in xs {
+        for y in ys {
+            for z in zs {
+                low = low.min((center + rotation * Vector3::new(x, y, z)).z);
+            }
+        }
+    }
+    low
+}
+
+/// Outcome of executing a parallel grasp.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct ParallelOutcome {
+    /// Instance id of the object the grasp was assigned to.
+    pub instance: Option<usize>,
+    /// Friction the grasp needs; `None` when it is not force-closed at any friction.
+    pub mu_min: Option<f32>,
+    pub failure: Option<ParallelFailure>,
+    /// Force-closed at the object's true friction and free of collisions.
+    pub success: bool,
+}
+
+impl ParallelOutcome {
+    /// Success in the evaluator's sense: collision-free and force-closed at friction `mu`.
+    pub fn success_at(&self, mu: f32) -> bool {
+        self.failure.is_none() && self.mu_min.is_some_and(|m| m <= mu)
+    }
+}
+
+/// Executes `grasp` (world frame) in `scene`: object assignment, collision, contacts,
+/// force closure against the object's hidden friction coefficient.
+pub fn execute_parallel(scene: &Scene, points: &ScenePoints, grasp: &ParallelGrasp, g: &GripperModel) -> ParallelOutcome {
+    let width = grasp.width.clamp(0.0, g.max_width);
+    let fail = |instance, failure| ParallelOutcome { instance, mu_min: None, failure: Some(failure), success: false };
+    let Some(k) = nearest_object(&points.points, &points.owners, &grasp.center, g.reach(width, grasp.depth) + g.outlier) else {
+        return fail(None, ParallelFailure::NoObject);
+    };
+    let instance = Some(scene.objects[k].instance);
+    if lowest_z(&grasp.center, &grasp.rotation, width, grasp.depth, g) < -g.table_tolerance {
+        return fail(instance, ParallelFailure::TableCollision);
+    }
+    let reach2 = (g.reach(width, grasp.depth) + g.outlier).powi(2);
+    let rt = grasp.rotation.transpose();
+    let local = points.points.iter().filter(|p| (*p - grasp.center).norm_squared() < reach2).map(|p| {
+        let q = rt * (p - grasp.center);
+        [q.x, q.y, q.z]
+    });
+    let vol = check_volume(local, width, grasp.depth, g);
+    if vol.collision {
+        return fail(instance, ParallelFailure::Collision);
+    }
+    if vol.points_between < g.min_points_between {
+        return fail(instance, ParallelFailure::Empty);
+    }
+    let caster = SceneRaycaster::new(scene);
+    let cast = |o: &Point3<f32>, d: &Vector3<f32>, t: f32| caster.cast_object(k, o, d, t);
+    match find_contacts(&cast, &grasp.center, &grasp.rotation, width, grasp.depth) {
+        Ok(c) => ParallelOutcome {
+            instance,
+            mu_min: Some(c.mu_min),
+            failure: None,
+            success: c.mu_min <= scene.objects[k].model.material.friction,
+        },
+        Err(f) => fail(instance, f),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grasp::approach_to_matrix;
+    use crate::mesh::{Mesh, RayMesh};
+
+    fn caster(mesh: Mesh) -> impl Fn(&Point3<f32>, &Vector3<f32>, f32) -> Option<MeshHit> {
+        let ray = RayMesh::new(&mesh).unwrap();
+        move |o, d, t| ray.cast(o, d, t)
+    }
+
+    /// Rotation with the given approach and closing axes.
+    fn frame(approach: Vector3<f32>, closing: Vector3<f32>) -> Matrix3<f32> {
+        let x = approach.normalize();
+        let y = closing.normalize();
+        Matrix3::from_columns(&[x, y, x.cross(&y)])
+    }
+
+    #[test]
+    fn box_face_is_frictionless_antipodal() {
+        // 6 cm box, top-down approach, closing across x: contacts on the ±x faces.
+        let cast = caster(Mesh::cuboid(Vector3::new(0.03, 0.04, 0.02)));
+        let r = frame(-Vector3::z(), Vector3::x());
+        let c = find_contacts(&cast, &Point3::new(0.0, 0.0, 0.02), &r, 0.1, 0.02).unwrap();
+        assert!(c.mu_min < 1e-5, "{}", c.mu_min);
+        assert!((c.contact_width - 0.06).abs() < 1e-5);
+        assert!((c.points[0].x + 0.03).abs() < 1e-5 && (c.points[1].x - 0.03).abs() < 1e-5);
+        // Opening narrower than the box: a jaw starts inside.
+        assert_eq!(find_contacts(&cast, &Point3::new(0.0, 0.0, 0.02), &r, 0.05, 0.02).unwrap_err(), ParallelFailure::ObjectWiderThanOpening);
+    }
+
+    #[test]
+    fn sphere_off_centre_needs_tan_asin() {
+        let r_s = 0.03;
+        let rings = 256;
+        let profile: Vec<(f32, f32)> = (0..=rings)
+            .map(|i| {
+                let a = -std::f32::consts::FRAC_PI_2 + std::f32::consts::PI * i as f32 / rings as f32;
+                (r_s * a.cos(), r_s * a.sin())
+            })
+            .collect();
+        let cast = caster(Mesh::revolve(&profile, 512, false));
+        // Closing along x, line offset by d = 1 cm in z (approach along −y, depth 0 keeps the
+        // line through the centre point).
+        let r = frame(-Vector3::y(), Vector3::x());
+        let d = 0.01;
+        let c = find_contacts(&cast, &Point3::new(0.0, 0.0, d), &r, 0.1, 0.0).unwrap();
+        let expect = (d / r_s).asin().tan();
+        assert!((c.mu_min - expect).abs() < 0.01, "{} vs {expect}", c.mu_min);
+        let c0 = find_contacts(&cast, &Point3::origin(), &r, 0.1, 0.0).unwrap();
+        assert!(c0.mu_min < 0.03, "{}", c0.mu_min);
+    }
+
+    #[test]
+    fn cylinder_side_tilted_line_needs_tan_alpha() {
+        let (radius, h, seg) = (0.03, 0.12, 40);
+        let cast = caster(Mesh::revolve(&[(0.0, -h / 2.0), (radius, -h / 2.0), (radius, h / 2.0), (0.0, h / 2.0)], seg, false));
+        // Azimuth of a facet centre, so the facet normal is exactly radial along it.
+        let az = std::f32::consts::TAU * 0.5 / seg as f32;
+        let radial = Vector3::new(az.cos(), az.sin(), 0.0);
+        let alpha = 20f32.to_radians();
+        let closing = radial * alpha.cos() + Vector3::z() * alpha.sin();
+        let approach = radial.cross(&Vector3::z());
+        let r = frame(approach, closing);
+        let c = find_contacts(&cast, &Point3::origin(), &r, 0.1, 0.0).unwrap();
+        assert!((c.mu_min - alpha.tan()).abs() < 1e-3, "{} vs {}", c.mu_min, alpha.tan());
+        let straight = find_contacts(&cast, &Point3::origin(), &frame(approach, radial), 0.1, 0.0).unwrap();
+        assert!(straight.mu_min < 1e-4);
+    }
+
+    #[test]
+    fn box_edge_at_45_degrees_needs_unit_friction() {
+        // Closing line at 45° in the x–z plane through the box's top +x edge region: it enters
+        // through the top face (normal +z) and the +x face (normal +x).
+        let cast = caster(Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03)));
+        let closing = Vector3::new(1.0, 0.0, -1.0).normalize();
+        let r = frame(Vector3::y(), closing);
+        let centre = Point3::new(0.03 - 0.01, 0.0, 0.03 - 0.01);
+        let c = find_contacts(&cast, &centre, &r, 0.1, 0.0).unwrap();
+        assert!((c.mu_min - 1.0).abs() < 1e-4, "{}", c.mu_min);
+        assert!((c.normals[0] - Vector3::z()).norm() < 1e-5 || (c.normals[0] - Vector3::x()).norm() < 1e-5);
+    }
+
+    #[test]
+    fn volume_masks_match_graspnet() {
+        let g = GripperModel::default();
+        // A point inside the left finger collides; one between the fingers counts.
+        assert!(check_volume([[0.0, -0.03 - 0.005, 0.0]], 0.06, 0.02, &g).collision);
+        assert_eq!(check_volume([[0.0, 0.0, 0.0]; 12], 0.06, 0.02, &g), VolumeCheck { collision: false, points_between: 12 });
+        // Beyond the fingertips or above the fingers: ignored.
+        assert_eq!(check_volume([[0.03, 0.0, 0.0], [0.0, 0.0, 0.02]], 0.06, 0.02, &g).points_between, 0);
+        // Palm.
+        assert!(check_volume([[-0.025, 0.0, 0.0]], 0.06, 0.02, &g).collision);
+        let low = lowest_z(&Point3::new(0.0, 0.0, 0.05), &approach_to_matrix(&-Vector3::z(), 0.0), 0.06, 0.03, &g);
+        assert!((low - 0.02).abs() < 1e-6, "{low}");
+    }
+}
