@@ -6,6 +6,7 @@ pub mod camera;
 pub mod error;
 pub mod grasp;
 pub mod grasp_physics;
+pub mod labels;
 pub mod materials;
 pub mod math;
 pub mod mesh;
@@ -13,5 +14,6 @@ pub mod objects;
 pub mod physics;
 pub mod raycast;
 pub mod scene;
+pub mod spatial;
 
 pub use error::{Result, SimError};

@@ -1,0 +1,558 @@
+//! Training labels, GSNet / SuctionNet style.
+//!
+//! Three levels, as GraspNet-1Billion organises them:
+//! - per object (object frame, computed once per library object): label points with
+//!   (view × angle × depth) parallel grasps scored by the smallest friction level at which
+//!   they are force-closed, their widths, and vacuum label points with their seal score;
+//! - per scene (world frame): collision of every label grasp with the scene and table,
+//!   point graspness, vacuum quality (seal × wrench, collision-free);
+//! - per frame (camera image): pixel-aligned objectness, parallel and vacuum graspness, the
+//!   gripper label, and view graspness of the visible label points in camera-frame views.
+use crate::camera::Frame;
+use crate::grasp::{approach_to_matrix, grasp_views};
+use crate::grasp_physics::parallel::{check_volume, find_contacts, lowest_z, GripperModel};
+use crate::grasp_physics::vacuum::{cup_collides, seal_score, wrench_score, SuctionCupModel};
+use crate::objects::{GripperClass, ObjectModel};
+use crate::scene::Scene;
+use crate::spatial::{farthest_points, PointGrid};
+use nalgebra::{Matrix3, Point3, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Friction levels of the label and evaluator sweep (graspnetAPI).
+pub const MU_LEVELS: [f32; 6] = [0.2, 0.4, 0.6, 0.8, 1.0, 1.2];
+
+/// Gripper label values of the per-pixel switching target.
+pub const GRIPPER_BACKGROUND: u8 = 0;
+pub const GRIPPER_PARALLEL: u8 = 1;
+pub const GRIPPER_VACUUM: u8 = 2;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LabelConfig {
+    /// Approach views per label point (GSNet: 300 on a Fibonacci sphere).
+    pub num_views: usize,
+    /// In-plane angles over [0, π) (GSNet: 12).
+    pub num_angles: usize,
+    /// Grasp depths, m (GSNet: 0.01 … 0.04).
+    pub depths: Vec<f32>,
+    /// Parallel label points per object: surface area / spacing², clamped, m.
+    pub parallel_point_spacing: f32,
+    pub min_parallel_points: usize,
+    pub max_parallel_points: usize,
+    /// Vacuum label points per object: same rule.
+    pub vacuum_point_spacing: f32,
+    pub min_vacuum_points: usize,
+    pub max_vacuum_points: usize,
+    /// A label grasp counts towards graspness when force-closed at this friction (GSNet 0.8).
+    pub graspness_mu: f32,
+    /// Vacuum graspness below this after rescaling is zeroed (SPEC §4).
+    pub vacuum_floor: f32,
+    /// A label point is visible in a frame when it is the nearest label point of some valid
+    /// pixel closer than this, m.
+    pub visible_distance: f32,
+    pub gripper: GripperModel,
+    pub cup: SuctionCupModel,
+}
+
+impl Default for LabelConfig {
+    fn default() -> Self {
+        LabelConfig {
+            num_views: 300,
+            num_angles: 12,
+            depths: vec![0.01, 0.02, 0.03, 0.04],
+            parallel_point_spacing: 0.012,
+            min_parallel_points: 16,
+            max_parallel_points: 256,
+            vacuum_point_spacing: 0.006,
+            min_vacuum_points: 32,
+            max_vacuum_points: 1024,
+            graspness_mu: 0.8,
+            vacuum_floor: 0.1,
+            visible_distance: 0.01,
+            gripper: GripperModel::for_labels(),
+            cup: SuctionCupModel::default(),
+        }
+    }
+}
+
+impl LabelConfig {
+    /// A reduced grid for fast tests and previews (same rules, fewer samples).
+    pub fn coarse() -> Self {
+        LabelConfig {
+            num_views: 60,
+            num_angles: 6,
+            depths: vec![0.01, 0.03],
+            parallel_point_spacing: 0.025,
+            min_parallel_points: 8,
+            max_parallel_points: 48,
+            vacuum_point_spacing: 0.015,
+            min_vacuum_points: 16,
+            max_vacuum_points: 128,
+            ..Self::default()
+        }
+    }
+    pub fn grasps_per_point(&self) -> usize {
+        self.num_views * self.num_angles * self.depths.len()
+    }
+    pub fn angle(&self, a: usize) -> f32 {
+        std::f32::consts::PI * a as f32 / self.num_angles as f32
+    }
+    fn graspness_level(&self) -> u8 {
+        // Smallest friction level at or above the graspness threshold, 1-based.
+        MU_LEVELS.iter().position(|&m| m >= self.graspness_mu - 1e-6).map_or(MU_LEVELS.len() as u8, |i| i as u8 + 1)
+    }
+}
+
+/// μ level (1-based index into `MU_LEVELS`) of a friction requirement, 0 when above all.
+pub fn mu_level(mu_min: f32) -> u8 {
+    MU_LEVELS.iter().position(|&m| mu_min <= m + 1e-6).map_or(0, |i| i as u8 + 1)
+}
+
+/// Object-frame labels of one library object.
+#[derive(Clone, Debug)]
+pub struct ObjectLabels {
+    pub object_id: u32,
+    pub num_views: usize,
+    pub num_angles: usize,
+    pub num_depths: usize,
+    pub points: Vec<Point3<f32>>,
+    /// Per (point, view, angle, depth), row-major: μ level (0 = no force-closed grasp).
+    pub scores: Vec<u8>,
+    /// Opening of each label grasp, m (0 where the score is 0).
+    pub widths: Vec<f32>,
+    pub vacuum_points: Vec<Point3<f32>>,
+    pub vacuum_normals: Vec<Vector3<f32>>,
+    /// Seal score of the cup at each vacuum point (porosity included).
+    pub seal: Vec<f32>,
+}
+
+fn count_for(area: f32, spacing: f32, lo: usize, hi: usize) -> usize {
+    ((area / (spacing * spacing)).round() as usize).clamp(lo, hi.max(lo))
+}
+
+/// Computes the object-level labels (the expensive, scene-independent part).
+pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLabels {
+    let area = model.mesh.area();
+    let views = grasp_views(cfg.num_views);
+    let n_par = count_for(area, cfg.parallel_point_spacing, cfg.min_parallel_points, cfg.max_parallel_points);
+    let points: Vec<Point3<f32>> =
+        farthest_points(&model.surface_points, n_par).into_iter().map(|i| model.surface_points[i as usize]).collect();
+    let cast = |o: &Point3<f32>, d: &Vector3<f32>, t: f32| model.ray.cast(o, d, t);
+    let (na, nd) = (cfg.num_angles, cfg.depths.len());
+    let g = &cfg.gripper;
+    let per_point: Vec<(Vec<u8>, Vec<f32>)> = points
+        .par_iter()
+        .map(|p| {
+            let mut s = vec![0u8; cfg.num_views * na * nd];
+            let mut w = vec![0f32; cfg.num_views * na * nd];
+            for (v, view) in views.iter().enumerate() {
+                for a in 0..na {
+                    let r = approach_to_matrix(&-view, cfg.angle(a));
+                    for (d, &depth) in cfg.depths.iter().enumerate() {
+                        if let Ok(c) = find_contacts(&cast, p, &r, g.max_width, depth) {
+                            let width = c.contact_width + g.width_margin;
+                            if width <= g.max_width {
+                                let i = (v * na + a) * nd + d;
+                                s[i] = mu_level(c.mu_min);
+                                w[i] = if s[i] > 0 { width } else { 0.0 };
+                            }
+                        }
+                    }
+                }
+            }
+            (s, w)
+        })
+        .collect();
+    let (scores, widths) = per_point.into_iter().fold((Vec::new(), Vec::new()), |(mut s, mut w), (a, b)| {
+        s.extend(a);
+        w.extend(b);
+        (s, w)
+    });
+    let n_vac = count_for(area, cfg.vacuum_point_spacing, cfg.min_vacuum_points, cfg.max_vacuum_points);
+    let vidx = farthest_points(&model.surface_points, n_vac);
+    let vacuum_points: Vec<Point3<f32>> = vidx.iter().map(|&i| model.surface_points[i as usize]).collect();
+    let vacuum_normals: Vec<Vector3<f32>> = vidx.iter().map(|&i| model.surface_normals[i as usize]).collect();
+    let seal = vacuum_points
+        .par_iter()
+        .zip(&vacuum_normals)
+        .map(|(p, n)| seal_score(&cast, p, n, model.material.porosity, &cfg.cup))
+        .collect();
+    ObjectLabels {
+        object_id: model.id,
+        num_views: cfg.num_views,
+        num_angles: na,
+        num_depths: nd,
+        points,
+        scores,
+        widths,
+        vacuum_points,
+        vacuum_normals,
+        seal,
+    }
+}
+
+/// World-frame labels of one object instance in a scene.
+#[derive(Clone, Debug)]
+pub struct InstanceLabels {
+    /// Index into `Scene::objects`.
+    pub object_index: usize,
+    pub object_id: u32,
+    /// Per label grasp: collision-free with the scene and the table.
+    pub collision_free: Vec<bool>,
+    /// GSNet point graspness (before per-frame normalisation).
+    pub point_graspness: Vec<f32>,
+    /// Per vacuum point: seal × wrench, 0 in collision.
+    pub vacuum_quality: Vec<f32>,
+}
+
+#[derive(Clone, Debug)]
+pub struct SceneLabels {
+    pub instances: Vec<InstanceLabels>,
+}
+
+/// Per-scene collision and quality labels. `object_labels(id)` returns the object-level labels.
+pub fn compute_scene_labels<'a>(
+    scene: &Scene,
+    object_labels: &(dyn Fn(u32) -> Option<&'a ObjectLabels> + Sync),
+    cfg: &LabelConfig,
+) -> SceneLabels {
+    let (points, _) = scene.surface_points();
+    let grid = PointGrid::new(&points, 0.02);
+    let views = grasp_views(cfg.num_views);
+    let (na, nd) = (cfg.num_angles, cfg.depths.len());
+    let g = &cfg.gripper;
+    let max_depth = cfg.depths.iter().copied().fold(0.0, f32::max);
+    let reach = g.reach(g.max_width, max_depth);
+    let x_back = -(g.depth_base + g.finger_width + g.approach_clearance);
+    let good_level = cfg.graspness_level();
+    let angles: Vec<(f32, f32)> = (0..na).map(|a| cfg.angle(a).sin_cos()).collect();
+    let instances = scene
+        .objects
+        .iter()
+        .enumerate()
+        .filter_map(|(k, obj)| object_labels(obj.model.id).map(|l| (k, obj, l)))
+        .map(|(k, obj, labels)| {
+            let r_obj: Matrix3<f32> = *obj.pose.rotation.to_rotation_matrix().matrix();
+            let per_point: Vec<(Vec<bool>, f32)> = labels
+                .points
+                .par_iter()
+                .enumerate()
+                .map(|(pi, p)| {
+                    let pw = obj.pose * p;
+                    let near = grid.within(&points, &pw, reach);
+                    let mut free = vec![false; cfg.num_views * na * nd];
+                    let mut good = 0usize;
+                    let mut local: Vec<[f32; 3]> = Vec::with_capacity(near.len());
+                    let mut rotated: Vec<[f32; 3]> = Vec::with_capacity(near.len());
+                    for (v, view) in views.iter().enumerate() {
+                        let base = (pi * cfg.num_views + v) * na * nd;
+                        let s = &labels.scores[base..base + na * nd];
+                        if s.iter().all(|&x| x == 0) {
+                            continue;
+                        }
+                        let r0 = r_obj * approach_to_matrix(&-view, 0.0);
+                        let rt = r0.transpose();
+                        local.clear();
+                        let y_lim = g.max_width / 2.0 + g.finger_width;
+                        let lim2 = y_lim * y_lim + g.height * g.height / 4.0;
+                        for &i in &near {
+                            let q = rt * (points[i as usize] - pw);
+                            // Outside the swept volume of every angle and depth: irrelevant.
+                            if q.x > x_back && q.x < max_depth && q.y * q.y + q.z * q.z < lim2 {
+                                local.push([q.x, q.y, q.z]);
+                            }
+                        }
+                        for (a, &(sa, ca)) in angles.iter().enumerate() {
+                            if s[a * nd..(a + 1) * nd].iter().all(|&x| x == 0) {
+                                continue;
+                            }
+                            rotated.clear();
+                            rotated.extend(local.iter().map(|&[x, y, z]| [x, ca * y + sa * z, -sa * y + ca * z]));
+                            let r = r0 * approach_to_matrix(&Vector3::x(), cfg.angle(a));
+                            for (d, &depth) in cfg.depths.iter().enumerate() {
+                                let i = a * nd + d;
+                                if s[i] == 0 {
+                                    continue;
+                                }
+                                let width = labels.widths[base + i];
+                                if lowest_z(&pw, &r, width, depth, g) < -g.table_tolerance {
+                                    continue;
+                                }
+                                let vol = check_volume(rotated.iter().copied(), width, depth, g);
+                                if !vol.collision && vol.points_between >= g.min_points_between {
+                                    free[base - pi * cfg.num_views * na * nd + i] = true;
+                                    if s[i] <= good_level {
+                                        good += 1;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    (free, good as f32 / cfg.grasps_per_point() as f32)
+                })
+                .collect();
+            let mut collision_free = Vec::with_capacity(labels.scores.len());
+            let mut point_graspness = Vec::with_capacity(labels.points.len());
+            for (f, gr) in per_point {
+                collision_free.extend(f);
+                point_graspness.push(gr);
+            }
+            let com = obj.pose * obj.model.center_of_mass;
+            let vacuum_quality = labels
+                .vacuum_points
+                .par_iter()
+                .zip(&labels.vacuum_normals)
+                .zip(&labels.seal)
+                .map(|((p, n), &seal)| {
+                    if seal <= 0.0 {
+                        return 0.0;
+                    }
+                    let pw = obj.pose * p;
+                    let nw = obj.pose.rotation * n;
+                    let near = grid.within(&points, &pw, cfg.cup.body_end + cfg.cup.body_radius);
+                    if cup_collides(near.iter().map(|&i| points[i as usize]), &pw, &nw, &cfg.cup) {
+                        return 0.0;
+                    }
+                    seal * wrench_score(&pw, &com, obj.model.mass, &cfg.cup)
+                })
+                .collect();
+            InstanceLabels { object_index: k, object_id: obj.model.id, collision_free, point_graspness, vacuum_quality }
+        })
+        .collect();
+    SceneLabels { instances }
+}
+
+/// Pixel-aligned and per-view labels of one frame.
+#[derive(Clone, Debug)]
+pub struct FrameLabels {
+    pub width: usize,
+    pub height: usize,
+    /// GSNet point graspness of the nearest label point, min-max normalised over the
+    /// frame's object pixels; 0 on background.
+    pub parallel_graspness: Vec<f32>,
+    /// Seal × wrench of the nearest vacuum point, rescaled to [0, 1] over the frame, values
+    /// below the floor zeroed.
+    pub vacuum_graspness: Vec<f32>,
+    /// 0 background, 1 parallel, 2 vacuum (the object's flatness rule).
+    pub gripper: Vec<u8>,
+    /// Visible label points: (instance label index into `SceneLabels::instances`, point index).
+    pub visible_points: Vec<(u32, u32)>,
+    /// Per visible point and camera-frame template view: fraction of its (angle × depth)
+    /// grasps that are good, normalised per point to [0, 1] (GSNet view graspness).
+    pub view_graspness: Vec<f32>,
+    /// Per instance label and camera-frame template view j: index of the object-frame
+    /// template view nearest to view j (to look the (angle × depth) targets up).
+    pub view_index_map: Vec<u16>,
+}
+
+fn minmax_normalise(values: &mut [f32], mask: &[bool]) {
+    let (mut lo, mut hi) = (f32::MAX, f32::MIN);
+    for (v, &m) in values.iter().zip(mask) {
+        if m {
+            lo = lo.min(*v);
+            hi = hi.max(*v);
+        }
+    }
+    if lo > hi {
+        return;
+    }
+    let span = (hi - lo).max(1e-8);
+    for (v, &m) in values.iter_mut().zip(mask) {
+        *v = if m { (*v - lo) / span } else { 0.0 };
+    }
+}
+
+pub fn compute_frame_labels<'a>(
+    scene: &Scene,
+    scene_labels: &SceneLabels,
+    object_labels: &(dyn Fn(u32) -> Option<&'a ObjectLabels> + Sync),
+    frame: &Frame,
+    cfg: &LabelConfig,
+) -> FrameLabels {
+    let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
+    // Object id → instance label index.
+    let mut by_id = std::collections::HashMap::new();
+    for (li, inst) in scene_labels.instances.iter().enumerate() {
+        by_id.insert(inst.object_id, li);
+    }
+    let world: Vec<Option<(usize, Point3<f32>)>> = (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let l = frame.label[i];
+            let z = frame.clean_depth[i];
+            if l == 0 || z <= 0.0 {
+                return None;
+            }
+            let li = *by_id.get(&(u32::from(l) - 1))?;
+            Some((li, frame.camera_pose * frame.unproject(i % w, i / w, z)))
+        })
+        .collect();
+    let nearest = |pts: &[Point3<f32>], q: &Point3<f32>| -> (usize, f32) {
+        let mut best = (0usize, f32::MAX);
+        for (j, p) in pts.iter().enumerate() {
+            let d = (p - q).norm_squared();
+            if d < best.1 {
+                best = (j, d);
+            }
+        }
+        (best.0, best.1.sqrt())
+    };
+    let inst_world: Vec<(Vec<Point3<f32>>, Vec<Point3<f32>>)> = scene_labels
+        .instances
+        .iter()
+        .map(|inst| {
+            let obj = &scene.objects[inst.object_index];
+            object_labels(inst.object_id).map_or((Vec::new(), Vec::new()), |l| {
+                (l.points.iter().map(|p| obj.pose * p).collect(), l.vacuum_points.iter().map(|p| obj.pose * p).collect())
+            })
+        })
+        .collect();
+    let per_pixel: Vec<(f32, f32, u8, Option<(u32, u32, f32)>)> = world
+        .par_iter()
+        .enumerate()
+        .map(|(i, wp)| {
+            let Some((li, q)) = wp else { return (0.0, 0.0, GRIPPER_BACKGROUND, None) };
+            let inst = &scene_labels.instances[*li];
+            let (par_pts, vac_pts) = &inst_world[*li];
+            let gripper = match scene.objects[inst.object_index].model.gripper {
+                GripperClass::Parallel => GRIPPER_PARALLEL,
+                GripperClass::Vacuum => GRIPPER_VACUUM,
+            };
+            let (pg, vis) = if par_pts.is_empty() {
+                (0.0, None)
+            } else {
+                let (j, d) = nearest(par_pts, q);
+                (inst.point_graspness[j], (frame.depth_mm[i] > 0).then_some((*li as u32, j as u32, d)))
+            };
+            let vg = if vac_pts.is_empty() { 0.0 } else { inst.vacuum_quality[nearest(vac_pts, q).0] };
+            (pg, vg, gripper, vis)
+        })
+        .collect();
+    let mask: Vec<bool> = world.iter().map(|x| x.is_some()).collect();
+    let mut parallel_graspness: Vec<f32> = per_pixel.iter().map(|p| p.0).collect();
+    let mut vacuum_graspness: Vec<f32> = per_pixel.iter().map(|p| p.1).collect();
+    let gripper: Vec<u8> = per_pixel.iter().map(|p| p.2).collect();
+    minmax_normalise(&mut parallel_graspness, &mask);
+    minmax_normalise(&mut vacuum_graspness, &mask);
+    for v in &mut vacuum_graspness {
+        if *v < cfg.vacuum_floor {
+            *v = 0.0;
+        }
+    }
+    let mut visible: Vec<(u32, u32)> = per_pixel
+        .iter()
+        .filter_map(|p| p.3.filter(|v| v.2 < cfg.visible_distance).map(|v| (v.0, v.1)))
+        .collect();
+    visible.sort_unstable();
+    visible.dedup();
+
+    // Camera-frame template views → object-frame template views, per instance.
+    let views = grasp_views(cfg.num_views);
+    let r_cam = frame.camera_pose.rotation;
+    let view_index_map: Vec<u16> = scene_labels
+        .instances
+        .iter()
+        .flat_map(|inst| {
+            let r_obj_inv = scene.objects[inst.object_index].pose.rotation.inverse();
+            views
+                .iter()
+                .map(|t| {
+                    let d = r_obj_inv * (r_cam * t);
+                    let mut best = (0usize, f32::MIN);
+                    for (k, v) in views.iter().enumerate() {
+                        let c = v.dot(&d);
+                        if c > best.1 {
+                            best = (k, c);
+                        }
+                    }
+                    best.0 as u16
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let (na, nd) = (cfg.num_angles, cfg.depths.len());
+    let good_level = cfg.graspness_level();
+    let mut view_graspness = Vec::with_capacity(visible.len() * cfg.num_views);
+    for &(li, pi) in &visible {
+        let inst = &scene_labels.instances[li as usize];
+        let Some(labels) = object_labels(inst.object_id) else {
+            view_graspness.extend(std::iter::repeat_n(0.0, cfg.num_views));
+            continue;
+        };
+        let row: Vec<f32> = (0..cfg.num_views)
+            .map(|j| {
+                let v = view_index_map[li as usize * cfg.num_views + j] as usize;
+                let base = (pi as usize * cfg.num_views + v) * na * nd;
+                (0..na * nd)
+                    .filter(|&k| {
+                        let s = labels.scores[base + k];
+                        s > 0 && s <= good_level && inst.collision_free[base + k]
+                    })
+                    .count() as f32
+                    / (na * nd) as f32
+            })
+            .collect();
+        let (lo, hi) = row.iter().fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
+        view_graspness.extend(row.iter().map(|x| (x - lo) / (hi - lo + 1e-8)));
+    }
+    FrameLabels {
+        width: w,
+        height: h,
+        parallel_graspness,
+        vacuum_graspness,
+        gripper,
+        visible_points: visible,
+        view_graspness,
+        view_index_map,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{look_at, render, CameraKind, CameraNoiseModel};
+    use crate::objects::ObjectLibrary;
+    use crate::scene::{SceneConfig, SceneSplit};
+    use std::collections::HashMap;
+
+    #[test]
+    fn mu_levels() {
+        assert_eq!(mu_level(0.0), 1);
+        assert_eq!(mu_level(0.2), 1);
+        assert_eq!(mu_level(0.5), 3);
+        assert_eq!(mu_level(1.2), 6);
+        assert_eq!(mu_level(1.3), 0);
+        assert_eq!(LabelConfig::default().graspness_level(), 4);
+    }
+
+    #[test]
+    fn labelled_scene_has_graspable_and_suckable_points() {
+        let lib = ObjectLibrary::standard().unwrap();
+        let cfg = LabelConfig::coarse();
+        let scene = Scene::generate(&lib, SceneSplit::Train, &SceneConfig { min_objects: 4, max_objects: 5, ..SceneConfig::default() }, 11).unwrap();
+        let obj: HashMap<u32, ObjectLabels> =
+            scene.objects.iter().map(|o| (o.model.id, compute_object_labels(&o.model, &cfg))).collect();
+        let get = |id: u32| obj.get(&id);
+        let sl = compute_scene_labels(&scene, &get, &cfg);
+        assert_eq!(sl.instances.len(), scene.objects.len());
+        assert!(sl.instances.iter().any(|i| i.point_graspness.iter().any(|&g| g > 0.0)));
+        assert!(sl.instances.iter().any(|i| i.vacuum_quality.iter().any(|&q| q > 0.5)));
+        // Collision can only remove grasps.
+        for i in &sl.instances {
+            let l = &obj[&i.object_id];
+            assert!(i.collision_free.iter().zip(&l.scores).all(|(&f, &s)| !f || s > 0));
+        }
+        let pose = look_at(&Point3::new(0.0, 0.0, 0.6), &Point3::origin(), 0.0);
+        let frame = render(&scene, CameraKind::Realsense640x360, &pose, &CameraNoiseModel::default(), 2);
+        let fl = compute_frame_labels(&scene, &sl, &get, &frame, &cfg);
+        let max_pg = fl.parallel_graspness.iter().copied().fold(0.0, f32::max);
+        assert!((max_pg - 1.0).abs() < 1e-5);
+        for i in 0..fl.gripper.len() {
+            assert_eq!(fl.gripper[i] == 0, frame.label[i] == 0 || frame.clean_depth[i] <= 0.0);
+            assert!(fl.vacuum_graspness[i] == 0.0 || fl.vacuum_graspness[i] >= cfg.vacuum_floor);
+        }
+        assert!(!fl.visible_points.is_empty());
+        assert_eq!(fl.view_graspness.len(), fl.visible_points.len() * cfg.num_views);
+        assert_eq!(fl.view_index_map.len(), sl.instances.len() * cfg.num_views);
+    }
+}
