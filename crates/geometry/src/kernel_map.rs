@@ -242,22 +242,21 @@ impl CoordinateSet {
                 // Rows outside the packable range hold no voxel.
                 let Some(nkey) = pack(batch, [0, y + dy, z + dz]) else { continue };
                 let Some((b0, b1)) = self.row_range(row_of(nkey)) else { continue };
-                for ix in 0..kk {
-                    let dx = offsets[k0 + ix][0];
-                    let list = &mut lists[k0 + ix];
-                    // Both rows are sorted by x, so a single forward merge finds every match.
-                    let mut j = b0;
-                    for i in a0..a1 {
-                        let target = xs[i] + dx;
-                        while j < b1 && xs[j] < target {
-                            j += 1;
-                        }
-                        if j == b1 {
-                            break;
-                        }
-                        if xs[j] == target {
-                            list.push((i as u32, j as u32));
-                        }
+                // One merge pass serves every x offset: for output voxel i, the inputs of row
+                // (y+dy, z+dz) with x in [x_i − h·s, x_i + h·s] sit in a sliding window.
+                let (reach, s) = (offsets[k0][0], self.stride as i32);
+                let mut j0 = b0;
+                for i in a0..a1 {
+                    let lo = xs[i] + reach;
+                    while j0 < b1 && xs[j0] < lo {
+                        j0 += 1;
+                    }
+                    let mut j = j0;
+                    while j < b1 && xs[j] <= xs[i] - reach {
+                        // Coordinates are multiples of s, so the quotient is exact.
+                        let ix = ((xs[j] - lo) / s) as usize;
+                        lists[k0 + ix].push((i as u32, j as u32));
+                        j += 1;
                     }
                 }
             }

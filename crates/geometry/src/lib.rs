@@ -3,6 +3,8 @@
 //! Points are `[f32; 3]` in metres; every fallible function returns [`GeometryError`].
 pub use nalgebra;
 
+pub mod camera;
+pub mod cloud;
 pub mod coords;
 pub mod cylinder;
 pub mod depth;
