@@ -1,0 +1,140 @@
+//! Latency of MultiGraspNet on a 20 000-point table-top frame at batch 1, 2 and 4, per stage,
+//! with the achieved GFLOP/s of the sparse backbone against a dense GEMM measured in the same
+//! run, and the burn (flex) backbone for comparison with the fast path.
+//!
+//! `cargo bench -p multigrasp-model --bench forward` (env `MG_BENCH_WIDTH` = width multiplier,
+//! default 1.0).
+
+use std::time::Instant;
+
+use burn::tensor::Device;
+use criterion::{BenchmarkId, Criterion, Throughput};
+use multigrasp_model::fast::gemm_into;
+use multigrasp_model::geometry::PreparedBatch;
+use multigrasp_model::scene::table_top_scene;
+use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNet, MultiGraspNetConfig};
+
+const POINTS: usize = 20_000;
+const BATCHES: [usize; 3] = [1, 2, 4];
+/// GEMM of the reference rate: the shape of a wide decoder layer on ~6 400 voxels.
+const GEMM_M: usize = 6400;
+const GEMM_K: usize = 512;
+const GEMM_N: usize = 256;
+const STAGE_RUNS: usize = 5;
+
+fn width() -> f32 {
+    std::env::var("MG_BENCH_WIDTH").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0)
+}
+
+fn engine() -> InferenceEngine {
+    InferenceEngine::random(MultiGraspNetConfig::small(width()), 1, ComputePath::Fast).expect("engine")
+}
+
+fn frames(n: usize) -> Vec<Vec<nalgebra::Point3<f32>>> {
+    (0..n).map(|i| table_top_scene(POINTS, 100 + i as u64)).collect()
+}
+
+fn gemm_gflops() -> f64 {
+    let a = vec![0.5f32; GEMM_M * GEMM_K];
+    let b = vec![0.25f32; GEMM_K * GEMM_N];
+    let mut c = vec![0.0f32; GEMM_M * GEMM_N];
+    gemm_into(&mut c, &a, &b, GEMM_M, GEMM_K, GEMM_N, false);
+    let mut best = f64::MAX;
+    for _ in 0..10 {
+        let t = Instant::now();
+        gemm_into(&mut c, &a, &b, GEMM_M, GEMM_K, GEMM_N, false);
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    2.0 * (GEMM_M * GEMM_K * GEMM_N) as f64 / best / 1e9
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+/// Per-stage medians, printed as a table for BENCHMARKS.md.
+fn stage_report(engine: &InferenceEngine) {
+    let peak = gemm_gflops();
+    let frame = table_top_scene(POINTS, 100);
+    let (voxels, flops) = engine.flops_report(&frame).expect("flops");
+    let backbone_flops: u64 = flops.iter().filter(|(n, _)| n.starts_with("backbone")).map(|(_, f)| f).sum();
+    let refiner_flops: u64 = flops.iter().filter(|(n, _)| n == "parallel_refiner").map(|(_, f)| f).sum();
+    println!(
+        "model: width {} · {} parameters · {} points · {} voxels · backbone {:.2} GFLOP · refiner {:.2} GFLOP · GEMM {}x{}x{} {:.1} GFLOP/s · {} rayon threads",
+        width(),
+        engine.parameter_count(),
+        POINTS,
+        voxels,
+        backbone_flops as f64 / 1e9,
+        refiner_flops as f64 / 1e9,
+        GEMM_M,
+        GEMM_K,
+        GEMM_N,
+        peak,
+        rayon::current_num_threads()
+    );
+    for (name, f) in &flops {
+        println!("  flops {name}: {:.3} GFLOP", *f as f64 / 1e9);
+    }
+    println!("| batch | prepare | backbone | heads | sampling | approach | grouping | crop+swad | vacuum | total ms | ms/frame | backbone GFLOP/s (% GEMM) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for &b in &BATCHES {
+        let fr = frames(b);
+        let inputs: Vec<ModelInput> = fr.iter().map(|f| ModelInput { points: f }).collect();
+        let mut runs = Vec::new();
+        for _ in 0..STAGE_RUNS {
+            runs.push(engine.infer_batch_timed(&inputs).expect("forward").1);
+        }
+        let m = |f: &dyn Fn(&multigrasp_model::pipeline::StageTimes) -> f64| median(runs.iter().map(f).collect());
+        let backbone = m(&|t| t.backbone_ms);
+        let total = m(&|t| t.total_ms());
+        let gflops = b as f64 * backbone_flops as f64 / (backbone / 1e3) / 1e9;
+        println!(
+            "| {b} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} ({:.0} %) |",
+            m(&|t| t.prepare_ms),
+            backbone,
+            m(&|t| t.heads_ms),
+            m(&|t| t.sampling_ms),
+            m(&|t| t.approach_ms),
+            m(&|t| t.grouping_ms),
+            m(&|t| t.crop_swad_ms),
+            m(&|t| t.vacuum_ms),
+            total,
+            total / b as f64,
+            gflops,
+            100.0 * gflops / peak
+        );
+    }
+    // The burn module's backbone on the flex backend, same frame (the trainable path).
+    let pts: Vec<[f32; 3]> = frame.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let batch = PreparedBatch::new(&[&pts], engine.config().voxel_size_m).expect("prepare");
+    let device = Device::flex();
+    let model = MultiGraspNet::from_state(engine.config(), engine.state_dict(), &device).expect("model");
+    let mut t_burn = Vec::new();
+    for _ in 0..3 {
+        let t = Instant::now();
+        let f = model.backbone_forward(&batch, &device);
+        let _ = f.into_data();
+        t_burn.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    println!("burn flex backbone (batch 1): {:.1} ms", median(t_burn));
+}
+
+fn main() {
+    let engine = engine();
+    stage_report(&engine);
+    let mut c = Criterion::default().sample_size(10).configure_from_args();
+    let mut group = c.benchmark_group("forward_20k");
+    group.measurement_time(std::time::Duration::from_secs(8));
+    for &b in &BATCHES {
+        let fr = frames(b);
+        let inputs: Vec<ModelInput> = fr.iter().map(|f| ModelInput { points: f }).collect();
+        group.throughput(Throughput::Elements(b as u64));
+        group.bench_with_input(BenchmarkId::from_parameter(b), &inputs, |bench, inputs| {
+            bench.iter(|| engine.infer_batch(inputs).expect("forward"))
+        });
+    }
+    group.finish();
+    c.final_summary();
+}

@@ -1,0 +1,221 @@
+//! The inference engine the server calls: owns the weights, runs batches of frames through
+//! the shared pipeline on the fast CPU path (default, chosen by measurement: see
+//! BENCHMARKS.md) or on a burn device.
+
+use std::path::Path;
+
+use burn::tensor::Device;
+use multigrasp_geometry::Point;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{self, Manifest};
+use crate::config::MultiGraspNetConfig;
+use crate::error::{ModelError, Result};
+use crate::fast::FastNet;
+use crate::model::{BurnStages, MultiGraspNet};
+use crate::output::{ModelInput, ModelOutput};
+use crate::pipeline::{self, StageTimes};
+use crate::state::StateDict;
+use crate::views::fibonacci_views;
+
+/// Which implementation runs the learned stages.
+#[derive(Clone, Debug)]
+pub enum ComputePath {
+    /// Plain f32 buffers with fused sparse convolutions (fastest on CPU).
+    Fast,
+    /// The burn module on a device (`Device::flex()`, or a GPU device with the `wgpu`/`cuda`
+    /// features).
+    Burn(Device),
+}
+
+/// Where the weights came from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum WeightsOrigin {
+    /// Untrained: seeded random initialisation. Outputs are not meaningful grasps.
+    RandomInit { seed: u64 },
+    /// Loaded from a checkpoint.
+    Checkpoint { path: String, trained: bool, source: String },
+}
+
+/// What the engine runs, for `GetModelInfo`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    pub model: String,
+    pub crate_version: String,
+    pub config: MultiGraspNetConfig,
+    pub origin: WeightsOrigin,
+    pub weights_sha256: String,
+    pub parameter_count: usize,
+}
+
+impl Provenance {
+    /// Whether the weights are trained (false for random init and untrained checkpoints).
+    pub fn trained(&self) -> bool {
+        matches!(self.origin, WeightsOrigin::Checkpoint { trained: true, .. })
+    }
+}
+
+/// Owns a model and runs batched inference. `Send + Sync`: share it behind an `Arc`.
+pub struct InferenceEngine {
+    config: MultiGraspNetConfig,
+    state: StateDict,
+    fast: FastNet,
+    burn: Option<(MultiGraspNet, Device)>,
+    views: Vec<Vector3<f32>>,
+    provenance: Provenance,
+}
+
+impl InferenceEngine {
+    /// An engine over a state dict.
+    pub fn new(config: MultiGraspNetConfig, state: StateDict, origin: WeightsOrigin, path: ComputePath) -> Result<Self> {
+        config.validate()?;
+        checkpoint::check_complete(&config, &state)?;
+        let fast = FastNet::from_state(&config, &state)?;
+        let burn = match path {
+            ComputePath::Fast => None,
+            ComputePath::Burn(device) => Some((MultiGraspNet::from_state(&config, &state, &device)?, device)),
+        };
+        let provenance = Provenance {
+            model: checkpoint::MODEL_NAME.to_string(),
+            crate_version: env!("CARGO_PKG_VERSION").to_string(),
+            config: config.clone(),
+            origin,
+            weights_sha256: state.sha256(),
+            parameter_count: state.num_parameters(),
+        };
+        Ok(Self {
+            views: fibonacci_views(config.parallel.num_views),
+            config,
+            state,
+            fast,
+            burn,
+            provenance,
+        })
+    }
+
+    /// Untrained weights from a seed (say so to users: [`Provenance::trained`] is false).
+    pub fn random(config: MultiGraspNetConfig, seed: u64, path: ComputePath) -> Result<Self> {
+        let state = MultiGraspNet::random(&config, seed, &Device::flex())?.state_dict()?;
+        Self::new(config, state, WeightsOrigin::RandomInit { seed }, path)
+    }
+
+    /// Loads a checkpoint written by [`checkpoint::save`] (checksums verified).
+    pub fn from_checkpoint(weights: &Path, path: ComputePath) -> Result<Self> {
+        let (state, manifest): (StateDict, Manifest) = checkpoint::load(weights)?;
+        let origin = WeightsOrigin::Checkpoint {
+            path: weights.display().to_string(),
+            trained: manifest.trained,
+            source: manifest.source.clone(),
+        };
+        Self::new(manifest.config, state, origin, path)
+    }
+
+    /// Runs all frames in one forward (one backbone pass over the batched sparse tensor).
+    pub fn infer_batch(&self, inputs: &[ModelInput<'_>]) -> Result<Vec<ModelOutput>> {
+        self.infer_batch_timed(inputs).map(|(o, _)| o)
+    }
+
+    /// [`Self::infer_batch`] with the wall time of each stage.
+    pub fn infer_batch_timed(&self, inputs: &[ModelInput<'_>]) -> Result<(Vec<ModelOutput>, StageTimes)> {
+        let frames: Vec<Vec<Point>> = inputs
+            .iter()
+            .map(|i| i.points.iter().map(|p| [p.x, p.y, p.z]).collect())
+            .collect();
+        for (frame, f) in frames.iter().enumerate() {
+            if f.is_empty() {
+                return Err(ModelError::InvalidInput {
+                    frame,
+                    reason: "no points".into(),
+                });
+            }
+        }
+        let refs: Vec<&[Point]> = frames.iter().map(Vec::as_slice).collect();
+        let mut times = StageTimes::default();
+        let out = match &self.burn {
+            None => pipeline::forward(&self.fast, &self.config, &self.views, &refs, &mut times)?,
+            Some((model, device)) => {
+                let stages = BurnStages {
+                    model,
+                    device: device.clone(),
+                };
+                pipeline::forward(&stages, &self.config, &self.views, &refs, &mut times)?
+            }
+        };
+        Ok((out, times))
+    }
+
+    pub fn config(&self) -> &MultiGraspNetConfig {
+        &self.config
+    }
+
+    /// Learned parameters (batch-norm statistics excluded, as PyTorch counts).
+    pub fn parameter_count(&self) -> usize {
+        self.provenance.parameter_count
+    }
+
+    /// Learned parameters per top-level module (`backbone.conv0p1s1`, `backbone.block1`, …).
+    pub fn parameter_count_by_module(&self) -> Vec<(String, usize)> {
+        parameter_count_by_module(&self.state)
+    }
+
+    pub fn weights_sha256(&self) -> String {
+        self.provenance.weights_sha256.clone()
+    }
+
+    pub fn provenance(&self) -> &Provenance {
+        &self.provenance
+    }
+
+    pub fn state_dict(&self) -> &StateDict {
+        &self.state
+    }
+
+    /// Floating-point operations (2 per multiply-add) of each learned stage on one frame:
+    /// the backbone stages (stem, block1..block8 with their resampling convs, final), the
+    /// point heads and the parallel refiner at the configured seed count. Also returns the
+    /// voxel count of the frame.
+    pub fn flops_report(&self, points: &[nalgebra::Point3<f32>]) -> Result<(usize, Vec<(String, u64)>)> {
+        let pts: Vec<Point> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let batch = crate::geometry::PreparedBatch::new(&[&pts], self.config.voxel_size_m)?;
+        let g = &batch.geometry;
+        let mut out: Vec<(String, u64)> = self
+            .fast
+            .backbone_macs(g)
+            .into_iter()
+            .map(|(n, m)| (format!("backbone.{n}"), 2 * m))
+            .collect();
+        let heads = g.level_sizes[0] * self.config.backbone.out_channels * (crate::heads::GRASPABLE_ROWS + crate::config::SELECTOR_CLASSES);
+        out.push(("heads".to_string(), 2 * heads as u64));
+        out.push(("parallel_refiner".to_string(), 2 * self.fast.refiner_macs(self.config.sampling.num_seeds)));
+        Ok((g.level_sizes[0], out))
+    }
+
+    /// The fast network (for FLOP accounting and benches).
+    pub fn fast_net(&self) -> &FastNet {
+        &self.fast
+    }
+}
+
+/// Learned parameters grouped by module: the first two name components under `backbone`,
+/// the first one elsewhere (`graspable`, `selector`, `rotation`, `crop`, `swad`).
+pub fn parameter_count_by_module(state: &StateDict) -> Vec<(String, usize)> {
+    let mut groups: Vec<(String, usize)> = Vec::new();
+    for (name, t) in state.iter() {
+        if crate::state::is_buffer(name) {
+            continue;
+        }
+        let parts: Vec<&str> = name.split('.').collect();
+        let key = if parts[0] == "backbone" && parts.len() > 2 {
+            format!("{}.{}", parts[0], parts[1])
+        } else {
+            parts[0].to_string()
+        };
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, n)) => *n += t.num_elements(),
+            None => groups.push((key, t.num_elements())),
+        }
+    }
+    groups
+}

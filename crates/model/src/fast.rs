@@ -1,0 +1,520 @@
+//! Fast CPU inference on plain f32 buffers, numerically the same network as the burn module
+//! (tests check they agree):
+//!
+//! - batch norm (eval) folded into the preceding convolution (`W·γ/σ`, `β − μ·γ/σ`);
+//! - sparse convolutions as a fused gather → GEMM (the `gemm` crate, rayon) → scatter-add per
+//!   kernel offset; within one offset every output row occurs at most once, so the scatter is
+//!   race-free in parallel;
+//! - the crop SharedMLP's first layer split by linearity: `[xyz, f]·W = xyz·W_xyz + (f·W_f)`,
+//!   where `f·W_f` is computed once per seed instead of once per grouped sample (16×).
+
+use gemm::Parallelism;
+use multigrasp_geometry::kernel_map::KernelMap;
+use rayon::prelude::*;
+
+use crate::backbone::{BackbonePlan, DOWN_NAMES, UP_NAMES};
+use crate::config::{
+    MultiGraspNetConfig, BLOCK_KERNEL, BN_EPSILON, CROP_MLP_WIDTH, GROUP_XYZ_CHANNELS, INPUT_CHANNELS, STEM_KERNEL,
+};
+use crate::error::Result;
+use crate::geometry::{PreparedBatch, SparseGeometry};
+use crate::heads::{GRASPABLE_CONV, GRASPABLE_ROWS, SELECTOR_CONV};
+use crate::mat::Mat;
+use crate::pipeline::{Groups, NetStages};
+use crate::state::StateDict;
+use crate::config::SELECTOR_CLASSES;
+
+/// Rows per rayon task in gathers, scatters and elementwise epilogues.
+const ROWS_PER_TASK: usize = 256;
+
+fn parallelism() -> Parallelism {
+    Parallelism::Rayon(rayon::current_num_threads().max(1))
+}
+
+/// `dst (m×n) (+)= lhs (m×k) · rhs (k×n)`, all row-major and contiguous.
+pub fn gemm_into(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool) {
+    assert!(dst.len() >= m * n && lhs.len() >= m * k && rhs.len() >= k * n, "gemm operand sizes");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return;
+    }
+    // SAFETY: the asserts above bound every access of the row-major operands.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.as_ptr(),
+            1,
+            k as isize,
+            rhs.as_ptr(),
+            1,
+            n as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism(),
+        )
+    }
+}
+
+/// A convolution with its batch norm folded in: `y = x ⊛ W + b`.
+#[derive(Clone, Debug)]
+pub struct FoldedConv {
+    pub volume: usize,
+    pub cin: usize,
+    pub cout: usize,
+    /// `[volume][cin][cout]`.
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl FoldedConv {
+    /// Sparse kernel `{name}.kernel` (+ bias `{name}.bias` if `has_bias`), then the BN
+    /// `{bn}.bn.*` if given.
+    fn sparse(s: &StateDict, name: &str, volume: usize, cin: usize, cout: usize, has_bias: bool, bn: Option<&str>) -> Result<Self> {
+        let weight = s.fetch(&format!("{name}.kernel"), &[volume, cin, cout])?.to_vec();
+        let bias = if has_bias {
+            s.fetch(&format!("{name}.bias"), &[1, cout])?.to_vec()
+        } else {
+            vec![0.0; cout]
+        };
+        let conv = Self { volume, cin, cout, weight, bias };
+        match bn {
+            Some(bn) => conv.fold_bn(s, bn),
+            None => Ok(conv),
+        }
+    }
+
+    /// PyTorch 1×1 conv `{name}.weight` `[out, in, 1…]` (+ `{name}.bias`), then BN.
+    fn torch(s: &StateDict, name: &str, cin: usize, cout: usize, has_bias: bool, bn: Option<&str>) -> Result<Self> {
+        let w = s.fetch(&format!("{name}.weight"), &[cout, cin])?;
+        let mut weight = vec![0.0; cin * cout];
+        for o in 0..cout {
+            for i in 0..cin {
+                weight[i * cout + o] = w[o * cin + i];
+            }
+        }
+        let bias = if has_bias {
+            s.fetch(&format!("{name}.bias"), &[cout])?.to_vec()
+        } else {
+            vec![0.0; cout]
+        };
+        let conv = Self { volume: 1, cin, cout, weight, bias };
+        match bn {
+            Some(bn) => conv.fold_bn(s, bn),
+            None => Ok(conv),
+        }
+    }
+
+    fn fold_bn(mut self, s: &StateDict, bn: &str) -> Result<Self> {
+        let c = self.cout;
+        let g = s.fetch(&format!("{bn}.bn.weight"), &[c])?;
+        let b = s.fetch(&format!("{bn}.bn.bias"), &[c])?;
+        let m = s.fetch(&format!("{bn}.bn.running_mean"), &[c])?;
+        let v = s.fetch(&format!("{bn}.bn.running_var"), &[c])?;
+        let scale: Vec<f32> = (0..c).map(|o| g[o] / (v[o] + BN_EPSILON as f32).sqrt()).collect();
+        for row in self.weight.chunks_mut(c) {
+            for (w, sc) in row.iter_mut().zip(&scale) {
+                *w *= sc;
+            }
+        }
+        for o in 0..c {
+            self.bias[o] = (self.bias[o] - m[o]) * scale[o] + b[o];
+        }
+        Ok(self)
+    }
+
+    fn kernel(&self, k: usize) -> &[f32] {
+        &self.weight[k * self.cin * self.cout..(k + 1) * self.cin * self.cout]
+    }
+
+    /// Multiply-adds of this layer on a map.
+    pub fn macs(&self, map: &KernelMap) -> u64 {
+        (map.num_pairs() * self.cin * self.cout) as u64
+    }
+
+    /// Sparse convolution over `map`: fused gather → GEMM → scatter-add, then bias.
+    pub fn sparse_forward(&self, x: &Mat, map: &KernelMap) -> Mat {
+        debug_assert_eq!(x.cols, self.cin);
+        debug_assert_eq!(map.volume(), self.volume);
+        let mut out = Mat::zeros(map.num_out(), self.cout);
+        fill_bias(&mut out, &self.bias);
+        let max_pairs = (0..map.volume()).map(|k| map.pairs(k).0.len()).max().unwrap_or(0);
+        let mut gathered = vec![0.0f32; max_pairs * self.cin];
+        let mut product = vec![0.0f32; max_pairs * self.cout];
+        for k in 0..map.volume() {
+            let (ins, outs) = map.pairs(k);
+            let n = ins.len();
+            if n == 0 {
+                continue;
+            }
+            if map.num_in() == map.num_out() && is_identity(ins, outs, map.num_out()) {
+                // The centre offset of a submanifold map: GEMM straight into the output.
+                gemm_into(&mut out.data, &x.data, self.kernel(k), n, self.cin, self.cout, true);
+                continue;
+            }
+            let cin = self.cin;
+            gathered[..n * cin]
+                .par_chunks_mut(ROWS_PER_TASK * cin)
+                .zip(ins.par_chunks(ROWS_PER_TASK))
+                .for_each(|(dst, rows)| {
+                    for (d, &r) in dst.chunks_mut(cin).zip(rows) {
+                        d.copy_from_slice(x.row(r as usize));
+                    }
+                });
+            gemm_into(&mut product, &gathered, self.kernel(k), n, cin, self.cout, false);
+            scatter_add(&mut out, &product[..n * self.cout], outs);
+        }
+        out
+    }
+
+    /// Dense 1×1 layer on rows: `x·W + b`.
+    pub fn dense_forward(&self, x: &Mat) -> Mat {
+        debug_assert_eq!(x.cols, self.cin);
+        let mut out = Mat::zeros(x.rows, self.cout);
+        fill_bias(&mut out, &self.bias);
+        gemm_into(&mut out.data, &x.data, &self.weight, x.rows, self.cin, self.cout, true);
+        out
+    }
+}
+
+fn is_identity(ins: &[u32], outs: &[u32], n: usize) -> bool {
+    ins.len() == n && ins.iter().zip(outs).enumerate().all(|(j, (&i, &o))| i as usize == j && o as usize == j)
+}
+
+fn fill_bias(out: &mut Mat, bias: &[f32]) {
+    out.data.par_chunks_mut(ROWS_PER_TASK * bias.len()).for_each(|chunk| {
+        for row in chunk.chunks_mut(bias.len()) {
+            row.copy_from_slice(bias);
+        }
+    });
+}
+
+/// `out[outs[j]] += product[j]`; `outs` has no repeated row (one kernel offset).
+fn scatter_add(out: &mut Mat, product: &[f32], outs: &[u32]) {
+    let c = out.cols;
+    let rows = out.rows;
+    let base = SendPtr(out.data.as_mut_ptr());
+    product
+        .par_chunks(ROWS_PER_TASK * c)
+        .zip(outs.par_chunks(ROWS_PER_TASK))
+        .for_each(|(src, idx)| {
+            let base = &base;
+            for (s, &o) in src.chunks(c).zip(idx) {
+                let o = o as usize;
+                assert!(o < rows, "kernel map row out of range");
+                // SAFETY: `o < rows`, and rows are distinct within one offset, so no two
+                // tasks write the same row.
+                let dst = unsafe { std::slice::from_raw_parts_mut(base.0.add(o * c), c) };
+                for (d, v) in dst.iter_mut().zip(s) {
+                    *d += v;
+                }
+            }
+        });
+}
+
+struct SendPtr(*mut f32);
+// SAFETY: used only for disjoint row writes in `scatter_add`.
+unsafe impl Sync for SendPtr {}
+unsafe impl Send for SendPtr {}
+
+fn relu_inplace(m: &mut Mat) {
+    m.data.par_chunks_mut(ROWS_PER_TASK * m.cols.max(1)).for_each(|c| {
+        for v in c {
+            *v = v.max(0.0);
+        }
+    });
+}
+
+fn add_relu_inplace(m: &mut Mat, other: &Mat) {
+    let w = ROWS_PER_TASK * m.cols.max(1);
+    m.data.par_chunks_mut(w).zip(other.data.par_chunks(w)).for_each(|(a, b)| {
+        for (x, y) in a.iter_mut().zip(b) {
+            *x = (*x + y).max(0.0);
+        }
+    });
+}
+
+/// Channel concatenation `[a | b]`.
+fn concat(a: &Mat, b: &Mat) -> Mat {
+    debug_assert_eq!(a.rows, b.rows);
+    let c = a.cols + b.cols;
+    let mut out = Mat::zeros(a.rows, c);
+    out.data.par_chunks_mut(c).enumerate().for_each(|(r, row)| {
+        row[..a.cols].copy_from_slice(a.row(r));
+        row[a.cols..].copy_from_slice(b.row(r));
+    });
+    out
+}
+
+#[derive(Clone, Debug)]
+struct FastBlock {
+    conv1: FoldedConv,
+    conv2: FoldedConv,
+    downsample: Option<FoldedConv>,
+}
+
+impl FastBlock {
+    fn load(s: &StateDict, prefix: &str, cin: usize, cout: usize) -> Result<Self> {
+        let kv = (BLOCK_KERNEL as usize).pow(3);
+        Ok(Self {
+            conv1: FoldedConv::sparse(s, &format!("{prefix}.conv1"), kv, cin, cout, false, Some(&format!("{prefix}.norm1")))?,
+            conv2: FoldedConv::sparse(s, &format!("{prefix}.conv2"), kv, cout, cout, false, Some(&format!("{prefix}.norm2")))?,
+            downsample: if cin != cout {
+                Some(FoldedConv::sparse(
+                    s,
+                    &format!("{prefix}.downsample.0"),
+                    1,
+                    cin,
+                    cout,
+                    false,
+                    Some(&format!("{prefix}.downsample.1")),
+                )?)
+            } else {
+                None
+            },
+        })
+    }
+
+    fn forward(&self, x: &Mat, sub: &KernelMap) -> Mat {
+        let mut h = self.conv1.sparse_forward(x, sub);
+        relu_inplace(&mut h);
+        let mut h = self.conv2.sparse_forward(&h, sub);
+        match &self.downsample {
+            Some(d) => add_relu_inplace(&mut h, &d.dense_forward(x)),
+            None => add_relu_inplace(&mut h, x),
+        }
+        h
+    }
+
+    fn macs(&self, sub: &KernelMap, rows: usize) -> u64 {
+        self.conv1.macs(sub) + self.conv2.macs(sub) + self.downsample.as_ref().map_or(0, |d| (rows * d.cin * d.cout) as u64)
+    }
+}
+
+/// The whole network on plain buffers.
+#[derive(Clone, Debug)]
+pub struct FastNet {
+    stem: FoldedConv,
+    down: Vec<FoldedConv>,
+    encoder: Vec<FastBlock>,
+    up: Vec<FoldedConv>,
+    decoder: Vec<FastBlock>,
+    final_conv: FoldedConv,
+    /// Map predictor and selector fused into one `[C, 4 + 3]` layer.
+    heads: FoldedConv,
+    rotation1: FoldedConv,
+    rotation2: FoldedConv,
+    /// Crop layer 0 split into its xyz rows `[3, 256]` and feature rows `[C, 256]` (BN folded).
+    crop0_xyz: Vec<f32>,
+    crop0_feat: FoldedConv,
+    crop1: FoldedConv,
+    swad1: FoldedConv,
+    swad2: FoldedConv,
+    num_samples: usize,
+}
+
+impl FastNet {
+    /// Builds from a state dict in GSNet naming (BN statistics folded).
+    pub fn from_state(cfg: &MultiGraspNetConfig, s: &StateDict) -> Result<Self> {
+        cfg.validate()?;
+        let plan = BackbonePlan::new(&cfg.backbone);
+        let b = |n: &str| format!("backbone.{n}");
+        let stem = FoldedConv::sparse(s, &b("conv0p1s1"), (STEM_KERNEL as usize).pow(3), INPUT_CHANNELS, plan.init_dim, false, Some(&b("bn0")))?;
+        let mut down = Vec::new();
+        let mut encoder = Vec::new();
+        for (i, (conv, bn)) in DOWN_NAMES.iter().enumerate() {
+            let c = plan.down_channels(i);
+            down.push(FoldedConv::sparse(s, &b(conv), 8, c, c, false, Some(&b(bn)))?);
+            let (bi, bo) = plan.encoder_block(i);
+            encoder.push(FastBlock::load(s, &b(&format!("block{}.0", i + 1)), bi, bo)?);
+        }
+        let mut up = Vec::new();
+        let mut decoder = Vec::new();
+        for (j, (conv, bn)) in UP_NAMES.iter().enumerate() {
+            let (ci, co) = plan.up_conv(j);
+            up.push(FoldedConv::sparse(s, &b(conv), 8, ci, co, false, Some(&b(bn)))?);
+            let (bi, bo) = plan.decoder_block(j);
+            decoder.push(FastBlock::load(s, &b(&format!("block{}.0", j + 5)), bi, bo)?);
+        }
+        let c = cfg.backbone.out_channels;
+        let final_conv = FoldedConv::sparse(s, &b("final"), 1, plan.final_in(), c, true, None)?;
+
+        let g = FoldedConv::torch(s, GRASPABLE_CONV, c, GRASPABLE_ROWS, true, None)?;
+        let sel = FoldedConv::torch(s, SELECTOR_CONV, c, SELECTOR_CLASSES, true, None)?;
+        let heads = hstack(&g, &sel);
+
+        let crop0 = FoldedConv::torch(s, "crop.mlps.layer0.conv", GROUP_XYZ_CHANNELS + c, CROP_MLP_WIDTH, false, Some("crop.mlps.layer0.bn"))?;
+        let split = GROUP_XYZ_CHANNELS * CROP_MLP_WIDTH;
+        let crop0_xyz = crop0.weight[..split].to_vec();
+        let crop0_feat = FoldedConv {
+            volume: 1,
+            cin: c,
+            cout: CROP_MLP_WIDTH,
+            weight: crop0.weight[split..].to_vec(),
+            bias: crop0.bias.clone(),
+        };
+        Ok(Self {
+            stem,
+            down,
+            encoder,
+            up,
+            decoder,
+            final_conv,
+            heads,
+            rotation1: FoldedConv::torch(s, "rotation.conv1", c, c, true, None)?,
+            rotation2: FoldedConv::torch(s, "rotation.conv2", c, cfg.parallel.num_views, true, None)?,
+            crop0_xyz,
+            crop0_feat,
+            crop1: FoldedConv::torch(s, "crop.mlps.layer1.conv", CROP_MLP_WIDTH, CROP_MLP_WIDTH, false, Some("crop.mlps.layer1.bn"))?,
+            swad1: FoldedConv::torch(s, "swad.conv1", CROP_MLP_WIDTH, CROP_MLP_WIDTH, true, None)?,
+            swad2: FoldedConv::torch(s, "swad.conv_swad", CROP_MLP_WIDTH, cfg.swad_outputs(), true, None)?,
+            num_samples: cfg.parallel.cylinder.num_samples,
+        })
+    }
+
+    /// Backbone on a geometry: per-voxel features.
+    pub fn backbone_forward(&self, g: &SparseGeometry) -> Mat {
+        let ones = Mat::from_vec(g.level_sizes[0], INPUT_CHANNELS, vec![1.0; g.level_sizes[0] * INPUT_CHANNELS]);
+        let mut h = self.stem.sparse_forward(&ones, &g.stem);
+        relu_inplace(&mut h);
+        let mut skips = vec![h.clone()];
+        for i in 0..4 {
+            let mut d = self.down[i].sparse_forward(&h, &g.down[i]);
+            relu_inplace(&mut d);
+            h = self.encoder[i].forward(&d, &g.sub[i + 1]);
+            if i < 3 {
+                skips.push(h.clone());
+            }
+        }
+        for j in 0..4 {
+            let level = 3 - j;
+            let mut u = self.up[j].sparse_forward(&h, &g.up[level]);
+            relu_inplace(&mut u);
+            let cat = concat(&u, &skips[level]);
+            h = self.decoder[j].forward(&cat, &g.sub[level]);
+        }
+        self.final_conv.dense_forward(&h)
+    }
+
+    /// Multiply-adds per backbone stage on a geometry:
+    /// `(stage name, MACs)` — stem, encoder 1..4, decoder 5..8, final.
+    pub fn backbone_macs(&self, g: &SparseGeometry) -> Vec<(String, u64)> {
+        let mut out = vec![("stem".to_string(), self.stem.macs(&g.stem))];
+        for i in 0..4 {
+            let m = self.down[i].macs(&g.down[i]) + self.encoder[i].macs(&g.sub[i + 1], g.level_sizes[i + 1]);
+            out.push((format!("block{}", i + 1), m));
+        }
+        for j in 0..4 {
+            let level = 3 - j;
+            let m = self.up[j].macs(&g.up[level]) + self.decoder[j].macs(&g.sub[level], g.level_sizes[level]);
+            out.push((format!("block{}", j + 5), m));
+        }
+        let f = &self.final_conv;
+        out.push(("final".to_string(), (g.level_sizes[0] * f.cin * f.cout) as u64));
+        out
+    }
+
+    /// Multiply-adds of the refiner for `seeds` seeds.
+    pub fn refiner_macs(&self, seeds: usize) -> u64 {
+        let per_seed = self.rotation1.cin * self.rotation1.cout
+            + self.rotation2.cin * self.rotation2.cout
+            + self.crop0_feat.cin * self.crop0_feat.cout
+            + self.num_samples * (GROUP_XYZ_CHANNELS * CROP_MLP_WIDTH + self.crop1.cin * self.crop1.cout)
+            + self.swad1.cin * self.swad1.cout
+            + self.swad2.cin * self.swad2.cout;
+        (seeds * per_seed) as u64
+    }
+}
+
+/// Two dense layers on the same input side by side.
+fn hstack(a: &FoldedConv, b: &FoldedConv) -> FoldedConv {
+    let cout = a.cout + b.cout;
+    let mut weight = Vec::with_capacity(a.cin * cout);
+    for i in 0..a.cin {
+        weight.extend_from_slice(&a.weight[i * a.cout..(i + 1) * a.cout]);
+        weight.extend_from_slice(&b.weight[i * b.cout..(i + 1) * b.cout]);
+    }
+    let mut bias = a.bias.clone();
+    bias.extend_from_slice(&b.bias);
+    FoldedConv { volume: 1, cin: a.cin, cout, weight, bias }
+}
+
+fn split_cols(m: &Mat, at: usize) -> (Mat, Mat) {
+    let mut a = Vec::with_capacity(m.rows * at);
+    let mut b = Vec::with_capacity(m.rows * (m.cols - at));
+    for r in 0..m.rows {
+        let row = m.row(r);
+        a.extend_from_slice(&row[..at]);
+        b.extend_from_slice(&row[at..]);
+    }
+    (Mat::from_vec(m.rows, at, a), Mat::from_vec(m.rows, m.cols - at, b))
+}
+
+impl NetStages for FastNet {
+    fn backbone(&self, batch: &PreparedBatch) -> Result<Mat> {
+        Ok(self.backbone_forward(&batch.geometry))
+    }
+
+    fn point_heads(&self, features: &Mat) -> Result<(Mat, Mat)> {
+        Ok(split_cols(&self.heads.dense_forward(features), GRASPABLE_ROWS))
+    }
+
+    fn approach(&self, seed_features: &Mat) -> Result<(Mat, Mat)> {
+        let mut res = self.rotation1.dense_forward(seed_features);
+        relu_inplace(&mut res);
+        Ok((self.rotation2.dense_forward(&res), res))
+    }
+
+    fn crop_swad(&self, groups: &Groups) -> Result<Mat> {
+        let w = CROP_MLP_WIDTH;
+        // Feature part of layer 0 once per seed (bias and BN shift included).
+        let per_seed = self.crop0_feat.dense_forward(&groups.seed_features);
+        let ns = self.num_samples;
+        let slots = groups.members.len();
+        let mut h = Mat::zeros(slots, w);
+        h.data.par_chunks_mut(ROWS_PER_TASK * w).enumerate().for_each(|(t, chunk)| {
+            for (r, row) in chunk.chunks_mut(w).enumerate() {
+                let slot = t * ROWS_PER_TASK + r;
+                row.copy_from_slice(per_seed.row(groups.members[slot] as usize));
+                let xyz = groups.local_xyz[slot];
+                for (a, &x) in xyz.iter().enumerate() {
+                    let wr = &self.crop0_xyz[a * w..(a + 1) * w];
+                    for (v, &wv) in row.iter_mut().zip(wr) {
+                        *v += x * wv;
+                    }
+                }
+                for v in row.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+        });
+        let mut h = self.crop1.dense_forward(&h);
+        relu_inplace(&mut h);
+        let seeds = slots / ns;
+        let mut pooled = Mat::zeros(seeds, w);
+        pooled.data.par_chunks_mut(w).enumerate().for_each(|(s, out)| {
+            out.copy_from_slice(h.row(s * ns));
+            for k in 1..ns {
+                for (o, &v) in out.iter_mut().zip(h.row(s * ns + k)) {
+                    *o = o.max(v);
+                }
+            }
+        });
+        let mut x = self.swad1.dense_forward(&pooled);
+        relu_inplace(&mut x);
+        Ok(self.swad2.dense_forward(&x))
+    }
+}
