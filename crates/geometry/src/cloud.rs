@@ -18,20 +18,27 @@ pub struct PointCloud {
 impl PointCloud {
     /// Decodes packed little-endian f32 `x y z` triples; the length must be a multiple of 12.
     pub fn from_xyz_le_bytes(bytes: &[u8]) -> Result<Self> {
-        if bytes.len() % XYZ_F32_BYTES != 0 {
+        if !bytes.len().is_multiple_of(XYZ_F32_BYTES) {
             return Err(GeometryError::Parse {
                 format: "packed XYZ f32",
                 reason: format!("{} bytes is not a multiple of {XYZ_F32_BYTES}", bytes.len()),
             });
         }
         let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-        let points = bytes.chunks_exact(XYZ_F32_BYTES).map(|c| Point3::new(f(&c[0..4]), f(&c[4..8]), f(&c[8..12]))).collect();
+        let points = bytes
+            .chunks_exact(XYZ_F32_BYTES)
+            .map(|c| Point3::new(f(&c[0..4]), f(&c[4..8]), f(&c[8..12])))
+            .collect();
         Ok(Self { points })
     }
 
     /// Encodes as packed little-endian f32 `x y z` triples.
     pub fn to_xyz_le_bytes(&self) -> Vec<u8> {
-        self.points.iter().flat_map(|p| [p.x, p.y, p.z]).flat_map(f32::to_le_bytes).collect()
+        self.points
+            .iter()
+            .flat_map(|p| [p.x, p.y, p.z])
+            .flat_map(f32::to_le_bytes)
+            .collect()
     }
 
     /// Number of points.
@@ -67,7 +74,11 @@ pub struct Aabb {
 impl Aabb {
     /// Checks finite bounds with `min ≤ max` on every axis.
     pub fn validate(&self) -> Result<()> {
-        crate::depth::Aabb { min: self.min.into(), max: self.max.into() }.validate()
+        crate::depth::Aabb {
+            min: self.min.into(),
+            max: self.max.into(),
+        }
+        .validate()
     }
 
     /// Whether `p` lies inside (bounds included; NaN is outside).
@@ -78,7 +89,11 @@ impl Aabb {
 
 /// Indices of the points inside `bbox`, ascending; with a transform, each point is first mapped
 /// into the box's frame (e.g. camera → robot base). Non-finite points are never inside.
-pub fn crop_indices(points: &[Point3<f32>], bbox: &Aabb, points_to_box_frame: Option<&Isometry3<f32>>) -> Vec<u32> {
+pub fn crop_indices(
+    points: &[Point3<f32>],
+    bbox: &Aabb,
+    points_to_box_frame: Option<&Isometry3<f32>>,
+) -> Vec<u32> {
     points
         .iter()
         .enumerate()
@@ -110,7 +125,9 @@ mod tests {
 
     #[test]
     fn bytes_roundtrip_and_errors() {
-        let c = PointCloud { points: vec![Point3::new(1.0, -2.0, 0.5), Point3::new(f32::NAN, 0.0, 0.0)] };
+        let c = PointCloud {
+            points: vec![Point3::new(1.0, -2.0, 0.5), Point3::new(f32::NAN, 0.0, 0.0)],
+        };
         let bytes = c.to_xyz_le_bytes();
         assert_eq!(bytes.len(), 24);
         let mut back = PointCloud::from_xyz_le_bytes(&bytes).unwrap();
@@ -122,11 +139,21 @@ mod tests {
 
     #[test]
     fn crop_and_subsample() {
-        let pts = [Point3::new(0.0, 0.0, 0.5), Point3::new(0.0, 0.0, 1.5), Point3::new(f32::NAN, 0.0, 0.5)];
-        let b = Aabb { min: Point3::new(-0.1, -0.1, 0.0), max: Point3::new(0.1, 0.1, 1.0) };
+        let pts = [
+            Point3::new(0.0, 0.0, 0.5),
+            Point3::new(0.0, 0.0, 1.5),
+            Point3::new(f32::NAN, 0.0, 0.5),
+        ];
+        let b = Aabb {
+            min: Point3::new(-0.1, -0.1, 0.0),
+            max: Point3::new(0.1, 0.1, 1.0),
+        };
         b.validate().unwrap();
         assert_eq!(crop_indices(&pts, &b, None), vec![0]);
-        let t = Isometry3::from_parts(Translation3::new(0.0, 0.0, -1.0), UnitQuaternion::identity());
+        let t = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, -1.0),
+            UnitQuaternion::identity(),
+        );
         assert_eq!(crop_indices(&pts, &b, Some(&t)), vec![1]);
         assert_eq!(subsample_indices(5, 10, 1), vec![0, 1, 2, 3, 4]);
         let s = subsample_indices(100, 10, 1);

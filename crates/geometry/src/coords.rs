@@ -49,8 +49,7 @@ pub(crate) fn pack_checked(batch: usize, xyz: [i64; 3], index: usize) -> Result<
             limit: COORD_MAX as i64,
         });
     }
-    Ok(pack(batch as u32, [xyz[0] as i32, xyz[1] as i32, xyz[2] as i32])
-        .unwrap_or_default())
+    Ok(pack(batch as u32, [xyz[0] as i32, xyz[1] as i32, xyz[2] as i32]).unwrap_or_default())
 }
 
 /// Unpacks a key into `(batch, [x, y, z])`.
@@ -101,7 +100,9 @@ pub struct CoordHashMap {
 impl CoordHashMap {
     /// An empty map sized for `capacity` keys.
     pub fn with_capacity(capacity: usize) -> Self {
-        let slots = (capacity.max(1) * LOAD_FACTOR_INVERSE).next_power_of_two().max(16);
+        let slots = (capacity.max(1) * LOAD_FACTOR_INVERSE)
+            .next_power_of_two()
+            .max(16);
         Self {
             keys: vec![EMPTY; slots],
             values: vec![0; slots],
@@ -186,7 +187,11 @@ mod tests {
 
     #[test]
     fn pack_roundtrip_extremes() {
-        for xyz in [[0, 0, 0], [COORD_MIN, COORD_MAX, -1], [COORD_MAX, COORD_MIN, 1]] {
+        for xyz in [
+            [0, 0, 0],
+            [COORD_MIN, COORD_MAX, -1],
+            [COORD_MAX, COORD_MIN, 1],
+        ] {
             let key = pack(7, xyz).unwrap();
             assert_eq!(unpack(key), (7, xyz));
             assert_eq!(key_x(key), xyz[0]);

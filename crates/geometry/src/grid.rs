@@ -60,12 +60,18 @@ impl RadiusGrid {
         let mut keyed: Vec<(u64, u32)> = points
             .iter()
             .enumerate()
-            .map(|(i, p)| (grid.cell_key(&grid.cell_of(p)).unwrap_or_default(), i as u32))
+            .map(|(i, p)| {
+                (
+                    grid.cell_key(&grid.cell_of(p)).unwrap_or_default(),
+                    i as u32,
+                )
+            })
             .collect();
         keyed.sort_unstable();
         for (n, &(key, i)) in keyed.iter().enumerate() {
             if n == 0 || keyed[n - 1].0 != key {
-                grid.cells.insert_if_absent(key, grid.cell_ranges.len() as u32);
+                grid.cells
+                    .insert_if_absent(key, grid.cell_ranges.len() as u32);
                 grid.cell_ranges.push((n as u32, n as u32));
             }
             if let Some(last) = grid.cell_ranges.last_mut() {
@@ -124,7 +130,9 @@ impl RadiusGrid {
                 // The row's three cells are adjacent in sorted order: one contiguous slice.
                 let start = row(-1).or_else(|| row(0)).or_else(|| row(1));
                 let end = row(1).or_else(|| row(0)).or_else(|| row(-1));
-                let (Some((s, _)), Some((_, e))) = (start, end) else { continue };
+                let (Some((s, _)), Some((_, e))) = (start, end) else {
+                    continue;
+                };
                 for i in s as usize..e as usize {
                     let (dx, dy, dz) = (self.xs[i] - q[0], self.ys[i] - q[1], self.zs[i] - q[2]);
                     let d2 = dx * dx + dy * dy + dz * dz;

@@ -24,7 +24,10 @@ pub const DEFAULT_MIN_CLUSTER_POINTS: usize = 20;
 
 impl Default for ClusterConfig {
     fn default() -> Self {
-        Self { tolerance_m: DEFAULT_CLUSTER_TOLERANCE_M, min_points: DEFAULT_MIN_CLUSTER_POINTS }
+        Self {
+            tolerance_m: DEFAULT_CLUSTER_TOLERANCE_M,
+            min_points: DEFAULT_MIN_CLUSTER_POINTS,
+        }
     }
 }
 
@@ -44,7 +47,10 @@ pub fn euclidean_clusters(points: &[Point], config: &ClusterConfig) -> Result<Cl
     check_positive("tolerance_m", config.tolerance_m as f64)?;
     check_finite(points, "point cloud")?;
     if points.is_empty() {
-        return Ok(Clustering { labels: Vec::new(), members: Vec::new() });
+        return Ok(Clustering {
+            labels: Vec::new(),
+            members: Vec::new(),
+        });
     }
     let tol = config.tolerance_m as f64;
     let mut lo = [f64::INFINITY; 3];
@@ -63,7 +69,9 @@ pub fn euclidean_clusters(points: &[Point], config: &ClusterConfig) -> Result<Cl
         });
     }
     // Cells of edge `tol`: linked points are in the same or an adjacent cell.
-    let cell_of = |p: &Point| [0, 1, 2].map(|a| ((p[a] as f64 - lo[a]) / tol).floor() as i32 + crate::coords::COORD_MIN);
+    let cell_of = |p: &Point| {
+        [0, 1, 2].map(|a| ((p[a] as f64 - lo[a]) / tol).floor() as i32 + crate::coords::COORD_MIN)
+    };
     let mut order: Vec<(u64, u32)> = points
         .iter()
         .enumerate()
@@ -87,7 +95,9 @@ pub fn euclidean_clusters(points: &[Point], config: &ClusterConfig) -> Result<Cl
         for dz in -1..=1 {
             for dy in -1..=1 {
                 for dx in -1..=1 {
-                    let Some(key) = pack(0, [c[0] + dx, c[1] + dy, c[2] + dz]) else { continue };
+                    let Some(key) = pack(0, [c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                        continue;
+                    };
                     let Some(cell) = cells.get(key) else { continue };
                     for &(_, j) in &order[starts[cell as usize]..starts[cell as usize + 1]] {
                         // Each pair once, from its lower index.
@@ -128,8 +138,13 @@ fn label_components(forest: &mut DisjointSets, min_points: usize) -> Clustering 
             kept.push(m);
         }
     }
-    let labels = (0..n).map(|i| by_root[forest.find(i)].and_then(|k| relabel[k as usize])).collect();
-    Clustering { labels, members: kept }
+    let labels = (0..n)
+        .map(|i| by_root[forest.find(i)].and_then(|k| relabel[k as usize]))
+        .collect();
+    Clustering {
+        labels,
+        members: kept,
+    }
 }
 
 /// Union-find with path halving and union by size.
@@ -140,7 +155,10 @@ struct DisjointSets {
 
 impl DisjointSets {
     fn new(n: usize) -> Self {
-        Self { parent: (0..n).collect(), size: vec![1; n] }
+        Self {
+            parent: (0..n).collect(),
+            size: vec![1; n],
+        }
     }
 
     fn find(&mut self, mut x: usize) -> usize {
@@ -199,10 +217,33 @@ mod tests {
 
     #[test]
     fn bad_input() {
-        assert!(euclidean_clusters(&[[0.0; 3]], &ClusterConfig { tolerance_m: 0.0, ..Default::default() }).is_err());
+        assert!(
+            euclidean_clusters(
+                &[[0.0; 3]],
+                &ClusterConfig {
+                    tolerance_m: 0.0,
+                    ..Default::default()
+                }
+            )
+            .is_err()
+        );
         assert!(euclidean_clusters(&[[f32::NAN; 3]], &ClusterConfig::default()).is_err());
-        assert!(euclidean_clusters(&[[0.0; 3], [1000.0, 0.0, 0.0]], &ClusterConfig { tolerance_m: 1e-4, ..Default::default() }).is_err());
-        assert!(euclidean_clusters(&[], &ClusterConfig::default()).unwrap().members.is_empty());
+        assert!(
+            euclidean_clusters(
+                &[[0.0; 3], [1000.0, 0.0, 0.0]],
+                &ClusterConfig {
+                    tolerance_m: 1e-4,
+                    ..Default::default()
+                }
+            )
+            .is_err()
+        );
+        assert!(
+            euclidean_clusters(&[], &ClusterConfig::default())
+                .unwrap()
+                .members
+                .is_empty()
+        );
     }
 
     proptest! {

@@ -61,7 +61,10 @@ impl CoordinateSet {
         let mut keys = Vec::with_capacity(coords.len());
         for (index, c) in coords.iter().enumerate() {
             if c[0] < 0 {
-                return Err(GeometryError::BatchOutOfRange { batch: 0, max: crate::coords::BATCH_MAX });
+                return Err(GeometryError::BatchOutOfRange {
+                    batch: 0,
+                    max: crate::coords::BATCH_MAX,
+                });
             }
             if c[1..].iter().any(|&v| v.rem_euclid(stride as i32) != 0) {
                 return Err(GeometryError::InvalidStride {
@@ -69,11 +72,13 @@ impl CoordinateSet {
                     reason: "coordinates must be multiples of the tensor stride",
                 });
             }
-            let key = pack(c[0] as u32, [c[1], c[2], c[3]]).ok_or(GeometryError::CoordinateOutOfRange {
-                index,
-                coord: [c[1] as i64, c[2] as i64, c[3] as i64],
-                limit: crate::coords::COORD_MAX as i64,
-            })?;
+            let key = pack(c[0] as u32, [c[1], c[2], c[3]]).ok_or(
+                GeometryError::CoordinateOutOfRange {
+                    index,
+                    coord: [c[1] as i64, c[2] as i64, c[3] as i64],
+                    limit: crate::coords::COORD_MAX as i64,
+                },
+            )?;
             keys.push(key);
         }
         keys.sort_unstable();
@@ -119,7 +124,10 @@ impl CoordinateSet {
 
     fn index_of_key(&self, key: u64) -> Option<usize> {
         let row = self.rows.get(row_of(key))? as usize;
-        let (a, b) = (self.row_starts[row] as usize, self.row_starts[row + 1] as usize);
+        let (a, b) = (
+            self.row_starts[row] as usize,
+            self.row_starts[row + 1] as usize,
+        );
         self.keys[a..b].binary_search(&key).ok().map(|i| a + i)
     }
 
@@ -138,10 +146,13 @@ impl CoordinateSet {
     /// stride 2) map from this set into it.
     pub fn downsample(&self) -> Result<(CoordinateSet, KernelMap)> {
         let s = self.stride as i32;
-        let coarse_stride = self.stride.checked_mul(2).ok_or(GeometryError::InvalidStride {
-            stride: self.stride,
-            reason: "stride overflow",
-        })?;
+        let coarse_stride = self
+            .stride
+            .checked_mul(2)
+            .ok_or(GeometryError::InvalidStride {
+                stride: self.stride,
+                reason: "stride overflow",
+            })?;
         let step = 2 * s;
         let parent = |key: u64| {
             let (b, xyz) = unpack(key);
@@ -182,7 +193,7 @@ impl CoordinateSet {
 
     /// The submanifold kernel map of odd kernel size `kernel_size` (input set = output set).
     pub fn submanifold_map(&self, kernel_size: u32) -> Result<KernelMap> {
-        if kernel_size % 2 == 0 || kernel_size > MAX_KERNEL_SIZE {
+        if kernel_size.is_multiple_of(2) || kernel_size > MAX_KERNEL_SIZE {
             return Err(GeometryError::InvalidCount {
                 name: "kernel_size",
                 value: kernel_size as usize,
@@ -240,8 +251,12 @@ impl CoordinateSet {
                 let k0 = kk * (iy + kk * iz);
                 let [_, dy, dz] = offsets[k0];
                 // Rows outside the packable range hold no voxel.
-                let Some(nkey) = pack(batch, [0, y + dy, z + dz]) else { continue };
-                let Some((b0, b1)) = self.row_range(row_of(nkey)) else { continue };
+                let Some(nkey) = pack(batch, [0, y + dy, z + dz]) else {
+                    continue;
+                };
+                let Some((b0, b1)) = self.row_range(row_of(nkey)) else {
+                    continue;
+                };
                 // One merge pass serves every x offset: for output voxel i, the inputs of row
                 // (y+dy, z+dz) with x in [x_i − h·s, x_i + h·s] sit in a sliding window.
                 let (reach, s) = (offsets[k0][0], self.stride as i32);
@@ -351,7 +366,8 @@ impl KernelMap {
         let lists = (0..self.volume())
             .map(|k| {
                 let (ins, outs) = self.pairs(k);
-                let mut list: Vec<(u32, u32)> = ins.iter().zip(outs).map(|(&i, &o)| (i, o)).collect();
+                let mut list: Vec<(u32, u32)> =
+                    ins.iter().zip(outs).map(|(&i, &o)| (i, o)).collect();
                 list.sort_unstable();
                 list
             })
@@ -469,8 +485,13 @@ mod tests {
     use std::collections::{BTreeSet, HashMap};
 
     /// Reference: for every output u and offset k, look `u + offset_k` up in a std HashMap.
-    fn brute_force(input: &CoordinateSet, output: &CoordinateSet, offsets: &[[i32; 3]]) -> Vec<BTreeSet<(u32, u32)>> {
-        let index: HashMap<[i32; 4], usize> = input.coords().enumerate().map(|(i, c)| (c, i)).collect();
+    fn brute_force(
+        input: &CoordinateSet,
+        output: &CoordinateSet,
+        offsets: &[[i32; 3]],
+    ) -> Vec<BTreeSet<(u32, u32)>> {
+        let index: HashMap<[i32; 4], usize> =
+            input.coords().enumerate().map(|(i, c)| (c, i)).collect();
         offsets
             .iter()
             .map(|o| {
@@ -512,9 +533,19 @@ mod tests {
         assert_eq!(o[3], [-2, 0, -2]);
         assert_eq!(o[13], [0, 0, 0]);
         assert_eq!(o[26], [2, 2, 2]);
-        assert_eq!(kernel_offsets(2, 4), vec![
-            [0, 0, 0], [4, 0, 0], [0, 4, 0], [4, 4, 0], [0, 0, 4], [4, 0, 4], [0, 4, 4], [4, 4, 4]
-        ]);
+        assert_eq!(
+            kernel_offsets(2, 4),
+            vec![
+                [0, 0, 0],
+                [4, 0, 0],
+                [0, 4, 0],
+                [4, 4, 0],
+                [0, 0, 4],
+                [4, 0, 4],
+                [0, 4, 4],
+                [4, 4, 4]
+            ]
+        );
     }
 
     #[test]
@@ -530,7 +561,8 @@ mod tests {
 
     #[test]
     fn negative_coordinates_downsample_with_floor() {
-        let set = CoordinateSet::from_coords(&[[0, -1, 0, 0], [0, -2, 0, 0], [0, 1, 0, 0]], 1).unwrap();
+        let set =
+            CoordinateSet::from_coords(&[[0, -1, 0, 0], [0, -2, 0, 0], [0, 1, 0, 0]], 1).unwrap();
         let (coarse, map) = set.downsample().unwrap();
         let c: Vec<[i32; 4]> = coarse.coords().collect();
         assert_eq!(c, vec![[0, -2, 0, 0], [0, 0, 0, 0]]);
@@ -551,7 +583,10 @@ mod tests {
     }
 
     fn coords_strategy() -> impl Strategy<Value = Vec<[i32; 4]>> {
-        proptest::collection::vec((0i32..2, -6i32..6, -6i32..6, -6i32..6).prop_map(|(b, x, y, z)| [b, x, y, z]), 1..250)
+        proptest::collection::vec(
+            (0i32..2, -6i32..6, -6i32..6, -6i32..6).prop_map(|(b, x, y, z)| [b, x, y, z]),
+            1..250,
+        )
     }
 
     proptest! {

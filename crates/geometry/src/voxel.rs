@@ -5,10 +5,10 @@
 //! its voxel (ME's `inverse_map`), and voxels are ordered by packed key, i.e. by
 //! `(batch, z, y, x)`, which makes the order deterministic and rows contiguous.
 
+use crate::Point;
 use crate::coords::pack_checked;
 use crate::error::{GeometryError, Result, check_finite, check_positive};
 use crate::kernel_map::CoordinateSet;
-use crate::Point;
 
 /// Quantisation of one or more clouds into a batched stride-1 coordinate set.
 #[derive(Debug, Clone)]
@@ -34,7 +34,9 @@ impl Voxelization {
         check_positive("voxel_size", voxel_size as f64)?;
         let total: usize = clouds.iter().map(|c| c.len()).sum();
         if total == 0 {
-            return Err(GeometryError::Empty { what: "point cloud" });
+            return Err(GeometryError::Empty {
+                what: "point cloud",
+            });
         }
         if total > u32::MAX as usize {
             return Err(GeometryError::InvalidCount {
@@ -122,7 +124,10 @@ impl Voxelization {
 
     /// All points of voxel `v`, ascending.
     pub fn points_of_voxel(&self, v: usize) -> &[u32] {
-        match (self.voxel_point_offsets.get(v), self.voxel_point_offsets.get(v + 1)) {
+        match (
+            self.voxel_point_offsets.get(v),
+            self.voxel_point_offsets.get(v + 1),
+        ) {
             (Some(&a), Some(&b)) => &self.voxel_points[a as usize..b as usize],
             _ => &[],
         }
@@ -130,7 +135,10 @@ impl Voxelization {
 
     /// Range of point indices belonging to batch item `b` in the concatenated input.
     pub fn batch_points(&self, b: usize) -> std::ops::Range<usize> {
-        match (self.batch_point_offsets.get(b), self.batch_point_offsets.get(b + 1)) {
+        match (
+            self.batch_point_offsets.get(b),
+            self.batch_point_offsets.get(b + 1),
+        ) {
             (Some(&s), Some(&e)) => s..e,
             _ => 0..0,
         }
@@ -172,9 +180,15 @@ mod tests {
     #[test]
     fn bad_input_is_an_error() {
         let pts = [[0.0, 0.0, 0.0]];
-        assert!(matches!(Voxelization::new(&pts, 0.0), Err(GeometryError::InvalidParameter { .. })));
+        assert!(matches!(
+            Voxelization::new(&pts, 0.0),
+            Err(GeometryError::InvalidParameter { .. })
+        ));
         assert!(Voxelization::new(&pts, f32::NAN).is_err());
-        assert!(matches!(Voxelization::new(&[], 0.005), Err(GeometryError::Empty { .. })));
+        assert!(matches!(
+            Voxelization::new(&[], 0.005),
+            Err(GeometryError::Empty { .. })
+        ));
         assert!(matches!(
             Voxelization::new(&[[f32::NAN, 0.0, 0.0]], 0.005),
             Err(GeometryError::NonFinitePoint { index: 0, .. })

@@ -63,31 +63,47 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
             ["comment", ..] | ["obj_info", ..] | [] => {}
             ["element", name, count] => elements.push(Element {
                 name: name.to_string(),
-                count: count.parse().map_err(|_| cur.error(format!("bad element count `{count}`")))?,
+                count: count
+                    .parse()
+                    .map_err(|_| cur.error(format!("bad element count `{count}`")))?,
                 properties: Vec::new(),
             }),
             ["property", "list", c, i, _name] => {
                 let (Some(count), Some(item)) = (scalar(c), scalar(i)) else {
                     return Err(cur.error(format!("bad list property `{line}`")));
                 };
-                elements.last_mut().ok_or_else(|| cur.error("property before element"))?.properties.push(Property::List { count, item });
-            }
-            ["property", t, name] => {
-                let ty = scalar(t).ok_or_else(|| cur.error(format!("unknown property type `{t}`")))?;
                 elements
                     .last_mut()
                     .ok_or_else(|| cur.error("property before element"))?
                     .properties
-                    .push(Property::Scalar { name: name.to_string(), ty });
+                    .push(Property::List { count, item });
+            }
+            ["property", t, name] => {
+                let ty =
+                    scalar(t).ok_or_else(|| cur.error(format!("unknown property type `{t}`")))?;
+                elements
+                    .last_mut()
+                    .ok_or_else(|| cur.error("property before element"))?
+                    .properties
+                    .push(Property::Scalar {
+                        name: name.to_string(),
+                        ty,
+                    });
             }
             _ => return Err(cur.error(format!("unexpected header line `{line}`"))),
         }
     }
     let encoding = encoding.ok_or_else(|| cur.error("missing format line"))?;
-    let vertex_pos = elements.iter().position(|e| e.name == "vertex").ok_or_else(|| cur.error("no vertex element"))?;
+    let vertex_pos = elements
+        .iter()
+        .position(|e| e.name == "vertex")
+        .ok_or_else(|| cur.error("no vertex element"))?;
     let vertex = &elements[vertex_pos];
     let find = |n: &str| {
-        vertex.properties.iter().position(|p| matches!(p, Property::Scalar { name, .. } if name == n))
+        vertex
+            .properties
+            .iter()
+            .position(|p| matches!(p, Property::Scalar { name, .. } if name == n))
     };
     let (Some(ix), Some(iy), Some(iz)) = (find("x"), find("y"), find("z")) else {
         return Err(cur.error("vertex element lacks x, y or z"));
@@ -108,8 +124,11 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
     let mut next_value = |ty: Scalar, cur: &mut Cursor| -> Result<f64> {
         match (&mut ascii_tokens, encoding) {
             (Some(tokens), _) => {
-                let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
-                t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))
+                let t = tokens
+                    .next()
+                    .ok_or_else(|| cur.error("unexpected end of ascii data"))?;
+                t.parse::<f64>()
+                    .map_err(|_| cur.error(format!("bad number `{t}`")))
             }
             (None, Encoding::Binary { little }) => Ok(ty.decode(cur.take(ty.size())?, little)),
             (None, Encoding::Ascii) => Err(cur.error("internal: ascii without tokens")),
@@ -152,15 +171,22 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
             }
         }
     }
-    Ok(PointCloudData::from_raw(points, normal_idx.map(|_| normals)))
+    Ok(PointCloudData::from_raw(
+        points,
+        normal_idx.map(|_| normals),
+    ))
 }
 
 /// Encodes a binary little-endian PLY with float `x y z` (and `nx ny nz`).
 pub fn write_ply(points: &[Point], normals: Option<&[Point]>) -> Result<Vec<u8>> {
-    if let Some(n) = normals {
-        if n.len() != points.len() {
-            return Err(GeometryError::LengthMismatch { what: "normals", expected: points.len(), actual: n.len() });
-        }
+    if let Some(n) = normals
+        && n.len() != points.len()
+    {
+        return Err(GeometryError::LengthMismatch {
+            what: "normals",
+            expected: points.len(),
+            actual: n.len(),
+        });
     }
     let mut header = format!(
         "ply\nformat binary_little_endian 1.0\ncomment written by multigrasp-geometry\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
