@@ -3,9 +3,11 @@
 //! physics shared by labels, evaluator and simulated arm, GSNet/SuctionNet-style labels, a
 //! GraspNet-like dataset on disk and the AP evaluator.
 pub mod camera;
+pub mod dataset;
 pub mod error;
 pub mod grasp;
 pub mod grasp_physics;
+pub mod io;
 pub mod labels;
 pub mod materials;
 pub mod math;

@@ -1,0 +1,134 @@
+//! File formats of the dataset: 8/16-bit grey PNG, .npy arrays, JSON, PLY meshes.
+use crate::error::{Result, SimError};
+use crate::mesh::Mesh;
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::Path;
+
+fn create(path: &Path) -> Result<BufWriter<File>> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| SimError::io(dir, e))?;
+    }
+    File::create(path).map(BufWriter::new).map_err(|e| SimError::io(path, e))
+}
+
+/// Writes a grey PNG: 16-bit big-endian when `data16` is given, else 8-bit.
+fn write_png(path: &Path, width: u32, height: u32, bytes: &[u8], depth: png::BitDepth) -> Result<()> {
+    let w = create(path)?;
+    let mut enc = png::Encoder::new(w, width, height);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(depth);
+    enc.set_compression(png::Compression::Fast);
+    let fmt = |e: png::EncodingError| SimError::format(path, e.to_string());
+    let mut writer = enc.write_header().map_err(fmt)?;
+    writer.write_image_data(bytes).map_err(fmt)?;
+    writer.finish().map_err(fmt)
+}
+
+pub fn write_png_u16(path: &Path, width: u32, height: u32, data: &[u16]) -> Result<()> {
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_be_bytes()).collect();
+    write_png(path, width, height, &bytes, png::BitDepth::Sixteen)
+}
+
+pub fn write_png_u8(path: &Path, width: u32, height: u32, data: &[u8]) -> Result<()> {
+    write_png(path, width, height, data, png::BitDepth::Eight)
+}
+
+/// Reads a grey PNG as (width, height, samples widened to u16).
+pub fn read_png_grey(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
+    let f = File::open(path).map_err(|e| SimError::io(path, e))?;
+    let fmt = |e: png::DecodingError| SimError::format(path, e.to_string());
+    let mut reader = png::Decoder::new(BufReader::new(f)).read_info().map_err(fmt)?;
+    let size = reader.output_buffer_size().ok_or_else(|| SimError::format(path, "image too large"))?;
+    let mut buf = vec![0u8; size];
+    let info = reader.next_frame(&mut buf).map_err(fmt)?;
+    if info.color_type != png::ColorType::Grayscale {
+        return Err(SimError::format(path, format!("expected a grey image, found {:?}", info.color_type)));
+    }
+    let data = match info.bit_depth {
+        png::BitDepth::Sixteen => buf[..info.buffer_size()].chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect(),
+        png::BitDepth::Eight => buf[..info.buffer_size()].iter().map(|&b| u16::from(b)).collect(),
+        d => return Err(SimError::format(path, format!("unsupported bit depth {d:?}"))),
+    };
+    Ok((info.width, info.height, data))
+}
+
+/// Writes a C-order .npy array.
+pub fn write_npy<T: npyz::AutoSerialize + Copy>(path: &Path, shape: &[u64], data: &[T]) -> Result<()> {
+    let expected: u64 = shape.iter().product();
+    if expected != data.len() as u64 {
+        return Err(SimError::format(path, format!("shape {shape:?} does not match {} values", data.len())));
+    }
+    let mut w = create(path)?;
+    let io = |e| SimError::io(path, e);
+    use npyz::WriterBuilder;
+    let mut writer = npyz::WriteOptions::<T>::new().default_dtype().shape(shape).writer(&mut w).begin_nd().map_err(io)?;
+    writer.extend(data.iter().copied()).map_err(io)?;
+    writer.finish().map_err(io)?;
+    w.flush().map_err(io)
+}
+
+/// Reads a .npy array with its shape.
+pub fn read_npy<T: npyz::Deserialize>(path: &Path) -> Result<(Vec<u64>, Vec<T>)> {
+    let bytes = std::fs::read(path).map_err(|e| SimError::io(path, e))?;
+    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| SimError::io(path, e))?;
+    let shape = npy.shape().to_vec();
+    let data = npy.into_vec::<T>().map_err(|e| SimError::format(path, e.to_string()))?;
+    Ok((shape, data))
+}
+
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut w = create(path)?;
+    serde_json::to_writer_pretty(&mut w, value).map_err(|e| SimError::format(path, e.to_string()))?;
+    w.flush().map_err(|e| SimError::io(path, e))
+}
+
+/// Writes JSON through a temporary file and a rename, so a reader never sees half a file
+/// (the scene's JSON doubles as its "finished" marker).
+pub fn write_json_atomic<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    write_json(&tmp, value)?;
+    std::fs::rename(&tmp, path).map_err(|e| SimError::io(path, e))
+}
+
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let f = File::open(path).map_err(|e| SimError::io(path, e))?;
+    serde_json::from_reader(BufReader::new(f)).map_err(|e| SimError::format(path, e.to_string()))
+}
+
+/// ASCII PLY of a triangle mesh (metres).
+pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
+    let mut w = create(path)?;
+    let io = |e| SimError::io(path, e);
+    writeln!(w, "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z", mesh.vertices.len()).map_err(io)?;
+    writeln!(w, "element face {}\nproperty list uchar int vertex_indices\nend_header", mesh.triangles.len()).map_err(io)?;
+    for v in &mesh.vertices {
+        writeln!(w, "{} {} {}", v.x, v.y, v.z).map_err(io)?;
+    }
+    for t in &mesh.triangles {
+        writeln!(w, "3 {} {} {}", t[0], t[1], t[2]).map_err(io)?;
+    }
+    w.flush().map_err(io)
+}
+
+/// numpy `packbits` (big bit order) of a bool array along its last axis of length `n`.
+pub fn packbits(bits: &[bool], n: usize) -> Vec<u8> {
+    let bytes_per_row = n.div_ceil(8);
+    let mut out = vec![0u8; bits.len() / n.max(1) * bytes_per_row];
+    for (row, chunk) in bits.chunks(n.max(1)).enumerate() {
+        for (k, &b) in chunk.iter().enumerate() {
+            if b {
+                out[row * bytes_per_row + k / 8] |= 0x80 >> (k % 8);
+            }
+        }
+    }
+    out
+}
+
+pub fn unpackbits(bytes: &[u8], n: usize) -> Vec<bool> {
+    let bytes_per_row = n.div_ceil(8);
+    bytes
+        .chunks(bytes_per_row.max(1))
+        .flat_map(|row| (0..n).map(move |k| row[k / 8] & (0x80 >> (k % 8)) != 0))
+        .collect()
+}
