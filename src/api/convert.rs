@@ -1,0 +1,441 @@
+//! The one place where proto messages meet domain types: requests are validated into
+//! `Frame`s (every error names the field), outcomes are encoded into proto answers.
+
+use multigrasp_geometry::Point;
+use multigrasp_geometry::depth::{Aabb, CropFrame, DepthConfig, Intrinsics, depth_to_cloud};
+use multigrasp_geometry::grasp::{GripperKind, PARALLEL_GRASP_HEIGHT, ParallelGrasp, VacuumGrasp};
+use multigrasp_geometry::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use multigrasp_proto::v1 as pb;
+
+use crate::config::Limits;
+use crate::error::PlanError;
+use crate::frame::{Frame, GripperSet, PlanOptions, SwitchingPolicy, Workspace};
+use crate::plan::{GraspMaps, InstanceDecision, Pick, PlanOutcome, Switching};
+use crate::planner::PlannerInfo;
+
+const XYZ_BYTES: usize = 12;
+
+/// Validates a request into a frame for `planner`, under `limits`.
+pub fn frame_from_request(req: pb::PlanRequest, limits: &Limits, planner: &PlannerInfo) -> Result<Frame, PlanError> {
+    if req.frame_id.len() > limits.max_frame_id_bytes {
+        return Err(PlanError::invalid(
+            "frame_id",
+            format!("{} bytes; at most {} allowed", req.frame_id.len(), limits.max_frame_id_bytes),
+        ));
+    }
+    let camera_to_base = req.camera_to_base.as_ref().map(|p| pose("camera_to_base", p)).transpose()?;
+    let workspace = req.workspace.as_ref().map(|w| workspace(w, camera_to_base.as_ref())).transpose()?;
+    let options = options(req.options.as_ref(), limits, planner)?;
+    let ((points, input_points), field) = match req.input {
+        None => return Err(PlanError::invalid("input", "exactly one of `cloud` or `depth` must be set")),
+        Some(pb::plan_request::Input::Cloud(c)) => (cloud_points(&c.xyz_le_f32, limits)?, "cloud.xyz_le_f32"),
+        Some(pb::plan_request::Input::Depth(d)) => (depth_points(&d, limits)?, "depth.depth_le_u16"),
+    };
+    let dropped_points = input_points - points.len();
+    if points.len() < limits.min_points as usize {
+        return Err(PlanError::invalid(
+            field,
+            format!(
+                "only {} finite points ({} dropped as NaN/Inf or invalid depth); at least {} are needed",
+                points.len(),
+                dropped_points,
+                limits.min_points
+            ),
+        ));
+    }
+    Ok(Frame {
+        frame_id: req.frame_id,
+        sequence: req.sequence,
+        points,
+        input_points,
+        dropped_points,
+        camera_to_base,
+        workspace,
+        options,
+    })
+}
+
+/// Parses packed little-endian xyz f32, dropping non-finite points.
+fn cloud_points(bytes: &[u8], limits: &Limits) -> Result<(Vec<Point>, usize), PlanError> {
+    const FIELD: &str = "cloud.xyz_le_f32";
+    if bytes.is_empty() {
+        return Err(PlanError::invalid(FIELD, "empty cloud: no points"));
+    }
+    if bytes.len() % XYZ_BYTES != 0 {
+        return Err(PlanError::invalid(
+            FIELD,
+            format!("byte length {} is not a multiple of 12 (three little-endian f32 per point)", bytes.len()),
+        ));
+    }
+    let n = bytes.len() / XYZ_BYTES;
+    if n > limits.max_points as usize {
+        return Err(PlanError::too_large(FIELD, format!("{n} points exceed the limit of {}", limits.max_points)));
+    }
+    let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    let points = bytes
+        .chunks_exact(XYZ_BYTES)
+        .map(|c| [f(&c[0..4]), f(&c[4..8]), f(&c[8..12])])
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .collect();
+    Ok((points, n))
+}
+
+fn depth_points(d: &pb::DepthImage, limits: &Limits) -> Result<(Vec<Point>, usize), PlanError> {
+    if d.width == 0 {
+        return Err(PlanError::invalid("depth.width", "must be > 0"));
+    }
+    if d.height == 0 {
+        return Err(PlanError::invalid("depth.height", "must be > 0"));
+    }
+    let pixels = d.width as u64 * d.height as u64;
+    if pixels > limits.max_depth_pixels {
+        return Err(PlanError::too_large(
+            "depth",
+            format!("{}x{} = {pixels} pixels exceed the limit of {}", d.width, d.height, limits.max_depth_pixels),
+        ));
+    }
+    let expected = pixels as usize * 2;
+    if d.depth_le_u16.len() != expected {
+        return Err(PlanError::invalid(
+            "depth.depth_le_u16",
+            format!(
+                "{} bytes, but {}x{} u16 pixels need {expected}",
+                d.depth_le_u16.len(),
+                d.width,
+                d.height
+            ),
+        ));
+    }
+    let k = d.intrinsics.as_ref().ok_or_else(|| PlanError::invalid("depth.intrinsics", "must be set"))?;
+    for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(PlanError::invalid(format!("depth.intrinsics.{name}"), format!("{v} must be finite and > 0")));
+        }
+    }
+    for (name, v) in [("cx", k.cx), ("cy", k.cy)] {
+        if !v.is_finite() {
+            return Err(PlanError::invalid(format!("depth.intrinsics.{name}"), format!("{v} must be finite")));
+        }
+    }
+    if !(d.depth_scale.is_finite() && d.depth_scale > 0.0) {
+        return Err(PlanError::invalid(
+            "depth.depth_scale",
+            format!("{} must be finite and > 0 (raw units per metre, e.g. 1000)", d.depth_scale),
+        ));
+    }
+    let raw: Vec<u16> = d.depth_le_u16.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+    let intrinsics = Intrinsics {
+        width: d.width,
+        height: d.height,
+        fx: k.fx as f64,
+        fy: k.fy as f64,
+        cx: k.cx as f64,
+        cy: k.cy as f64,
+    };
+    let config = DepthConfig { units_per_metre: d.depth_scale as f64, ..DepthConfig::default() };
+    let cloud = depth_to_cloud(&raw, &intrinsics, &config).map_err(|e| PlanError::invalid("depth", e.to_string()))?;
+    let (points, _) = cloud.valid_points();
+    Ok((points, pixels as usize))
+}
+
+fn vec3(field: &str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, PlanError> {
+    let v = v.ok_or_else(|| PlanError::invalid(field, "must be set"))?;
+    if !(v.x.is_finite() && v.y.is_finite() && v.z.is_finite()) {
+        return Err(PlanError::invalid(field, "components must be finite"));
+    }
+    Ok(Vector3::new(v.x, v.y, v.z))
+}
+
+fn pose(field: &str, p: &pb::Pose) -> Result<Isometry3<f32>, PlanError> {
+    let t = vec3(&format!("{field}.translation"), p.translation.as_ref())?;
+    let q = p.rotation.as_ref().ok_or_else(|| PlanError::invalid(format!("{field}.rotation"), "must be set"))?;
+    let quat = Quaternion::new(q.w, q.x, q.y, q.z);
+    let norm = quat.norm();
+    if !(norm.is_finite() && norm > 1e-6) {
+        return Err(PlanError::invalid(
+            format!("{field}.rotation"),
+            "quaternion must be finite and non-zero",
+        ));
+    }
+    Ok(Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_quaternion(quat)))
+}
+
+fn workspace(w: &pb::WorkspaceBox, camera_to_base: Option<&Isometry3<f32>>) -> Result<Workspace, PlanError> {
+    let min = vec3("workspace.min", w.min.as_ref())?;
+    let max = vec3("workspace.max", w.max.as_ref())?;
+    if (0..3).any(|a| min[a] >= max[a]) {
+        return Err(PlanError::invalid("workspace", "min must be below max on every axis"));
+    }
+    let frame = match pb::Frame::try_from(w.frame) {
+        Ok(pb::Frame::Unspecified | pb::Frame::Camera) => CropFrame::Camera,
+        Ok(pb::Frame::Base) => match camera_to_base {
+            Some(t) => CropFrame::Base { camera_to_base: *t },
+            None => return Err(PlanError::invalid("workspace.frame", "FRAME_BASE needs camera_to_base")),
+        },
+        Err(_) => return Err(PlanError::invalid("workspace.frame", format!("unknown enum value {}", w.frame))),
+    };
+    Ok(Workspace {
+        bbox: Aabb { min: [min.x, min.y, min.z], max: [max.x, max.y, max.z] },
+        frame,
+    })
+}
+
+fn options(o: Option<&pb::PlanOptions>, limits: &Limits, planner: &PlannerInfo) -> Result<PlanOptions, PlanError> {
+    let mut opts = PlanOptions::with_defaults(limits.default_max_grasps as usize);
+    let Some(o) = o else { return Ok(opts) };
+    if !o.grippers.is_empty() {
+        let mut set = GripperSet { parallel: false, vacuum: false };
+        for (i, g) in o.grippers.iter().enumerate() {
+            let field = format!("options.grippers[{i}]");
+            let kind = match pb::GripperType::try_from(*g) {
+                Ok(pb::GripperType::Parallel) => GripperKind::Parallel,
+                Ok(pb::GripperType::Vacuum) => GripperKind::Vacuum,
+                Ok(pb::GripperType::Unspecified) => {
+                    return Err(PlanError::invalid(field, "GRIPPER_TYPE_UNSPECIFIED is not a gripper"));
+                }
+                Err(_) => return Err(PlanError::invalid(field, format!("unknown enum value {g}"))),
+            };
+            if !planner.grippers.contains(&kind) {
+                return Err(PlanError::precondition(field, format!("planner '{}' does not serve the {kind} gripper", planner.name)));
+            }
+            set.insert(kind);
+        }
+        opts.grippers = set;
+    }
+    if o.max_grasps_per_gripper > limits.max_grasps {
+        return Err(PlanError::invalid(
+            "options.max_grasps_per_gripper",
+            format!("{} exceeds the limit of {}", o.max_grasps_per_gripper, limits.max_grasps),
+        ));
+    }
+    if o.max_grasps_per_gripper > 0 {
+        opts.max_grasps_per_gripper = o.max_grasps_per_gripper as usize;
+    }
+    opts.switching = match pb::SwitchingPolicy::try_from(o.switching) {
+        Ok(pb::SwitchingPolicy::Unspecified) => None,
+        Ok(pb::SwitchingPolicy::Learned) => {
+            if !planner.has_selector {
+                return Err(PlanError::precondition(
+                    "options.switching",
+                    format!(
+                        "SWITCHING_POLICY_LEARNED needs a gripper-selector head; planner '{}' has none (use ZSCORE or NONE)",
+                        planner.name
+                    ),
+                ));
+            }
+            Some(SwitchingPolicy::Learned)
+        }
+        Ok(pb::SwitchingPolicy::Zscore) => Some(SwitchingPolicy::ZScore),
+        Ok(pb::SwitchingPolicy::None) => Some(SwitchingPolicy::None),
+        Err(_) => return Err(PlanError::invalid("options.switching", format!("unknown enum value {}", o.switching))),
+    };
+    if !(o.min_score.is_finite() && o.min_score >= 0.0) {
+        return Err(PlanError::invalid("options.min_score", format!("{} must be finite and >= 0", o.min_score)));
+    }
+    opts.min_score = o.min_score;
+    opts.collision_check = o.collision_check.unwrap_or(true);
+    opts.return_maps = o.return_maps;
+    Ok(opts)
+}
+
+// ---- domain → proto ----
+
+pub fn gripper_type(g: GripperKind) -> pb::GripperType {
+    match g {
+        GripperKind::Parallel => pb::GripperType::Parallel,
+        GripperKind::Vacuum => pb::GripperType::Vacuum,
+    }
+}
+
+pub fn switching_policy(p: SwitchingPolicy) -> pb::SwitchingPolicy {
+    match p {
+        SwitchingPolicy::Learned => pb::SwitchingPolicy::Learned,
+        SwitchingPolicy::ZScore => pb::SwitchingPolicy::Zscore,
+        SwitchingPolicy::None => pb::SwitchingPolicy::None,
+    }
+}
+
+fn pb_vec3(v: &Vector3<f32>) -> pb::Vec3 {
+    pb::Vec3 { x: v.x, y: v.y, z: v.z }
+}
+
+fn pb_quat(q: &UnitQuaternion<f32>) -> pb::Quaternion {
+    pb::Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }
+}
+
+fn pb_pose(iso: &Isometry3<f32>) -> pb::Pose {
+    pb::Pose { translation: Some(pb_vec3(&iso.translation.vector)), rotation: Some(pb_quat(&iso.rotation)) }
+}
+
+fn object_id(id: Option<u32>) -> i32 {
+    id.map_or(-1, |i| i as i32)
+}
+
+pub fn parallel_grasp(g: &ParallelGrasp, camera_to_base: Option<&Isometry3<f32>>) -> pb::Grasp {
+    let pose = g.pose();
+    pb::Grasp {
+        gripper: pb::GripperType::Parallel as i32,
+        score: g.score,
+        position: Some(pb_vec3(&g.center.coords)),
+        rotation: Some(pb_quat(&pose.rotation)),
+        approach: Some(pb_vec3(&g.approach)),
+        object_id: object_id(g.object_id),
+        params: Some(pb::grasp::Params::Parallel(pb::ParallelGraspParams {
+            width: g.width,
+            depth: g.depth,
+            angle: g.angle,
+            height: PARALLEL_GRASP_HEIGHT,
+        })),
+        pose_in_base: camera_to_base.map(|t| pb_pose(&(t * pose))),
+    }
+}
+
+pub fn vacuum_grasp(g: &VacuumGrasp, camera_to_base: Option<&Isometry3<f32>>) -> pb::Grasp {
+    let pose = g.pose();
+    pb::Grasp {
+        gripper: pb::GripperType::Vacuum as i32,
+        score: g.score,
+        position: Some(pb_vec3(&g.contact.coords)),
+        rotation: Some(pb_quat(&pose.rotation)),
+        approach: Some(pb_vec3(&g.approach())),
+        object_id: object_id(g.object_id),
+        params: Some(pb::grasp::Params::Vacuum(pb::VacuumGraspParams { normal: Some(pb_vec3(&g.normal)) })),
+        pose_in_base: camera_to_base.map(|t| pb_pose(&(t * pose))),
+    }
+}
+
+pub fn pick(p: &Pick, camera_to_base: Option<&Isometry3<f32>>) -> pb::Grasp {
+    match p {
+        Pick::Parallel(g) => parallel_grasp(g, camera_to_base),
+        Pick::Vacuum(g) => vacuum_grasp(g, camera_to_base),
+    }
+}
+
+pub fn grasp_set_parallel(grasps: &[ParallelGrasp], t: Option<&Isometry3<f32>>) -> pb::GraspSet {
+    pb::GraspSet {
+        gripper: pb::GripperType::Parallel as i32,
+        grasps: grasps.iter().map(|g| parallel_grasp(g, t)).collect(),
+    }
+}
+
+pub fn grasp_set_vacuum(grasps: &[VacuumGrasp], t: Option<&Isometry3<f32>>) -> pb::GraspSet {
+    pb::GraspSet {
+        gripper: pb::GripperType::Vacuum as i32,
+        grasps: grasps.iter().map(|g| vacuum_grasp(g, t)).collect(),
+    }
+}
+
+fn le_f32(values: impl Iterator<Item = f32>) -> Vec<u8> {
+    values.flat_map(f32::to_le_bytes).collect()
+}
+
+pub fn maps(m: &GraspMaps) -> pb::GraspMaps {
+    pb::GraspMaps {
+        num_points: m.points.len() as u32,
+        points_xyz_le_f32: le_f32(m.points.iter().flatten().copied()),
+        objectness_le_f32: le_f32(m.objectness.iter().copied()),
+        parallel_graspness_le_f32: le_f32(m.parallel_graspness.iter().copied()),
+        vacuum_graspness_le_f32: le_f32(m.vacuum_graspness.iter().copied()),
+        gripper_u8: m
+            .gripper
+            .iter()
+            .map(|g| match g {
+                None => 0,
+                Some(GripperKind::Parallel) => 1,
+                Some(GripperKind::Vacuum) => 2,
+            })
+            .collect(),
+        instance_le_i32: m.instance.iter().flat_map(|i| object_id(*i).to_le_bytes()).collect(),
+    }
+}
+
+fn instance_decision(d: &InstanceDecision) -> pb::InstanceDecision {
+    pb::InstanceDecision {
+        object_id: d.object_id as i32,
+        gripper: gripper_type(d.gripper) as i32,
+        num_points: d.num_points,
+        confidence: d.confidence,
+    }
+}
+
+pub fn switching(s: &Switching, t: Option<&Isometry3<f32>>) -> pb::SwitchingResult {
+    pb::SwitchingResult {
+        policy: switching_policy(s.policy) as i32,
+        instances: s.instances.iter().map(instance_decision).collect(),
+        ranked_picks: s.ranked_picks.iter().map(|p| pick(p, t)).collect(),
+        recommended_pick: s.recommended().map(|p| pick(p, t)),
+    }
+}
+
+/// Batching facts of a computed frame, for the summary.
+pub struct SummaryFacts<'a> {
+    pub planner: &'a str,
+    pub batch_size: usize,
+    pub queue_ms: f32,
+    pub total_ms: f32,
+}
+
+pub fn summary(frame: &Frame, outcome: &PlanOutcome, facts: &SummaryFacts<'_>) -> pb::PlanSummary {
+    pb::PlanSummary {
+        frame_id: frame.frame_id.clone(),
+        sequence: frame.sequence,
+        input_points: frame.input_points as u32,
+        dropped_points: frame.dropped_points as u32,
+        used_points: outcome.used_points as u32,
+        num_parallel: outcome.parallel.len() as u32,
+        num_vacuum: outcome.vacuum.len() as u32,
+        batch_size: facts.batch_size as u32,
+        queue_ms: facts.queue_ms,
+        total_ms: facts.total_ms,
+        stages: outcome
+            .timings
+            .stages
+            .iter()
+            .map(|(s, d)| pb::StageTiming { stage: (*s).to_string(), ms: d.as_secs_f32() * 1e3 })
+            .collect(),
+        planner: facts.planner.to_string(),
+    }
+}
+
+/// The whole answer of a frame as one `FramePlan`.
+pub fn frame_plan(frame: &Frame, outcome: &PlanOutcome, facts: &SummaryFacts<'_>) -> pb::FramePlan {
+    let t = frame.camera_to_base.as_ref();
+    let switching = switching(&outcome.switching, t);
+    pb::FramePlan {
+        frame_id: frame.frame_id.clone(),
+        sequence: frame.sequence,
+        error: None,
+        parallel_grasps: outcome.parallel.iter().map(|g| parallel_grasp(g, t)).collect(),
+        vacuum_grasps: outcome.vacuum.iter().map(|g| vacuum_grasp(g, t)).collect(),
+        recommended_pick: switching.recommended_pick.clone(),
+        switching: Some(switching),
+        maps: outcome.maps.as_ref().map(maps),
+        summary: Some(summary(frame, outcome, facts)),
+    }
+}
+
+pub fn model_info(info: &PlannerInfo, limits: &Limits, max_batch_size: usize) -> pb::ModelInfo {
+    pb::ModelInfo {
+        planner: info.name.clone(),
+        version: info.version.clone(),
+        parameter_count: info.parameter_count,
+        grippers: info.grippers.iter().map(|g| gripper_type(*g) as i32).collect(),
+        limits: Some(pb::InputLimits {
+            max_points: limits.max_points,
+            max_message_bytes: limits.max_message_bytes as u64,
+            max_depth_pixels: limits.max_depth_pixels,
+            min_points: limits.min_points,
+            sample_points: info.sample_points as u32,
+            default_max_grasps: limits.default_max_grasps,
+            max_grasps: limits.max_grasps,
+        }),
+        weights_sha256: info.weights_sha256.clone().unwrap_or_default(),
+        has_selector: info.has_selector,
+        provenance: info.provenance.clone(),
+        default_switching: switching_policy(info.default_switching) as i32,
+        max_batch_size: max_batch_size as u32,
+    }
+}
+
+#[cfg(test)]
+mod tests;

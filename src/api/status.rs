@@ -1,0 +1,54 @@
+//! The one mapping from domain errors to gRPC status codes (SPEC §6).
+
+use tonic::{Code, Status};
+
+use crate::error::PlanError;
+use multigrasp_proto::v1 as pb;
+
+pub fn code(e: &PlanError) -> Code {
+    match e {
+        PlanError::InvalidArgument { .. } => Code::InvalidArgument,
+        PlanError::FailedPrecondition { .. } => Code::FailedPrecondition,
+        PlanError::TooLarge { .. } | PlanError::QueueFull { .. } => Code::ResourceExhausted,
+        PlanError::DeadlineExceeded(_) => Code::DeadlineExceeded,
+        PlanError::Cancelled => Code::Cancelled,
+        PlanError::ShuttingDown => Code::Unavailable,
+        PlanError::Internal(_) => Code::Internal,
+    }
+}
+
+pub fn to_status(e: &PlanError) -> Status {
+    Status::new(code(e), e.to_string())
+}
+
+/// A per-frame error inside a `FramePlan`.
+pub fn frame_error(e: &PlanError) -> pb::FrameError {
+    pb::FrameError {
+        code: code(e) as i32,
+        message: e.to_string(),
+        field: e.field().unwrap_or_default().to_string(),
+    }
+}
+
+/// Metric label of a status code.
+pub fn code_name(c: Code) -> &'static str {
+    match c {
+        Code::Ok => "OK",
+        Code::Cancelled => "CANCELLED",
+        Code::Unknown => "UNKNOWN",
+        Code::InvalidArgument => "INVALID_ARGUMENT",
+        Code::DeadlineExceeded => "DEADLINE_EXCEEDED",
+        Code::NotFound => "NOT_FOUND",
+        Code::AlreadyExists => "ALREADY_EXISTS",
+        Code::PermissionDenied => "PERMISSION_DENIED",
+        Code::ResourceExhausted => "RESOURCE_EXHAUSTED",
+        Code::FailedPrecondition => "FAILED_PRECONDITION",
+        Code::Aborted => "ABORTED",
+        Code::OutOfRange => "OUT_OF_RANGE",
+        Code::Unimplemented => "UNIMPLEMENTED",
+        Code::Internal => "INTERNAL",
+        Code::Unavailable => "UNAVAILABLE",
+        Code::DataLoss => "DATA_LOSS",
+        Code::Unauthenticated => "UNAUTHENTICATED",
+    }
+}

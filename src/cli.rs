@@ -1,0 +1,216 @@
+//! Command line: `serve` (the main job) and `plan` (one cloud file, no server).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use tracing_subscriber::EnvFilter;
+
+use multigrasp_geometry::io::read_point_cloud;
+
+use crate::config::{Config, PlannerKind};
+use crate::frame::{Frame, GripperSet, PlanOptions, SwitchingPolicy};
+use crate::plan::{EventSink, Pick};
+use crate::planner::analytic::AnalyticPlanner;
+use crate::planner::{Planner, build_planner};
+use crate::{export, metrics, server};
+
+#[derive(Parser, Debug)]
+#[command(name = "multigrasp", version, about = "Grasp planning for a dual-gripper (parallel + vacuum) robot cell")]
+pub struct Cli {
+    /// TOML configuration file (see README: Configuration); MULTIGRASP_* variables override it.
+    #[arg(long, global = true, env = "MULTIGRASP_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Log filter, e.g. `info` or `multigrasp=debug`.
+    #[arg(long, global = true, env = "RUST_LOG", default_value = "info")]
+    pub log: String,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run the gRPC server (default 127.0.0.1:50051, metrics on 127.0.0.1:9464).
+    Serve(ServeArgs),
+    /// Plan grasps for one point-cloud file (PLY, PCD or .npy) and print them.
+    Plan(PlanArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// gRPC listen address (overrides server.listen).
+    #[arg(long)]
+    pub listen: Option<SocketAddr>,
+    /// Prometheus metrics listen address (overrides server.metrics_listen).
+    #[arg(long)]
+    pub metrics_listen: Option<SocketAddr>,
+    /// Do not serve metrics.
+    #[arg(long)]
+    pub no_metrics: bool,
+    /// Planner to serve (overrides planner.kind).
+    #[arg(long, value_enum)]
+    pub planner: Option<PlannerKind>,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum GripperChoice {
+    Both,
+    Parallel,
+    Vacuum,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum SwitchingChoice {
+    Zscore,
+    None,
+}
+
+#[derive(Args, Debug)]
+pub struct PlanArgs {
+    /// Cloud in the camera frame, metres: .ply, .pcd or .npy (N×3 float).
+    #[arg(long)]
+    pub input: PathBuf,
+    #[arg(long, value_enum, default_value = "both")]
+    pub grippers: GripperChoice,
+    /// Grasps per gripper.
+    #[arg(long, default_value_t = 10)]
+    pub max_grasps: usize,
+    #[arg(long, value_enum, default_value = "zscore")]
+    pub switching: SwitchingChoice,
+    /// Skip the model-free collision check.
+    #[arg(long)]
+    pub no_collision_check: bool,
+    /// Write parallel grasps as a graspnetAPI (N, 17) float32 .npy.
+    #[arg(long)]
+    pub graspnet_npy: Option<PathBuf>,
+    /// Write vacuum grasps as a suctionnetAPI (N, 7) float32 .npy.
+    #[arg(long)]
+    pub suction_npy: Option<PathBuf>,
+}
+
+pub fn init_tracing(filter: &str) {
+    let filter = EnvFilter::try_new(filter).unwrap_or_else(|_| EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_target(false).try_init();
+}
+
+pub fn run(cli: Cli) -> Result<()> {
+    init_tracing(&cli.log);
+    let mut config = Config::load(cli.config.as_deref())?;
+    match cli.command {
+        Command::Serve(args) => {
+            if let Some(a) = args.listen {
+                config.server.listen = a;
+            }
+            if let Some(a) = args.metrics_listen {
+                config.server.metrics_listen = a;
+            }
+            if args.no_metrics {
+                config.server.metrics_enabled = false;
+            }
+            if let Some(p) = args.planner {
+                config.planner.kind = p;
+            }
+            serve(config)
+        }
+        Command::Plan(args) => plan(config, args),
+    }
+}
+
+fn serve(config: Config) -> Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(async move {
+        if config.server.metrics_enabled {
+            metrics::install(config.server.metrics_listen)
+                .with_context(|| format!("metrics listener on {}", config.server.metrics_listen))?;
+            tracing::info!(addr = %config.server.metrics_listen, "Prometheus metrics at /metrics");
+        }
+        let planner = build_planner(&config);
+        let mut handle = server::start(&config, planner).await?;
+        let trigger = handle.take_shutdown_trigger();
+        tokio::spawn(async move {
+            server::shutdown_signal().await;
+            if let Some(t) = trigger {
+                let _ = t.send(());
+            }
+        });
+        handle.wait().await?;
+        tracing::info!("stopped");
+        Ok(())
+    })
+}
+
+fn plan(config: Config, args: PlanArgs) -> Result<()> {
+    let cloud = read_point_cloud(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
+    let grippers = match args.grippers {
+        GripperChoice::Both => GripperSet::BOTH,
+        GripperChoice::Parallel => GripperSet { parallel: true, vacuum: false },
+        GripperChoice::Vacuum => GripperSet { parallel: false, vacuum: true },
+    };
+    let frame = Frame {
+        frame_id: args.input.display().to_string(),
+        sequence: 0,
+        input_points: cloud.points.len() + cloud.dropped_non_finite,
+        dropped_points: cloud.dropped_non_finite,
+        points: cloud.points,
+        camera_to_base: None,
+        workspace: None,
+        options: PlanOptions {
+            grippers,
+            max_grasps_per_gripper: args.max_grasps,
+            switching: Some(match args.switching {
+                SwitchingChoice::Zscore => SwitchingPolicy::ZScore,
+                SwitchingChoice::None => SwitchingPolicy::None,
+            }),
+            min_score: 0.0,
+            collision_check: !args.no_collision_check,
+            return_maps: false,
+        },
+    };
+    let planner = AnalyticPlanner::new(config.planner.analytic.clone(), config.limits.min_points as usize);
+    let outcome = planner.plan_frame(&frame, &EventSink::disabled())?;
+    println!(
+        "{}: {} points, planner {}, {:.1} ms",
+        frame.frame_id,
+        outcome.used_points,
+        planner.info().name,
+        outcome.timings.total().as_secs_f64() * 1e3
+    );
+    println!("{:>4} {:>8} {:>7} {:>6} {:>24} {:>24} {:>8}", "rank", "gripper", "score", "object", "position (m)", "approach", "width");
+    for (i, p) in outcome.switching.ranked_picks.iter().enumerate() {
+        let (pos, approach, width) = match p {
+            Pick::Parallel(g) => (g.center.coords, g.approach, format!("{:.3}", g.width)),
+            Pick::Vacuum(g) => (g.contact.coords, g.approach(), "-".into()),
+        };
+        println!(
+            "{:>4} {:>8} {:>7.3} {:>6} {:>24} {:>24} {:>8}",
+            i + 1,
+            p.gripper().name(),
+            p.score(),
+            p.object_id().map_or("-".into(), |o| o.to_string()),
+            format!("{:+.3} {:+.3} {:+.3}", pos.x, pos.y, pos.z),
+            format!("{:+.2} {:+.2} {:+.2}", approach.x, approach.y, approach.z),
+            width
+        );
+    }
+    for d in &outcome.switching.instances {
+        println!(
+            "object {:>3}: {:>8} ({} points, confidence {:.2})",
+            d.object_id,
+            d.gripper.name(),
+            d.num_points,
+            d.confidence
+        );
+    }
+    if let Some(path) = &args.graspnet_npy {
+        export::write(path, &export::graspnet_array(&outcome.parallel))
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {} parallel grasps to {}", outcome.parallel.len(), path.display());
+    }
+    if let Some(path) = &args.suction_npy {
+        export::write(path, &export::suction_array(&outcome.vacuum))
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {} vacuum grasps to {}", outcome.vacuum.len(), path.display());
+    }
+    Ok(())
+}

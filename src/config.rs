@@ -1,0 +1,191 @@
+//! The one configuration type of the server: every tunable number with its unit.
+//!
+//! Sources, later ones winning: built-in defaults, an optional TOML file, then environment
+//! variables `MULTIGRASP_<SECTION>__<KEY>` (e.g. `MULTIGRASP_SERVER__LISTEN=0.0.0.0:50051`,
+//! `MULTIGRASP_BATCHER__MAX_BATCH_SIZE=8`).
+
+use std::net::SocketAddr;
+use std::path::Path;
+use std::time::Duration;
+
+use figment::Figment;
+use figment::providers::{Env, Format, Serialized, Toml};
+use serde::{Deserialize, Serialize};
+
+use crate::planner::analytic::AnalyticConfig;
+
+/// Environment variable prefix for overrides.
+pub const ENV_PREFIX: &str = "MULTIGRASP_";
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub server: ServerConfig,
+    pub limits: Limits,
+    pub batcher: BatcherConfig,
+    pub planner: PlannerConfig,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// gRPC listen address.
+    pub listen: SocketAddr,
+    /// Prometheus metrics listen address; `metrics_enabled = false` turns it off.
+    pub metrics_listen: SocketAddr,
+    pub metrics_enabled: bool,
+    /// After SIGTERM/SIGINT, in-flight requests get this long to finish, milliseconds.
+    pub shutdown_grace_ms: u64,
+    /// HTTP/2 keep-alive ping interval, milliseconds (detects dead cells behind NAT).
+    pub http2_keepalive_ms: u64,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            metrics_listen: SocketAddr::from(([127, 0, 0, 1], 9464)),
+            metrics_enabled: true,
+            shutdown_grace_ms: 10_000,
+            http2_keepalive_ms: 30_000,
+        }
+    }
+}
+
+impl ServerConfig {
+    pub fn shutdown_grace(&self) -> Duration {
+        Duration::from_millis(self.shutdown_grace_ms)
+    }
+}
+
+/// Input limits, enforced before any work is queued.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// Largest cloud accepted, points. 1280×720 = 921 600 fits.
+    pub max_points: u32,
+    /// gRPC decode limit, bytes. tonic's default is 4 MiB; a 1280×720 xyz f32 cloud is
+    /// 11.06 MB, so the default here is 16 MiB.
+    pub max_message_bytes: usize,
+    /// Largest depth image accepted, pixels.
+    pub max_depth_pixels: u64,
+    /// Fewest finite points (after cropping) a frame must keep to be planned.
+    pub min_points: u32,
+    /// Longest frame_id accepted, bytes.
+    pub max_frame_id_bytes: usize,
+    /// Default and largest `max_grasps_per_gripper`.
+    pub default_max_grasps: u32,
+    pub max_grasps: u32,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_points: 1_048_576,
+            max_message_bytes: 16 * 1024 * 1024,
+            max_depth_pixels: 1_048_576,
+            min_points: 64,
+            max_frame_id_bytes: 128,
+            default_max_grasps: 20,
+            max_grasps: 1024,
+        }
+    }
+}
+
+/// Dynamic batcher in front of the planner (SPEC §6).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct BatcherConfig {
+    /// Frames computed together at most.
+    pub max_batch_size: usize,
+    /// Longest time the first frame of a batch waits for the batch to fill, microseconds.
+    pub max_queue_delay_us: u64,
+    /// Frames waiting at most; one more is refused with RESOURCE_EXHAUSTED at once.
+    pub queue_capacity: usize,
+}
+
+impl Default for BatcherConfig {
+    fn default() -> Self {
+        BatcherConfig {
+            max_batch_size: 4,
+            max_queue_delay_us: 2_000,
+            queue_capacity: 64,
+        }
+    }
+}
+
+impl BatcherConfig {
+    pub fn max_queue_delay(&self) -> Duration {
+        Duration::from_micros(self.max_queue_delay_us)
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum PlannerKind {
+    /// Geometric planner with no learning (PCA planarity + antipodal sampling).
+    #[default]
+    Analytic,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlannerConfig {
+    pub kind: PlannerKind,
+    pub analytic: AnalyticConfig,
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("configuration: {0}")]
+pub struct ConfigError(#[from] Box<figment::Error>);
+
+impl Config {
+    /// Defaults, then `file` if given, then `MULTIGRASP_*` environment variables.
+    pub fn load(file: Option<&Path>) -> Result<Config, ConfigError> {
+        let mut fig = Figment::from(Serialized::defaults(Config::default()));
+        if let Some(path) = file {
+            fig = fig.merge(Toml::file_exact(path));
+        }
+        fig = fig.merge(Env::prefixed(ENV_PREFIX).split("__"));
+        let config: Config = fig.extract().map_err(Box::new)?;
+        Ok(config)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_and_environment_override_defaults() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file(
+                "mg.toml",
+                "[batcher]\nmax_batch_size = 8\n[server]\nlisten = \"0.0.0.0:6000\"\n",
+            )?;
+            jail.set_env("MULTIGRASP_BATCHER__QUEUE_CAPACITY", "7");
+            let c = Config::load(Some(Path::new("mg.toml"))).map_err(|e| e.to_string())?;
+            assert_eq!(c.batcher.max_batch_size, 8);
+            assert_eq!(c.batcher.queue_capacity, 7);
+            assert_eq!(c.server.listen, "0.0.0.0:6000".parse().unwrap());
+            assert_eq!(c.limits, Limits::default());
+            Ok(())
+        });
+    }
+
+    #[test]
+    fn unknown_keys_are_refused() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file("bad.toml", "[batcher]\nmax_batch = 8\n")?;
+            assert!(Config::load(Some(Path::new("bad.toml"))).is_err());
+            Ok(())
+        });
+    }
+
+    #[test]
+    fn default_decode_limit_fits_a_1280x720_cloud() {
+        let l = Limits::default();
+        assert!(l.max_message_bytes > 1280 * 720 * 12 + 4096);
+        assert!(l.max_points as usize >= 1280 * 720);
+    }
+}

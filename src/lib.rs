@@ -1,0 +1,24 @@
+//! multigrasp: a gRPC grasp-planning service for one robot arm carrying a parallel-jaw
+//! gripper and a vacuum gripper on a tool changer.
+//!
+//! A frame's path: `api::convert` validates a `PlanRequest` into a [`frame::Frame`]; the
+//! [`batcher`] queues it for the planner worker; a [`planner::Planner`] turns frames into
+//! candidates; [`postprocess`] and [`switching`] make the [`plan::PlanOutcome`]; `api`
+//! encodes it back into proto answers.
+
+pub mod api;
+pub mod batcher;
+pub mod cli;
+pub mod config;
+pub mod error;
+pub mod export;
+pub mod frame;
+pub mod metrics;
+pub mod plan;
+pub mod planner;
+pub mod postprocess;
+pub mod server;
+pub mod switching;
+
+pub use config::Config;
+pub use error::PlanError;

@@ -1,0 +1,163 @@
+//! The analytic planner: geometry only, no learning. It is the product's planner until a
+//! trained model ships and the baseline row of every results table after that.
+//!
+//! Per frame: crop and sample; find the support plane (RANSAC) and keep the points above it;
+//! cluster them into instances; estimate PCA normals; then
+//! - vacuum: every object point with a planar neighbourhood facing the camera is a
+//!   candidate, scored by planarity × facing;
+//! - parallel: antipodal pairs — seeds spread by farthest point sampling, each paired with
+//!   the points of its instance within the maximum finger opening whose normal lines both
+//!   lie inside the friction cone of the closing line; scored `1.1 − μ_min` (GSNet's score
+//!   convention, μ_min = tan of the larger cone angle).
+//! Candidates then go through the shared post-processing (collision, NMS, switching).
+
+pub mod parallel;
+pub mod support_plane;
+pub mod vacuum;
+
+use multigrasp_geometry::Point;
+use multigrasp_geometry::grasp::GripperKind;
+use multigrasp_geometry::instances::{ClusterConfig, euclidean_clusters};
+use multigrasp_geometry::neighbors::KdTree;
+use multigrasp_geometry::normals::{NeighbourhoodSearch, NormalConfig, NormalEstimate, estimate_normals};
+use serde::{Deserialize, Serialize};
+
+use crate::error::PlanError;
+use crate::frame::{Frame, SwitchingPolicy};
+use crate::plan::{EventSink, PlanOutcome, StageTimings};
+use crate::planner::prepare::crop_and_sample;
+use crate::planner::{BatchItem, Planner, PlannerInfo};
+use crate::postprocess::{FrameCandidates, PostprocessConfig, finish};
+use parallel::AntipodalConfig;
+use support_plane::{SupportPlaneConfig, find_support_plane};
+use vacuum::VacuumConfig;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AnalyticConfig {
+    /// Points sampled from the cropped cloud (SPEC §3 default).
+    pub sample_points: usize,
+    pub sample_seed: u64,
+    pub support_plane: SupportPlaneConfig,
+    /// Points this far above the support plane or more are object points, metres.
+    pub object_clearance_m: f32,
+    pub instances: ClusterConfig,
+    /// PCA neighbourhood radius for normals (SuctionNet's 0.015 m), metres.
+    pub normal_radius_m: f32,
+    pub vacuum: VacuumConfig,
+    pub parallel: AntipodalConfig,
+    pub postprocess: PostprocessConfig,
+}
+
+impl Default for AnalyticConfig {
+    fn default() -> Self {
+        AnalyticConfig {
+            sample_points: 20_000,
+            sample_seed: 0,
+            support_plane: SupportPlaneConfig::default(),
+            object_clearance_m: 0.008,
+            instances: ClusterConfig::default(),
+            normal_radius_m: 0.015,
+            vacuum: VacuumConfig::default(),
+            parallel: AntipodalConfig::default(),
+            postprocess: PostprocessConfig::default(),
+        }
+    }
+}
+
+pub struct AnalyticPlanner {
+    config: AnalyticConfig,
+    min_points: usize,
+}
+
+impl AnalyticPlanner {
+    /// `min_points`: fewest points a cropped frame must keep.
+    pub fn new(config: AnalyticConfig, min_points: usize) -> Self {
+        AnalyticPlanner { config, min_points }
+    }
+
+    pub fn plan_frame(&self, frame: &Frame, events: &EventSink) -> Result<PlanOutcome, PlanError> {
+        let cfg = &self.config;
+        let mut timings = StageTimings::default();
+        let points = timings.time("prepare", || {
+            crop_and_sample(frame, cfg.sample_points, self.min_points, cfg.sample_seed)
+        })?;
+        let n = points.len();
+        let plane = timings.time("support_plane", || find_support_plane(&points, &cfg.support_plane));
+        let object_idx: Vec<u32> = (0..n as u32)
+            .filter(|&i| plane.is_none_or(|pl| pl.distance(&points[i as usize]) > cfg.object_clearance_m))
+            .collect();
+        let object_points: Vec<Point> = object_idx.iter().map(|&i| points[i as usize]).collect();
+        let mut candidates = FrameCandidates {
+            instance: vec![None; n],
+            selector: None,
+            parallel: Vec::new(),
+            vacuum: Vec::new(),
+            objectness: vec![0.0; n],
+            parallel_graspness: vec![0.0; n],
+            vacuum_graspness: vec![0.0; n],
+            points,
+        };
+        if !object_points.is_empty() {
+            let labels = timings.time("instances", || euclidean_clusters(&object_points, &cfg.instances))
+                .map_err(|e| PlanError::Internal(format!("instances: {e}")))?
+                .labels;
+            let tree = KdTree::new(&object_points).map_err(|e| PlanError::Internal(format!("kd-tree: {e}")))?;
+            let normals: Vec<NormalEstimate> = timings
+                .time("normals", || {
+                    estimate_normals(
+                        &object_points,
+                        &tree,
+                        &NormalConfig {
+                            search: NeighbourhoodSearch::Radius { radius_m: cfg.normal_radius_m },
+                            ..NormalConfig::default()
+                        },
+                    )
+                })
+                .map_err(|e| PlanError::Internal(format!("normals: {e}")))?;
+            for (k, &i) in object_idx.iter().enumerate() {
+                candidates.instance[i as usize] = labels[k];
+                candidates.objectness[i as usize] = 1.0;
+            }
+            let scene = vacuum::ObjectScene { points: &object_points, normals: &normals, instance: &labels, tree: &tree };
+            if frame.options.grippers.vacuum {
+                let (grasps, scores) = timings.time("vacuum", || vacuum::plan(&scene, &cfg.vacuum));
+                for (k, &i) in object_idx.iter().enumerate() {
+                    candidates.vacuum_graspness[i as usize] = scores[k];
+                }
+                candidates.vacuum = grasps;
+            }
+            if frame.options.grippers.parallel {
+                let (grasps, seed_scores) = timings.time("parallel", || parallel::plan(&scene, &cfg.parallel))?;
+                for (k, s) in seed_scores {
+                    candidates.parallel_graspness[object_idx[k as usize] as usize] = s;
+                }
+                candidates.parallel = grasps;
+            }
+        }
+        Ok(finish(frame, candidates, SwitchingPolicy::ZScore, &cfg.postprocess, events, &mut timings))
+    }
+}
+
+impl Planner for AnalyticPlanner {
+    fn info(&self) -> PlannerInfo {
+        PlannerInfo {
+            name: "analytic".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            parameter_count: 0,
+            grippers: GripperKind::ALL.to_vec(),
+            weights_sha256: None,
+            has_selector: false,
+            default_switching: SwitchingPolicy::ZScore,
+            sample_points: self.config.sample_points,
+            provenance: "analytic planner, no learned parameters: RANSAC support plane, Euclidean \
+                         instances, PCA planarity for vacuum, antipodal pairs scored by the friction \
+                         cone for parallel"
+                .into(),
+        }
+    }
+
+    fn plan_batch(&mut self, batch: &[BatchItem<'_>]) -> Vec<Result<PlanOutcome, PlanError>> {
+        batch.iter().map(|item| self.plan_frame(item.frame, item.events)).collect()
+    }
+}

@@ -1,0 +1,52 @@
+//! The `Planner` trait the batcher drives, and the planners that implement it.
+
+pub mod analytic;
+pub mod prepare;
+
+use multigrasp_geometry::grasp::GripperKind;
+
+use crate::config::{Config, PlannerKind};
+use crate::error::PlanError;
+use crate::frame::{Frame, SwitchingPolicy};
+use crate::plan::{EventSink, PlanOutcome};
+
+/// What a planner is, for `GetModelInfo` and logs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannerInfo {
+    pub name: String,
+    pub version: String,
+    pub parameter_count: u64,
+    pub grippers: Vec<GripperKind>,
+    /// sha256 of the weights file, for planners that have one.
+    pub weights_sha256: Option<String>,
+    /// Whether `SwitchingPolicy::Learned` is available.
+    pub has_selector: bool,
+    pub default_switching: SwitchingPolicy,
+    /// Points sampled from each cropped frame.
+    pub sample_points: usize,
+    pub provenance: String,
+}
+
+/// One frame of a batch, with the sink for its partial results.
+pub struct BatchItem<'a> {
+    pub frame: &'a Frame,
+    pub events: &'a EventSink,
+}
+
+/// A grasp planner. One batcher worker owns it, so it may keep mutable scratch state;
+/// `plan_batch` must return exactly one result per item, in order.
+pub trait Planner: Send + 'static {
+    fn info(&self) -> PlannerInfo;
+
+    fn plan_batch(&mut self, batch: &[BatchItem<'_>]) -> Vec<Result<PlanOutcome, PlanError>>;
+}
+
+/// The planner the configuration asks for.
+pub fn build_planner(config: &Config) -> Box<dyn Planner> {
+    match config.planner.kind {
+        PlannerKind::Analytic => Box::new(analytic::AnalyticPlanner::new(
+            config.planner.analytic.clone(),
+            config.limits.min_points as usize,
+        )),
+    }
+}

@@ -1,0 +1,138 @@
+//! Grasp post-processing shared by every planner: score filter, model-free collision check,
+//! NMS, top-k, object assignment, the switching strategy and the per-point switching mask.
+
+pub mod collision;
+pub mod nms;
+
+use multigrasp_geometry::Point;
+use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
+use serde::{Deserialize, Serialize};
+
+use crate::frame::{Frame, SwitchingPolicy};
+use crate::plan::{EventSink, GraspMaps, PlanOutcome, StageEvent, StageTimings};
+use crate::switching::{SwitchingInput, decide};
+use collision::{CollisionConfig, CollisionDetector};
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PostprocessConfig {
+    /// graspnetAPI NMS: translation (m) and rotation (degrees) thresholds.
+    pub parallel_nms_translation_m: f32,
+    pub parallel_nms_rotation_deg: f32,
+    /// suctionnetAPI NMS distance, metres.
+    pub vacuum_nms_translation_m: f32,
+    pub collision: CollisionConfig,
+}
+
+impl Default for PostprocessConfig {
+    fn default() -> Self {
+        PostprocessConfig {
+            parallel_nms_translation_m: 0.03,
+            parallel_nms_rotation_deg: 30.0,
+            vacuum_nms_translation_m: 0.02,
+            collision: CollisionConfig::default(),
+        }
+    }
+}
+
+/// Raw candidates of one frame with the per-point context the planner computed.
+pub struct FrameCandidates {
+    /// The points the planner used (camera frame).
+    pub points: Vec<Point>,
+    /// Instance of each used point.
+    pub instance: Vec<Option<u32>>,
+    /// Per-point selector probabilities, for planners with a selector head.
+    pub selector: Option<Vec<[f32; 3]>>,
+    pub parallel: Vec<ParallelGrasp>,
+    pub vacuum: Vec<VacuumGrasp>,
+    /// Per-point maps, filled by the planner (objectness, graspness); the switching mask is
+    /// added here. Only kept when the request asks for maps.
+    pub objectness: Vec<f32>,
+    pub parallel_graspness: Vec<f32>,
+    pub vacuum_graspness: Vec<f32>,
+}
+
+/// Turns candidates into the frame's answer, publishing partial results on `events`.
+pub fn finish(
+    frame: &Frame,
+    mut c: FrameCandidates,
+    default_policy: SwitchingPolicy,
+    config: &PostprocessConfig,
+    events: &EventSink,
+    timings: &mut StageTimings,
+) -> PlanOutcome {
+    let opts = &frame.options;
+    let limit = opts.max_grasps_per_gripper;
+    let vacuum = if opts.grippers.vacuum {
+        timings.time("vacuum_postprocess", || {
+            c.vacuum.retain(|g| g.score >= opts.min_score);
+            nms::nms_vacuum(&c.vacuum, config.vacuum_nms_translation_m, limit)
+        })
+    } else {
+        Vec::new()
+    };
+    let parallel = if opts.grippers.parallel {
+        timings.time("parallel_postprocess", || {
+            c.parallel.retain(|g| g.score >= opts.min_score && g.width.is_finite());
+            if opts.collision_check {
+                let detector = CollisionDetector::new(&c.points, config.collision);
+                c.parallel.retain(|g| !detector.collides(g));
+            }
+            nms::nms_parallel(
+                &c.parallel,
+                config.parallel_nms_translation_m,
+                config.parallel_nms_rotation_deg.to_radians(),
+                limit,
+            )
+        })
+    } else {
+        Vec::new()
+    };
+    let policy = opts.switching.unwrap_or(default_policy);
+    let switching = timings.time("switching", || {
+        decide(&SwitchingInput {
+            policy,
+            grippers: opts.grippers,
+            parallel: &parallel,
+            vacuum: &vacuum,
+            instance: &c.instance,
+            selector: c.selector.as_deref(),
+            max_picks: limit * opts.grippers.iter().count(),
+        })
+    });
+    let maps = opts.return_maps.then(|| {
+        let chosen: std::collections::BTreeMap<u32, _> =
+            switching.instances.iter().map(|d| (d.object_id, d.gripper)).collect();
+        let gripper = c
+            .instance
+            .iter()
+            .map(|id| id.and_then(|id| chosen.get(&id).copied()))
+            .collect();
+        GraspMaps {
+            points: std::mem::take(&mut c.points),
+            objectness: std::mem::take(&mut c.objectness),
+            parallel_graspness: std::mem::take(&mut c.parallel_graspness),
+            vacuum_graspness: std::mem::take(&mut c.vacuum_graspness),
+            gripper,
+            instance: std::mem::take(&mut c.instance),
+        }
+    });
+    if let Some(m) = &maps {
+        events.emit(|| StageEvent::Maps(m.clone()));
+    }
+    if opts.grippers.vacuum {
+        events.emit(|| StageEvent::Vacuum(vacuum.clone()));
+    }
+    if opts.grippers.parallel {
+        events.emit(|| StageEvent::Parallel(parallel.clone()));
+    }
+    let used_points = maps.as_ref().map_or(c.points.len(), |m| m.points.len());
+    PlanOutcome {
+        parallel,
+        vacuum,
+        switching,
+        maps,
+        used_points,
+        timings: std::mem::take(timings),
+    }
+}

@@ -1,0 +1,124 @@
+//! Grasp non-maximum suppression, as graspnetAPI (`GraspGroup.nms`) and suctionnetAPI do:
+//! greedy in descending score; a grasp is suppressed by a kept one that is close in
+//! translation and (parallel only) in rotation.
+
+use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
+use multigrasp_geometry::nalgebra::Matrix3;
+
+/// Angle of the rotation taking `a` to `b`, radians.
+pub fn rotation_angle(a: &Matrix3<f32>, b: &Matrix3<f32>) -> f32 {
+    let cos = (((a.transpose() * b).trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
+    cos.acos()
+}
+
+/// Indices of `scores` in descending score order (NaN last), stable for ties.
+fn by_score_desc(scores: impl Iterator<Item = f32>) -> Vec<usize> {
+    let scores: Vec<f32> = scores.collect();
+    let mut order: Vec<usize> = (0..scores.len()).collect();
+    order.sort_by(|&i, &j| scores[j].total_cmp(&scores[i]));
+    order
+}
+
+/// Keeps at most `limit` parallel grasps; a candidate within `translation_m` and
+/// `rotation_rad` of a kept grasp is suppressed. Output is best first.
+pub fn nms_parallel(
+    grasps: &[ParallelGrasp],
+    translation_m: f32,
+    rotation_rad: f32,
+    limit: usize,
+) -> Vec<ParallelGrasp> {
+    let t2 = translation_m * translation_m;
+    let mut kept: Vec<(ParallelGrasp, Matrix3<f32>)> = Vec::new();
+    for i in by_score_desc(grasps.iter().map(|g| g.score)) {
+        if kept.len() >= limit {
+            break;
+        }
+        let g = grasps[i];
+        let r = *g.rotation().matrix();
+        let suppressed = kept.iter().any(|(k, kr)| {
+            (k.center - g.center).norm_squared() < t2 && rotation_angle(kr, &r) < rotation_rad
+        });
+        if !suppressed {
+            kept.push((g, r));
+        }
+    }
+    kept.into_iter().map(|(g, _)| g).collect()
+}
+
+/// Keeps at most `limit` vacuum grasps at least `translation_m` apart, best first.
+pub fn nms_vacuum(grasps: &[VacuumGrasp], translation_m: f32, limit: usize) -> Vec<VacuumGrasp> {
+    let t2 = translation_m * translation_m;
+    let mut kept: Vec<VacuumGrasp> = Vec::new();
+    for i in by_score_desc(grasps.iter().map(|g| g.score)) {
+        if kept.len() >= limit {
+            break;
+        }
+        let g = grasps[i];
+        if !kept.iter().any(|k| (k.contact - g.contact).norm_squared() < t2) {
+            kept.push(g);
+        }
+    }
+    kept
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use multigrasp_geometry::nalgebra::{Point3, Vector3};
+
+    fn pg(x: f32, angle: f32, score: f32) -> ParallelGrasp {
+        ParallelGrasp {
+            center: Point3::new(x, 0.0, 0.5),
+            approach: Vector3::new(0.0, 0.0, 1.0),
+            angle,
+            width: 0.05,
+            depth: 0.02,
+            score,
+            object_id: None,
+        }
+    }
+
+    #[test]
+    fn rotation_angle_of_hand_computed_rotations() {
+        let a = *pg(0.0, 0.0, 1.0).rotation().matrix();
+        let b = *pg(0.0, 0.5, 1.0).rotation().matrix();
+        assert!((rotation_angle(&a, &b) - 0.5).abs() < 1e-4);
+        assert!(rotation_angle(&a, &a) < 1e-3);
+    }
+
+    #[test]
+    fn close_and_similar_grasps_are_suppressed_by_the_better_one() {
+        let grasps = [
+            pg(0.0, 0.0, 0.5),
+            pg(0.01, 0.1, 0.9), // near the first, similar rotation, better
+            pg(0.01, 1.2, 0.4), // near but rotated by > 30°: kept
+            pg(0.1, 0.0, 0.3),  // far: kept
+        ];
+        let kept = nms_parallel(&grasps, 0.03, 30f32.to_radians(), 10);
+        let scores: Vec<f32> = kept.iter().map(|g| g.score).collect();
+        assert_eq!(scores, vec![0.9, 0.4, 0.3]);
+    }
+
+    #[test]
+    fn limit_caps_the_output() {
+        let grasps: Vec<_> = (0..10).map(|i| pg(i as f32 * 0.1, 0.0, i as f32)).collect();
+        let kept = nms_parallel(&grasps, 0.03, 0.5, 3);
+        assert_eq!(kept.iter().map(|g| g.score).collect::<Vec<_>>(), vec![9.0, 8.0, 7.0]);
+    }
+
+    #[test]
+    fn vacuum_nms_by_distance() {
+        let v = |x: f32, s: f32| VacuumGrasp {
+            contact: Point3::new(x, 0.0, 0.5),
+            normal: -Vector3::z(),
+            score: s,
+            object_id: None,
+        };
+        let kept = nms_vacuum(&[v(0.0, 0.2), v(0.015, 0.8), v(0.03, 0.5)], 0.02, 10);
+        // 0.015 (0.8) suppresses both 0.0 and 0.03 (within 2 cm).
+        assert_eq!(kept.len(), 1);
+        assert_eq!(kept[0].score, 0.8);
+        let kept = nms_vacuum(&[v(0.0, 0.2), v(0.025, 0.8)], 0.02, 10);
+        assert_eq!(kept.len(), 2);
+    }
+}

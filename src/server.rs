@@ -1,0 +1,167 @@
+//! Server assembly: the planner service behind the batcher, grpc.health.v1, reflection,
+//! message limits, and a graceful drain on shutdown.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio::sync::{oneshot, watch};
+use tokio::task::JoinHandle;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::Server;
+
+use multigrasp_proto::v1::grasp_planner_server::GraspPlannerServer;
+
+use crate::api::PlannerService;
+use crate::batcher::Batcher;
+use crate::config::Config;
+use crate::planner::Planner;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error("cannot bind {addr}: {source}")]
+    Bind { addr: SocketAddr, source: std::io::Error },
+    #[error("cannot start the planner worker: {0}")]
+    Worker(std::io::Error),
+    #[error("reflection service: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    #[error("transport: {0}")]
+    Transport(#[from] tonic::transport::Error),
+    #[error("server task failed: {0}")]
+    Join(#[from] tokio::task::JoinError),
+}
+
+/// A running server; `shutdown` drains it.
+pub struct ServerHandle {
+    pub addr: SocketAddr,
+    shutdown: Option<oneshot::Sender<()>>,
+    task: JoinHandle<Result<(), ServeError>>,
+}
+
+impl ServerHandle {
+    /// Starts the drain and waits for the server to stop (at most the grace period).
+    pub async fn shutdown(mut self) -> Result<(), ServeError> {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+        (&mut self.task).await?
+    }
+
+    /// Waits for the server task without triggering shutdown.
+    pub async fn wait(mut self) -> Result<(), ServeError> {
+        (&mut self.task).await?
+    }
+
+    /// A trigger that starts the drain from elsewhere (a signal handler).
+    pub fn take_shutdown_trigger(&mut self) -> Option<oneshot::Sender<()>> {
+        self.shutdown.take()
+    }
+}
+
+/// Tonic reports an oversized request as OUT_OF_RANGE before any handler runs; gRPC's
+/// convention (SPEC §6) is RESOURCE_EXHAUSTED for size limits.
+fn remap_oversized<B>(mut resp: http::Response<B>) -> http::Response<B> {
+    let h = resp.headers_mut();
+    let oversized = h.get("grpc-status").is_some_and(|v| v == "11")
+        && h.get("grpc-message")
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|m| m.contains("too%20large") || m.contains("too large"));
+    if oversized {
+        h.insert("grpc-status", http::HeaderValue::from_static("8"));
+    }
+    resp
+}
+
+/// Binds `config.server.listen` (port 0 picks a free port) and serves `planner`.
+pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerHandle, ServeError> {
+    let addr = config.server.listen;
+    let listener = TcpListener::bind(addr).await.map_err(|source| ServeError::Bind { addr, source })?;
+    let local = listener.local_addr().map_err(|source| ServeError::Bind { addr, source })?;
+    let batcher = Arc::new(Batcher::start(planner, config.batcher.clone()).map_err(ServeError::Worker)?);
+    let info = batcher.info().clone();
+    let (drain_tx, drain_rx) = watch::channel(false);
+    let service = PlannerService::new(batcher.clone(), config.limits.clone(), drain_rx);
+
+    let (health_reporter, health_service) = tonic_health::server::health_reporter();
+    health_reporter.set_serving::<GraspPlannerServer<PlannerService>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(multigrasp_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let limit = config.limits.max_message_bytes;
+    let planner_service = GraspPlannerServer::new(service)
+        .max_decoding_message_size(limit)
+        .max_encoding_message_size(limit);
+
+    let (shutdown_tx, shutdown_rx) = oneshot::channel::<()>();
+    let grace = config.server.shutdown_grace();
+    let keepalive = Duration::from_millis(config.server.http2_keepalive_ms);
+    let (drain_started_tx, drain_started_rx) = oneshot::channel::<()>();
+    let on_shutdown = {
+        let reporter = health_reporter.clone();
+        let batcher = batcher.clone();
+        async move {
+            let _ = shutdown_rx.await;
+            tracing::info!("shutdown requested: NOT_SERVING, draining in-flight frames");
+            reporter.set_not_serving::<GraspPlannerServer<PlannerService>>().await;
+            reporter.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+            batcher.start_draining();
+            let _ = drain_tx.send(true);
+            let _ = drain_started_tx.send(());
+        }
+    };
+    let serve = Server::builder()
+        .http2_keepalive_interval(Some(keepalive))
+        .layer(tower::util::MapResponseLayer::new(remap_oversized))
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(planner_service)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), on_shutdown);
+    tracing::info!(%local, planner = %info.name, "serving multigrasp.v1.GraspPlanner");
+    let task = tokio::spawn(async move {
+        let serve = tokio::spawn(serve);
+        let abort = serve.abort_handle();
+        let grace_timer = async move {
+            if drain_started_rx.await.is_ok() {
+                tokio::time::sleep(grace).await;
+            } else {
+                std::future::pending::<()>().await;
+            }
+        };
+        tokio::select! {
+            r = serve => { r??; }
+            _ = grace_timer => {
+                tracing::warn!(grace_ms = grace.as_millis() as u64, "grace period over: closing remaining streams");
+                abort.abort();
+            }
+        }
+        // The last handle to the batcher joins its worker (finishing queued frames) when
+        // dropped: do that off the async runtime.
+        let _ = tokio::task::spawn_blocking(move || drop(batcher)).await;
+        Ok(())
+    });
+    Ok(ServerHandle { addr: local, shutdown: Some(shutdown_tx), task })
+}
+
+/// Resolves on SIGINT or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}

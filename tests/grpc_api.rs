@@ -1,0 +1,146 @@
+//! The gRPC API end to end against a real server on a loopback port.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+use futures::StreamExt;
+use multigrasp_proto::v1 as pb;
+use tonic::Code;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plan_streams_maps_vacuum_parallel_switching_summary_in_order() {
+    let server = start_server(&test_config()).await;
+    let mut c = client(server.addr).await;
+    let mut req = cloud_request("scene-1", 7, &scene_points(20_000, 1));
+    req.options = Some(pb::PlanOptions { return_maps: true, max_grasps_per_gripper: 15, ..Default::default() });
+    req.camera_to_base = Some(pb::Pose {
+        translation: Some(pb::Vec3 { x: 0.5, y: 0.0, z: 0.9 }),
+        rotation: Some(pb::Quaternion { x: 1.0, y: 0.0, z: 0.0, w: 0.0 }),
+    });
+    let mut stream = c.plan(req).await.unwrap().into_inner();
+    let mut kinds = Vec::new();
+    let mut vacuum = Vec::new();
+    let mut summary = None;
+    let mut switching = None;
+    while let Some(ev) = stream.next().await {
+        let ev = ev.unwrap();
+        assert_eq!((ev.frame_id.as_str(), ev.sequence), ("scene-1", 7));
+        match ev.event.unwrap() {
+            pb::plan_event::Event::Maps(m) => {
+                assert_eq!(m.points_xyz_le_f32.len(), m.num_points as usize * 12);
+                assert_eq!(m.gripper_u8.len(), m.num_points as usize);
+                kinds.push("maps");
+            }
+            pb::plan_event::Event::VacuumGrasps(s) => {
+                vacuum = s.grasps;
+                kinds.push("vacuum");
+            }
+            pb::plan_event::Event::ParallelGrasps(s) => {
+                assert!(s.grasps.len() <= 15);
+                kinds.push("parallel");
+            }
+            pb::plan_event::Event::Switching(s) => {
+                switching = Some(s);
+                kinds.push("switching");
+            }
+            pb::plan_event::Event::Summary(s) => {
+                summary = Some(s);
+                kinds.push("summary");
+            }
+        }
+    }
+    assert_eq!(kinds, ["maps", "vacuum", "parallel", "switching", "summary"]);
+    // The box top and the sphere caps are flat enough for the cup.
+    assert!(!vacuum.is_empty());
+    assert!(vacuum.len() <= 15);
+    assert!(vacuum.windows(2).all(|w| w[0].score >= w[1].score));
+    let g = &vacuum[0];
+    assert_eq!(g.gripper, pb::GripperType::Vacuum as i32);
+    assert!(g.object_id >= 0);
+    // Base frame: rotated 180° about x, so z_base = 0.9 - z_cam.
+    let base = g.pose_in_base.as_ref().unwrap().translation.as_ref().unwrap();
+    let cam = g.position.as_ref().unwrap();
+    assert!((base.z - (0.9 - cam.z)).abs() < 1e-4);
+    let s = summary.unwrap();
+    assert_eq!(s.used_points, 20_000);
+    assert_eq!(s.planner, "analytic");
+    assert!(s.stages.iter().any(|t| t.stage == "normals"));
+    let sw = switching.unwrap();
+    assert_eq!(sw.policy, pb::SwitchingPolicy::Zscore as i32);
+    assert!(sw.recommended_pick.is_some());
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn model_info_health_and_reflection() {
+    let server = start_server(&test_config()).await;
+    let mut c = client(server.addr).await;
+    let info = c.get_model_info(pb::GetModelInfoRequest {}).await.unwrap().into_inner();
+    assert_eq!(info.planner, "analytic");
+    assert_eq!(info.parameter_count, 0);
+    assert!(!info.has_selector);
+    assert_eq!(info.grippers.len(), 2);
+    assert!(info.limits.unwrap().max_message_bytes >= 1280 * 720 * 12);
+
+    let channel = tonic::transport::Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    let status = health
+        .check(tonic_health::pb::HealthCheckRequest { service: "multigrasp.v1.GraspPlanner".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(status.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::{ServerReflectionRequest, server_reflection_request::MessageRequest, server_reflection_response::MessageResponse};
+    let mut refl = ServerReflectionClient::new(channel);
+    let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
+    let mut resp = refl.server_reflection_info(futures::stream::iter([req])).await.unwrap().into_inner();
+    let first = resp.next().await.unwrap().unwrap();
+    let Some(MessageResponse::ListServicesResponse(list)) = first.message_response else { panic!("no service list") };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    assert!(names.contains(&"multigrasp.v1.GraspPlanner".to_string()), "{names:?}");
+    assert!(names.contains(&"grpc.health.v1.Health".to_string()), "{names:?}");
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_reports_not_serving_while_draining() {
+    let mut config = test_config();
+    config.server.shutdown_grace_ms = 2_000;
+    let server = start_server(&config).await;
+    let channel = tonic::transport::Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    // A long-lived stream keeps the server draining (not stopped) for a while.
+    let mut c = client(server.addr).await;
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let mut answers = c.plan_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    tx.send(cloud_request("a", 0, &scene_points(2_000, 3))).await.unwrap();
+    assert!(answers.next().await.unwrap().unwrap().error.is_none());
+    let watch = tokio::spawn(async move {
+        let req = tonic_health::pb::HealthCheckRequest { service: "multigrasp.v1.GraspPlanner".into() };
+        let mut stream = health.watch(req).await.unwrap().into_inner();
+        let mut seen = Vec::new();
+        while let Some(Ok(s)) = stream.next().await {
+            seen.push(s.status);
+            if s.status == tonic_health::pb::health_check_response::ServingStatus::NotServing as i32 {
+                break;
+            }
+        }
+        seen
+    });
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let shutdown = tokio::spawn(server.shutdown());
+    let seen = tokio::time::timeout(Duration::from_secs(5), watch).await.unwrap().unwrap();
+    assert_eq!(seen.last(), Some(&(tonic_health::pb::health_check_response::ServingStatus::NotServing as i32)));
+    // The draining server ends the open stream with UNAVAILABLE.
+    let end = tokio::time::timeout(Duration::from_secs(5), answers.next()).await.unwrap();
+    match end {
+        Some(Err(s)) => assert_eq!(s.code(), Code::Unavailable),
+        other => panic!("expected UNAVAILABLE, got {other:?}"),
+    }
+    drop(tx);
+    tokio::time::timeout(Duration::from_secs(10), shutdown).await.unwrap().unwrap().unwrap();
+}
