@@ -16,9 +16,15 @@ fn bench(c: &mut Criterion) {
     let scene_cfg = SceneConfig::default();
     let probe = Scene::generate(&lib, SceneSplit::Train, &scene_cfg, 1).expect("scene");
     let t = std::time::Instant::now();
+    // Only the probe scene's objects: the benchmark scene is always the same seed.
     let labels: HashMap<u32, ObjectLabels> =
-        lib.objects.iter().map(|o| (o.id, compute_object_labels(o, &cfg))).collect();
-    eprintln!("object labels for {} objects: {:.1} s", lib.objects.len(), t.elapsed().as_secs_f64());
+        probe.objects.iter().map(|o| (o.model.id, compute_object_labels(&o.model, &cfg))).collect();
+    eprintln!(
+        "object labels for the scene's {} objects: {:.1} s ({} label points)",
+        probe.objects.len(),
+        t.elapsed().as_secs_f64(),
+        labels.values().map(|l| l.points.len()).sum::<usize>()
+    );
     let get = |id: u32| labels.get(&id);
     let mut g = c.benchmark_group("sim");
     g.sample_size(10);

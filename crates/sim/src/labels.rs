@@ -14,7 +14,10 @@ use crate::grasp_physics::parallel::{check_volume, find_contacts, lowest_z, Grip
 use crate::grasp_physics::vacuum::{cup_collides, seal_score, wrench_score, SuctionCupModel};
 use crate::objects::{GripperClass, ObjectModel};
 use crate::scene::Scene;
-use crate::spatial::{farthest_points, PointGrid};
+use crate::spatial::{farthest_points, voxel_downsample, PointGrid};
+
+/// Cell of the scene-point grid, m (about half the gripper's reach keeps lookups few).
+const GRID_CELL: f32 = 0.05;
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -43,6 +46,9 @@ pub struct LabelConfig {
     pub vacuum_point_spacing: f32,
     pub min_vacuum_points: usize,
     pub max_vacuum_points: usize,
+    /// Scene collision points are voxel-downsampled to this size for label collision checks
+    /// (GSNet's model-free collision detector uses a voxelised scene cloud too), m.
+    pub collision_voxel: f32,
     /// A label grasp counts towards graspness when force-closed at this friction (GSNet 0.8).
     pub graspness_mu: f32,
     /// Vacuum graspness below this after rescaling is zeroed (SPEC §4).
@@ -60,12 +66,13 @@ impl Default for LabelConfig {
             num_views: 300,
             num_angles: 12,
             depths: vec![0.01, 0.02, 0.03, 0.04],
-            parallel_point_spacing: 0.012,
+            parallel_point_spacing: 0.02,
             min_parallel_points: 16,
-            max_parallel_points: 256,
-            vacuum_point_spacing: 0.006,
+            max_parallel_points: 128,
+            vacuum_point_spacing: 0.008,
             min_vacuum_points: 32,
-            max_vacuum_points: 1024,
+            max_vacuum_points: 512,
+            collision_voxel: 0.005,
             graspness_mu: 0.8,
             vacuum_floor: 0.1,
             visible_distance: 0.01,
@@ -216,8 +223,10 @@ pub fn compute_scene_labels<'a>(
     object_labels: &(dyn Fn(u32) -> Option<&'a ObjectLabels> + Sync),
     cfg: &LabelConfig,
 ) -> SceneLabels {
-    let (points, _) = scene.surface_points();
-    let grid = PointGrid::new(&points, 0.02);
+    let (dense, _) = scene.surface_points();
+    let points: Vec<Point3<f32>> =
+        voxel_downsample(&dense, cfg.collision_voxel).into_iter().map(|i| dense[i as usize]).collect();
+    let grid = PointGrid::new(&points, GRID_CELL);
     let views = grasp_views(cfg.num_views);
     let (na, nd) = (cfg.num_angles, cfg.depths.len());
     let g = &cfg.gripper;
@@ -239,11 +248,15 @@ pub fn compute_scene_labels<'a>(
                 .enumerate()
                 .map(|(pi, p)| {
                     let pw = obj.pose * p;
-                    let near = grid.within(&points, &pw, reach);
+                    let offsets: Vec<Vector3<f32>> =
+                        grid.within(&points, &pw, reach).into_iter().map(|i| points[i as usize] - pw).collect();
                     let mut free = vec![false; cfg.num_views * na * nd];
                     let mut good = 0usize;
-                    let mut local: Vec<[f32; 3]> = Vec::with_capacity(near.len());
-                    let mut rotated: Vec<[f32; 3]> = Vec::with_capacity(near.len());
+                    let mut local: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
+                    let mut rotated: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
+                    let mut table_ok = vec![false; na * nd];
+                    let y_lim = g.max_width / 2.0 + g.finger_width;
+                    let lim2 = y_lim * y_lim + g.height * g.height / 4.0;
                     for (v, view) in views.iter().enumerate() {
                         let base = (pi * cfg.num_views + v) * na * nd;
                         let s = &labels.scores[base..base + na * nd];
@@ -251,34 +264,43 @@ pub fn compute_scene_labels<'a>(
                             continue;
                         }
                         let r0 = r_obj * approach_to_matrix(&-view, 0.0);
-                        let rt = r0.transpose();
+                        // The table test needs no points: do it first and skip hopeless views.
+                        let mut any = false;
+                        for a in 0..na {
+                            let r = r0 * approach_to_matrix(&Vector3::x(), cfg.angle(a));
+                            for (d, &depth) in cfg.depths.iter().enumerate() {
+                                let i = a * nd + d;
+                                table_ok[i] = s[i] > 0 && lowest_z(&pw, &r, labels.widths[base + i], depth, g) >= -g.table_tolerance;
+                                any |= table_ok[i];
+                            }
+                        }
+                        if !any {
+                            continue;
+                        }
+                        let (ax, ay, az): (Vector3<f32>, Vector3<f32>, Vector3<f32>) = (r0.column(0).into(), r0.column(1).into(), r0.column(2).into());
                         local.clear();
-                        let y_lim = g.max_width / 2.0 + g.finger_width;
-                        let lim2 = y_lim * y_lim + g.height * g.height / 4.0;
-                        for &i in &near {
-                            let q = rt * (points[i as usize] - pw);
+                        for o in &offsets {
+                            let x = o.dot(&ax);
                             // Outside the swept volume of every angle and depth: irrelevant.
-                            if q.x > x_back && q.x < max_depth && q.y * q.y + q.z * q.z < lim2 {
-                                local.push([q.x, q.y, q.z]);
+                            if x > x_back && x < max_depth {
+                                let (y, z) = (o.dot(&ay), o.dot(&az));
+                                if y * y + z * z < lim2 {
+                                    local.push([x, y, z]);
+                                }
                             }
                         }
                         for (a, &(sa, ca)) in angles.iter().enumerate() {
-                            if s[a * nd..(a + 1) * nd].iter().all(|&x| x == 0) {
+                            if table_ok[a * nd..(a + 1) * nd].iter().all(|&x| !x) {
                                 continue;
                             }
                             rotated.clear();
                             rotated.extend(local.iter().map(|&[x, y, z]| [x, ca * y + sa * z, -sa * y + ca * z]));
-                            let r = r0 * approach_to_matrix(&Vector3::x(), cfg.angle(a));
                             for (d, &depth) in cfg.depths.iter().enumerate() {
                                 let i = a * nd + d;
-                                if s[i] == 0 {
+                                if !table_ok[i] {
                                     continue;
                                 }
-                                let width = labels.widths[base + i];
-                                if lowest_z(&pw, &r, width, depth, g) < -g.table_tolerance {
-                                    continue;
-                                }
-                                let vol = check_volume(rotated.iter().copied(), width, depth, g);
+                                let vol = check_volume(rotated.iter().copied(), labels.widths[base + i], depth, g);
                                 if !vol.collision && vol.points_between >= g.min_points_between {
                                     free[base - pi * cfg.num_views * na * nd + i] = true;
                                     if s[i] <= good_level {

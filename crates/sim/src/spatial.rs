@@ -41,6 +41,13 @@ impl PointGrid {
     }
 }
 
+/// Indices of the first point in each occupied voxel of side `voxel`, in input order.
+pub fn voxel_downsample(points: &[Point3<f32>], voxel: f32) -> Vec<u32> {
+    let voxel = voxel.max(1e-5);
+    let mut seen = std::collections::HashSet::new();
+    (0..points.len() as u32).filter(|&i| seen.insert(PointGrid::key(&points[i as usize], voxel))).collect()
+}
+
 /// Greedy farthest point sampling of `m` points starting from index 0.
 pub fn farthest_points(points: &[Point3<f32>], m: usize) -> Vec<u32> {
     if points.is_empty() || m == 0 {

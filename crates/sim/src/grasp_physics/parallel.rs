@@ -51,9 +51,11 @@ impl Default for GripperModel {
 }
 
 impl GripperModel {
-    /// The label-time model of GSNet: a 5 cm free approach corridor behind the palm.
+    /// The label-time model of GSNet: a 5 cm free approach corridor behind the palm. Label
+    /// grasps are built from mesh contacts, so the object is between the fingers by
+    /// construction and the emptiness test (which needs dense points) is off.
     pub fn for_labels() -> Self {
-        GripperModel { approach_clearance: 0.05, ..Self::default() }
+        GripperModel { approach_clearance: 0.05, min_points_between: 0, ..Self::default() }
     }
 
     /// Radius of a sphere about the grasp centre that contains the gripper at `width`/`depth`.
