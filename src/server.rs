@@ -85,10 +85,14 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<GraspPlannerServer<PlannerService>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(multigrasp_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    // Both reflection versions: grpcurl and grpcio's reflection client still speak v1alpha.
+    let reflection_builder = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(multigrasp_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection = reflection_builder().build_v1()?;
+    let reflection_alpha = reflection_builder().build_v1alpha()?;
     let limit = config.limits.max_message_bytes;
     let planner_service = GraspPlannerServer::new(service)
         .max_decoding_message_size(limit)
@@ -116,6 +120,7 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
         .layer(tower::util::MapResponseLayer::new(remap_oversized))
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_alpha)
         .add_service(planner_service)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), on_shutdown);
     tracing::info!(%local, planner = %info.name, "serving multigrasp.v1.GraspPlanner");
