@@ -117,13 +117,29 @@ impl VacuumGrasp {
         }
         let n = Vector3::new(row[1], row[2], row[3]);
         let n = n.try_normalize(1e-9)?;
-        Some(VacuumGrasp { point: Point3::new(row[4], row[5], row[6]), normal: n, score: row[0] })
+        Some(VacuumGrasp {
+            point: Point3::new(row[4], row[5], row[6]),
+            normal: n,
+            score: row[0],
+        })
     }
     pub fn to_suction_row(&self) -> [f32; 7] {
-        [self.score, self.normal.x, self.normal.y, self.normal.z, self.point.x, self.point.y, self.point.z]
+        [
+            self.score,
+            self.normal.x,
+            self.normal.y,
+            self.normal.z,
+            self.point.x,
+            self.point.y,
+            self.point.z,
+        ]
     }
     pub fn transformed(&self, iso: &nalgebra::Isometry3<f32>) -> Self {
-        VacuumGrasp { point: iso * self.point, normal: iso.rotation * self.normal, score: self.score }
+        VacuumGrasp {
+            point: iso * self.point,
+            normal: iso.rotation * self.normal,
+            score: self.score,
+        }
     }
 }
 

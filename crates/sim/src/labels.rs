@@ -10,11 +10,11 @@
 //!   gripper label, and view graspness of the visible label points in camera-frame views.
 use crate::camera::Frame;
 use crate::grasp::{approach_to_matrix, grasp_views};
-use crate::grasp_physics::parallel::{check_volume, find_contacts, lowest_z, GripperModel};
-use crate::grasp_physics::vacuum::{cup_collides, seal_score, wrench_score, SuctionCupModel};
+use crate::grasp_physics::parallel::{GripperModel, check_volume, find_contacts, lowest_z};
+use crate::grasp_physics::vacuum::{SuctionCupModel, cup_collides, seal_score, wrench_score};
 use crate::objects::{GripperClass, ObjectModel};
 use crate::scene::Scene;
-use crate::spatial::{farthest_points, voxel_downsample, PointGrid};
+use crate::spatial::{PointGrid, farthest_points, voxel_downsample};
 
 /// Cell of the scene-point grid, m (about half the gripper's reach keeps lookups few).
 const GRID_CELL: f32 = 0.05;
@@ -46,8 +46,8 @@ pub struct LabelConfig {
     pub vacuum_point_spacing: f32,
     pub min_vacuum_points: usize,
     pub max_vacuum_points: usize,
-    /// Scene collision points are voxel-downsampled to this size for label collision checks
-    /// (GSNet's model-free collision detector uses a voxelised scene cloud too), m.
+    /// Scene collision points may be voxel-downsampled to this size for label collision
+    /// checks (0 = the evaluator's dense points, so labels and evaluator agree), m.
     pub collision_voxel: f32,
     /// A label grasp counts towards graspness when force-closed at this friction (GSNet 0.8).
     pub graspness_mu: f32,
@@ -72,7 +72,7 @@ impl Default for LabelConfig {
             vacuum_point_spacing: 0.008,
             min_vacuum_points: 32,
             max_vacuum_points: 512,
-            collision_voxel: 0.005,
+            collision_voxel: 0.0,
             graspness_mu: 0.8,
             vacuum_floor: 0.1,
             visible_distance: 0.01,
@@ -106,13 +106,19 @@ impl LabelConfig {
     }
     fn graspness_level(&self) -> u8 {
         // Smallest friction level at or above the graspness threshold, 1-based.
-        MU_LEVELS.iter().position(|&m| m >= self.graspness_mu - 1e-6).map_or(MU_LEVELS.len() as u8, |i| i as u8 + 1)
+        MU_LEVELS
+            .iter()
+            .position(|&m| m >= self.graspness_mu - 1e-6)
+            .map_or(MU_LEVELS.len() as u8, |i| i as u8 + 1)
     }
 }
 
 /// μ level (1-based index into `MU_LEVELS`) of a friction requirement, 0 when above all.
 pub fn mu_level(mu_min: f32) -> u8 {
-    MU_LEVELS.iter().position(|&m| mu_min <= m + 1e-6).map_or(0, |i| i as u8 + 1)
+    MU_LEVELS
+        .iter()
+        .position(|&m| mu_min <= m + 1e-6)
+        .map_or(0, |i| i as u8 + 1)
 }
 
 /// Object-frame labels of one library object.
@@ -141,9 +147,16 @@ fn count_for(area: f32, spacing: f32, lo: usize, hi: usize) -> usize {
 pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLabels {
     let area = model.mesh.area();
     let views = grasp_views(cfg.num_views);
-    let n_par = count_for(area, cfg.parallel_point_spacing, cfg.min_parallel_points, cfg.max_parallel_points);
-    let points: Vec<Point3<f32>> =
-        farthest_points(&model.surface_points, n_par).into_iter().map(|i| model.surface_points[i as usize]).collect();
+    let n_par = count_for(
+        area,
+        cfg.parallel_point_spacing,
+        cfg.min_parallel_points,
+        cfg.max_parallel_points,
+    );
+    let points: Vec<Point3<f32>> = farthest_points(&model.surface_points, n_par)
+        .into_iter()
+        .map(|i| model.surface_points[i as usize])
+        .collect();
     let cast = |o: &Point3<f32>, d: &Vector3<f32>, t: f32| model.ray.cast(o, d, t);
     let (na, nd) = (cfg.num_angles, cfg.depths.len());
     let g = &cfg.gripper;
@@ -170,15 +183,29 @@ pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLa
             (s, w)
         })
         .collect();
-    let (scores, widths) = per_point.into_iter().fold((Vec::new(), Vec::new()), |(mut s, mut w), (a, b)| {
-        s.extend(a);
-        w.extend(b);
-        (s, w)
-    });
-    let n_vac = count_for(area, cfg.vacuum_point_spacing, cfg.min_vacuum_points, cfg.max_vacuum_points);
+    let (scores, widths) =
+        per_point
+            .into_iter()
+            .fold((Vec::new(), Vec::new()), |(mut s, mut w), (a, b)| {
+                s.extend(a);
+                w.extend(b);
+                (s, w)
+            });
+    let n_vac = count_for(
+        area,
+        cfg.vacuum_point_spacing,
+        cfg.min_vacuum_points,
+        cfg.max_vacuum_points,
+    );
     let vidx = farthest_points(&model.surface_points, n_vac);
-    let vacuum_points: Vec<Point3<f32>> = vidx.iter().map(|&i| model.surface_points[i as usize]).collect();
-    let vacuum_normals: Vec<Vector3<f32>> = vidx.iter().map(|&i| model.surface_normals[i as usize]).collect();
+    let vacuum_points: Vec<Point3<f32>> = vidx
+        .iter()
+        .map(|&i| model.surface_points[i as usize])
+        .collect();
+    let vacuum_normals: Vec<Vector3<f32>> = vidx
+        .iter()
+        .map(|&i| model.surface_normals[i as usize])
+        .collect();
     let seal = vacuum_points
         .par_iter()
         .zip(&vacuum_normals)
@@ -224,8 +251,14 @@ pub fn compute_scene_labels<'a>(
     cfg: &LabelConfig,
 ) -> SceneLabels {
     let (dense, _) = scene.surface_points();
-    let points: Vec<Point3<f32>> =
-        voxel_downsample(&dense, cfg.collision_voxel).into_iter().map(|i| dense[i as usize]).collect();
+    let points: Vec<Point3<f32>> = if cfg.collision_voxel > 0.0 {
+        voxel_downsample(&dense, cfg.collision_voxel)
+            .into_iter()
+            .map(|i| dense[i as usize])
+            .collect()
+    } else {
+        dense
+    };
     let grid = PointGrid::new(&points, GRID_CELL);
     let views = grasp_views(cfg.num_views);
     let (na, nd) = (cfg.num_angles, cfg.depths.len());
@@ -248,8 +281,11 @@ pub fn compute_scene_labels<'a>(
                 .enumerate()
                 .map(|(pi, p)| {
                     let pw = obj.pose * p;
-                    let offsets: Vec<Vector3<f32>> =
-                        grid.within(&points, &pw, reach).into_iter().map(|i| points[i as usize] - pw).collect();
+                    let offsets: Vec<Vector3<f32>> = grid
+                        .within(&points, &pw, reach)
+                        .into_iter()
+                        .map(|i| points[i as usize] - pw)
+                        .collect();
                     let mut free = vec![false; cfg.num_views * na * nd];
                     let mut good = 0usize;
                     let mut local: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
@@ -270,14 +306,20 @@ pub fn compute_scene_labels<'a>(
                             let r = r0 * approach_to_matrix(&Vector3::x(), cfg.angle(a));
                             for (d, &depth) in cfg.depths.iter().enumerate() {
                                 let i = a * nd + d;
-                                table_ok[i] = s[i] > 0 && lowest_z(&pw, &r, labels.widths[base + i], depth, g) >= -g.table_tolerance;
+                                table_ok[i] = s[i] > 0
+                                    && lowest_z(&pw, &r, labels.widths[base + i], depth, g)
+                                        >= -g.table_tolerance;
                                 any |= table_ok[i];
                             }
                         }
                         if !any {
                             continue;
                         }
-                        let (ax, ay, az): (Vector3<f32>, Vector3<f32>, Vector3<f32>) = (r0.column(0).into(), r0.column(1).into(), r0.column(2).into());
+                        let (ax, ay, az): (Vector3<f32>, Vector3<f32>, Vector3<f32>) = (
+                            r0.column(0).into(),
+                            r0.column(1).into(),
+                            r0.column(2).into(),
+                        );
                         local.clear();
                         for o in &offsets {
                             let x = o.dot(&ax);
@@ -294,13 +336,22 @@ pub fn compute_scene_labels<'a>(
                                 continue;
                             }
                             rotated.clear();
-                            rotated.extend(local.iter().map(|&[x, y, z]| [x, ca * y + sa * z, -sa * y + ca * z]));
+                            rotated.extend(
+                                local
+                                    .iter()
+                                    .map(|&[x, y, z]| [x, ca * y + sa * z, -sa * y + ca * z]),
+                            );
                             for (d, &depth) in cfg.depths.iter().enumerate() {
                                 let i = a * nd + d;
                                 if !table_ok[i] {
                                     continue;
                                 }
-                                let vol = check_volume(rotated.iter().copied(), labels.widths[base + i], depth, g);
+                                let vol = check_volume(
+                                    rotated.iter().copied(),
+                                    labels.widths[base + i],
+                                    depth,
+                                    g,
+                                );
                                 if !vol.collision && vol.points_between >= g.min_points_between {
                                     free[base - pi * cfg.num_views * na * nd + i] = true;
                                     if s[i] <= good_level {
@@ -338,7 +389,13 @@ pub fn compute_scene_labels<'a>(
                     seal * wrench_score(&pw, &com, obj.model.mass, &cfg.cup)
                 })
                 .collect();
-            InstanceLabels { object_index: k, object_id: obj.model.id, collision_free, point_graspness, vacuum_quality }
+            InstanceLabels {
+                object_index: k,
+                object_id: obj.model.id,
+                collision_free,
+                point_graspness,
+                vacuum_quality,
+            }
         })
         .collect();
     SceneLabels { instances }
@@ -391,7 +448,10 @@ pub fn compute_frame_labels<'a>(
     frame: &Frame,
     cfg: &LabelConfig,
 ) -> FrameLabels {
-    let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
+    let (w, h) = (
+        frame.intrinsics.width as usize,
+        frame.intrinsics.height as usize,
+    );
     // Object id → instance label index.
     let mut by_id = std::collections::HashMap::new();
     for (li, inst) in scene_labels.instances.iter().enumerate() {
@@ -419,21 +479,30 @@ pub fn compute_frame_labels<'a>(
         }
         (best.0, best.1.sqrt())
     };
-    let inst_world: Vec<(Vec<Point3<f32>>, Vec<Point3<f32>>)> = scene_labels
+    // Per instance: (parallel label points, vacuum label points) in the world frame.
+    type WorldPoints = (Vec<Point3<f32>>, Vec<Point3<f32>>);
+    let inst_world: Vec<WorldPoints> = scene_labels
         .instances
         .iter()
         .map(|inst| {
             let obj = &scene.objects[inst.object_index];
             object_labels(inst.object_id).map_or((Vec::new(), Vec::new()), |l| {
-                (l.points.iter().map(|p| obj.pose * p).collect(), l.vacuum_points.iter().map(|p| obj.pose * p).collect())
+                (
+                    l.points.iter().map(|p| obj.pose * p).collect(),
+                    l.vacuum_points.iter().map(|p| obj.pose * p).collect(),
+                )
             })
         })
         .collect();
-    let per_pixel: Vec<(f32, f32, u8, Option<(u32, u32, f32)>)> = world
+    // Per pixel: (parallel graspness, vacuum quality, gripper, nearest label point + distance).
+    type PixelLabel = (f32, f32, u8, Option<(u32, u32, f32)>);
+    let per_pixel: Vec<PixelLabel> = world
         .par_iter()
         .enumerate()
         .map(|(i, wp)| {
-            let Some((li, q)) = wp else { return (0.0, 0.0, GRIPPER_BACKGROUND, None) };
+            let Some((li, q)) = wp else {
+                return (0.0, 0.0, GRIPPER_BACKGROUND, None);
+            };
             let inst = &scene_labels.instances[*li];
             let (par_pts, vac_pts) = &inst_world[*li];
             let gripper = match scene.objects[inst.object_index].model.gripper {
@@ -444,9 +513,16 @@ pub fn compute_frame_labels<'a>(
                 (0.0, None)
             } else {
                 let (j, d) = nearest(par_pts, q);
-                (inst.point_graspness[j], (frame.depth_mm[i] > 0).then_some((*li as u32, j as u32, d)))
+                (
+                    inst.point_graspness[j],
+                    (frame.depth_mm[i] > 0).then_some((*li as u32, j as u32, d)),
+                )
             };
-            let vg = if vac_pts.is_empty() { 0.0 } else { inst.vacuum_quality[nearest(vac_pts, q).0] };
+            let vg = if vac_pts.is_empty() {
+                0.0
+            } else {
+                inst.vacuum_quality[nearest(vac_pts, q).0]
+            };
             (pg, vg, gripper, vis)
         })
         .collect();
@@ -463,7 +539,10 @@ pub fn compute_frame_labels<'a>(
     }
     let mut visible: Vec<(u32, u32)> = per_pixel
         .iter()
-        .filter_map(|p| p.3.filter(|v| v.2 < cfg.visible_distance).map(|v| (v.0, v.1)))
+        .filter_map(|p| {
+            p.3.filter(|v| v.2 < cfg.visible_distance)
+                .map(|v| (v.0, v.1))
+        })
         .collect();
     visible.sort_unstable();
     visible.dedup();
@@ -514,7 +593,9 @@ pub fn compute_frame_labels<'a>(
                     / (na * nd) as f32
             })
             .collect();
-        let (lo, hi) = row.iter().fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
+        let (lo, hi) = row
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
         view_graspness.extend(row.iter().map(|x| (x - lo) / (hi - lo + 1e-8)));
     }
     FrameLabels {
@@ -532,7 +613,7 @@ pub fn compute_frame_labels<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::{look_at, render, CameraKind, CameraNoiseModel};
+    use crate::camera::{CameraKind, CameraNoiseModel, look_at, render};
     use crate::objects::ObjectLibrary;
     use crate::scene::{SceneConfig, SceneSplit};
     use std::collections::HashMap;
@@ -551,30 +632,68 @@ mod tests {
     fn labelled_scene_has_graspable_and_suckable_points() {
         let lib = ObjectLibrary::standard().unwrap();
         let cfg = LabelConfig::coarse();
-        let scene = Scene::generate(&lib, SceneSplit::Train, &SceneConfig { min_objects: 4, max_objects: 5, ..SceneConfig::default() }, 11).unwrap();
-        let obj: HashMap<u32, ObjectLabels> =
-            scene.objects.iter().map(|o| (o.model.id, compute_object_labels(&o.model, &cfg))).collect();
+        let scene = Scene::generate(
+            &lib,
+            SceneSplit::Train,
+            &SceneConfig {
+                min_objects: 4,
+                max_objects: 5,
+                ..SceneConfig::default()
+            },
+            11,
+        )
+        .unwrap();
+        let obj: HashMap<u32, ObjectLabels> = scene
+            .objects
+            .iter()
+            .map(|o| (o.model.id, compute_object_labels(&o.model, &cfg)))
+            .collect();
         let get = |id: u32| obj.get(&id);
         let sl = compute_scene_labels(&scene, &get, &cfg);
         assert_eq!(sl.instances.len(), scene.objects.len());
-        assert!(sl.instances.iter().any(|i| i.point_graspness.iter().any(|&g| g > 0.0)));
-        assert!(sl.instances.iter().any(|i| i.vacuum_quality.iter().any(|&q| q > 0.5)));
+        assert!(
+            sl.instances
+                .iter()
+                .any(|i| i.point_graspness.iter().any(|&g| g > 0.0))
+        );
+        assert!(
+            sl.instances
+                .iter()
+                .any(|i| i.vacuum_quality.iter().any(|&q| q > 0.5))
+        );
         // Collision can only remove grasps.
         for i in &sl.instances {
             let l = &obj[&i.object_id];
-            assert!(i.collision_free.iter().zip(&l.scores).all(|(&f, &s)| !f || s > 0));
+            assert!(
+                i.collision_free
+                    .iter()
+                    .zip(&l.scores)
+                    .all(|(&f, &s)| !f || s > 0)
+            );
         }
         let pose = look_at(&Point3::new(0.0, 0.0, 0.6), &Point3::origin(), 0.0);
-        let frame = render(&scene, CameraKind::Realsense640x360, &pose, &CameraNoiseModel::default(), 2);
+        let frame = render(
+            &scene,
+            CameraKind::Realsense640x360,
+            &pose,
+            &CameraNoiseModel::default(),
+            2,
+        );
         let fl = compute_frame_labels(&scene, &sl, &get, &frame, &cfg);
         let max_pg = fl.parallel_graspness.iter().copied().fold(0.0, f32::max);
         assert!((max_pg - 1.0).abs() < 1e-5);
         for i in 0..fl.gripper.len() {
-            assert_eq!(fl.gripper[i] == 0, frame.label[i] == 0 || frame.clean_depth[i] <= 0.0);
+            assert_eq!(
+                fl.gripper[i] == 0,
+                frame.label[i] == 0 || frame.clean_depth[i] <= 0.0
+            );
             assert!(fl.vacuum_graspness[i] == 0.0 || fl.vacuum_graspness[i] >= cfg.vacuum_floor);
         }
         assert!(!fl.visible_points.is_empty());
-        assert_eq!(fl.view_graspness.len(), fl.visible_points.len() * cfg.num_views);
+        assert_eq!(
+            fl.view_graspness.len(),
+            fl.visible_points.len() * cfg.num_views
+        );
         assert_eq!(fl.view_index_map.len(), sl.instances.len() * cfg.num_views);
     }
 }

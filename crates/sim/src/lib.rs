@@ -3,8 +3,10 @@
 //! physics shared by labels, evaluator and simulated arm, GSNet/SuctionNet-style labels, a
 //! GraspNet-like dataset on disk and the AP evaluator.
 pub mod camera;
+pub mod cli;
 pub mod dataset;
 pub mod error;
+pub mod eval;
 pub mod grasp;
 pub mod grasp_physics;
 pub mod io;

@@ -32,7 +32,11 @@ pub fn pose_to_iso(pose: &Pose) -> Isometry3<f32> {
 
 /// A unit vector orthogonal to `n` (stable for any direction).
 pub fn any_orthogonal(n: &Vector3<f32>) -> Vector3<f32> {
-    let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let helper = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     n.cross(&helper).normalize()
 }
 

@@ -85,25 +85,45 @@ pub struct SettleSetup {
 }
 
 /// Runs the settling and returns the final poses, in the order of `bodies`.
-pub fn settle(bodies: &[Body<'_>], setup: &SettleSetup, cfg: &PhysicsConfig) -> Vec<Isometry3<f32>> {
+pub fn settle(
+    bodies: &[Body<'_>],
+    setup: &SettleSetup,
+    cfg: &PhysicsConfig,
+) -> Vec<Isometry3<f32>> {
     let mut world = PhysicsWorld::new();
     world.gravity = Vector::new(0.0, 0.0, -9.81);
     world.integration_parameters.dt = cfg.dt;
     const TABLE_THICKNESS: f32 = 0.05;
-    let table = world.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -TABLE_THICKNESS)));
+    let table = world.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(
+        0.0,
+        0.0,
+        -TABLE_THICKNESS,
+    )));
     world.insert_collider(
-        ColliderBuilder::cuboid(setup.table_half_extent, setup.table_half_extent, TABLE_THICKNESS)
-            .friction(cfg.table_friction)
-            .build(),
+        ColliderBuilder::cuboid(
+            setup.table_half_extent,
+            setup.table_half_extent,
+            TABLE_THICKNESS,
+        )
+        .friction(cfg.table_friction)
+        .build(),
         Some(table),
     );
     let mut fence = Vec::new();
     if let Some(f) = setup.fence_half_extent {
         const WALL: f32 = 0.01;
         let h = cfg.fence_height / 2.0;
-        for (x, y, hx, hy) in [(f + WALL, 0.0, WALL, f + 2.0 * WALL), (-f - WALL, 0.0, WALL, f + 2.0 * WALL), (0.0, f + WALL, f + 2.0 * WALL, WALL), (0.0, -f - WALL, f + 2.0 * WALL, WALL)] {
+        for (x, y, hx, hy) in [
+            (f + WALL, 0.0, WALL, f + 2.0 * WALL),
+            (-f - WALL, 0.0, WALL, f + 2.0 * WALL),
+            (0.0, f + WALL, f + 2.0 * WALL, WALL),
+            (0.0, -f - WALL, f + 2.0 * WALL, WALL),
+        ] {
             let b = world.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(x, y, h)));
-            world.insert_collider(ColliderBuilder::cuboid(hx, hy, h).friction(0.2).build(), Some(b));
+            world.insert_collider(
+                ColliderBuilder::cuboid(hx, hy, h).friction(0.2).build(),
+                Some(b),
+            );
             fence.push(b);
         }
     }
@@ -125,7 +145,9 @@ pub fn settle(bodies: &[Body<'_>], setup: &SettleSetup, cfg: &PhysicsConfig) -> 
     let at_rest = |world: &PhysicsWorld, handles: &[RigidBodyHandle]| {
         handles.iter().all(|h| {
             world.bodies.get(*h).is_none_or(|b| {
-                b.is_sleeping() || (b.linvel().length() < cfg.rest_linear_speed && b.angvel().length() < cfg.rest_angular_speed)
+                b.is_sleeping()
+                    || (b.linvel().length() < cfg.rest_linear_speed
+                        && b.angvel().length() < cfg.rest_angular_speed)
             })
         })
     };
@@ -161,7 +183,12 @@ pub fn settle(bodies: &[Body<'_>], setup: &SettleSetup, cfg: &PhysicsConfig) -> 
     handles
         .iter()
         .zip(bodies)
-        .map(|(h, b)| world.bodies.get(*h).map_or(b.pose, |rb| pose_to_iso(rb.position())))
+        .map(|(h, b)| {
+            world
+                .bodies
+                .get(*h)
+                .map_or(b.pose, |rb| pose_to_iso(rb.position()))
+        })
         .collect()
 }
 
@@ -172,7 +199,9 @@ pub fn max_penetration(models: &[&ObjectModel], poses: &[Isometry3<f32>]) -> f32
         .map(|m| {
             m.convex_parts
                 .iter()
-                .filter_map(|p| SharedShape::convex_hull(&p.iter().map(pt_to_glam).collect::<Vec<_>>()))
+                .filter_map(|p| {
+                    SharedShape::convex_hull(&p.iter().map(pt_to_glam).collect::<Vec<_>>())
+                })
                 .collect()
         })
         .collect();
@@ -182,7 +211,9 @@ pub fn max_penetration(models: &[&ObjectModel], poses: &[Isometry3<f32>]) -> f32
             let (pi, pj) = (iso_to_pose(&poses[i]), iso_to_pose(&poses[j]));
             for a in &shapes[i] {
                 for b in &shapes[j] {
-                    if let Ok(Some(c)) = rapier3d::parry::query::contact(&pi, a.as_ref(), &pj, b.as_ref(), 0.0) {
+                    if let Ok(Some(c)) =
+                        rapier3d::parry::query::contact(&pi, a.as_ref(), &pj, b.as_ref(), 0.0)
+                    {
                         worst = worst.max(-c.dist);
                     }
                 }

@@ -2,8 +2,8 @@
 pub mod parallel;
 pub mod vacuum;
 
-pub use parallel::{execute_parallel, GripperModel, ParallelFailure, ParallelOutcome};
-pub use vacuum::{execute_vacuum, SuctionCupModel, VacuumOutcome};
+pub use parallel::{GripperModel, ParallelFailure, ParallelOutcome, execute_parallel};
+pub use vacuum::{SuctionCupModel, VacuumOutcome, execute_vacuum};
 
 use crate::scene::Scene;
 use nalgebra::Point3;
@@ -11,7 +11,12 @@ use nalgebra::Point3;
 /// Index into `Scene::objects` of the object whose surface sample is nearest to `p`, if any
 /// lies within `max_distance` (graspnetAPI / suctionnetAPI assign each grasp to its nearest
 /// object).
-pub fn nearest_object(scene_points: &[Point3<f32>], owners: &[u32], p: &Point3<f32>, max_distance: f32) -> Option<usize> {
+pub fn nearest_object(
+    scene_points: &[Point3<f32>],
+    owners: &[u32],
+    p: &Point3<f32>,
+    max_distance: f32,
+) -> Option<usize> {
     let mut best = (max_distance * max_distance, None);
     for (q, &o) in scene_points.iter().zip(owners) {
         let d = (q - p).norm_squared();

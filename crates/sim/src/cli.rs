@@ -1,0 +1,186 @@
+//! Command-line entry points, as clap types the main binary mounts:
+//! `dataset generate|info` and `evaluate`.
+use crate::camera::CameraKind;
+use crate::dataset::{Dataset, DatasetConfig, DatasetWriter};
+use crate::eval::{EvalConfig, evaluate_dataset};
+use crate::labels::LabelConfig;
+use crate::scene::SceneSplit;
+use anyhow::Context;
+use std::path::PathBuf;
+
+/// `--split` values: one scene split or all of them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SplitArg {
+    Train,
+    TestSeen,
+    TestSimilar,
+    TestNovel,
+    /// All test splits.
+    Test,
+    All,
+}
+
+impl SplitArg {
+    pub fn splits(self) -> Vec<SceneSplit> {
+        match self {
+            SplitArg::Train => vec![SceneSplit::Train],
+            SplitArg::TestSeen => vec![SceneSplit::TestSeen],
+            SplitArg::TestSimilar => vec![SceneSplit::TestSimilar],
+            SplitArg::TestNovel => vec![SceneSplit::TestNovel],
+            SplitArg::Test => vec![
+                SceneSplit::TestSeen,
+                SceneSplit::TestSimilar,
+                SceneSplit::TestNovel,
+            ],
+            SplitArg::All => SceneSplit::ALL.to_vec(),
+        }
+    }
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum DatasetCommand {
+    /// Generate (or resume) scenes with depth, segmentation, meta and labels.
+    Generate(GenerateArgs),
+    /// Print a dataset's configuration and the number of finished scenes per split.
+    Info(InfoArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct GenerateArgs {
+    /// Scenes per split.
+    #[arg(long, default_value_t = 10)]
+    pub scenes: u32,
+    #[arg(long, value_enum, default_value_t = SplitArg::All)]
+    pub split: SplitArg,
+    /// Output directory (git-ignored `data/` by default).
+    #[arg(long, default_value = "data/sim")]
+    pub out: PathBuf,
+    /// Camera modes to render (repeat for several).
+    #[arg(long = "camera", value_enum, default_values_t = vec![CameraKind::Realsense640x360])]
+    pub cameras: Vec<CameraKind>,
+    /// Camera views per scene.
+    #[arg(long, default_value_t = 4)]
+    pub views: usize,
+    /// Dataset seed (scenes derive theirs from it and their id).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Reduced label grid (60 views, 6 angles, 2 depths) for quick previews.
+    #[arg(long)]
+    pub coarse_labels: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Hide progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct InfoArgs {
+    #[arg(long, default_value = "data/sim")]
+    pub data: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvaluateArgs {
+    /// Dataset directory made by `dataset generate`.
+    #[arg(long, default_value = "data/sim")]
+    pub data: PathBuf,
+    /// Prediction directory: `scene_XXXX/<camera>/{parallel,vacuum}/VVVV.npy` (N×17
+    /// graspnetAPI rows / N×7 suction rows, camera frame). Without it, the ground truth's
+    /// best grasps are scored (a sanity check of the metric).
+    #[arg(long)]
+    pub predictions: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = SplitArg::Test)]
+    pub split: SplitArg,
+    #[arg(long, value_enum, default_value_t = CameraKind::Realsense640x360)]
+    pub camera: CameraKind,
+    /// Method name printed in the table.
+    #[arg(long, default_value = "predictions")]
+    pub method: String,
+    /// Write the full report (per scene precision tables) as JSON here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+fn with_threads<T: Send>(
+    threads: Option<usize>,
+    f: impl FnOnce() -> anyhow::Result<T> + Send,
+) -> anyhow::Result<T> {
+    match threads {
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .context("building the thread pool")?
+            .install(f),
+        None => f(),
+    }
+}
+
+pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
+    match cmd {
+        DatasetCommand::Generate(a) => with_threads(a.threads, || {
+            let config = DatasetConfig {
+                seed: a.seed,
+                cameras: a.cameras.clone(),
+                views_per_scene: a.views,
+                labels: if a.coarse_labels {
+                    LabelConfig::coarse()
+                } else {
+                    LabelConfig::default()
+                },
+                ..DatasetConfig::default()
+            };
+            let start = std::time::Instant::now();
+            let (writer, computed) = DatasetWriter::create(&a.out, config, !a.quiet)
+                .with_context(|| format!("opening dataset {}", a.out.display()))?;
+            let object_secs = start.elapsed().as_secs_f64();
+            let report = writer
+                .generate(&a.split.splits(), a.scenes)
+                .context("generating scenes")?;
+            eprintln!(
+                "dataset {}: object labels {computed} computed ({object_secs:.1} s); scenes {} generated, {} already finished ({:.1} s)",
+                a.out.display(),
+                report.generated,
+                report.skipped,
+                report.seconds
+            );
+            Ok(())
+        }),
+        DatasetCommand::Info(a) => {
+            let ds = Dataset::open(&a.data)
+                .with_context(|| format!("opening dataset {}", a.data.display()))?;
+            println!("{}", serde_json::to_string_pretty(&ds.config)?);
+            for s in SceneSplit::ALL {
+                println!("{:>12}: {} scenes", s.name(), ds.scene_ids(s)?.len());
+            }
+            println!("{:>12}: {} objects", "library", ds.library.objects.len());
+            Ok(())
+        }
+    }
+}
+
+pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
+    let ds = Dataset::open(&args.data)
+        .with_context(|| format!("opening dataset {}", args.data.display()))?;
+    let method = if args.predictions.is_none() && args.method == "predictions" {
+        "ground truth".to_string()
+    } else {
+        args.method.clone()
+    };
+    let report = evaluate_dataset(
+        &ds,
+        &args.split.splits(),
+        args.camera,
+        args.predictions.as_deref(),
+        &method,
+        &EvalConfig::default(),
+    )
+    .context("evaluating")?;
+    print!("{}", report.table());
+    if let Some(out) = &args.out {
+        crate::io::write_json(out, &report)
+            .with_context(|| format!("writing {}", out.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,765 @@
+//! AP evaluator after graspnetAPI (parallel) and suctionnetAPI (vacuum), SPEC §5, on the
+//! simulated benchmark; prints the paper's Table I layout and writes JSON.
+use crate::camera::CameraKind;
+use crate::dataset::{Dataset, FrameMeta};
+use crate::error::{Result, SimError};
+use crate::grasp::{ParallelGrasp, VacuumGrasp};
+use crate::grasp_physics::{
+    GripperModel, ScenePoints, SuctionCupModel, execute_parallel, execute_vacuum, nearest_object,
+};
+use crate::labels::MU_LEVELS;
+use crate::scene::{Scene, SceneSplit};
+use nalgebra::{Isometry3, Matrix4};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Ground-truth candidates per object and gripper handed to the evaluator's NMS.
+const GT_CANDIDATES_PER_OBJECT: usize = 200;
+/// Highest μ level (1-based, μ ≤ 0.4) of the ground-truth parallel grasps.
+const GT_MAX_LEVEL: u8 = 2;
+
+/// Vacuum success thresholds on seal × wrench (suctionnetAPI).
+pub const VACUUM_THRESHOLDS: [f32; 4] = [0.2, 0.4, 0.6, 0.8];
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EvalConfig {
+    /// Precision@k for k = 1..=top_k (50).
+    pub top_k: usize,
+    /// Grasps kept per object after NMS (10).
+    pub per_object: usize,
+    /// Parallel NMS: translation (m) and rotation (degrees) thresholds.
+    pub nms_translation: f32,
+    pub nms_rotation_deg: f32,
+    /// Vacuum NMS translation threshold, m.
+    pub vacuum_nms_translation: f32,
+    /// Grasps farther than this from every object are assigned to none (and fail), m.
+    pub assign_distance: f32,
+    pub gripper: GripperModel,
+    pub cup: SuctionCupModel,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            top_k: 50,
+            per_object: 10,
+            nms_translation: 0.03,
+            nms_rotation_deg: 30.0,
+            vacuum_nms_translation: 0.02,
+            assign_distance: 0.05,
+            gripper: GripperModel::default(),
+            cup: SuctionCupModel::default(),
+        }
+    }
+}
+
+/// Precision@k per success level: `precision[k-1][level]`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct PrecisionTable {
+    pub precision: Vec<Vec<f32>>,
+}
+
+impl PrecisionTable {
+    /// From per-grasp success flags (`ok[i][level]`) of grasps sorted by descending score;
+    /// graspnetAPI divides by k even when fewer than k grasps exist.
+    fn from_successes(ok: &[Vec<bool>], top_k: usize, levels: usize) -> Self {
+        let mut precision = vec![vec![0.0; levels]; top_k];
+        let mut hits = vec![0usize; levels];
+        for (k, row) in precision.iter_mut().enumerate() {
+            if let Some(g) = ok.get(k) {
+                for (l, h) in hits.iter_mut().enumerate() {
+                    *h += usize::from(g[l]);
+                }
+            }
+            for (l, p) in row.iter_mut().enumerate() {
+                *p = hits[l] as f32 / (k + 1) as f32;
+            }
+        }
+        PrecisionTable { precision }
+    }
+    fn mean_with(tables: &[&PrecisionTable], top_k: usize, levels: usize) -> Self {
+        let mut precision = vec![vec![0.0; levels]; top_k];
+        for t in tables {
+            for (k, row) in t.precision.iter().enumerate().take(top_k) {
+                for (l, v) in row.iter().enumerate().take(levels) {
+                    precision[k][l] += v / tables.len() as f32;
+                }
+            }
+        }
+        PrecisionTable { precision }
+    }
+    /// Mean over k and all levels, in percent.
+    pub fn ap(&self) -> f32 {
+        let n: usize = self.precision.iter().map(|r| r.len()).sum();
+        100.0 * self.precision.iter().flatten().sum::<f32>() / n.max(1) as f32
+    }
+    /// Mean over k at one level, in percent.
+    pub fn ap_at(&self, level: usize) -> f32 {
+        100.0
+            * self
+                .precision
+                .iter()
+                .filter_map(|r| r.get(level))
+                .sum::<f32>()
+            / self.precision.len().max(1) as f32
+    }
+}
+
+/// graspnetAPI-style NMS: grasps sorted by score, a grasp is dropped when a kept one is
+/// within `dist` and `angle` (rotation geodesic).
+fn nms_parallel(grasps: &mut Vec<ParallelGrasp>, dist: f32, angle_deg: f32) {
+    grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let cos_thresh = angle_deg.to_radians().cos();
+    let mut kept: Vec<ParallelGrasp> = Vec::new();
+    for g in grasps.iter() {
+        let close = kept.iter().any(|k| {
+            let trace = (k.rotation.transpose() * g.rotation).trace();
+            let cos = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0);
+            (k.center - g.center).norm() < dist && cos > cos_thresh
+        });
+        if !close {
+            kept.push(*g);
+        }
+    }
+    *grasps = kept;
+}
+
+fn nms_vacuum(grasps: &mut Vec<VacuumGrasp>, dist: f32) {
+    grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut kept: Vec<VacuumGrasp> = Vec::new();
+    for g in grasps.iter() {
+        if !kept.iter().any(|k| (k.point - g.point).norm() < dist) {
+            kept.push(*g);
+        }
+    }
+    *grasps = kept;
+}
+
+/// Keeps the best `per_object` grasps of each nearest object, then the best `top_k` overall.
+fn top_per_object<T: Copy>(
+    items: &[T],
+    score: impl Fn(&T) -> f32,
+    object: impl Fn(&T) -> Option<usize>,
+    per_object: usize,
+    top_k: usize,
+) -> Vec<T> {
+    let mut count = std::collections::HashMap::new();
+    let mut out: Vec<T> = Vec::new();
+    for it in items {
+        let key = object(it);
+        let c = count.entry(key).or_insert(0usize);
+        if *c < per_object {
+            *c += 1;
+            out.push(*it);
+        }
+    }
+    out.sort_by(|a, b| score(b).total_cmp(&score(a)));
+    out.truncate(top_k);
+    out
+}
+
+/// The grasps the parallel metric scores: NMS, nearest-object assignment, top per object,
+/// top k overall (sorted by descending score).
+pub fn select_parallel(
+    points: &ScenePoints,
+    grasps: &[ParallelGrasp],
+    cfg: &EvalConfig,
+) -> Vec<(ParallelGrasp, Option<usize>)> {
+    let mut gs: Vec<ParallelGrasp> = grasps
+        .iter()
+        .map(|g| ParallelGrasp {
+            width: g.width.clamp(0.0, cfg.gripper.max_width),
+            ..*g
+        })
+        .collect();
+    nms_parallel(&mut gs, cfg.nms_translation, cfg.nms_rotation_deg);
+    let assigned: Vec<(ParallelGrasp, Option<usize>)> = gs
+        .iter()
+        .map(|g| {
+            (
+                *g,
+                nearest_object(
+                    &points.points,
+                    &points.owners,
+                    &g.center,
+                    cfg.assign_distance,
+                ),
+            )
+        })
+        .collect();
+    top_per_object(&assigned, |x| x.0.score, |x| x.1, cfg.per_object, cfg.top_k)
+}
+
+/// Evaluates parallel grasps (world frame) in a scene: precision@k × μ.
+pub fn evaluate_parallel(
+    scene: &Scene,
+    points: &ScenePoints,
+    grasps: &[ParallelGrasp],
+    cfg: &EvalConfig,
+) -> PrecisionTable {
+    let chosen = select_parallel(points, grasps, cfg);
+    let ok: Vec<Vec<bool>> = chosen
+        .iter()
+        .map(|(g, obj)| {
+            if obj.is_none() {
+                return vec![false; MU_LEVELS.len()];
+            }
+            let out = execute_parallel(scene, points, g, &cfg.gripper);
+            MU_LEVELS.iter().map(|&mu| out.success_at(mu)).collect()
+        })
+        .collect();
+    PrecisionTable::from_successes(&ok, cfg.top_k, MU_LEVELS.len())
+}
+
+/// The grasps the vacuum metric scores (as `select_parallel`).
+pub fn select_vacuum(
+    points: &ScenePoints,
+    grasps: &[VacuumGrasp],
+    cfg: &EvalConfig,
+) -> Vec<(VacuumGrasp, Option<usize>)> {
+    let mut gs = grasps.to_vec();
+    nms_vacuum(&mut gs, cfg.vacuum_nms_translation);
+    let assigned: Vec<(VacuumGrasp, Option<usize>)> = gs
+        .iter()
+        .map(|g| {
+            (
+                *g,
+                nearest_object(
+                    &points.points,
+                    &points.owners,
+                    &g.point,
+                    cfg.assign_distance,
+                ),
+            )
+        })
+        .collect();
+    top_per_object(&assigned, |x| x.0.score, |x| x.1, cfg.per_object, cfg.top_k)
+}
+
+/// Evaluates vacuum grasps (world frame): precision@k × seal·wrench threshold.
+pub fn evaluate_vacuum(
+    scene: &Scene,
+    points: &ScenePoints,
+    grasps: &[VacuumGrasp],
+    cfg: &EvalConfig,
+) -> PrecisionTable {
+    let chosen = select_vacuum(points, grasps, cfg);
+    let ok: Vec<Vec<bool>> = chosen
+        .iter()
+        .map(|(g, obj)| {
+            if obj.is_none() {
+                return vec![false; VACUUM_THRESHOLDS.len()];
+            }
+            let cup = SuctionCupModel {
+                assign_distance: cfg.assign_distance,
+                ..cfg.cup.clone()
+            };
+            let out = execute_vacuum(scene, points, g, &cup);
+            VACUUM_THRESHOLDS
+                .iter()
+                .map(|&t| out.success_at(t))
+                .collect()
+        })
+        .collect();
+    PrecisionTable::from_successes(&ok, cfg.top_k, VACUUM_THRESHOLDS.len())
+}
+
+/// Predictions of one frame, camera frame (as a planner sees the depth image).
+#[derive(Clone, Debug, Default)]
+pub struct FramePredictions {
+    pub parallel: Option<Vec<ParallelGrasp>>,
+    pub vacuum: Option<Vec<VacuumGrasp>>,
+}
+
+/// Per-scene result: precision tables averaged over the scene's evaluated frames.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SceneResult {
+    pub scene_id: u32,
+    pub frames: usize,
+    pub parallel: Option<PrecisionTable>,
+    pub vacuum: Option<PrecisionTable>,
+}
+
+fn camera_pose(meta: &FrameMeta) -> Isometry3<f32> {
+    let m = Matrix4::from_fn(|i, j| meta.camera_pose[i][j]);
+    let r = nalgebra::Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
+    Isometry3::from_parts(
+        nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&r),
+    )
+}
+
+/// Evaluates the frames of one scene; `frames[i]` are the predictions of view i (camera frame).
+pub fn evaluate_scene(
+    scene: &Scene,
+    scene_id: u32,
+    frames: &[(FrameMeta, FramePredictions)],
+    cfg: &EvalConfig,
+) -> SceneResult {
+    let points = ScenePoints::new(scene);
+    let mut par = Vec::new();
+    let mut vac = Vec::new();
+    for (meta, pred) in frames {
+        let pose = camera_pose(meta);
+        if let Some(p) = &pred.parallel {
+            let world: Vec<ParallelGrasp> = p.iter().map(|g| g.transformed(&pose)).collect();
+            par.push(evaluate_parallel(scene, &points, &world, cfg));
+        }
+        if let Some(v) = &pred.vacuum {
+            let world: Vec<VacuumGrasp> = v.iter().map(|g| g.transformed(&pose)).collect();
+            vac.push(evaluate_vacuum(scene, &points, &world, cfg));
+        }
+    }
+    let mean = |t: &Vec<PrecisionTable>, levels| {
+        (!t.is_empty())
+            .then(|| PrecisionTable::mean_with(&t.iter().collect::<Vec<_>>(), cfg.top_k, levels))
+    };
+    SceneResult {
+        scene_id,
+        frames: frames.len(),
+        parallel: mean(&par, MU_LEVELS.len()),
+        vacuum: mean(&vac, VACUUM_THRESHOLDS.len()),
+    }
+}
+
+/// AP, AP_0.8 and AP_0.4 of one gripper on one split (percent).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct ApSummary {
+    pub ap: f32,
+    pub ap_08: f32,
+    pub ap_04: f32,
+    pub scenes: usize,
+}
+
+fn summarise(
+    results: &[&PrecisionTable],
+    levels: usize,
+    top_k: usize,
+    i08: usize,
+    i04: usize,
+) -> Option<ApSummary> {
+    if results.is_empty() {
+        return None;
+    }
+    let t = PrecisionTable::mean_with(results, top_k, levels);
+    Some(ApSummary {
+        ap: t.ap(),
+        ap_08: t.ap_at(i08),
+        ap_04: t.ap_at(i04),
+        scenes: results.len(),
+    })
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SplitReport {
+    pub split: SceneSplit,
+    pub parallel: Option<ApSummary>,
+    pub vacuum: Option<ApSummary>,
+    pub scenes: Vec<SceneResult>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EvaluationReport {
+    pub method: String,
+    pub camera: CameraKind,
+    pub splits: Vec<SplitReport>,
+}
+
+impl SplitReport {
+    pub fn new(split: SceneSplit, scenes: Vec<SceneResult>, cfg: &EvalConfig) -> Self {
+        let par: Vec<&PrecisionTable> = scenes.iter().filter_map(|s| s.parallel.as_ref()).collect();
+        let vac: Vec<&PrecisionTable> = scenes.iter().filter_map(|s| s.vacuum.as_ref()).collect();
+        // μ = 0.8 and 0.4 are levels 3 and 1; thresholds 0.8 and 0.4 are 3 and 1 too.
+        SplitReport {
+            split,
+            parallel: summarise(&par, MU_LEVELS.len(), cfg.top_k, 3, 1),
+            vacuum: summarise(&vac, VACUUM_THRESHOLDS.len(), cfg.top_k, 3, 1),
+            scenes,
+        }
+    }
+}
+
+impl EvaluationReport {
+    /// The paper's Table I layout: per gripper, AP / AP_0.8 / AP_0.4 for seen, similar, novel.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let cell = |a: Option<ApSummary>| {
+            a.map_or_else(
+                || "     -      -      -".to_string(),
+                |a| format!("{:6.2} {:6.2} {:6.2}", a.ap, a.ap_08, a.ap_04),
+            )
+        };
+        s.push_str(&format!(
+            "Method: {}   camera: {}\n",
+            self.method,
+            self.camera.name()
+        ));
+        s.push_str(&format!(
+            "{:<9}|{:^22}|{:^22}|{:^22}\n",
+            "Gripper", "Seen", "Similar", "Novel"
+        ));
+        s.push_str(&format!(
+            "{:<9}|{:^22}|{:^22}|{:^22}\n",
+            "", "AP   AP0.8  AP0.4", "AP   AP0.8  AP0.4", "AP   AP0.8  AP0.4"
+        ));
+        let find = |sp: SceneSplit| self.splits.iter().find(|r| r.split == sp);
+        for (name, pick) in [("Parallel", 0usize), ("Vacuum", 1)] {
+            let get = |sp| find(sp).and_then(|r| if pick == 0 { r.parallel } else { r.vacuum });
+            s.push_str(&format!(
+                "{:<9}| {} | {} | {} \n",
+                name,
+                cell(get(SceneSplit::TestSeen)),
+                cell(get(SceneSplit::TestSimilar)),
+                cell(get(SceneSplit::TestNovel))
+            ));
+        }
+        s
+    }
+}
+
+/// Reads prediction files of a frame: `<dir>/scene_XXXX/<camera>/parallel/VVVV.npy` (N×17
+/// graspnetAPI rows) and `.../vacuum/VVVV.npy` (N×7 suction rows), camera frame. A missing
+/// file means that gripper was not predicted.
+pub fn read_predictions(
+    dir: &Path,
+    scene_id: u32,
+    camera: CameraKind,
+    view: usize,
+) -> Result<FramePredictions> {
+    let base = dir.join(format!("scene_{scene_id:04}")).join(camera.name());
+    let read = |sub: &str, width: usize| -> Result<Option<Vec<Vec<f32>>>> {
+        let path = base.join(sub).join(format!("{view:04}.npy"));
+        if !path.exists() {
+            return Ok(None);
+        }
+        let (shape, data) = crate::io::read_npy::<f32>(&path)?;
+        if !(shape.len() == 2 && shape[1] as usize == width || shape.len() == 1 && shape[0] == 0) {
+            return Err(SimError::format(
+                &path,
+                format!("expected (N, {width}), found {shape:?}"),
+            ));
+        }
+        Ok(Some(data.chunks_exact(width).map(|c| c.to_vec()).collect()))
+    };
+    let parallel = match read("parallel", 17)? {
+        Some(rows) => Some(
+            rows.iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    ParallelGrasp::from_graspnet_row(r)
+                        .map(|g| g.0)
+                        .ok_or_else(|| SimError::Prediction {
+                            path: base.join("parallel"),
+                            row: i,
+                            reason: "non-finite value".into(),
+                        })
+                })
+                .collect::<Result<Vec<_>>>()?,
+        ),
+        None => None,
+    };
+    let vacuum = match read("vacuum", 7)? {
+        Some(rows) => Some(
+            rows.iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    VacuumGrasp::from_suction_row(r).ok_or_else(|| SimError::Prediction {
+                        path: base.join("vacuum"),
+                        row: i,
+                        reason: "non-finite value or zero normal".into(),
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?,
+        ),
+        None => None,
+    };
+    Ok(FramePredictions { parallel, vacuum })
+}
+
+/// Writes predictions in the layout `read_predictions` reads.
+pub fn write_predictions(
+    dir: &Path,
+    scene_id: u32,
+    camera: CameraKind,
+    view: usize,
+    pred: &FramePredictions,
+) -> Result<()> {
+    let base = dir.join(format!("scene_{scene_id:04}")).join(camera.name());
+    if let Some(p) = &pred.parallel {
+        let rows: Vec<f32> = p.iter().flat_map(|g| g.to_graspnet_row(-1)).collect();
+        crate::io::write_npy(
+            &base.join("parallel").join(format!("{view:04}.npy")),
+            &[p.len() as u64, 17],
+            &rows,
+        )?;
+    }
+    if let Some(v) = &pred.vacuum {
+        let rows: Vec<f32> = v.iter().flat_map(|g| g.to_suction_row()).collect();
+        crate::io::write_npy(
+            &base.join("vacuum").join(format!("{view:04}.npy")),
+            &[v.len() as u64, 7],
+            &rows,
+        )?;
+    }
+    Ok(())
+}
+
+/// The ground truth's best grasps of a frame (camera frame): for each object, its label grasps
+/// that are collision-free and force-closed at the lowest friction level, and its best vacuum
+/// points. Scoring these should approach the metric's ceiling (a sanity check of the metric).
+pub fn ground_truth_predictions(
+    ds: &Dataset,
+    scene_id: u32,
+    meta: &FrameMeta,
+) -> Result<FramePredictions> {
+    let scene = ds.scene(scene_id)?;
+    let cam_inv = camera_pose(meta).inverse();
+    let lc = &ds.config.labels;
+    let (na, nd) = (lc.num_angles, lc.depths.len());
+    let views = crate::grasp::grasp_views(lc.num_views);
+    let mut parallel = Vec::new();
+    let mut vacuum = Vec::new();
+    for obj in &scene.objects {
+        let labels = ds.object_labels(obj.model.id)?;
+        let free = ds.collision_free(scene_id, obj.model.id)?;
+        let mut best: Vec<ParallelGrasp> = Vec::new();
+        for (i, (&s, &f)) in labels.scores.iter().zip(&free).enumerate() {
+            // The best levels: force-closed at μ ≤ 0.4.
+            if s == 0 || s > GT_MAX_LEVEL || !f {
+                continue;
+            }
+            let d = i % nd;
+            let a = (i / nd) % na;
+            let v = (i / (nd * na)) % lc.num_views;
+            let p = i / (nd * na * lc.num_views);
+            let g = ParallelGrasp {
+                center: labels.points[p],
+                rotation: crate::grasp::approach_to_matrix(&-views[v], lc.angle(a)),
+                width: labels.widths[i],
+                depth: lc.depths[d],
+                score: 1.0 - 0.1 * f32::from(s),
+            };
+            best.push(g.transformed(&obj.pose).transformed(&cam_inv));
+        }
+        // Spread the candidates over the object (NMS and top-k pick among them).
+        let step = (best.len() / GT_CANDIDATES_PER_OBJECT).max(1);
+        parallel.extend(
+            best.into_iter()
+                .step_by(step)
+                .take(GT_CANDIDATES_PER_OBJECT),
+        );
+        let quality = ds.vacuum_quality(scene_id, obj.model.id)?;
+        let mut vs: Vec<VacuumGrasp> = labels
+            .vacuum_points
+            .iter()
+            .zip(&labels.vacuum_normals)
+            .zip(&quality)
+            .filter(|(_, q)| **q > 0.0)
+            .map(|((p, n), &q)| {
+                VacuumGrasp {
+                    point: obj.pose * p,
+                    normal: obj.pose.rotation * n,
+                    score: q,
+                }
+                .transformed(&cam_inv)
+            })
+            .collect();
+        vs.sort_by(|a, b| b.score.total_cmp(&a.score));
+        vacuum.extend(vs.into_iter().take(GT_CANDIDATES_PER_OBJECT));
+    }
+    Ok(FramePredictions {
+        parallel: Some(parallel),
+        vacuum: Some(vacuum),
+    })
+}
+
+/// Evaluates every finished scene of `splits` with predictions from `pred` (files, or the
+/// ground truth when `None`).
+pub fn evaluate_dataset(
+    ds: &Dataset,
+    splits: &[SceneSplit],
+    camera: CameraKind,
+    pred: Option<&Path>,
+    method: &str,
+    cfg: &EvalConfig,
+) -> Result<EvaluationReport> {
+    use rayon::prelude::*;
+    let mut reports = Vec::new();
+    for &split in splits {
+        let ids = ds.scene_ids(split)?;
+        let scenes = ids
+            .par_iter()
+            .map(|&id| {
+                let scene = ds.scene(id)?;
+                let rec = ds.read_scene_record(id)?;
+                let mut frames = Vec::new();
+                for view in 0..rec.views {
+                    let meta: FrameMeta = crate::io::read_json(
+                        &crate::dataset::scene_dir(&ds.root, id)
+                            .join(camera.name())
+                            .join("meta")
+                            .join(format!("{view:04}.json")),
+                    )?;
+                    let p = match pred {
+                        Some(dir) => read_predictions(dir, id, camera, view)?,
+                        None => ground_truth_predictions(ds, id, &meta)?,
+                    };
+                    frames.push((meta, p));
+                }
+                Ok(evaluate_scene(&scene, id, &frames, cfg))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        reports.push(SplitReport::new(split, scenes, cfg));
+    }
+    Ok(EvaluationReport {
+        method: method.to_string(),
+        camera,
+        splits: reports,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::{DatasetConfig, DatasetWriter};
+    use crate::objects::LibraryConfig;
+    use crate::scene::SceneConfig;
+    use nalgebra::{Point3, Vector3};
+
+    #[test]
+    fn precision_divides_by_k_like_graspnet() {
+        // Two grasps: the first succeeds at the top level only, the second at both.
+        let ok = vec![vec![false, true], vec![true, true]];
+        let t = PrecisionTable::from_successes(&ok, 4, 2);
+        assert_eq!(t.precision[0], vec![0.0, 1.0]);
+        assert_eq!(t.precision[1], vec![0.5, 1.0]);
+        assert_eq!(t.precision[3], vec![0.25, 0.5]);
+        assert!((t.ap_at(1) - 100.0 * (1.0 + 1.0 + 2.0 / 3.0 + 0.5) / 4.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn nms_keeps_best_of_close_grasps() {
+        let r = crate::grasp::approach_to_matrix(&-Vector3::z(), 0.0);
+        let g = |x: f32, s: f32| ParallelGrasp {
+            center: Point3::new(x, 0.0, 0.0),
+            rotation: r,
+            width: 0.05,
+            depth: 0.02,
+            score: s,
+        };
+        let mut v = vec![g(0.0, 0.5), g(0.01, 0.9), g(0.1, 0.1)];
+        nms_parallel(&mut v, 0.03, 30.0);
+        assert_eq!(
+            v.iter().map(|g| g.score).collect::<Vec<_>>(),
+            vec![0.9, 0.1]
+        );
+    }
+
+    #[test]
+    fn ground_truth_scores_high_and_noise_scores_low() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = DatasetConfig {
+            library: LibraryConfig {
+                seen_per_family: 1,
+                similar_per_family: 1,
+                novel_per_family: 1,
+                ..LibraryConfig::default()
+            },
+            scene: SceneConfig {
+                min_objects: 4,
+                max_objects: 5,
+                ..SceneConfig::default()
+            },
+            labels: crate::labels::LabelConfig::coarse(),
+            views_per_scene: 1,
+            ..DatasetConfig::default()
+        };
+        let (w, _) = DatasetWriter::create(dir.path(), cfg.clone(), false).unwrap();
+        w.generate(&[SceneSplit::TestSeen], 1).unwrap();
+        let ds = Dataset::open(dir.path()).unwrap();
+        let ec = EvalConfig::default();
+        let gt = evaluate_dataset(
+            &ds,
+            &[SceneSplit::TestSeen],
+            cfg.cameras[0],
+            None,
+            "gt",
+            &ec,
+        )
+        .unwrap();
+        let par = gt.splits[0].parallel.unwrap();
+        let vac = gt.splits[0].vacuum.unwrap();
+        // Ceiling: with n chosen grasps all succeeding, AP = mean_k min(n, k)/k.
+        let scene = ds.scene(1000).unwrap();
+        let points = ScenePoints::new(&scene);
+        let meta0 = ds.read_frame(1000, cfg.cameras[0], 0).unwrap().meta;
+        let gt_pred = ground_truth_predictions(&ds, 1000, &meta0).unwrap();
+        let pose = camera_pose(&meta0);
+        let ceiling = |n: usize| {
+            100.0
+                * (1..=ec.top_k)
+                    .map(|k| n.min(k) as f32 / k as f32)
+                    .sum::<f32>()
+                / ec.top_k as f32
+        };
+        let world_p: Vec<ParallelGrasp> = gt_pred
+            .parallel
+            .unwrap()
+            .iter()
+            .map(|g| g.transformed(&pose))
+            .collect();
+        let world_v: Vec<VacuumGrasp> = gt_pred
+            .vacuum
+            .unwrap()
+            .iter()
+            .map(|g| g.transformed(&pose))
+            .collect();
+        let cp = ceiling(select_parallel(&points, &world_p, &ec).len());
+        let cv = ceiling(select_vacuum(&points, &world_v, &ec).len());
+        assert!(
+            cp > 20.0 && par.ap_04 > 0.85 * cp,
+            "parallel AP0.4 {} vs ceiling {cp}",
+            par.ap_04
+        );
+        assert!(
+            cv > 20.0 && vac.ap_04 > 0.85 * cv,
+            "vacuum AP0.4 {} vs ceiling {cv}",
+            vac.ap_04
+        );
+        // Grasps in mid-air 30 cm above the table fail everywhere.
+        let pred_dir = dir.path().join("pred");
+        let meta = ds.read_frame(1000, cfg.cameras[0], 0).unwrap().meta;
+        let r = crate::grasp::approach_to_matrix(&Vector3::z(), 0.0);
+        let air = FramePredictions {
+            parallel: Some(
+                (0..20)
+                    .map(|i| ParallelGrasp {
+                        center: Point3::new(0.0, 0.0, 0.1 + 0.001 * i as f32),
+                        rotation: r,
+                        width: 0.05,
+                        depth: 0.02,
+                        score: 1.0,
+                    })
+                    .collect(),
+            ),
+            vacuum: Some(vec![VacuumGrasp {
+                point: Point3::new(0.0, 0.0, 0.2),
+                normal: -Vector3::z(),
+                score: 1.0,
+            }]),
+        };
+        write_predictions(&pred_dir, 1000, cfg.cameras[0], 0, &air).unwrap();
+        let _ = meta;
+        let bad = evaluate_dataset(
+            &ds,
+            &[SceneSplit::TestSeen],
+            cfg.cameras[0],
+            Some(&pred_dir),
+            "air",
+            &ec,
+        )
+        .unwrap();
+        assert_eq!(bad.splits[0].parallel.unwrap().ap, 0.0);
+        assert!(bad.table().contains("Parallel"));
+    }
+}
