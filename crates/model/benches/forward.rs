@@ -9,7 +9,8 @@ use std::time::Instant;
 
 use burn::tensor::Device;
 use criterion::{BenchmarkId, Criterion, Throughput};
-use multigrasp_model::fast::gemm_into;
+use multigrasp_model::fast::{gemm_into, ConvStrategy, FoldedConv};
+use multigrasp_model::mat::Mat;
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::scene::table_top_scene;
 use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNet, MultiGraspNetConfig};
@@ -106,6 +107,19 @@ fn stage_report(engine: &InferenceEngine) {
             100.0 * gflops / peak
         );
     }
+    // The same batch-1 forward on one thread: the scaling of the two-thread figures above.
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+    let fr = frames(1);
+    let inputs: Vec<ModelInput> = fr.iter().map(|f| ModelInput { points: f }).collect();
+    let single: Vec<multigrasp_model::pipeline::StageTimes> =
+        (0..STAGE_RUNS).map(|_| pool.install(|| engine.infer_batch_timed(&inputs).expect("forward").1)).collect();
+    println!(
+        "1 thread, batch 1: backbone {:.1} ms ({:.1} GFLOP/s), crop+swad {:.1} ms, total {:.1} ms",
+        median(single.iter().map(|t| t.backbone_ms).collect()),
+        backbone_flops as f64 / (median(single.iter().map(|t| t.backbone_ms).collect()) / 1e3) / 1e9,
+        median(single.iter().map(|t| t.crop_swad_ms).collect()),
+        median(single.iter().map(|t| t.total_ms()).collect())
+    );
     // The burn module's backbone on the flex backend, same frame (the trainable path).
     let pts: Vec<[f32; 3]> = frame.iter().map(|p| [p.x, p.y, p.z]).collect();
     let batch = PreparedBatch::new(&[&pts], engine.config().voxel_size_m).expect("prepare");
@@ -121,10 +135,34 @@ fn stage_report(engine: &InferenceEngine) {
     println!("burn flex backbone (batch 1): {:.1} ms", median(t_burn));
 }
 
+/// One block8-shaped convolution (224 → 192, kernel 3, level 0 of the frame) under both
+/// thread strategies, throughput in FLOP.
+fn conv_strategies(c: &mut Criterion) {
+    let frame: Vec<[f32; 3]> = table_top_scene(POINTS, 100).iter().map(|p| [p.x, p.y, p.z]).collect();
+    let batch = PreparedBatch::new(&[&frame], 0.005).expect("prepare");
+    let map = &batch.geometry.sub[0];
+    let (cin, cout) = (224, 192);
+    let conv = FoldedConv {
+        volume: 27,
+        cin,
+        cout,
+        weight: (0..27 * cin * cout).map(|i| ((i % 17) as f32 - 8.0) * 1e-3).collect(),
+        bias: vec![0.0; cout],
+    };
+    let x = Mat::from_vec(map.num_in(), cin, (0..map.num_in() * cin).map(|i| (i % 13) as f32 * 0.1).collect());
+    let mut group = c.benchmark_group("sparse_conv_224x192_k3");
+    group.throughput(Throughput::Elements(2 * conv.macs(map)));
+    for (name, s) in [("row_parallel", ConvStrategy::RowParallel), ("offset_parallel", ConvStrategy::OffsetParallel)] {
+        group.bench_function(name, |b| b.iter(|| conv.sparse_forward_with(&x, map, s)));
+    }
+    group.finish();
+}
+
 fn main() {
     let engine = engine();
     stage_report(&engine);
     let mut c = Criterion::default().sample_size(10).configure_from_args();
+    conv_strategies(&mut c);
     let mut group = c.benchmark_group("forward_20k");
     group.measurement_time(std::time::Duration::from_secs(8));
     for &b in &BATCHES {

@@ -31,8 +31,46 @@ fn parallelism() -> Parallelism {
     Parallelism::Rayon(rayon::current_num_threads().max(1))
 }
 
-/// `dst (m×n) (+)= lhs (m×k) · rhs (k×n)`, all row-major and contiguous.
+/// `dst (m×n) (+)= lhs (m×k) · rhs (k×n)`, all row-major and contiguous, on all rayon threads.
 pub fn gemm_into(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool) {
+    gemm_with(dst, lhs, rhs, m, k, n, accumulate, parallelism())
+}
+
+/// How a sparse convolution spreads over threads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvStrategy {
+    /// Offsets in sequence, each GEMM multi-threaded, parallel gather and scatter.
+    RowParallel,
+    /// Offsets split into one balanced group per thread, single-threaded GEMMs into a private
+    /// accumulator per group, summed at the end (no synchronisation inside the layer).
+    OffsetParallel,
+}
+
+/// Splits the offsets into `groups` sets of about equal pair counts (largest first, greedy).
+fn balance_offsets(map: &KernelMap, groups: usize) -> Vec<Vec<usize>> {
+    let mut order: Vec<usize> = (0..map.volume()).filter(|&k| !map.pairs(k).0.is_empty()).collect();
+    order.sort_by_key(|&k| std::cmp::Reverse(map.pairs(k).0.len()));
+    let mut sets = vec![Vec::new(); groups];
+    let mut load = vec![0usize; groups];
+    for k in order {
+        let g = (0..groups).min_by_key(|&g| load[g]).unwrap_or(0);
+        load[g] += map.pairs(k).0.len();
+        sets[g].push(k);
+    }
+    sets
+}
+
+fn add_inplace(m: &mut Mat, other: &Mat) {
+    let w = ROWS_PER_TASK * m.cols.max(1);
+    m.data.par_chunks_mut(w).zip(other.data.par_chunks(w)).for_each(|(a, b)| {
+        for (x, y) in a.iter_mut().zip(b) {
+            *x += y;
+        }
+    });
+}
+
+#[allow(clippy::too_many_arguments)]
+fn gemm_with(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool, par: Parallelism) {
     assert!(dst.len() >= m * n && lhs.len() >= m * k && rhs.len() >= k * n, "gemm operand sizes");
     if m == 0 || n == 0 {
         return;
@@ -64,7 +102,7 @@ pub fn gemm_into(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, 
             false,
             false,
             false,
-            parallelism(),
+            par,
         )
     }
 }
@@ -145,16 +183,58 @@ impl FoldedConv {
         (map.num_pairs() * self.cin * self.cout) as u64
     }
 
-    /// Sparse convolution over `map`: fused gather → GEMM → scatter-add, then bias.
+    /// Sparse convolution over `map`: fused gather → GEMM → scatter-add, then bias, with
+    /// the default strategy ([`ConvStrategy::OffsetParallel`], faster in `benches/forward.rs`).
     pub fn sparse_forward(&self, x: &Mat, map: &KernelMap) -> Mat {
+        self.sparse_forward_with(x, map, ConvStrategy::OffsetParallel)
+    }
+
+    /// Sparse convolution with an explicit work split.
+    pub fn sparse_forward_with(&self, x: &Mat, map: &KernelMap, strategy: ConvStrategy) -> Mat {
         debug_assert_eq!(x.cols, self.cin);
         debug_assert_eq!(map.volume(), self.volume);
         let mut out = Mat::zeros(map.num_out(), self.cout);
         fill_bias(&mut out, &self.bias);
-        let max_pairs = (0..map.volume()).map(|k| map.pairs(k).0.len()).max().unwrap_or(0);
-        let mut gathered = vec![0.0f32; max_pairs * self.cin];
+        let threads = rayon::current_num_threads().max(1);
+        match strategy {
+            ConvStrategy::OffsetParallel if threads > 1 && map.volume() > 1 => {
+                let groups = balance_offsets(map, threads);
+                if let Some((first, rest)) = groups.split_first() {
+                    // Group 0 accumulates into the output itself (bias included), the others
+                    // into private buffers, all at once.
+                    let (_, partials) = rayon::join(
+                        || self.accumulate(x, map, first, &mut out, Parallelism::None),
+                        || {
+                            rest.par_iter()
+                                .map(|offsets| {
+                                    let mut acc = Mat::zeros(map.num_out(), self.cout);
+                                    self.accumulate(x, map, offsets, &mut acc, Parallelism::None);
+                                    acc
+                                })
+                                .collect::<Vec<Mat>>()
+                        },
+                    );
+                    for p in &partials {
+                        add_inplace(&mut out, p);
+                    }
+                }
+            }
+            _ => {
+                let all: Vec<usize> = (0..map.volume()).collect();
+                self.accumulate(x, map, &all, &mut out, parallelism());
+            }
+        }
+        out
+    }
+
+    /// `out += Σ_{k ∈ offsets} scatter(gather(x, in_k) · W_k, out_k)`, one GEMM per offset.
+    fn accumulate(&self, x: &Mat, map: &KernelMap, offsets: &[usize], out: &mut Mat, par: Parallelism) {
+        let cin = self.cin;
+        let max_pairs = offsets.iter().map(|&k| map.pairs(k).0.len()).max().unwrap_or(0);
+        let mut gathered = vec![0.0f32; max_pairs * cin];
         let mut product = vec![0.0f32; max_pairs * self.cout];
-        for k in 0..map.volume() {
+        let serial = matches!(par, Parallelism::None);
+        for &k in offsets {
             let (ins, outs) = map.pairs(k);
             let n = ins.len();
             if n == 0 {
@@ -162,22 +242,35 @@ impl FoldedConv {
             }
             if map.num_in() == map.num_out() && is_identity(ins, outs, map.num_out()) {
                 // The centre offset of a submanifold map: GEMM straight into the output.
-                gemm_into(&mut out.data, &x.data, self.kernel(k), n, self.cin, self.cout, true);
+                gemm_with(&mut out.data, &x.data, self.kernel(k), n, cin, self.cout, true, par);
                 continue;
             }
-            let cin = self.cin;
-            gathered[..n * cin]
-                .par_chunks_mut(ROWS_PER_TASK * cin)
-                .zip(ins.par_chunks(ROWS_PER_TASK))
-                .for_each(|(dst, rows)| {
-                    for (d, &r) in dst.chunks_mut(cin).zip(rows) {
-                        d.copy_from_slice(x.row(r as usize));
+            if serial {
+                for (d, &r) in gathered.chunks_mut(cin).zip(ins) {
+                    d.copy_from_slice(x.row(r as usize));
+                }
+            } else {
+                gathered[..n * cin]
+                    .par_chunks_mut(ROWS_PER_TASK * cin)
+                    .zip(ins.par_chunks(ROWS_PER_TASK))
+                    .for_each(|(dst, rows)| {
+                        for (d, &r) in dst.chunks_mut(cin).zip(rows) {
+                            d.copy_from_slice(x.row(r as usize));
+                        }
+                    });
+            }
+            gemm_with(&mut product, &gathered, self.kernel(k), n, cin, self.cout, false, par);
+            if serial {
+                let c = self.cout;
+                for (src, &o) in product.chunks(c).zip(outs) {
+                    for (d, v) in out.row_mut(o as usize).iter_mut().zip(src) {
+                        *d += v;
                     }
-                });
-            gemm_into(&mut product, &gathered, self.kernel(k), n, cin, self.cout, false);
-            scatter_add(&mut out, &product[..n * self.cout], outs);
+                }
+            } else {
+                scatter_add(out, &product[..n * self.cout], outs);
+            }
         }
-        out
     }
 
     /// Dense 1×1 layer on rows: `x·W + b`.

@@ -129,6 +129,9 @@ fn engine_outputs_are_consistent_and_batching_matches_single_frames() {
     let one_a = engine.infer_batch(&[ModelInput { points: &a }]).unwrap();
     let one_b = engine.infer_batch(&[ModelInput { points: &b }]).unwrap();
     assert_eq!(both.len(), 2);
+    // Random weights still pass the 0.1 threshold somewhere, so both refiners run.
+    assert!(!both[0].parallel.is_empty() && !both[0].vacuum.is_empty(), "{} {}", both[0].parallel.len(), both[0].vacuum.len());
+    assert!(both[0].parallel.len() <= cfg.sampling.num_seeds);
     for (batched, single, n) in [(&both[0], &one_a[0], a.len()), (&both[1], &one_b[0], b.len())] {
         assert_eq!(batched.objectness.len(), n);
         assert_eq!(batched.selector.len(), n);

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use multigrasp_geometry::kernel_map::{CoordinateSet, KernelMap};
-use multigrasp_model::fast::FoldedConv;
+use multigrasp_model::fast::{ConvStrategy, FoldedConv};
 use multigrasp_model::mat::Mat;
 use multigrasp_model::sparse::{to_vec, DeviceKernelMap, SparseBatchNorm, SparseConvConfig};
 use multigrasp_model::state::{ParamSource, ParamTensor, StateDict};
@@ -74,6 +74,7 @@ fn reference(
     out
 }
 
+/// Burn output and fast output (both thread strategies, which must agree).
 fn run_both(map: &KernelMap, x: &[f32], w: &[f32], kernel: u32) -> (Vec<f32>, Vec<f32>) {
     let device = Device::flex();
     let volume = (kernel as usize).pow(3);
@@ -91,7 +92,10 @@ fn run_both(map: &KernelMap, x: &[f32], w: &[f32], kernel: u32) -> (Vec<f32>, Ve
         weight: w.to_vec(),
         bias: vec![0.0; COUT],
     };
-    let fast_out = fast.sparse_forward(&Mat::from_vec(map.num_in(), CIN, x.to_vec()), map).data;
+    let xm = Mat::from_vec(map.num_in(), CIN, x.to_vec());
+    let fast_out = fast.sparse_forward_with(&xm, map, ConvStrategy::OffsetParallel).data;
+    let row_par = fast.sparse_forward_with(&xm, map, ConvStrategy::RowParallel).data;
+    assert_close(&row_par, &fast_out, 1e-6, "row-parallel vs offset-parallel");
     (burn_out, fast_out)
 }
 
