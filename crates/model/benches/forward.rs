@@ -13,7 +13,7 @@ use multigrasp_model::fast::{gemm_into, ConvStrategy, FoldedConv};
 use multigrasp_model::mat::Mat;
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::scene::table_top_scene;
-use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNet, MultiGraspNetConfig};
+use multigrasp_model::{BatchSchedule, ComputePath, InferenceEngine, ModelInput, MultiGraspNet, MultiGraspNetConfig};
 
 const POINTS: usize = 20_000;
 const BATCHES: [usize; 3] = [1, 2, 4];
@@ -55,7 +55,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Per-stage medians, printed as a table for BENCHMARKS.md.
-fn stage_report(engine: &InferenceEngine) {
+fn stage_report(engine: &mut InferenceEngine) {
     let peak = gemm_gflops();
     let frame = table_top_scene(POINTS, 100);
     let (voxels, flops) = engine.flops_report(&frame).expect("flops");
@@ -78,35 +78,50 @@ fn stage_report(engine: &InferenceEngine) {
     for (name, f) in &flops {
         println!("  flops {name}: {:.3} GFLOP", *f as f64 / 1e9);
     }
-    println!("| batch | prepare | backbone | heads | sampling | approach | grouping | crop+swad | vacuum | total ms | ms/frame | backbone GFLOP/s (% GEMM) |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
-    for &b in &BATCHES {
-        let fr = frames(b);
-        let inputs: Vec<ModelInput> = fr.iter().map(|f| ModelInput { points: f }).collect();
-        let mut runs = Vec::new();
-        for _ in 0..STAGE_RUNS {
-            runs.push(engine.infer_batch_timed(&inputs).expect("forward").1);
+    println!("Stage times are medians of {STAGE_RUNS} runs, summed over the frames of a batch (CPU time per stage); wall = elapsed time of the whole call.");
+    println!("| schedule | batch | prepare | backbone | heads | sampling | approach | grouping | crop+swad | vacuum | wall ms | wall ms/frame | frames/s | backbone GFLOP/s per busy core (% GEMM) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for schedule in [BatchSchedule::Joint, BatchSchedule::FrameParallel] {
+        engine.set_schedule(schedule);
+        for &b in &BATCHES {
+            if b == 1 && schedule == BatchSchedule::FrameParallel {
+                continue; // a batch of one always runs jointly
+            }
+            let fr = frames(b);
+            let inputs: Vec<ModelInput> = fr.iter().map(|f| ModelInput { points: f }).collect();
+            let mut runs = Vec::new();
+            let mut walls = Vec::new();
+            for _ in 0..STAGE_RUNS {
+                let t = Instant::now();
+                runs.push(engine.infer_batch_timed(&inputs).expect("forward").1);
+                walls.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            let m = |f: &dyn Fn(&multigrasp_model::pipeline::StageTimes) -> f64| median(runs.iter().map(f).collect());
+            let backbone = m(&|t| t.backbone_ms);
+            let wall = median(walls);
+            // Joint: the backbone time is wall time on all threads; frame-parallel: CPU time
+            // summed over workers, so divide by the cores in use for a per-core rate.
+            let cores = if schedule == BatchSchedule::Joint { 1.0 } else { (b.min(rayon::current_num_threads())) as f64 };
+            let gflops = b as f64 * backbone_flops as f64 / (backbone / 1e3) / 1e9 * cores;
+            println!(
+                "| {schedule:?} | {b} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {:.1} ({:.0} %) |",
+                m(&|t| t.prepare_ms),
+                backbone,
+                m(&|t| t.heads_ms),
+                m(&|t| t.sampling_ms),
+                m(&|t| t.approach_ms),
+                m(&|t| t.grouping_ms),
+                m(&|t| t.crop_swad_ms),
+                m(&|t| t.vacuum_ms),
+                wall,
+                wall / b as f64,
+                1e3 * b as f64 / wall,
+                gflops,
+                100.0 * gflops / peak
+            );
         }
-        let m = |f: &dyn Fn(&multigrasp_model::pipeline::StageTimes) -> f64| median(runs.iter().map(f).collect());
-        let backbone = m(&|t| t.backbone_ms);
-        let total = m(&|t| t.total_ms());
-        let gflops = b as f64 * backbone_flops as f64 / (backbone / 1e3) / 1e9;
-        println!(
-            "| {b} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} ({:.0} %) |",
-            m(&|t| t.prepare_ms),
-            backbone,
-            m(&|t| t.heads_ms),
-            m(&|t| t.sampling_ms),
-            m(&|t| t.approach_ms),
-            m(&|t| t.grouping_ms),
-            m(&|t| t.crop_swad_ms),
-            m(&|t| t.vacuum_ms),
-            total,
-            total / b as f64,
-            gflops,
-            100.0 * gflops / peak
-        );
     }
+    engine.set_schedule(BatchSchedule::FrameParallel);
     // The same batch-1 forward on one thread: the scaling of the two-thread figures above.
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
     let fr = frames(1);
@@ -159,8 +174,8 @@ fn conv_strategies(c: &mut Criterion) {
 }
 
 fn main() {
-    let engine = engine();
-    stage_report(&engine);
+    let mut engine = engine();
+    stage_report(&mut engine);
     let mut c = Criterion::default().sample_size(10).configure_from_args();
     conv_strategies(&mut c);
     let mut group = c.benchmark_group("forward_20k");

@@ -3,6 +3,7 @@
 //! BENCHMARKS.md) or on a burn device.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use burn::tensor::Device;
 use multigrasp_geometry::Point;
@@ -65,6 +66,23 @@ pub struct InferenceEngine {
     burn: Option<(MultiGraspNet, Device)>,
     views: Vec<Vector3<f32>>,
     provenance: Provenance,
+    schedule: BatchSchedule,
+    /// Single-thread pools of the frame-parallel schedule, one per core.
+    workers: Vec<rayon::ThreadPool>,
+}
+
+/// How the fast path spreads a batch of frames over the cores.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BatchSchedule {
+    /// One forward over the batched sparse tensor, every layer on all threads.
+    Joint,
+    /// Frames pulled by one single-threaded worker per core, each a forward of its own (no
+    /// synchronisation inside layers, a cache-sized working set per core); a batch of one runs
+    /// jointly. Outputs are identical to [`BatchSchedule::Joint`] (sparse maps never cross
+    /// frames and batch norm runs on running statistics). Default: the faster one in
+    /// `benches/forward.rs` (see BENCHMARKS.md).
+    FrameParallel,
 }
 
 impl InferenceEngine {
@@ -85,6 +103,19 @@ impl InferenceEngine {
             weights_sha256: state.sha256(),
             parameter_count: state.num_parameters(),
         };
+        let threads = rayon::current_num_threads().max(1);
+        let workers = (0..threads)
+            .map(|i| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .thread_name(move |_| format!("mg-model-{i}"))
+                    .build()
+                    .map_err(|e| ModelError::InvalidConfig {
+                        field: "threads",
+                        reason: format!("cannot start worker pool: {e}"),
+                    })
+            })
+            .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             views: fibonacci_views(config.parallel.num_views),
             config,
@@ -92,6 +123,8 @@ impl InferenceEngine {
             fast,
             burn,
             provenance,
+            schedule: BatchSchedule::FrameParallel,
+            workers,
         })
     }
 
@@ -134,6 +167,9 @@ impl InferenceEngine {
         let refs: Vec<&[Point]> = frames.iter().map(Vec::as_slice).collect();
         let mut times = StageTimes::default();
         let out = match &self.burn {
+            None if self.schedule == BatchSchedule::FrameParallel && refs.len() > 1 && self.workers.len() > 1 => {
+                return self.frame_parallel(&refs);
+            }
             None => pipeline::forward(&self.fast, &self.config, &self.views, &refs, &mut times)?,
             Some((model, device)) => {
                 let stages = BurnStages {
@@ -144,6 +180,67 @@ impl InferenceEngine {
             }
         };
         Ok((out, times))
+    }
+
+    /// Sets the batch schedule of the fast path.
+    pub fn with_schedule(mut self, schedule: BatchSchedule) -> Self {
+        self.schedule = schedule;
+        self
+    }
+
+    pub fn set_schedule(&mut self, schedule: BatchSchedule) {
+        self.schedule = schedule;
+    }
+
+    pub fn schedule(&self) -> BatchSchedule {
+        self.schedule
+    }
+
+    /// Frame-parallel forward; stage times are summed over frames (CPU time per stage).
+    fn frame_parallel(&self, frames: &[&[Point]]) -> Result<(Vec<ModelOutput>, StageTimes)> {
+        let next = AtomicUsize::new(0);
+        let results: Vec<Vec<(usize, Result<(ModelOutput, StageTimes)>)>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .workers
+                .iter()
+                .map(|pool| {
+                    let next = &next;
+                    scope.spawn(move || {
+                        let mut done = Vec::new();
+                        loop {
+                            let i = next.fetch_add(1, Ordering::Relaxed);
+                            let Some(frame) = frames.get(i) else { break };
+                            let r = pool.install(|| {
+                                let mut t = StageTimes::default();
+                                pipeline::forward(&self.fast, &self.config, &self.views, &[frame], &mut t)
+                                    .and_then(|mut o| o.pop().map(|o| (o, t)).ok_or_else(|| ModelError::Tensor("empty forward".into())))
+                            });
+                            done.push((i, r));
+                        }
+                        done
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap_or_default()).collect()
+        });
+        let mut slots: Vec<Option<ModelOutput>> = vec![None; frames.len()];
+        let mut times = StageTimes::default();
+        for (i, r) in results.into_iter().flatten() {
+            let (o, t) = r?;
+            times.add(&t);
+            slots[i] = Some(o);
+        }
+        let outputs = slots
+            .into_iter()
+            .enumerate()
+            .map(|(frame, o)| {
+                o.ok_or_else(|| ModelError::InvalidInput {
+                    frame,
+                    reason: "worker thread panicked".into(),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok((outputs, times))
     }
 
     pub fn config(&self) -> &MultiGraspNetConfig {

@@ -28,7 +28,7 @@ pub mod state;
 pub mod views;
 
 pub use config::MultiGraspNetConfig;
-pub use engine::{ComputePath, InferenceEngine, Provenance, WeightsOrigin};
+pub use engine::{BatchSchedule, ComputePath, InferenceEngine, Provenance, WeightsOrigin};
 pub use error::{ModelError, Result};
 pub use model::MultiGraspNet;
 pub use output::{ModelInput, ModelOutput};

@@ -9,6 +9,7 @@ use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_geometry::normals::{estimate_normals_at, NeighbourhoodSearch, NormalConfig, NormalQuality};
 use multigrasp_geometry::Point;
 use nalgebra::{Matrix3, Point3, Vector3};
+use rayon::prelude::*;
 
 use crate::config::MultiGraspNetConfig;
 use crate::decode::decode_parallel;
@@ -58,6 +59,18 @@ pub struct StageTimes {
 }
 
 impl StageTimes {
+    /// Adds another forward's times stage by stage.
+    pub fn add(&mut self, o: &StageTimes) {
+        self.prepare_ms += o.prepare_ms;
+        self.backbone_ms += o.backbone_ms;
+        self.heads_ms += o.heads_ms;
+        self.sampling_ms += o.sampling_ms;
+        self.approach_ms += o.approach_ms;
+        self.grouping_ms += o.grouping_ms;
+        self.crop_swad_ms += o.crop_swad_ms;
+        self.vacuum_ms += o.vacuum_ms;
+    }
+
     pub fn total_ms(&self) -> f64 {
         self.prepare_ms
             + self.backbone_ms
@@ -115,23 +128,31 @@ pub fn forward(
 
     let t = std::time::Instant::now();
     let s = &cfg.sampling;
-    let mut parallel_seeds = Vec::with_capacity(outputs.len());
-    let mut vacuum_seeds = Vec::with_capacity(outputs.len());
-    for (b, out) in outputs.iter().enumerate() {
-        let pts = &batch.points[batch.frame_range(b)];
-        let sp: Vec<f32> = out.objectness.iter().zip(&out.parallel_graspness).map(|(o, g)| o * g).collect();
-        let sv: Vec<f32> = out.objectness.iter().zip(&out.vacuum_graspness).map(|(o, g)| o * g).collect();
-        parallel_seeds.push(sample_seeds(pts, &sp, s.parallel_threshold, s.num_seeds)?);
-        vacuum_seeds.push(sample_seeds(pts, &sv, s.vacuum_threshold, s.num_seeds)?);
-    }
+    // Frames are independent here: one rayon task per frame (FPS itself is sequential).
+    let seeds: Vec<(Seeds, Seeds)> = outputs
+        .par_iter()
+        .enumerate()
+        .map(|(b, out)| {
+            let pts = &batch.points[batch.frame_range(b)];
+            let sp: Vec<f32> = out.objectness.iter().zip(&out.parallel_graspness).map(|(o, g)| o * g).collect();
+            let sv: Vec<f32> = out.objectness.iter().zip(&out.vacuum_graspness).map(|(o, g)| o * g).collect();
+            let (p, v) = rayon::join(
+                || sample_seeds(pts, &sp, s.parallel_threshold, s.num_seeds),
+                || sample_seeds(pts, &sv, s.vacuum_threshold, s.num_seeds),
+            );
+            Ok((p?, v?))
+        })
+        .collect::<Result<_>>()?;
+    let (parallel_seeds, vacuum_seeds): (Vec<Seeds>, Vec<Seeds>) = seeds.into_iter().unzip();
     times.sampling_ms = ms(t);
 
     parallel_refine(net, cfg, views, &batch, &voxel_features, &parallel_seeds, &mut outputs, times)?;
 
     let t = std::time::Instant::now();
-    for (b, out) in outputs.iter_mut().enumerate() {
-        vacuum_refine(cfg, &batch.points[batch.frame_range(b)], &vacuum_seeds[b], out)?;
-    }
+    outputs
+        .par_iter_mut()
+        .enumerate()
+        .try_for_each(|(b, out)| vacuum_refine(cfg, &batch.points[batch.frame_range(b)], &vacuum_seeds[b], out))?;
     times.vacuum_ms = ms(t);
     Ok(outputs)
 }

@@ -157,6 +157,18 @@ fn engine_outputs_are_consistent_and_batching_matches_single_frames() {
             assert!((s.iter().sum::<f32>() - 1.0).abs() < 1e-5);
         }
     }
+    // The joint schedule (one forward over the batched sparse tensor) gives the same result.
+    let joint = InferenceEngine::new(cfg.clone(), state.clone(), origin.clone(), ComputePath::Fast)
+        .unwrap()
+        .with_schedule(multigrasp_model::BatchSchedule::Joint);
+    let jb = joint.infer_batch(&[ModelInput { points: &a }, ModelInput { points: &b }]).unwrap();
+    for (j, f) in jb.iter().zip(&both) {
+        assert_eq!(j.parallel_seeds, f.parallel_seeds);
+        assert_eq!(j.vacuum_seeds, f.vacuum_seeds);
+        for (x, y) in j.vacuum_graspness.iter().zip(&f.vacuum_graspness) {
+            assert!((x - y).abs() < 1e-4);
+        }
+    }
     // The burn path through the whole pipeline gives the same seeds on the same frame.
     let burn = InferenceEngine::new(cfg, state, origin, ComputePath::Burn(Device::flex())).unwrap();
     let out = burn.infer_batch(&[ModelInput { points: &a }]).unwrap();
