@@ -35,6 +35,22 @@ pub enum Command {
     Serve(ServeArgs),
     /// Plan grasps for one point-cloud file (PLY, PCD or .npy) and print them.
     Plan(PlanArgs),
+    /// Write a synthetic table-top cloud (spheres, cylinders, a box on a table 0.6 m from
+    /// the camera) as binary PLY, to try `plan` and the server without a camera.
+    SyntheticCloud(SyntheticArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct SyntheticArgs {
+    #[arg(long)]
+    pub output: PathBuf,
+    #[arg(long, default_value_t = 20_000)]
+    pub points: usize,
+    /// Depth noise standard deviation, metres.
+    #[arg(long, default_value_t = 0.0005)]
+    pub noise: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Args, Debug)]
@@ -114,6 +130,12 @@ pub fn run(cli: Cli) -> Result<()> {
             serve(config)
         }
         Command::Plan(args) => plan(config, args),
+        Command::SyntheticCloud(args) => {
+            let scene = multigrasp_geometry::synthetic::tabletop_scene(args.points, args.noise, args.seed)?;
+            multigrasp_geometry::io::write_ply_file(&args.output, &scene.points, Some(&scene.normals))?;
+            println!("wrote {} points to {}", scene.points.len(), args.output.display());
+            Ok(())
+        }
     }
 }
 

@@ -1,0 +1,4 @@
+//! The robot-cell side of multigrasp: what PLCs, robot controllers and orchestration
+//! systems link against. Free of the model's dependencies.
+
+pub mod planner;

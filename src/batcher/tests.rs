@@ -155,31 +155,29 @@ impl Harness {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn queued_frames_form_a_full_batch_in_fifo_order() {
-    let h = harness(4, Duration::from_secs(30), 16);
-    let blocked = h.block_worker().await;
+async fn queued_frames_form_full_batches_in_fifo_order() {
+    // A 30 s queue delay: full batches must not wait for it.
+    let h = harness(2, Duration::from_secs(30), 16);
+    // "block" and "x" fill the first batch at once, which then holds the worker.
+    let blocked = h.spawn("block", None);
+    let companion = h.spawn("x", None);
+    let gate = h.gate.clone();
+    tokio::task::spawn_blocking(move || gate.wait_entered()).await.unwrap();
     let mut handles = Vec::new();
-    for id in ["a", "b", "c", "d", "e"] {
+    for id in ["a", "b", "c", "d"] {
         handles.push(h.spawn(id, None));
         h.wait_queued(handles.len()).await;
     }
+    let started = Instant::now();
     h.gate.release();
     blocked.await.unwrap().unwrap();
-    let started = Instant::now();
-    let sizes: Vec<usize> = {
-        let mut v = Vec::new();
-        for handle in handles.drain(..4) {
-            v.push(handle.await.unwrap().unwrap().batch_size);
-        }
-        v
-    };
-    assert_eq!(sizes, vec![4, 4, 4, 4]);
-    // The full batch did not wait for the 30 s queue delay.
+    companion.await.unwrap().unwrap();
+    for handle in handles {
+        assert_eq!(handle.await.unwrap().unwrap().batch_size, 2);
+    }
     assert!(started.elapsed() < Duration::from_secs(10));
-    drop(handles);
     let batches = h.batches();
-    assert_eq!(batches[0], vec!["block"]);
-    assert_eq!(batches[1], vec!["a", "b", "c", "d"]);
+    assert_eq!(batches, vec![vec!["block", "x"], vec!["a", "b"], vec!["c", "d"]]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
