@@ -49,6 +49,20 @@ fn gemm_gflops() -> f64 {
     2.0 * (GEMM_M * GEMM_K * GEMM_N) as f64 / best / 1e9
 }
 
+/// CPU time (user + system) of this process so far, seconds, from `/proc/self/stat`
+/// (Linux; `None` elsewhere). On a shared machine, CPU time per frame is the contention-free
+/// cost: wall time also counts the time other processes hold the cores.
+fn process_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / CLOCK_TICKS_PER_S)
+}
+/// Linux USER_HZ.
+const CLOCK_TICKS_PER_S: f64 = 100.0;
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -79,8 +93,8 @@ fn stage_report(engine: &mut InferenceEngine) {
         println!("  flops {name}: {:.3} GFLOP", *f as f64 / 1e9);
     }
     println!("Stage times are medians of {STAGE_RUNS} runs, summed over the frames of a batch (CPU time per stage); wall = elapsed time of the whole call.");
-    println!("| schedule | batch | prepare | backbone | heads | sampling | approach | grouping | crop+swad | vacuum | wall ms | wall ms/frame | frames/s | backbone GFLOP/s per busy core (% GEMM) |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| schedule | batch | prepare | backbone | heads | sampling | approach | grouping | crop+swad | vacuum | wall ms | wall ms/frame | frames/s | CPU ms/frame | backbone GFLOP/s (% GEMM) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for schedule in [BatchSchedule::Joint, BatchSchedule::FrameParallel] {
         engine.set_schedule(schedule);
         for &b in &BATCHES {
@@ -91,12 +105,17 @@ fn stage_report(engine: &mut InferenceEngine) {
             let inputs: Vec<ModelInput> = fr.iter().map(|f| ModelInput { points: f }).collect();
             let mut runs = Vec::new();
             let mut walls = Vec::new();
+            let cpu0 = process_cpu_s();
             for _ in 0..STAGE_RUNS {
                 let t = Instant::now();
                 runs.push(engine.infer_batch_timed(&inputs).expect("forward").1);
                 walls.push(t.elapsed().as_secs_f64() * 1e3);
             }
             let m = |f: &dyn Fn(&multigrasp_model::pipeline::StageTimes) -> f64| median(runs.iter().map(f).collect());
+            let cpu_ms_per_frame = match (cpu0, process_cpu_s()) {
+                (Some(a), Some(z)) => 1e3 * (z - a) / (STAGE_RUNS * b) as f64,
+                _ => f64::NAN,
+            };
             let backbone = m(&|t| t.backbone_ms);
             let wall = median(walls);
             // Joint: the backbone time is wall time on all threads; frame-parallel: CPU time
@@ -104,7 +123,7 @@ fn stage_report(engine: &mut InferenceEngine) {
             let cores = if schedule == BatchSchedule::Joint { 1.0 } else { (b.min(rayon::current_num_threads())) as f64 };
             let gflops = b as f64 * backbone_flops as f64 / (backbone / 1e3) / 1e9 * cores;
             println!(
-                "| {schedule:?} | {b} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {:.1} ({:.0} %) |",
+                "| {schedule:?} | {b} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {:.0} | {:.1} ({:.0} %) |",
                 m(&|t| t.prepare_ms),
                 backbone,
                 m(&|t| t.heads_ms),
@@ -116,6 +135,7 @@ fn stage_report(engine: &mut InferenceEngine) {
                 wall,
                 wall / b as f64,
                 1e3 * b as f64 / wall,
+                cpu_ms_per_frame,
                 gflops,
                 100.0 * gflops / peak
             );
@@ -126,10 +146,15 @@ fn stage_report(engine: &mut InferenceEngine) {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
     let fr = frames(1);
     let inputs: Vec<ModelInput> = fr.iter().map(|f| ModelInput { points: f }).collect();
+    let cpu0 = process_cpu_s();
     let single: Vec<multigrasp_model::pipeline::StageTimes> =
         (0..STAGE_RUNS).map(|_| pool.install(|| engine.infer_batch_timed(&inputs).expect("forward").1)).collect();
+    let cpu = match (cpu0, process_cpu_s()) {
+        (Some(a), Some(z)) => 1e3 * (z - a) / STAGE_RUNS as f64,
+        _ => f64::NAN,
+    };
     println!(
-        "1 thread, batch 1: backbone {:.1} ms ({:.1} GFLOP/s), crop+swad {:.1} ms, total {:.1} ms",
+        "1 thread, batch 1: CPU {cpu:.0} ms/frame; wall: backbone {:.1} ms ({:.1} GFLOP/s), crop+swad {:.1} ms, total {:.1} ms",
         median(single.iter().map(|t| t.backbone_ms).collect()),
         backbone_flops as f64 / (median(single.iter().map(|t| t.backbone_ms).collect()) / 1e3) / 1e9,
         median(single.iter().map(|t| t.crop_swad_ms).collect()),
