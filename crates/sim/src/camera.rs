@@ -9,18 +9,8 @@ use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// Pinhole intrinsics in pixels (same fields as `multigrasp_geometry::camera::CameraIntrinsics`).
-/// OpenCV convention, pixel centres at
-/// integer coordinates, as `depth_to_cloud` assumes: x = (u − cx) z / fx.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CameraIntrinsics {
-    pub width: u32,
-    pub height: u32,
-    pub fx: f32,
-    pub fy: f32,
-    pub cx: f32,
-    pub cy: f32,
-}
+/// Pinhole intrinsics (OpenCV convention, x = (u − cx) z / fx), shared with the geometry crate.
+pub use multigrasp_geometry::camera::CameraIntrinsics;
 
 /// The two RealSense D435 depth modes the dataset renders.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]

@@ -143,6 +143,44 @@ impl VacuumGrasp {
     }
 }
 
+/// From the shared grasp type (`multigrasp_geometry::grasp`), e.g. a planner's output.
+impl From<&multigrasp_geometry::grasp::ParallelGrasp> for ParallelGrasp {
+    fn from(g: &multigrasp_geometry::grasp::ParallelGrasp) -> Self {
+        ParallelGrasp {
+            center: g.center,
+            rotation: *g.rotation().matrix(),
+            width: g.width,
+            depth: g.depth,
+            score: g.score,
+        }
+    }
+}
+
+impl From<&multigrasp_geometry::grasp::VacuumGrasp> for VacuumGrasp {
+    fn from(g: &multigrasp_geometry::grasp::VacuumGrasp) -> Self {
+        VacuumGrasp {
+            point: g.contact,
+            normal: g.normal,
+            score: g.score,
+        }
+    }
+}
+
+impl ParallelGrasp {
+    /// To the shared grasp type (approach and in-plane angle recovered from the rotation).
+    pub fn to_shared(&self, object_id: Option<u32>) -> multigrasp_geometry::grasp::ParallelGrasp {
+        let r = nalgebra::Rotation3::from_matrix(&self.rotation);
+        multigrasp_geometry::grasp::ParallelGrasp::from_rotation(
+            self.center,
+            &r,
+            self.width,
+            self.depth,
+            self.score,
+            object_id,
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -170,6 +208,14 @@ mod tests {
         let (h, id) = ParallelGrasp::from_graspnet_row(&g.to_graspnet_row(7)).unwrap();
         assert_eq!(id, 7);
         assert!((h.rotation - g.rotation).norm() < 1e-7 && h.center == g.center);
+        let shared = g.to_shared(Some(3));
+        let back = ParallelGrasp::from(&shared);
+        assert!(
+            (back.rotation - g.rotation).norm() < 1e-5,
+            "{} vs {}",
+            back.rotation,
+            g.rotation
+        );
         let views = grasp_views(300);
         assert_eq!(views.len(), 300);
         assert!(views.iter().all(|v| (v.norm() - 1.0).abs() < 1e-5));
