@@ -293,7 +293,14 @@ mod tests {
                 .fold(f32::MAX, f32::min);
             assert!(low > -0.004 && low < 0.25, "{} low {low}", o.model.name);
         }
-        // Re-settling a resting scene moves nothing much.
+        // Resting poses are stable: settling again moves nothing much.
+        let mut r = a.clone();
+        r.settle();
+        assert_eq!(r.objects.len(), a.objects.len());
+        for (x, y) in a.objects.iter().zip(&r.objects) {
+            let moved = (x.pose.translation.vector - y.pose.translation.vector).norm();
+            assert!(moved < 0.01, "{} moved {moved} m", x.model.name);
+        }
         let mut c = a.clone();
         let first = c.objects[0].instance;
         c.remove_object(first).unwrap();

@@ -27,6 +27,28 @@ pub fn nearest_object(
     best.1
 }
 
+impl Scene {
+    /// Executes a parallel grasp (world frame) against this scene's current poses; the
+    /// simulated arm's entry point. Use `execute_parallel` with a cached `ScenePoints` when
+    /// scoring many grasps in one scene.
+    pub fn execute_parallel(
+        &self,
+        grasp: &crate::grasp::ParallelGrasp,
+        gripper: &GripperModel,
+    ) -> ParallelOutcome {
+        execute_parallel(self, &ScenePoints::new(self), grasp, gripper)
+    }
+
+    /// Executes a vacuum grasp (world frame) against this scene's current poses.
+    pub fn execute_vacuum(
+        &self,
+        grasp: &crate::grasp::VacuumGrasp,
+        cup: &SuctionCupModel,
+    ) -> VacuumOutcome {
+        execute_vacuum(self, &ScenePoints::new(self), grasp, cup)
+    }
+}
+
 /// The scene's collision points with their owners, computed once and reused by many grasps.
 pub struct ScenePoints {
     pub points: Vec<Point3<f32>>,
@@ -37,5 +59,74 @@ impl ScenePoints {
     pub fn new(scene: &Scene) -> Self {
         let (points, owners) = scene.surface_points();
         ScenePoints { points, owners }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::grasp::{ParallelGrasp, VacuumGrasp, approach_to_matrix};
+    use crate::grasp_physics::{GripperModel, SuctionCupModel};
+    use crate::objects::{Family, ObjectLibrary};
+    use crate::scene::{Scene, SceneConfig};
+    use nalgebra::{Point3, Vector3};
+
+    #[test]
+    fn arm_picks_a_box_and_the_rest_resettles() {
+        let lib = ObjectLibrary::standard().unwrap();
+        let boxes: Vec<u32> = lib
+            .objects
+            .iter()
+            .filter(|o| o.family == Family::Box && o.material.porosity == 0.0)
+            .map(|o| o.id)
+            .collect();
+        let scene = Scene::generate_with(
+            &lib,
+            &boxes[..1],
+            &SceneConfig {
+                min_objects: 1,
+                max_objects: 1,
+                ..SceneConfig::default()
+            },
+            4,
+        )
+        .unwrap();
+        let obj = &scene.objects[0];
+        // Straight down onto the highest point of the box: the top face of a resting box.
+        let top = obj
+            .model
+            .surface_points
+            .iter()
+            .map(|p| obj.pose * p)
+            .fold(Point3::new(0.0, 0.0, f32::MIN), |a, b| {
+                if b.z > a.z { b } else { a }
+            });
+        let v = scene.execute_vacuum(
+            &VacuumGrasp {
+                point: top,
+                normal: Vector3::z(),
+                score: 1.0,
+            },
+            &SuctionCupModel::default(),
+        );
+        assert_eq!(v.instance, Some(obj.instance));
+        assert!(!v.collision);
+        // A parallel grasp in mid-air finds no object.
+        let g = ParallelGrasp {
+            center: Point3::new(0.3, 0.3, 0.3),
+            rotation: approach_to_matrix(&-Vector3::z(), 0.0),
+            width: 0.08,
+            depth: 0.02,
+            score: 1.0,
+        };
+        assert!(
+            scene
+                .execute_parallel(&g, &GripperModel::default())
+                .failure
+                .is_some()
+        );
+        let mut s = scene.clone();
+        s.remove_object(obj.instance).unwrap();
+        s.settle();
+        assert!(s.objects.is_empty());
     }
 }
