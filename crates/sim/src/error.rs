@@ -11,8 +11,6 @@ pub enum SimError {
     UnknownInstance(usize),
     #[error("mesh of object {name} is degenerate: {reason}")]
     DegenerateMesh { name: String, reason: String },
-    #[error("could not place object {instance} without overlap after {attempts} attempts")]
-    Placement { instance: usize, attempts: usize },
     #[error("I/O error at {path}: {source}")]
     Io {
         path: PathBuf,
