@@ -295,3 +295,29 @@ impl<T: NetStages> NetStagesDyn for T {
         self.point_heads(f).unwrap()
     }
 }
+
+#[test]
+fn degenerate_frames_do_not_fail() {
+    let cfg = small_config();
+    let engine = InferenceEngine::random(cfg, 2, ComputePath::Fast).unwrap();
+    let one = [Point3::new(0.0, 0.0, 0.5)];
+    let same: Vec<Point3<f32>> = (0..50).map(|_| Point3::new(0.01, 0.02, 0.6)).collect();
+    let line: Vec<Point3<f32>> = (0..40).map(|i| Point3::new(i as f32 * 0.004, 0.0, 0.6)).collect();
+    let far = [Point3::new(40.0, -30.0, 90.0), Point3::new(-40.0, 30.0, 0.1)];
+    let outs = engine
+        .infer_batch(&[
+            ModelInput { points: &one },
+            ModelInput { points: &same },
+            ModelInput { points: &line },
+            ModelInput { points: &far },
+        ])
+        .unwrap();
+    for (o, n) in outs.iter().zip([1, 50, 40, 2]) {
+        assert_eq!(o.objectness.len(), n);
+        assert!(o.parallel.len() <= n && o.vacuum.len() <= n);
+        assert!(o.objectness.iter().all(|v| v.is_finite()));
+    }
+    // Coordinates beyond the voxel grid's range are rejected, not wrapped.
+    let huge = [Point3::new(1.0e6, 0.0, 0.0)];
+    assert!(matches!(engine.infer_batch(&[ModelInput { points: &huge }]), Err(ModelError::Geometry(_))));
+}
