@@ -32,26 +32,11 @@ impl CameraKind {
             CameraKind::Realsense640x360 => "realsense_640x360",
         }
     }
+    /// GraspNet-1Billion's RealSense calibration (the geometry crate's constructors).
     pub fn intrinsics(self) -> CameraIntrinsics {
-        // GraspNet-1Billion realsense camK: fx 927.17, fy 927.37, cx 651.32, cy 349.62.
-        let full = CameraIntrinsics {
-            width: 1280,
-            height: 720,
-            fx: 927.17,
-            fy: 927.37,
-            cx: 651.32,
-            cy: 349.62,
-        };
         match self {
-            CameraKind::Realsense1280x720 => full,
-            CameraKind::Realsense640x360 => CameraIntrinsics {
-                width: 640,
-                height: 360,
-                fx: full.fx / 2.0,
-                fy: full.fy / 2.0,
-                cx: (full.cx + 0.5) / 2.0 - 0.5,
-                cy: (full.cy + 0.5) / 2.0 - 0.5,
-            },
+            CameraKind::Realsense1280x720 => CameraIntrinsics::realsense_d435_1280x720(),
+            CameraKind::Realsense640x360 => CameraIntrinsics::realsense_d435_640x360(),
         }
     }
 }

@@ -92,14 +92,12 @@ mod tests {
         .unwrap();
         let obj = &scene.objects[0];
         // Straight down onto the highest point of the box: the top face of a resting box.
-        let top = obj
-            .model
-            .surface_points
-            .iter()
-            .map(|p| obj.pose * p)
-            .fold(Point3::new(0.0, 0.0, f32::MIN), |a, b| {
+        let top = obj.model.surface_points.iter().map(|p| obj.pose * p).fold(
+            Point3::new(0.0, 0.0, f32::MIN),
+            |a, b| {
                 if b.z > a.z { b } else { a }
-            });
+            },
+        );
         let v = scene.execute_vacuum(
             &VacuumGrasp {
                 point: top,
