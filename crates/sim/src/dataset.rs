@@ -526,6 +526,23 @@ pub struct FrameLabelData {
     pub view_index_map: Vec<u16>,
 }
 
+/// Per-point training targets of one frame: the valid pixels of the (noisy) depth image
+/// back-projected into the camera frame, with their labels.
+#[derive(Clone, Debug)]
+pub struct TrainingFrame {
+    pub meta: FrameMeta,
+    /// Camera-frame points of the valid depth pixels, metres.
+    pub points: Vec<Point3<f32>>,
+    /// Row-major pixel index (v · width + u) of each point.
+    pub pixels: Vec<u32>,
+    /// Library object id of each point's object, −1 for the table / background.
+    pub object_id: Vec<i32>,
+    pub parallel_graspness: Vec<f32>,
+    pub vacuum_graspness: Vec<f32>,
+    /// 0 background, 1 parallel, 2 vacuum.
+    pub gripper: Vec<u8>,
+}
+
 /// A dataset opened for reading.
 pub struct Dataset {
     pub root: PathBuf,
@@ -639,6 +656,53 @@ impl Dataset {
         })
     }
 
+    /// The frame as a labelled point cloud (what the trainer samples its N points from).
+    pub fn training_frame(
+        &self,
+        id: u32,
+        camera: CameraKind,
+        view: usize,
+    ) -> Result<TrainingFrame> {
+        let frame = self.read_frame(id, camera, view)?;
+        let labels = self.read_frame_labels(id, camera, view)?;
+        let n = frame.depth_mm.len();
+        if labels.parallel_graspness.len() != n
+            || labels.vacuum_graspness.len() != n
+            || labels.gripper.len() != n
+        {
+            return Err(SimError::format(
+                scene_dir(&self.root, id).join(camera.name()).join("labels"),
+                "label maps disagree with the image size",
+            ));
+        }
+        let k = frame.meta.intrinsics;
+        let w = k.width as usize;
+        let mut out = TrainingFrame {
+            meta: frame.meta.clone(),
+            points: Vec::new(),
+            pixels: Vec::new(),
+            object_id: Vec::new(),
+            parallel_graspness: Vec::new(),
+            vacuum_graspness: Vec::new(),
+            gripper: Vec::new(),
+        };
+        for (i, &d) in frame.depth_mm.iter().enumerate() {
+            if d == 0 {
+                continue;
+            }
+            let z = f32::from(d) / frame.meta.factor_depth;
+            let (u, v) = ((i % w) as f32, (i / w) as f32);
+            out.points
+                .push(Point3::new((u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z));
+            out.pixels.push(i as u32);
+            out.object_id.push(i32::from(frame.label[i]) - 1);
+            out.parallel_graspness.push(labels.parallel_graspness[i]);
+            out.vacuum_graspness.push(labels.vacuum_graspness[i]);
+            out.gripper.push(labels.gripper[i]);
+        }
+        Ok(out)
+    }
+
     /// Object-level labels from `models/`.
     pub fn object_labels(&self, object_id: u32) -> Result<ObjectLabels> {
         let model = self.library.get(object_id)?;
@@ -745,6 +809,20 @@ mod tests {
             .count();
         assert!(same as f32 > 0.99 * frame.depth_mm.len() as f32, "{same}");
         let labels = ds.read_frame_labels(0, cam, 0).unwrap();
+        let tf = ds.training_frame(0, cam, 0).unwrap();
+        assert_eq!(
+            tf.points.len(),
+            frame.depth_mm.iter().filter(|&&d| d > 0).count()
+        );
+        // Camera-frame points land on the table (z ≈ 0 in the world) or on objects above it.
+        for (p, &o) in tf.points.iter().zip(&tf.object_id).step_by(97) {
+            let zw = (pose * p).z;
+            if o < 0 {
+                assert!(zw.abs() < 0.01, "table point at {zw}")
+            } else {
+                assert!(zw > -0.01)
+            }
+        }
         assert_eq!(labels.parallel_graspness.len(), frame.depth_mm.len());
         assert_eq!(
             labels.view_graspness.len(),
