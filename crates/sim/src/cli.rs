@@ -10,6 +10,7 @@ use std::path::PathBuf;
 
 /// `--split` values: one scene split or all of them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[value(rename_all = "snake_case")]
 pub enum SplitArg {
     Train,
     TestSeen,
@@ -183,4 +184,43 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
             .with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    enum Top {
+        #[command(subcommand)]
+        Dataset(DatasetCommand),
+        Evaluate(EvaluateArgs),
+    }
+
+    #[test]
+    fn command_line_parses_snake_case_splits() {
+        let Top::Dataset(DatasetCommand::Generate(g)) = Top::parse_from([
+            "x",
+            "dataset",
+            "generate",
+            "--scenes",
+            "3",
+            "--split",
+            "test_seen",
+            "--out",
+            "d",
+            "--camera",
+            "realsense_1280x720",
+        ]) else {
+            panic!("not a generate command");
+        };
+        assert_eq!(
+            (g.scenes, g.split, g.cameras),
+            (3, SplitArg::TestSeen, vec![CameraKind::Realsense1280x720])
+        );
+        assert!(
+            matches!(Top::parse_from(["x", "evaluate", "--split", "test_novel"]), Top::Evaluate(e) if e.split == SplitArg::TestNovel)
+        );
+    }
 }

@@ -13,6 +13,7 @@ use std::sync::Arc;
 /// Which objects a scene draws from: the dataset's scene splits (GraspNet-1Billion style).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum SceneSplit {
     Train,
     TestSeen,
