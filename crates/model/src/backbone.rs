@@ -5,14 +5,14 @@ use burn::module::Module;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use crate::config::{BackboneConfig, BLOCK_KERNEL, INPUT_CHANNELS, NUM_LEVELS, STEM_KERNEL};
+use crate::config::{BLOCK_KERNEL, BackboneConfig, INPUT_CHANNELS, NUM_LEVELS, STEM_KERNEL};
 use crate::error::Result;
 use crate::geometry::SparseGeometry;
 use crate::sparse::{DeviceKernelMap, SparseBatchNorm, SparseConv3d, SparseConvConfig};
 use crate::state::{ParamSource, StateDict};
 
 /// Kernel size and stride of the down- and up-sampling convolutions.
-const RESAMPLE_KERNEL: u32 = 2;
+pub const RESAMPLE_KERNEL: u32 = 2;
 
 /// The kernel maps of a [`SparseGeometry`] on a device.
 #[derive(Debug, Clone)]
@@ -29,9 +29,21 @@ impl DeviceGeometry {
         Self {
             level_sizes: g.level_sizes.clone(),
             stem: DeviceKernelMap::new(&g.stem, device),
-            sub: g.sub.iter().map(|m| DeviceKernelMap::new(m, device)).collect(),
-            down: g.down.iter().map(|m| DeviceKernelMap::new(m, device)).collect(),
-            up: g.up.iter().map(|m| DeviceKernelMap::new(m, device)).collect(),
+            sub: g
+                .sub
+                .iter()
+                .map(|m| DeviceKernelMap::new(m, device))
+                .collect(),
+            down: g
+                .down
+                .iter()
+                .map(|m| DeviceKernelMap::new(m, device))
+                .collect(),
+            up: g
+                .up
+                .iter()
+                .map(|m| DeviceKernelMap::new(m, device))
+                .collect(),
         }
     }
 }
@@ -55,14 +67,32 @@ pub struct BasicBlock {
 }
 
 impl BasicBlock {
-    pub fn init(cin: usize, cout: usize, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
-        let conv1 = SparseConvConfig::new(cin, cout, BLOCK_KERNEL).init(&format!("{prefix}.conv1"), src, device)?;
+    pub fn init(
+        cin: usize,
+        cout: usize,
+        prefix: &str,
+        src: &mut ParamSource<'_>,
+        device: &Device,
+    ) -> Result<Self> {
+        let conv1 = SparseConvConfig::new(cin, cout, BLOCK_KERNEL).init(
+            &format!("{prefix}.conv1"),
+            src,
+            device,
+        )?;
         let norm1 = SparseBatchNorm::init(cout, &format!("{prefix}.norm1"), src, device)?;
-        let conv2 = SparseConvConfig::new(cout, cout, BLOCK_KERNEL).init(&format!("{prefix}.conv2"), src, device)?;
+        let conv2 = SparseConvConfig::new(cout, cout, BLOCK_KERNEL).init(
+            &format!("{prefix}.conv2"),
+            src,
+            device,
+        )?;
         let norm2 = SparseBatchNorm::init(cout, &format!("{prefix}.norm2"), src, device)?;
         let downsample = if cin != cout {
             Some(Downsample {
-                conv: SparseConvConfig::new(cin, cout, 1).init(&format!("{prefix}.downsample.0"), src, device)?,
+                conv: SparseConvConfig::new(cin, cout, 1).init(
+                    &format!("{prefix}.downsample.0"),
+                    src,
+                    device,
+                )?,
                 norm: SparseBatchNorm::init(cout, &format!("{prefix}.downsample.1"), src, device)?,
             })
         } else {
@@ -77,7 +107,7 @@ impl BasicBlock {
         })
     }
 
-    /// `sub` is the kernel-3 map of the block's level; `identity` the 1×1 map of that level.
+    /// `sub` is the kernel-3 map of the block's level (the 1×1 residual projection needs none).
     pub fn forward(&self, x: Tensor<2>, sub: &DeviceKernelMap) -> Tensor<2> {
         let residual = match &self.downsample {
             Some(d) => d.norm.forward(pointwise_sparse(&d.conv, x.clone())),
@@ -103,7 +133,10 @@ impl BasicBlock {
 
 /// A 1×1 sparse convolution is a plain matmul on the voxel rows (identity kernel map).
 pub fn pointwise_sparse(conv: &SparseConv3d, x: Tensor<2>) -> Tensor<2> {
-    let w = conv.kernel.val().reshape([conv.in_channels, conv.out_channels]);
+    let w = conv
+        .kernel
+        .val()
+        .reshape([conv.in_channels, conv.out_channels]);
     let y = x.matmul(w);
     match &conv.bias {
         Some(b) => y + b.val(),
@@ -146,7 +179,11 @@ impl BackbonePlan {
 
     /// Channels entering down-sampling conv `i` (0..4): the previous stage's width.
     pub fn down_channels(&self, i: usize) -> usize {
-        if i == 0 { self.init_dim } else { self.planes[i - 1] }
+        if i == 0 {
+            self.init_dim
+        } else {
+            self.planes[i - 1]
+        }
     }
 
     /// `(input, output)` of encoder block `i` (0..4).
@@ -156,7 +193,11 @@ impl BackbonePlan {
 
     /// `(input, output)` of transposed conv `j` (0..4, coarsest first).
     pub fn up_conv(&self, j: usize) -> (usize, usize) {
-        let cin = if j == 0 { self.planes[3] } else { self.planes[3 + j] };
+        let cin = if j == 0 {
+            self.planes[3]
+        } else {
+            self.planes[3 + j]
+        };
         (cin, self.planes[4 + j])
     }
 
@@ -172,7 +213,10 @@ impl BackbonePlan {
 
     /// `(input, output)` of decoder block `j` (0..4): up width + skip width → up width.
     pub fn decoder_block(&self, j: usize) -> (usize, usize) {
-        (self.planes[4 + j] + self.skip_channels(j), self.planes[4 + j])
+        (
+            self.planes[4 + j] + self.skip_channels(j),
+            self.planes[4 + j],
+        )
     }
 
     pub fn final_in(&self) -> usize {
@@ -198,10 +242,19 @@ pub struct MinkUNet14D {
 
 impl MinkUNet14D {
     /// Parameters under `{prefix}.` (GSNet: `backbone`).
-    pub fn init(cfg: &BackboneConfig, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
+    pub fn init(
+        cfg: &BackboneConfig,
+        prefix: &str,
+        src: &mut ParamSource<'_>,
+        device: &Device,
+    ) -> Result<Self> {
         let plan = BackbonePlan::new(cfg);
         let p = |n: &str| format!("{prefix}.{n}");
-        let conv0p1s1 = SparseConvConfig::new(INPUT_CHANNELS, plan.init_dim, STEM_KERNEL).init(&p("conv0p1s1"), src, device)?;
+        let conv0p1s1 = SparseConvConfig::new(INPUT_CHANNELS, plan.init_dim, STEM_KERNEL).init(
+            &p("conv0p1s1"),
+            src,
+            device,
+        )?;
         let bn0 = SparseBatchNorm::init(plan.init_dim, &p("bn0"), src, device)?;
         let mut down = Vec::new();
         let mut down_bn = Vec::new();
@@ -211,7 +264,13 @@ impl MinkUNet14D {
             down.push(SparseConvConfig::new(c, c, RESAMPLE_KERNEL).init(&p(conv), src, device)?);
             down_bn.push(SparseBatchNorm::init(c, &p(bn), src, device)?);
             let (bi, bo) = plan.encoder_block(i);
-            encoder.push(BasicBlock::init(bi, bo, &p(&format!("block{}.0", i + 1)), src, device)?);
+            encoder.push(BasicBlock::init(
+                bi,
+                bo,
+                &p(&format!("block{}.0", i + 1)),
+                src,
+                device,
+            )?);
         }
         let mut up = Vec::new();
         let mut up_bn = Vec::new();
@@ -221,7 +280,13 @@ impl MinkUNet14D {
             up.push(SparseConvConfig::new(ci, co, RESAMPLE_KERNEL).init(&p(conv), src, device)?);
             up_bn.push(SparseBatchNorm::init(co, &p(bn), src, device)?);
             let (bi, bo) = plan.decoder_block(j);
-            decoder.push(BasicBlock::init(bi, bo, &p(&format!("block{}.0", j + 5)), src, device)?);
+            decoder.push(BasicBlock::init(
+                bi,
+                bo,
+                &p(&format!("block{}.0", j + 5)),
+                src,
+                device,
+            )?);
         }
         let final_conv = SparseConvConfig::new(plan.final_in(), plan.out_channels, 1)
             .with_bias(true)

@@ -233,7 +233,10 @@ impl MultiGraspNetConfig {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(invalid(field, format!("must be finite and positive, got {v}")))
+                Err(invalid(
+                    field,
+                    format!("must be finite and positive, got {v}"),
+                ))
             }
         };
         let nonzero = |field: &'static str, v: usize| {
@@ -252,7 +255,10 @@ impl MultiGraspNetConfig {
         nonzero("backbone.out_channels", self.backbone.out_channels)?;
         nonzero("sampling.num_seeds", self.sampling.num_seeds)?;
         for (field, t) in [
-            ("sampling.parallel_threshold", self.sampling.parallel_threshold),
+            (
+                "sampling.parallel_threshold",
+                self.sampling.parallel_threshold,
+            ),
             ("sampling.vacuum_threshold", self.sampling.vacuum_threshold),
         ] {
             if !(0.0..1.0).contains(&t) {
@@ -274,9 +280,15 @@ impl MultiGraspNetConfig {
             return Err(invalid("parallel.cylinder", "need hmin_m < 0 < hmax_m"));
         }
         pos("vacuum.normal_radius_m", self.vacuum.normal_radius_m)?;
-        nonzero("vacuum.normal_max_neighbours", self.vacuum.normal_max_neighbours)?;
+        nonzero(
+            "vacuum.normal_max_neighbours",
+            self.vacuum.normal_max_neighbours,
+        )?;
         if self.vacuum.normal_min_neighbours < 3 {
-            return Err(invalid("vacuum.normal_min_neighbours", "a plane needs at least 3 points"));
+            return Err(invalid(
+                "vacuum.normal_min_neighbours",
+                "a plane needs at least 3 points",
+            ));
         }
         Ok(())
     }
@@ -307,15 +319,24 @@ mod tests {
         let back: MultiGraspNetConfig = serde_json::from_str(&json).unwrap();
         assert_eq!(back, c);
         // Missing fields fall back to defaults.
-        let partial: MultiGraspNetConfig = serde_json::from_str(r#"{"backbone":{"width_multiplier":0.5}}"#).unwrap();
+        let partial: MultiGraspNetConfig =
+            serde_json::from_str(r#"{"backbone":{"width_multiplier":0.5}}"#).unwrap();
         assert_eq!(partial.backbone.planes(), [16, 32, 64, 128, 96, 96, 96, 96]);
     }
 
     #[test]
     fn rejects_bad_fields() {
-        let mut c = MultiGraspNetConfig::default();
-        c.voxel_size_m = 0.0;
-        assert!(matches!(c.validate(), Err(ModelError::InvalidConfig { field: "voxel_size_m", .. })));
+        let c = MultiGraspNetConfig {
+            voxel_size_m: 0.0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            c.validate(),
+            Err(ModelError::InvalidConfig {
+                field: "voxel_size_m",
+                ..
+            })
+        ));
         let mut c = MultiGraspNetConfig::default();
         c.parallel.cylinder.hmin_m = 0.01;
         assert!(c.validate().is_err());

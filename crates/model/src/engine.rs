@@ -37,7 +37,11 @@ pub enum WeightsOrigin {
     /// Untrained: seeded random initialisation. Outputs are not meaningful grasps.
     RandomInit { seed: u64 },
     /// Loaded from a checkpoint.
-    Checkpoint { path: String, trained: bool, source: String },
+    Checkpoint {
+        path: String,
+        trained: bool,
+        source: String,
+    },
 }
 
 /// What the engine runs, for `GetModelInfo`.
@@ -71,6 +75,9 @@ pub struct InferenceEngine {
     workers: Vec<rayon::ThreadPool>,
 }
 
+/// One frame's result from a frame-parallel worker: (frame index, output and its stage times).
+type WorkerResult = (usize, Result<(ModelOutput, StageTimes)>);
+
 /// How the fast path spreads a batch of frames over the cores.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -87,13 +94,20 @@ pub enum BatchSchedule {
 
 impl InferenceEngine {
     /// An engine over a state dict.
-    pub fn new(config: MultiGraspNetConfig, state: StateDict, origin: WeightsOrigin, path: ComputePath) -> Result<Self> {
+    pub fn new(
+        config: MultiGraspNetConfig,
+        state: StateDict,
+        origin: WeightsOrigin,
+        path: ComputePath,
+    ) -> Result<Self> {
         config.validate()?;
         checkpoint::check_complete(&config, &state)?;
         let fast = FastNet::from_state(&config, &state)?;
         let burn = match path {
             ComputePath::Fast => None,
-            ComputePath::Burn(device) => Some((MultiGraspNet::from_state(&config, &state, &device)?, device)),
+            ComputePath::Burn(device) => {
+                Some((MultiGraspNet::from_state(&config, &state, &device)?, device))
+            }
         };
         let provenance = Provenance {
             model: checkpoint::MODEL_NAME.to_string(),
@@ -151,7 +165,10 @@ impl InferenceEngine {
     }
 
     /// [`Self::infer_batch`] with the wall time of each stage.
-    pub fn infer_batch_timed(&self, inputs: &[ModelInput<'_>]) -> Result<(Vec<ModelOutput>, StageTimes)> {
+    pub fn infer_batch_timed(
+        &self,
+        inputs: &[ModelInput<'_>],
+    ) -> Result<(Vec<ModelOutput>, StageTimes)> {
         let frames: Vec<Vec<Point>> = inputs
             .iter()
             .map(|i| i.points.iter().map(|p| [p.x, p.y, p.z]).collect())
@@ -167,7 +184,10 @@ impl InferenceEngine {
         let refs: Vec<&[Point]> = frames.iter().map(Vec::as_slice).collect();
         let mut times = StageTimes::default();
         let out = match &self.burn {
-            None if self.schedule == BatchSchedule::FrameParallel && refs.len() > 1 && self.workers.len() > 1 => {
+            None if self.schedule == BatchSchedule::FrameParallel
+                && refs.len() > 1
+                && self.workers.len() > 1 =>
+            {
                 return self.frame_parallel(&refs);
             }
             None => pipeline::forward(&self.fast, &self.config, &self.views, &refs, &mut times)?,
@@ -199,7 +219,7 @@ impl InferenceEngine {
     /// Frame-parallel forward; stage times are summed over frames (CPU time per stage).
     fn frame_parallel(&self, frames: &[&[Point]]) -> Result<(Vec<ModelOutput>, StageTimes)> {
         let next = AtomicUsize::new(0);
-        let results: Vec<Vec<(usize, Result<(ModelOutput, StageTimes)>)>> = std::thread::scope(|scope| {
+        let results: Vec<Vec<WorkerResult>> = std::thread::scope(|scope| {
             let handles: Vec<_> = self
                 .workers
                 .iter()
@@ -212,8 +232,18 @@ impl InferenceEngine {
                             let Some(frame) = frames.get(i) else { break };
                             let r = pool.install(|| {
                                 let mut t = StageTimes::default();
-                                pipeline::forward(&self.fast, &self.config, &self.views, &[frame], &mut t)
-                                    .and_then(|mut o| o.pop().map(|o| (o, t)).ok_or_else(|| ModelError::Tensor("empty forward".into())))
+                                pipeline::forward(
+                                    &self.fast,
+                                    &self.config,
+                                    &self.views,
+                                    &[frame],
+                                    &mut t,
+                                )
+                                .and_then(|mut o| {
+                                    o.pop()
+                                        .map(|o| (o, t))
+                                        .ok_or_else(|| ModelError::Tensor("empty forward".into()))
+                                })
                             });
                             done.push((i, r));
                         }
@@ -221,7 +251,10 @@ impl InferenceEngine {
                     })
                 })
                 .collect();
-            handles.into_iter().map(|h| h.join().unwrap_or_default()).collect()
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_default())
+                .collect()
         });
         let mut slots: Vec<Option<ModelOutput>> = vec![None; frames.len()];
         let mut times = StageTimes::default();
@@ -273,7 +306,10 @@ impl InferenceEngine {
     /// the backbone stages (stem, block1..block8 with their resampling convs, final), the
     /// point heads and the parallel refiner at the configured seed count. Also returns the
     /// voxel count of the frame.
-    pub fn flops_report(&self, points: &[nalgebra::Point3<f32>]) -> Result<(usize, Vec<(String, u64)>)> {
+    pub fn flops_report(
+        &self,
+        points: &[nalgebra::Point3<f32>],
+    ) -> Result<(usize, Vec<(String, u64)>)> {
         let pts: Vec<Point> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
         let batch = crate::geometry::PreparedBatch::new(&[&pts], self.config.voxel_size_m)?;
         let g = &batch.geometry;
@@ -283,9 +319,14 @@ impl InferenceEngine {
             .into_iter()
             .map(|(n, m)| (format!("backbone.{n}"), 2 * m))
             .collect();
-        let heads = g.level_sizes[0] * self.config.backbone.out_channels * (crate::heads::GRASPABLE_ROWS + crate::config::SELECTOR_CLASSES);
+        let heads = g.level_sizes[0]
+            * self.config.backbone.out_channels
+            * (crate::heads::GRASPABLE_ROWS + crate::config::SELECTOR_CLASSES);
         out.push(("heads".to_string(), 2 * heads as u64));
-        out.push(("parallel_refiner".to_string(), 2 * self.fast.refiner_macs(self.config.sampling.num_seeds)));
+        out.push((
+            "parallel_refiner".to_string(),
+            2 * self.fast.refiner_macs(self.config.sampling.num_seeds),
+        ));
         Ok((g.level_sizes[0], out))
     }
 

@@ -2,9 +2,9 @@
 //! kernel map the U-Net needs, built once and shared by all layers and by both the burn and
 //! the fast inference paths.
 
+use multigrasp_geometry::Point;
 use multigrasp_geometry::kernel_map::{CoordinatePyramid, KernelMap};
 use multigrasp_geometry::voxel::Voxelization;
-use multigrasp_geometry::Point;
 
 use crate::config::{BLOCK_KERNEL, NUM_LEVELS, STEM_KERNEL};
 use crate::error::{ModelError, Result};

@@ -3,11 +3,13 @@
 //! non-learned step: voxelisation, maps, seed sampling, view selection, cylinder grouping,
 //! decoding and the vacuum refiner.
 
-use multigrasp_geometry::cylinder::{cylinder_query, CylinderQuery};
+use multigrasp_geometry::Point;
+use multigrasp_geometry::cylinder::{CylinderQuery, cylinder_query};
 use multigrasp_geometry::grasp::VacuumGrasp;
 use multigrasp_geometry::neighbors::KdTree;
-use multigrasp_geometry::normals::{estimate_normals_at, NeighbourhoodSearch, NormalConfig, NormalQuality};
-use multigrasp_geometry::Point;
+use multigrasp_geometry::normals::{
+    NeighbourhoodSearch, NormalConfig, NormalQuality, estimate_normals_at,
+};
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
@@ -15,10 +17,10 @@ use crate::config::MultiGraspNetConfig;
 use crate::decode::decode_parallel;
 use crate::error::{ModelError, Result};
 use crate::geometry::PreparedBatch;
-use crate::heads::{decode_point, PointMaps};
+use crate::heads::{PointMaps, decode_point};
 use crate::mat::Mat;
 use crate::output::ModelOutput;
-use crate::sampling::{sample_seeds, Seeds};
+use crate::sampling::{Seeds, sample_seeds};
 use crate::views::view_rotation;
 
 /// The learned stages of the network, on plain matrices.
@@ -114,7 +116,10 @@ pub fn forward(
     let p2v = batch.voxels.point_to_voxel();
     let mut outputs: Vec<ModelOutput> = (0..batch.num_frames())
         .map(|b| {
-            let maps: Vec<&PointMaps> = batch.frame_range(b).map(|i| &voxel_maps[p2v[i] as usize]).collect();
+            let maps: Vec<&PointMaps> = batch
+                .frame_range(b)
+                .map(|i| &voxel_maps[p2v[i] as usize])
+                .collect();
             ModelOutput {
                 objectness: maps.iter().map(|m| m.objectness).collect(),
                 parallel_graspness: maps.iter().map(|m| m.parallel_graspness).collect(),
@@ -134,8 +139,18 @@ pub fn forward(
         .enumerate()
         .map(|(b, out)| {
             let pts = &batch.points[batch.frame_range(b)];
-            let sp: Vec<f32> = out.objectness.iter().zip(&out.parallel_graspness).map(|(o, g)| o * g).collect();
-            let sv: Vec<f32> = out.objectness.iter().zip(&out.vacuum_graspness).map(|(o, g)| o * g).collect();
+            let sp: Vec<f32> = out
+                .objectness
+                .iter()
+                .zip(&out.parallel_graspness)
+                .map(|(o, g)| o * g)
+                .collect();
+            let sv: Vec<f32> = out
+                .objectness
+                .iter()
+                .zip(&out.vacuum_graspness)
+                .map(|(o, g)| o * g)
+                .collect();
             let (p, v) = rayon::join(
                 || sample_seeds(pts, &sp, s.parallel_threshold, s.num_seeds),
                 || sample_seeds(pts, &sv, s.vacuum_threshold, s.num_seeds),
@@ -146,13 +161,29 @@ pub fn forward(
     let (parallel_seeds, vacuum_seeds): (Vec<Seeds>, Vec<Seeds>) = seeds.into_iter().unzip();
     times.sampling_ms = ms(t);
 
-    parallel_refine(net, cfg, views, &batch, &voxel_features, &parallel_seeds, &mut outputs, times)?;
+    parallel_refine(
+        net,
+        cfg,
+        views,
+        &batch,
+        &voxel_features,
+        &parallel_seeds,
+        &mut outputs,
+        times,
+    )?;
 
     let t = std::time::Instant::now();
     outputs
         .par_iter_mut()
         .enumerate()
-        .try_for_each(|(b, out)| vacuum_refine(cfg, &batch.points[batch.frame_range(b)], &vacuum_seeds[b], out))?;
+        .try_for_each(|(b, out)| {
+            vacuum_refine(
+                cfg,
+                &batch.points[batch.frame_range(b)],
+                &vacuum_seeds[b],
+                out,
+            )
+        })?;
     times.vacuum_ms = ms(t);
     Ok(outputs)
 }
@@ -257,7 +288,12 @@ fn parallel_refine(
         for j in 0..s.distinct {
             let r = starts[b] + j;
             let p = pts[s.indices[j] as usize];
-            let g = decode_parallel(&cfg.parallel, Point3::from(p), &views[top_views[r]], swad.row(r));
+            let g = decode_parallel(
+                &cfg.parallel,
+                Point3::from(p),
+                &views[top_views[r]],
+                swad.row(r),
+            );
             out.parallel.push(g);
             out.parallel_seeds.push(s.indices[j]);
         }
@@ -268,7 +304,12 @@ fn parallel_refine(
 
 /// Vacuum refiner: the surface normal at each distinct seed, oriented towards the camera
 /// (the origin of the camera frame); the score is the predicted vacuum graspness.
-fn vacuum_refine(cfg: &MultiGraspNetConfig, points: &[Point], seeds: &Seeds, out: &mut ModelOutput) -> Result<()> {
+fn vacuum_refine(
+    cfg: &MultiGraspNetConfig,
+    points: &[Point],
+    seeds: &Seeds,
+    out: &mut ModelOutput,
+) -> Result<()> {
     if seeds.distinct == 0 {
         return Ok(());
     }

@@ -3,8 +3,8 @@
 //! survive, the FPS sequence is repeated (pointnet2 semantics) so the refiner always sees a
 //! full seed set.
 
-use multigrasp_geometry::fps::farthest_point_sampling;
 use multigrasp_geometry::Point;
+use multigrasp_geometry::fps::farthest_point_sampling;
 
 use crate::error::Result;
 
@@ -19,7 +19,12 @@ pub struct Seeds {
 }
 
 /// Selects seeds among `points` with `score[i] > threshold`.
-pub fn sample_seeds(points: &[Point], scores: &[f32], threshold: f32, num_seeds: usize) -> Result<Seeds> {
+pub fn sample_seeds(
+    points: &[Point],
+    scores: &[f32],
+    threshold: f32,
+    num_seeds: usize,
+) -> Result<Seeds> {
     let candidates: Vec<u32> = scores
         .iter()
         .enumerate()

@@ -16,14 +16,8 @@ use crate::config::{BN_EPSILON, BN_MOMENTUM};
 use crate::error::{ModelError, Result};
 use crate::state::{Init, ParamSource, ParamTensor, StateDict};
 
-/// Reads a float tensor back into a `Vec<f32>`.
-pub fn to_vec(t: Tensor<2>) -> Result<Vec<f32>> {
-    t.into_data()
-        .try_into_vec::<f32>()
-        .map_err(|e| ModelError::Tensor(format!("{e:?}")))
-}
-
-fn to_vec_any<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
+/// Reads a float tensor back into a row-major `Vec<f32>`.
+pub fn to_vec<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
     t.into_data()
         .try_into_vec::<f32>()
         .map_err(|e| ModelError::Tensor(format!("{e:?}")))
@@ -137,13 +131,29 @@ impl SparseConvConfig {
     }
 
     /// Builds the layer, parameters named `{prefix}.kernel` / `{prefix}.bias`.
-    pub fn init(&self, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<SparseConv3d> {
+    pub fn init(
+        &self,
+        prefix: &str,
+        src: &mut ParamSource<'_>,
+        device: &Device,
+    ) -> Result<SparseConv3d> {
         let kv = self.volume();
         let fan_in = kv * self.in_channels;
-        let k = src.take(&format!("{prefix}.kernel"), &self.kernel_shape(), Init::KaimingUniform { fan_in })?;
-        let kernel = Tensor::from_data(TensorData::new(k, [kv, self.in_channels, self.out_channels]), device);
+        let k = src.take(
+            &format!("{prefix}.kernel"),
+            &self.kernel_shape(),
+            Init::KaimingUniform { fan_in },
+        )?;
+        let kernel = Tensor::from_data(
+            TensorData::new(k, [kv, self.in_channels, self.out_channels]),
+            device,
+        );
         let bias = if self.bias {
-            let b = src.take(&format!("{prefix}.bias"), &[1, self.out_channels], Init::TorchDefault { fan_in })?;
+            let b = src.take(
+                &format!("{prefix}.bias"),
+                &[1, self.out_channels],
+                Init::TorchDefault { fan_in },
+            )?;
             Some(Param::from_tensor(matrix(b, 1, self.out_channels, device)))
         } else {
             None
@@ -161,7 +171,11 @@ impl SparseConvConfig {
 impl SparseConv3d {
     /// `x`: `[map.num_in, in]` → `[map.num_out, out]`. The map must match the kernel volume.
     pub fn forward(&self, x: Tensor<2>, map: &DeviceKernelMap) -> Tensor<2> {
-        debug_assert_eq!(map.volume(), self.kernel_volume, "kernel map / kernel volume");
+        debug_assert_eq!(
+            map.volume(),
+            self.kernel_volume,
+            "kernel map / kernel volume"
+        );
         debug_assert_eq!(x.dims()[0], map.num_in, "kernel map / input rows");
         let device = x.device();
         let mut out = Tensor::<2>::zeros([map.num_out, self.out_channels], &device);
@@ -197,9 +211,15 @@ impl SparseConv3d {
         } else {
             vec![self.kernel_volume, self.in_channels, self.out_channels]
         };
-        out.insert(format!("{prefix}.kernel"), ParamTensor::new(shape, to_vec_any(self.kernel.val())?)?);
+        out.insert(
+            format!("{prefix}.kernel"),
+            ParamTensor::new(shape, to_vec(self.kernel.val())?)?,
+        );
         if let Some(b) = &self.bias {
-            out.insert(format!("{prefix}.bias"), ParamTensor::new(vec![1, self.out_channels], to_vec(b.val())?)?);
+            out.insert(
+                format!("{prefix}.bias"),
+                ParamTensor::new(vec![1, self.out_channels], to_vec(b.val())?)?,
+            );
         }
         Ok(())
     }
@@ -214,7 +234,12 @@ pub struct SparseBatchNorm {
 
 impl SparseBatchNorm {
     /// Parameters `{prefix}.bn.{weight,bias,running_mean,running_var}`.
-    pub fn init(channels: usize, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
+    pub fn init(
+        channels: usize,
+        prefix: &str,
+        src: &mut ParamSource<'_>,
+        device: &Device,
+    ) -> Result<Self> {
         let p = format!("{prefix}.bn");
         let mut vec1 = |suffix: &str, init: Init| -> Result<Tensor<1>> {
             let v = src.take(&format!("{p}.{suffix}"), &[channels], init)?;
@@ -256,7 +281,10 @@ impl SparseBatchNorm {
             ("running_mean", self.bn.running_mean.value()),
             ("running_var", self.bn.running_var.value()),
         ] {
-            out.insert(format!("{p}.{suffix}"), ParamTensor::new(vec![c], to_vec_any(t)?)?);
+            out.insert(
+                format!("{p}.{suffix}"),
+                ParamTensor::new(vec![c], to_vec(t)?)?,
+            );
         }
         Ok(())
     }
@@ -285,11 +313,22 @@ impl Pointwise {
         let mut shape = vec![out_channels, in_channels];
         shape.extend(std::iter::repeat_n(1, torch_spatial_dims));
         let fan_in = in_channels;
-        let w = src.take(&format!("{prefix}.weight"), &shape, Init::TorchDefault { fan_in })?;
+        let w = src.take(
+            &format!("{prefix}.weight"),
+            &shape,
+            Init::TorchDefault { fan_in },
+        )?;
         let weight = Param::from_tensor(matrix(w, out_channels, in_channels, device));
         let bias = if bias {
-            let b = src.take(&format!("{prefix}.bias"), &[out_channels], Init::TorchDefault { fan_in })?;
-            Some(Param::from_tensor(Tensor::from_data(TensorData::new(b, [out_channels]), device)))
+            let b = src.take(
+                &format!("{prefix}.bias"),
+                &[out_channels],
+                Init::TorchDefault { fan_in },
+            )?;
+            Some(Param::from_tensor(Tensor::from_data(
+                TensorData::new(b, [out_channels]),
+                device,
+            )))
         } else {
             None
         };
@@ -313,9 +352,15 @@ impl Pointwise {
         let [o, i] = self.weight.val().dims();
         let mut shape = vec![o, i];
         shape.extend(std::iter::repeat_n(1, self.torch_spatial_dims));
-        out.insert(format!("{prefix}.weight"), ParamTensor::new(shape, to_vec(self.weight.val())?)?);
+        out.insert(
+            format!("{prefix}.weight"),
+            ParamTensor::new(shape, to_vec(self.weight.val())?)?,
+        );
         if let Some(b) = &self.bias {
-            out.insert(format!("{prefix}.bias"), ParamTensor::new(vec![o], to_vec_any(b.val())?)?);
+            out.insert(
+                format!("{prefix}.bias"),
+                ParamTensor::new(vec![o], to_vec(b.val())?)?,
+            );
         }
         Ok(())
     }

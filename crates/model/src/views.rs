@@ -1,7 +1,7 @@
 //! Approach views on the Fibonacci sphere (GSNet `generate_grasp_views`).
 
-use nalgebra::{Matrix3, Vector3};
 use multigrasp_geometry::grasp::viewpoint_to_matrix;
+use nalgebra::{Matrix3, Vector3};
 
 /// Golden-ratio conjugate used by GSNet's view generator, `(√5 − 1) / 2`.
 pub const FIBONACCI_PHI: f64 = 0.618_033_988_749_894_8;
