@@ -1,6 +1,7 @@
 //! Latency of MultiGraspNet on a 20 000-point table-top frame at batch 1, 2 and 4, per stage,
 //! with the achieved GFLOP/s of the sparse backbone against a dense GEMM measured in the same
-//! run, and the burn (flex) backbone for comparison with the fast path.
+//! run, and the burn backbone (flex; ndarray with `--features ndarray`) for comparison with
+//! the fast path.
 //!
 //! `cargo bench -p multigrasp-model --bench forward` (env `MG_BENCH_WIDTH` = width multiplier,
 //! default 1.0).
@@ -192,20 +193,26 @@ fn stage_report(engine: &mut InferenceEngine) {
         median(single.iter().map(|t| t.crop_swad_ms).collect()),
         median(single.iter().map(|t| t.total_ms()).collect())
     );
-    // The burn module's backbone on the flex backend, same frame (the trainable path).
+    // The burn module's backbone on burn's CPU backends, same frame (the trainable path);
+    // `--features ndarray` adds the ndarray backend.
     let pts: Vec<[f32; 3]> = frame.iter().map(|p| [p.x, p.y, p.z]).collect();
     let batch = PreparedBatch::new(&[&pts], engine.config().voxel_size_m).expect("prepare");
-    let device = Device::flex();
-    let model =
-        MultiGraspNet::from_state(engine.config(), engine.state_dict(), &device).expect("model");
-    let mut t_burn = Vec::new();
-    for _ in 0..3 {
-        let t = Instant::now();
-        let f = model.backbone_forward(&batch, &device);
-        let _ = f.into_data();
-        t_burn.push(t.elapsed().as_secs_f64() * 1e3);
+    #[allow(unused_mut)]
+    let mut devices = vec![("flex", Device::flex())];
+    #[cfg(feature = "ndarray")]
+    devices.push(("ndarray", Device::ndarray()));
+    for (name, device) in devices {
+        let model = MultiGraspNet::from_state(engine.config(), engine.state_dict(), &device)
+            .expect("model");
+        let mut t_burn = Vec::new();
+        for _ in 0..3 {
+            let t = Instant::now();
+            let f = model.backbone_forward(&batch, &device);
+            let _ = f.into_data();
+            t_burn.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        println!("burn {name} backbone (batch 1): {:.1} ms", median(t_burn));
     }
-    println!("burn flex backbone (batch 1): {:.1} ms", median(t_burn));
 }
 
 /// One block8-shaped convolution (224 → 192, kernel 3, level 0 of the frame) under both
