@@ -127,7 +127,7 @@ async fn end_to_end(max_batch_size: usize, concurrency: usize, frames_per_client
     config.server.metrics_enabled = false;
     config.batcher.max_batch_size = max_batch_size;
     config.batcher.queue_capacity = 256;
-    let server = multigrasp::server::start(&config, build_planner(&config)).await.expect("server");
+    let server = multigrasp::server::start(&config, build_planner(&config).expect("planner")).await.expect("server");
     let addr = server.addr;
     let started = Instant::now();
     let mut tasks = Vec::new();

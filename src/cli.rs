@@ -38,6 +38,29 @@ pub enum Command {
     /// Write a synthetic table-top cloud (spheres, cylinders, a box on a table 0.6 m from
     /// the camera) as binary PLY, to try `plan` and the server without a camera.
     SyntheticCloud(SyntheticArgs),
+    /// The simulated dual-gripper dataset: generate, inspect.
+    #[command(subcommand)]
+    Dataset(multigrasp_sim::cli::DatasetCommand),
+    /// Run the configured planner over a dataset's test scenes and write its predictions.
+    Predict(PredictArgs),
+    /// AP of predictions (or of the ground truth) in the paper's Table I layout.
+    Evaluate(multigrasp_sim::cli::EvaluateArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct PredictArgs {
+    #[arg(long, default_value = "data/sim")]
+    pub data: PathBuf,
+    /// Prediction directory to write (read by `evaluate --predictions`).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value_t = multigrasp_sim::cli::SplitArg::Test)]
+    pub split: multigrasp_sim::cli::SplitArg,
+    #[arg(long, value_enum, default_value_t = multigrasp_sim::camera::CameraKind::Realsense640x360)]
+    pub camera: multigrasp_sim::camera::CameraKind,
+    /// Planner (overrides planner.kind).
+    #[arg(long, value_enum)]
+    pub planner: Option<PlannerKind>,
 }
 
 #[derive(Args, Debug)]
@@ -130,6 +153,25 @@ pub fn run(cli: Cli) -> Result<()> {
             serve(config)
         }
         Command::Plan(args) => plan(config, args),
+        Command::Dataset(cmd) => multigrasp_sim::cli::run_dataset(cmd),
+        Command::Evaluate(args) => multigrasp_sim::cli::run_evaluate(args),
+        Command::Predict(args) => {
+            if let Some(p) = args.planner {
+                config.planner.kind = p;
+            }
+            let mut planner = build_planner(&config).context("loading the planner")?;
+            let started = std::time::Instant::now();
+            let n = crate::predict::predict_dataset(
+                planner.as_mut(),
+                &args.data,
+                &args.split.splits(),
+                args.camera,
+                &args.out,
+                config.limits.min_points as usize,
+            )?;
+            println!("{n} frames planned by {} in {:.1} s; predictions in {}", planner.info().name, started.elapsed().as_secs_f64(), args.out.display());
+            Ok(())
+        }
         Command::SyntheticCloud(args) => {
             let scene = multigrasp_geometry::synthetic::tabletop_scene(args.points, args.noise, args.seed)?;
             multigrasp_geometry::io::write_ply_file(&args.output, &scene.points, Some(&scene.normals))?;
@@ -147,7 +189,7 @@ fn serve(config: Config) -> Result<()> {
                 .with_context(|| format!("metrics listener on {}", config.server.metrics_listen))?;
             tracing::info!(addr = %config.server.metrics_listen, "Prometheus metrics at /metrics");
         }
-        let planner = build_planner(&config);
+        let planner = build_planner(&config).context("loading the planner")?;
         let mut handle = server::start(&config, planner).await?;
         let trigger = handle.take_shutdown_trigger();
         tokio::spawn(async move {

@@ -13,6 +13,7 @@ use figment::providers::{Env, Format, Serialized, Toml};
 use serde::{Deserialize, Serialize};
 
 use crate::planner::analytic::AnalyticConfig;
+use crate::planner::multigraspnet::MultiGraspNetPlannerConfig;
 
 /// Environment variable prefix for overrides.
 pub const ENV_PREFIX: &str = "MULTIGRASP_";
@@ -126,6 +127,8 @@ pub enum PlannerKind {
     /// Geometric planner with no learning (PCA planarity + antipodal sampling).
     #[default]
     Analytic,
+    /// The learned MultiGraspNet (`crates/model`); untrained unless `weights` is set.
+    Multigraspnet,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -133,6 +136,7 @@ pub enum PlannerKind {
 pub struct PlannerConfig {
     pub kind: PlannerKind,
     pub analytic: AnalyticConfig,
+    pub multigraspnet: MultiGraspNetPlannerConfig,
 }
 
 #[derive(Debug, thiserror::Error)]

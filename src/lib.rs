@@ -17,6 +17,7 @@ pub mod metrics;
 pub mod plan;
 pub mod planner;
 pub mod postprocess;
+pub mod predict;
 pub mod server;
 pub mod switching;
 

@@ -1,6 +1,7 @@
 //! The `Planner` trait the batcher drives, and the planners that implement it.
 
 pub mod analytic;
+pub mod multigraspnet;
 pub mod prepare;
 
 use multigrasp_geometry::grasp::GripperKind;
@@ -42,11 +43,13 @@ pub trait Planner: Send + 'static {
 }
 
 /// The planner the configuration asks for.
-pub fn build_planner(config: &Config) -> Box<dyn Planner> {
-    match config.planner.kind {
-        PlannerKind::Analytic => Box::new(analytic::AnalyticPlanner::new(
-            config.planner.analytic.clone(),
-            config.limits.min_points as usize,
-        )),
-    }
+pub fn build_planner(config: &Config) -> Result<Box<dyn Planner>, multigrasp_model::ModelError> {
+    let min_points = config.limits.min_points as usize;
+    Ok(match config.planner.kind {
+        PlannerKind::Analytic => Box::new(analytic::AnalyticPlanner::new(config.planner.analytic.clone(), min_points)),
+        PlannerKind::Multigraspnet => Box::new(multigraspnet::MultiGraspNetPlanner::new(
+            config.planner.multigraspnet.clone(),
+            min_points,
+        )?),
+    })
 }

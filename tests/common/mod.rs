@@ -21,7 +21,7 @@ pub fn test_config() -> Config {
 }
 
 pub async fn start_server(config: &Config) -> ServerHandle {
-    start(config, build_planner(config)).await.expect("server starts")
+    start(config, build_planner(config).expect("planner")).await.expect("server starts")
 }
 
 pub async fn client(addr: SocketAddr) -> GraspPlannerClient<Channel> {

@@ -157,7 +157,11 @@ impl Planner for AnalyticPlanner {
         }
     }
 
+    /// Frames of a batch run side by side: each frame's own stages use only part of the
+    /// cores (sequential RANSAC and clustering), so a batch keeps them all busy.
     fn plan_batch(&mut self, batch: &[BatchItem<'_>]) -> Vec<Result<PlanOutcome, PlanError>> {
-        batch.iter().map(|item| self.plan_frame(item.frame, item.events)).collect()
+        use rayon::prelude::*;
+        let this = &*self;
+        batch.par_iter().map(|item| this.plan_frame(item.frame, item.events)).collect()
     }
 }

@@ -1,0 +1,193 @@
+//! The learned planner: MultiGraspNet (`crates/model`) behind the batcher, with real
+//! batching (the frames of a batch go through one `infer_batch` call), followed by the
+//! shared post-processing. Instances are Euclidean clusters of objectness-positive points,
+//! and the default switching policy is the selector head's per-instance vote (SPEC §3).
+
+use std::path::PathBuf;
+
+use multigrasp_geometry::Point;
+use multigrasp_geometry::grasp::GripperKind;
+use multigrasp_geometry::instances::{ClusterConfig, euclidean_clusters};
+use multigrasp_geometry::nalgebra::Point3;
+use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNetConfig, WeightsOrigin};
+use serde::{Deserialize, Serialize};
+
+use crate::error::PlanError;
+use crate::frame::SwitchingPolicy;
+use crate::plan::{PlanOutcome, StageTimings};
+use crate::planner::prepare::crop_and_sample;
+use crate::planner::{BatchItem, Planner, PlannerInfo};
+use crate::postprocess::{FrameCandidates, PostprocessConfig, finish};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MultiGraspNetPlannerConfig {
+    /// Checkpoint (`.safetensors` with its manifest). Without one the network runs with
+    /// seeded random weights, which `GetModelInfo` reports as untrained.
+    pub weights: Option<PathBuf>,
+    /// Width multiplier of the untrained network (ignored with a checkpoint).
+    pub width_multiplier: f32,
+    pub random_seed: u64,
+    pub sample_seed: u64,
+    /// Points with objectness above this belong to objects.
+    pub objectness_threshold: f32,
+    pub instances: ClusterConfig,
+    pub postprocess: PostprocessConfig,
+}
+
+impl Default for MultiGraspNetPlannerConfig {
+    fn default() -> Self {
+        MultiGraspNetPlannerConfig {
+            weights: None,
+            width_multiplier: 1.0,
+            random_seed: 0,
+            sample_seed: 0,
+            objectness_threshold: 0.5,
+            instances: ClusterConfig::default(),
+            postprocess: PostprocessConfig::default(),
+        }
+    }
+}
+
+pub struct MultiGraspNetPlanner {
+    engine: InferenceEngine,
+    config: MultiGraspNetPlannerConfig,
+    min_points: usize,
+}
+
+impl MultiGraspNetPlanner {
+    pub fn new(config: MultiGraspNetPlannerConfig, min_points: usize) -> Result<Self, multigrasp_model::ModelError> {
+        let engine = match &config.weights {
+            Some(path) => InferenceEngine::from_checkpoint(path, ComputePath::Fast)?,
+            None => InferenceEngine::random(
+                MultiGraspNetConfig::small(config.width_multiplier),
+                config.random_seed,
+                ComputePath::Fast,
+            )?,
+        };
+        Ok(MultiGraspNetPlanner { engine, config, min_points })
+    }
+
+    fn sample_points(&self) -> usize {
+        self.engine.config().num_points
+    }
+}
+
+impl Planner for MultiGraspNetPlanner {
+    fn info(&self) -> PlannerInfo {
+        let p = self.engine.provenance();
+        let origin = match &p.origin {
+            WeightsOrigin::RandomInit { seed } => {
+                format!("UNTRAINED: random initialisation (seed {seed}); grasps are not meaningful")
+            }
+            WeightsOrigin::Checkpoint { path, trained, source } => {
+                format!("checkpoint {path} ({}); {source}", if *trained { "trained" } else { "untrained" })
+            }
+        };
+        PlannerInfo {
+            name: "multigraspnet".into(),
+            version: p.crate_version.clone(),
+            parameter_count: p.parameter_count as u64,
+            grippers: GripperKind::ALL.to_vec(),
+            weights_sha256: Some(p.weights_sha256.clone()),
+            has_selector: true,
+            default_switching: SwitchingPolicy::Learned,
+            sample_points: self.sample_points(),
+            provenance: format!("{} {}: {origin}", p.model, p.crate_version),
+        }
+    }
+
+    fn plan_batch(&mut self, batch: &[BatchItem<'_>]) -> Vec<Result<PlanOutcome, PlanError>> {
+        let mut results: Vec<Option<Result<PlanOutcome, PlanError>>> = (0..batch.len()).map(|_| None).collect();
+        let mut timings: Vec<StageTimings> = vec![StageTimings::default(); batch.len()];
+        // Prepare every frame; the ones that fail answer alone.
+        let mut prepared: Vec<(usize, Vec<Point3<f32>>)> = Vec::new();
+        for (i, item) in batch.iter().enumerate() {
+            let sampled = timings[i].time("prepare", || {
+                crop_and_sample(item.frame, self.sample_points(), self.min_points, self.config.sample_seed)
+            });
+            match sampled {
+                Ok(points) => prepared.push((i, points.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect())),
+                Err(e) => results[i] = Some(Err(e)),
+            }
+        }
+        if !prepared.is_empty() {
+            let inputs: Vec<ModelInput<'_>> = prepared.iter().map(|(_, pts)| ModelInput { points: pts }).collect();
+            let start = std::time::Instant::now();
+            let outputs = self.engine.infer_batch(&inputs);
+            let inference = start.elapsed();
+            match outputs {
+                Err(e) => {
+                    for (i, _) in &prepared {
+                        results[*i] = Some(Err(PlanError::Internal(format!("model: {e}"))));
+                    }
+                }
+                Ok(outputs) => {
+                    for ((i, pts), out) in prepared.iter().zip(outputs) {
+                        let t = &mut timings[*i];
+                        t.stages.push(("model", inference));
+                        let points: Vec<Point> = pts.iter().map(|p| [p.x, p.y, p.z]).collect();
+                        let instance = match t.time("instances", || self.instances(&points, &out.objectness)) {
+                            Ok(v) => v,
+                            Err(e) => {
+                                results[*i] = Some(Err(e));
+                                continue;
+                            }
+                        };
+                        let mut parallel = out.parallel;
+                        for (g, &s) in parallel.iter_mut().zip(&out.parallel_seeds) {
+                            g.object_id = instance.get(s as usize).copied().flatten();
+                        }
+                        let mut vacuum = out.vacuum;
+                        for (g, &s) in vacuum.iter_mut().zip(&out.vacuum_seeds) {
+                            g.object_id = instance.get(s as usize).copied().flatten();
+                        }
+                        let candidates = FrameCandidates {
+                            points,
+                            instance,
+                            selector: Some(out.selector),
+                            parallel,
+                            vacuum,
+                            objectness: out.objectness,
+                            parallel_graspness: out.parallel_graspness,
+                            vacuum_graspness: out.vacuum_graspness,
+                        };
+                        let item = &batch[*i];
+                        results[*i] = Some(Ok(finish(
+                            item.frame,
+                            candidates,
+                            SwitchingPolicy::Learned,
+                            &self.config.postprocess,
+                            item.events,
+                            t,
+                        )));
+                    }
+                }
+            }
+        }
+        results
+            .into_iter()
+            .map(|r| r.unwrap_or_else(|| Err(PlanError::Internal("frame left unplanned".into()))))
+            .collect()
+    }
+}
+
+impl MultiGraspNetPlanner {
+    /// Instance of each point: Euclidean clusters of the objectness-positive points.
+    fn instances(&self, points: &[Point], objectness: &[f32]) -> Result<Vec<Option<u32>>, PlanError> {
+        let object_idx: Vec<usize> = (0..points.len())
+            .filter(|&i| objectness.get(i).is_some_and(|o| *o > self.config.objectness_threshold))
+            .collect();
+        let mut instance = vec![None; points.len()];
+        if object_idx.is_empty() {
+            return Ok(instance);
+        }
+        let object_points: Vec<Point> = object_idx.iter().map(|&i| points[i]).collect();
+        let clusters = euclidean_clusters(&object_points, &self.config.instances)
+            .map_err(|e| PlanError::Internal(format!("instances: {e}")))?;
+        for (k, &i) in object_idx.iter().enumerate() {
+            instance[i] = clusters.labels[k];
+        }
+        Ok(instance)
+    }
+}
