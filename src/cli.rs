@@ -45,6 +45,31 @@ pub enum Command {
     Predict(PredictArgs),
     /// AP of predictions (or of the ground truth) in the paper's Table I layout.
     Evaluate(multigrasp_sim::cli::EvaluateArgs),
+    /// The MultiGraspNet model: parameters per module and FLOPs per stage on a frame.
+    #[command(subcommand)]
+    Model(ModelCommand),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ModelCommand {
+    /// Parameter count per module and FLOPs per stage for a synthetic (or given) frame.
+    Info(ModelInfoArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ModelInfoArgs {
+    /// Checkpoint; without it, an untrained network of `--width`.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Width multiplier of the untrained network (1.0 = the full SPEC §3 layer plan).
+    #[arg(long, default_value_t = 1.0)]
+    pub width: f32,
+    /// Cloud to count FLOPs on (PLY, PCD, .npy); default a synthetic table-top frame.
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+    /// Points of the synthetic frame.
+    #[arg(long, default_value_t = 20_000)]
+    pub points: usize,
 }
 
 #[derive(Args, Debug)]
@@ -154,6 +179,7 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Plan(args) => plan(config, args),
         Command::Dataset(cmd) => multigrasp_sim::cli::run_dataset(cmd),
+        Command::Model(ModelCommand::Info(args)) => model_info(args),
         Command::Evaluate(args) => multigrasp_sim::cli::run_evaluate(args),
         Command::Predict(args) => {
             if let Some(p) = args.planner {
@@ -276,5 +302,34 @@ fn plan(config: Config, args: PlanArgs) -> Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} vacuum grasps to {}", outcome.vacuum.len(), path.display());
     }
+    Ok(())
+}
+
+fn model_info(args: ModelInfoArgs) -> Result<()> {
+    use multigrasp_model::{ComputePath, InferenceEngine, MultiGraspNetConfig};
+    let engine = match &args.weights {
+        Some(path) => InferenceEngine::from_checkpoint(path, ComputePath::Fast)?,
+        None => InferenceEngine::random(MultiGraspNetConfig::small(args.width), 0, ComputePath::Fast)?,
+    };
+    let points: Vec<[f32; 3]> = match &args.input {
+        Some(path) => read_point_cloud(path)?.points,
+        None => multigrasp_geometry::synthetic::tabletop_scene(args.points, 0.0005, 0)?.points,
+    };
+    let points: Vec<multigrasp_geometry::nalgebra::Point3<f32>> =
+        points.iter().map(|p| multigrasp_geometry::nalgebra::Point3::new(p[0], p[1], p[2])).collect();
+    println!("MultiGraspNet: {} parameters, weights sha256 {}", engine.parameter_count(), engine.weights_sha256());
+    println!("{:<40} {:>12}", "module", "parameters");
+    for (name, n) in engine.parameter_count_by_module() {
+        println!("{name:<40} {n:>12}");
+    }
+    let (voxels, flops) = engine.flops_report(&points)?;
+    let total: u64 = flops.iter().map(|(_, f)| f).sum();
+    println!();
+    println!("frame: {} points, {voxels} voxels at {} m", points.len(), engine.config().voxel_size_m);
+    println!("{:<40} {:>12}", "stage", "GFLOP");
+    for (name, f) in &flops {
+        println!("{name:<40} {:>12.3}", *f as f64 / 1e9);
+    }
+    println!("{:<40} {:>12.3}", "total", total as f64 / 1e9);
     Ok(())
 }

@@ -34,15 +34,7 @@ pub fn predict_dataset(
         for id in ds.scene_ids(split)? {
             for view in 0..ds.config.views_per_scene {
                 let fd = ds.read_frame(id, camera, view)?;
-                let k = fd.meta.intrinsics;
-                let intrinsics = Intrinsics {
-                    width: k.width,
-                    height: k.height,
-                    fx: k.fx as f64,
-                    fy: k.fy as f64,
-                    cx: k.cx as f64,
-                    cy: k.cy as f64,
-                };
+                let intrinsics = Intrinsics::from(fd.meta.intrinsics);
                 let config = DepthConfig { units_per_metre: fd.meta.factor_depth as f64, ..DepthConfig::default() };
                 let (points, _) = depth_to_cloud(&fd.depth_mm, &intrinsics, &config)?.valid_points();
                 let pred = if points.len() < min_points {
