@@ -187,8 +187,13 @@ impl GraspPlanner for PlannerService {
         let mut draining = self.draining.clone();
         // Stop reading new frames once draining: frames already read are still answered,
         // then the stream ends with UNAVAILABLE so the cell resends elsewhere.
+        // Set when the drain, not the client, ended the request stream.
+        let cut = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let cut_by_drain = cut.clone();
         let until_drain = async move {
-            let _ = draining.wait_for(|d| *d).await;
+            if draining.wait_for(|d| *d).await.is_ok() {
+                cut_by_drain.store(true, std::sync::atomic::Ordering::Release);
+            }
         };
         let answers = incoming
             .take_until(until_drain)
@@ -202,9 +207,8 @@ impl GraspPlanner for PlannerService {
                 }
             })
             .buffered(STREAM_PIPELINE_DEPTH);
-        let drained = self.draining.clone();
         let tail = futures::stream::once(async move {
-            if *drained.borrow() {
+            if cut.load(std::sync::atomic::Ordering::Acquire) {
                 Some(Err(to_status(&PlanError::ShuttingDown)))
             } else {
                 None
