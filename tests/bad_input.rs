@@ -125,14 +125,7 @@ async fn a_bad_frame_in_a_stream_gets_its_own_error_and_the_stream_goes_on() {
         cloud_request("f1", 1, &[]),
         cloud_request("f2", 2, &good),
     ];
-    let answers: Vec<pb::FramePlan> = c
-        .plan_stream(futures::stream::iter(frames))
-        .await
-        .unwrap()
-        .into_inner()
-        .map(|r| r.unwrap())
-        .collect()
-        .await;
+    let answers = plan_stream_all(&mut c, frames).await;
     let ids: Vec<(&str, u64)> = answers.iter().map(|a| (a.frame_id.as_str(), a.sequence)).collect();
     assert_eq!(ids, [("f0", 0), ("f1", 1), ("f2", 2)]);
     assert!(answers[0].error.is_none() && answers[2].error.is_none());

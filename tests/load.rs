@@ -7,7 +7,6 @@ use std::time::{Duration, Instant};
 
 use common::*;
 use futures::StreamExt;
-use multigrasp_proto::v1 as pb;
 use tonic::Code;
 
 const CLIENTS: usize = 16;
@@ -27,14 +26,7 @@ async fn sixteen_streams_of_a_hundred_frames_each_answered_once_in_order() {
         tasks.push(tokio::spawn(async move {
             let mut c = client(addr).await;
             let frames = (0..FRAMES).map(move |s| cloud_request(&format!("cell{client_id}-{s}"), s, &points));
-            let answers: Vec<pb::FramePlan> = c
-                .plan_stream(futures::stream::iter(frames))
-                .await
-                .unwrap()
-                .into_inner()
-                .map(|r| r.unwrap())
-                .collect()
-                .await;
+            let answers = plan_stream_all(&mut c, frames.collect::<Vec<_>>()).await;
             (client_id, answers)
         }));
     }

@@ -58,8 +58,7 @@ async fn multigraspnet_serves_both_grippers_and_the_switching_mask() {
 
     // Four frames of one stream fill one batch.
     let frames: Vec<_> = (0..4).map(|s| cloud_request(&format!("b{s}"), s, &scene_points(3_000, s))).collect();
-    let answers: Vec<pb::FramePlan> =
-        c.plan_stream(futures::stream::iter(frames)).await.unwrap().into_inner().map(|r| r.unwrap()).collect().await;
+    let answers = plan_stream_all(&mut c, frames).await;
     assert_eq!(answers.len(), 4);
     for (s, a) in answers.iter().enumerate() {
         assert_eq!(a.sequence, s as u64);
