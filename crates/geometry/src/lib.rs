@@ -4,7 +4,6 @@
 pub use nalgebra;
 
 pub mod camera;
-pub mod cloud;
 pub mod coords;
 pub mod cylinder;
 pub mod depth;

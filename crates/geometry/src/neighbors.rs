@@ -183,86 +183,6 @@ impl KdTree {
     }
 }
 
-/// Contract spelling of [`Neighbour`].
-pub type Neighbor = Neighbour;
-
-/// An infallible index over `nalgebra` points (the lead's planner API): non-finite points are
-/// left out of the tree (never returned), an empty cloud answers every query with nothing, and
-/// invalid queries (NaN, `k = 0`, radius ≤ 0) return no neighbour.
-#[derive(Debug)]
-pub struct NeighborIndex {
-    points: Vec<nalgebra::Point3<f32>>,
-    tree: Option<KdTree>,
-    /// Tree item → index into `points` (differs only when non-finite points were left out).
-    remap: Option<Vec<u32>>,
-}
-
-impl NeighborIndex {
-    /// Indexes `points`.
-    pub fn build(points: &[nalgebra::Point3<f32>]) -> Self {
-        let finite: Vec<u32> = (0..points.len() as u32)
-            .filter(|&i| points[i as usize].iter().all(|c| c.is_finite()))
-            .collect();
-        let arrays: Vec<Point> = finite.iter().map(|&i| points[i as usize].into()).collect();
-        let tree = KdTree::new(&arrays).ok();
-        let remap = (finite.len() != points.len()).then_some(finite);
-        Self {
-            points: points.to_vec(),
-            tree,
-            remap,
-        }
-    }
-
-    /// The indexed points, in input order.
-    pub fn points(&self) -> &[nalgebra::Point3<f32>] {
-        &self.points
-    }
-
-    fn map(&self, mut v: Vec<Neighbour>) -> Vec<Neighbor> {
-        if let Some(remap) = &self.remap {
-            for n in &mut v {
-                n.index = remap[n.index as usize];
-            }
-        }
-        v
-    }
-
-    /// The `k` nearest points, nearest first.
-    pub fn knn(&self, q: &nalgebra::Point3<f32>, k: usize) -> Vec<Neighbor> {
-        let found = self
-            .tree
-            .as_ref()
-            .and_then(|t| t.knn(&(*q).into(), k).ok())
-            .unwrap_or_default();
-        self.map(found)
-    }
-
-    /// All points within `radius` (inclusive), nearest first.
-    pub fn within_radius(&self, q: &nalgebra::Point3<f32>, radius: f32) -> Vec<Neighbor> {
-        let found = self
-            .tree
-            .as_ref()
-            .and_then(|t| t.radius(&(*q).into(), radius).ok())
-            .unwrap_or_default();
-        self.map(found)
-    }
-
-    /// The `max_nn` nearest points within `radius`, nearest first (Open3D's hybrid search).
-    pub fn within_radius_capped(
-        &self,
-        q: &nalgebra::Point3<f32>,
-        radius: f32,
-        max_nn: usize,
-    ) -> Vec<Neighbor> {
-        let found = self
-            .tree
-            .as_ref()
-            .and_then(|t| t.knn_within(&(*q).into(), max_nn, radius).ok())
-            .unwrap_or_default();
-        self.map(found)
-    }
-}
-
 fn check_k(k: usize) -> Result<NonZeroUsize> {
     NonZeroUsize::new(k).ok_or(GeometryError::InvalidCount {
         name: "k",
@@ -278,39 +198,6 @@ mod tests {
 
     fn d2(a: &Point, b: &Point) -> f32 {
         (0..3).map(|i| (a[i] - b[i]) * (a[i] - b[i])).sum()
-    }
-
-    #[test]
-    fn neighbor_index_skips_non_finite_and_never_fails() {
-        use nalgebra::Point3;
-        let pts = [
-            Point3::new(0.0, 0.0, 0.0),
-            Point3::new(f32::NAN, 0.0, 0.0),
-            Point3::new(0.1, 0.0, 0.0),
-        ];
-        let idx = NeighborIndex::build(&pts);
-        let near: Vec<u32> = idx
-            .knn(&Point3::new(0.09, 0.0, 0.0), 3)
-            .iter()
-            .map(|n| n.index)
-            .collect();
-        assert_eq!(near, vec![2, 0]);
-        assert_eq!(
-            idx.within_radius(&Point3::new(0.0, 0.0, 0.0), 0.05).len(),
-            1
-        );
-        assert_eq!(
-            idx.within_radius_capped(&Point3::new(0.05, 0.0, 0.0), 1.0, 1)
-                .len(),
-            1
-        );
-        assert!(idx.knn(&Point3::new(f32::NAN, 0.0, 0.0), 1).is_empty());
-        assert!(
-            NeighborIndex::build(&[])
-                .knn(&Point3::origin(), 1)
-                .is_empty()
-        );
-        assert_eq!(idx.points().len(), 3);
     }
 
     #[test]
