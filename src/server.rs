@@ -59,16 +59,20 @@ impl ServerHandle {
     }
 }
 
-/// Tonic reports an oversized request as OUT_OF_RANGE before any handler runs; gRPC's
-/// convention (SPEC §6) is RESOURCE_EXHAUSTED for size limits.
-fn remap_oversized<B>(mut resp: http::Response<B>) -> http::Response<B> {
+/// Two answers tonic's transport gives before any handler runs, rewritten to gRPC's
+/// conventions (SPEC §6): an oversized request (tonic: OUT_OF_RANGE) is RESOURCE_EXHAUSTED,
+/// and an expired `grpc-timeout` (tonic's timeout layer: CANCELLED "Timeout expired") is
+/// DEADLINE_EXCEEDED.
+fn remap_transport_status<B>(mut resp: http::Response<B>) -> http::Response<B> {
     let h = resp.headers_mut();
-    let oversized = h.get("grpc-status").is_some_and(|v| v == "11")
-        && h.get("grpc-message")
-            .and_then(|v| v.to_str().ok())
-            .is_some_and(|m| m.contains("too%20large") || m.contains("too large"));
-    if oversized {
-        h.insert("grpc-status", http::HeaderValue::from_static("8"));
+    let message = h.get("grpc-message").and_then(|v| v.to_str().ok()).unwrap_or_default();
+    let replacement = match h.get("grpc-status").and_then(|v| v.to_str().ok()) {
+        Some("11") if message.contains("too%20large") || message.contains("too large") => Some("8"),
+        Some("1") if message.contains("Timeout%20expired") || message.contains("Timeout expired") => Some("4"),
+        _ => None,
+    };
+    if let Some(code) = replacement {
+        h.insert("grpc-status", http::HeaderValue::from_static(code));
     }
     resp
 }
@@ -117,7 +121,7 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
     };
     let serve = Server::builder()
         .http2_keepalive_interval(Some(keepalive))
-        .layer(tower::util::MapResponseLayer::new(remap_oversized))
+        .layer(tower::util::MapResponseLayer::new(remap_transport_status))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_alpha)

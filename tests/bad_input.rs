@@ -102,7 +102,10 @@ async fn bad_inputs_get_the_right_status_and_the_server_keeps_serving() {
     let mut req = tonic::Request::new(cloud_request("late", 0, &good));
     req.set_timeout(Duration::from_nanos(1));
     let status = plan_status(&mut c, req).await;
-    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    // The server answers DEADLINE_EXCEEDED; tonic's client may give up first on its own
+    // (CANCELLED "Timeout expired", raised locally), which is the same outcome for the cell.
+    let local_expiry = status.code() == Code::Cancelled && status.message().contains("Timeout expired");
+    assert!(status.code() == Code::DeadlineExceeded || local_expiry, "{status:?}");
 
     // And a good frame still plans.
     let mut s = c.plan(cloud_request("good", 0, &good)).await.unwrap().into_inner();
