@@ -217,26 +217,30 @@ pub fn save(
 pub fn load(weights: &Path) -> Result<(StateDict, Manifest)> {
     let mpath = manifest_path(weights);
     let json = std::fs::read_to_string(&mpath).map_err(|e| io_err(&mpath, e))?;
-    let manifest: Manifest = serde_json::from_str(&json)
-        .map_err(|e| ModelError::Checkpoint(format!("{}: {e}", mpath.display())))?;
+    let bytes = std::fs::read(weights).map_err(|e| io_err(weights, e))?;
+    load_bytes(&bytes, &json, &mpath.display().to_string())
+}
+
+/// Loads weights and manifest from memory (a checkpoint embedded in the binary); `label`
+/// names it in errors. The same checks as [`load`].
+pub fn load_bytes(bytes: &[u8], manifest_json: &str, label: &str) -> Result<(StateDict, Manifest)> {
+    let manifest: Manifest = serde_json::from_str(manifest_json)
+        .map_err(|e| ModelError::Checkpoint(format!("{label}: {e}")))?;
     if manifest.format_version != FORMAT_VERSION || manifest.model != MODEL_NAME {
         return Err(ModelError::Checkpoint(format!(
-            "{}: model {} format {}, this build reads {MODEL_NAME} format {FORMAT_VERSION}",
-            mpath.display(),
-            manifest.model,
-            manifest.format_version
+            "{label}: model {} format {}, this build reads {MODEL_NAME} format {FORMAT_VERSION}",
+            manifest.model, manifest.format_version
         )));
     }
     manifest.config.validate()?;
-    let bytes = std::fs::read(weights).map_err(|e| io_err(weights, e))?;
-    let file_sha = hex(&Sha256::digest(&bytes));
+    let file_sha = hex(&Sha256::digest(bytes));
     if file_sha != manifest.file_sha256 {
         return Err(ModelError::ChecksumMismatch {
             expected: manifest.file_sha256.clone(),
             found: file_sha,
         });
     }
-    let (state, _) = from_safetensors(&bytes)?;
+    let (state, _) = from_safetensors(bytes)?;
     let found = state.sha256();
     if found != manifest.weights_sha256 {
         return Err(ModelError::ChecksumMismatch {

@@ -159,6 +159,23 @@ impl InferenceEngine {
         Self::new(manifest.config, state, origin, path)
     }
 
+    /// Loads a checkpoint held in memory (e.g. the default model embedded in the server
+    /// binary); `label` is reported as its path.
+    pub fn from_checkpoint_bytes(
+        weights: &[u8],
+        manifest_json: &str,
+        label: &str,
+        path: ComputePath,
+    ) -> Result<Self> {
+        let (state, manifest) = checkpoint::load_bytes(weights, manifest_json, label)?;
+        let origin = WeightsOrigin::Checkpoint {
+            path: label.to_string(),
+            trained: manifest.trained,
+            source: manifest.source.clone(),
+        };
+        Self::new(manifest.config, state, origin, path)
+    }
+
     /// Runs all frames in one forward (one backbone pass over the batched sparse tensor).
     pub fn infer_batch(&self, inputs: &[ModelInput<'_>]) -> Result<Vec<ModelOutput>> {
         self.infer_batch_timed(inputs).map(|(o, _)| o)

@@ -1,0 +1,125 @@
+//! `multigrasp train`: clap arguments over [`TrainConfig`] (mounted by the main binary).
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+
+use crate::config::{Task, TrainConfig};
+use crate::error::Result;
+use crate::trainer::{RunOptions, train};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum TaskArg {
+    Multitask,
+    Parallel,
+    Vacuum,
+}
+
+impl From<TaskArg> for Task {
+    fn from(t: TaskArg) -> Self {
+        match t {
+            TaskArg::Multitask => Task::Multitask,
+            TaskArg::Parallel => Task::Parallel,
+            TaskArg::Vacuum => Task::Vacuum,
+        }
+    }
+}
+
+/// Train MultiGraspNet on a simulated dataset (flags override the config file).
+#[derive(Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// TOML training configuration (see `configs/train/`); defaults when omitted.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Dataset root (`multigrasp dataset generate --out …`).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Output directory for checkpoints and the loss log.
+    #[arg(long)]
+    pub output: Option<PathBuf>,
+    #[arg(long, value_enum)]
+    pub task: Option<TaskArg>,
+    /// Turn PCGrad off (the "multitask without PCGrad" variant).
+    #[arg(long)]
+    pub no_pcgrad: bool,
+    #[arg(long)]
+    pub steps: Option<usize>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Use only the first N training scenes (small-data table).
+    #[arg(long)]
+    pub max_scenes: Option<usize>,
+    /// Continue from `<output>/resume/` if a previous run of the same config stopped.
+    #[arg(long)]
+    pub resume: bool,
+    /// Stop after this many steps of this invocation (resume later with `--resume`).
+    #[arg(long)]
+    pub stop_after: Option<usize>,
+    /// No progress bar (logs still go to `<output>/train_log.jsonl`).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl TrainArgs {
+    /// The effective configuration.
+    pub fn config(&self) -> Result<TrainConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => TrainConfig::from_toml_file(p)?,
+            None => TrainConfig::default(),
+        };
+        if let Some(d) = &self.data {
+            cfg.data = d.clone();
+        }
+        if let Some(o) = &self.output {
+            cfg.output = o.clone();
+        }
+        if let Some(t) = self.task {
+            cfg.task = t.into();
+        }
+        if self.no_pcgrad {
+            cfg.pcgrad = false;
+        }
+        if let Some(s) = self.steps {
+            cfg.steps = s;
+        }
+        if let Some(s) = self.seed {
+            cfg.seed = s;
+        }
+        if self.max_scenes.is_some() {
+            cfg.max_scenes = self.max_scenes;
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// Runs `multigrasp train`.
+pub fn run_train(args: &TrainArgs) -> Result<()> {
+    let cfg = args.config()?;
+    let command = format!(
+        "config {}",
+        args.config
+            .as_ref()
+            .map_or_else(|| "(defaults)".to_string(), |p| p.display().to_string())
+    );
+    let report = train(
+        &cfg,
+        &RunOptions {
+            resume: args.resume,
+            progress: !args.quiet,
+            command,
+            stop_after: args.stop_after,
+        },
+    )?;
+    let first = report.first.map_or(f32::NAN, |l| l.total);
+    println!(
+        "trained {} steps on {} frames in {:.0} s; loss {:.4} → {:.4}; weights {}",
+        report.steps,
+        report.frames,
+        report.wall_s,
+        first,
+        report.last.total,
+        report.weights.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,259 @@
+//! Training configuration (SPEC §4): every weight, rate and size of a run, with units, in
+//! one serde type read from TOML (`multigrasp train --config …`).
+
+use std::path::PathBuf;
+
+use multigrasp_model::MultiGraspNetConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, TrainError};
+
+/// Which objectives a run optimises (the paper's variants).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Task {
+    /// Both grippers (the default model).
+    Multitask,
+    /// Parallel gripper only (the vacuum graspness loss off).
+    Parallel,
+    /// Vacuum gripper only (the parallel graspness and refiner losses off).
+    Vacuum,
+}
+
+impl Task {
+    pub fn trains_parallel(self) -> bool {
+        matches!(self, Task::Multitask | Task::Parallel)
+    }
+    pub fn trains_vacuum(self) -> bool {
+        matches!(self, Task::Multitask | Task::Vacuum)
+    }
+}
+
+/// Loss weights of SPEC §4: L = L_obj + α·L_gr_vac + β·L_gr_par + γ·L_view + L_score +
+/// δ·L_width (+ L_switch on detached backbone features).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LossWeights {
+    /// α, vacuum graspness.
+    pub vacuum_graspness: f32,
+    /// β, parallel graspness.
+    pub parallel_graspness: f32,
+    /// γ, view graspness.
+    pub view: f32,
+    /// Weight of the SWAD score regression (GSNet: 1).
+    pub score: f32,
+    /// δ, SWAD width regression.
+    pub width: f32,
+    /// Weight of the objectness cross-entropy (1).
+    pub objectness: f32,
+    /// Weight of the gripper-selector cross-entropy (1).
+    pub switch: f32,
+    /// λ, positive weight of the parallel graspness BCE.
+    pub parallel_positive_weight: f32,
+    /// λ, positive weight of the vacuum graspness BCE.
+    pub vacuum_positive_weight: f32,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self {
+            vacuum_graspness: 10.0,
+            parallel_graspness: 10.0,
+            view: 100.0,
+            score: 1.0,
+            width: 10.0,
+            objectness: 1.0,
+            switch: 1.0,
+            parallel_positive_weight: 10.0,
+            vacuum_positive_weight: 1.0,
+        }
+    }
+}
+
+/// Data augmentation (GSNet's, with the rotation about the optical axis so the rotated
+/// cloud is one a real camera could have seen).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AugmentConfig {
+    /// Probability of mirroring x → −x.
+    pub flip_probability: f32,
+    /// Rotation about the camera z axis, uniform in ±this, degrees.
+    pub max_rotation_deg: f32,
+}
+
+impl Default for AugmentConfig {
+    fn default() -> Self {
+        Self {
+            flip_probability: 0.5,
+            max_rotation_deg: 30.0,
+        }
+    }
+}
+
+/// Seeds of the parallel refiner during training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SeedConfig {
+    /// Seeds per frame for the refiner losses (inference uses the model's `num_seeds`).
+    pub num_seeds: usize,
+    /// Label graspness above which an object point may be a seed.
+    pub graspness_threshold: f32,
+}
+
+impl Default for SeedConfig {
+    fn default() -> Self {
+        Self {
+            num_seeds: 256,
+            graspness_threshold: 0.1,
+        }
+    }
+}
+
+/// A whole training run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Dataset root written by `multigrasp dataset generate`.
+    pub data: PathBuf,
+    /// Output directory: checkpoints, `train_log.jsonl`, `resume/`.
+    pub output: PathBuf,
+    /// The network (points per frame, width multiplier, …); saved in every checkpoint.
+    pub model: MultiGraspNetConfig,
+    pub task: Task,
+    /// Gradient surgery between the parallel and vacuum task losses.
+    pub pcgrad: bool,
+    pub losses: LossWeights,
+    pub augment: AugmentConfig,
+    pub seeds: SeedConfig,
+    /// Optimiser steps (one step = one batch).
+    pub steps: usize,
+    /// Frames per batch.
+    pub batch_size: usize,
+    /// Adam learning rate at step 0; cosine decay to `min_learning_rate` at `steps`.
+    pub learning_rate: f64,
+    pub min_learning_rate: f64,
+    /// Model initialisation and batch order.
+    pub seed: u64,
+    /// Write a checkpoint (and the resume state) every this many steps.
+    pub checkpoint_every: usize,
+    /// Use at most this many training scenes (None: all), for the small-data table.
+    pub max_scenes: Option<usize>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            data: PathBuf::from("data/sim"),
+            output: PathBuf::from("runs/multitask"),
+            model: MultiGraspNetConfig::default(),
+            task: Task::Multitask,
+            pcgrad: true,
+            losses: LossWeights::default(),
+            augment: AugmentConfig::default(),
+            seeds: SeedConfig::default(),
+            steps: 1000,
+            batch_size: 1,
+            learning_rate: 5e-4,
+            min_learning_rate: 0.0,
+            seed: 0,
+            checkpoint_every: 100,
+            max_scenes: None,
+        }
+    }
+}
+
+fn invalid(field: &'static str, reason: impl Into<String>) -> TrainError {
+    TrainError::Config {
+        field,
+        reason: reason.into(),
+    }
+}
+
+impl TrainConfig {
+    /// Reads a TOML file; missing keys take the defaults.
+    pub fn from_toml_file(path: &std::path::Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| TrainError::Config {
+            field: "config",
+            reason: format!("{}: {e}", path.display()),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.model.validate()?;
+        if self.steps == 0 {
+            return Err(invalid("steps", "must be at least 1"));
+        }
+        if self.batch_size == 0 {
+            return Err(invalid("batch_size", "must be at least 1"));
+        }
+        if self.checkpoint_every == 0 {
+            return Err(invalid("checkpoint_every", "must be at least 1"));
+        }
+        if self.seeds.num_seeds == 0 {
+            return Err(invalid("seeds.num_seeds", "must be at least 1"));
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(invalid("learning_rate", "must be finite and positive"));
+        }
+        if !(self.min_learning_rate >= 0.0 && self.min_learning_rate <= self.learning_rate) {
+            return Err(invalid(
+                "min_learning_rate",
+                "must be in [0, learning_rate]",
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.augment.flip_probability) {
+            return Err(invalid("augment.flip_probability", "must be in [0, 1]"));
+        }
+        if !(self.augment.max_rotation_deg >= 0.0 && self.augment.max_rotation_deg <= 180.0) {
+            return Err(invalid("augment.max_rotation_deg", "must be in [0, 180]"));
+        }
+        if self.max_scenes == Some(0) {
+            return Err(invalid("max_scenes", "must be at least 1 when set"));
+        }
+        Ok(())
+    }
+
+    /// Learning rate at `step` (cosine decay, SPEC §4).
+    pub fn learning_rate_at(&self, step: usize) -> f64 {
+        let t = (step as f64 / self.steps as f64).clamp(0.0, 1.0);
+        self.min_learning_rate
+            + 0.5 * (self.learning_rate - self.min_learning_rate) * (1.0 + (std::f64::consts::PI * t).cos())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cosine_schedule_ends() {
+        let c = TrainConfig {
+            steps: 100,
+            learning_rate: 1e-3,
+            min_learning_rate: 1e-5,
+            ..TrainConfig::default()
+        };
+        assert!((c.learning_rate_at(0) - 1e-3).abs() < 1e-12);
+        assert!((c.learning_rate_at(50) - (1e-5 + 0.5 * (1e-3 - 1e-5))).abs() < 1e-12);
+        assert!((c.learning_rate_at(100) - 1e-5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn toml_round_trip_and_validation() {
+        let c = TrainConfig::default();
+        let text = toml::to_string(&c).unwrap();
+        let back: TrainConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, c);
+        let bad = TrainConfig {
+            steps: 0,
+            ..TrainConfig::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(TrainError::Config { field: "steps", .. })
+        ));
+    }
+}

@@ -1,0 +1,577 @@
+//! Training examples from the simulated dataset: a labelled frame sampled to the model's
+//! point count, augmented, with the parallel refiner's per-seed targets (GSNet's
+//! `process_grasp_labels` + `match_grasp_view_and_label`).
+//!
+//! Labels live in the object frame (`models/<name>/`: label points × views × angles ×
+//! depths with μ levels and widths) and per scene (collision masks). A seed takes the
+//! grasps of its nearest label point; a camera-frame template view maps to the nearest
+//! object-frame template view; and the in-plane angle bins are re-expressed in the camera
+//! view's own reference frame, so the targets mean the same grasps the decoder will build.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use multigrasp_geometry::Point;
+use multigrasp_geometry::fps::farthest_point_sampling;
+use multigrasp_geometry::grasp::viewpoint_to_matrix;
+use multigrasp_model::views::fibonacci_views;
+use multigrasp_sim::camera::CameraKind;
+use multigrasp_sim::dataset::{Dataset, FrameMeta};
+use multigrasp_sim::labels::{GRIPPER_BACKGROUND, MU_LEVELS, ObjectLabels};
+use multigrasp_sim::scene::SceneSplit;
+use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Rotation3, UnitQuaternion, Vector3};
+use rand::Rng;
+use rand::seq::index::sample as sample_index;
+
+use crate::config::{AugmentConfig, SeedConfig};
+use crate::error::{Result, TrainError};
+
+/// GSNet's score label for a force-closed grasp: `1.1 − μ` (higher for less friction needed).
+pub const SCORE_OFFSET: f32 = 1.1;
+/// Largest friction coefficient that still counts as a grasp for the score label
+/// (graspnetAPI's range); the labels' μ = 1.2 level scores 0.
+pub const MAX_SCORE_MU: f32 = 1.0;
+/// Friction coefficient at or below which a grasp counts towards view graspness (SPEC §4).
+pub const VIEW_GRASPNESS_MU: f32 = 0.8;
+
+/// One frame of a dataset.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct FrameKey {
+    pub scene_id: u32,
+    pub camera: CameraKind,
+    pub view: usize,
+}
+
+/// Shapes of the refiner targets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RefinerShape {
+    pub num_views: usize,
+    pub num_angles: usize,
+    pub num_depths: usize,
+}
+
+impl RefinerShape {
+    pub fn bins(&self) -> usize {
+        self.num_angles * self.num_depths
+    }
+}
+
+/// Per-seed targets of the parallel refiner, row-major per seed.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SeedTargets {
+    /// Indices into the sample's points.
+    pub indices: Vec<u32>,
+    /// Camera-frame template view each seed is grouped and scored along (the label's best).
+    pub top_view: Vec<usize>,
+    /// `[S, views]` view graspness, normalised per seed to [0, 1].
+    pub view_graspness: Vec<f32>,
+    /// `[S, angles·depths]` score labels (`1.1 − μ`, 0 for no grasp), bins `a·D + d`.
+    pub scores: Vec<f32>,
+    /// `[S, angles·depths]` widths in metres where the score is positive, else 0.
+    pub widths: Vec<f32>,
+}
+
+impl SeedTargets {
+    pub fn len(&self) -> usize {
+        self.indices.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.indices.is_empty()
+    }
+}
+
+/// One training example: what the network sees and every target of SPEC §4.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrainSample {
+    /// Camera-frame points (augmented), metres.
+    pub points: Vec<Point>,
+    /// 1 on object points, 0 on the table and background.
+    pub objectness: Vec<u8>,
+    pub parallel_graspness: Vec<f32>,
+    pub vacuum_graspness: Vec<f32>,
+    /// Selector class: 0 background, 1 parallel, 2 vacuum.
+    pub gripper: Vec<u8>,
+    pub seeds: SeedTargets,
+}
+
+/// An object instance of a frame with its labels.
+struct FrameInstance {
+    object_id: u32,
+    /// Object → camera.
+    pose: Isometry3<f32>,
+    labels: Arc<ObjectLabels>,
+    /// Per (label point, view, angle, depth): free of collision with the scene.
+    collision_free: Arc<Vec<bool>>,
+}
+
+/// A labelled frame kept in memory between epochs.
+struct LoadedFrame {
+    points: Vec<Point3<f32>>,
+    object_id: Vec<i32>,
+    parallel_graspness: Vec<f32>,
+    vacuum_graspness: Vec<f32>,
+    gripper: Vec<u8>,
+    instances: Vec<FrameInstance>,
+}
+
+fn mat_to_iso(m: &[[f32; 4]; 4]) -> Isometry3<f32> {
+    let mat = Matrix4::from_fn(|i, j| m[i][j]);
+    let r = Rotation3::from_matrix(&mat.fixed_view::<3, 3>(0, 0).into_owned());
+    Isometry3::from_parts(
+        nalgebra::Translation3::new(m[0][3], m[1][3], m[2][3]),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
+}
+
+/// μ level (1-based into `MU_LEVELS`) at or below a friction coefficient.
+fn level_at_most(mu: f32) -> u8 {
+    MU_LEVELS.iter().take_while(|&&m| m <= mu + 1e-6).count() as u8
+}
+
+/// The training split of a simulated dataset, frames cached after first use.
+pub struct SimTrainingSet {
+    dataset: Dataset,
+    frames: Vec<FrameKey>,
+    shape: RefinerShape,
+    templates: Vec<Vector3<f32>>,
+    loaded: Mutex<HashMap<FrameKey, Arc<LoadedFrame>>>,
+    object_labels: Mutex<HashMap<u32, Arc<ObjectLabels>>>,
+}
+
+impl SimTrainingSet {
+    /// Opens `root` and lists the frames of the scenes of `split` (the first `max_scenes`).
+    pub fn open(root: &std::path::Path, split: SceneSplit, max_scenes: Option<usize>) -> Result<Self> {
+        let dataset = Dataset::open(root)?;
+        let mut scenes = dataset.scene_ids(split)?;
+        if let Some(m) = max_scenes {
+            scenes.truncate(m);
+        }
+        let mut frames = Vec::new();
+        for &scene_id in &scenes {
+            let rec = dataset.read_scene_record(scene_id)?;
+            for &camera in &rec.cameras {
+                for view in 0..rec.views {
+                    frames.push(FrameKey {
+                        scene_id,
+                        camera,
+                        view,
+                    });
+                }
+            }
+        }
+        if frames.is_empty() {
+            return Err(TrainError::NoData(format!(
+                "{} has no finished {split:?} scenes (run `multigrasp dataset generate`)",
+                root.display()
+            )));
+        }
+        let lc = &dataset.config.labels;
+        let shape = RefinerShape {
+            num_views: lc.num_views,
+            num_angles: lc.num_angles,
+            num_depths: lc.depths.len(),
+        };
+        Ok(Self {
+            templates: fibonacci_views(shape.num_views),
+            dataset,
+            frames,
+            shape,
+            loaded: Mutex::new(HashMap::new()),
+            object_labels: Mutex::new(HashMap::new()),
+        })
+    }
+
+    pub fn frames(&self) -> &[FrameKey] {
+        &self.frames
+    }
+
+    pub fn shape(&self) -> RefinerShape {
+        self.shape
+    }
+
+    /// Depth of the dataset's label grid, metres, per depth bin.
+    pub fn label_depths(&self) -> &[f32] {
+        &self.dataset.config.labels.depths
+    }
+
+    fn labels_of(&self, object_id: u32) -> Result<Arc<ObjectLabels>> {
+        let mut map = self
+            .object_labels
+            .lock()
+            .map_err(|_| TrainError::NoData("label cache poisoned".into()))?;
+        if let Some(l) = map.get(&object_id) {
+            return Ok(l.clone());
+        }
+        let l = Arc::new(self.dataset.object_labels(object_id)?);
+        map.insert(object_id, l.clone());
+        Ok(l)
+    }
+
+    fn load(&self, key: FrameKey) -> Result<Arc<LoadedFrame>> {
+        if let Some(f) = self
+            .loaded
+            .lock()
+            .map_err(|_| TrainError::NoData("frame cache poisoned".into()))?
+            .get(&key)
+        {
+            return Ok(f.clone());
+        }
+        let tf = self
+            .dataset
+            .training_frame(key.scene_id, key.camera, key.view)?;
+        let instances = frame_instances(&tf.meta, |id| {
+            Ok((
+                self.labels_of(id)?,
+                Arc::new(self.dataset.collision_free(key.scene_id, id)?),
+            ))
+        })?;
+        let frame = Arc::new(LoadedFrame {
+            points: tf.points,
+            object_id: tf.object_id,
+            parallel_graspness: tf.parallel_graspness,
+            vacuum_graspness: tf.vacuum_graspness,
+            gripper: tf.gripper,
+            instances,
+        });
+        self.loaded
+            .lock()
+            .map_err(|_| TrainError::NoData("frame cache poisoned".into()))?
+            .insert(key, frame.clone());
+        Ok(frame)
+    }
+
+    /// Samples `num_points` points of frame `index`, augments them and builds every target.
+    pub fn sample(
+        &self,
+        index: usize,
+        num_points: usize,
+        augment: &AugmentConfig,
+        seeds: &SeedConfig,
+        rng: &mut impl Rng,
+    ) -> Result<TrainSample> {
+        let key = *self
+            .frames
+            .get(index)
+            .ok_or_else(|| TrainError::NoData(format!("frame {index} out of range")))?;
+        let frame = self.load(key)?;
+        let n = frame.points.len();
+        if n == 0 {
+            return Err(TrainError::NoData(format!("frame {key:?} has no valid depth")));
+        }
+        let picked: Vec<usize> = if n <= num_points {
+            (0..n).collect()
+        } else {
+            sample_index(rng, n, num_points).into_vec()
+        };
+        let aug = augmentation(augment, rng);
+        let mut out = TrainSample::default();
+        for &i in &picked {
+            let p = aug * frame.points[i].coords;
+            out.points.push([p.x, p.y, p.z]);
+            out.objectness.push(u8::from(frame.object_id[i] >= 0));
+            out.parallel_graspness.push(frame.parallel_graspness[i]);
+            out.vacuum_graspness.push(frame.vacuum_graspness[i]);
+            out.gripper.push(if frame.object_id[i] >= 0 {
+                frame.gripper[i]
+            } else {
+                GRIPPER_BACKGROUND
+            });
+        }
+        let object_of: Vec<i32> = picked.iter().map(|&i| frame.object_id[i]).collect();
+        out.seeds = seed_targets(
+            &out,
+            &object_of,
+            &frame.instances,
+            &aug,
+            &self.templates,
+            self.shape,
+            seeds,
+        )?;
+        Ok(out)
+    }
+}
+
+fn frame_instances(
+    meta: &FrameMeta,
+    mut fetch: impl FnMut(u32) -> Result<(Arc<ObjectLabels>, Arc<Vec<bool>>)>,
+) -> Result<Vec<FrameInstance>> {
+    meta.object_ids
+        .iter()
+        .zip(&meta.object_poses)
+        .map(|(&object_id, pose)| {
+            let (labels, collision_free) = fetch(object_id)?;
+            Ok(FrameInstance {
+                object_id,
+                pose: mat_to_iso(pose),
+                labels,
+                collision_free,
+            })
+        })
+        .collect()
+}
+
+/// A random rotation about the optical axis, optionally mirrored in x.
+pub fn augmentation(cfg: &AugmentConfig, rng: &mut impl Rng) -> Matrix3<f32> {
+    let flip = cfg.flip_probability > 0.0 && rng.random::<f32>() < cfg.flip_probability;
+    let max = cfg.max_rotation_deg.to_radians();
+    let angle = if max > 0.0 {
+        rng.random_range(-max..=max)
+    } else {
+        0.0
+    };
+    let rot = *Rotation3::from_axis_angle(&Vector3::z_axis(), angle).matrix();
+    let mirror = Matrix3::from_diagonal(&Vector3::new(if flip { -1.0 } else { 1.0 }, 1.0, 1.0));
+    rot * mirror
+}
+
+fn nearest_template(templates: &[Vector3<f32>], d: &Vector3<f32>) -> usize {
+    let mut best = (0, f32::MIN);
+    for (k, t) in templates.iter().enumerate() {
+        let c = t.dot(d);
+        if c > best.1 {
+            best = (k, c);
+        }
+    }
+    best.0
+}
+
+/// Builds the refiner targets of the seeds of a sample (teacher forcing: seeds are label-
+/// graspable object points, reduced by farthest point sampling; each is grouped along its
+/// label's best camera view).
+fn seed_targets(
+    sample: &TrainSample,
+    object_of: &[i32],
+    instances: &[FrameInstance],
+    aug: &Matrix3<f32>,
+    templates: &[Vector3<f32>],
+    shape: RefinerShape,
+    cfg: &SeedConfig,
+) -> Result<SeedTargets> {
+    let by_id: HashMap<u32, usize> = instances
+        .iter()
+        .enumerate()
+        .map(|(k, inst)| (inst.object_id, k))
+        .collect();
+    let candidates: Vec<u32> = (0..sample.points.len())
+        .filter(|&i| {
+            sample.objectness[i] == 1
+                && sample.parallel_graspness[i] > cfg.graspness_threshold
+                && object_of[i] >= 0
+                && by_id.contains_key(&(object_of[i] as u32))
+        })
+        .map(|i| i as u32)
+        .collect();
+    let mut out = SeedTargets::default();
+    if candidates.is_empty() {
+        return Ok(out);
+    }
+    let cand_points: Vec<Point> = candidates
+        .iter()
+        .map(|&i| sample.points[i as usize])
+        .collect();
+    let picked = farthest_point_sampling(&cand_points, cfg.num_seeds.min(candidates.len()))?;
+    let (nv, na, nd) = (shape.num_views, shape.num_angles, shape.num_depths);
+    let bins = shape.bins();
+    let view_level = level_at_most(VIEW_GRASPNESS_MU);
+    let score_level = level_at_most(MAX_SCORE_MU);
+    let aug_t = aug.transpose();
+    // Camera-frame template j → object-frame template, per instance (computed on demand).
+    let mut view_maps: HashMap<usize, Vec<usize>> = HashMap::new();
+    let angle_step = std::f32::consts::PI / na as f32;
+    for &c in &picked {
+        let i = candidates[c as usize] as usize;
+        let k = by_id[&(object_of[i] as u32)];
+        let inst = &instances[k];
+        let labels = &inst.labels;
+        if labels.points.is_empty()
+            || labels.num_views != nv
+            || labels.num_angles != na
+            || labels.num_depths != nd
+        {
+            continue;
+        }
+        let p = sample.points[i];
+        // Back to the un-augmented camera frame, then into the object frame.
+        let cam = Point3::from(aug_t * Vector3::new(p[0], p[1], p[2]));
+        let q = inst.pose.inverse_transform_point(&cam);
+        let mut best = (0usize, f32::MAX);
+        for (j, lp) in labels.points.iter().enumerate() {
+            let d = (lp - q).norm_squared();
+            if d < best.1 {
+                best = (j, d);
+            }
+        }
+        let pi = best.0;
+        let r_co = inst.pose.rotation.to_rotation_matrix().into_inner();
+        let map = view_maps.entry(k).or_insert_with(|| {
+            let m = r_co.transpose() * aug_t;
+            templates
+                .iter()
+                .map(|t| nearest_template(templates, &(m * t)))
+                .collect()
+        });
+        let grasp_base = |v: usize| (pi * nv + v) * bins;
+        let good = |idx: usize, max_level: u8| {
+            let s = labels.scores[idx];
+            s > 0 && s <= max_level && inst.collision_free.get(idx).copied().unwrap_or(false)
+        };
+        let mut row: Vec<f32> = (0..nv)
+            .map(|j| {
+                let b = grasp_base(map[j]);
+                (0..bins).filter(|&x| good(b + x, view_level)).count() as f32 / bins as f32
+            })
+            .collect();
+        let (lo, hi) = row
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
+        for x in &mut row {
+            *x = (*x - lo) / (hi - lo + 1e-8);
+        }
+        let mut top = 0;
+        for (j, &x) in row.iter().enumerate() {
+            if x > row[top] {
+                top = j;
+            }
+        }
+        // Angle bins of the object-frame grasps, re-expressed about the camera view's frame.
+        let v = map[top];
+        let cam_frame = viewpoint_to_matrix(&(-templates[top]), 0.0).into_inner();
+        let (y0, z0) = (cam_frame.column(1).into_owned(), cam_frame.column(2).into_owned());
+        let to_cam = aug * r_co;
+        let mut scores = vec![0.0f32; bins];
+        let mut widths = vec![0.0f32; bins];
+        let b = grasp_base(v);
+        for a in 0..na {
+            let g = viewpoint_to_matrix(&(-templates[v]), a as f32 * angle_step).into_inner();
+            let closing = to_cam * g.column(1);
+            let phi = closing.dot(&z0).atan2(closing.dot(&y0));
+            let cam_bin = ((phi / angle_step).round() as i64).rem_euclid(na as i64) as usize;
+            for d in 0..nd {
+                let idx = b + a * nd + d;
+                if !good(idx, score_level) {
+                    continue;
+                }
+                let level = labels.scores[idx] as usize;
+                let score = SCORE_OFFSET - MU_LEVELS[level - 1];
+                let t = cam_bin * nd + d;
+                if score > scores[t] {
+                    scores[t] = score;
+                    widths[t] = labels.widths[idx];
+                }
+            }
+        }
+        out.indices.push(i as u32);
+        out.top_view.push(top);
+        out.view_graspness.extend(row);
+        out.scores.extend(scores);
+        out.widths.extend(widths);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn levels() {
+        assert_eq!(level_at_most(0.8), 4);
+        assert_eq!(level_at_most(1.0), 5);
+        assert_eq!(level_at_most(0.1), 0);
+    }
+
+    #[test]
+    fn augmentation_is_orthogonal_and_respects_config() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..20 {
+            let a = augmentation(&AugmentConfig::default(), &mut rng);
+            assert!((a.transpose() * a - Matrix3::identity()).norm() < 1e-5);
+            // Rotation about z keeps z.
+            assert!((a * Vector3::z() - Vector3::z()).norm() < 1e-6);
+        }
+        let none = AugmentConfig {
+            flip_probability: 0.0,
+            max_rotation_deg: 0.0,
+        };
+        assert_eq!(augmentation(&none, &mut rng), Matrix3::identity());
+    }
+
+    /// One object with a single label point whose only good grasp is view 0, angle 2, depth 1,
+    /// posed with the identity: the seed's targets must name exactly that grasp.
+    #[test]
+    fn seed_targets_pick_the_labelled_grasp() {
+        let shape = RefinerShape {
+            num_views: 12,
+            num_angles: 6,
+            num_depths: 2,
+        };
+        let templates = fibonacci_views(shape.num_views);
+        let bins = shape.bins();
+        let mut scores = vec![0u8; shape.num_views * bins];
+        let mut widths = vec![0.0f32; shape.num_views * bins];
+        let target_view = 5;
+        let idx = target_view * bins + 2 * shape.num_depths + 1;
+        scores[idx] = 2; // μ = 0.4
+        widths[idx] = 0.05;
+        let labels = Arc::new(ObjectLabels {
+            object_id: 7,
+            num_views: shape.num_views,
+            num_angles: shape.num_angles,
+            num_depths: shape.num_depths,
+            points: vec![Point3::new(0.0, 0.0, 0.5)],
+            scores,
+            widths,
+            vacuum_points: Vec::new(),
+            vacuum_normals: Vec::new(),
+            seal: Vec::new(),
+        });
+        let instances = vec![FrameInstance {
+            object_id: 7,
+            pose: Isometry3::identity(),
+            labels,
+            collision_free: Arc::new(vec![true; shape.num_views * bins]),
+        }];
+        let sample = TrainSample {
+            points: vec![[0.0, 0.0, 0.5], [0.1, 0.0, 0.6]],
+            objectness: vec![1, 0],
+            parallel_graspness: vec![0.9, 0.0],
+            vacuum_graspness: vec![0.0, 0.0],
+            gripper: vec![1, 0],
+            seeds: SeedTargets::default(),
+        };
+        let t = seed_targets(
+            &sample,
+            &[7, -1],
+            &instances,
+            &Matrix3::identity(),
+            &templates,
+            shape,
+            &SeedConfig::default(),
+        )
+        .unwrap();
+        assert_eq!(t.indices, vec![0]);
+        assert_eq!(t.top_view, vec![target_view]);
+        assert!((t.view_graspness[target_view] - 1.0).abs() < 1e-6);
+        assert_eq!(t.view_graspness.iter().filter(|&&x| x > 0.0).count(), 1);
+        let bin = 2 * shape.num_depths + 1;
+        assert!((t.scores[bin] - (SCORE_OFFSET - 0.4)).abs() < 1e-6);
+        assert_eq!(t.scores.iter().filter(|&&x| x > 0.0).count(), 1);
+        assert!((t.widths[bin] - 0.05).abs() < 1e-6);
+
+        // A colliding grasp gives no targets at all.
+        let mut blocked = instances;
+        blocked[0].collision_free = Arc::new(vec![false; shape.num_views * bins]);
+        let t = seed_targets(
+            &sample,
+            &[7, -1],
+            &blocked,
+            &Matrix3::identity(),
+            &templates,
+            shape,
+            &SeedConfig::default(),
+        )
+        .unwrap();
+        assert!(t.scores.iter().all(|&x| x == 0.0));
+    }
+}

@@ -1,0 +1,18 @@
+//! Training of MultiGraspNet (SPEC §4) on the project's simulated dual-gripper dataset:
+//! labelled, augmented samples with the refiner's per-seed targets ([`data`]), the loss
+//! functions ([`loss`]), PCGrad between the two grippers' tasks ([`pcgrad`]), one step's
+//! forward and backward ([`step`]) and the loop with checkpoints and resumption
+//! ([`trainer`]).
+
+pub mod cli;
+pub mod config;
+pub mod data;
+pub mod error;
+pub mod loss;
+pub mod pcgrad;
+pub mod step;
+pub mod trainer;
+
+pub use config::{LossWeights, Task, TrainConfig};
+pub use error::{Result, TrainError};
+pub use trainer::{RunOptions, TrainReport, train};

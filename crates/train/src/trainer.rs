@@ -1,0 +1,346 @@
+//! The training loop: seeded batches, Adam with cosine decay, JSON-lines loss log, periodic
+//! checkpoints and exact resumption (model, optimiser moments, step).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::optim::AdamConfig;
+use burn::tensor::{Device, Tensor};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use multigrasp_model::MultiGraspNet;
+use multigrasp_model::checkpoint::{self, StorageDtype};
+use multigrasp_sim::scene::SceneSplit;
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::data::{SimTrainingSet, TrainSample};
+use crate::error::{Result, TrainError};
+use crate::step::{StepLosses, compute_gradients};
+
+/// File names inside the output directory.
+pub const FINAL_WEIGHTS: &str = "model.safetensors";
+pub const LOG_FILE: &str = "train_log.jsonl";
+pub const RESUME_DIR: &str = "resume";
+const RESUME_WEIGHTS: &str = "model.safetensors";
+const RESUME_OPTIMIZER: &str = "optimizer.bpk";
+const RESUME_STATE: &str = "state.json";
+
+/// Where a run stands, written with every checkpoint.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct ResumeState {
+    /// Next step to run.
+    step: usize,
+    /// Parameter ids in module visiting order (the optimiser state is keyed by them).
+    param_ids: Vec<u64>,
+    /// Seconds of training before this checkpoint.
+    elapsed_s: f64,
+    config: TrainConfig,
+}
+
+/// One line of the loss log.
+#[derive(Clone, Debug, Serialize)]
+pub struct LogLine {
+    pub step: usize,
+    pub learning_rate: f64,
+    pub seconds: f64,
+    #[serde(flatten)]
+    pub losses: StepLosses,
+}
+
+/// What a finished run produced.
+#[derive(Clone, Debug)]
+pub struct TrainReport {
+    pub weights: PathBuf,
+    pub steps: usize,
+    pub wall_s: f64,
+    pub frames: usize,
+    pub last: StepLosses,
+    pub first: Option<StepLosses>,
+}
+
+/// Options of one invocation that are not part of the run's identity.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Continue from `output/resume/` when it exists.
+    pub resume: bool,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+    /// Free-form provenance appended to the checkpoint's `source` (e.g. the command line).
+    pub command: String,
+    /// Stop after this many steps of this invocation, saving the resume state (time-boxed
+    /// sessions on small machines; `--resume` continues).
+    pub stop_after: Option<usize>,
+}
+
+struct CollectIds(Vec<u64>);
+impl ModuleVisitor for CollectIds {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.id.val());
+    }
+}
+
+struct AssignIds {
+    ids: Vec<u64>,
+    next: usize,
+}
+impl ModuleMapper for AssignIds {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, _) = param.consume();
+        let mut p = Param::from_tensor(tensor);
+        p.id = self
+            .ids
+            .get(self.next)
+            .map_or(id, |&v| ParamId::from(v));
+        self.next += 1;
+        p
+    }
+}
+
+fn param_ids(model: &MultiGraspNet) -> Vec<u64> {
+    let mut c = CollectIds(Vec::new());
+    model.visit(&mut c);
+    c.0
+}
+
+/// Frame order of an epoch: a seeded permutation.
+fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(epoch as u64);
+    order.shuffle(&mut rng);
+    order
+}
+
+/// The frames of step `step` (deterministic in the seed, so a resumed run sees the same).
+fn batch_frames(n: usize, batch: usize, seed: u64, step: usize) -> Vec<usize> {
+    (0..batch)
+        .map(|k| {
+            let global = step * batch + k;
+            let (epoch, pos) = (global / n, global % n);
+            epoch_order(n, seed, epoch)[pos]
+        })
+        .collect()
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| TrainError::format(path, e.to_string()))?;
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(|e| TrainError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
+}
+
+fn provenance(cfg: &TrainConfig, step: usize, wall_s: f64, opts: &RunOptions) -> String {
+    format!(
+        "multigrasp train: task {:?}, pcgrad {}, {step}/{} steps × batch {}, seed {}, data {}, \
+         {} points/frame, width ×{}, {:.0} s wall; {}",
+        cfg.task,
+        cfg.pcgrad,
+        cfg.steps,
+        cfg.batch_size,
+        cfg.seed,
+        cfg.data.display(),
+        cfg.model.num_points,
+        cfg.model.backbone.width_multiplier,
+        wall_s,
+        opts.command
+    )
+}
+
+/// Trains as `cfg` says, writing into `cfg.output`.
+pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
+    cfg.validate()?;
+    let data = SimTrainingSet::open(&cfg.data, SceneSplit::Train, cfg.max_scenes)?;
+    let shape = data.shape();
+    if shape.num_views != cfg.model.parallel.num_views
+        || shape.num_angles != cfg.model.parallel.num_angles
+        || shape.num_depths != cfg.model.parallel.num_depths
+    {
+        return Err(TrainError::Config {
+            field: "model.parallel",
+            reason: format!(
+                "the dataset's labels have {} views × {} angles × {} depths",
+                shape.num_views, shape.num_angles, shape.num_depths
+            ),
+        });
+    }
+    std::fs::create_dir_all(&cfg.output).map_err(|e| TrainError::io(&cfg.output, e))?;
+    let resume_dir = cfg.output.join(RESUME_DIR);
+    let device = Device::flex().autodiff();
+
+    let mut optim = AdamConfig::new().init();
+    let mut start = 0;
+    let mut elapsed_before = 0.0;
+    let mut model = MultiGraspNet::random(&cfg.model, cfg.seed, &device)?;
+    let state_path = resume_dir.join(RESUME_STATE);
+    if opts.resume && state_path.exists() {
+        let text =
+            std::fs::read_to_string(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
+        let state: ResumeState = serde_json::from_str(&text)
+            .map_err(|e| TrainError::format(&state_path, e.to_string()))?;
+        if state.config != *cfg {
+            return Err(TrainError::Config {
+                field: "resume",
+                reason: format!(
+                    "{} was written by a different configuration; use a new output directory",
+                    state_path.display()
+                ),
+            });
+        }
+        let (dict, _) = checkpoint::load(&resume_dir.join(RESUME_WEIGHTS))?;
+        model = MultiGraspNet::from_state(&cfg.model, &dict, &device)?.map(&mut AssignIds {
+            ids: state.param_ids,
+            next: 0,
+        });
+        let opt_path = resume_dir.join(RESUME_OPTIMIZER);
+        optim = optim
+            .load(&opt_path)
+            .map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
+        start = state.step;
+        elapsed_before = state.elapsed_s;
+    }
+
+    let log_path = cfg.output.join(LOG_FILE);
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .map_err(|e| TrainError::io(&log_path, e))?;
+    let bar = if opts.progress {
+        ProgressBar::new(cfg.steps as u64)
+    } else {
+        ProgressBar::with_draw_target(Some(cfg.steps as u64), ProgressDrawTarget::hidden())
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps, ETA {eta_precise} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_position(start as u64);
+
+    let t0 = Instant::now();
+    let n = data.frames().len();
+    let mut first = None;
+    let mut last = StepLosses::default();
+    let save_resume = |model: &MultiGraspNet,
+                       optim: &burn::optim::ModuleOptimizer,
+                       step: usize,
+                       elapsed: f64|
+     -> Result<()> {
+        std::fs::create_dir_all(&resume_dir).map_err(|e| TrainError::io(&resume_dir, e))?;
+        let dict = model.state_dict()?;
+        checkpoint::save(
+            &resume_dir.join(RESUME_WEIGHTS),
+            &dict,
+            &cfg.model,
+            StorageDtype::F32,
+            true,
+            &provenance(cfg, step, elapsed, opts),
+        )?;
+        let opt_path = resume_dir.join(RESUME_OPTIMIZER);
+        optim
+            .save(&opt_path)
+            .map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
+        write_json(
+            &resume_dir.join(RESUME_STATE),
+            &ResumeState {
+                step,
+                param_ids: param_ids(model),
+                elapsed_s: elapsed,
+                config: cfg.clone(),
+            },
+        )
+    };
+    let end = opts
+        .stop_after
+        .map_or(cfg.steps, |k| (start + k).min(cfg.steps));
+    for step in start..end {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_da7a);
+        rng.set_stream(step as u64);
+        let samples: Vec<TrainSample> = batch_frames(n, cfg.batch_size, cfg.seed, step)
+            .into_iter()
+            .map(|f| {
+                data.sample(
+                    f,
+                    cfg.model.num_points,
+                    &cfg.augment,
+                    &cfg.seeds,
+                    &mut rng,
+                )
+            })
+            .collect::<Result<_>>()?;
+        let g = compute_gradients(&model, &samples, cfg, &device)?;
+        let lr = cfg.learning_rate_at(step);
+        model = optim.step(lr, model, g.grads);
+        last = g.losses;
+        if first.is_none() {
+            first = Some(g.losses);
+        }
+        let line = LogLine {
+            step,
+            learning_rate: lr,
+            seconds: elapsed_before + t0.elapsed().as_secs_f64(),
+            losses: g.losses,
+        };
+        let json =
+            serde_json::to_string(&line).map_err(|e| TrainError::format(&log_path, e.to_string()))?;
+        writeln!(log, "{json}").map_err(|e| TrainError::io(&log_path, e))?;
+        bar.set_message(format!("loss {:.3}", g.losses.total));
+        bar.inc(1);
+        let done = step + 1;
+        if done % cfg.checkpoint_every == 0 && done < cfg.steps {
+            save_resume(&model, &optim, done, elapsed_before + t0.elapsed().as_secs_f64())?;
+        }
+    }
+    bar.finish();
+    let wall_s = elapsed_before + t0.elapsed().as_secs_f64();
+    if end < cfg.steps {
+        save_resume(&model, &optim, end, wall_s)?;
+        return Ok(TrainReport {
+            weights: resume_dir.join(RESUME_WEIGHTS),
+            steps: end,
+            wall_s,
+            frames: n,
+            last,
+            first,
+        });
+    }
+    let weights = cfg.output.join(FINAL_WEIGHTS);
+    checkpoint::save(
+        &weights,
+        &model.state_dict()?,
+        &cfg.model,
+        StorageDtype::F16,
+        true,
+        &provenance(cfg, cfg.steps, wall_s, opts),
+    )?;
+    save_resume(&model, &optim, cfg.steps, wall_s)?;
+    Ok(TrainReport {
+        weights,
+        steps: cfg.steps,
+        wall_s,
+        frames: n,
+        last,
+        first,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batches_cover_each_epoch_once() {
+        let n = 7;
+        let mut seen: Vec<usize> = (0..7).flat_map(|s| batch_frames(n, 1, 3, s)).collect();
+        seen.sort();
+        assert_eq!(seen, (0..7).collect::<Vec<_>>());
+        assert_eq!(batch_frames(n, 2, 3, 5), batch_frames(n, 2, 3, 5));
+    }
+}

@@ -1,0 +1,140 @@
+//! A short training run on a one-frame dataset lowers the loss, writes a loadable checkpoint,
+//! and resumes exactly where it stopped.
+
+use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNetConfig, WeightsOrigin};
+use multigrasp_sim::dataset::{DatasetConfig, DatasetWriter};
+use multigrasp_sim::labels::LabelConfig;
+use multigrasp_sim::objects::LibraryConfig;
+use multigrasp_sim::scene::{SceneConfig, SceneSplit};
+use multigrasp_train::config::{AugmentConfig, SeedConfig};
+use multigrasp_train::{RunOptions, Task, TrainConfig, train};
+
+fn tiny_dataset(dir: &std::path::Path) -> LabelConfig {
+    let labels = LabelConfig::coarse();
+    let cfg = DatasetConfig {
+        library: LibraryConfig {
+            seen_per_family: 1,
+            similar_per_family: 1,
+            novel_per_family: 1,
+            ..LibraryConfig::default()
+        },
+        scene: SceneConfig {
+            min_objects: 4,
+            max_objects: 5,
+            ..SceneConfig::default()
+        },
+        labels: labels.clone(),
+        views_per_scene: 1,
+        ..DatasetConfig::default()
+    };
+    let (w, _) = DatasetWriter::create(dir, cfg, false).unwrap();
+    w.generate(&[SceneSplit::Train], 1).unwrap();
+    labels
+}
+
+fn tiny_config(data: &std::path::Path, out: &std::path::Path, labels: &LabelConfig) -> TrainConfig {
+    let mut model = MultiGraspNetConfig::small(0.25);
+    model.num_points = 3000;
+    model.backbone.out_channels = 32;
+    model.parallel.num_views = labels.num_views;
+    model.parallel.num_angles = labels.num_angles;
+    model.parallel.num_depths = labels.depths.len();
+    model.sampling.num_seeds = 64;
+    TrainConfig {
+        data: data.to_path_buf(),
+        output: out.to_path_buf(),
+        model,
+        task: Task::Multitask,
+        pcgrad: true,
+        augment: AugmentConfig {
+            flip_probability: 0.0,
+            max_rotation_deg: 0.0,
+        },
+        seeds: SeedConfig {
+            num_seeds: 32,
+            ..SeedConfig::default()
+        },
+        steps: 24,
+        learning_rate: 2e-3,
+        checkpoint_every: 12,
+        ..TrainConfig::default()
+    }
+}
+
+fn mean(v: &[f32]) -> f32 {
+    v.iter().sum::<f32>() / v.len() as f32
+}
+
+fn log_totals(path: &std::path::Path) -> Vec<(usize, f32)> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (
+                v["step"].as_u64().unwrap() as usize,
+                v["total"].as_f64().unwrap() as f32,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn tiny_run_lowers_the_loss_and_resumes() {
+    let data = tempfile::tempdir().unwrap();
+    let labels = tiny_dataset(data.path());
+    let out = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(data.path(), out.path(), &labels);
+    let report = train(&cfg, &RunOptions::default()).unwrap();
+    let totals: Vec<f32> = log_totals(&out.path().join("train_log.jsonl"))
+        .iter()
+        .map(|x| x.1)
+        .collect();
+    assert_eq!(totals.len(), cfg.steps);
+    let (early, late) = (mean(&totals[..4]), mean(&totals[totals.len() - 4..]));
+    assert!(late < 0.8 * early, "loss {early} → {late}: {totals:?}");
+
+    // The checkpoint serves: the inference engine loads it and plans a frame.
+    let engine = InferenceEngine::from_checkpoint(&report.weights, ComputePath::Fast).unwrap();
+    assert!(matches!(
+        engine.provenance().origin,
+        WeightsOrigin::Checkpoint { trained: true, .. }
+    ));
+    let pts: Vec<nalgebra::Point3<f32>> = (0..500)
+        .map(|i| nalgebra::Point3::new((i % 25) as f32 * 0.004, (i / 25) as f32 * 0.004, 0.6))
+        .collect();
+    let out_frames = engine.infer_batch(&[ModelInput { points: &pts }]).unwrap();
+    assert_eq!(out_frames[0].objectness.len(), pts.len());
+
+    // Resume: a run stopped after 12 steps and resumed gives the same steps 12..24 as the
+    // uninterrupted run (same batches, same optimiser moments).
+    let out2 = tempfile::tempdir().unwrap();
+    let cfg2 = TrainConfig {
+        output: out2.path().to_path_buf(),
+        ..cfg.clone()
+    };
+    let stopped = train(
+        &cfg2,
+        &RunOptions {
+            stop_after: Some(12),
+            ..RunOptions::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(stopped.steps, 12);
+    // Another configuration may not resume this state.
+    let other = TrainConfig {
+        seed: 99,
+        ..cfg2.clone()
+    };
+    assert!(train(&other, &RunOptions { resume: true, ..RunOptions::default() }).is_err());
+    train(&cfg2, &RunOptions { resume: true, ..RunOptions::default() }).unwrap();
+    let resumed = log_totals(&out2.path().join("train_log.jsonl"));
+    assert_eq!(
+        resumed.iter().map(|x| x.0).collect::<Vec<_>>(),
+        (0..cfg.steps).collect::<Vec<_>>()
+    );
+    for (a, b) in totals.iter().zip(&resumed).skip(12) {
+        assert!((a - b.1).abs() <= 1e-3 * a.abs().max(1.0), "{a} vs {}", b.1);
+    }
+}
