@@ -48,6 +48,8 @@ pub enum Command {
     /// The MultiGraspNet model: parameters per module and FLOPs per stage on a frame.
     #[command(subcommand)]
     Model(ModelCommand),
+    /// Train MultiGraspNet on a simulated dataset (SPEC §4; `configs/train/`).
+    Train(multigrasp_train::cli::TrainArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -181,6 +183,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Dataset(cmd) => multigrasp_sim::cli::run_dataset(cmd),
         Command::Model(ModelCommand::Info(args)) => model_info(args),
         Command::Evaluate(args) => multigrasp_sim::cli::run_evaluate(args),
+        Command::Train(args) => multigrasp_train::cli::run_train(&args).context("training"),
         Command::Predict(args) => {
             if let Some(p) = args.planner {
                 config.planner.kind = p;

@@ -125,9 +125,10 @@ impl BatcherConfig {
 #[serde(rename_all = "snake_case")]
 pub enum PlannerKind {
     /// Geometric planner with no learning (PCA planarity + antipodal sampling).
-    #[default]
     Analytic,
-    /// The learned MultiGraspNet (`crates/model`); untrained unless `weights` is set.
+    /// The learned MultiGraspNet (`crates/model`): the embedded default model unless
+    /// `planner.multigraspnet.weights` names another checkpoint.
+    #[default]
     Multigraspnet,
 }
 

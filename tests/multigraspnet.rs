@@ -12,6 +12,7 @@ fn config() -> multigrasp::Config {
     let mut c = test_config();
     c.planner.kind = PlannerKind::Multigraspnet;
     // A narrow untrained network keeps the test fast; the full width is benchmarked.
+    c.planner.multigraspnet.random_init = true;
     c.planner.multigraspnet.width_multiplier = 0.25;
     c.batcher.max_batch_size = 4;
     c.batcher.max_queue_delay_us = 200_000;
@@ -66,4 +67,34 @@ async fn multigraspnet_serves_both_grippers_and_the_switching_mask() {
     }
     assert!(answers.iter().any(|a| a.summary.as_ref().unwrap().batch_size > 1), "no frame was batched");
     server.shutdown().await.unwrap();
+}
+
+/// `serve` with no flags: the default configuration serves the embedded trained model, and
+/// `GetModelInfo` reports its checksum and training provenance.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn default_config_serves_the_embedded_trained_model() {
+    let mut c = multigrasp::Config::default();
+    c.server.listen = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
+    c.server.metrics_enabled = false;
+    assert_eq!(c.planner.kind, PlannerKind::Multigraspnet);
+    let server = start_server(&c).await;
+    let mut cl = client(server.addr).await;
+    let info = cl.get_model_info(pb::GetModelInfoRequest {}).await.unwrap().into_inner();
+    assert_eq!(info.planner, "multigraspnet");
+    assert!(!info.provenance.contains("UNTRAINED"), "{}", info.provenance);
+    assert!(info.provenance.contains("multigrasp train"), "{}", info.provenance);
+    assert!(info.provenance.contains("embedded:models/multigraspnet-default"), "{}", info.provenance);
+    let manifest: serde_json::Value =
+        serde_json::from_str(multigrasp::planner::multigraspnet::DEFAULT_MANIFEST).unwrap();
+    assert_eq!(info.weights_sha256, manifest["weights_sha256"].as_str().unwrap());
+
+    let req = cloud_request("default", 1, &scene_points(8_000, 3));
+    let mut stream = cl.plan(req).await.unwrap().into_inner();
+    let mut results = 0;
+    while let Some(ev) = stream.next().await {
+        if let pb::plan_event::Event::Result(_) = ev.unwrap().event.unwrap() {
+            results += 1;
+        }
+    }
+    assert_eq!(results, 1);
 }

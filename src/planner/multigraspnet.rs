@@ -19,13 +19,24 @@ use crate::planner::prepare::crop_and_sample;
 use crate::planner::{BatchItem, Planner, PlannerInfo};
 use crate::postprocess::{FrameCandidates, PostprocessConfig, finish};
 
+/// The default model, trained by `multigrasp train --config configs/train/default.toml`
+/// (command, seed and wall time in RESULTS.md) and compiled into the binary so `serve` needs
+/// no files.
+pub const DEFAULT_WEIGHTS: &[u8] = include_bytes!("../../models/multigraspnet-default.safetensors");
+pub const DEFAULT_MANIFEST: &str = include_str!("../../models/multigraspnet-default.manifest.json");
+/// How the embedded model is named in `GetModelInfo`.
+pub const DEFAULT_WEIGHTS_LABEL: &str = "embedded:models/multigraspnet-default.safetensors";
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MultiGraspNetPlannerConfig {
-    /// Checkpoint (`.safetensors` with its manifest). Without one the network runs with
-    /// seeded random weights, which `GetModelInfo` reports as untrained.
+    /// Checkpoint (`.safetensors` with its manifest). Without one the embedded default
+    /// model serves.
     pub weights: Option<PathBuf>,
-    /// Width multiplier of the untrained network (ignored with a checkpoint).
+    /// Serve seeded random weights instead of a checkpoint (tests, benchmarks of untrained
+    /// widths); `GetModelInfo` reports them as untrained.
+    pub random_init: bool,
+    /// Width multiplier of the random network (ignored with a checkpoint).
     pub width_multiplier: f32,
     pub random_seed: u64,
     pub sample_seed: u64,
@@ -39,6 +50,7 @@ impl Default for MultiGraspNetPlannerConfig {
     fn default() -> Self {
         MultiGraspNetPlannerConfig {
             weights: None,
+            random_init: false,
             width_multiplier: 1.0,
             random_seed: 0,
             sample_seed: 0,
@@ -57,11 +69,17 @@ pub struct MultiGraspNetPlanner {
 
 impl MultiGraspNetPlanner {
     pub fn new(config: MultiGraspNetPlannerConfig, min_points: usize) -> Result<Self, multigrasp_model::ModelError> {
-        let engine = match &config.weights {
-            Some(path) => InferenceEngine::from_checkpoint(path, ComputePath::Fast)?,
-            None => InferenceEngine::random(
+        let engine = match (&config.weights, config.random_init) {
+            (_, true) => InferenceEngine::random(
                 MultiGraspNetConfig::small(config.width_multiplier),
                 config.random_seed,
+                ComputePath::Fast,
+            )?,
+            (Some(path), false) => InferenceEngine::from_checkpoint(path, ComputePath::Fast)?,
+            (None, false) => InferenceEngine::from_checkpoint_bytes(
+                DEFAULT_WEIGHTS,
+                DEFAULT_MANIFEST,
+                DEFAULT_WEIGHTS_LABEL,
                 ComputePath::Fast,
             )?,
         };

@@ -17,6 +17,9 @@ pub fn test_config() -> Config {
     c.server.listen = SocketAddr::from(([127, 0, 0, 1], 0));
     c.server.metrics_enabled = false;
     c.server.shutdown_grace_ms = 5_000;
+    // The API tests pin the analytic planner (fast, deterministic); tests/multigraspnet.rs
+    // covers the learned default.
+    c.planner.kind = multigrasp::config::PlannerKind::Analytic;
     c
 }
 

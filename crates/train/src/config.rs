@@ -109,12 +109,31 @@ impl Default for SeedConfig {
     }
 }
 
+/// Where the training frames come from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "format", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DataSource {
+    /// The project's simulated dataset (`multigrasp dataset generate`), its train split.
+    Sim,
+    /// GraspNet-1Billion's layout (see [`crate::graspnet`]); per-point targets only, so use
+    /// `task = "parallel"`.
+    Graspnet {
+        /// `realsense` or `kinect`.
+        camera: String,
+        /// Scene numbers (GraspNet's train split is 0–99).
+        scenes: Vec<u32>,
+        /// Views per scene (256 in GraspNet).
+        views: u32,
+    },
+}
+
 /// A whole training run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// Dataset root written by `multigrasp dataset generate`.
+    /// Dataset root written by `multigrasp dataset generate` (or a GraspNet-1Billion root).
     pub data: PathBuf,
+    pub source: DataSource,
     /// Output directory: checkpoints, `train_log.jsonl`, `resume/`.
     pub output: PathBuf,
     /// The network (points per frame, width multiplier, …); saved in every checkpoint.
@@ -144,6 +163,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             data: PathBuf::from("data/sim"),
+            source: DataSource::Sim,
             output: PathBuf::from("runs/multitask"),
             model: MultiGraspNetConfig::default(),
             task: Task::Multitask,
@@ -209,6 +229,17 @@ impl TrainConfig {
         }
         if !(self.augment.max_rotation_deg >= 0.0 && self.augment.max_rotation_deg <= 180.0) {
             return Err(invalid("augment.max_rotation_deg", "must be in [0, 180]"));
+        }
+        if let DataSource::Graspnet { scenes, views, .. } = &self.source {
+            if scenes.is_empty() || *views == 0 {
+                return Err(invalid("source", "graspnet needs scenes and views"));
+            }
+            if self.task != Task::Parallel {
+                return Err(invalid(
+                    "task",
+                    "GraspNet-1Billion has no vacuum labels: use task = \"parallel\"",
+                ));
+            }
         }
         if self.max_scenes == Some(0) {
             return Err(invalid("max_scenes", "must be at least 1 when set"));

@@ -8,6 +8,7 @@ pub mod cli;
 pub mod config;
 pub mod data;
 pub mod error;
+pub mod graspnet;
 pub mod loss;
 pub mod pcgrad;
 pub mod step;

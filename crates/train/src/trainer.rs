@@ -17,8 +17,9 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::TrainConfig;
+use crate::config::{DataSource, TrainConfig};
 use crate::data::{SimTrainingSet, TrainSample};
+use crate::graspnet::GraspNetLayout;
 use crate::error::{Result, TrainError};
 use crate::step::{StepLosses, compute_gradients};
 
@@ -152,23 +153,80 @@ fn provenance(cfg: &TrainConfig, step: usize, wall_s: f64, opts: &RunOptions) ->
     )
 }
 
+/// The frames a run draws from.
+enum Frames {
+    Sim(SimTrainingSet),
+    Graspnet {
+        layout: GraspNetLayout,
+        frames: Vec<(u32, u32)>,
+    },
+}
+
+impl Frames {
+    fn open(cfg: &TrainConfig) -> Result<Self> {
+        match &cfg.source {
+            DataSource::Sim => {
+                let data = SimTrainingSet::open(&cfg.data, SceneSplit::Train, cfg.max_scenes)?;
+                let shape = data.shape();
+                if shape.num_views != cfg.model.parallel.num_views
+                    || shape.num_angles != cfg.model.parallel.num_angles
+                    || shape.num_depths != cfg.model.parallel.num_depths
+                {
+                    return Err(TrainError::Config {
+                        field: "model.parallel",
+                        reason: format!(
+                            "the dataset's labels have {} views × {} angles × {} depths",
+                            shape.num_views, shape.num_angles, shape.num_depths
+                        ),
+                    });
+                }
+                Ok(Frames::Sim(data))
+            }
+            DataSource::Graspnet {
+                camera,
+                scenes,
+                views,
+            } => {
+                let take = cfg.max_scenes.unwrap_or(scenes.len());
+                Ok(Frames::Graspnet {
+                    layout: GraspNetLayout {
+                        root: cfg.data.clone(),
+                        camera: camera.clone(),
+                    },
+                    frames: scenes
+                        .iter()
+                        .take(take)
+                        .flat_map(|&s| (0..*views).map(move |v| (s, v)))
+                        .collect(),
+                })
+            }
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Frames::Sim(d) => d.frames().len(),
+            Frames::Graspnet { frames, .. } => frames.len(),
+        }
+    }
+
+    fn sample(&self, index: usize, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Result<TrainSample> {
+        match self {
+            Frames::Sim(d) => d.sample(index, cfg.model.num_points, &cfg.augment, &cfg.seeds, rng),
+            Frames::Graspnet { layout, frames } => {
+                let (scene, view) = frames[index];
+                layout
+                    .read_frame(scene, view)?
+                    .sample(cfg.model.num_points, &cfg.augment, rng)
+            }
+        }
+    }
+}
+
 /// Trains as `cfg` says, writing into `cfg.output`.
 pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
     cfg.validate()?;
-    let data = SimTrainingSet::open(&cfg.data, SceneSplit::Train, cfg.max_scenes)?;
-    let shape = data.shape();
-    if shape.num_views != cfg.model.parallel.num_views
-        || shape.num_angles != cfg.model.parallel.num_angles
-        || shape.num_depths != cfg.model.parallel.num_depths
-    {
-        return Err(TrainError::Config {
-            field: "model.parallel",
-            reason: format!(
-                "the dataset's labels have {} views × {} angles × {} depths",
-                shape.num_views, shape.num_angles, shape.num_depths
-            ),
-        });
-    }
+    let data = Frames::open(cfg)?;
     std::fs::create_dir_all(&cfg.output).map_err(|e| TrainError::io(&cfg.output, e))?;
     let resume_dir = cfg.output.join(RESUME_DIR);
     let device = Device::flex().autodiff();
@@ -178,6 +236,11 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
     let mut elapsed_before = 0.0;
     let mut model = MultiGraspNet::random(&cfg.model, cfg.seed, &device)?;
     let state_path = resume_dir.join(RESUME_STATE);
+    // A crash between the two renames of a save leaves the last state in `resume.old`.
+    let old_state = cfg.output.join(format!("{RESUME_DIR}.old"));
+    if !resume_dir.exists() && old_state.exists() {
+        std::fs::rename(&old_state, &resume_dir).map_err(|e| TrainError::io(&old_state, e))?;
+    }
     if opts.resume && state_path.exists() {
         let text =
             std::fs::read_to_string(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
@@ -225,37 +288,55 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
     bar.set_position(start as u64);
 
     let t0 = Instant::now();
-    let n = data.frames().len();
+    let n = data.len();
+    if n == 0 {
+        return Err(TrainError::NoData(format!("{} holds no training frames", cfg.data.display())));
+    }
     let mut first = None;
     let mut last = StepLosses::default();
+    // The resume state is written as a set into a fresh directory and swapped in, so a crash
+    // (or a full disk) mid-save leaves the previous consistent state.
+    let partial_dir = cfg.output.join(format!("{RESUME_DIR}.partial"));
+    let old_dir = cfg.output.join(format!("{RESUME_DIR}.old"));
     let save_resume = |model: &MultiGraspNet,
                        optim: &burn::optim::ModuleOptimizer,
                        step: usize,
                        elapsed: f64|
      -> Result<()> {
-        std::fs::create_dir_all(&resume_dir).map_err(|e| TrainError::io(&resume_dir, e))?;
+        if partial_dir.exists() {
+            std::fs::remove_dir_all(&partial_dir).map_err(|e| TrainError::io(&partial_dir, e))?;
+        }
+        std::fs::create_dir_all(&partial_dir).map_err(|e| TrainError::io(&partial_dir, e))?;
         let dict = model.state_dict()?;
         checkpoint::save(
-            &resume_dir.join(RESUME_WEIGHTS),
+            &partial_dir.join(RESUME_WEIGHTS),
             &dict,
             &cfg.model,
             StorageDtype::F32,
             true,
             &provenance(cfg, step, elapsed, opts),
         )?;
-        let opt_path = resume_dir.join(RESUME_OPTIMIZER);
+        let opt_path = partial_dir.join(RESUME_OPTIMIZER);
         optim
             .save(&opt_path)
             .map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
         write_json(
-            &resume_dir.join(RESUME_STATE),
+            &partial_dir.join(RESUME_STATE),
             &ResumeState {
                 step,
                 param_ids: param_ids(model),
                 elapsed_s: elapsed,
                 config: cfg.clone(),
             },
-        )
+        )?;
+        if resume_dir.exists() {
+            std::fs::rename(&resume_dir, &old_dir).map_err(|e| TrainError::io(&resume_dir, e))?;
+        }
+        std::fs::rename(&partial_dir, &resume_dir).map_err(|e| TrainError::io(&resume_dir, e))?;
+        if old_dir.exists() {
+            std::fs::remove_dir_all(&old_dir).map_err(|e| TrainError::io(&old_dir, e))?;
+        }
+        Ok(())
     };
     let end = opts
         .stop_after
@@ -265,15 +346,7 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
         rng.set_stream(step as u64);
         let samples: Vec<TrainSample> = batch_frames(n, cfg.batch_size, cfg.seed, step)
             .into_iter()
-            .map(|f| {
-                data.sample(
-                    f,
-                    cfg.model.num_points,
-                    &cfg.augment,
-                    &cfg.seeds,
-                    &mut rng,
-                )
-            })
+            .map(|f| data.sample(f, cfg, &mut rng))
             .collect::<Result<_>>()?;
         let g = compute_gradients(&model, &samples, cfg, &device)?;
         let lr = cfg.learning_rate_at(step);

@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# Regenerates RESULTS.md's Table I rows: each method predicts the test splits of a simulated
+# dataset, the evaluator scores the predictions, and a Markdown table is printed.
+#
+#   scripts/results.sh                       # analytic planner + the embedded default model
+#   MODELS="multitask-nopcgrad=runs/nopcgrad/model.safetensors" scripts/results.sh
+#
+# Environment: DATA (dataset root, default data/sim), BIN (multigrasp binary, default
+# target/release/multigrasp, built if missing), OUT (work directory, default data/results).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA=${DATA:-data/sim}
+OUT=${OUT:-data/results}
+BIN=${BIN:-target/release/multigrasp}
+if [[ ! -x "$BIN" ]]; then
+  cargo build --release --bin multigrasp
+fi
+mkdir -p "$OUT"
+run() { # name planner [weights]
+  local name=$1 planner=$2 weights=${3:-}
+  local pred="$OUT/pred-$name"
+  rm -rf "$pred"
+  if [[ -n "$weights" ]]; then
+    MULTIGRASP_PLANNER__MULTIGRASPNET__WEIGHTS="$weights" \
+      "$BIN" predict --data "$DATA" --split test --out "$pred" --planner "$planner"
+  else
+    "$BIN" predict --data "$DATA" --split test --out "$pred" --planner "$planner"
+  fi
+  "$BIN" evaluate --data "$DATA" --predictions "$pred" --method "$name" --out "$OUT/eval-$name.json" >/dev/null
+  echo "$OUT/eval-$name.json"
+}
+files=()
+files+=("$(run analytic analytic | tail -1)")
+files+=("$(run multitask multigraspnet | tail -1)")
+for spec in ${MODELS:-}; do
+  files+=("$(run "${spec%%=*}" multigraspnet "${spec#*=}" | tail -1)")
+done
+python3 - "${files[@]}" <<'PY'
+import json, sys
+print("| method | gripper | seen AP | AP0.8 | AP0.4 | similar AP | AP0.8 | AP0.4 | novel AP | AP0.8 | AP0.4 |")
+print("|---|---|---|---|---|---|---|---|---|---|---|")
+for path in sys.argv[1:]:
+    r = json.load(open(path))
+    by = {s["split"]: s for s in r["splits"]}
+    for g in ("parallel", "vacuum"):
+        cells = []
+        for split in ("test_seen", "test_similar", "test_novel"):
+            m = by.get(split, {}).get(g)
+            cells += ["%.2f" % m[k] if m else "–" for k in ("ap", "ap_08", "ap_04")]
+        print("| %s | %s | %s |" % (r["method"], g, " | ".join(cells)))
+PY
