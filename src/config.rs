@@ -5,7 +5,7 @@
 //! `MULTIGRASP_BATCHER__MAX_BATCH_SIZE=8`).
 
 use std::net::SocketAddr;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use figment::Figment;
@@ -25,6 +25,7 @@ pub struct Config {
     pub limits: Limits,
     pub batcher: BatcherConfig,
     pub planner: PlannerConfig,
+    pub auth: AuthConfig,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -39,6 +40,70 @@ pub struct ServerConfig {
     pub shutdown_grace_ms: u64,
     /// HTTP/2 keep-alive ping interval, milliseconds (detects dead cells behind NAT).
     pub http2_keepalive_ms: u64,
+    /// A second, plaintext listener serving only grpc.health.v1, for probes that cannot
+    /// speak TLS (the kubelet's native gRPC probe); unset = none.
+    pub health_listen: Option<SocketAddr>,
+    /// TLS on the gRPC port; off unless `cert` and `key` are set.
+    pub tls: TlsConfig,
+}
+
+/// Certificate files (PEM) of the gRPC port. `client_ca` turns on mutual TLS: every client
+/// must then present a certificate signed by it.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct TlsConfig {
+    /// Server certificate chain, PEM.
+    pub cert: Option<PathBuf>,
+    /// Private key of `cert`, PEM (PKCS#8, PKCS#1 or SEC1).
+    pub key: Option<PathBuf>,
+    /// CA bundle that client certificates must chain to, PEM; unset = no client certificates.
+    pub client_ca: Option<PathBuf>,
+    /// Longest TLS handshake accepted, milliseconds (a stalled handshake holds a socket).
+    pub handshake_timeout_ms: u64,
+}
+
+impl Default for TlsConfig {
+    fn default() -> Self {
+        TlsConfig { cert: None, key: None, client_ca: None, handshake_timeout_ms: 10_000 }
+    }
+}
+
+impl TlsConfig {
+    pub fn enabled(&self) -> bool {
+        self.cert.is_some() || self.key.is_some() || self.client_ca.is_some()
+    }
+
+    pub fn handshake_timeout(&self) -> Duration {
+        Duration::from_millis(self.handshake_timeout_ms)
+    }
+}
+
+/// Bearer-token authentication of the planner RPCs (health and reflection stay open for
+/// probes). Tokens are never part of the configuration itself, only where to read them:
+/// one `<name> <role,role> <token>` per line (see `auth::tokens`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct AuthConfig {
+    /// File of tokens (a mounted Kubernetes Secret, say); unset = not from a file.
+    pub tokens_file: Option<PathBuf>,
+    /// Name of an environment variable holding tokens in the same format (lines or `;`),
+    /// e.g. `GRASP_PLANNER_TOKENS` (not `MULTIGRASP_*`: those are configuration keys);
+    /// unset = not from the environment. Authentication is on when either source is set.
+    pub tokens_env: Option<String>,
+    /// Shortest token accepted, bytes: refuses guessable tokens at start-up.
+    pub min_token_bytes: usize,
+}
+
+impl Default for AuthConfig {
+    fn default() -> Self {
+        AuthConfig { tokens_file: None, tokens_env: None, min_token_bytes: 16 }
+    }
+}
+
+impl AuthConfig {
+    pub fn enabled(&self) -> bool {
+        self.tokens_file.is_some() || self.tokens_env.is_some()
+    }
 }
 
 impl Default for ServerConfig {
@@ -49,6 +114,8 @@ impl Default for ServerConfig {
             metrics_enabled: true,
             shutdown_grace_ms: 10_000,
             http2_keepalive_ms: 30_000,
+            health_listen: None,
+            tls: TlsConfig::default(),
         }
     }
 }
@@ -173,6 +240,23 @@ mod tests {
             assert_eq!(c.batcher.queue_capacity, 7);
             assert_eq!(c.server.listen, "0.0.0.0:6000".parse().unwrap());
             assert_eq!(c.limits, Limits::default());
+            Ok(())
+        });
+    }
+
+    #[test]
+    fn tls_and_auth_come_from_file_and_nested_environment_keys() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file("mg.toml", "[server.tls]\ncert = \"/etc/mg/tls.crt\"\n[auth]\ntokens_file = \"/etc/mg/tokens\"\n")?;
+            jail.set_env("MULTIGRASP_SERVER__TLS__KEY", "/etc/mg/tls.key");
+            jail.set_env("MULTIGRASP_SERVER__HEALTH_LISTEN", "0.0.0.0:8081");
+            let c = Config::load(Some(Path::new("mg.toml"))).map_err(|e| e.to_string())?;
+            assert_eq!(c.server.tls.cert.as_deref(), Some(Path::new("/etc/mg/tls.crt")));
+            assert_eq!(c.server.tls.key.as_deref(), Some(Path::new("/etc/mg/tls.key")));
+            assert!(c.server.tls.enabled() && c.server.tls.client_ca.is_none());
+            assert_eq!(c.server.health_listen, Some("0.0.0.0:8081".parse().unwrap()));
+            assert!(c.auth.enabled());
+            assert!(!Config::default().auth.enabled() && !Config::default().server.tls.enabled());
             Ok(())
         });
     }

@@ -7,6 +7,7 @@
 //! encodes it back into proto answers.
 
 pub mod api;
+pub mod auth;
 pub mod batcher;
 pub mod cli;
 pub mod config;
@@ -20,6 +21,7 @@ pub mod postprocess;
 pub mod predict;
 pub mod server;
 pub mod switching;
+pub mod tls;
 
 pub use config::Config;
 pub use error::PlanError;

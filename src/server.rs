@@ -1,5 +1,6 @@
 //! Server assembly: the planner service behind the batcher, grpc.health.v1, reflection,
-//! message limits, and a graceful drain on shutdown.
+//! message limits, TLS and token authentication, an optional plaintext health port for
+//! probes, and a graceful drain on shutdown.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -14,9 +15,11 @@ use tonic::transport::Server;
 use multigrasp_proto::v1::grasp_planner_server::GraspPlannerServer;
 
 use crate::api::PlannerService;
+use crate::auth::{AuthLayer, TokenLoadError, TokenTable};
 use crate::batcher::Batcher;
 use crate::config::Config;
 use crate::planner::Planner;
+use crate::tls::{TlsError, server_tls};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
@@ -28,6 +31,12 @@ pub enum ServeError {
     Reflection(#[from] tonic_reflection::server::Error),
     #[error("transport: {0}")]
     Transport(#[from] tonic::transport::Error),
+    #[error(transparent)]
+    Tls(#[from] TlsError),
+    #[error("server.tls: rustls refused the certificate or key: {0}")]
+    TlsSetup(tonic::transport::Error),
+    #[error(transparent)]
+    Tokens(#[from] TokenLoadError),
     #[error("server task failed: {0}")]
     Join(#[from] tokio::task::JoinError),
 }
@@ -35,6 +44,8 @@ pub enum ServeError {
 /// A running server; `shutdown` drains it.
 pub struct ServerHandle {
     pub addr: SocketAddr,
+    /// The plaintext health-only listener, when `server.health_listen` is set.
+    pub health_addr: Option<SocketAddr>,
     shutdown: Option<oneshot::Sender<()>>,
     task: JoinHandle<Result<(), ServeError>>,
 }
@@ -79,6 +90,9 @@ fn remap_transport_status<B>(mut resp: http::Response<B>) -> http::Response<B> {
 
 /// Binds `config.server.listen` (port 0 picks a free port) and serves `planner`.
 pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerHandle, ServeError> {
+    // Secrets and certificates first: a misconfigured server must not bind at all.
+    let tls = server_tls(&config.server.tls)?;
+    let tokens = TokenTable::load(&config.auth)?;
     let addr = config.server.listen;
     let listener = TcpListener::bind(addr).await.map_err(|source| ServeError::Bind { addr, source })?;
     let local = listener.local_addr().map_err(|source| ServeError::Bind { addr, source })?;
@@ -119,15 +133,40 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
             let _ = drain_started_tx.send(());
         }
     };
-    let serve = Server::builder()
+    let health_listener = match config.server.health_listen {
+        Some(addr) => Some(TcpListener::bind(addr).await.map_err(|source| ServeError::Bind { addr, source })?),
+        None => None,
+    };
+    let health_addr = match &health_listener {
+        Some(l) => Some(l.local_addr().map_err(|source| ServeError::Bind { addr, source })?),
+        None => None,
+    };
+    // Plaintext and health only: the kubelet's gRPC probe speaks neither TLS nor tokens.
+    // It reports what the main port's reporter says, so it turns NOT_SERVING on drain too.
+    let health_only = health_listener.map(|l| {
+        tokio::spawn(Server::builder().add_service(health_service.clone()).serve_with_incoming(TcpListenerStream::new(l)))
+    });
+
+    let security = format!(
+        "tls={} mtls={} tokens={}",
+        tls.is_some(),
+        config.server.tls.client_ca.is_some(),
+        tokens.as_ref().map_or(0, TokenTable::len)
+    );
+    let mut builder = Server::builder();
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls).map_err(ServeError::TlsSetup)?;
+    }
+    let serve = builder
         .http2_keepalive_interval(Some(keepalive))
         .layer(tower::util::MapResponseLayer::new(remap_transport_status))
+        .layer(AuthLayer::new(tokens))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_alpha)
         .add_service(planner_service)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), on_shutdown);
-    tracing::info!(%local, planner = %info.name, "serving multigrasp.v1.GraspPlanner");
+    tracing::info!(%local, ?health_addr, planner = %info.name, %security, "serving multigrasp.v1.GraspPlanner");
     let task = tokio::spawn(async move {
         let serve = tokio::spawn(serve);
         let abort = serve.abort_handle();
@@ -138,19 +177,24 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
                 std::future::pending::<()>().await;
             }
         };
-        tokio::select! {
-            r = serve => { r??; }
+        let served = tokio::select! {
+            r = serve => r,
             _ = grace_timer => {
                 tracing::warn!(grace_ms = grace.as_millis() as u64, "grace period over: closing remaining streams");
                 abort.abort();
+                Ok(Ok(()))
             }
+        };
+        if let Some(h) = health_only {
+            h.abort();
         }
+        served??;
         // The last handle to the batcher joins its worker (finishing queued frames) when
         // dropped: do that off the async runtime.
         let _ = tokio::task::spawn_blocking(move || drop(batcher)).await;
         Ok(())
     });
-    Ok(ServerHandle { addr: local, shutdown: Some(shutdown_tx), task })
+    Ok(ServerHandle { addr: local, health_addr, shutdown: Some(shutdown_tx), task })
 }
 
 /// Resolves on SIGINT or SIGTERM.

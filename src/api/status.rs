@@ -2,6 +2,7 @@
 
 use tonic::{Code, Status};
 
+use crate::auth::AuthError;
 use crate::error::PlanError;
 use multigrasp_proto::v1 as pb;
 
@@ -19,6 +20,19 @@ pub fn code(e: &PlanError) -> Code {
 
 pub fn to_status(e: &PlanError) -> Status {
     Status::new(code(e), e.to_string())
+}
+
+/// Refusals of the authentication layer: who are you (UNAUTHENTICATED) against you may
+/// not (PERMISSION_DENIED).
+pub fn auth_code(e: &AuthError) -> Code {
+    match e {
+        AuthError::Missing | AuthError::Malformed(_) | AuthError::Unknown => Code::Unauthenticated,
+        AuthError::MissingRole { .. } => Code::PermissionDenied,
+    }
+}
+
+pub fn auth_status(e: &AuthError) -> Status {
+    Status::new(auth_code(e), e.to_string())
 }
 
 /// A per-frame error inside a `FramePlan`.
