@@ -33,6 +33,9 @@ pub struct Cli {
 pub enum Command {
     /// Run the gRPC server (default 127.0.0.1:50051, metrics on 127.0.0.1:9464).
     Serve(ServeArgs),
+    /// grpc.health.v1 Check of a running server (the configured one by default); exits 0
+    /// only when it is SERVING. For container health checks and operators.
+    Health(HealthArgs),
     /// Plan grasps for one point-cloud file (PLY, PCD or .npy) and print them.
     Plan(PlanArgs),
     /// Write a synthetic table-top cloud (spheres, cylinders, a box on a table 0.6 m from
@@ -117,6 +120,32 @@ pub struct ServeArgs {
     pub planner: Option<PlannerKind>,
 }
 
+#[derive(Args, Debug)]
+pub struct HealthArgs {
+    /// Address to probe; default server.health_listen if set, else server.listen (a
+    /// wildcard bind is probed on loopback).
+    #[arg(long)]
+    pub addr: Option<SocketAddr>,
+    /// Service to ask about; "" asks about the whole server.
+    #[arg(long, default_value = "multigrasp.v1.GraspPlanner")]
+    pub service: String,
+    /// Give up after this long, milliseconds.
+    #[arg(long, default_value_t = 3_000)]
+    pub timeout_ms: u64,
+    /// CA (PEM) to trust: probe over TLS.
+    #[arg(long)]
+    pub ca: Option<PathBuf>,
+    /// Name the server certificate must carry.
+    #[arg(long, default_value = "localhost", requires = "ca")]
+    pub domain: String,
+    /// Client certificate (PEM) for a port with mutual TLS.
+    #[arg(long, requires_all = ["ca", "key"])]
+    pub cert: Option<PathBuf>,
+    /// Key (PEM) of `--cert`.
+    #[arg(long, requires = "cert")]
+    pub key: Option<PathBuf>,
+}
+
 #[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum GripperChoice {
     Both,
@@ -177,6 +206,7 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             serve(config)
         }
+        Command::Health(args) => health(config, args),
         Command::Plan(args) => plan(config, args),
         Command::Dataset(cmd) => multigrasp_sim::cli::run_dataset(cmd),
         Command::Model(ModelCommand::Info(args)) => model_info(args),
@@ -228,6 +258,29 @@ fn serve(config: Config) -> Result<()> {
         tracing::info!("stopped");
         Ok(())
     })
+}
+
+fn health(config: Config, args: HealthArgs) -> Result<()> {
+    use crate::probe::{ProbeTarget, ProbeTls, check, target_from_config};
+    let tls = args.ca.map(|ca| ProbeTls {
+        ca,
+        domain: args.domain,
+        identity: args.cert.zip(args.key),
+    });
+    let target = match args.addr {
+        Some(addr) => ProbeTarget { addr, tls },
+        None => target_from_config(&config, tls)?,
+    };
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let status = runtime.block_on(check(&target, &args.service, std::time::Duration::from_millis(args.timeout_ms)))?;
+    println!("{}: {}", target.addr, status.as_str_name());
+    anyhow::ensure!(
+        status == tonic_health::pb::health_check_response::ServingStatus::Serving,
+        "`{}` is {}",
+        args.service,
+        status.as_str_name()
+    );
+    Ok(())
 }
 
 fn plan(config: Config, args: PlanArgs) -> Result<()> {

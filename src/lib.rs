@@ -19,6 +19,7 @@ pub mod plan;
 pub mod planner;
 pub mod postprocess;
 pub mod predict;
+pub mod probe;
 pub mod server;
 pub mod switching;
 pub mod tls;

@@ -221,3 +221,34 @@ async fn a_misconfigured_server_does_not_start() {
     let err = multigrasp::server::start(&config, planner).await.err().expect("must refuse to start");
     assert!(err.to_string().starts_with("server.tls.cert: cannot read"), "{err}");
 }
+
+/// `multigrasp health` (the image's HEALTHCHECK) against the plaintext health port and
+/// the TLS port; a port nobody serves fails.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_subcommand_probes_plaintext_and_tls_ports() {
+    let pki = Pki::new();
+    let mut config = tls_config(&pki, false);
+    config.server.health_listen = Some(SocketAddr::from(([127, 0, 0, 1], 0)));
+    let server = start_server(&config).await;
+    let probe = |args: Vec<String>| async move {
+        let out = tokio::process::Command::new(env!("CARGO_BIN_EXE_multigrasp"))
+            .arg("health")
+            .args(&args)
+            .env_remove("MULTIGRASP_CONFIG")
+            .output()
+            .await
+            .expect("run multigrasp health");
+        (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr))
+    };
+    let health_addr = server.health_addr.unwrap().to_string();
+    let (ok, out) = probe(vec!["--addr".into(), health_addr]).await;
+    assert!(ok && out.contains("SERVING"), "{out}");
+    let ca = pki.path("ca.pem").display().to_string();
+    let (ok, out) = probe(vec!["--addr".into(), server.addr.to_string(), "--ca".into(), ca]).await;
+    assert!(ok && out.contains("SERVING"), "{out}");
+    let (ok, out) = probe(vec!["--addr".into(), server.addr.to_string(), "--timeout-ms".into(), "1000".into()]).await;
+    assert!(!ok, "plaintext to the TLS port must fail: {out}");
+    server.shutdown().await.unwrap();
+    let (ok, out) = probe(vec!["--addr".into(), config.server.listen.to_string(), "--timeout-ms".into(), "500".into()]).await;
+    assert!(!ok, "{out}");
+}
