@@ -217,7 +217,8 @@ impl Config {
         if let Some(path) = file {
             fig = fig.merge(Toml::file_exact(path));
         }
-        fig = fig.merge(Env::prefixed(ENV_PREFIX).split("__"));
+        // MULTIGRASP_CONFIG names the file (the CLI reads it); it is not a key.
+        fig = fig.merge(Env::prefixed(ENV_PREFIX).ignore(&["CONFIG"]).split("__"));
         let config: Config = fig.extract().map_err(Box::new)?;
         Ok(config)
     }
@@ -235,6 +236,7 @@ mod tests {
                 "[batcher]\nmax_batch_size = 8\n[server]\nlisten = \"0.0.0.0:6000\"\n",
             )?;
             jail.set_env("MULTIGRASP_BATCHER__QUEUE_CAPACITY", "7");
+            jail.set_env("MULTIGRASP_CONFIG", "mg.toml");
             let c = Config::load(Some(Path::new("mg.toml"))).map_err(|e| e.to_string())?;
             assert_eq!(c.batcher.max_batch_size, 8);
             assert_eq!(c.batcher.queue_capacity, 7);

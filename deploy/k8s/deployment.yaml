@@ -1,0 +1,129 @@
+# The planner replicas. Sizing (BENCHMARKS.md, 2-core VM, analytic planner): one frame
+# takes ≈ 45 ms and already uses both cores (4 closed-loop clients reach ≈ 1.4× the
+# throughput of one, then flat), so a replica is given 2 CPUs and scaled out, not up.
+# Memory: `multigrasp plan` peaks at 9 MB RSS on a 20 000-point frame and 51 MB on a
+# 921 600-point (1280×720) one (/usr/bin/time -v, release build); the queue holds at most
+# 64 frames of at most 16 MiB, so 512 MiB covers ordinary traffic and 2 GiB the worst case.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: multigrasp
+  namespace: multigrasp
+  labels:
+    app.kubernetes.io/name: multigrasp
+spec:
+  replicas: 3
+  revisionHistoryLimit: 5
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: multigrasp
+  strategy:
+    type: RollingUpdate
+    rollingUpdate:
+      maxUnavailable: 0
+      maxSurge: 1
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: multigrasp
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9464"
+        prometheus.io/path: /metrics
+    spec:
+      automountServiceAccountToken: false
+      # preStop sleep (5 s) + shutdown_grace_ms (10 s) + 5 s margin for the process to exit.
+      terminationGracePeriodSeconds: 20
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 65532
+        runAsGroup: 65532
+        seccompProfile:
+          type: RuntimeDefault
+      topologySpreadConstraints:
+        - maxSkew: 1
+          topologyKey: kubernetes.io/hostname
+          whenUnsatisfiable: ScheduleAnyway
+          labelSelector:
+            matchLabels:
+              app.kubernetes.io/name: multigrasp
+      containers:
+        - name: planner
+          # Push the image built from deploy/docker/Dockerfile and name it here.
+          image: multigrasp:0.1.0
+          imagePullPolicy: IfNotPresent
+          args: ["serve"]
+          env:
+            - name: MULTIGRASP_CONFIG
+              value: /etc/multigrasp/config/multigrasp.toml
+            - name: RUST_LOG
+              value: info
+          ports:
+            - name: grpc
+              containerPort: 50051
+            - name: metrics
+              containerPort: 9464
+            - name: health
+              containerPort: 8081
+          resources:
+            requests:
+              cpu: "2"
+              memory: 512Mi
+            limits:
+              memory: 2Gi
+          # Native gRPC probes (Kubernetes ≥ 1.27) on the plaintext health port. The
+          # server turns NOT_SERVING when it starts draining, so readiness takes a
+          # terminating pod out of the endpoints at once.
+          startupProbe:
+            grpc:
+              port: 8081
+              service: multigrasp.v1.GraspPlanner
+            periodSeconds: 2
+            failureThreshold: 60
+          readinessProbe:
+            grpc:
+              port: 8081
+              service: multigrasp.v1.GraspPlanner
+            periodSeconds: 5
+            timeoutSeconds: 2
+            failureThreshold: 2
+          livenessProbe:
+            grpc:
+              port: 8081
+              service: ""
+            periodSeconds: 10
+            timeoutSeconds: 3
+            failureThreshold: 3
+          lifecycle:
+            # Keep serving while the endpoint removal reaches DNS and the clients' resolvers;
+            # SIGTERM then starts the drain. A sleep action: the image has no shell.
+            preStop:
+              sleep:
+                seconds: 5
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
+          volumeMounts:
+            - name: config
+              mountPath: /etc/multigrasp/config
+              readOnly: true
+            - name: tls
+              mountPath: /etc/multigrasp/tls
+              readOnly: true
+            - name: tokens
+              mountPath: /etc/multigrasp/auth
+              readOnly: true
+      volumes:
+        - name: config
+          configMap:
+            name: multigrasp-config
+        - name: tls
+          secret:
+            secretName: multigrasp-tls
+            defaultMode: 0440
+        - name: tokens
+          secret:
+            secretName: multigrasp-tokens
+            defaultMode: 0440
