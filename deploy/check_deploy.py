@@ -79,6 +79,11 @@ def check_k8s(docs, out_dir):
     for name in mounts.values():
         check(name in volumes, f"volume {name} is mounted but not defined")
     secret_names = {v["secret"]["secretName"] for v in volumes.values() if "secret" in v}
+    for v in volumes.values():
+        mode = v.get("secret", {}).get("defaultMode", 0o644)
+        if "secret" in v and not mode & 0o004:
+            check(spec["securityContext"].get("fsGroup") == spec["securityContext"].get("runAsGroup"),
+                  f"secret volume {v['name']} is not world-readable: fsGroup must be the server's group")
     for s in secret_names:
         check(("Secret", s) in docs, f"Secret {s} has no template under k8s/secrets/")
     check(c["resources"]["requests"].get("cpu") and c["resources"]["requests"].get("memory"), "resource requests")
