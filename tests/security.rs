@@ -182,8 +182,16 @@ async fn tokens_gate_the_planner_and_leave_health_open() {
     stream_req.metadata_mut().insert("authorization", format!("Bearer {INFO_TOKEN}").parse().unwrap());
     assert_eq!(c.plan_stream(stream_req).await.unwrap_err().code(), Code::PermissionDenied);
 
-    // Probes need no token, on the main port and on the plaintext health-only port.
-    assert_eq!(health(ch).await.unwrap(), ServingStatus::Serving as i32);
+    // Probes and reflection need no token; health also answers on the plaintext port.
+    assert_eq!(health(ch.clone()).await.unwrap(), ServingStatus::Serving as i32);
+    {
+        use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+        use tonic_reflection::pb::v1::{ServerReflectionRequest, server_reflection_request::MessageRequest};
+        let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
+        let mut refl = ServerReflectionClient::new(ch);
+        let mut answers = refl.server_reflection_info(futures::stream::iter([req])).await.expect("reflection without a token").into_inner();
+        assert!(answers.message().await.expect("reflection answer").is_some());
+    }
     let health_addr = server.health_addr.expect("health listener");
     let hch = Channel::from_shared(format!("http://{health_addr}")).unwrap().connect().await.unwrap();
     assert_eq!(health(hch.clone()).await.unwrap(), ServingStatus::Serving as i32);
