@@ -1,8 +1,8 @@
 # The planner replicas. Sizing (BENCHMARKS.md, 2-core VM, analytic planner): one frame
 # takes ≈ 45 ms and already uses both cores (4 closed-loop clients reach ≈ 1.4× the
 # throughput of one, then flat), so a replica is given 2 CPUs and scaled out, not up.
-# Memory: `multigrasp plan` peaks at 9 MB RSS on a 20 000-point frame and 51 MB on a
-# 921 600-point (1280×720) one (/usr/bin/time -v, release build); the queue holds at most
+# Memory: `multigrasp plan` peaks at 9.1 MiB RSS on a 20 000-point frame and 49.7 MiB on a
+# 921 600-point (1280×720) one (BENCHMARKS.md, "Memory of one frame"); the queue holds at most
 # 64 frames of at most 16 MiB, so 512 MiB covers ordinary traffic and 2 GiB the worst case.
 apiVersion: apps/v1
 kind: Deployment
