@@ -7,6 +7,7 @@
 //! encodes it back into proto answers.
 
 pub mod api;
+pub mod auth;
 pub mod batcher;
 pub mod cli;
 pub mod config;
@@ -18,8 +19,10 @@ pub mod plan;
 pub mod planner;
 pub mod postprocess;
 pub mod predict;
+pub mod probe;
 pub mod server;
 pub mod switching;
+pub mod tls;
 
 pub use config::Config;
 pub use error::PlanError;
