@@ -92,7 +92,7 @@ async fn default_config_serves_the_embedded_trained_model() {
     let mut stream = cl.plan(req).await.unwrap().into_inner();
     let mut results = 0;
     while let Some(ev) = stream.next().await {
-        if let pb::plan_event::Event::Result(_) = ev.unwrap().event.unwrap() {
+        if let pb::plan_event::Event::Summary(_) = ev.unwrap().event.unwrap() {
             results += 1;
         }
     }
