@@ -2,3 +2,4 @@
 //! systems link against. Free of the model's dependencies.
 
 pub mod planner;
+pub mod loadgen;
