@@ -88,9 +88,16 @@ pub struct PredictArgs {
     pub split: multigrasp_sim::cli::SplitArg,
     #[arg(long, value_enum, default_value_t = multigrasp_sim::camera::CameraKind::Realsense640x360)]
     pub camera: multigrasp_sim::camera::CameraKind,
-    /// Planner (overrides planner.kind).
+    /// Planner (overrides planner.kind); ignored with `--server`.
     #[arg(long, value_enum)]
     pub planner: Option<PlannerKind>,
+    /// Stream the frames through running servers instead of planning in-process (repeatable:
+    /// http://host:port, https://host:port or dns:///host:port; balanced, with failover).
+    #[arg(long = "server", conflicts_with = "planner")]
+    pub servers: Vec<String>,
+    /// Per-frame deadline when streaming to a server, ms.
+    #[arg(long, default_value_t = 60_000)]
+    pub deadline_ms: u64,
 }
 
 #[derive(Args, Debug)]
@@ -214,6 +221,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Model(ModelCommand::Info(args)) => model_info(args),
         Command::Evaluate(args) => multigrasp_sim::cli::run_evaluate(args),
         Command::Train(args) => multigrasp_train::cli::run_train(&args).context("training"),
+        Command::Predict(args) if !args.servers.is_empty() => predict_via_server(args),
         Command::Predict(args) => {
             if let Some(p) = args.planner {
                 config.planner.kind = p;
@@ -238,6 +246,26 @@ pub fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn predict_via_server(args: PredictArgs) -> Result<()> {
+    use multigrasp_clients::planner::{ClientConfig, PlannerClient};
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(async move {
+        let config = ClientConfig::new(args.servers.iter().cloned())
+            .with_deadline(std::time::Duration::from_millis(args.deadline_ms));
+        let client = PlannerClient::with_config(config).await?;
+        let started = std::time::Instant::now();
+        let n = crate::predict::predict_dataset_via_server(&client, &args.data, &args.split.splits(), args.camera, &args.out)
+            .await?;
+        println!(
+            "{n} frames planned by {} in {:.1} s; predictions in {}",
+            args.servers.join(", "),
+            started.elapsed().as_secs_f64(),
+            args.out.display()
+        );
+        Ok(())
+    })
 }
 
 fn serve(config: Config) -> Result<()> {

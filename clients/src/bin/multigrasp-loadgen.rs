@@ -43,8 +43,11 @@ struct Args {
     #[arg(long)]
     warmup: Option<u64>,
     /// Measure with the first 1, 2, … N targets in turn (replica scaling in one run).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "each_target")]
     sweep_replicas: bool,
+    /// Measure each target on its own in turn (e.g. two server configurations in one run).
+    #[arg(long)]
+    each_target: bool,
     /// Cloud to send (PLY, PCD, .npy); default a synthetic table-top frame.
     #[arg(long)]
     input: Option<PathBuf>,
@@ -74,7 +77,8 @@ struct Args {
     /// Environment variable holding a bearer token.
     #[arg(long)]
     token_env: Option<String>,
-    /// Label of the measurements (first column, JSON `label`).
+    /// Label of the measurements (first column, JSON `label`); with --each-target or
+    /// --sweep-replicas a comma list gives one label per target set.
     #[arg(long, default_value = "")]
     label: String,
     /// Print the reports as a JSON array instead of a table.
@@ -124,19 +128,24 @@ async fn main() -> Result<()> {
     };
     let target_sets: Vec<Vec<String>> = if args.sweep_replicas {
         (1..=args.targets.len()).map(|k| args.targets[..k].to_vec()).collect()
+    } else if args.each_target {
+        args.targets.iter().map(|t| vec![t.clone()]).collect()
     } else {
         vec![args.targets.clone()]
     };
+    let labels: Vec<&str> = args.label.split(',').collect();
+    if labels.len() > 1 && labels.len() != target_sets.len() {
+        bail!("--label has {} entries for {} target sets", labels.len(), target_sets.len());
+    }
     let mut reports = Vec::new();
-    for targets in &target_sets {
+    for (set, targets) in target_sets.iter().enumerate() {
         let client = PlannerClient::with_config(client_config(&args, targets)?).await?;
         let endpoints = client.endpoints().len() as u64;
         for &mode in &modes {
-            let label = match (args.label.is_empty(), args.sweep_replicas) {
-                (true, true) => format!("{} endpoint(s)", targets.len()),
-                (true, false) => format!("{endpoints} endpoint(s)"),
-                (false, true) => format!("{} ×{}", args.label, targets.len()),
-                (false, false) => args.label.clone(),
+            let label = match labels.as_slice() {
+                [""] => format!("{endpoints} endpoint(s)"),
+                [one] => one.to_string(),
+                many => many[set].to_string(),
             };
             let spec = LoadSpec {
                 mode,

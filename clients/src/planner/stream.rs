@@ -215,11 +215,9 @@ impl Driver {
                     self.fail_everything(ClientError::Status(status)).await
                 }
             }
-            // The deadline branch answers the frame; the endpoint did not respond in time.
-            Err(_) => {
-                self.replica = Some(replica);
-                self.fail_session(&Status::unavailable("no response headers before the deadline")).await
-            }
+            // The first frame's deadline passed before the call was even accepted: that frame
+            // is answered now; the endpoint may just be slow, so it stays in rotation.
+            Err(_) => self.on_deadline().await,
         }
     }
 
