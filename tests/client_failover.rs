@@ -169,7 +169,7 @@ async fn wait_until_serving(addr: SocketAddr) {
 /// A `multigrasp serve` process on `addr`.
 fn spawn_server_process(addr: SocketAddr) -> tokio::process::Child {
     tokio::process::Command::new(env!("CARGO_BIN_EXE_multigrasp"))
-        .args(["serve", "--no-metrics", "--listen", &addr.to_string()])
+        .args(["serve", "--no-metrics", "--planner", "analytic", "--listen", &addr.to_string()])
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .stderr(Stdio::null())
