@@ -98,6 +98,15 @@ pub struct PredictArgs {
     /// Per-frame deadline when streaming to a server, ms.
     #[arg(long, default_value_t = 60_000)]
     pub deadline_ms: u64,
+    /// With `--server`: PEM CA of the server certificate (turns TLS on).
+    #[arg(long, requires = "servers")]
+    pub server_ca: Option<PathBuf>,
+    /// With `--server`: name the server certificate must carry (default: the target's host).
+    #[arg(long, requires = "servers")]
+    pub server_domain: Option<String>,
+    /// With `--server`: file holding a bearer token.
+    #[arg(long, requires = "servers")]
+    pub token_file: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -249,11 +258,15 @@ pub fn run(cli: Cli) -> Result<()> {
 }
 
 fn predict_via_server(args: PredictArgs) -> Result<()> {
-    use multigrasp_clients::planner::{ClientConfig, PlannerClient};
+    use multigrasp_clients::planner::{BearerToken, ClientConfig, PlannerClient, TlsOptions};
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     runtime.block_on(async move {
-        let config = ClientConfig::new(args.servers.iter().cloned())
+        let mut config = ClientConfig::new(args.servers.iter().cloned())
             .with_deadline(std::time::Duration::from_millis(args.deadline_ms));
+        if args.server_ca.is_some() || args.server_domain.is_some() {
+            config.tls = Some(TlsOptions { ca: args.server_ca.clone(), domain: args.server_domain.clone(), ..TlsOptions::default() });
+        }
+        config.token = args.token_file.as_deref().map(BearerToken::from_file).transpose()?;
         let client = PlannerClient::with_config(config).await?;
         let started = std::time::Instant::now();
         let n = crate::predict::predict_dataset_via_server(&client, &args.data, &args.split.splits(), args.camera, &args.out)
