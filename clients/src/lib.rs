@@ -3,3 +3,7 @@
 
 pub mod planner;
 pub mod loadgen;
+pub mod robot;
+pub mod sim_arm;
+pub mod cell;
+pub mod arm_server;

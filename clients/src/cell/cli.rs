@@ -1,0 +1,81 @@
+//! Command-line options of the cell experiment, shared by `multigrasp-cell` and the root
+//! binary's `demo`.
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Args;
+
+use super::experiment::{ExperimentConfig, ExperimentReport, format_table, run_experiment};
+use super::layout::CellLayout;
+use super::policy::{Ordering, Policy};
+use super::runner::RunnerConfig;
+use crate::planner::PlannerClient;
+use crate::sim_arm::SimArmConfig;
+
+#[derive(Args, Debug, Clone)]
+pub struct CellArgs {
+    /// Seen-object scenes, and objects in each (the paper: 5 × 6).
+    #[arg(long, default_value_t = 5)]
+    pub seen_scenes: u32,
+    #[arg(long, default_value_t = 6)]
+    pub seen_objects: usize,
+    /// Novel-object scenes, and objects in each (the paper: 5 × 5).
+    #[arg(long, default_value_t = 5)]
+    pub novel_scenes: u32,
+    #[arg(long, default_value_t = 5)]
+    pub novel_objects: usize,
+    /// Policies to run (default: all four).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub policies: Vec<Policy>,
+    /// Picking orders to run (default: greedy and switch-aware).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub orderings: Vec<Ordering>,
+    /// Base seed of the scene sets and the arm's noise.
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Planner call deadline, ms.
+    #[arg(long, default_value_t = 30_000)]
+    pub deadline_ms: u64,
+    /// Write the full report (per scene) as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl CellArgs {
+    pub fn experiment(&self) -> ExperimentConfig {
+        ExperimentConfig {
+            sets: ExperimentConfig::paper_sets(self.seen_scenes, self.seen_objects, self.novel_scenes, self.novel_objects),
+            policies: if self.policies.is_empty() { Policy::ALL.to_vec() } else { self.policies.clone() },
+            orderings: if self.orderings.is_empty() { vec![Ordering::Greedy, Ordering::SwitchAware] } else { self.orderings.clone() },
+            seed: self.seed,
+            layout: CellLayout::default(),
+            arm: SimArmConfig::default(),
+            runner: RunnerConfig::default(),
+            progress: !self.quiet,
+        }
+    }
+}
+
+/// Connects to the planner at `endpoint`, runs the experiment, prints the table, writes JSON.
+pub async fn run(endpoint: &str, args: &CellArgs) -> anyhow::Result<ExperimentReport> {
+    let mut planner = PlannerClient::connect(endpoint, Duration::from_millis(args.deadline_ms)).await?;
+    let started = std::time::Instant::now();
+    let report = run_experiment(&mut planner, &args.experiment()).await?;
+    println!(
+        "Clear-the-table on the simulated cell (synthetic), planner {} {}, seed {}, {:.0} s wall",
+        report.planner,
+        report.planner_version,
+        report.seed,
+        started.elapsed().as_secs_f64()
+    );
+    println!();
+    print!("{}", format_table(&report));
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_vec_pretty(&report)?)?;
+        println!("\nreport written to {}", path.display());
+    }
+    Ok(report)
+}

@@ -1,0 +1,225 @@
+//! The Table III experiment: every (policy, ordering) row over seeded seen-object and
+//! novel-object scene sets on the simulated cell, against a planner.
+use std::collections::BTreeSet;
+use std::fmt::Write as _;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use multigrasp_sim::objects::ObjectLibrary;
+use multigrasp_sim::scene::{Scene, SceneConfig, SceneSplit};
+use serde::{Deserialize, Serialize};
+
+use super::layout::CellLayout;
+use super::metrics::{SceneCounts, Summary, summarize};
+use super::policy::{Ordering, Policy};
+use super::runner::{RunnerConfig, StopReason, clear_table};
+use super::{CellError, PlanSource};
+use crate::sim_arm::{SimArmConfig, SimCell};
+
+/// A set of scenes drawn from one split.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SceneSet {
+    pub name: String,
+    pub split: SceneSplit,
+    pub scenes: u32,
+    pub objects_per_scene: usize,
+}
+
+#[derive(Clone, Debug)]
+pub struct ExperimentConfig {
+    pub sets: Vec<SceneSet>,
+    pub policies: Vec<Policy>,
+    pub orderings: Vec<Ordering>,
+    /// Scene k of a set uses seed `seed + k` (its objects, drop poses and noise).
+    pub seed: u64,
+    pub layout: CellLayout,
+    pub arm: SimArmConfig,
+    pub runner: RunnerConfig,
+    pub progress: bool,
+}
+
+impl ExperimentConfig {
+    /// The paper's sets: 5 seen-object scenes × 6 objects, 5 novel-object scenes × 5 objects.
+    pub fn paper_sets(seen_scenes: u32, seen_objects: usize, novel_scenes: u32, novel_objects: usize) -> Vec<SceneSet> {
+        vec![
+            SceneSet { name: "seen".into(), split: SceneSplit::TestSeen, scenes: seen_scenes, objects_per_scene: seen_objects },
+            SceneSet { name: "novel".into(), split: SceneSplit::TestNovel, scenes: novel_scenes, objects_per_scene: novel_objects },
+        ]
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SceneResult {
+    pub set: String,
+    pub seed: u64,
+    pub counts: SceneCounts,
+    pub stop: Option<StopReason>,
+    pub planning_time_s: f64,
+    pub controller_time_s: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RowResult {
+    pub policy: Policy,
+    pub ordering: Ordering,
+    /// Set when the row could not run (e.g. LEARNED on a planner without a selector head).
+    pub skipped: Option<String>,
+    pub scenes: Vec<SceneResult>,
+    /// Per set name, in `sets` order.
+    pub summaries: Vec<(String, Summary)>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ExperimentReport {
+    pub planner: String,
+    pub planner_version: String,
+    pub sets: Vec<SceneSet>,
+    pub seed: u64,
+    pub rows: Vec<RowResult>,
+}
+
+/// Scene `index` of `set`: exactly `objects_per_scene` objects (fewer if some fall off).
+pub fn make_scene(library: &ObjectLibrary, set: &SceneSet, seed: u64) -> Result<Scene, CellError> {
+    let config = SceneConfig { min_objects: set.objects_per_scene, max_objects: set.objects_per_scene, ..SceneConfig::default() };
+    Ok(Scene::generate(library, set.split, &config, seed)?)
+}
+
+/// Runs one trial on a fresh simulated cell and counts it.
+pub async fn run_scene<P: PlanSource>(
+    planner: &mut P,
+    scene: Scene,
+    cfg: &ExperimentConfig,
+    policy: Policy,
+    ordering: Ordering,
+    seed: u64,
+) -> Result<(SceneCounts, super::runner::TrialLog), CellError> {
+    let arm_cfg = SimArmConfig { seed, ..cfg.arm.clone() };
+    let cell = SimCell::new(scene, cfg.layout.clone(), arm_cfg)?;
+    let mut arm = cell.arm();
+    let mut camera = cell.camera();
+    let mut detected = BTreeSet::new();
+    let oracle = cell.clone();
+    let log = clear_table(&mut arm, &mut camera, planner, &cfg.layout, policy, ordering, &cfg.runner, |cands| {
+        // Metrics only: which true objects the planned grasps lie on.
+        if let Ok(found) = oracle.instances_at_now(cands.iter().map(|c| c.point).collect()) {
+            detected.extend(found.into_iter().flatten());
+        }
+    })
+    .await?;
+    let audit = cell.audit()?;
+    let cleared: BTreeSet<usize> = audit.binned.iter().copied().collect();
+    let counts = SceneCounts {
+        objects: audit.initial.len() as u32,
+        cleared: cleared.len() as u32,
+        grasps: log.attempts.len() as u32,
+        successful_grasps: log.attempts.iter().filter(|a| a.outcome == super::runner::AttemptOutcome::Picked).count() as u32,
+        grasps_on_cleared: audit.attempts.iter().filter(|a| a.instance.is_some_and(|i| cleared.contains(&i))).count() as u32,
+        detected: detected.len() as u32,
+        tool_changes: log.tool_changes,
+        cycle_time_s: log.controller_time.as_secs_f64() + log.planning_time.as_secs_f64(),
+    };
+    Ok((counts, log))
+}
+
+pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConfig) -> Result<ExperimentReport, CellError> {
+    let info = planner.model_info().await?;
+    let library = ObjectLibrary::standard()?;
+    let total: u64 = cfg.sets.iter().map(|s| s.scenes as u64).sum::<u64>() * (cfg.policies.len() * cfg.orderings.len()) as u64;
+    let bar = if cfg.progress {
+        let b = ProgressBar::new(total);
+        b.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} scenes  {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let mut rows = Vec::new();
+    for &policy in &cfg.policies {
+        for &ordering in &cfg.orderings {
+            let mut row = RowResult { policy, ordering, skipped: None, scenes: Vec::new(), summaries: Vec::new() };
+            if policy == Policy::Learned && !info.has_selector {
+                row.skipped = Some(format!("planner '{}' has no gripper-selector head", info.planner));
+                bar.inc(cfg.sets.iter().map(|s| s.scenes as u64).sum());
+                rows.push(row);
+                continue;
+            }
+            for set in &cfg.sets {
+                let mut counts = Vec::new();
+                for k in 0..set.scenes {
+                    let seed = cfg.seed + k as u64;
+                    bar.set_message(format!("{} / {} / {} scene {k}", policy.name(), ordering.name(), set.name));
+                    let scene = make_scene(&library, set, seed)?;
+                    let (c, log) = run_scene(planner, scene, cfg, policy, ordering, seed).await?;
+                    row.scenes.push(SceneResult {
+                        set: set.name.clone(),
+                        seed,
+                        counts: c.clone(),
+                        stop: log.stop,
+                        planning_time_s: log.planning_time.as_secs_f64(),
+                        controller_time_s: log.controller_time.as_secs_f64(),
+                    });
+                    counts.push(c);
+                    bar.inc(1);
+                }
+                row.summaries.push((set.name.clone(), summarize(&counts)));
+            }
+            rows.push(row);
+        }
+    }
+    bar.finish_and_clear();
+    Ok(ExperimentReport { planner: info.planner, planner_version: info.version, sets: cfg.sets.clone(), seed: cfg.seed, rows })
+}
+
+fn cell(n: u32, d: u32) -> String {
+    if d == 0 { "-".into() } else { format!("{n}/{d} ({:.0}%)", 100.0 * n as f64 / d as f64) }
+}
+
+/// Table III layout (Markdown): R_object, R_grasp, R_mix, R_seen per set, then the cell's
+/// tool changes, cycle time per grasp and picks per hour.
+pub fn format_table(report: &ExperimentReport) -> String {
+    let mut s = String::new();
+    let sets: Vec<&SceneSet> = report.sets.iter().collect();
+    let _ = write!(s, "| policy | ordering |");
+    for set in &sets {
+        let n = &set.name;
+        let _ = write!(s, " {n} R_object ↑ | {n} R_grasp ↑ | {n} R_mix ↓ | {n} R_seen ↑ |");
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(s, "|---|---|{}", "---|".repeat(4 * sets.len()));
+    for row in &report.rows {
+        let _ = write!(s, "| {} | {} |", row.policy.name(), row.ordering.name());
+        if let Some(why) = &row.skipped {
+            let _ = writeln!(s, " n/a: {why} |{}", " |".repeat(4 * sets.len() - 1));
+            continue;
+        }
+        for (_, m) in &row.summaries {
+            let t = &m.totals;
+            let _ = write!(
+                s,
+                " {} | {:.1}% | {:.2} | {} |",
+                cell(t.cleared, t.objects),
+                100.0 * m.r_grasp,
+                m.r_mix,
+                cell(t.detected, t.objects)
+            );
+        }
+        let _ = writeln!(s);
+    }
+    let _ = writeln!(s);
+    let _ = write!(s, "| policy | ordering |");
+    for set in &sets {
+        let n = &set.name;
+        let _ = write!(s, " {n} tool changes | {n} s/grasp | {n} picks/h |");
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(s, "|---|---|{}", "---|".repeat(3 * sets.len()));
+    for row in report.rows.iter().filter(|r| r.skipped.is_none()) {
+        let _ = write!(s, "| {} | {} |", row.policy.name(), row.ordering.name());
+        for (_, m) in &row.summaries {
+            let _ = write!(s, " {} | {:.1} | {:.0} |", m.totals.tool_changes, m.seconds_per_grasp, m.picks_per_hour);
+        }
+        let _ = writeln!(s);
+    }
+    s
+}

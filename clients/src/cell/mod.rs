@@ -1,0 +1,52 @@
+//! The robot cell: layout, planner answers as robot targets, switching policies and picking
+//! order, the clear-the-table runner, its metrics and the Table III experiment.
+pub mod candidates;
+pub mod cli;
+pub mod experiment;
+pub mod layout;
+pub mod metrics;
+pub mod policy;
+pub mod runner;
+
+use std::future::Future;
+
+use multigrasp_proto::v1 as pb;
+
+use crate::planner::{ClientError, PlannerClient};
+use crate::robot::RobotError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CellError {
+    #[error("robot: {0}")]
+    Robot(#[from] RobotError),
+    #[error("planner: {0}")]
+    Planner(#[from] ClientError),
+    #[error("planner returned a malformed grasp: {field}: {reason}")]
+    BadGrasp { field: &'static str, reason: String },
+    #[error("cell layout: {0}")]
+    Layout(String),
+    #[error("simulated world: {0}")]
+    Sim(#[from] multigrasp_sim::SimError),
+}
+
+/// Where the cell gets its plans: the planner service (or a fake in tests).
+pub trait PlanSource: Send {
+    /// Plans one camera-frame cloud.
+    fn plan(
+        &mut self,
+        frame_id: &str,
+        sequence: u64,
+        points: &[[f32; 3]],
+        options: pb::PlanOptions,
+    ) -> impl Future<Output = Result<pb::FramePlan, ClientError>> + Send;
+    fn model_info(&mut self) -> impl Future<Output = Result<pb::ModelInfo, ClientError>> + Send;
+}
+
+impl PlanSource for PlannerClient {
+    async fn plan(&mut self, frame_id: &str, sequence: u64, points: &[[f32; 3]], options: pb::PlanOptions) -> Result<pb::FramePlan, ClientError> {
+        self.plan_cloud(frame_id, sequence, points, options).await
+    }
+    async fn model_info(&mut self) -> Result<pb::ModelInfo, ClientError> {
+        PlannerClient::model_info(self).await
+    }
+}

@@ -1,0 +1,214 @@
+//! The clear-the-table protocol of the paper's real-robot experiment: capture, plan, execute
+//! the best pick, re-capture, until the planner finds nothing to pick or three consecutive
+//! attempts fail.
+use std::time::{Duration, Instant};
+
+use nalgebra::{Translation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::candidates::{PickCandidate, crop_to_workspace, from_grasp, nearest_equivalent};
+use super::layout::CellLayout;
+use super::policy::{Ordering, Policy};
+use super::{CellError, PlanSource};
+use crate::robot::*;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunnerConfig {
+    /// The protocol stops after this many failed attempts in a row (the paper: three).
+    pub max_consecutive_failures: u32,
+    /// Safety net against a planner that keeps proposing: stop after this many attempts.
+    pub max_attempts: u32,
+    pub max_grasps_per_gripper: u32,
+    /// Closing force of the parallel gripper, N.
+    pub grip_force: f64,
+    /// The fingers open this much wider than the planned width before closing, m.
+    pub open_margin: f64,
+    /// Largest finger opening, m.
+    pub max_opening: f64,
+}
+
+impl Default for RunnerConfig {
+    fn default() -> Self {
+        RunnerConfig {
+            max_consecutive_failures: 3,
+            max_attempts: 40,
+            max_grasps_per_gripper: 20,
+            grip_force: 40.0,
+            open_margin: 0.01,
+            max_opening: 0.1,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// The planner found nothing to pick.
+    NothingToPick,
+    ConsecutiveFailures,
+    AttemptLimit,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AttemptOutcome {
+    Picked,
+    /// The grasp closed but the part was not held after the lift.
+    Missed,
+    /// The arm could not reach the grasp (no IK solution / protective stop); nothing closed.
+    Unreachable,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct AttemptLog {
+    pub tool: ToolId,
+    pub score: f32,
+    pub outcome: AttemptOutcome,
+}
+
+/// What one clear-the-table trial did, from the cell's side.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct TrialLog {
+    pub attempts: Vec<AttemptLog>,
+    pub tool_changes: u32,
+    pub captures: u32,
+    /// Controller clock spent: motion, grippers, tool changes, captures.
+    pub controller_time: Duration,
+    /// Wall time waiting for the planner.
+    pub planning_time: Duration,
+    pub stop: Option<StopReason>,
+}
+
+/// Makes sure `tool` is mounted; returns whether a tool change happened.
+pub async fn ensure_tool<R: RobotController>(robot: &mut R, layout: &CellLayout, tool: ToolId) -> Result<bool, CellError> {
+    let state = robot.state().await?;
+    if state.tool == Some(tool) {
+        return Ok(false);
+    }
+    if let Some(current) = state.tool {
+        let station = layout.station_for(current).ok_or(CellError::Layout(format!("no stand for the {} tool", current.name())))?;
+        robot.detach_tool(station, &layout.tool_offsets).await?;
+    }
+    let station = layout.station_for(tool).ok_or(CellError::Layout(format!("no stand for the {} tool", tool.name())))?;
+    robot.attach_tool(station, &layout.tool_offsets).await?;
+    Ok(true)
+}
+
+async fn release<R: RobotController>(robot: &mut R, tool: ToolId, cfg: &RunnerConfig) -> RobotResult<()> {
+    match tool {
+        ToolId::Parallel => robot.set_gripper_width(cfg.max_opening).await.map(|_| ()),
+        ToolId::Vacuum => robot.set_vacuum(false).await.map(|_| ()),
+    }
+}
+
+/// Executes one pick: pre-grasp, straight in, close, lift, check the sensor, drop in the bin.
+pub async fn execute_pick<R: RobotController>(
+    robot: &mut R,
+    layout: &CellLayout,
+    cfg: &RunnerConfig,
+    pick: &PickCandidate,
+) -> Result<AttemptOutcome, CellError> {
+    let current = robot.state().await?.tcp.rotation;
+    let tcp = nearest_equivalent(pick, &current);
+    let approach = tcp.rotation * Vector3::x();
+    let pre = Translation3::from(-approach * layout.pregrasp_distance) * tcp;
+    if pick.tool == ToolId::Parallel {
+        robot.set_gripper_width((pick.width + cfg.open_margin).min(cfg.max_opening)).await?;
+    }
+    let reached = async {
+        robot.move_joint(MoveTarget::Pose(pre)).await?;
+        robot.move_linear(tcp).await
+    }
+    .await;
+    match reached {
+        Ok(_) => {}
+        Err(RobotError::Unreachable { .. }) => return Ok(AttemptOutcome::Unreachable),
+        Err(RobotError::NotReady { .. }) => {
+            // A protective stop (e.g. the target below the table): clear it and back off.
+            robot.reset_protective_stop().await?;
+            robot.move_joint(MoveTarget::Joints(layout.home_joints)).await?;
+            return Ok(AttemptOutcome::Unreachable);
+        }
+        Err(e) => return Err(e.into()),
+    }
+    match pick.tool {
+        ToolId::Parallel => {
+            robot.grip(cfg.grip_force).await?;
+        }
+        ToolId::Vacuum => {
+            robot.set_vacuum(true).await?;
+        }
+    }
+    let lift = Translation3::from(Vector3::z() * layout.lift_height) * tcp;
+    robot.move_linear(lift).await?;
+    let held = match pick.tool {
+        ToolId::Parallel => robot.gripper_status().await?.object_detected,
+        ToolId::Vacuum => robot.vacuum_status().await?.part_present,
+    };
+    if held {
+        robot.move_joint(MoveTarget::Pose(layout.bin_drop)).await?;
+    }
+    release(robot, pick.tool, cfg).await?;
+    Ok(if held { AttemptOutcome::Picked } else { AttemptOutcome::Missed })
+}
+
+/// Runs the protocol once. `on_plan` sees every frame's candidates (the harness uses it to
+/// count detected objects).
+pub async fn clear_table<R, C, P, F>(
+    robot: &mut R,
+    camera: &mut C,
+    planner: &mut P,
+    layout: &CellLayout,
+    policy: Policy,
+    ordering: Ordering,
+    cfg: &RunnerConfig,
+    mut on_plan: F,
+) -> Result<TrialLog, CellError>
+where
+    R: RobotController,
+    C: DepthCamera,
+    P: PlanSource,
+    F: FnMut(&[PickCandidate]) + Send,
+{
+    let start = robot.state().await?.controller_time;
+    let mut log = TrialLog::default();
+    let mut failures = 0u32;
+    let options = policy.plan_options(cfg.max_grasps_per_gripper);
+    let stop = loop {
+        if log.attempts.len() as u32 >= cfg.max_attempts {
+            break StopReason::AttemptLimit;
+        }
+        let frame = camera.capture().await?;
+        log.captures += 1;
+        let points = crop_to_workspace(&frame.points, &frame.camera_to_base, &layout.workspace);
+        let asked = Instant::now();
+        let plan = planner.plan(&format!("capture-{}", log.captures), log.captures as u64, &points, options.clone()).await?;
+        log.planning_time += asked.elapsed();
+        let ranked: Vec<PickCandidate> = match &plan.switching {
+            Some(s) if !s.ranked_picks.is_empty() => s.ranked_picks.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?,
+            _ => plan.recommended_pick.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?,
+        };
+        on_plan(&ranked);
+        if ranked.is_empty() {
+            break StopReason::NothingToPick;
+        }
+        let mounted = robot.state().await?.tool;
+        let pick = &ranked[ordering.choose(&ranked, mounted, failures)];
+        if ensure_tool(robot, layout, pick.tool).await? {
+            log.tool_changes += 1;
+        }
+        let outcome = execute_pick(robot, layout, cfg, pick).await?;
+        log.attempts.push(AttemptLog { tool: pick.tool, score: pick.score, outcome });
+        if outcome == AttemptOutcome::Picked {
+            failures = 0;
+        } else {
+            failures += 1;
+            if failures >= cfg.max_consecutive_failures {
+                break StopReason::ConsecutiveFailures;
+            }
+        }
+    };
+    log.stop = Some(stop);
+    log.controller_time = robot.state().await?.controller_time.saturating_sub(start);
+    Ok(log)
+}

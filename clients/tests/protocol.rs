@@ -1,0 +1,158 @@
+//! The clear-the-table protocol's stopping rule, against a scripted controller, camera and
+//! planner (fakes: the rule is the runner's, not the world's).
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use multigrasp_clients::cell::layout::CellLayout;
+use multigrasp_clients::cell::policy::{Ordering, Policy};
+use multigrasp_clients::cell::runner::{AttemptOutcome, RunnerConfig, StopReason, clear_table};
+use multigrasp_clients::cell::PlanSource;
+use multigrasp_clients::planner::ClientError;
+use multigrasp_clients::robot::*;
+use multigrasp_proto::v1 as pb;
+use nalgebra::Isometry3;
+
+/// A controller that executes everything and reports a held part per the script.
+struct ScriptedArm {
+    held: VecDeque<bool>,
+    holding: bool,
+    tool: Option<ToolId>,
+    clock: Duration,
+}
+
+impl ScriptedArm {
+    fn new(script: &[bool]) -> Self {
+        ScriptedArm { held: script.iter().copied().collect(), holding: false, tool: Some(ToolId::Parallel), clock: Duration::ZERO }
+    }
+    fn tick(&mut self) -> RobotState {
+        self.clock += Duration::from_millis(500);
+        self.snapshot()
+    }
+    fn snapshot(&self) -> RobotState {
+        RobotState {
+            joints: [0.0; 6],
+            tcp: Isometry3::identity(),
+            tool: self.tool,
+            safety: SafetyState::Normal,
+            tool_changer: ToolChangerStatus { locked: true, tool_present: self.tool.is_some(), in_stand: false, tool_id: self.tool, station: None },
+            controller_time: self.clock,
+        }
+    }
+    fn close(&mut self) {
+        self.holding = self.held.pop_front().unwrap_or(false);
+    }
+}
+
+impl RobotController for ScriptedArm {
+    async fn state(&mut self) -> RobotResult<RobotState> { Ok(self.snapshot()) }
+    async fn move_joint(&mut self, _: MoveTarget) -> RobotResult<RobotState> { Ok(self.tick()) }
+    async fn move_linear(&mut self, _: Isometry3<f64>) -> RobotResult<RobotState> { Ok(self.tick()) }
+    async fn move_path(&mut self, _: Vec<PathSegment>) -> RobotResult<RobotState> { Ok(self.tick()) }
+    async fn stop(&mut self) -> RobotResult<RobotState> { Ok(self.snapshot()) }
+    async fn reset_protective_stop(&mut self) -> RobotResult<RobotState> { Ok(self.snapshot()) }
+    async fn set_gripper_width(&mut self, width: f64) -> RobotResult<GripperStatus> {
+        self.holding = false;
+        Ok(GripperStatus { width, force: 0.0, object_detected: false })
+    }
+    async fn grip(&mut self, force: f64) -> RobotResult<GripperStatus> {
+        self.close();
+        Ok(GripperStatus { width: 0.05, force, object_detected: self.holding })
+    }
+    async fn gripper_status(&mut self) -> RobotResult<GripperStatus> {
+        Ok(GripperStatus { width: 0.05, force: 0.0, object_detected: self.holding })
+    }
+    async fn set_vacuum(&mut self, on: bool) -> RobotResult<VacuumStatus> {
+        if on { self.close() } else { self.holding = false }
+        Ok(VacuumStatus { on, pressure_kpa: 0.0, part_present: self.holding })
+    }
+    async fn vacuum_status(&mut self) -> RobotResult<VacuumStatus> {
+        Ok(VacuumStatus { on: true, pressure_kpa: -60.0, part_present: self.holding })
+    }
+    async fn tool_changer(&mut self) -> RobotResult<ToolChangerStatus> { Ok(self.snapshot().tool_changer) }
+    async fn lock_tool(&mut self) -> RobotResult<ToolChangerStatus> { Ok(self.snapshot().tool_changer) }
+    async fn unlock_tool(&mut self) -> RobotResult<ToolChangerStatus> { Ok(self.snapshot().tool_changer) }
+}
+
+struct StillCamera;
+impl DepthCamera for StillCamera {
+    async fn capture(&mut self) -> RobotResult<CameraFrame> {
+        Ok(CameraFrame { points: vec![[0.0, 0.0, 0.6]; 8], camera_to_base: Isometry3::identity(), controller_time: Duration::ZERO })
+    }
+}
+
+/// Answers `frames_with_picks` frames with one parallel pick each, then nothing.
+struct CountingPlanner {
+    frames_with_picks: usize,
+    calls: usize,
+}
+
+impl PlanSource for CountingPlanner {
+    async fn plan(&mut self, frame_id: &str, sequence: u64, _: &[[f32; 3]], _: pb::PlanOptions) -> Result<pb::FramePlan, ClientError> {
+        self.calls += 1;
+        let pick = pb::Grasp {
+            gripper: pb::GripperType::Parallel as i32,
+            score: 0.8,
+            position: Some(pb::Vec3 { x: 0.5, y: 0.0, z: 0.05 }),
+            rotation: Some(pb::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
+            params: Some(pb::grasp::Params::Parallel(pb::ParallelGraspParams { width: 0.04, depth: 0.02, angle: 0.0, height: 0.02 })),
+            ..Default::default()
+        };
+        let picks = if self.calls <= self.frames_with_picks { vec![pick] } else { Vec::new() };
+        Ok(pb::FramePlan {
+            frame_id: frame_id.into(),
+            sequence,
+            switching: Some(pb::SwitchingResult { ranked_picks: picks.clone(), recommended_pick: picks.first().cloned(), ..Default::default() }),
+            recommended_pick: picks.first().cloned(),
+            ..Default::default()
+        })
+    }
+    async fn model_info(&mut self) -> Result<pb::ModelInfo, ClientError> {
+        Ok(pb::ModelInfo::default())
+    }
+}
+
+async fn trial(script: &[bool], frames_with_picks: usize) -> multigrasp_clients::cell::runner::TrialLog {
+    let mut arm = ScriptedArm::new(script);
+    let mut planner = CountingPlanner { frames_with_picks, calls: 0 };
+    let layout = CellLayout::default();
+    clear_table(&mut arm, &mut StillCamera, &mut planner, &layout, Policy::ParallelOnly, Ordering::Greedy, &RunnerConfig::default(), |_| {})
+        .await
+        .unwrap()
+}
+
+#[tokio::test]
+async fn three_consecutive_failures_stop_the_trial() {
+    let log = trial(&[false, false, false, true], 100).await;
+    assert_eq!(log.stop, Some(StopReason::ConsecutiveFailures));
+    assert_eq!(log.attempts.len(), 3);
+    // A success resets the count: F F S F F F → six attempts.
+    let log = trial(&[false, false, true, false, false, false, true], 100).await;
+    assert_eq!(log.stop, Some(StopReason::ConsecutiveFailures));
+    let outcomes: Vec<_> = log.attempts.iter().map(|a| a.outcome).collect();
+    assert_eq!(outcomes.len(), 6);
+    assert_eq!(outcomes[2], AttemptOutcome::Picked);
+    assert!(log.controller_time > Duration::ZERO);
+}
+
+#[tokio::test]
+async fn nothing_to_pick_ends_the_trial() {
+    let log = trial(&[true, true], 2).await;
+    assert_eq!(log.stop, Some(StopReason::NothingToPick));
+    assert_eq!(log.attempts.len(), 2);
+    assert_eq!(log.captures, 3);
+    assert_eq!(log.tool_changes, 0);
+    let log = trial(&[], 0).await;
+    assert_eq!((log.attempts.len(), log.stop), (0, Some(StopReason::NothingToPick)));
+}
+
+#[tokio::test]
+async fn the_attempt_limit_bounds_a_planner_that_never_runs_dry() {
+    let script: Vec<bool> = std::iter::repeat_n([true, false], 40).flatten().collect();
+    let mut arm = ScriptedArm::new(&script);
+    let mut planner = CountingPlanner { frames_with_picks: usize::MAX, calls: 0 };
+    let cfg = RunnerConfig { max_attempts: 7, ..RunnerConfig::default() };
+    let log = clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {})
+        .await
+        .unwrap();
+    assert_eq!((log.attempts.len(), log.stop), (7, Some(StopReason::AttemptLimit)));
+}
