@@ -53,6 +53,18 @@ pub enum Command {
     Model(ModelCommand),
     /// Train MultiGraspNet on a simulated dataset (SPEC §4; `configs/train/`).
     Train(multigrasp_train::cli::TrainArgs),
+    /// Start the server in-process and run the simulated cell's clear-the-table protocol
+    /// against it; prints the Table III summary.
+    Demo(DemoArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Planner to serve (overrides planner.kind).
+    #[arg(long, value_enum)]
+    pub planner: Option<PlannerKind>,
+    #[command(flatten)]
+    pub cell: multigrasp_clients::cell::cli::CellArgs,
 }
 
 #[derive(Subcommand, Debug)]
@@ -226,6 +238,7 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Health(args) => health(config, args),
         Command::Plan(args) => plan(config, args),
+        Command::Demo(args) => demo(config, args),
         Command::Dataset(cmd) => multigrasp_sim::cli::run_dataset(cmd),
         Command::Model(ModelCommand::Info(args)) => model_info(args),
         Command::Evaluate(args) => multigrasp_sim::cli::run_evaluate(args),
@@ -325,6 +338,23 @@ fn health(config: Config, args: HealthArgs) -> Result<()> {
         status.as_str_name()
     );
     Ok(())
+}
+
+fn demo(mut config: Config, args: DemoArgs) -> Result<()> {
+    if let Some(p) = args.planner {
+        config.planner.kind = p;
+    }
+    // A free loopback port: the demo must not collide with a running `serve`.
+    config.server.listen = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(async move {
+        let planner = build_planner(&config).context("loading the planner")?;
+        let handle = server::start(&config, planner).await?;
+        let endpoint = format!("http://{}", handle.addr);
+        let result = multigrasp_clients::cell::cli::run(&endpoint, &args.cell).await;
+        handle.shutdown().await?;
+        result.map(|_| ())
+    })
 }
 
 fn plan(config: Config, args: PlanArgs) -> Result<()> {
