@@ -198,6 +198,7 @@ where
             log.tool_changes += 1;
         }
         let outcome = execute_pick(robot, layout, cfg, pick).await?;
+        tracing::debug!(tool = pick.tool.name(), score = pick.score, ?outcome, "pick attempt");
         log.attempts.push(AttemptLog { tool: pick.tool, score: pick.score, outcome });
         if outcome == AttemptOutcome::Picked {
             failures = 0;
