@@ -115,7 +115,9 @@ async fn trial(script: &[bool], frames_with_picks: usize) -> multigrasp_clients:
     let mut arm = ScriptedArm::new(script);
     let mut planner = CountingPlanner { frames_with_picks, calls: 0 };
     let layout = CellLayout::default();
-    clear_table(&mut arm, &mut StillCamera, &mut planner, &layout, Policy::ParallelOnly, Ordering::Greedy, &RunnerConfig::default(), |_| {})
+    // The paper's rule literally: the same grasp may be tried again.
+    let cfg = RunnerConfig { avoid_failed: None, ..RunnerConfig::default() };
+    clear_table(&mut arm, &mut StillCamera, &mut planner, &layout, Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {})
         .await
         .unwrap()
 }
@@ -150,9 +152,20 @@ async fn the_attempt_limit_bounds_a_planner_that_never_runs_dry() {
     let script: Vec<bool> = std::iter::repeat_n([true, false], 40).flatten().collect();
     let mut arm = ScriptedArm::new(&script);
     let mut planner = CountingPlanner { frames_with_picks: usize::MAX, calls: 0 };
-    let cfg = RunnerConfig { max_attempts: 7, ..RunnerConfig::default() };
+    let cfg = RunnerConfig { max_attempts: 7, avoid_failed: None, ..RunnerConfig::default() };
     let log = clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {})
         .await
         .unwrap();
     assert_eq!((log.attempts.len(), log.stop), (7, Some(StopReason::AttemptLimit)));
+}
+
+#[tokio::test]
+async fn a_grasp_that_failed_is_not_tried_again() {
+    let mut arm = ScriptedArm::new(&[false, true]);
+    let mut planner = CountingPlanner { frames_with_picks: usize::MAX, calls: 0 };
+    let log = clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::ParallelOnly, Ordering::Greedy, &RunnerConfig::default(), |_| {})
+        .await
+        .unwrap();
+    // The planner proposes only the grasp that just failed: nothing is left to pick.
+    assert_eq!((log.attempts.len(), log.stop), (1, Some(StopReason::NothingToPick)));
 }

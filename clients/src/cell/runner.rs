@@ -25,6 +25,13 @@ pub struct RunnerConfig {
     pub open_margin: f64,
     /// Largest finger opening, m.
     pub max_opening: f64,
+    /// A candidate within this distance (m) and angle (rad) of a grasp that already failed
+    /// in this trial is passed over. On a real table a failed grasp nudges the object and
+    /// the next frame plans differently; the simulated world leaves a missed object where it
+    /// was, so without this the protocol would repeat one bad grasp three times. `None`
+    /// follows the paper's protocol literally. Default: one cup diameter and 20°, so a
+    /// retry lands on another surface patch.
+    pub avoid_failed: Option<(f64, f64)>,
 }
 
 impl Default for RunnerConfig {
@@ -36,6 +43,7 @@ impl Default for RunnerConfig {
             grip_force: 40.0,
             open_margin: 0.01,
             max_opening: 0.1,
+            avoid_failed: Some((0.02, 20f64.to_radians())),
         }
     }
 }
@@ -43,7 +51,7 @@ impl Default for RunnerConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
-    /// The planner found nothing to pick.
+    /// The planner found nothing to pick (or only grasps that already failed).
     NothingToPick,
     ConsecutiveFailures,
     AttemptLimit,
@@ -131,23 +139,34 @@ pub async fn execute_pick<R: RobotController>(
         }
         Err(e) => return Err(e.into()),
     }
-    match pick.tool {
-        ToolId::Parallel => {
-            robot.grip(cfg.grip_force).await?;
+    let carried = async {
+        match pick.tool {
+            ToolId::Parallel => robot.grip(cfg.grip_force).await.map(|_| ())?,
+            ToolId::Vacuum => robot.set_vacuum(true).await.map(|_| ())?,
         }
-        ToolId::Vacuum => {
-            robot.set_vacuum(true).await?;
+        let lift = Translation3::from(Vector3::z() * layout.lift_height) * tcp;
+        robot.move_linear(lift).await?;
+        let held = match pick.tool {
+            ToolId::Parallel => robot.gripper_status().await?.object_detected,
+            ToolId::Vacuum => robot.vacuum_status().await?.part_present,
+        };
+        if held {
+            robot.move_joint(MoveTarget::Pose(layout.bin_drop)).await?;
         }
+        Ok::<bool, RobotError>(held)
     }
-    let lift = Translation3::from(Vector3::z() * layout.lift_height) * tcp;
-    robot.move_linear(lift).await?;
-    let held = match pick.tool {
-        ToolId::Parallel => robot.gripper_status().await?.object_detected,
-        ToolId::Vacuum => robot.vacuum_status().await?.part_present,
+    .await;
+    let held = match carried {
+        Ok(held) => held,
+        Err(RobotError::Unreachable { .. } | RobotError::NotReady { .. }) => {
+            // The lift or the way to the bin is blocked: let go and start over from home.
+            robot.reset_protective_stop().await?;
+            release(robot, pick.tool, cfg).await?;
+            robot.move_joint(MoveTarget::Joints(layout.home_joints)).await?;
+            return Ok(AttemptOutcome::Missed);
+        }
+        Err(e) => return Err(e.into()),
     };
-    if held {
-        robot.move_joint(MoveTarget::Pose(layout.bin_drop)).await?;
-    }
     release(robot, pick.tool, cfg).await?;
     Ok(if held { AttemptOutcome::Picked } else { AttemptOutcome::Missed })
 }
@@ -173,6 +192,7 @@ where
     let start = robot.state().await?.controller_time;
     let mut log = TrialLog::default();
     let mut failures = 0u32;
+    let mut failed: Vec<PickCandidate> = Vec::new();
     let options = policy.plan_options(cfg.max_grasps_per_gripper);
     let stop = loop {
         if log.attempts.len() as u32 >= cfg.max_attempts {
@@ -184,11 +204,18 @@ where
         let asked = Instant::now();
         let plan = planner.plan(&format!("capture-{}", log.captures), log.captures as u64, &points, options.clone()).await?;
         log.planning_time += asked.elapsed();
-        let ranked: Vec<PickCandidate> = match &plan.switching {
+        let planned: Vec<PickCandidate> = match &plan.switching {
             Some(s) if !s.ranked_picks.is_empty() => s.ranked_picks.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?,
             _ => plan.recommended_pick.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?,
         };
-        on_plan(&ranked);
+        on_plan(&planned);
+        let ranked: Vec<PickCandidate> = match cfg.avoid_failed {
+            None => planned,
+            Some((radius, angle)) => planned
+                .into_iter()
+                .filter(|c| !failed.iter().any(|f: &PickCandidate| f.tool == c.tool && (f.point - c.point).norm() < radius && f.approach().angle(&c.approach()) < angle))
+                .collect(),
+        };
         if ranked.is_empty() {
             break StopReason::NothingToPick;
         }
@@ -203,6 +230,7 @@ where
         if outcome == AttemptOutcome::Picked {
             failures = 0;
         } else {
+            failed.push(pick.clone());
             failures += 1;
             if failures >= cfg.max_consecutive_failures {
                 break StopReason::ConsecutiveFailures;

@@ -36,7 +36,7 @@ pub struct IkConfig {
 impl Default for IkConfig {
     fn default() -> Self {
         IkConfig {
-            max_iterations: 200,
+            max_iterations: 300,
             position_tolerance: 1e-5,
             rotation_tolerance: 1e-4,
             damping: 0.01,
@@ -72,7 +72,7 @@ pub fn inverse(target: &Isometry3<f64>, seed: &JointVector, cfg: &IkConfig) -> O
         let current = forward(&q);
         let e = pose_error(&current, target);
         if e.fixed_rows::<3>(0).norm() < cfg.position_tolerance && e.fixed_rows::<3>(3).norm() < cfg.rotation_tolerance {
-            return q.iter().all(|v| v.abs() <= JOINT_LIMIT_RAD).then_some(q);
+            return Some(nearest_turns(&q, seed));
         }
         let mut j = Matrix6::zeros();
         for i in 0..6 {
@@ -88,6 +88,38 @@ pub fn inverse(target: &Isometry3<f64>, seed: &JointVector, cfg: &IkConfig) -> O
         }
     }
     None
+}
+
+/// The same joint angles shifted by whole turns to lie nearest to `reference` within the
+/// joint limits (a revolute joint reaches the same pose every 2π).
+pub fn nearest_turns(q: &JointVector, reference: &JointVector) -> JointVector {
+    let tau = std::f64::consts::TAU;
+    let mut out = *q;
+    for i in 0..6 {
+        let mut v = q[i] + tau * ((reference[i] - q[i]) / tau).round();
+        while v > JOINT_LIMIT_RAD {
+            v -= tau;
+        }
+        while v < -JOINT_LIMIT_RAD {
+            v += tau;
+        }
+        out[i] = v;
+    }
+    out
+}
+
+/// Tries `seeds` in order; the first converged solution wins. Seeds the base joint towards
+/// the target's azimuth too, where the damped solver converges from far poses.
+pub fn inverse_from(target: &Isometry3<f64>, seeds: &[JointVector], cfg: &IkConfig) -> Option<JointVector> {
+    let mut all: Vec<JointVector> = seeds.to_vec();
+    if let Some(last) = seeds.last() {
+        let here = forward(last).translation.vector;
+        let there = target.translation.vector;
+        let mut turned = *last;
+        turned[0] += there.y.atan2(there.x) - here.y.atan2(here.x);
+        all.push(turned);
+    }
+    all.iter().find_map(|seed| inverse(target, seed, cfg).map(|q| nearest_turns(&q, &seeds[0])))
 }
 
 #[cfg(test)]
@@ -116,6 +148,13 @@ mod tests {
             let e = pose_error(&forward(&sol), &target);
             assert!(e.norm() < 1e-4, "{e}");
         }
+        // From the other side of the base only the azimuth-turned seed converges reliably.
+        let behind = forward(&[3.0, -1.2, 1.4, -1.8, -1.5, 0.4]);
+        let sol = inverse_from(&behind, &[seed], &IkConfig::default()).expect("converges");
+        assert!(pose_error(&forward(&sol), &behind).norm() < 1e-4);
+        assert!(sol.iter().all(|v| v.abs() <= JOINT_LIMIT_RAD));
+        let wrapped = nearest_turns(&[7.0, 0.0, 0.0, 0.0, 0.0, -7.0], &[0.0; 6]);
+        assert!((wrapped[0] - (7.0 - std::f64::consts::TAU)).abs() < 1e-12 && (wrapped[5] + 7.0 - std::f64::consts::TAU).abs() < 1e-12);
         // Out of reach (2 m away).
         let far = Isometry3::translation(2.0, 0.0, 0.3);
         assert!(inverse(&far, &seed, &IkConfig::default()).is_none());

@@ -19,12 +19,14 @@ use crate::cell::layout::CellLayout;
 use crate::robot::*;
 
 /// One grasp attempt as the world saw it: for metrics only, never for control.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AttemptRecord {
     pub tool: ToolId,
     /// Scene instance the grasp was on, if any.
     pub instance: Option<usize>,
     pub success: bool,
+    /// Why the physics rejected it (the sim's failure name), when it did.
+    pub failure: Option<String>,
 }
 
 /// What happened to the objects of the scene: the metrics' ground truth.
@@ -222,8 +224,7 @@ impl World {
             MoveTarget::Pose(tcp) => {
                 check_pose("pose", tcp)?;
                 let flange = tcp * self.coupler_to_tcp().inverse() * self.flange_to_coupler().inverse();
-                let q = kinematics::inverse(&flange, &self.joints, &self.config.ik)
-                    .or_else(|| kinematics::inverse(&flange, &self.layout.home_joints, &self.config.ik))
+                let q = kinematics::inverse_from(&flange, &[self.joints, self.layout.home_joints], &self.config.ik)
                     .ok_or_else(|| RobotError::Unreachable {
                         reason: format!(
                             "no joint solution for TCP at ({:.3}, {:.3}, {:.3}) m",
@@ -365,7 +366,16 @@ impl World {
             score: 1.0,
         };
         let outcome = self.scene.execute_parallel(&grasp, &self.config.gripper);
-        self.audit.attempts.push(AttemptRecord { tool: ToolId::Parallel, instance: outcome.instance, success: outcome.success });
+        self.audit.attempts.push(AttemptRecord {
+            tool: ToolId::Parallel,
+            instance: outcome.instance,
+            success: outcome.success,
+            failure: match (outcome.success, outcome.failure) {
+                (true, _) => None,
+                (false, Some(f)) => Some(format!("{f:?}")),
+                (false, None) => Some("FrictionTooLow".into()),
+            },
+        });
         self.force = force;
         self.advance(self.config.gripper_time);
         if outcome.success {
@@ -396,11 +406,18 @@ impl World {
         let approach: Vector3<f32> = tcp.rotation * Vector3::x();
         let grasp = VacuumGrasp { point: Point3::from(tcp.translation.vector), normal: -approach, score: 1.0 };
         let outcome = self.scene.execute_vacuum(&grasp, &self.config.cup);
-        if outcome.instance.is_some() {
-            self.audit.attempts.push(AttemptRecord { tool: ToolId::Vacuum, instance: outcome.instance, success: outcome.success });
+        let failure = if outcome.success {
+            None
+        } else if outcome.instance.is_none() {
+            Some("NoObject".to_string())
+        } else if outcome.collision {
+            Some("Collision".to_string())
+        } else if outcome.seal < self.config.cup.success_threshold {
+            Some("NoSeal".to_string())
         } else {
-            self.audit.attempts.push(AttemptRecord { tool: ToolId::Vacuum, instance: None, success: false });
-        }
+            Some("TooHeavy".to_string())
+        };
+        self.audit.attempts.push(AttemptRecord { tool: ToolId::Vacuum, instance: outcome.instance, success: outcome.success, failure });
         self.vacuum_on = true;
         let sealed = if outcome.collision || outcome.instance.is_none() { 0.0 } else { outcome.seal as f64 };
         self.pressure_kpa = self.config.vacuum_supply_kpa * sealed;
