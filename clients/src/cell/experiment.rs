@@ -55,6 +55,8 @@ pub struct SceneResult {
     pub stop: Option<StopReason>,
     pub planning_time_s: f64,
     pub controller_time_s: f64,
+    /// Failed grasps by the physics' reason (e.g. `Collision`, `NoSeal`).
+    pub failures: std::collections::BTreeMap<String, u32>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -91,7 +93,7 @@ pub async fn run_scene<P: PlanSource>(
     policy: Policy,
     ordering: Ordering,
     seed: u64,
-) -> Result<(SceneCounts, super::runner::TrialLog), CellError> {
+) -> Result<(SceneCounts, super::runner::TrialLog, std::collections::BTreeMap<String, u32>), CellError> {
     let arm_cfg = SimArmConfig { seed, ..cfg.arm.clone() };
     let cell = SimCell::new(scene, cfg.layout.clone(), arm_cfg)?;
     let mut arm = cell.arm();
@@ -117,7 +119,11 @@ pub async fn run_scene<P: PlanSource>(
         tool_changes: log.tool_changes,
         cycle_time_s: log.controller_time.as_secs_f64() + log.planning_time.as_secs_f64(),
     };
-    Ok((counts, log))
+    let mut failures = std::collections::BTreeMap::new();
+    for reason in audit.attempts.iter().filter_map(|a| a.failure.clone()) {
+        *failures.entry(reason).or_insert(0) += 1;
+    }
+    Ok((counts, log, failures))
 }
 
 pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConfig) -> Result<ExperimentReport, CellError> {
@@ -150,7 +156,7 @@ pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConf
                     let seed = cfg.seed + k as u64;
                     bar.set_message(format!("{} / {} / {} scene {k}", policy.name(), ordering.name(), set.name));
                     let scene = make_scene(&library, set, seed)?;
-                    let (c, log) = run_scene(planner, scene, cfg, policy, ordering, seed).await?;
+                    let (c, log, failures) = run_scene(planner, scene, cfg, policy, ordering, seed).await?;
                     row.scenes.push(SceneResult {
                         set: set.name.clone(),
                         seed,
@@ -158,6 +164,7 @@ pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConf
                         stop: log.stop,
                         planning_time_s: log.planning_time.as_secs_f64(),
                         controller_time_s: log.controller_time.as_secs_f64(),
+                        failures,
                     });
                     counts.push(c);
                     bar.inc(1);
@@ -220,6 +227,22 @@ pub fn format_table(report: &ExperimentReport) -> String {
             let _ = write!(s, " {} | {:.1} | {:.0} |", m.totals.tool_changes, m.seconds_per_grasp, m.picks_per_hour);
         }
         let _ = writeln!(s);
+    }
+    // Switch-aware ordering against greedy, per switching policy, over all sets.
+    for policy in [Policy::Zscore, Policy::Learned] {
+        let find = |o: Ordering| report.rows.iter().find(|r| r.policy == policy && r.ordering == o && r.skipped.is_none());
+        if let (Some(g), Some(a)) = (find(Ordering::Greedy), find(Ordering::SwitchAware)) {
+            let sum = |r: &RowResult, f: fn(&Summary) -> u32| r.summaries.iter().map(|(_, m)| f(m)).sum::<u32>();
+            let (gc, ac) = (sum(g, |m| m.totals.tool_changes), sum(a, |m| m.totals.tool_changes));
+            let (go, ao) = (sum(g, |m| m.totals.cleared), sum(a, |m| m.totals.cleared));
+            let objects = sum(g, |m| m.totals.objects);
+            let fewer = if gc > 0 { 100.0 * (gc as f64 - ac as f64) / gc as f64 } else { 0.0 };
+            let _ = writeln!(
+                s,
+                "\n{}: switch-aware ordering {ac} tool changes vs greedy {gc} ({fewer:.0}% fewer); objects cleared {ao}/{objects} vs {go}/{objects}",
+                policy.name()
+            );
+        }
     }
     s
 }
