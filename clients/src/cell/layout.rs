@@ -33,6 +33,8 @@ pub struct CellLayout {
     /// Camera eye and look-at point, world frame, m.
     pub camera_eye_world: [f64; 3],
     pub camera_target_world: [f64; 3],
+    /// Azimuth of the image's "up" direction on the table, rad (`multigrasp_sim::camera::look_at`).
+    pub camera_up_azimuth: f64,
     /// Points outside this box are not sent to the planner (the table and what lies on it).
     pub workspace: BaseBox,
     /// Pre-grasp stand-off along the approach, m.
@@ -67,6 +69,8 @@ impl Default for CellLayout {
             bin_region: BaseBox { min: [-0.10, 0.35, 0.0], max: [0.20, 0.65, 1.0] },
             camera_eye_world: [0.05, 0.0, 0.70],
             camera_target_world: [0.0, 0.0, 0.0],
+            // Image up points away from the robot base (−x of the world is the base side).
+            camera_up_azimuth: std::f64::consts::PI,
             workspace: BaseBox { min: [0.25, -0.30, -0.03], max: [0.85, 0.30, 0.35] },
             pregrasp_distance: 0.08,
             lift_height: 0.15,

@@ -513,7 +513,7 @@ impl World {
     pub fn capture(&mut self) -> RobotResult<CameraFrame> {
         let eye = self.layout.camera_eye_world.map(|v| v as f32);
         let target = self.layout.camera_target_world.map(|v| v as f32);
-        let camera_world = look_at(&Point3::from(eye), &Point3::from(target), std::f32::consts::PI);
+        let camera_world = look_at(&Point3::from(eye), &Point3::from(target), self.layout.camera_up_azimuth as f32);
         let seed = self.rng.random();
         let frame = render(&self.scene, self.config.camera, &camera_world, &self.config.camera_noise, seed);
         let k = frame.intrinsics;
