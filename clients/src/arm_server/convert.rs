@@ -173,7 +173,39 @@ pub fn status_to_error(operation: &str, s: &Status, deadline: Duration) -> Robot
             let (field, reason) = message.split_once(": ").unwrap_or(("", &message));
             RobotError::InvalidArgument { field: field.to_string(), reason: reason.to_string() }
         }
-        _ if s.code() == Code::DeadlineExceeded => RobotError::Timeout { operation: operation.to_string(), after: deadline },
+        // tonic reports a client-side deadline expiry as CANCELLED "Timeout expired".
+        _ if s.code() == Code::DeadlineExceeded || (s.code() == Code::Cancelled && message.contains("Timeout expired")) => RobotError::Timeout { operation: operation.to_string(), after: deadline },
         _ => RobotError::Comms { reason: format!("{operation}: {} {message}", s.code()) },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_error_kind_survives_the_wire() {
+        let d = Duration::from_secs(3);
+        let errors = [
+            RobotError::interlock(Interlock::StandOccupied, "station 2 already holds a tool"),
+            RobotError::not_ready("protective stop: x"),
+            RobotError::Unreachable { reason: "far".into() },
+            RobotError::invalid("segments[1].pose", "non-finite pose"),
+            RobotError::Timeout { operation: "MoveJoint".into(), after: d },
+        ];
+        for e in errors {
+            let s = error_to_status(&e);
+            assert_eq!(status_to_error("MoveJoint", &s, d), e, "{s:?}");
+        }
+        assert_eq!(error_to_status(&RobotError::invalid("width", "too wide")).code(), Code::InvalidArgument);
+        assert_eq!(error_to_status(&RobotError::Unreachable { reason: String::new() }).code(), Code::OutOfRange);
+        // A plain transport failure is a comms error; tonic's local deadline is a timeout.
+        assert!(matches!(status_to_error("GetState", &Status::unavailable("connection refused"), d), RobotError::Comms { .. }));
+        assert!(matches!(status_to_error("GetState", &Status::cancelled("Timeout expired"), d), RobotError::Timeout { .. }));
+        let p = Isometry3::from_parts(Translation3::new(0.1, -0.2, 0.3), UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3));
+        let back = pose_from_pb("p", Some(&pose_to_pb(&p))).unwrap();
+        assert!((back.translation.vector - p.translation.vector).norm() < 1e-6 && back.rotation.angle_to(&p.rotation) < 1e-6);
+        assert_eq!(points_from_le(&points_to_le(&[[1.0, 2.0, 3.0]])).unwrap(), vec![[1.0, 2.0, 3.0]]);
+        assert!(points_from_le(&[0u8; 5]).is_err());
     }
 }
