@@ -8,6 +8,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "proto"))
         .collect();
+    // The directory too, so a newly added .proto file reruns the build (cargo watches a
+    // directory's entries recursively).
+    println!("cargo:rerun-if-changed={}", root.join("multigrasp/v1").display());
     for f in &files {
         println!("cargo:rerun-if-changed={}", f.display());
     }
