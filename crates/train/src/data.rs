@@ -383,12 +383,21 @@ fn seed_targets(
         let k = by_id[&(object_of[i] as u32)];
         let inst = &instances[k];
         let labels = &inst.labels;
+        let grasps = labels.points.len() * nv * bins;
         if labels.points.is_empty()
             || labels.num_views != nv
             || labels.num_angles != na
             || labels.num_depths != nd
         {
             continue;
+        }
+        if labels.scores.len() != grasps || labels.widths.len() != grasps {
+            return Err(TrainError::NoData(format!(
+                "object {} labels hold {} scores and {} widths for {grasps} grasps",
+                inst.object_id,
+                labels.scores.len(),
+                labels.widths.len()
+            )));
         }
         let p = sample.points[i];
         // Back to the un-augmented camera frame, then into the object frame.
