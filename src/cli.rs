@@ -19,9 +19,6 @@ use crate::{export, metrics, server};
 #[derive(Parser, Debug)]
 #[command(name = "multigrasp", version, about = "Grasp planning for a dual-gripper (parallel + vacuum) robot cell")]
 pub struct Cli {
-    /// TOML configuration file (see README: Configuration); MULTIGRASP_* variables override it.
-    #[arg(long, global = true, env = "MULTIGRASP_CONFIG")]
-    pub config: Option<PathBuf>,
     /// Log filter, e.g. `info` or `multigrasp=debug`.
     #[arg(long, global = true, env = "RUST_LOG", default_value = "info")]
     pub log: String,
@@ -58,8 +55,25 @@ pub enum Command {
     Demo(DemoArgs),
 }
 
+/// The service configuration file of the commands that plan (serve, health, plan, predict,
+/// demo). Not a global flag: `train --config` names a training configuration instead.
+#[derive(Args, Debug, Default)]
+pub struct ServiceConfigArg {
+    /// TOML configuration file (see README: Configuration); MULTIGRASP_* variables override it.
+    #[arg(long = "config", env = "MULTIGRASP_CONFIG")]
+    pub path: Option<PathBuf>,
+}
+
+impl ServiceConfigArg {
+    pub fn load(&self) -> Result<Config> {
+        Ok(Config::load(self.path.as_deref())?)
+    }
+}
+
 #[derive(Args, Debug)]
 pub struct DemoArgs {
+    #[command(flatten)]
+    pub config: ServiceConfigArg,
     /// Planner to serve (overrides planner.kind).
     #[arg(long, value_enum)]
     pub planner: Option<PlannerKind>,
@@ -91,6 +105,8 @@ pub struct ModelInfoArgs {
 
 #[derive(Args, Debug)]
 pub struct PredictArgs {
+    #[command(flatten)]
+    pub config: ServiceConfigArg,
     #[arg(long, default_value = "data/sim")]
     pub data: PathBuf,
     /// Prediction directory to write (read by `evaluate --predictions`).
@@ -136,6 +152,8 @@ pub struct SyntheticArgs {
 
 #[derive(Args, Debug)]
 pub struct ServeArgs {
+    #[command(flatten)]
+    pub config: ServiceConfigArg,
     /// gRPC listen address (overrides server.listen).
     #[arg(long)]
     pub listen: Option<SocketAddr>,
@@ -152,6 +170,8 @@ pub struct ServeArgs {
 
 #[derive(Args, Debug)]
 pub struct HealthArgs {
+    #[command(flatten)]
+    pub config: ServiceConfigArg,
     /// Address to probe; default server.health_listen if set, else server.listen (a
     /// wildcard bind is probed on loopback).
     #[arg(long)]
@@ -191,6 +211,8 @@ pub enum SwitchingChoice {
 
 #[derive(Args, Debug)]
 pub struct PlanArgs {
+    #[command(flatten)]
+    pub config: ServiceConfigArg,
     /// Cloud in the camera frame, metres: .ply, .pcd or .npy (N×3 float).
     #[arg(long)]
     pub input: PathBuf,
@@ -219,9 +241,9 @@ pub fn init_tracing(filter: &str) {
 
 pub fn run(cli: Cli) -> Result<()> {
     init_tracing(&cli.log);
-    let mut config = Config::load(cli.config.as_deref())?;
     match cli.command {
         Command::Serve(args) => {
+            let mut config = args.config.load()?;
             if let Some(a) = args.listen {
                 config.server.listen = a;
             }
@@ -236,15 +258,16 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             serve(config)
         }
-        Command::Health(args) => health(config, args),
-        Command::Plan(args) => plan(config, args),
-        Command::Demo(args) => demo(config, args),
+        Command::Health(args) => health(args.config.load()?, args),
+        Command::Plan(args) => plan(args.config.load()?, args),
+        Command::Demo(args) => demo(args.config.load()?, args),
         Command::Dataset(cmd) => multigrasp_sim::cli::run_dataset(cmd),
         Command::Model(ModelCommand::Info(args)) => model_info(args),
         Command::Evaluate(args) => multigrasp_sim::cli::run_evaluate(args),
         Command::Train(args) => multigrasp_train::cli::run_train(&args).context("training"),
         Command::Predict(args) if !args.servers.is_empty() => predict_via_server(args),
         Command::Predict(args) => {
+            let mut config = args.config.load()?;
             if let Some(p) = args.planner {
                 config.planner.kind = p;
             }
