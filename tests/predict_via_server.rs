@@ -11,9 +11,7 @@ use multigrasp::planner::build_planner;
 use multigrasp::predict::{predict_dataset, predict_dataset_via_server};
 use multigrasp_clients::planner::{ClientConfig, PlannerClient};
 use multigrasp_sim::dataset::{DatasetConfig, DatasetWriter};
-use multigrasp_sim::labels::LabelConfig;
-use multigrasp_sim::objects::LibraryConfig;
-use multigrasp_sim::scene::{SceneConfig, SceneSplit};
+use multigrasp_sim::scene::SceneSplit;
 
 /// Every file under `dir`, relative path → bytes, sorted.
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
@@ -38,13 +36,7 @@ fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
 async fn in_process_and_via_server_predictions_are_identical() {
     let data = tempfile::tempdir().unwrap();
     // A tiny dataset: one test scene of few objects, two views, coarse labels.
-    let cfg = DatasetConfig {
-        library: LibraryConfig { seen_per_family: 1, similar_per_family: 1, novel_per_family: 1, ..LibraryConfig::default() },
-        scene: SceneConfig { min_objects: 3, max_objects: 4, ..SceneConfig::default() },
-        labels: LabelConfig::coarse(),
-        views_per_scene: 2,
-        ..DatasetConfig::default()
-    };
+    let cfg = DatasetConfig { views_per_scene: 2, ..DatasetConfig::preview() };
     let camera = cfg.cameras[0];
     let data_path = data.path().to_path_buf();
     tokio::task::spawn_blocking(move || {

@@ -53,6 +53,29 @@ impl Default for DatasetConfig {
     }
 }
 
+impl DatasetConfig {
+    /// A preview dataset for smoke tests and trying the pipeline in seconds: one object per
+    /// family and split, 4–5 objects per scene, one view, the coarse label grid.
+    pub fn preview() -> Self {
+        DatasetConfig {
+            library: LibraryConfig {
+                seen_per_family: 1,
+                similar_per_family: 1,
+                novel_per_family: 1,
+                ..LibraryConfig::default()
+            },
+            scene: SceneConfig {
+                min_objects: 4,
+                max_objects: 5,
+                ..SceneConfig::default()
+            },
+            labels: LabelConfig::coarse(),
+            views_per_scene: 1,
+            ..DatasetConfig::default()
+        }
+    }
+}
+
 /// First scene id of each split: train 0…, test_seen 1000…, test_similar 2000…, test_novel 3000….
 pub fn scene_id(split: SceneSplit, index: u32) -> u32 {
     let base = match split {
@@ -732,29 +755,10 @@ impl Dataset {
 mod tests {
     use super::*;
 
-    fn small_config() -> DatasetConfig {
-        DatasetConfig {
-            library: LibraryConfig {
-                seen_per_family: 1,
-                similar_per_family: 1,
-                novel_per_family: 1,
-                ..LibraryConfig::default()
-            },
-            scene: SceneConfig {
-                min_objects: 3,
-                max_objects: 4,
-                ..SceneConfig::default()
-            },
-            labels: LabelConfig::coarse(),
-            views_per_scene: 1,
-            ..DatasetConfig::default()
-        }
-    }
-
     #[test]
     fn dataset_round_trip_and_resume() {
         let dir = tempfile::tempdir().unwrap();
-        let cfg = small_config();
+        let cfg = DatasetConfig::preview();
         let (writer, computed) = DatasetWriter::create(dir.path(), cfg.clone(), false).unwrap();
         assert_eq!(computed, writer.library().objects.len());
         let report = writer.generate(&[SceneSplit::Train], 1).unwrap();

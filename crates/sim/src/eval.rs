@@ -622,8 +622,6 @@ pub fn evaluate_dataset(
 mod tests {
     use super::*;
     use crate::dataset::{DatasetConfig, DatasetWriter};
-    use crate::objects::LibraryConfig;
-    use crate::scene::SceneConfig;
     use nalgebra::{Point3, Vector3};
 
     #[test]
@@ -658,22 +656,7 @@ mod tests {
     #[test]
     fn ground_truth_scores_high_and_noise_scores_low() {
         let dir = tempfile::tempdir().unwrap();
-        let cfg = DatasetConfig {
-            library: LibraryConfig {
-                seen_per_family: 1,
-                similar_per_family: 1,
-                novel_per_family: 1,
-                ..LibraryConfig::default()
-            },
-            scene: SceneConfig {
-                min_objects: 4,
-                max_objects: 5,
-                ..SceneConfig::default()
-            },
-            labels: crate::labels::LabelConfig::coarse(),
-            views_per_scene: 1,
-            ..DatasetConfig::default()
-        };
+        let cfg = DatasetConfig::preview();
         let (w, _) = DatasetWriter::create(dir.path(), cfg.clone(), false).unwrap();
         w.generate(&[SceneSplit::TestSeen], 1).unwrap();
         let ds = Dataset::open(dir.path()).unwrap();

@@ -4,29 +4,13 @@
 use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNetConfig, WeightsOrigin};
 use multigrasp_sim::dataset::{DatasetConfig, DatasetWriter};
 use multigrasp_sim::labels::LabelConfig;
-use multigrasp_sim::objects::LibraryConfig;
-use multigrasp_sim::scene::{SceneConfig, SceneSplit};
+use multigrasp_sim::scene::SceneSplit;
 use multigrasp_train::config::{AugmentConfig, SeedConfig};
 use multigrasp_train::{RunOptions, Task, TrainConfig, train};
 
 fn tiny_dataset(dir: &std::path::Path) -> LabelConfig {
-    let labels = LabelConfig::coarse();
-    let cfg = DatasetConfig {
-        library: LibraryConfig {
-            seen_per_family: 1,
-            similar_per_family: 1,
-            novel_per_family: 1,
-            ..LibraryConfig::default()
-        },
-        scene: SceneConfig {
-            min_objects: 4,
-            max_objects: 5,
-            ..SceneConfig::default()
-        },
-        labels: labels.clone(),
-        views_per_scene: 1,
-        ..DatasetConfig::default()
-    };
+    let cfg = DatasetConfig::preview();
+    let labels = cfg.labels.clone();
     let (w, _) = DatasetWriter::create(dir, cfg, false).unwrap();
     w.generate(&[SceneSplit::Train], 1).unwrap();
     labels
