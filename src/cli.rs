@@ -483,3 +483,22 @@ fn model_info(args: ModelInfoArgs) -> Result<()> {
     println!("{:<40} {:>12.3}", "total", total as f64 / 1e9);
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn train_config_is_the_training_config_and_serve_config_the_service_one() {
+        let cli = Cli::try_parse_from(["multigrasp", "train", "--config", "configs/train/default.toml"]).unwrap();
+        match cli.command {
+            Command::Train(a) => assert_eq!(a.config.as_deref(), Some(std::path::Path::new("configs/train/default.toml"))),
+            other => panic!("parsed as {other:?}"),
+        }
+        let cli = Cli::try_parse_from(["multigrasp", "serve", "--config", "mg.toml", "--no-metrics"]).unwrap();
+        match cli.command {
+            Command::Serve(a) => assert_eq!(a.config.path.as_deref(), Some(std::path::Path::new("mg.toml"))),
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+}
