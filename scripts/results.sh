@@ -4,6 +4,10 @@
 #
 #   scripts/results.sh                       # analytic planner + the embedded default model
 #   MODELS="multitask-nopcgrad=runs/nopcgrad/model.safetensors" scripts/results.sh
+#   MODELS="single-task-parallel=runs/parallel/model.safetensors@parallel" scripts/results.sh
+#
+# A model entry is name=checkpoint[@gripper]; with @gripper only that gripper's rows are
+# printed (a single-task model's other head is untrained).
 #
 # Environment: DATA (dataset root, default data/sim), BIN (multigrasp binary, default
 # target/release/multigrasp, built if missing), OUT (work directory, default data/results).
@@ -33,16 +37,21 @@ files=()
 files+=("$(run analytic analytic | tail -1)")
 files+=("$(run multitask multigraspnet | tail -1)")
 for spec in ${MODELS:-}; do
-  files+=("$(run "${spec%%=*}" multigraspnet "${spec#*=}" | tail -1)")
+  name=${spec%%=*} ckpt=${spec#*=} only=both
+  if [[ "$ckpt" == *@* ]]; then only=${ckpt##*@}; ckpt=${ckpt%@*}; fi
+  files+=("$(run "$name" multigraspnet "$ckpt" | tail -1)@$only")
 done
 python3 - "${files[@]}" <<'PY'
 import json, sys
 print("| method | gripper | seen AP | AP0.8 | AP0.4 | similar AP | AP0.8 | AP0.4 | novel AP | AP0.8 | AP0.4 |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")
-for path in sys.argv[1:]:
+for arg in sys.argv[1:]:
+    path, _, only = arg.partition("@")
     r = json.load(open(path))
     by = {s["split"]: s for s in r["splits"]}
     for g in ("parallel", "vacuum"):
+        if only not in ("", "both", g):
+            continue
         cells = []
         for split in ("test_seen", "test_similar", "test_novel"):
             m = by.get(split, {}).get(g)
