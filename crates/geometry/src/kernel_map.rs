@@ -14,9 +14,6 @@ use crate::error::{GeometryError, Result};
 
 /// Largest odd kernel size accepted (MinkUNet uses 5 and 3; 7³ = 343 offsets is already large).
 pub const MAX_KERNEL_SIZE: u32 = 9;
-/// Rows handled per parallel task when building submanifold maps: large enough to amortise
-/// task overhead, small enough to balance two to sixteen cores on a 20 000-voxel frame.
-const ROWS_PER_TASK: usize = 512;
 
 /// The voxels of a sparse tensor at one tensor stride, sorted by `(batch, z, y, x)`.
 #[derive(Debug, Clone)]
@@ -160,38 +157,65 @@ impl CoordinateSet {
             // A parent is never farther from zero than its child, so it is always packable.
             (pack(b, p).unwrap_or(key), xyz, p)
         };
-        let mut coarse_keys: Vec<u64> = self.keys.iter().map(|&k| parent(k).0).collect();
+        // Parent key and kernel offset of every fine voxel.
+        let parents: Vec<(u64, usize)> = self
+            .keys
+            .iter()
+            .map(|&key| {
+                let (pkey, xyz, p) = parent(key);
+                let d = [0, 1, 2].map(|a| ((xyz[a] - p[a]) / s) as usize);
+                (pkey, d[0] + 2 * (d[1] + 2 * d[2]))
+            })
+            .collect();
+        let mut coarse_keys: Vec<u64> = parents.iter().map(|&(pkey, _)| pkey).collect();
         coarse_keys.sort_unstable();
         coarse_keys.dedup();
         let coarse = CoordinateSet::from_sorted_unique_keys(coarse_keys, coarse_stride);
 
+        // Counting sort by offset. Within one offset the fine voxel is parent + offset, so
+        // visiting fine voxels in order visits their parents in order: every offset comes out
+        // sorted by output without a sort.
         const VOLUME: usize = 8;
-        let mut per_offset: Vec<Vec<(u32, u32)>> = vec![Vec::new(); VOLUME];
-        for (i, &key) in self.keys.iter().enumerate() {
-            let (pkey, xyz, p) = parent(key);
-            let d = [0, 1, 2].map(|a| ((xyz[a] - p[a]) / s) as usize);
-            let k = d[0] + 2 * (d[1] + 2 * d[2]);
+        let mut ranges = vec![0usize; VOLUME + 1];
+        for &(_, k) in &parents {
+            ranges[k + 1] += 1;
+        }
+        for k in 0..VOLUME {
+            ranges[k + 1] += ranges[k];
+        }
+        let mut cursor: [usize; VOLUME] = [0, 1, 2, 3, 4, 5, 6, 7].map(|k| ranges[k]);
+        let mut in_indices = vec![0u32; self.len()];
+        let mut out_indices = vec![0u32; self.len()];
+        for (i, &(pkey, k)) in parents.iter().enumerate() {
+            // Every parent key is in the coarse set by construction.
             let out = coarse.index_of_key(pkey).unwrap_or_default() as u32;
-            per_offset[k].push((out, i as u32));
+            in_indices[cursor[k]] = i as u32;
+            out_indices[cursor[k]] = out;
+            cursor[k] += 1;
         }
-        for list in &mut per_offset {
-            list.sort_unstable();
-        }
-        let offsets = kernel_offsets(2, self.stride);
-        let map = KernelMap::from_lists(
-            KernelMapKind::Strided,
-            2,
-            self.stride,
-            coarse_stride,
-            self.len(),
-            coarse.len(),
-            offsets,
-            per_offset,
-        );
+        let map = KernelMap {
+            kind: KernelMapKind::Strided,
+            kernel_size: 2,
+            in_stride: self.stride,
+            out_stride: coarse_stride,
+            num_in: self.len(),
+            num_out: coarse.len(),
+            offsets: kernel_offsets(2, self.stride),
+            ranges,
+            in_indices,
+            out_indices,
+        };
         Ok((coarse, map))
     }
 
     /// The submanifold kernel map of odd kernel size `kernel_size` (input set = output set).
+    ///
+    /// Offsets `k` and `V − 1 − k` are mirror images (`d` and `−d`), and adding a constant
+    /// to every coordinate of a batch keeps the voxel order, so the pairs of `−d` are those of
+    /// `d` swapped, in the same order; the centre offset is the identity. Only the offsets
+    /// below the centre are searched: a counting pass sizes every offset, then a second pass
+    /// writes each pair and its mirror straight into the final arrays (no per-offset lists,
+    /// no concatenation).
     pub fn submanifold_map(&self, kernel_size: u32) -> Result<KernelMap> {
         if kernel_size.is_multiple_of(2) || kernel_size > MAX_KERNEL_SIZE {
             return Err(GeometryError::InvalidCount {
@@ -202,81 +226,174 @@ impl CoordinateSet {
         }
         let kk = kernel_size as usize;
         let volume = kk * kk * kk;
+        let centre = volume / 2;
         let offsets = kernel_offsets(kernel_size, self.stride);
         let xs: Vec<i32> = self.keys.iter().map(|&k| key_x(k)).collect();
-        let row_ids: Vec<usize> = (0..self.num_rows()).collect();
+        // Group g = i_y + K·i_z is one neighbour row; it holds the offsets K·g .. K·g + K
+        // (one per i_x). The groups below the centre group are searched in full, the centre
+        // group for i_x < K/2; all other offsets are mirrors or the centre.
+        let centre_group = centre / kk;
+        let searched: Vec<(usize, usize)> = (0..=centre_group)
+            .map(|g| (g, if g == centre_group { kk / 2 } else { kk }))
+            .collect();
 
-        let chunks: Vec<Vec<Vec<(u32, u32)>>> = row_ids
-            .par_chunks(ROWS_PER_TASK)
-            .map(|rows| {
-                let mut lists: Vec<Vec<(u32, u32)>> = vec![Vec::new(); volume];
-                for &r in rows {
-                    self.submanifold_row(r, kk, &offsets, &xs, &mut lists);
-                }
-                lists
+        let counts: Vec<Vec<usize>> = searched
+            .par_iter()
+            .map(|&(g, nx)| {
+                let mut count = vec![0usize; nx];
+                self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, _, _| count[ix] += 1);
+                count
             })
             .collect();
-        let mut per_offset: Vec<Vec<(u32, u32)>> = vec![Vec::new(); volume];
-        for (k, list) in per_offset.iter_mut().enumerate() {
-            list.reserve(chunks.iter().map(|c| c[k].len()).sum());
-            for chunk in &chunks {
-                list.extend_from_slice(&chunk[k]);
+        let mut sizes = vec![0usize; volume];
+        for (&(g, _), count) in searched.iter().zip(&counts) {
+            for (ix, &n) in count.iter().enumerate() {
+                sizes[kk * g + ix] = n;
+                sizes[volume - 1 - (kk * g + ix)] = n;
             }
         }
-        Ok(KernelMap::from_lists(
-            KernelMapKind::Submanifold,
+        sizes[centre] = self.len();
+        let mut ranges = Vec::with_capacity(volume + 1);
+        ranges.push(0);
+        for n in sizes {
+            ranges.push(ranges[ranges.len() - 1] + n);
+        }
+        let total = ranges[volume];
+        let mut in_indices = vec![0u32; total];
+        let mut out_indices = vec![0u32; total];
+
+        // Disjoint pieces: groups 0 .. centre_group, then the centre group split at the centre
+        // offset into (below, centre, above), then the remaining groups. The mirror of group
+        // g < centre_group is group K² − 1 − g, i.e. piece K² + 1 − g; the mirror of the lower
+        // centre piece (centre_group) is the upper one (centre_group + 2), by the same formula.
+        let mut bounds: Vec<usize> = (0..=centre_group).map(|g| ranges[kk * g]).collect();
+        bounds.extend([ranges[centre], ranges[centre + 1]]);
+        bounds.extend((centre_group + 1..=kk * kk).map(|g| ranges[kk * g]));
+        let mut in_pieces = split_at_bounds(&mut in_indices, &bounds);
+        let mut out_pieces = split_at_bounds(&mut out_indices, &bounds);
+        let mut tasks = Vec::with_capacity(searched.len());
+        for &(g, nx) in &searched {
+            let mirror = kk * kk + 1 - g;
+            let pieces = (
+                in_pieces[g].take(),
+                out_pieces[g].take(),
+                in_pieces[mirror].take(),
+                out_pieces[mirror].take(),
+            );
+            if let (Some(own_in), Some(own_out), Some(mir_in), Some(mir_out)) = pieces {
+                tasks.push((g, nx, own_in, own_out, mir_in, mir_out));
+            }
+        }
+        if let (Some(ids_in), Some(ids_out)) = (
+            in_pieces[centre_group + 1].take(),
+            out_pieces[centre_group + 1].take(),
+        ) {
+            for (v, (a, b)) in ids_in.iter_mut().zip(ids_out.iter_mut()).enumerate() {
+                (*a, *b) = (v as u32, v as u32);
+            }
+        }
+        tasks
+            .into_par_iter()
+            .for_each(|(g, nx, own_in, own_out, mir_in, mir_out)| {
+                // Write cursors, relative to the piece starts: offset K·g + i_x in the own
+                // piece, its mirror V − 1 − K·g − i_x in the mirror piece.
+                let own_start = ranges[kk * g];
+                let mir_start = ranges[volume - kk * g - nx];
+                let mut own: Vec<usize> =
+                    (0..nx).map(|ix| ranges[kk * g + ix] - own_start).collect();
+                let mut mir: Vec<usize> = (0..nx)
+                    .map(|ix| ranges[volume - 1 - kk * g - ix] - mir_start)
+                    .collect();
+                // The counting pass ran the same deterministic merge, so every cursor stays
+                // inside its offset's range.
+                self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, i, j| {
+                    own_in[own[ix]] = j;
+                    own_out[own[ix]] = i;
+                    own[ix] += 1;
+                    mir_in[mir[ix]] = i;
+                    mir_out[mir[ix]] = j;
+                    mir[ix] += 1;
+                });
+            });
+
+        Ok(KernelMap {
+            kind: KernelMapKind::Submanifold,
             kernel_size,
-            self.stride,
-            self.stride,
-            self.len(),
-            self.len(),
+            in_stride: self.stride,
+            out_stride: self.stride,
+            num_in: self.len(),
+            num_out: self.len(),
             offsets,
-            per_offset,
-        ))
+            ranges,
+            in_indices,
+            out_indices,
+        })
     }
 
-    /// Appends the `(out, in)` pairs of every output voxel of row `r` to `lists`, by offset.
-    fn submanifold_row(
+    /// Calls `emit(i_x, out, in)` for every pair of the offsets `K·g + i_x`, `i_x < nx`, of
+    /// neighbour-row group `g`, in ascending output order (hence, per offset, ascending input
+    /// order too).
+    #[inline]
+    fn merge_neighbour_row<F: FnMut(usize, u32, u32)>(
         &self,
-        r: usize,
+        g: usize,
+        nx: usize,
         kk: usize,
         offsets: &[[i32; 3]],
         xs: &[i32],
-        lists: &mut [Vec<(u32, u32)>],
+        mut emit: F,
     ) {
-        let (a0, a1) = (self.row_starts[r] as usize, self.row_starts[r + 1] as usize);
-        let (batch, [_, y, z]) = unpack(self.keys[a0]);
-        for iz in 0..kk {
-            for iy in 0..kk {
-                let k0 = kk * (iy + kk * iz);
-                let [_, dy, dz] = offsets[k0];
-                // Rows outside the packable range hold no voxel.
-                let Some(nkey) = pack(batch, [0, y + dy, z + dz]) else {
-                    continue;
-                };
-                let Some((b0, b1)) = self.row_range(row_of(nkey)) else {
-                    continue;
-                };
-                // One merge pass serves every x offset: for output voxel i, the inputs of row
-                // (y+dy, z+dz) with x in [x_i − h·s, x_i + h·s] sit in a sliding window.
-                let (reach, s) = (offsets[k0][0], self.stride as i32);
-                let mut j0 = b0;
-                for i in a0..a1 {
-                    let lo = xs[i] + reach;
-                    while j0 < b1 && xs[j0] < lo {
-                        j0 += 1;
-                    }
-                    let mut j = j0;
-                    while j < b1 && xs[j] <= xs[i] - reach {
-                        // Coordinates are multiples of s, so the quotient is exact.
-                        let ix = ((xs[j] - lo) / s) as usize;
-                        lists[k0 + ix].push((i as u32, j as u32));
-                        j += 1;
-                    }
+        if nx == 0 {
+            return;
+        }
+        let [reach, dy, dz] = offsets[kk * g];
+        // Strides are powers of two and coordinates multiples of the stride: x differences
+        // divide exactly by a shift.
+        let shift = self.stride.trailing_zeros();
+        let top = reach + ((nx as i32 - 1) << shift);
+        for r in 0..self.num_rows() {
+            let (a0, a1) = (self.row_starts[r] as usize, self.row_starts[r + 1] as usize);
+            let (batch, [_, y, z]) = unpack(self.keys[a0]);
+            // Rows outside the packable range hold no voxel.
+            let (Some(ny), Some(nz)) = (y.checked_add(dy), z.checked_add(dz)) else {
+                continue;
+            };
+            let Some(nkey) = pack(batch, [0, ny, nz]) else {
+                continue;
+            };
+            let Some((b0, b1)) = self.row_range(row_of(nkey)) else {
+                continue;
+            };
+            // One merge pass serves every x offset: for output voxel i, the inputs of the
+            // neighbour row with x in [x_i + reach, x_i + top] sit in a sliding window.
+            let mut j0 = b0;
+            for i in a0..a1 {
+                let lo = xs[i] + reach;
+                let hi = xs[i] + top;
+                while j0 < b1 && xs[j0] < lo {
+                    j0 += 1;
+                }
+                let mut j = j0;
+                while j < b1 && xs[j] <= hi {
+                    emit(((xs[j] - lo) >> shift) as usize, i as u32, j as u32);
+                    j += 1;
                 }
             }
         }
     }
+}
+
+/// Splits `data` at the ascending absolute positions `bounds` (first 0, last `data.len()`)
+/// into `bounds.len() − 1` consecutive pieces.
+fn split_at_bounds<'a>(data: &'a mut [u32], bounds: &[usize]) -> Vec<Option<&'a mut [u32]>> {
+    let mut pieces = Vec::with_capacity(bounds.len().saturating_sub(1));
+    let mut rest = data;
+    for w in bounds.windows(2) {
+        let (piece, tail) = std::mem::take(&mut rest).split_at_mut(w[1] - w[0]);
+        pieces.push(Some(piece));
+        rest = tail;
+    }
+    pieces
 }
 
 /// Kernel offsets in MinkowskiEngine's order, in stride-1 voxel units.
@@ -308,7 +425,7 @@ pub enum KernelMapKind {
 }
 
 /// Input/output index pairs per kernel offset, stored as one CSR over offsets. Within one
-/// offset, pairs are sorted by output index (then input index).
+/// offset, pairs are sorted by output index, and input indices increase with them.
 #[derive(Debug, Clone)]
 pub struct KernelMap {
     kind: KernelMapKind,
@@ -324,69 +441,46 @@ pub struct KernelMap {
 }
 
 impl KernelMap {
-    #[allow(clippy::too_many_arguments)]
-    fn from_lists(
-        kind: KernelMapKind,
-        kernel_size: u32,
-        in_stride: u32,
-        out_stride: u32,
-        num_in: usize,
-        num_out: usize,
-        offsets: Vec<[i32; 3]>,
-        lists: Vec<Vec<(u32, u32)>>,
-    ) -> Self {
-        let total = lists.iter().map(Vec::len).sum();
-        let mut ranges = Vec::with_capacity(lists.len() + 1);
-        let mut in_indices = Vec::with_capacity(total);
-        let mut out_indices = Vec::with_capacity(total);
-        ranges.push(0);
-        for list in lists {
-            for (o, i) in list {
-                out_indices.push(o);
-                in_indices.push(i);
-            }
-            ranges.push(in_indices.len());
-        }
-        Self {
-            kind,
-            kernel_size,
-            in_stride,
-            out_stride,
-            num_in,
-            num_out,
-            offsets,
-            ranges,
-            in_indices,
-            out_indices,
-        }
-    }
-
-    /// The map of the transposed convolution: inputs and outputs swapped, re-sorted by output.
+    /// The map of the transposed convolution: inputs and outputs swapped, sorted by output.
+    ///
+    /// Every map built here lists, within one offset, pairs with increasing outputs *and*
+    /// increasing inputs (input = output + offset keeps the voxel order), so the swap is
+    /// already sorted; an offset that is not (which no constructor produces) is re-sorted.
     pub fn transposed(&self) -> KernelMap {
-        let lists = (0..self.volume())
-            .map(|k| {
-                let (ins, outs) = self.pairs(k);
-                let mut list: Vec<(u32, u32)> =
-                    ins.iter().zip(outs).map(|(&i, &o)| (i, o)).collect();
+        let mut in_indices = self.out_indices.clone();
+        let mut out_indices = self.in_indices.clone();
+        for k in 0..self.volume() {
+            let (a, b) = (self.ranges[k], self.ranges[k + 1]);
+            if !out_indices[a..b].windows(2).all(|w| w[0] < w[1]) {
+                let mut list: Vec<(u32, u32)> = out_indices[a..b]
+                    .iter()
+                    .copied()
+                    .zip(in_indices[a..b].iter().copied())
+                    .collect();
                 list.sort_unstable();
-                list
-            })
-            .collect();
+                for (n, (o, i)) in list.into_iter().enumerate() {
+                    out_indices[a + n] = o;
+                    in_indices[a + n] = i;
+                }
+            }
+        }
         let kind = match self.kind {
             KernelMapKind::Strided => KernelMapKind::Transposed,
             KernelMapKind::Transposed => KernelMapKind::Strided,
             KernelMapKind::Submanifold => KernelMapKind::Submanifold,
         };
-        KernelMap::from_lists(
+        KernelMap {
             kind,
-            self.kernel_size,
-            self.out_stride,
-            self.in_stride,
-            self.num_out,
-            self.num_in,
-            self.offsets.clone(),
-            lists,
-        )
+            kernel_size: self.kernel_size,
+            in_stride: self.out_stride,
+            out_stride: self.in_stride,
+            num_in: self.num_out,
+            num_out: self.num_in,
+            offsets: self.offsets.clone(),
+            ranges: self.ranges.clone(),
+            in_indices,
+            out_indices,
+        }
     }
 
     /// Convolution kind.
@@ -521,7 +615,89 @@ mod tests {
             let (i, o) = map.pairs(k);
             let pairs: Vec<(u32, u32)> = o.iter().copied().zip(i.iter().copied()).collect();
             assert!(pairs.windows(2).all(|w| w[0] < w[1]));
+            // The invariant `transposed` relies on: inputs increase with outputs.
+            assert!(i.windows(2).all(|w| w[0] < w[1]));
         }
+    }
+
+    #[test]
+    fn submanifold_mirror_offsets_are_swapped_pairs() {
+        // Counting pass + mirrored write: offset V−1−k holds offset k's pairs swapped, the
+        // centre is the identity, and offset sizes add up.
+        let coords: Vec<[i32; 4]> = (0..60)
+            .map(|n| [n % 2, (n * 7) % 11 - 5, (n * 5) % 9 - 4, (n * 3) % 7 - 3])
+            .collect();
+        let set = CoordinateSet::from_coords(&coords, 1).unwrap();
+        for kernel in [1, 3, 5, 7, 9] {
+            let map = set.submanifold_map(kernel).unwrap();
+            let v = map.volume();
+            assert_eq!(map.pairs(v / 2).0, map.pairs(v / 2).1);
+            assert_eq!(map.pairs(v / 2).0.len(), set.len());
+            for k in 0..v {
+                let (i, o) = map.pairs(k);
+                let (mi, mo) = map.pairs(v - 1 - k);
+                assert_eq!((i, o), (mo, mi));
+            }
+            let total: usize = (0..v).map(|k| map.pairs(k).0.len()).sum();
+            assert_eq!(total, map.num_pairs());
+            assert_eq!(
+                as_sets(&map),
+                brute_force(&set, &set, &kernel_offsets(kernel, 1))
+            );
+        }
+    }
+
+    #[test]
+    fn submanifold_map_at_the_coordinate_limits() {
+        use crate::coords::{COORD_MAX, COORD_MIN};
+        let coords = [
+            [0, COORD_MIN, COORD_MIN, COORD_MIN],
+            [0, COORD_MIN + 1, COORD_MIN, COORD_MIN],
+            [0, COORD_MAX, COORD_MAX, COORD_MAX],
+            [0, COORD_MAX - 1, COORD_MAX - 2, COORD_MAX],
+            [3, COORD_MAX, COORD_MAX, COORD_MAX],
+        ];
+        let set = CoordinateSet::from_coords(&coords, 1).unwrap();
+        for kernel in [3, 5] {
+            let map = set.submanifold_map(kernel).unwrap();
+            assert_eq!(
+                as_sets(&map),
+                brute_force(&set, &set, &kernel_offsets(kernel, 1))
+            );
+            assert_sorted_by_out(&map);
+        }
+    }
+
+    #[test]
+    fn empty_set_has_empty_maps() {
+        let set = CoordinateSet::from_coords(&[], 1).unwrap();
+        let map = set.submanifold_map(5).unwrap();
+        assert_eq!((map.volume(), map.num_pairs()), (125, 0));
+        let (coarse, down) = set.downsample().unwrap();
+        assert!(coarse.is_empty());
+        assert_eq!((down.volume(), down.num_pairs()), (8, 0));
+        assert_eq!(down.transposed().num_pairs(), 0);
+    }
+
+    #[test]
+    fn transposed_resorts_an_unsorted_offset() {
+        // No constructor yields such a map; `transposed` still sorts it by output.
+        let map = KernelMap {
+            kind: KernelMapKind::Strided,
+            kernel_size: 2,
+            in_stride: 1,
+            out_stride: 2,
+            num_in: 3,
+            num_out: 2,
+            offsets: kernel_offsets(2, 1),
+            ranges: vec![0, 3, 3, 3, 3, 3, 3, 3, 3],
+            in_indices: vec![2, 0, 1],
+            out_indices: vec![0, 1, 1],
+        };
+        let up = map.transposed();
+        assert_eq!(up.kind(), KernelMapKind::Transposed);
+        assert_eq!((up.num_in(), up.num_out()), (2, 3));
+        assert_eq!(up.pairs(0), (&[1u32, 1, 0][..], &[0u32, 1, 2][..]));
     }
 
     #[test]
