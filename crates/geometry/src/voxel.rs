@@ -46,33 +46,35 @@ impl Voxelization {
             });
         }
         let inv = 1.0 / voxel_size as f64;
-        let mut keyed: Vec<(u64, u32)> = Vec::with_capacity(total);
+        let mut point_keys: Vec<u64> = Vec::with_capacity(total);
         let mut batch_point_offsets = Vec::with_capacity(clouds.len() + 1);
         batch_point_offsets.push(0);
         for (batch, cloud) in clouds.iter().enumerate() {
             check_finite(cloud, "point cloud")?;
-            let base = keyed.len();
+            let base = point_keys.len();
             for (i, p) in cloud.iter().enumerate() {
-                // f64 keeps floor() exact at voxel boundaries for any f32 input.
-                let q = |c: f32| (c as f64 * inv).floor() as i64;
+                let q = |c: f32| floor_to_i64(c as f64 * inv);
                 let key = pack_checked(batch, [q(p[0]), q(p[1]), q(p[2])], base + i)?;
-                keyed.push((key, (base + i) as u32));
+                point_keys.push(key);
             }
-            batch_point_offsets.push(keyed.len());
+            batch_point_offsets.push(point_keys.len());
         }
-        // Sorting (key, index) pairs puts each voxel's lowest-index point first.
-        keyed.sort_unstable();
+        // Ordering points by (key, index) puts each voxel's lowest-index point first.
+        let order = sorted_order(&point_keys);
 
         let mut keys = Vec::new();
         let mut point_to_voxel = vec![0u32; total];
         let mut voxel_to_point = Vec::new();
         let mut voxel_point_offsets = vec![0u32];
         let mut voxel_points = Vec::with_capacity(total);
-        for (n, &(key, point)) in keyed.iter().enumerate() {
-            if n == 0 || keyed[n - 1].0 != key {
-                if n > 0 {
+        let mut previous = None;
+        for &point in &order {
+            let key = point_keys[point as usize];
+            if previous != Some(key) {
+                if previous.is_some() {
                     voxel_point_offsets.push(voxel_points.len() as u32);
                 }
+                previous = Some(key);
                 keys.push(key);
                 voxel_to_point.push(point);
             }
@@ -150,6 +152,82 @@ impl Voxelization {
     }
 }
 
+/// `floor(t)` as an integer (saturating far outside the `i64` range, where the packing rejects
+/// it anyway). Cheaper than `f64::floor`, a libm call on baseline x86-64. f64 keeps the
+/// quantisation exact at voxel boundaries for any f32 input.
+#[inline]
+fn floor_to_i64(t: f64) -> i64 {
+    let q = t as i64;
+    q.saturating_sub((q as f64 > t) as i64)
+}
+
+/// Digit width of the radix sort in [`sorted_order`].
+const RADIX_BITS: u32 = 8;
+
+/// Point indices sorted by `(key, index)`.
+///
+/// Every 16-bit field of the keys is re-based to its minimum over the cloud and the fields are
+/// concatenated, most significant first, in as many bits as their spans need: a rank with the
+/// keys' order. Words `rank << index_bits | index` are then ordered by a stable LSD radix sort
+/// over the rank bits (a tabletop frame at 5 mm needs about 24 bits: three passes). When rank
+/// and index do not fit one word, a comparison sort of `(key, index)` pairs is used instead.
+fn sorted_order(keys: &[u64]) -> Vec<u32> {
+    let field = |k: u64, f: usize| (k >> (16 * f)) & 0xFFFF;
+    let mut lo = [0xFFFFu64; 4];
+    let mut hi = [0u64; 4];
+    for &k in keys {
+        for f in 0..4 {
+            lo[f] = lo[f].min(field(k, f));
+            hi[f] = hi[f].max(field(k, f));
+        }
+    }
+    let widths: [u32; 4] = [0, 1, 2, 3].map(|f| 64 - hi[f].saturating_sub(lo[f]).leading_zeros());
+    let rank_bits: u32 = widths.iter().sum();
+    let index_bits = 64 - (keys.len().saturating_sub(1) as u64).leading_zeros();
+    if rank_bits + index_bits > 64 {
+        let mut keyed: Vec<(u64, u32)> = keys
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| (k, i as u32))
+            .collect();
+        keyed.sort_unstable();
+        return keyed.into_iter().map(|(_, i)| i).collect();
+    }
+    let mut words: Vec<u64> = keys
+        .iter()
+        .enumerate()
+        .map(|(i, &k)| {
+            let mut rank = 0u64;
+            for f in (0..4).rev() {
+                rank = (rank << widths[f]) | (field(k, f) - lo[f]);
+            }
+            (rank << index_bits) | i as u64
+        })
+        .collect();
+    let mut scratch = vec![0u64; words.len()];
+    let mut shift = index_bits;
+    while shift < index_bits + rank_bits {
+        let digit = |w: u64| ((w >> shift) & ((1 << RADIX_BITS) - 1)) as usize;
+        let mut starts = [0usize; 1 << RADIX_BITS];
+        for &w in &words {
+            starts[digit(w)] += 1;
+        }
+        let mut sum = 0;
+        for s in starts.iter_mut() {
+            (*s, sum) = (sum, sum + *s);
+        }
+        for &w in &words {
+            let d = digit(w);
+            scratch[starts[d]] = w;
+            starts[d] += 1;
+        }
+        std::mem::swap(&mut words, &mut scratch);
+        shift += RADIX_BITS;
+    }
+    let mask = (1u64 << index_bits) - 1;
+    words.into_iter().map(|w| (w & mask) as u32).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -210,6 +288,59 @@ mod tests {
         assert_eq!(rows, vec![[0, 0, 0, 0], [1, 0, 0, 0]]);
     }
 
+    #[test]
+    fn floor_matches_std() {
+        for t in [
+            0.0f64, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999, -2.999, 1e300, -1e300, 4.5e15, -4.5e15,
+        ] {
+            let expect = t.floor() as i64;
+            assert_eq!(floor_to_i64(t), expect, "{t}");
+        }
+    }
+
+    fn reference_order(keys: &[u64]) -> Vec<u32> {
+        let mut keyed: Vec<(u64, u32)> = keys
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| (k, i as u32))
+            .collect();
+        keyed.sort_unstable();
+        keyed.into_iter().map(|(_, i)| i).collect()
+    }
+
+    #[test]
+    fn sorted_order_wide_keys_fall_back() {
+        // Every field spans 16 bits: rank and index cannot share a word.
+        let keys = [
+            u64::MAX - 1,
+            0,
+            0xFFFF_0000_FFFF_0000,
+            0,
+            0x0000_FFFF_0000_FFFF,
+            7,
+        ];
+        assert_eq!(sorted_order(&keys), reference_order(&keys));
+        assert_eq!(sorted_order(&[]), Vec::<u32>::new());
+        assert_eq!(sorted_order(&[42]), vec![0]);
+    }
+
+    proptest! {
+        #[test]
+        fn sorted_order_equals_comparison_sort(
+            keys in proptest::collection::vec((0u64..3, 0u64..40, 30_000u64..36_000, any::<u16>()), 0..400),
+            wide in any::<bool>(),
+        ) {
+            let keys: Vec<u64> = keys
+                .iter()
+                .map(|&(b, z, y, x)| {
+                    let x = if wide { x as u64 } else { x as u64 % 50 };
+                    b << 48 | z << 32 | y << 16 | x
+                })
+                .collect();
+            prop_assert_eq!(sorted_order(&keys), reference_order(&keys));
+        }
+    }
+
     proptest! {
         #[test]
         fn matches_brute_force(pts in proptest::collection::vec(prop::array::uniform3(-0.05f32..0.05), 1..300)) {
@@ -221,6 +352,7 @@ mod tests {
                 reference.entry(c).or_default().push(i);
             }
             prop_assert_eq!(v.num_voxels(), reference.len());
+            prop_assert_eq!(v.voxel_point_offsets.len(), v.num_voxels() + 1);
             for (i, p) in pts.iter().enumerate() {
                 let vox = v.point_to_voxel()[i] as usize;
                 let row = v.coords().coord(vox);
