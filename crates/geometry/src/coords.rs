@@ -179,6 +179,73 @@ impl CoordHashMap {
     }
 }
 
+/// Digit width of the radix sort in [`sorted_order`].
+const RADIX_BITS: u32 = 8;
+
+/// Indices of `keys` sorted by `(key, index)` (a stable sort by key).
+///
+/// Every 16-bit field of the keys is re-based to its minimum over the cloud and the fields are
+/// concatenated, most significant first, in as many bits as their spans need: a rank with the
+/// keys' order. Words `rank << index_bits | index` are then ordered by a stable LSD radix sort
+/// over the rank bits (the points of a tabletop frame at 5 mm need about 24 bits: three passes). When rank
+/// and index do not fit one word, a comparison sort of `(key, index)` pairs is used instead.
+pub(crate) fn sorted_order(keys: &[u64]) -> Vec<u32> {
+    let field = |k: u64, f: usize| (k >> (16 * f)) & 0xFFFF;
+    let mut lo = [0xFFFFu64; 4];
+    let mut hi = [0u64; 4];
+    for &k in keys {
+        for f in 0..4 {
+            lo[f] = lo[f].min(field(k, f));
+            hi[f] = hi[f].max(field(k, f));
+        }
+    }
+    let widths: [u32; 4] = [0, 1, 2, 3].map(|f| 64 - hi[f].saturating_sub(lo[f]).leading_zeros());
+    let rank_bits: u32 = widths.iter().sum();
+    let index_bits = 64 - (keys.len().saturating_sub(1) as u64).leading_zeros();
+    if rank_bits + index_bits > 64 {
+        let mut keyed: Vec<(u64, u32)> = keys
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| (k, i as u32))
+            .collect();
+        keyed.sort_unstable();
+        return keyed.into_iter().map(|(_, i)| i).collect();
+    }
+    let mut words: Vec<u64> = keys
+        .iter()
+        .enumerate()
+        .map(|(i, &k)| {
+            let mut rank = 0u64;
+            for f in (0..4).rev() {
+                rank = (rank << widths[f]) | (field(k, f) - lo[f]);
+            }
+            (rank << index_bits) | i as u64
+        })
+        .collect();
+    let mut scratch = vec![0u64; words.len()];
+    let mut shift = index_bits;
+    while shift < index_bits + rank_bits {
+        let digit = |w: u64| ((w >> shift) & ((1 << RADIX_BITS) - 1)) as usize;
+        let mut starts = [0usize; 1 << RADIX_BITS];
+        for &w in &words {
+            starts[digit(w)] += 1;
+        }
+        let mut sum = 0;
+        for s in starts.iter_mut() {
+            (*s, sum) = (sum, sum + *s);
+        }
+        for &w in &words {
+            let d = digit(w);
+            scratch[starts[d]] = w;
+            starts[d] += 1;
+        }
+        std::mem::swap(&mut words, &mut scratch);
+        shift += RADIX_BITS;
+    }
+    let mask = (1u64 << index_bits) - 1;
+    words.into_iter().map(|w| (w & mask) as u32).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -208,6 +275,49 @@ mod tests {
         let c = pack(0, [-5, -5, 1]).unwrap();
         let d = pack(1, [-9, -9, -9]).unwrap();
         assert!(a < b && b < c && c < d);
+    }
+
+    fn reference_order(keys: &[u64]) -> Vec<u32> {
+        let mut keyed: Vec<(u64, u32)> = keys
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| (k, i as u32))
+            .collect();
+        keyed.sort_unstable();
+        keyed.into_iter().map(|(_, i)| i).collect()
+    }
+
+    #[test]
+    fn sorted_order_wide_keys_fall_back() {
+        // Every field spans 16 bits: rank and index cannot share a word.
+        let keys = [
+            u64::MAX - 1,
+            0,
+            0xFFFF_0000_FFFF_0000,
+            0,
+            0x0000_FFFF_0000_FFFF,
+            7,
+        ];
+        assert_eq!(sorted_order(&keys), reference_order(&keys));
+        assert_eq!(sorted_order(&[]), Vec::<u32>::new());
+        assert_eq!(sorted_order(&[42]), vec![0]);
+    }
+
+    proptest! {
+        #[test]
+        fn sorted_order_equals_comparison_sort(
+            keys in proptest::collection::vec((0u64..3, 0u64..40, 30_000u64..36_000, any::<u16>()), 0..400),
+            wide in any::<bool>(),
+        ) {
+            let keys: Vec<u64> = keys
+                .iter()
+                .map(|&(b, z, y, x)| {
+                    let x = if wide { x as u64 } else { x as u64 % 50 };
+                    b << 48 | z << 32 | y << 16 | x
+                })
+                .collect();
+            prop_assert_eq!(sorted_order(&keys), reference_order(&keys));
+        }
     }
 
     proptest! {

@@ -9,9 +9,13 @@
 
 use rayon::prelude::*;
 
-use crate::coords::{CoordHashMap, key_x, pack, row_of, unpack, unpack_row};
+use crate::coords::{CoordHashMap, key_x, pack, row_of, sorted_order, unpack, unpack_row};
 use crate::error::{GeometryError, Result};
 
+/// Largest value of one 16-bit field of a packed key.
+const FIELD_MAX: i64 = 0xFFFF;
+/// Below this many voxels a map is built on the calling thread: waking the pool costs more.
+const PARALLEL_MIN_VOXELS: usize = 2048;
 /// Largest odd kernel size accepted (MinkUNet uses 5 and 3; 7³ = 343 offsets is already large).
 pub const MAX_KERNEL_SIZE: u32 = 9;
 
@@ -22,6 +26,8 @@ pub struct CoordinateSet {
     keys: Vec<u64>,
     /// Start of every `(batch, z, y)` row in `keys`, plus a final end marker.
     row_starts: Vec<u32>,
+    /// Row part ([`row_of`]) of every row's keys, ascending.
+    row_keys: Vec<u64>,
     /// Row part of a key → row index.
     rows: CoordHashMap,
 }
@@ -30,11 +36,13 @@ impl CoordinateSet {
     /// Builds a set from keys that are already sorted ascending and unique.
     pub(crate) fn from_sorted_unique_keys(keys: Vec<u64>, stride: u32) -> Self {
         let mut row_starts = Vec::new();
+        let mut row_keys = Vec::new();
         let mut rows = CoordHashMap::with_capacity(keys.len() / 2 + 1);
         for (i, &k) in keys.iter().enumerate() {
             if i == 0 || row_of(keys[i - 1]) != row_of(k) {
                 rows.insert_if_absent(row_of(k), row_starts.len() as u32);
                 row_starts.push(i as u32);
+                row_keys.push(row_of(k));
             }
         }
         row_starts.push(keys.len() as u32);
@@ -42,6 +50,7 @@ impl CoordinateSet {
             stride,
             keys,
             row_starts,
+            row_keys,
             rows,
         }
     }
@@ -128,21 +137,9 @@ impl CoordinateSet {
         self.keys[a..b].binary_search(&key).ok().map(|i| a + i)
     }
 
-    /// Number of `(batch, z, y)` rows.
-    fn num_rows(&self) -> usize {
-        self.row_starts.len() - 1
-    }
-
-    /// Range of voxel indices of the row with row key `row_key`.
-    fn row_range(&self, row_key: u64) -> Option<(usize, usize)> {
-        let r = self.rows.get(row_key)? as usize;
-        Some((self.row_starts[r] as usize, self.row_starts[r + 1] as usize))
-    }
-
     /// The coarser set of stride `2·s` (`floor(c / 2s)·2s`) and the strided (kernel 2,
     /// stride 2) map from this set into it.
     pub fn downsample(&self) -> Result<(CoordinateSet, KernelMap)> {
-        let s = self.stride as i32;
         let coarse_stride = self
             .stride
             .checked_mul(2)
@@ -150,26 +147,58 @@ impl CoordinateSet {
                 stride: self.stride,
                 reason: "stride overflow",
             })?;
-        let step = 2 * s;
-        let parent = |key: u64| {
-            let (b, xyz) = unpack(key);
-            let p = xyz.map(|c| c.div_euclid(step) * step);
-            // A parent is never farther from zero than its child, so it is always packable.
-            (pack(b, p).unwrap_or(key), xyz, p)
+        // Parent key and kernel offset of every fine voxel. Key fields are coordinates plus
+        // 2^15, so while the step divides 2^15, flooring to the step clears the fields' low
+        // bits; past that (strides of 2^15 and more) the coordinates are unpacked.
+        let shift = self.stride.trailing_zeros();
+        let (pkeys, ks): (Vec<u64>, Vec<u8>) = if coarse_stride <= 1 << 15 {
+            let low = (coarse_stride - 1) as u64;
+            let mask = !(low | low << 16 | low << 32);
+            let bit = |key: u64, a: u32| ((key >> (16 * a + shift)) & 1) as u8;
+            self.keys
+                .iter()
+                .map(|&key| {
+                    (
+                        key & mask,
+                        bit(key, 0) | bit(key, 1) << 1 | bit(key, 2) << 2,
+                    )
+                })
+                .unzip()
+        } else {
+            let (s, step) = (self.stride as i64, 2 * self.stride as i64);
+            let mut pkeys = Vec::with_capacity(self.len());
+            let mut ks = Vec::with_capacity(self.len());
+            for &key in &self.keys {
+                let (b, xyz) = unpack(key);
+                let p = xyz.map(|c| (c as i64).div_euclid(step) * step);
+                let d = [0, 1, 2].map(|a| ((xyz[a] as i64 - p[a]) / s) as u8);
+                // Only a coordinate below −2^15 floors out of the packable range.
+                let packed = p.map(|c| i32::try_from(c).ok());
+                let Some(pkey) = (match packed {
+                    [Some(x), Some(y), Some(z)] => pack(b, [x, y, z]),
+                    _ => None,
+                }) else {
+                    return Err(GeometryError::InvalidStride {
+                        stride: coarse_stride,
+                        reason: "a coarser coordinate leaves the packable range",
+                    });
+                };
+                pkeys.push(pkey);
+                ks.push(d[0] | d[1] << 1 | d[2] << 2);
+            }
+            (pkeys, ks)
         };
-        // Parent key and kernel offset of every fine voxel.
-        let parents: Vec<(u64, usize)> = self
-            .keys
-            .iter()
-            .map(|&key| {
-                let (pkey, xyz, p) = parent(key);
-                let d = [0, 1, 2].map(|a| ((xyz[a] - p[a]) / s) as usize);
-                (pkey, d[0] + 2 * (d[1] + 2 * d[2]))
-            })
-            .collect();
-        let mut coarse_keys: Vec<u64> = parents.iter().map(|&(pkey, _)| pkey).collect();
-        coarse_keys.sort_unstable();
-        coarse_keys.dedup();
+        // Fine voxels ordered by parent: consecutive runs are one coarse voxel each.
+        let order = sorted_order(&pkeys);
+        let mut coarse_keys: Vec<u64> = Vec::new();
+        let mut parent_of = vec![0u32; self.len()];
+        for &i in &order {
+            let pkey = pkeys[i as usize];
+            if coarse_keys.last() != Some(&pkey) {
+                coarse_keys.push(pkey);
+            }
+            parent_of[i as usize] = (coarse_keys.len() - 1) as u32;
+        }
         let coarse = CoordinateSet::from_sorted_unique_keys(coarse_keys, coarse_stride);
 
         // Counting sort by offset. Within one offset the fine voxel is parent + offset, so
@@ -177,8 +206,8 @@ impl CoordinateSet {
         // sorted by output without a sort.
         const VOLUME: usize = 8;
         let mut ranges = vec![0usize; VOLUME + 1];
-        for &(_, k) in &parents {
-            ranges[k + 1] += 1;
+        for &k in &ks {
+            ranges[k as usize + 1] += 1;
         }
         for k in 0..VOLUME {
             ranges[k + 1] += ranges[k];
@@ -186,12 +215,11 @@ impl CoordinateSet {
         let mut cursor: [usize; VOLUME] = [0, 1, 2, 3, 4, 5, 6, 7].map(|k| ranges[k]);
         let mut in_indices = vec![0u32; self.len()];
         let mut out_indices = vec![0u32; self.len()];
-        for (i, &(pkey, k)) in parents.iter().enumerate() {
-            // Every parent key is in the coarse set by construction.
-            let out = coarse.index_of_key(pkey).unwrap_or_default() as u32;
-            in_indices[cursor[k]] = i as u32;
-            out_indices[cursor[k]] = out;
-            cursor[k] += 1;
+        for (i, (&k, &out)) in ks.iter().zip(&parent_of).enumerate() {
+            let slot = &mut cursor[k as usize];
+            in_indices[*slot] = i as u32;
+            out_indices[*slot] = out;
+            *slot += 1;
         }
         let map = KernelMap {
             kind: KernelMapKind::Strided,
@@ -237,14 +265,17 @@ impl CoordinateSet {
             .map(|g| (g, if g == centre_group { kk / 2 } else { kk }))
             .collect();
 
-        let counts: Vec<Vec<usize>> = searched
-            .par_iter()
-            .map(|&(g, nx)| {
-                let mut count = vec![0usize; nx];
-                self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, _, _| count[ix] += 1);
-                count
-            })
-            .collect();
+        let parallel = self.len() >= PARALLEL_MIN_VOXELS;
+        let count_group = |&(g, nx): &(usize, usize)| {
+            let mut count = vec![0usize; nx];
+            self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, _, _| count[ix] += 1);
+            count
+        };
+        let counts: Vec<Vec<usize>> = if parallel {
+            searched.par_iter().map(count_group).collect()
+        } else {
+            searched.iter().map(count_group).collect()
+        };
         let mut sizes = vec![0usize; volume];
         for (&(g, _), count) in searched.iter().zip(&counts) {
             for (ix, &n) in count.iter().enumerate() {
@@ -292,29 +323,31 @@ impl CoordinateSet {
                 (*a, *b) = (v as u32, v as u32);
             }
         }
-        tasks
-            .into_par_iter()
-            .for_each(|(g, nx, own_in, own_out, mir_in, mir_out)| {
-                // Write cursors, relative to the piece starts: offset K·g + i_x in the own
-                // piece, its mirror V − 1 − K·g − i_x in the mirror piece.
-                let own_start = ranges[kk * g];
-                let mir_start = ranges[volume - kk * g - nx];
-                let mut own: Vec<usize> =
-                    (0..nx).map(|ix| ranges[kk * g + ix] - own_start).collect();
-                let mut mir: Vec<usize> = (0..nx)
-                    .map(|ix| ranges[volume - 1 - kk * g - ix] - mir_start)
-                    .collect();
-                // The counting pass ran the same deterministic merge, so every cursor stays
-                // inside its offset's range.
-                self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, i, j| {
-                    own_in[own[ix]] = j;
-                    own_out[own[ix]] = i;
-                    own[ix] += 1;
-                    mir_in[mir[ix]] = i;
-                    mir_out[mir[ix]] = j;
-                    mir[ix] += 1;
-                });
+        let write_group = |(g, nx, own_in, own_out, mir_in, mir_out): WriteTask| {
+            // Write cursors, relative to the piece starts: offset K·g + i_x in the own
+            // piece, its mirror V − 1 − K·g − i_x in the mirror piece.
+            let own_start = ranges[kk * g];
+            let mir_start = ranges[volume - kk * g - nx];
+            let mut own: Vec<usize> = (0..nx).map(|ix| ranges[kk * g + ix] - own_start).collect();
+            let mut mir: Vec<usize> = (0..nx)
+                .map(|ix| ranges[volume - 1 - kk * g - ix] - mir_start)
+                .collect();
+            // The counting pass ran the same deterministic merge, so every cursor stays
+            // inside its offset's range.
+            self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, i, j| {
+                own_in[own[ix]] = j;
+                own_out[own[ix]] = i;
+                own[ix] += 1;
+                mir_in[mir[ix]] = i;
+                mir_out[mir[ix]] = j;
+                mir[ix] += 1;
             });
+        };
+        if parallel {
+            tasks.into_par_iter().for_each(write_group);
+        } else {
+            tasks.into_iter().for_each(write_group);
+        }
 
         Ok(KernelMap {
             kind: KernelMapKind::Submanifold,
@@ -351,19 +384,31 @@ impl CoordinateSet {
         // divide exactly by a shift.
         let shift = self.stride.trailing_zeros();
         let top = reach + ((nx as i32 - 1) << shift);
-        for r in 0..self.num_rows() {
-            let (a0, a1) = (self.row_starts[r] as usize, self.row_starts[r + 1] as usize);
-            let (batch, [_, y, z]) = unpack(self.keys[a0]);
+        let (dy, dz) = (dy as i64, dz as i64);
+        let field = 0..=FIELD_MAX;
+        let rows = &self.row_keys;
+        // Adding (dy, dz) keeps the row order, so the neighbour rows are found by walking the
+        // sorted row keys once, not by hashing.
+        let mut q = 0;
+        for (r, &row_key) in rows.iter().enumerate() {
+            let ny = (row_key & FIELD_MAX as u64) as i64 + dy;
+            let nz = ((row_key >> 16) & FIELD_MAX as u64) as i64 + dz;
             // Rows outside the packable range hold no voxel.
-            let (Some(ny), Some(nz)) = (y.checked_add(dy), z.checked_add(dz)) else {
+            if !field.contains(&ny) || !field.contains(&nz) {
                 continue;
-            };
-            let Some(nkey) = pack(batch, [0, ny, nz]) else {
+            }
+            let target = (row_key & !0xFFFF_FFFF) | ((nz as u64) << 16) | ny as u64;
+            while q < rows.len() && rows[q] < target {
+                q += 1;
+            }
+            if q == rows.len() {
+                break;
+            }
+            if rows[q] != target {
                 continue;
-            };
-            let Some((b0, b1)) = self.row_range(row_of(nkey)) else {
-                continue;
-            };
+            }
+            let (a0, a1) = (self.row_starts[r] as usize, self.row_starts[r + 1] as usize);
+            let (b0, b1) = (self.row_starts[q] as usize, self.row_starts[q + 1] as usize);
             // One merge pass serves every x offset: for output voxel i, the inputs of the
             // neighbour row with x in [x_i + reach, x_i + top] sit in a sliding window.
             let mut j0 = b0;
@@ -382,6 +427,17 @@ impl CoordinateSet {
         }
     }
 }
+
+/// One neighbour-row group's write job: group, searched `i_x` count, `(in, out)` pieces of its
+/// own offsets and of their mirrors.
+type WriteTask<'a> = (
+    usize,
+    usize,
+    &'a mut [u32],
+    &'a mut [u32],
+    &'a mut [u32],
+    &'a mut [u32],
+);
 
 /// Splits `data` at the ascending absolute positions `bounds` (first 0, last `data.len()`)
 /// into `bounds.len() − 1` consecutive pieces.
@@ -648,6 +704,35 @@ mod tests {
     }
 
     #[test]
+    fn parallel_build_equals_brute_force() {
+        // Above PARALLEL_MIN_VOXELS the passes run on the pool; two batches, a shell-like
+        // surface so rows hold runs and gaps.
+        let mut coords = Vec::new();
+        for b in 0..2 {
+            for z in -14..14 {
+                for y in -14..14 {
+                    for x in -14i32..14 {
+                        let r2 = x * x + y * y + z * z;
+                        if (100..150).contains(&r2) && (x + y + b) % 5 != 0 {
+                            coords.push([b, x, y, z]);
+                        }
+                    }
+                }
+            }
+        }
+        let set = CoordinateSet::from_coords(&coords, 1).unwrap();
+        assert!(set.len() >= PARALLEL_MIN_VOXELS);
+        for kernel in [3, 5] {
+            let map = set.submanifold_map(kernel).unwrap();
+            assert_eq!(
+                as_sets(&map),
+                brute_force(&set, &set, &kernel_offsets(kernel, 1))
+            );
+            assert_sorted_by_out(&map);
+        }
+    }
+
+    #[test]
     fn submanifold_map_at_the_coordinate_limits() {
         use crate::coords::{COORD_MAX, COORD_MIN};
         let coords = [
@@ -746,6 +831,30 @@ mod tests {
         // x = -1 is offset i_x = 1 of parent -2, and x = 1 offset 1 of parent 0.
         assert_eq!(map.pairs(0), (&[0u32][..], &[0u32][..]));
         assert_eq!(map.pairs(1), (&[1u32, 2][..], &[0u32, 1][..]));
+    }
+
+    #[test]
+    fn downsample_at_huge_strides() {
+        // Stride 2^14 → 2^15 takes the bit-mask path, 2^15 → 2^16 the unpacking one.
+        let coords = [[0, -(1 << 15), 0, 1 << 14], [0, 1 << 14, -(1 << 14), 0]];
+        let set = CoordinateSet::from_coords(&coords, 1 << 14).unwrap();
+        let (coarse, down) = set.downsample().unwrap();
+        let c: Vec<[i32; 4]> = coarse.coords().collect();
+        assert_eq!(c, vec![[0, 0, -(1 << 15), 0], [0, -(1 << 15), 0, 0]]);
+        assert_eq!(
+            as_sets(&down),
+            brute_force(&set, &coarse, &kernel_offsets(2, 1 << 14))
+        );
+        let origin = CoordinateSet::from_coords(&[[1, 0, 0, 0]], 1 << 15).unwrap();
+        let (coarse, down) = origin.downsample().unwrap();
+        assert_eq!(coarse.coords().collect::<Vec<_>>(), vec![[1, 0, 0, 0]]);
+        assert_eq!(down.pairs(0), (&[0u32][..], &[0u32][..]));
+        // −2^15 floors to −2^16, which no key can hold: an error, not a wrong parent.
+        let low = CoordinateSet::from_coords(&[[0, -(1 << 15), 0, 0]], 1 << 15).unwrap();
+        assert!(matches!(
+            low.downsample(),
+            Err(GeometryError::InvalidStride { .. })
+        ));
     }
 
     #[test]
