@@ -9,14 +9,15 @@
 
 use rayon::prelude::*;
 
-use crate::coords::{CoordHashMap, key_x, pack, row_of, unpack, unpack_row};
+use crate::coords::{CoordHashMap, key_x, pack, row_of, sorted_order, unpack, unpack_row};
 use crate::error::{GeometryError, Result};
 
+/// Largest value of one 16-bit field of a packed key.
+const FIELD_MAX: i64 = 0xFFFF;
+/// Below this many voxels a map is built on the calling thread: waking the pool costs more.
+const PARALLEL_MIN_VOXELS: usize = 2048;
 /// Largest odd kernel size accepted (MinkUNet uses 5 and 3; 7³ = 343 offsets is already large).
 pub const MAX_KERNEL_SIZE: u32 = 9;
-/// Rows handled per parallel task when building submanifold maps: large enough to amortise
-/// task overhead, small enough to balance two to sixteen cores on a 20 000-voxel frame.
-const ROWS_PER_TASK: usize = 512;
 
 /// The voxels of a sparse tensor at one tensor stride, sorted by `(batch, z, y, x)`.
 #[derive(Debug, Clone)]
@@ -25,6 +26,8 @@ pub struct CoordinateSet {
     keys: Vec<u64>,
     /// Start of every `(batch, z, y)` row in `keys`, plus a final end marker.
     row_starts: Vec<u32>,
+    /// Row part ([`row_of`]) of every row's keys, ascending.
+    row_keys: Vec<u64>,
     /// Row part of a key → row index.
     rows: CoordHashMap,
 }
@@ -33,11 +36,13 @@ impl CoordinateSet {
     /// Builds a set from keys that are already sorted ascending and unique.
     pub(crate) fn from_sorted_unique_keys(keys: Vec<u64>, stride: u32) -> Self {
         let mut row_starts = Vec::new();
+        let mut row_keys = Vec::new();
         let mut rows = CoordHashMap::with_capacity(keys.len() / 2 + 1);
         for (i, &k) in keys.iter().enumerate() {
             if i == 0 || row_of(keys[i - 1]) != row_of(k) {
                 rows.insert_if_absent(row_of(k), row_starts.len() as u32);
                 row_starts.push(i as u32);
+                row_keys.push(row_of(k));
             }
         }
         row_starts.push(keys.len() as u32);
@@ -45,6 +50,7 @@ impl CoordinateSet {
             stride,
             keys,
             row_starts,
+            row_keys,
             rows,
         }
     }
@@ -131,21 +137,9 @@ impl CoordinateSet {
         self.keys[a..b].binary_search(&key).ok().map(|i| a + i)
     }
 
-    /// Number of `(batch, z, y)` rows.
-    fn num_rows(&self) -> usize {
-        self.row_starts.len() - 1
-    }
-
-    /// Range of voxel indices of the row with row key `row_key`.
-    fn row_range(&self, row_key: u64) -> Option<(usize, usize)> {
-        let r = self.rows.get(row_key)? as usize;
-        Some((self.row_starts[r] as usize, self.row_starts[r + 1] as usize))
-    }
-
     /// The coarser set of stride `2·s` (`floor(c / 2s)·2s`) and the strided (kernel 2,
     /// stride 2) map from this set into it.
     pub fn downsample(&self) -> Result<(CoordinateSet, KernelMap)> {
-        let s = self.stride as i32;
         let coarse_stride = self
             .stride
             .checked_mul(2)
@@ -153,45 +147,103 @@ impl CoordinateSet {
                 stride: self.stride,
                 reason: "stride overflow",
             })?;
-        let step = 2 * s;
-        let parent = |key: u64| {
-            let (b, xyz) = unpack(key);
-            let p = xyz.map(|c| c.div_euclid(step) * step);
-            // A parent is never farther from zero than its child, so it is always packable.
-            (pack(b, p).unwrap_or(key), xyz, p)
+        // Parent key and kernel offset of every fine voxel. Key fields are coordinates plus
+        // 2^15, so while the step divides 2^15, flooring to the step clears the fields' low
+        // bits; past that (strides of 2^15 and more) the coordinates are unpacked.
+        let shift = self.stride.trailing_zeros();
+        let (pkeys, ks): (Vec<u64>, Vec<u8>) = if coarse_stride <= 1 << 15 {
+            let low = (coarse_stride - 1) as u64;
+            let mask = !(low | low << 16 | low << 32);
+            let bit = |key: u64, a: u32| ((key >> (16 * a + shift)) & 1) as u8;
+            self.keys
+                .iter()
+                .map(|&key| {
+                    (
+                        key & mask,
+                        bit(key, 0) | bit(key, 1) << 1 | bit(key, 2) << 2,
+                    )
+                })
+                .unzip()
+        } else {
+            let (s, step) = (self.stride as i64, 2 * self.stride as i64);
+            let mut pkeys = Vec::with_capacity(self.len());
+            let mut ks = Vec::with_capacity(self.len());
+            for &key in &self.keys {
+                let (b, xyz) = unpack(key);
+                let p = xyz.map(|c| (c as i64).div_euclid(step) * step);
+                let d = [0, 1, 2].map(|a| ((xyz[a] as i64 - p[a]) / s) as u8);
+                // Only a coordinate below −2^15 floors out of the packable range.
+                let packed = p.map(|c| i32::try_from(c).ok());
+                let Some(pkey) = (match packed {
+                    [Some(x), Some(y), Some(z)] => pack(b, [x, y, z]),
+                    _ => None,
+                }) else {
+                    return Err(GeometryError::InvalidStride {
+                        stride: coarse_stride,
+                        reason: "a coarser coordinate leaves the packable range",
+                    });
+                };
+                pkeys.push(pkey);
+                ks.push(d[0] | d[1] << 1 | d[2] << 2);
+            }
+            (pkeys, ks)
         };
-        let mut coarse_keys: Vec<u64> = self.keys.iter().map(|&k| parent(k).0).collect();
-        coarse_keys.sort_unstable();
-        coarse_keys.dedup();
+        // Fine voxels ordered by parent: consecutive runs are one coarse voxel each.
+        let order = sorted_order(&pkeys);
+        let mut coarse_keys: Vec<u64> = Vec::new();
+        let mut parent_of = vec![0u32; self.len()];
+        for &i in &order {
+            let pkey = pkeys[i as usize];
+            if coarse_keys.last() != Some(&pkey) {
+                coarse_keys.push(pkey);
+            }
+            parent_of[i as usize] = (coarse_keys.len() - 1) as u32;
+        }
         let coarse = CoordinateSet::from_sorted_unique_keys(coarse_keys, coarse_stride);
 
+        // Counting sort by offset. Within one offset the fine voxel is parent + offset, so
+        // visiting fine voxels in order visits their parents in order: every offset comes out
+        // sorted by output without a sort.
         const VOLUME: usize = 8;
-        let mut per_offset: Vec<Vec<(u32, u32)>> = vec![Vec::new(); VOLUME];
-        for (i, &key) in self.keys.iter().enumerate() {
-            let (pkey, xyz, p) = parent(key);
-            let d = [0, 1, 2].map(|a| ((xyz[a] - p[a]) / s) as usize);
-            let k = d[0] + 2 * (d[1] + 2 * d[2]);
-            let out = coarse.index_of_key(pkey).unwrap_or_default() as u32;
-            per_offset[k].push((out, i as u32));
+        let mut ranges = vec![0usize; VOLUME + 1];
+        for &k in &ks {
+            ranges[k as usize + 1] += 1;
         }
-        for list in &mut per_offset {
-            list.sort_unstable();
+        for k in 0..VOLUME {
+            ranges[k + 1] += ranges[k];
         }
-        let offsets = kernel_offsets(2, self.stride);
-        let map = KernelMap::from_lists(
-            KernelMapKind::Strided,
-            2,
-            self.stride,
-            coarse_stride,
-            self.len(),
-            coarse.len(),
-            offsets,
-            per_offset,
-        );
+        let mut cursor: [usize; VOLUME] = [0, 1, 2, 3, 4, 5, 6, 7].map(|k| ranges[k]);
+        let mut in_indices = vec![0u32; self.len()];
+        let mut out_indices = vec![0u32; self.len()];
+        for (i, (&k, &out)) in ks.iter().zip(&parent_of).enumerate() {
+            let slot = &mut cursor[k as usize];
+            in_indices[*slot] = i as u32;
+            out_indices[*slot] = out;
+            *slot += 1;
+        }
+        let map = KernelMap {
+            kind: KernelMapKind::Strided,
+            kernel_size: 2,
+            in_stride: self.stride,
+            out_stride: coarse_stride,
+            num_in: self.len(),
+            num_out: coarse.len(),
+            offsets: kernel_offsets(2, self.stride),
+            ranges,
+            in_indices,
+            out_indices,
+        };
         Ok((coarse, map))
     }
 
     /// The submanifold kernel map of odd kernel size `kernel_size` (input set = output set).
+    ///
+    /// Offsets `k` and `V − 1 − k` are mirror images (`d` and `−d`), and adding a constant
+    /// to every coordinate of a batch keeps the voxel order, so the pairs of `−d` are those of
+    /// `d` swapped, in the same order; the centre offset is the identity. Only the offsets
+    /// below the centre are searched: a counting pass sizes every offset, then a second pass
+    /// writes each pair and its mirror straight into the final arrays (no per-offset lists,
+    /// no concatenation).
     pub fn submanifold_map(&self, kernel_size: u32) -> Result<KernelMap> {
         if kernel_size.is_multiple_of(2) || kernel_size > MAX_KERNEL_SIZE {
             return Err(GeometryError::InvalidCount {
@@ -202,81 +254,202 @@ impl CoordinateSet {
         }
         let kk = kernel_size as usize;
         let volume = kk * kk * kk;
+        let centre = volume / 2;
         let offsets = kernel_offsets(kernel_size, self.stride);
         let xs: Vec<i32> = self.keys.iter().map(|&k| key_x(k)).collect();
-        let row_ids: Vec<usize> = (0..self.num_rows()).collect();
-
-        let chunks: Vec<Vec<Vec<(u32, u32)>>> = row_ids
-            .par_chunks(ROWS_PER_TASK)
-            .map(|rows| {
-                let mut lists: Vec<Vec<(u32, u32)>> = vec![Vec::new(); volume];
-                for &r in rows {
-                    self.submanifold_row(r, kk, &offsets, &xs, &mut lists);
-                }
-                lists
-            })
+        // Group g = i_y + K·i_z is one neighbour row; it holds the offsets K·g .. K·g + K
+        // (one per i_x). The groups below the centre group are searched in full, the centre
+        // group for i_x < K/2; all other offsets are mirrors or the centre.
+        let centre_group = centre / kk;
+        let searched: Vec<(usize, usize)> = (0..=centre_group)
+            .map(|g| (g, if g == centre_group { kk / 2 } else { kk }))
             .collect();
-        let mut per_offset: Vec<Vec<(u32, u32)>> = vec![Vec::new(); volume];
-        for (k, list) in per_offset.iter_mut().enumerate() {
-            list.reserve(chunks.iter().map(|c| c[k].len()).sum());
-            for chunk in &chunks {
-                list.extend_from_slice(&chunk[k]);
+
+        let parallel = self.len() >= PARALLEL_MIN_VOXELS;
+        let count_group = |&(g, nx): &(usize, usize)| {
+            let mut count = vec![0usize; nx];
+            self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, _, _| count[ix] += 1);
+            count
+        };
+        let counts: Vec<Vec<usize>> = if parallel {
+            searched.par_iter().map(count_group).collect()
+        } else {
+            searched.iter().map(count_group).collect()
+        };
+        let mut sizes = vec![0usize; volume];
+        for (&(g, _), count) in searched.iter().zip(&counts) {
+            for (ix, &n) in count.iter().enumerate() {
+                sizes[kk * g + ix] = n;
+                sizes[volume - 1 - (kk * g + ix)] = n;
             }
         }
-        Ok(KernelMap::from_lists(
-            KernelMapKind::Submanifold,
+        sizes[centre] = self.len();
+        let mut ranges = Vec::with_capacity(volume + 1);
+        ranges.push(0);
+        for n in sizes {
+            ranges.push(ranges[ranges.len() - 1] + n);
+        }
+        let total = ranges[volume];
+        let mut in_indices = vec![0u32; total];
+        let mut out_indices = vec![0u32; total];
+
+        // Disjoint pieces: groups 0 .. centre_group, then the centre group split at the centre
+        // offset into (below, centre, above), then the remaining groups. The mirror of group
+        // g < centre_group is group K² − 1 − g, i.e. piece K² + 1 − g; the mirror of the lower
+        // centre piece (centre_group) is the upper one (centre_group + 2), by the same formula.
+        let mut bounds: Vec<usize> = (0..=centre_group).map(|g| ranges[kk * g]).collect();
+        bounds.extend([ranges[centre], ranges[centre + 1]]);
+        bounds.extend((centre_group + 1..=kk * kk).map(|g| ranges[kk * g]));
+        let mut in_pieces = split_at_bounds(&mut in_indices, &bounds);
+        let mut out_pieces = split_at_bounds(&mut out_indices, &bounds);
+        let mut tasks = Vec::with_capacity(searched.len());
+        for &(g, nx) in &searched {
+            let mirror = kk * kk + 1 - g;
+            let pieces = (
+                in_pieces[g].take(),
+                out_pieces[g].take(),
+                in_pieces[mirror].take(),
+                out_pieces[mirror].take(),
+            );
+            if let (Some(own_in), Some(own_out), Some(mir_in), Some(mir_out)) = pieces {
+                tasks.push((g, nx, own_in, own_out, mir_in, mir_out));
+            }
+        }
+        if let (Some(ids_in), Some(ids_out)) = (
+            in_pieces[centre_group + 1].take(),
+            out_pieces[centre_group + 1].take(),
+        ) {
+            for (v, (a, b)) in ids_in.iter_mut().zip(ids_out.iter_mut()).enumerate() {
+                (*a, *b) = (v as u32, v as u32);
+            }
+        }
+        let write_group = |(g, nx, own_in, own_out, mir_in, mir_out): WriteTask| {
+            // Write cursors, relative to the piece starts: offset K·g + i_x in the own
+            // piece, its mirror V − 1 − K·g − i_x in the mirror piece.
+            let own_start = ranges[kk * g];
+            let mir_start = ranges[volume - kk * g - nx];
+            let mut own: Vec<usize> = (0..nx).map(|ix| ranges[kk * g + ix] - own_start).collect();
+            let mut mir: Vec<usize> = (0..nx)
+                .map(|ix| ranges[volume - 1 - kk * g - ix] - mir_start)
+                .collect();
+            // The counting pass ran the same deterministic merge, so every cursor stays
+            // inside its offset's range.
+            self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, i, j| {
+                own_in[own[ix]] = j;
+                own_out[own[ix]] = i;
+                own[ix] += 1;
+                mir_in[mir[ix]] = i;
+                mir_out[mir[ix]] = j;
+                mir[ix] += 1;
+            });
+        };
+        if parallel {
+            tasks.into_par_iter().for_each(write_group);
+        } else {
+            tasks.into_iter().for_each(write_group);
+        }
+
+        Ok(KernelMap {
+            kind: KernelMapKind::Submanifold,
             kernel_size,
-            self.stride,
-            self.stride,
-            self.len(),
-            self.len(),
+            in_stride: self.stride,
+            out_stride: self.stride,
+            num_in: self.len(),
+            num_out: self.len(),
             offsets,
-            per_offset,
-        ))
+            ranges,
+            in_indices,
+            out_indices,
+        })
     }
 
-    /// Appends the `(out, in)` pairs of every output voxel of row `r` to `lists`, by offset.
-    fn submanifold_row(
+    /// Calls `emit(i_x, out, in)` for every pair of the offsets `K·g + i_x`, `i_x < nx`, of
+    /// neighbour-row group `g`, in ascending output order (hence, per offset, ascending input
+    /// order too).
+    #[inline]
+    fn merge_neighbour_row<F: FnMut(usize, u32, u32)>(
         &self,
-        r: usize,
+        g: usize,
+        nx: usize,
         kk: usize,
         offsets: &[[i32; 3]],
         xs: &[i32],
-        lists: &mut [Vec<(u32, u32)>],
+        mut emit: F,
     ) {
-        let (a0, a1) = (self.row_starts[r] as usize, self.row_starts[r + 1] as usize);
-        let (batch, [_, y, z]) = unpack(self.keys[a0]);
-        for iz in 0..kk {
-            for iy in 0..kk {
-                let k0 = kk * (iy + kk * iz);
-                let [_, dy, dz] = offsets[k0];
-                // Rows outside the packable range hold no voxel.
-                let Some(nkey) = pack(batch, [0, y + dy, z + dz]) else {
-                    continue;
-                };
-                let Some((b0, b1)) = self.row_range(row_of(nkey)) else {
-                    continue;
-                };
-                // One merge pass serves every x offset: for output voxel i, the inputs of row
-                // (y+dy, z+dz) with x in [x_i − h·s, x_i + h·s] sit in a sliding window.
-                let (reach, s) = (offsets[k0][0], self.stride as i32);
-                let mut j0 = b0;
-                for i in a0..a1 {
-                    let lo = xs[i] + reach;
-                    while j0 < b1 && xs[j0] < lo {
-                        j0 += 1;
-                    }
-                    let mut j = j0;
-                    while j < b1 && xs[j] <= xs[i] - reach {
-                        // Coordinates are multiples of s, so the quotient is exact.
-                        let ix = ((xs[j] - lo) / s) as usize;
-                        lists[k0 + ix].push((i as u32, j as u32));
-                        j += 1;
-                    }
+        if nx == 0 {
+            return;
+        }
+        let [reach, dy, dz] = offsets[kk * g];
+        // Strides are powers of two and coordinates multiples of the stride: x differences
+        // divide exactly by a shift.
+        let shift = self.stride.trailing_zeros();
+        let top = reach + ((nx as i32 - 1) << shift);
+        let (dy, dz) = (dy as i64, dz as i64);
+        let field = 0..=FIELD_MAX;
+        let rows = &self.row_keys;
+        // Adding (dy, dz) keeps the row order, so the neighbour rows are found by walking the
+        // sorted row keys once, not by hashing.
+        let mut q = 0;
+        for (r, &row_key) in rows.iter().enumerate() {
+            let ny = (row_key & FIELD_MAX as u64) as i64 + dy;
+            let nz = ((row_key >> 16) & FIELD_MAX as u64) as i64 + dz;
+            // Rows outside the packable range hold no voxel.
+            if !field.contains(&ny) || !field.contains(&nz) {
+                continue;
+            }
+            let target = (row_key & !0xFFFF_FFFF) | ((nz as u64) << 16) | ny as u64;
+            while q < rows.len() && rows[q] < target {
+                q += 1;
+            }
+            if q == rows.len() {
+                break;
+            }
+            if rows[q] != target {
+                continue;
+            }
+            let (a0, a1) = (self.row_starts[r] as usize, self.row_starts[r + 1] as usize);
+            let (b0, b1) = (self.row_starts[q] as usize, self.row_starts[q + 1] as usize);
+            // One merge pass serves every x offset: for output voxel i, the inputs of the
+            // neighbour row with x in [x_i + reach, x_i + top] sit in a sliding window.
+            let mut j0 = b0;
+            for i in a0..a1 {
+                let lo = xs[i] + reach;
+                let hi = xs[i] + top;
+                while j0 < b1 && xs[j0] < lo {
+                    j0 += 1;
+                }
+                let mut j = j0;
+                while j < b1 && xs[j] <= hi {
+                    emit(((xs[j] - lo) >> shift) as usize, i as u32, j as u32);
+                    j += 1;
                 }
             }
         }
     }
+}
+
+/// One neighbour-row group's write job: group, searched `i_x` count, `(in, out)` pieces of its
+/// own offsets and of their mirrors.
+type WriteTask<'a> = (
+    usize,
+    usize,
+    &'a mut [u32],
+    &'a mut [u32],
+    &'a mut [u32],
+    &'a mut [u32],
+);
+
+/// Splits `data` at the ascending absolute positions `bounds` (first 0, last `data.len()`)
+/// into `bounds.len() − 1` consecutive pieces.
+fn split_at_bounds<'a>(data: &'a mut [u32], bounds: &[usize]) -> Vec<Option<&'a mut [u32]>> {
+    let mut pieces = Vec::with_capacity(bounds.len().saturating_sub(1));
+    let mut rest = data;
+    for w in bounds.windows(2) {
+        let (piece, tail) = std::mem::take(&mut rest).split_at_mut(w[1] - w[0]);
+        pieces.push(Some(piece));
+        rest = tail;
+    }
+    pieces
 }
 
 /// Kernel offsets in MinkowskiEngine's order, in stride-1 voxel units.
@@ -308,7 +481,7 @@ pub enum KernelMapKind {
 }
 
 /// Input/output index pairs per kernel offset, stored as one CSR over offsets. Within one
-/// offset, pairs are sorted by output index (then input index).
+/// offset, pairs are sorted by output index, and input indices increase with them.
 #[derive(Debug, Clone)]
 pub struct KernelMap {
     kind: KernelMapKind,
@@ -324,69 +497,46 @@ pub struct KernelMap {
 }
 
 impl KernelMap {
-    #[allow(clippy::too_many_arguments)]
-    fn from_lists(
-        kind: KernelMapKind,
-        kernel_size: u32,
-        in_stride: u32,
-        out_stride: u32,
-        num_in: usize,
-        num_out: usize,
-        offsets: Vec<[i32; 3]>,
-        lists: Vec<Vec<(u32, u32)>>,
-    ) -> Self {
-        let total = lists.iter().map(Vec::len).sum();
-        let mut ranges = Vec::with_capacity(lists.len() + 1);
-        let mut in_indices = Vec::with_capacity(total);
-        let mut out_indices = Vec::with_capacity(total);
-        ranges.push(0);
-        for list in lists {
-            for (o, i) in list {
-                out_indices.push(o);
-                in_indices.push(i);
-            }
-            ranges.push(in_indices.len());
-        }
-        Self {
-            kind,
-            kernel_size,
-            in_stride,
-            out_stride,
-            num_in,
-            num_out,
-            offsets,
-            ranges,
-            in_indices,
-            out_indices,
-        }
-    }
-
-    /// The map of the transposed convolution: inputs and outputs swapped, re-sorted by output.
+    /// The map of the transposed convolution: inputs and outputs swapped, sorted by output.
+    ///
+    /// Every map built here lists, within one offset, pairs with increasing outputs *and*
+    /// increasing inputs (input = output + offset keeps the voxel order), so the swap is
+    /// already sorted; an offset that is not (which no constructor produces) is re-sorted.
     pub fn transposed(&self) -> KernelMap {
-        let lists = (0..self.volume())
-            .map(|k| {
-                let (ins, outs) = self.pairs(k);
-                let mut list: Vec<(u32, u32)> =
-                    ins.iter().zip(outs).map(|(&i, &o)| (i, o)).collect();
+        let mut in_indices = self.out_indices.clone();
+        let mut out_indices = self.in_indices.clone();
+        for k in 0..self.volume() {
+            let (a, b) = (self.ranges[k], self.ranges[k + 1]);
+            if !out_indices[a..b].windows(2).all(|w| w[0] < w[1]) {
+                let mut list: Vec<(u32, u32)> = out_indices[a..b]
+                    .iter()
+                    .copied()
+                    .zip(in_indices[a..b].iter().copied())
+                    .collect();
                 list.sort_unstable();
-                list
-            })
-            .collect();
+                for (n, (o, i)) in list.into_iter().enumerate() {
+                    out_indices[a + n] = o;
+                    in_indices[a + n] = i;
+                }
+            }
+        }
         let kind = match self.kind {
             KernelMapKind::Strided => KernelMapKind::Transposed,
             KernelMapKind::Transposed => KernelMapKind::Strided,
             KernelMapKind::Submanifold => KernelMapKind::Submanifold,
         };
-        KernelMap::from_lists(
+        KernelMap {
             kind,
-            self.kernel_size,
-            self.out_stride,
-            self.in_stride,
-            self.num_out,
-            self.num_in,
-            self.offsets.clone(),
-            lists,
-        )
+            kernel_size: self.kernel_size,
+            in_stride: self.out_stride,
+            out_stride: self.in_stride,
+            num_in: self.num_out,
+            num_out: self.num_in,
+            offsets: self.offsets.clone(),
+            ranges: self.ranges.clone(),
+            in_indices,
+            out_indices,
+        }
     }
 
     /// Convolution kind.
@@ -521,7 +671,118 @@ mod tests {
             let (i, o) = map.pairs(k);
             let pairs: Vec<(u32, u32)> = o.iter().copied().zip(i.iter().copied()).collect();
             assert!(pairs.windows(2).all(|w| w[0] < w[1]));
+            // The invariant `transposed` relies on: inputs increase with outputs.
+            assert!(i.windows(2).all(|w| w[0] < w[1]));
         }
+    }
+
+    #[test]
+    fn submanifold_mirror_offsets_are_swapped_pairs() {
+        // Counting pass + mirrored write: offset V−1−k holds offset k's pairs swapped, the
+        // centre is the identity, and offset sizes add up.
+        let coords: Vec<[i32; 4]> = (0..60)
+            .map(|n| [n % 2, (n * 7) % 11 - 5, (n * 5) % 9 - 4, (n * 3) % 7 - 3])
+            .collect();
+        let set = CoordinateSet::from_coords(&coords, 1).unwrap();
+        for kernel in [1, 3, 5, 7, 9] {
+            let map = set.submanifold_map(kernel).unwrap();
+            let v = map.volume();
+            assert_eq!(map.pairs(v / 2).0, map.pairs(v / 2).1);
+            assert_eq!(map.pairs(v / 2).0.len(), set.len());
+            for k in 0..v {
+                let (i, o) = map.pairs(k);
+                let (mi, mo) = map.pairs(v - 1 - k);
+                assert_eq!((i, o), (mo, mi));
+            }
+            let total: usize = (0..v).map(|k| map.pairs(k).0.len()).sum();
+            assert_eq!(total, map.num_pairs());
+            assert_eq!(
+                as_sets(&map),
+                brute_force(&set, &set, &kernel_offsets(kernel, 1))
+            );
+        }
+    }
+
+    #[test]
+    fn parallel_build_equals_brute_force() {
+        // Above PARALLEL_MIN_VOXELS the passes run on the pool; two batches, a shell-like
+        // surface so rows hold runs and gaps.
+        let mut coords = Vec::new();
+        for b in 0..2 {
+            for z in -14..14 {
+                for y in -14..14 {
+                    for x in -14i32..14 {
+                        let r2 = x * x + y * y + z * z;
+                        if (100..150).contains(&r2) && (x + y + b) % 5 != 0 {
+                            coords.push([b, x, y, z]);
+                        }
+                    }
+                }
+            }
+        }
+        let set = CoordinateSet::from_coords(&coords, 1).unwrap();
+        assert!(set.len() >= PARALLEL_MIN_VOXELS);
+        for kernel in [3, 5] {
+            let map = set.submanifold_map(kernel).unwrap();
+            assert_eq!(
+                as_sets(&map),
+                brute_force(&set, &set, &kernel_offsets(kernel, 1))
+            );
+            assert_sorted_by_out(&map);
+        }
+    }
+
+    #[test]
+    fn submanifold_map_at_the_coordinate_limits() {
+        use crate::coords::{COORD_MAX, COORD_MIN};
+        let coords = [
+            [0, COORD_MIN, COORD_MIN, COORD_MIN],
+            [0, COORD_MIN + 1, COORD_MIN, COORD_MIN],
+            [0, COORD_MAX, COORD_MAX, COORD_MAX],
+            [0, COORD_MAX - 1, COORD_MAX - 2, COORD_MAX],
+            [3, COORD_MAX, COORD_MAX, COORD_MAX],
+        ];
+        let set = CoordinateSet::from_coords(&coords, 1).unwrap();
+        for kernel in [3, 5] {
+            let map = set.submanifold_map(kernel).unwrap();
+            assert_eq!(
+                as_sets(&map),
+                brute_force(&set, &set, &kernel_offsets(kernel, 1))
+            );
+            assert_sorted_by_out(&map);
+        }
+    }
+
+    #[test]
+    fn empty_set_has_empty_maps() {
+        let set = CoordinateSet::from_coords(&[], 1).unwrap();
+        let map = set.submanifold_map(5).unwrap();
+        assert_eq!((map.volume(), map.num_pairs()), (125, 0));
+        let (coarse, down) = set.downsample().unwrap();
+        assert!(coarse.is_empty());
+        assert_eq!((down.volume(), down.num_pairs()), (8, 0));
+        assert_eq!(down.transposed().num_pairs(), 0);
+    }
+
+    #[test]
+    fn transposed_resorts_an_unsorted_offset() {
+        // No constructor yields such a map; `transposed` still sorts it by output.
+        let map = KernelMap {
+            kind: KernelMapKind::Strided,
+            kernel_size: 2,
+            in_stride: 1,
+            out_stride: 2,
+            num_in: 3,
+            num_out: 2,
+            offsets: kernel_offsets(2, 1),
+            ranges: vec![0, 3, 3, 3, 3, 3, 3, 3, 3],
+            in_indices: vec![2, 0, 1],
+            out_indices: vec![0, 1, 1],
+        };
+        let up = map.transposed();
+        assert_eq!(up.kind(), KernelMapKind::Transposed);
+        assert_eq!((up.num_in(), up.num_out()), (2, 3));
+        assert_eq!(up.pairs(0), (&[1u32, 1, 0][..], &[0u32, 1, 2][..]));
     }
 
     #[test]
@@ -570,6 +831,30 @@ mod tests {
         // x = -1 is offset i_x = 1 of parent -2, and x = 1 offset 1 of parent 0.
         assert_eq!(map.pairs(0), (&[0u32][..], &[0u32][..]));
         assert_eq!(map.pairs(1), (&[1u32, 2][..], &[0u32, 1][..]));
+    }
+
+    #[test]
+    fn downsample_at_huge_strides() {
+        // Stride 2^14 → 2^15 takes the bit-mask path, 2^15 → 2^16 the unpacking one.
+        let coords = [[0, -(1 << 15), 0, 1 << 14], [0, 1 << 14, -(1 << 14), 0]];
+        let set = CoordinateSet::from_coords(&coords, 1 << 14).unwrap();
+        let (coarse, down) = set.downsample().unwrap();
+        let c: Vec<[i32; 4]> = coarse.coords().collect();
+        assert_eq!(c, vec![[0, 0, -(1 << 15), 0], [0, -(1 << 15), 0, 0]]);
+        assert_eq!(
+            as_sets(&down),
+            brute_force(&set, &coarse, &kernel_offsets(2, 1 << 14))
+        );
+        let origin = CoordinateSet::from_coords(&[[1, 0, 0, 0]], 1 << 15).unwrap();
+        let (coarse, down) = origin.downsample().unwrap();
+        assert_eq!(coarse.coords().collect::<Vec<_>>(), vec![[1, 0, 0, 0]]);
+        assert_eq!(down.pairs(0), (&[0u32][..], &[0u32][..]));
+        // −2^15 floors to −2^16, which no key can hold: an error, not a wrong parent.
+        let low = CoordinateSet::from_coords(&[[0, -(1 << 15), 0, 0]], 1 << 15).unwrap();
+        assert!(matches!(
+            low.downsample(),
+            Err(GeometryError::InvalidStride { .. })
+        ));
     }
 
     #[test]

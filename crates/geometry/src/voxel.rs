@@ -6,7 +6,7 @@
 //! `(batch, z, y, x)`, which makes the order deterministic and rows contiguous.
 
 use crate::Point;
-use crate::coords::pack_checked;
+use crate::coords::{pack_checked, sorted_order};
 use crate::error::{GeometryError, Result, check_finite, check_positive};
 use crate::kernel_map::CoordinateSet;
 
@@ -46,33 +46,35 @@ impl Voxelization {
             });
         }
         let inv = 1.0 / voxel_size as f64;
-        let mut keyed: Vec<(u64, u32)> = Vec::with_capacity(total);
+        let mut point_keys: Vec<u64> = Vec::with_capacity(total);
         let mut batch_point_offsets = Vec::with_capacity(clouds.len() + 1);
         batch_point_offsets.push(0);
         for (batch, cloud) in clouds.iter().enumerate() {
             check_finite(cloud, "point cloud")?;
-            let base = keyed.len();
+            let base = point_keys.len();
             for (i, p) in cloud.iter().enumerate() {
-                // f64 keeps floor() exact at voxel boundaries for any f32 input.
-                let q = |c: f32| (c as f64 * inv).floor() as i64;
+                let q = |c: f32| floor_to_i64(c as f64 * inv);
                 let key = pack_checked(batch, [q(p[0]), q(p[1]), q(p[2])], base + i)?;
-                keyed.push((key, (base + i) as u32));
+                point_keys.push(key);
             }
-            batch_point_offsets.push(keyed.len());
+            batch_point_offsets.push(point_keys.len());
         }
-        // Sorting (key, index) pairs puts each voxel's lowest-index point first.
-        keyed.sort_unstable();
+        // Ordering points by (key, index) puts each voxel's lowest-index point first.
+        let order = sorted_order(&point_keys);
 
         let mut keys = Vec::new();
         let mut point_to_voxel = vec![0u32; total];
         let mut voxel_to_point = Vec::new();
         let mut voxel_point_offsets = vec![0u32];
         let mut voxel_points = Vec::with_capacity(total);
-        for (n, &(key, point)) in keyed.iter().enumerate() {
-            if n == 0 || keyed[n - 1].0 != key {
-                if n > 0 {
+        let mut previous = None;
+        for &point in &order {
+            let key = point_keys[point as usize];
+            if previous != Some(key) {
+                if previous.is_some() {
                     voxel_point_offsets.push(voxel_points.len() as u32);
                 }
+                previous = Some(key);
                 keys.push(key);
                 voxel_to_point.push(point);
             }
@@ -150,6 +152,15 @@ impl Voxelization {
     }
 }
 
+/// `floor(t)` as an integer (saturating far outside the `i64` range, where the packing rejects
+/// it anyway). Cheaper than `f64::floor`, a libm call on baseline x86-64. f64 keeps the
+/// quantisation exact at voxel boundaries for any f32 input.
+#[inline]
+fn floor_to_i64(t: f64) -> i64 {
+    let q = t as i64;
+    q.saturating_sub((q as f64 > t) as i64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -210,6 +221,16 @@ mod tests {
         assert_eq!(rows, vec![[0, 0, 0, 0], [1, 0, 0, 0]]);
     }
 
+    #[test]
+    fn floor_matches_std() {
+        for t in [
+            0.0f64, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999, -2.999, 1e300, -1e300, 4.5e15, -4.5e15,
+        ] {
+            let expect = t.floor() as i64;
+            assert_eq!(floor_to_i64(t), expect, "{t}");
+        }
+    }
+
     proptest! {
         #[test]
         fn matches_brute_force(pts in proptest::collection::vec(prop::array::uniform3(-0.05f32..0.05), 1..300)) {
@@ -221,6 +242,7 @@ mod tests {
                 reference.entry(c).or_default().push(i);
             }
             prop_assert_eq!(v.num_voxels(), reference.len());
+            prop_assert_eq!(v.voxel_point_offsets.len(), v.num_voxels() + 1);
             for (i, p) in pts.iter().enumerate() {
                 let vox = v.point_to_voxel()[i] as usize;
                 let row = v.coords().coord(vox);
