@@ -157,6 +157,9 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     /// Use at most this many training scenes (None: all), for the small-data table.
     pub max_scenes: Option<usize>,
+    /// Decoded frames kept in memory (least recently used evicted). A simulated frame with
+    /// its grasp labels takes ≈ 20 MB, so the default holds ≈ 2.5 GB.
+    pub frame_cache: usize,
 }
 
 impl Default for TrainConfig {
@@ -176,6 +179,7 @@ impl Default for TrainConfig {
             learning_rate: 5e-4,
             min_learning_rate: 0.0,
             seed: 0,
+            frame_cache: 128,
             checkpoint_every: 100,
             max_scenes: None,
         }
@@ -190,6 +194,11 @@ fn invalid(field: &'static str, reason: impl Into<String>) -> TrainError {
 }
 
 impl TrainConfig {
+    pub fn frame_cache_capacity(&self) -> Result<std::num::NonZeroUsize> {
+        std::num::NonZeroUsize::new(self.frame_cache)
+            .ok_or_else(|| invalid("frame_cache", "keep at least one frame"))
+    }
+
     /// Reads a TOML file; missing keys take the defaults.
     pub fn from_toml_file(path: &std::path::Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
@@ -203,6 +212,7 @@ impl TrainConfig {
 
     pub fn validate(&self) -> Result<()> {
         self.model.validate()?;
+        self.frame_cache_capacity()?;
         if self.steps == 0 {
             return Err(invalid("steps", "must be at least 1"));
         }

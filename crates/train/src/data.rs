@@ -9,7 +9,10 @@
 //! view's own reference frame, so the targets mean the same grasps the decoder will build.
 
 use std::collections::HashMap;
+use std::num::NonZeroUsize;
 use std::sync::{Arc, Mutex};
+
+use lru::LruCache;
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::fps::farthest_point_sampling;
@@ -128,19 +131,26 @@ fn level_at_most(mu: f32) -> u8 {
     MU_LEVELS.iter().take_while(|&&m| m <= mu + 1e-6).count() as u8
 }
 
-/// The training split of a simulated dataset, frames cached after first use.
+/// The training split of a simulated dataset; decoded frames are kept in a bounded LRU
+/// cache (a whole split does not fit in memory: ≈ 20 MB per frame with its grasp labels).
 pub struct SimTrainingSet {
     dataset: Dataset,
     frames: Vec<FrameKey>,
     shape: RefinerShape,
     templates: Vec<Vector3<f32>>,
-    loaded: Mutex<HashMap<FrameKey, Arc<LoadedFrame>>>,
+    loaded: Mutex<LruCache<FrameKey, Arc<LoadedFrame>>>,
     object_labels: Mutex<HashMap<u32, Arc<ObjectLabels>>>,
 }
 
 impl SimTrainingSet {
-    /// Opens `root` and lists the frames of the scenes of `split` (the first `max_scenes`).
-    pub fn open(root: &std::path::Path, split: SceneSplit, max_scenes: Option<usize>) -> Result<Self> {
+    /// Opens `root` and lists the frames of the scenes of `split` (the first `max_scenes`),
+    /// keeping up to `cache_frames` decoded frames in memory.
+    pub fn open(
+        root: &std::path::Path,
+        split: SceneSplit,
+        max_scenes: Option<usize>,
+        cache_frames: NonZeroUsize,
+    ) -> Result<Self> {
         let dataset = Dataset::open(root)?;
         let mut scenes = dataset.scene_ids(split)?;
         if let Some(m) = max_scenes {
@@ -176,7 +186,7 @@ impl SimTrainingSet {
             dataset,
             frames,
             shape,
-            loaded: Mutex::new(HashMap::new()),
+            loaded: Mutex::new(LruCache::new(cache_frames)),
             object_labels: Mutex::new(HashMap::new()),
         })
     }
@@ -236,7 +246,7 @@ impl SimTrainingSet {
         self.loaded
             .lock()
             .map_err(|_| TrainError::NoData("frame cache poisoned".into()))?
-            .insert(key, frame.clone());
+            .put(key, frame.clone());
         Ok(frame)
     }
 

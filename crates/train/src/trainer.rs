@@ -31,6 +31,32 @@ const RESUME_WEIGHTS: &str = "model.safetensors";
 const RESUME_OPTIMIZER: &str = "optimizer.bpk";
 const RESUME_STATE: &str = "state.json";
 
+/// Keeps the log lines of steps before `start`: a run resumed from an older checkpoint (or
+/// started afresh in the same directory) must not leave two records of one step.
+fn trim_log(path: &Path, start: usize) -> Result<()> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(TrainError::io(path, e)),
+    };
+    let kept: String = text
+        .lines()
+        .filter(|line| {
+            serde_json::from_str::<serde_json::Value>(line)
+                .ok()
+                .and_then(|v| v.get("step").and_then(serde_json::Value::as_u64))
+                .is_some_and(|step| (step as usize) < start)
+        })
+        .flat_map(|line| [line, "\n"])
+        .collect();
+    if kept.len() == text.len() {
+        return Ok(());
+    }
+    let tmp = path.with_extension("jsonl.tmp");
+    std::fs::write(&tmp, kept).map_err(|e| TrainError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
+}
+
 /// Where a run stands, written with every checkpoint.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct ResumeState {
@@ -166,7 +192,7 @@ impl Frames {
     fn open(cfg: &TrainConfig) -> Result<Self> {
         match &cfg.source {
             DataSource::Sim => {
-                let data = SimTrainingSet::open(&cfg.data, SceneSplit::Train, cfg.max_scenes)?;
+                let data = SimTrainingSet::open(&cfg.data, SceneSplit::Train, cfg.max_scenes, cfg.frame_cache_capacity()?)?;
                 let shape = data.shape();
                 if shape.num_views != cfg.model.parallel.num_views
                     || shape.num_angles != cfg.model.parallel.num_angles
@@ -246,7 +272,12 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
             std::fs::read_to_string(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
         let state: ResumeState = serde_json::from_str(&text)
             .map_err(|e| TrainError::format(&state_path, e.to_string()))?;
-        if state.config != *cfg {
+        // The cache size does not change the run, so it may differ on resume.
+        let saved = TrainConfig {
+            frame_cache: cfg.frame_cache,
+            ..state.config.clone()
+        };
+        if saved != *cfg {
             return Err(TrainError::Config {
                 field: "resume",
                 reason: format!(
@@ -269,6 +300,7 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
     }
 
     let log_path = cfg.output.join(LOG_FILE);
+    trim_log(&log_path, start)?;
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -415,5 +447,19 @@ mod tests {
         seen.sort();
         assert_eq!(seen, (0..7).collect::<Vec<_>>());
         assert_eq!(batch_frames(n, 2, 3, 5), batch_frames(n, 2, 3, 5));
+    }
+
+    #[test]
+    fn trim_log_keeps_the_steps_before_the_resume_point() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(LOG_FILE);
+        let lines: String = (0..6).map(|s| format!("{{\"step\":{s},\"total\":1.0}}\n")).collect();
+        std::fs::write(&path, &lines).unwrap();
+        trim_log(&path, 4).unwrap();
+        let kept: Vec<String> = std::fs::read_to_string(&path).unwrap().lines().map(String::from).collect();
+        assert_eq!(kept, lines.lines().take(4).map(String::from).collect::<Vec<_>>());
+        trim_log(&path, 0).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "");
+        trim_log(&dir.path().join("absent.jsonl"), 3).unwrap();
     }
 }
