@@ -277,14 +277,11 @@ mod tests {
         assert!(a < b && b < c && c < d);
     }
 
+    /// Independent of both paths of `sorted_order`: a stable sort of indices by key.
     fn reference_order(keys: &[u64]) -> Vec<u32> {
-        let mut keyed: Vec<(u64, u32)> = keys
-            .iter()
-            .enumerate()
-            .map(|(i, &k)| (k, i as u32))
-            .collect();
-        keyed.sort_unstable();
-        keyed.into_iter().map(|(_, i)| i).collect()
+        let mut order: Vec<u32> = (0..keys.len() as u32).collect();
+        order.sort_by_key(|&i| keys[i as usize]);
+        order
     }
 
     #[test]

@@ -722,11 +722,15 @@ mod tests {
         }
         let set = CoordinateSet::from_coords(&coords, 1).unwrap();
         assert!(set.len() >= PARALLEL_MIN_VOXELS);
+        assert_submanifold_maps_match_brute_force(&set);
+    }
+
+    fn assert_submanifold_maps_match_brute_force(set: &CoordinateSet) {
         for kernel in [3, 5] {
             let map = set.submanifold_map(kernel).unwrap();
             assert_eq!(
                 as_sets(&map),
-                brute_force(&set, &set, &kernel_offsets(kernel, 1))
+                brute_force(set, set, &kernel_offsets(kernel, 1))
             );
             assert_sorted_by_out(&map);
         }
@@ -743,14 +747,7 @@ mod tests {
             [3, COORD_MAX, COORD_MAX, COORD_MAX],
         ];
         let set = CoordinateSet::from_coords(&coords, 1).unwrap();
-        for kernel in [3, 5] {
-            let map = set.submanifold_map(kernel).unwrap();
-            assert_eq!(
-                as_sets(&map),
-                brute_force(&set, &set, &kernel_offsets(kernel, 1))
-            );
-            assert_sorted_by_out(&map);
-        }
+        assert_submanifold_maps_match_brute_force(&set);
     }
 
     #[test]
