@@ -13,6 +13,7 @@ pub enum TaskArg {
     Multitask,
     Parallel,
     Vacuum,
+    Selector,
 }
 
 impl From<TaskArg> for Task {
@@ -21,6 +22,7 @@ impl From<TaskArg> for Task {
             TaskArg::Multitask => Task::Multitask,
             TaskArg::Parallel => Task::Parallel,
             TaskArg::Vacuum => Task::Vacuum,
+            TaskArg::Selector => Task::Selector,
         }
     }
 }
@@ -42,6 +44,9 @@ pub struct TrainArgs {
     /// Turn PCGrad off (the "multitask without PCGrad" variant).
     #[arg(long)]
     pub no_pcgrad: bool,
+    /// Start from this checkpoint (`--task selector` fine-tunes its gripper selector).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     #[arg(long)]
     pub steps: Option<usize>,
     #[arg(long)]
@@ -78,6 +83,9 @@ impl TrainArgs {
         }
         if self.no_pcgrad {
             cfg.pcgrad = false;
+        }
+        if let Some(i) = &self.init {
+            cfg.init = Some(i.clone());
         }
         if let Some(s) = self.steps {
             cfg.steps = s;

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use multigrasp_model::MultiGraspNetConfig;
 use serde::{Deserialize, Serialize};
 
+use crate::balance::GradientBalance;
 use crate::error::{Result, TrainError};
 
 /// Which objectives a run optimises (the paper's variants).
@@ -18,6 +19,10 @@ pub enum Task {
     Parallel,
     /// Vacuum gripper only (the parallel graspness and refiner losses off).
     Vacuum,
+    /// The gripper selector alone, on the frozen backbone of the `init` checkpoint (SPEC §4
+    /// trains it on the pretrained backbone's features): every other weight, batch-norm
+    /// statistics included, is kept as it is.
+    Selector,
 }
 
 impl Task {
@@ -48,6 +53,10 @@ pub struct LossWeights {
     pub objectness: f32,
     /// Weight of the gripper-selector cross-entropy (1).
     pub switch: f32,
+    /// Weigh the selector's classes (background, parallel, vacuum) equally within each batch
+    /// instead of by their point counts: vacuum-class points are a small minority, and an
+    /// unweighted selector learns to answer "parallel" on every object.
+    pub balance_switch_classes: bool,
     /// λ, positive weight of the parallel graspness BCE.
     pub parallel_positive_weight: f32,
     /// λ, positive weight of the vacuum graspness BCE.
@@ -64,6 +73,7 @@ impl Default for LossWeights {
             width: 10.0,
             objectness: 1.0,
             switch: 1.0,
+            balance_switch_classes: true,
             parallel_positive_weight: 10.0,
             vacuum_positive_weight: 1.0,
         }
@@ -141,6 +151,11 @@ pub struct TrainConfig {
     pub task: Task,
     /// Gradient surgery between the parallel and vacuum task losses.
     pub pcgrad: bool,
+    /// How the task gradients at the backbone features are weighed before PCGrad.
+    pub gradient_balance: GradientBalance,
+    /// Start from this checkpoint's weights instead of a seeded random initialisation (its
+    /// network configuration must equal `model`); required by `task = "selector"`.
+    pub init: Option<PathBuf>,
     pub losses: LossWeights,
     pub augment: AugmentConfig,
     pub seeds: SeedConfig,
@@ -171,6 +186,8 @@ impl Default for TrainConfig {
             model: MultiGraspNetConfig::default(),
             task: Task::Multitask,
             pcgrad: true,
+            gradient_balance: GradientBalance::Sum,
+            init: None,
             losses: LossWeights::default(),
             augment: AugmentConfig::default(),
             seeds: SeedConfig::default(),
@@ -250,6 +267,12 @@ impl TrainConfig {
                     "GraspNet-1Billion has no vacuum labels: use task = \"parallel\"",
                 ));
             }
+        }
+        if self.task == Task::Selector && self.init.is_none() {
+            return Err(invalid(
+                "init",
+                "task = \"selector\" trains on a pretrained backbone: name its checkpoint",
+            ));
         }
         if self.max_scenes == Some(0) {
             return Err(invalid("max_scenes", "must be at least 1 when set"));

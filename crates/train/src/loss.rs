@@ -57,6 +57,38 @@ pub fn cross_entropy(logits: Tensor<2>, classes: &[u8], device: &Device) -> Tens
     (logp * onehot).sum().neg() / n.max(1) as f32
 }
 
+/// Cross-entropy of `[N, K]` logits with a weight per class: `Σ w_{c_i}·(−log p_i) / Σ w_{c_i}`
+/// (0 for an empty batch).
+pub fn weighted_cross_entropy(
+    logits: Tensor<2>,
+    classes: &[u8],
+    class_weights: &[f32],
+    device: &Device,
+) -> Tensor<1> {
+    let [n, k] = logits.dims();
+    let weight = |c: u8| class_weights.get(c as usize).copied().unwrap_or(0.0);
+    let row_weights: Vec<f32> = classes.iter().map(|&c| weight(c)).collect();
+    let total: f32 = row_weights.iter().sum();
+    let onehot = one_hot(classes, k, device) * matrix(row_weights, n, 1, device);
+    let logp = log_softmax(logits, 1);
+    (logp * onehot).sum().neg() / total.max(f32::MIN_POSITIVE)
+}
+
+/// Weights that make every class present in `classes` count equally (1 / its count; 0 for
+/// absent classes), so a rare class is not drowned by a common one.
+pub fn balanced_class_weights(classes: &[u8], k: usize) -> Vec<f32> {
+    let mut counts = vec![0usize; k];
+    for &c in classes {
+        if let Some(n) = counts.get_mut(c as usize) {
+            *n += 1;
+        }
+    }
+    counts
+        .iter()
+        .map(|&n| if n > 0 { 1.0 / n as f32 } else { 0.0 })
+        .collect()
+}
+
 /// `[N, K]` one-hot float matrix.
 pub fn one_hot(classes: &[u8], k: usize, device: &Device) -> Tensor<2> {
     let n = classes.len();
@@ -141,5 +173,26 @@ mod tests {
         let e2 = 2f32.exp();
         let expect = (3f32.ln() + -(e2 / (e2 + 2.0)).ln()) / 2.0;
         assert!((l - expect).abs() < 1e-5, "{l} vs {expect}");
+    }
+
+    #[test]
+    fn weighted_cross_entropy_hand_computed() {
+        let d = dev();
+        // Rows: class 0 with logits (0, 0) → ln 2; class 1 twice with (0, ln 3) → ln(4/3).
+        let l3 = 3f32.ln();
+        let logits = matrix(vec![0.0, 0.0, 0.0, l3, 0.0, l3], 3, 2, &d);
+        let classes = [0u8, 1, 1];
+        let w = balanced_class_weights(&classes, 2);
+        assert_eq!(w, vec![1.0, 0.5]);
+        // Balanced: each class's mean counts once → (ln 2 + ln 4/3) / 2.
+        let l = scalar(weighted_cross_entropy(logits.clone(), &classes, &w, &d));
+        let expect = (2f32.ln() + (4.0f32 / 3.0).ln()) / 2.0;
+        assert!((l - expect).abs() < 1e-5, "{l} vs {expect}");
+        // Unit weights are the plain mean.
+        let plain = scalar(cross_entropy(logits.clone(), &classes, &d));
+        let unit = scalar(weighted_cross_entropy(logits, &classes, &[1.0, 1.0], &d));
+        assert!((plain - unit).abs() < 1e-6);
+        // Absent classes get no weight.
+        assert_eq!(balanced_class_weights(&[2, 2], 3), vec![0.0, 0.0, 0.5]);
     }
 }

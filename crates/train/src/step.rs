@@ -19,12 +19,13 @@ use multigrasp_model::views::view_rotation;
 use nalgebra::Matrix3;
 use serde::Serialize;
 
+use crate::balance::{norm, scales};
 use crate::config::TrainConfig;
 use crate::data::TrainSample;
 use crate::error::{Result, TrainError};
 use crate::loss::{
-    column, cross_entropy, index, masked_smooth_l1, matrix, scalar, smooth_l1,
-    weighted_bce_with_logits,
+    balanced_class_weights, column, cross_entropy, index, masked_smooth_l1, matrix, scalar,
+    smooth_l1, weighted_bce_with_logits, weighted_cross_entropy,
 };
 use crate::pcgrad::{Surgery, combine};
 
@@ -39,6 +40,9 @@ pub struct StepLosses {
     pub score: f32,
     pub width: f32,
     pub switch: f32,
+    /// L2 norms of the parallel, vacuum and objectness gradients at the backbone features,
+    /// before balancing (0 for a task that is off).
+    pub feature_grad_norms: [f32; 3],
     pub seeds: usize,
     pub voxels: usize,
     pub surgery: Option<Surgery>,
@@ -179,22 +183,26 @@ pub fn compute_gradients(
         .select(0, point_rows.clone())
         .narrow(1, ROW_OBJECTNESS_BG, 2);
     let obj = cross_entropy(obj_logits, &objectness, device);
-    let gripper: Vec<u8> = samples
-        .iter()
-        .flat_map(|s| s.gripper.iter().copied())
-        .collect();
-    let sel_logits = model
-        .heads
-        .selector
-        .forward(features.clone().detach())
-        .select(0, point_rows);
-    let switch = cross_entropy(sel_logits, &gripper, device);
+    let switch = switch_loss(model, features.clone().detach(), point_rows, samples, cfg, device);
     losses.objectness = scalar(obj.clone());
     losses.switch = scalar(switch.clone());
     let grads = (obj * w.objectness + switch * w.switch).backward();
     let grad_shared = leaf.grad(&grads).map_or_else(zero_grad, |g| plain(g, device));
     sources.push(GradientsParams::from_grads(grads, model));
 
+    let grad_norms = [
+        grad_parallel.as_ref().map_or(0.0, norm),
+        grad_vacuum.as_ref().map_or(0.0, norm),
+        norm(&grad_shared),
+    ];
+    losses.feature_grad_norms = grad_norms;
+    let [k_parallel, k_vacuum, k_shared] = match scales(cfg.gradient_balance, &grad_norms)[..] {
+        [a, b, c] => [a, b, c],
+        _ => [1.0; 3],
+    };
+    let grad_parallel = grad_parallel.map(|g| g * k_parallel);
+    let grad_vacuum = grad_vacuum.map(|g| g * k_vacuum);
+    let grad_shared = grad_shared * k_shared;
     let task_grad = match (grad_parallel, grad_vacuum) {
         (Some(p), Some(v)) if cfg.pcgrad => {
             let (g, s) = combine(p, v);
@@ -237,6 +245,64 @@ pub fn compute_gradients(
     Ok(StepGradients {
         grads: merge.out,
         losses,
+    })
+}
+
+/// The selector's cross-entropy on (detached) features, class-balanced when configured.
+fn switch_loss(
+    model: &MultiGraspNet,
+    features: Tensor<2>,
+    point_rows: Tensor<1, burn::tensor::Int>,
+    samples: &[TrainSample],
+    cfg: &TrainConfig,
+    device: &Device,
+) -> Tensor<1> {
+    let gripper: Vec<u8> = samples
+        .iter()
+        .flat_map(|s| s.gripper.iter().copied())
+        .collect();
+    let logits = model.heads.selector.forward(features).select(0, point_rows);
+    if cfg.losses.balance_switch_classes {
+        let weights = balanced_class_weights(&gripper, logits.dims()[1]);
+        weighted_cross_entropy(logits, &gripper, &weights, device)
+    } else {
+        cross_entropy(logits, &gripper, device)
+    }
+}
+
+/// Gradients of the selector alone (`task = "selector"`): the features come from `frozen`, a
+/// copy of the pretrained network on a plain (non-autodiff) device, so the backbone runs in
+/// inference mode (running batch-norm statistics, no graph) and nothing but the selector
+/// moves.
+pub fn selector_gradients(
+    model: &MultiGraspNet,
+    frozen: &MultiGraspNet,
+    samples: &[TrainSample],
+    cfg: &TrainConfig,
+    device: &Device,
+) -> Result<StepGradients> {
+    if samples.is_empty() {
+        return Err(TrainError::NoData("empty batch".into()));
+    }
+    let frames: Vec<&[Point]> = samples.iter().map(|s| s.points.as_slice()).collect();
+    let batch = PreparedBatch::new(&frames, cfg.model.voxel_size_m)?;
+    let point_rows = index(batch.voxels.point_to_voxel(), device);
+    let features = plain(frozen.backbone_forward(&batch, &Device::flex()), device);
+    let num_voxels = features.dims()[0];
+    let switch = switch_loss(model, features, point_rows, samples, cfg, device);
+    let value = scalar(switch.clone());
+    if !value.is_finite() {
+        return Err(TrainError::NoData(format!("selector loss is not finite: {value}")));
+    }
+    let grads = (switch * cfg.losses.switch).backward();
+    Ok(StepGradients {
+        grads: GradientsParams::from_grads(grads, model),
+        losses: StepLosses {
+            total: cfg.losses.switch * value,
+            switch: value,
+            voxels: num_voxels,
+            ..StepLosses::default()
+        },
     })
 }
 

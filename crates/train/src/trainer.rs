@@ -17,11 +17,11 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{DataSource, TrainConfig};
+use crate::config::{DataSource, Task, TrainConfig};
 use crate::data::{SimTrainingSet, TrainSample};
 use crate::graspnet::GraspNetLayout;
 use crate::error::{Result, TrainError};
-use crate::step::{StepLosses, compute_gradients};
+use crate::step::{StepLosses, compute_gradients, selector_gradients};
 
 /// File names inside the output directory.
 pub const FINAL_WEIGHTS: &str = "model.safetensors";
@@ -162,12 +162,36 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
 }
 
+/// The `init` checkpoint's weights, checked against the run's network configuration.
+fn initial_weights(cfg: &TrainConfig) -> Result<Option<multigrasp_model::StateDict>> {
+    let Some(path) = &cfg.init else {
+        return Ok(None);
+    };
+    let (dict, manifest) = checkpoint::load(path)?;
+    if manifest.config != cfg.model {
+        return Err(TrainError::Config {
+            field: "init",
+            reason: format!(
+                "{} holds a different network than `model` (use the config it was trained with)",
+                path.display()
+            ),
+        });
+    }
+    Ok(Some(dict))
+}
+
 fn provenance(cfg: &TrainConfig, step: usize, wall_s: f64, opts: &RunOptions) -> String {
+    let init = cfg
+        .init
+        .as_ref()
+        .map(|p| format!(", init {}", p.display()))
+        .unwrap_or_default();
     format!(
-        "multigrasp train: task {:?}, pcgrad {}, {step}/{} steps × batch {}, seed {}, data {}, \
-         {} points/frame, width ×{}, {:.0} s wall; {}",
+        "multigrasp train: task {:?}{init}, pcgrad {}, balance {:?}, {step}/{} steps × batch {}, \
+         seed {}, data {}, {} points/frame, width ×{}, {:.0} s wall; {}",
         cfg.task,
         cfg.pcgrad,
+        cfg.gradient_balance,
         cfg.steps,
         cfg.batch_size,
         cfg.seed,
@@ -260,7 +284,16 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
     let mut optim = AdamConfig::new().init();
     let mut start = 0;
     let mut elapsed_before = 0.0;
-    let mut model = MultiGraspNet::random(&cfg.model, cfg.seed, &device)?;
+    let init = initial_weights(cfg)?;
+    let mut model = match &init {
+        Some(dict) => MultiGraspNet::from_state(&cfg.model, dict, &device)?,
+        None => MultiGraspNet::random(&cfg.model, cfg.seed, &device)?,
+    };
+    // The selector task reads features from an inference-mode copy of the pretrained network.
+    let frozen = match (&init, cfg.task) {
+        (Some(dict), Task::Selector) => Some(MultiGraspNet::from_state(&cfg.model, dict, &Device::flex())?),
+        _ => None,
+    };
     let state_path = resume_dir.join(RESUME_STATE);
     // A crash between the two renames of a save leaves the last state in `resume.old`.
     let old_state = cfg.output.join(format!("{RESUME_DIR}.old"));
@@ -380,7 +413,10 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
             .into_iter()
             .map(|f| data.sample(f, cfg, &mut rng))
             .collect::<Result<_>>()?;
-        let g = compute_gradients(&model, &samples, cfg, &device)?;
+        let g = match &frozen {
+            Some(frozen) => selector_gradients(&model, frozen, &samples, cfg, &device)?,
+            None => compute_gradients(&model, &samples, cfg, &device)?,
+        };
         let lr = cfg.learning_rate_at(step);
         model = optim.step(lr, model, g.grads);
         last = g.losses;

@@ -1,10 +1,13 @@
 //! A short training run on a one-frame dataset lowers the loss, writes a loadable checkpoint,
-//! and resumes exactly where it stopped.
+//! and resumes exactly where it stopped; the selector task fine-tunes nothing but the
+//! selector of a pretrained checkpoint.
 
+use multigrasp_model::checkpoint;
 use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNetConfig, WeightsOrigin};
 use multigrasp_sim::dataset::{DatasetConfig, DatasetWriter};
 use multigrasp_sim::labels::LabelConfig;
 use multigrasp_sim::scene::SceneSplit;
+use multigrasp_train::balance::GradientBalance;
 use multigrasp_train::config::{AugmentConfig, SeedConfig};
 use multigrasp_train::{RunOptions, Task, TrainConfig, train};
 
@@ -121,4 +124,58 @@ fn tiny_run_lowers_the_loss_and_resumes() {
     for (a, b) in totals.iter().zip(&resumed).skip(12) {
         assert!((a - b.1).abs() <= 1e-3 * a.abs().max(1.0), "{a} vs {}", b.1);
     }
+}
+
+#[test]
+fn selector_task_moves_only_the_selector_and_equal_norm_trains() {
+    let data = tempfile::tempdir().unwrap();
+    let labels = tiny_dataset(data.path());
+    let out = tempfile::tempdir().unwrap();
+    // A short multitask run with equal-norm balancing gives the pretrained network.
+    let base = TrainConfig {
+        steps: 6,
+        checkpoint_every: 6,
+        gradient_balance: GradientBalance::EqualNorm,
+        ..tiny_config(data.path(), out.path(), &labels)
+    };
+    let pretrained = train(&base, &RunOptions::default()).unwrap();
+    let log = std::fs::read_to_string(out.path().join("train_log.jsonl")).unwrap();
+    let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
+    let norms = first["feature_grad_norms"].as_array().unwrap();
+    assert!(norms.iter().all(|n| n.as_f64().unwrap() > 0.0), "{norms:?}");
+
+    // Without `init` the selector task is refused.
+    let out2 = tempfile::tempdir().unwrap();
+    let selector = TrainConfig {
+        task: Task::Selector,
+        output: out2.path().to_path_buf(),
+        steps: 8,
+        checkpoint_every: 8,
+        ..base.clone()
+    };
+    assert!(train(&selector, &RunOptions::default()).is_err());
+    let selector = TrainConfig {
+        init: Some(pretrained.weights.clone()),
+        ..selector
+    };
+    let tuned = train(&selector, &RunOptions::default()).unwrap();
+    let (before, _) = checkpoint::load(&pretrained.weights).unwrap();
+    let (after, _) = checkpoint::load(&tuned.weights).unwrap();
+    let mut moved = Vec::new();
+    for (name, t) in before.iter() {
+        let u = after.get(name).unwrap();
+        if t.data != u.data {
+            moved.push(name.clone());
+        }
+    }
+    assert!(!moved.is_empty(), "the selector did not train");
+    assert!(
+        moved.iter().all(|n| n.starts_with("selector.")),
+        "only the selector may move, batch-norm statistics included: {moved:?}"
+    );
+    let totals: Vec<f32> = log_totals(&out2.path().join("train_log.jsonl"))
+        .iter()
+        .map(|x| x.1)
+        .collect();
+    assert!(totals[totals.len() - 1] < totals[0], "{totals:?}");
 }
