@@ -85,6 +85,27 @@ pub struct DemoArgs {
 pub enum ModelCommand {
     /// Parameter count per module and FLOPs per stage for a synthetic (or given) frame.
     Info(ModelInfoArgs),
+    /// Gripper-selector accuracy per object on a simulated dataset's frames (the serving
+    /// vote, grouped by the true objects).
+    Selector(SelectorArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct SelectorArgs {
+    #[command(flatten)]
+    pub config: ServiceConfigArg,
+    /// Checkpoint (default: planner.multigraspnet.weights, else the embedded default model).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[arg(long, default_value = "data/sim")]
+    pub data: PathBuf,
+    #[arg(long, value_enum, default_value_t = multigrasp_sim::cli::SplitArg::Test)]
+    pub split: multigrasp_sim::cli::SplitArg,
+    #[arg(long, value_enum, default_value_t = multigrasp_sim::camera::CameraKind::Realsense640x360)]
+    pub camera: multigrasp_sim::camera::CameraKind,
+    /// Also write the reports as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -263,6 +284,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Demo(args) => demo(args.config.load()?, args),
         Command::Dataset(cmd) => multigrasp_sim::cli::run_dataset(cmd),
         Command::Model(ModelCommand::Info(args)) => model_info(args),
+        Command::Model(ModelCommand::Selector(args)) => model_selector(args),
         Command::Evaluate(args) => multigrasp_sim::cli::run_evaluate(args),
         Command::Train(args) => multigrasp_train::cli::run_train(&args).context("training"),
         Command::Predict(args) if !args.servers.is_empty() => predict_via_server(args),
@@ -451,6 +473,27 @@ fn plan(config: Config, args: PlanArgs) -> Result<()> {
         export::write(path, &export::suction_array(&outcome.vacuum))
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} vacuum grasps to {}", outcome.vacuum.len(), path.display());
+    }
+    Ok(())
+}
+
+fn model_selector(args: SelectorArgs) -> Result<()> {
+    let mut config = args.config.load()?.planner.multigraspnet;
+    if args.weights.is_some() {
+        config.weights = args.weights.clone();
+    }
+    let engine = crate::planner::multigraspnet::load_engine(&config).context("loading the model")?;
+    let reports = crate::selector_eval::evaluate_selector(
+        &engine,
+        &args.data,
+        &args.split.splits(),
+        args.camera,
+        config.sample_seed,
+    )?;
+    print!("{}", crate::selector_eval::table(&reports));
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&reports)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

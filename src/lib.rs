@@ -20,6 +20,7 @@ pub mod planner;
 pub mod postprocess;
 pub mod predict;
 pub mod probe;
+pub mod selector_eval;
 pub mod server;
 pub mod switching;
 pub mod tls;

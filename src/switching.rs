@@ -113,7 +113,9 @@ fn normalise(s: f32, (mean, std): (f32, f32)) -> f32 {
     if std > f32::EPSILON { (s - mean) / std } else { 0.0 }
 }
 
-fn learned_votes(
+/// Per-instance majority vote of the selector (ties by summed probability); also scored
+/// offline by `selector_eval`.
+pub fn learned_votes(
     instance: &[Option<u32>],
     selector: &[[f32; 3]],
     grippers: GripperSet,

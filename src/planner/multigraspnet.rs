@@ -61,6 +61,24 @@ impl Default for MultiGraspNetPlannerConfig {
     }
 }
 
+/// The network `config` names: random, a checkpoint, or the embedded default model.
+pub fn load_engine(config: &MultiGraspNetPlannerConfig) -> Result<InferenceEngine, multigrasp_model::ModelError> {
+    match (&config.weights, config.random_init) {
+        (_, true) => InferenceEngine::random(
+            MultiGraspNetConfig::small(config.width_multiplier),
+            config.random_seed,
+            ComputePath::Fast,
+        ),
+        (Some(path), false) => InferenceEngine::from_checkpoint(path, ComputePath::Fast),
+        (None, false) => InferenceEngine::from_checkpoint_bytes(
+            DEFAULT_WEIGHTS,
+            DEFAULT_MANIFEST,
+            DEFAULT_WEIGHTS_LABEL,
+            ComputePath::Fast,
+        ),
+    }
+}
+
 pub struct MultiGraspNetPlanner {
     engine: InferenceEngine,
     config: MultiGraspNetPlannerConfig,
@@ -69,20 +87,7 @@ pub struct MultiGraspNetPlanner {
 
 impl MultiGraspNetPlanner {
     pub fn new(config: MultiGraspNetPlannerConfig, min_points: usize) -> Result<Self, multigrasp_model::ModelError> {
-        let engine = match (&config.weights, config.random_init) {
-            (_, true) => InferenceEngine::random(
-                MultiGraspNetConfig::small(config.width_multiplier),
-                config.random_seed,
-                ComputePath::Fast,
-            )?,
-            (Some(path), false) => InferenceEngine::from_checkpoint(path, ComputePath::Fast)?,
-            (None, false) => InferenceEngine::from_checkpoint_bytes(
-                DEFAULT_WEIGHTS,
-                DEFAULT_MANIFEST,
-                DEFAULT_WEIGHTS_LABEL,
-                ComputePath::Fast,
-            )?,
-        };
+        let engine = load_engine(&config)?;
         Ok(MultiGraspNetPlanner { engine, config, min_points })
     }
 

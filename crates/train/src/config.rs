@@ -153,6 +153,10 @@ pub struct TrainConfig {
     pub pcgrad: bool,
     /// How the task gradients at the backbone features are weighed before PCGrad.
     pub gradient_balance: GradientBalance,
+    /// Let the selector's loss train the backbone too, as a shared term beside objectness.
+    /// SPEC §4 trains the selector on detached backbone features; at this project's training
+    /// budget those features do not tell vacuum objects apart (RESULTS.md, selector table).
+    pub selector_trains_backbone: bool,
     /// Start from this checkpoint's weights instead of a seeded random initialisation (its
     /// network configuration must equal `model`); required by `task = "selector"`.
     pub init: Option<PathBuf>,
@@ -187,6 +191,7 @@ impl Default for TrainConfig {
             task: Task::Multitask,
             pcgrad: true,
             gradient_balance: GradientBalance::Sum,
+            selector_trains_backbone: false,
             init: None,
             losses: LossWeights::default(),
             augment: AugmentConfig::default(),

@@ -40,7 +40,8 @@ pub struct StepLosses {
     pub score: f32,
     pub width: f32,
     pub switch: f32,
-    /// L2 norms of the parallel, vacuum and objectness gradients at the backbone features,
+    /// L2 norms of the parallel, vacuum and shared (objectness, and the selector when it
+    /// trains the backbone) gradients at the backbone features,
     /// before balancing (0 for a task that is off).
     pub feature_grad_norms: [f32; 3],
     pub seeds: usize,
@@ -174,7 +175,8 @@ pub fn compute_gradients(
     };
 
     // Shared terms: objectness through the backbone; the selector on detached features
-    // (SPEC §4 trains it on the backbone's features without changing them).
+    // (SPEC §4 trains it on the backbone's features without changing them) unless
+    // `selector_trains_backbone`.
     let leaf = features.clone().detach().require_grad();
     let obj_logits = model
         .heads
@@ -183,7 +185,12 @@ pub fn compute_gradients(
         .select(0, point_rows.clone())
         .narrow(1, ROW_OBJECTNESS_BG, 2);
     let obj = cross_entropy(obj_logits, &objectness, device);
-    let switch = switch_loss(model, features.clone().detach(), point_rows, samples, cfg, device);
+    let selector_input = if cfg.selector_trains_backbone {
+        leaf.clone()
+    } else {
+        features.clone().detach()
+    };
+    let switch = switch_loss(model, selector_input, point_rows, samples, cfg, device);
     losses.objectness = scalar(obj.clone());
     losses.switch = scalar(switch.clone());
     let grads = (obj * w.objectness + switch * w.switch).backward();
