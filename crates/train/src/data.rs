@@ -593,4 +593,93 @@ mod tests {
         .unwrap();
         assert!(t.scores.iter().all(|&x| x == 0.0));
     }
+
+    /// The targets name the labelled grasp: decoded the way inference decodes the SWAD head
+    /// (`decode_parallel` along the target's view), a grasp labelled in a rotated object's
+    /// frame comes back as the same camera-frame grasp after augmentation, up to the template
+    /// spacing (views) and half an angle bin.
+    #[test]
+    fn targets_decode_to_the_labelled_grasp_under_pose_and_augmentation() {
+        use multigrasp_model::config::ParallelRefinerConfig;
+        use multigrasp_model::decode::decode_parallel;
+        let cfg = ParallelRefinerConfig::default();
+        let shape = RefinerShape {
+            num_views: cfg.num_views,
+            num_angles: cfg.num_angles,
+            num_depths: cfg.num_depths,
+        };
+        let templates = fibonacci_views(shape.num_views);
+        let bins = shape.bins();
+        let angle_step = std::f32::consts::PI / shape.num_angles as f32;
+        let pose = Isometry3::from_parts(
+            nalgebra::Translation3::new(0.05, -0.02, 0.6),
+            UnitQuaternion::from_euler_angles(0.7, -0.4, 1.9),
+        );
+        let aug = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.35).into_inner()
+            * Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0));
+        let r_co = pose.rotation.to_rotation_matrix().into_inner();
+        let mut checked = 0;
+        for (v, a, d) in [(17usize, 3usize, 1usize), (140, 0, 2), (251, 9, 0), (77, 6, 3)] {
+            // The labelled grasp must face the camera (approach with +z in the camera).
+            let approach_cam = aug * r_co * -templates[v];
+            if approach_cam.z <= 0.2 {
+                continue;
+            }
+            let mut scores = vec![0u8; shape.num_views * bins];
+            let mut widths = vec![0.0f32; shape.num_views * bins];
+            let idx = v * bins + a * shape.num_depths + d;
+            scores[idx] = 1; // μ = 0.2
+            widths[idx] = 0.04;
+            let lp = Point3::new(0.01, 0.02, -0.01);
+            let labels = Arc::new(ObjectLabels {
+                object_id: 3,
+                num_views: shape.num_views,
+                num_angles: shape.num_angles,
+                num_depths: shape.num_depths,
+                points: vec![lp],
+                scores,
+                widths,
+                vacuum_points: Vec::new(),
+                vacuum_normals: Vec::new(),
+                seal: Vec::new(),
+            });
+            let instances = vec![FrameInstance {
+                object_id: 3,
+                pose,
+                labels,
+                collision_free: Arc::new(vec![true; shape.num_views * bins]),
+            }];
+            let p = aug * (pose * lp).coords;
+            let sample = TrainSample {
+                points: vec![[p.x, p.y, p.z]],
+                objectness: vec![1],
+                parallel_graspness: vec![0.9],
+                vacuum_graspness: vec![0.0],
+                gripper: vec![1],
+                seeds: SeedTargets::default(),
+            };
+            let t = seed_targets(&sample, &[3], &instances, &aug, &templates, shape, &SeedConfig::default())
+                .unwrap();
+            assert_eq!(t.indices, vec![0]);
+            let mut swad = t.scores.clone();
+            swad.extend(t.widths.iter().map(|w| w * cfg.width_label_scale));
+            let g = decode_parallel(&cfg, Point3::new(p.x, p.y, p.z), &templates[t.top_view[0]], &swad);
+            let want = aug * r_co * viewpoint_to_matrix(&-templates[v], a as f32 * angle_step).into_inner();
+            let got = g.rotation().into_inner();
+            let approach_err = got.column(0).dot(&want.column(0)).clamp(-1.0, 1.0).acos();
+            assert!(approach_err < 12f32.to_radians(), "view {v}: approach off by {approach_err}");
+            // Closing axes agree up to sign (a parallel grasp is symmetric) within half an
+            // angle bin plus the approach error.
+            let closing_err = got.column(1).dot(&want.column(1)).abs().clamp(-1.0, 1.0).acos();
+            assert!(
+                closing_err < angle_step / 2.0 + approach_err + 1e-3,
+                "view {v} angle {a}: closing axis off by {}°",
+                closing_err.to_degrees()
+            );
+            assert!((g.depth - cfg.depth_step_m * (d + 1) as f32).abs() < 1e-6);
+            assert!((g.width - (cfg.width_margin * 0.04).min(cfg.max_width_m)).abs() < 1e-5);
+            checked += 1;
+        }
+        assert!(checked >= 2, "too few camera-facing cases: {checked}");
+    }
 }
