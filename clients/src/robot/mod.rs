@@ -63,34 +63,23 @@ pub trait RobotController: Send {
                 // An empty coupler must be open to take a tool plate.
                 self.unlock_tool().await?;
             }
-            self.move_path(vec![
-                PathSegment { kind: MotionKind::Joint, pose: station.approach() * to_tcp_empty },
-                PathSegment { kind: MotionKind::Linear, pose: station.dock * to_tcp_empty },
-            ])
-            .await?;
-            let docked = self.tool_changer().await?;
-            if !(docked.in_stand && docked.tool_present && docked.tool_id == Some(station.tool)) {
-                return Err(RobotError::not_ready(format!(
+            let docked = dock(self, &station, to_tcp_empty).await?;
+            verified(docked.in_stand && docked.tool_present && docked.tool_id == Some(station.tool), || {
+                format!(
                     "attach at station {}: expected the {} tool in the stand, sensors say {docked:?}",
                     station.id,
                     station.tool.name()
-                )));
-            }
+                )
+            })?;
             let locked = self.lock_tool().await?;
-            if !(locked.locked && locked.tool_id == Some(station.tool)) {
-                return Err(RobotError::not_ready(format!(
-                    "attach at station {}: lock not verified: {locked:?}",
-                    station.id
-                )));
-            }
-            self.move_linear(station.approach() * to_tcp_tool).await?;
-            let after = self.tool_changer().await?;
-            if !(after.locked && after.tool_present && after.tool_id == Some(station.tool) && !after.in_stand) {
-                return Err(RobotError::not_ready(format!(
-                    "attach at station {}: tool lost on retreat: {after:?}",
-                    station.id
-                )));
-            }
+            verified(locked.locked && locked.tool_id == Some(station.tool), || {
+                format!("attach at station {}: lock not verified: {locked:?}", station.id)
+            })?;
+            let after = retreat(self, &station, to_tcp_tool).await?;
+            verified(
+                after.locked && after.tool_present && after.tool_id == Some(station.tool) && !after.in_stand,
+                || format!("attach at station {}: tool lost on retreat: {after:?}", station.id),
+            )?;
             Ok(after)
         }
     }
@@ -118,33 +107,50 @@ pub trait RobotController: Send {
                     state.tool
                 )));
             }
-            self.move_path(vec![
-                PathSegment { kind: MotionKind::Joint, pose: station.approach() * to_tcp_tool },
-                PathSegment { kind: MotionKind::Linear, pose: station.dock * to_tcp_tool },
-            ])
-            .await?;
-            let docked = self.tool_changer().await?;
-            if !(docked.in_stand && docked.station == Some(station.id)) {
-                return Err(RobotError::not_ready(format!(
-                    "detach at station {}: not docked: {docked:?}",
-                    station.id
-                )));
-            }
+            let docked = dock(self, &station, to_tcp_tool).await?;
+            verified(docked.in_stand && docked.station == Some(station.id), || {
+                format!("detach at station {}: not docked: {docked:?}", station.id)
+            })?;
             let unlocked = self.unlock_tool().await?;
-            if unlocked.locked {
-                return Err(RobotError::not_ready(format!("detach at station {}: unlock not verified", station.id)));
-            }
-            self.move_linear(station.approach() * to_tcp_empty).await?;
-            let after = self.tool_changer().await?;
-            if after.tool_present || after.tool_id.is_some() {
-                return Err(RobotError::not_ready(format!(
-                    "detach at station {}: tool still on the coupler after retreat: {after:?}",
-                    station.id
-                )));
-            }
+            verified(!unlocked.locked, || format!("detach at station {}: unlock not verified", station.id))?;
+            let after = retreat(self, &station, to_tcp_empty).await?;
+            verified(!after.tool_present && after.tool_id.is_none(), || {
+                format!("detach at station {}: tool still on the coupler after retreat: {after:?}", station.id)
+            })?;
             Ok(after)
         }
     }
+}
+
+/// Joint move above `station`, then straight into its dock; the changer's sensors there.
+/// `to_tcp` is the coupler → TCP offset of what the coupler carries on the way in.
+async fn dock<R: RobotController>(
+    robot: &mut R,
+    station: &ToolStation,
+    to_tcp: Isometry3<f64>,
+) -> RobotResult<ToolChangerStatus> {
+    robot
+        .move_path(vec![
+            PathSegment { kind: MotionKind::Joint, pose: station.approach() * to_tcp },
+            PathSegment { kind: MotionKind::Linear, pose: station.dock * to_tcp },
+        ])
+        .await?;
+    robot.tool_changer().await
+}
+
+/// Straight back out of the dock to the approach pose; the changer's sensors there.
+async fn retreat<R: RobotController>(
+    robot: &mut R,
+    station: &ToolStation,
+    to_tcp: Isometry3<f64>,
+) -> RobotResult<ToolChangerStatus> {
+    robot.move_linear(station.approach() * to_tcp).await?;
+    robot.tool_changer().await
+}
+
+/// A sensor check of a tool change: `NotReady` with `what` when it fails.
+fn verified(ok: bool, what: impl FnOnce() -> String) -> RobotResult<()> {
+    if ok { Ok(()) } else { Err(RobotError::not_ready(what())) }
 }
 
 /// The cell's depth camera.
