@@ -354,7 +354,7 @@ fn gsnet_import_fills_vacuum_row_and_selector() {
 /// from an f16 safetensors file with GSNet names and MinkowskiEngine layout.
 #[test]
 fn numpy_reference_network_matches() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let dir = manifest_dir().join("tests/fixtures");
     let (weights, _) =
         checkpoint::from_safetensors(&std::fs::read(dir.join("tiny_weights.safetensors")).unwrap())
             .unwrap();
@@ -475,4 +475,10 @@ fn degenerate_frames_do_not_fail() {
         engine.infer_batch(&[ModelInput { points: &huge }]),
         Err(ModelError::Geometry(_))
     ));
+}
+
+/// The package directory at run time (`cargo test` sets it): a test binary reused from
+/// another checkout through a shared target directory must not read that checkout's files.
+fn manifest_dir() -> std::path::PathBuf {
+    std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| env!("CARGO_MANIFEST_DIR").into(), Into::into)
 }

@@ -31,17 +31,15 @@ pub fn norm(g: &Tensor<2>) -> f32 {
 
 /// The factor each source is multiplied by, from the sources' norms (zero norms keep 1 and
 /// do not count towards the mean).
-pub fn scales(balance: GradientBalance, norms: &[f32]) -> Vec<f32> {
-    let live: Vec<f32> = norms.iter().copied().filter(|n| *n > 0.0 && n.is_finite()).collect();
+pub fn scales<const N: usize>(balance: GradientBalance, norms: &[f32; N]) -> [f32; N] {
+    let live = |n: f32| n > 0.0 && n.is_finite();
+    let count = norms.iter().filter(|&&n| live(n)).count();
     match balance {
-        GradientBalance::Sum => vec![1.0; norms.len()],
-        GradientBalance::EqualNorm if live.is_empty() => vec![1.0; norms.len()],
+        GradientBalance::Sum => [1.0; N],
+        GradientBalance::EqualNorm if count == 0 => [1.0; N],
         GradientBalance::EqualNorm => {
-            let target = live.iter().sum::<f32>() / live.len() as f32;
-            norms
-                .iter()
-                .map(|&n| if n > 0.0 && n.is_finite() { target / n } else { 1.0 })
-                .collect()
+            let target = norms.iter().filter(|&&n| live(n)).sum::<f32>() / count as f32;
+            norms.map(|n| if live(n) { target / n } else { 1.0 })
         }
     }
 }
@@ -66,9 +64,9 @@ mod tests {
 
     #[test]
     fn zero_sources_and_sum_are_left_alone() {
-        assert_eq!(scales(GradientBalance::EqualNorm, &[0.0, 2.0]), vec![1.0, 1.0]);
-        assert_eq!(scales(GradientBalance::EqualNorm, &[0.0, 0.0]), vec![1.0, 1.0]);
-        assert_eq!(scales(GradientBalance::Sum, &[1.0, 9.0]), vec![1.0, 1.0]);
+        assert_eq!(scales(GradientBalance::EqualNorm, &[0.0, 2.0]), [1.0, 1.0]);
+        assert_eq!(scales(GradientBalance::EqualNorm, &[0.0, 0.0]), [1.0, 1.0]);
+        assert_eq!(scales(GradientBalance::Sum, &[1.0, 9.0]), [1.0, 1.0]);
     }
 
     #[test]

@@ -41,8 +41,8 @@ pub struct StepLosses {
     pub width: f32,
     pub switch: f32,
     /// L2 norms of the parallel, vacuum and shared (objectness, and the selector when it
-    /// trains the backbone) gradients at the backbone features,
-    /// before balancing (0 for a task that is off).
+    /// trains the backbone) gradients at the backbone features, before balancing (0 for a
+    /// task that is off).
     pub feature_grad_norms: [f32; 3],
     pub seeds: usize,
     pub voxels: usize,
@@ -203,10 +203,7 @@ pub fn compute_gradients(
         norm(&grad_shared),
     ];
     losses.feature_grad_norms = grad_norms;
-    let [k_parallel, k_vacuum, k_shared] = match scales(cfg.gradient_balance, &grad_norms)[..] {
-        [a, b, c] => [a, b, c],
-        _ => [1.0; 3],
-    };
+    let [k_parallel, k_vacuum, k_shared] = scales(cfg.gradient_balance, &grad_norms);
     let grad_parallel = grad_parallel.map(|g| g * k_parallel);
     let grad_vacuum = grad_vacuum.map(|g| g * k_vacuum);
     let grad_shared = grad_shared * k_shared;
@@ -255,7 +252,8 @@ pub fn compute_gradients(
     })
 }
 
-/// The selector's cross-entropy on (detached) features, class-balanced when configured.
+/// The selector's cross-entropy on `features` (detached or not, as the caller decides),
+/// class-balanced when configured.
 fn switch_loss(
     model: &MultiGraspNet,
     features: Tensor<2>,

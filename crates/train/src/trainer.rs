@@ -187,11 +187,12 @@ fn provenance(cfg: &TrainConfig, step: usize, wall_s: f64, opts: &RunOptions) ->
         .map(|p| format!(", init {}", p.display()))
         .unwrap_or_default();
     format!(
-        "multigrasp train: task {:?}{init}, pcgrad {}, balance {:?}, {step}/{} steps × batch {}, \
-         seed {}, data {}, {} points/frame, width ×{}, {:.0} s wall; {}",
+        "multigrasp train: task {:?}{init}, pcgrad {}, balance {:?}, selector trains backbone {}, \
+         {step}/{} steps × batch {}, seed {}, data {}, {} points/frame, width ×{}, {:.0} s wall; {}",
         cfg.task,
         cfg.pcgrad,
         cfg.gradient_balance,
+        cfg.selector_trains_backbone,
         cfg.steps,
         cfg.batch_size,
         cfg.seed,

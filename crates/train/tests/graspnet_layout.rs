@@ -10,7 +10,7 @@ use multigrasp_train::graspnet::{GraspNetLayout, read_meta};
 use multigrasp_train::{RunOptions, Task, TrainConfig, train};
 
 fn fixture() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/graspnet")
+    manifest_dir().join("tests/fixtures/graspnet")
 }
 
 #[test]
@@ -78,4 +78,10 @@ fn trains_parallel_only_on_the_layout() {
         ..cfg
     };
     assert!(bad.validate().is_err());
+}
+
+/// The package directory at run time (`cargo test` sets it): a test binary reused from
+/// another checkout through a shared target directory must not read that checkout's files.
+fn manifest_dir() -> std::path::PathBuf {
+    std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| env!("CARGO_MANIFEST_DIR").into(), Into::into)
 }
