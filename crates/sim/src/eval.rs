@@ -280,7 +280,8 @@ pub struct SceneResult {
     pub vacuum: Option<PrecisionTable>,
 }
 
-fn camera_pose(meta: &FrameMeta) -> Isometry3<f32> {
+/// Camera → world pose of a frame.
+pub fn camera_pose(meta: &FrameMeta) -> Isometry3<f32> {
     let m = Matrix4::from_fn(|i, j| meta.camera_pose[i][j]);
     let r = nalgebra::Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
     Isometry3::from_parts(
