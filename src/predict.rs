@@ -27,10 +27,12 @@ pub const PREDICTED_GRASPS_PER_GRIPPER: usize = 100;
 const VIEWS_READ_AHEAD: usize = 4;
 
 /// One view of one scene, as the camera saw it.
-struct View {
-    scene: u32,
-    view: usize,
-    points: Vec<Point>,
+pub(crate) struct View {
+    pub scene: u32,
+    pub view: usize,
+    pub points: Vec<Point>,
+    /// Per point, the label image's value: library object id + 1, 0 for table and background.
+    pub labels: Vec<u8>,
 }
 
 impl View {
@@ -40,7 +42,7 @@ impl View {
 }
 
 /// Every view of `splits`, in scene then view order, as a cloud from its depth image.
-fn views<'a>(ds: &'a Dataset, splits: &'a [SceneSplit], camera: CameraKind) -> Result<impl Iterator<Item = Result<View>> + 'a> {
+pub(crate) fn views<'a>(ds: &'a Dataset, splits: &'a [SceneSplit], camera: CameraKind) -> Result<impl Iterator<Item = Result<View>> + 'a> {
     let mut keys = Vec::new();
     for &split in splits {
         for id in ds.scene_ids(split)? {
@@ -51,8 +53,9 @@ fn views<'a>(ds: &'a Dataset, splits: &'a [SceneSplit], camera: CameraKind) -> R
         let fd = ds.read_frame(scene, camera, view)?;
         let intrinsics = Intrinsics::from(fd.meta.intrinsics);
         let config = DepthConfig { units_per_metre: fd.meta.factor_depth as f64, ..DepthConfig::default() };
-        let (points, _) = depth_to_cloud(&fd.depth_mm, &intrinsics, &config)?.valid_points();
-        Ok(View { scene, view, points })
+        let (points, pixels) = depth_to_cloud(&fd.depth_mm, &intrinsics, &config)?.valid_points();
+        let labels = pixels.iter().map(|&i| fd.label.get(i as usize).copied().unwrap_or(0)).collect();
+        Ok(View { scene, view, points, labels })
     }))
 }
 

@@ -12,15 +12,25 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use multigrasp_geometry::depth::sample_indices;
 use multigrasp_geometry::grasp::GripperKind;
+use multigrasp_geometry::nalgebra::Point3;
 use multigrasp_model::{InferenceEngine, ModelInput};
 use multigrasp_sim::camera::CameraKind;
 use multigrasp_sim::dataset::Dataset;
+use multigrasp_sim::objects::GripperClass;
 use multigrasp_sim::scene::SceneSplit;
 use serde::Serialize;
 
 use crate::frame::GripperSet;
 use crate::plan::InstanceDecision;
-use crate::switching::{SELECTOR_PARALLEL, SELECTOR_VACUUM, learned_votes};
+use crate::predict::views;
+use crate::switching::learned_votes;
+
+fn kind_index(g: GripperKind) -> usize {
+    match g {
+        GripperKind::Parallel => 0,
+        GripperKind::Vacuum => 1,
+    }
+}
 
 /// Object-level outcome counts: `confusion[truth][chosen]`, index 0 parallel, 1 vacuum.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -37,59 +47,36 @@ impl SelectorCounts {
     }
     /// Share of objects given their labelled gripper (0 when there are none).
     pub fn accuracy(&self) -> f64 {
-        ratio(self.correct(), self.objects())
+        let n = self.objects();
+        if n == 0 { 0.0 } else { self.correct() as f64 / n as f64 }
     }
-    /// Share of the objects labelled `truth` (0 parallel, 1 vacuum) that got it; None when
-    /// there are none.
-    pub fn recall(&self, truth: usize) -> Option<f64> {
-        let n: usize = self.confusion[truth].iter().sum();
-        (n > 0).then(|| ratio(self.confusion[truth][truth], n))
+    /// Share of the objects labelled `truth` that got it; None when there are none.
+    pub fn recall(&self, truth: GripperKind) -> Option<f64> {
+        let row = self.confusion[kind_index(truth)];
+        let n: usize = row.iter().sum();
+        (n > 0).then(|| row[kind_index(truth)] as f64 / n as f64)
     }
-    /// Adds one frame's decisions against the labels (`object id → label class`).
-    pub fn add(&mut self, decisions: &[InstanceDecision], truth: &BTreeMap<u32, u8>) {
+    /// Adds one frame's decisions against the labels (`object id → labelled gripper`);
+    /// decisions on objects without a label are ignored.
+    pub fn add(&mut self, decisions: &[InstanceDecision], truth: &BTreeMap<u32, GripperKind>) {
         for d in decisions {
-            let Some(&t) = truth.get(&d.object_id) else { continue };
-            let t = match t as usize {
-                SELECTOR_PARALLEL => 0,
-                SELECTOR_VACUUM => 1,
-                _ => continue,
-            };
-            let chosen = match d.gripper {
-                GripperKind::Parallel => 0,
-                GripperKind::Vacuum => 1,
-            };
-            self.confusion[t][chosen] += 1;
+            if let Some(&t) = truth.get(&d.object_id) {
+                self.confusion[kind_index(t)][kind_index(d.gripper)] += 1;
+            }
         }
     }
 }
 
-fn ratio(a: usize, b: usize) -> f64 {
-    if b == 0 { 0.0 } else { a as f64 / b as f64 }
-}
-
-/// One split's result.
+/// One split's result (one object in one frame counts once).
 #[derive(Clone, Debug, Serialize)]
 pub struct SplitSelectorReport {
     pub split: SceneSplit,
     pub frames: usize,
-    /// Object views (one object in one frame counts once).
     pub counts: SelectorCounts,
-    pub accuracy: f64,
-    pub parallel_recall: Option<f64>,
-    pub vacuum_recall: Option<f64>,
 }
 
-/// The labelled gripper class of each object visible in a frame (the label is per object, so
-/// any of its points gives it).
-pub fn object_truth(object_id: &[i32], gripper: &[u8]) -> BTreeMap<u32, u8> {
-    object_id
-        .iter()
-        .zip(gripper)
-        .filter_map(|(&o, &g)| u32::try_from(o).ok().map(|o| (o, g)))
-        .collect()
-}
-
-/// Runs the selector over every view of `splits` and votes per object.
+/// Runs the selector over every view of `splits` (the clouds `predict` sends, sampled as the
+/// server samples them) and votes per true object.
 pub fn evaluate_selector(
     engine: &InferenceEngine,
     data: &Path,
@@ -98,44 +85,51 @@ pub fn evaluate_selector(
     sample_seed: u64,
 ) -> Result<Vec<SplitSelectorReport>> {
     let ds = Dataset::open(data).with_context(|| format!("opening dataset {}", data.display()))?;
+    let truth: BTreeMap<u32, GripperKind> = ds
+        .library
+        .objects
+        .iter()
+        .map(|o| {
+            let kind = match o.gripper {
+                GripperClass::Parallel => GripperKind::Parallel,
+                GripperClass::Vacuum => GripperKind::Vacuum,
+            };
+            (o.id, kind)
+        })
+        .collect();
     let budget = engine.config().num_points;
     let mut reports = Vec::new();
     for &split in splits {
         let mut counts = SelectorCounts::default();
         let mut frames = 0;
-        for scene in ds.scene_ids(split)? {
-            for view in 0..ds.config.views_per_scene {
-                let f = ds.training_frame(scene, camera, view)?;
-                if f.points.is_empty() {
-                    continue;
-                }
-                let idx = sample_indices(f.points.len(), budget, sample_seed)?;
-                let points: Vec<_> = idx.iter().map(|&i| f.points[i as usize]).collect();
-                let object_id: Vec<i32> = idx.iter().map(|&i| f.object_id[i as usize]).collect();
-                let gripper: Vec<u8> = idx.iter().map(|&i| f.gripper[i as usize]).collect();
-                let out = engine
-                    .infer_batch(&[ModelInput { points: &points }])
-                    .with_context(|| format!("scene {scene} view {view}"))?;
-                let Some(out) = out.first() else { continue };
-                let instance: Vec<Option<u32>> =
-                    object_id.iter().map(|&o| u32::try_from(o).ok()).collect();
-                let mut sizes: BTreeMap<u32, u32> = BTreeMap::new();
-                for id in instance.iter().flatten() {
-                    *sizes.entry(*id).or_default() += 1;
-                }
-                let decisions = learned_votes(&instance, &out.selector, GripperSet::BOTH, &sizes);
-                counts.add(&decisions, &object_truth(&object_id, &gripper));
-                frames += 1;
+        for v in views(&ds, &[split], camera)? {
+            let v = v?;
+            if v.points.is_empty() {
+                continue;
             }
+            let idx = sample_indices(v.points.len(), budget, sample_seed)?;
+            let points: Vec<Point3<f32>> = idx
+                .iter()
+                .map(|&i| {
+                    let [x, y, z] = v.points[i as usize];
+                    Point3::new(x, y, z)
+                })
+                .collect();
+            // Label value = library object id + 1.
+            let instance: Vec<Option<u32>> =
+                idx.iter().map(|&i| u32::from(v.labels[i as usize]).checked_sub(1)).collect();
+            let out = engine
+                .infer_batch(&[ModelInput { points: &points }])
+                .with_context(|| format!("scene {} view {}", v.scene, v.view))?;
+            let Some(out) = out.first() else { continue };
+            let mut sizes: BTreeMap<u32, u32> = BTreeMap::new();
+            for id in instance.iter().flatten() {
+                *sizes.entry(*id).or_default() += 1;
+            }
+            counts.add(&learned_votes(&instance, &out.selector, GripperSet::BOTH, &sizes), &truth);
+            frames += 1;
         }
-        reports.push(SplitSelectorReport {
-            split,
-            frames,
-            counts,
-            accuracy: counts.accuracy(),
-            parallel_recall: counts.recall(0),
-            vacuum_recall: counts.recall(1),
-        });
+        reports.push(SplitSelectorReport { split, frames, counts });
     }
     Ok(reports)
 }
@@ -147,14 +141,15 @@ pub fn table(reports: &[SplitSelectorReport]) -> String {
     );
     let pct = |x: Option<f64>| x.map_or_else(|| "–".to_string(), |x| format!("{:.1} %", 100.0 * x));
     for r in reports {
+        let c = &r.counts;
         s.push_str(&format!(
             "| {} | {} | {} | {} | {} | {} |\n",
             r.split.name(),
             r.frames,
-            r.counts.objects(),
-            pct(Some(r.accuracy)),
-            pct(r.parallel_recall),
-            pct(r.vacuum_recall)
+            c.objects(),
+            pct(Some(c.accuracy())),
+            pct(c.recall(GripperKind::Parallel)),
+            pct(c.recall(GripperKind::Vacuum))
         ));
     }
     s
@@ -163,6 +158,7 @@ pub fn table(reports: &[SplitSelectorReport]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use GripperKind::{Parallel, Vacuum};
 
     fn decision(object_id: u32, gripper: GripperKind) -> InstanceDecision {
         InstanceDecision { object_id, gripper, num_points: 10, confidence: 1.0 }
@@ -170,25 +166,24 @@ mod tests {
 
     #[test]
     fn confusion_and_rates_hand_computed() {
-        let truth = object_truth(&[-1, 0, 0, 1, 2, 3], &[0, 1, 1, 2, 2, 1]);
-        assert_eq!(truth, BTreeMap::from([(0, 1), (1, 2), (2, 2), (3, 1)]));
+        let truth = BTreeMap::from([(0, Parallel), (1, Vacuum), (2, Vacuum), (3, Parallel)]);
         let mut c = SelectorCounts::default();
         c.add(
             &[
-                decision(0, GripperKind::Parallel), // parallel → parallel
-                decision(1, GripperKind::Vacuum),   // vacuum → vacuum
-                decision(2, GripperKind::Parallel), // vacuum → parallel
-                decision(3, GripperKind::Vacuum),   // parallel → vacuum
-                decision(9, GripperKind::Vacuum),   // unlabelled: ignored
+                decision(0, Parallel), // parallel → parallel
+                decision(1, Vacuum),   // vacuum → vacuum
+                decision(2, Parallel), // vacuum → parallel
+                decision(3, Vacuum),   // parallel → vacuum
+                decision(9, Vacuum),   // unlabelled: ignored
             ],
             &truth,
         );
         assert_eq!(c.confusion, [[1, 1], [1, 1]]);
         assert_eq!((c.objects(), c.correct()), (4, 2));
         assert!((c.accuracy() - 0.5).abs() < 1e-12);
-        assert_eq!(c.recall(1), Some(0.5));
+        assert_eq!(c.recall(Vacuum), Some(0.5));
         assert_eq!(SelectorCounts::default().accuracy(), 0.0);
-        assert_eq!(SelectorCounts::default().recall(0), None);
+        assert_eq!(SelectorCounts::default().recall(Parallel), None);
     }
 
     #[test]
@@ -205,7 +200,7 @@ mod tests {
         let sizes = BTreeMap::from([(5, 3), (6, 1)]);
         let d = learned_votes(&instance, &selector, GripperSet::BOTH, &sizes);
         let mut c = SelectorCounts::default();
-        c.add(&d, &BTreeMap::from([(5, 2), (6, 1)]));
+        c.add(&d, &BTreeMap::from([(5, Vacuum), (6, Parallel)]));
         assert_eq!(c.confusion, [[1, 0], [0, 1]]);
     }
 }

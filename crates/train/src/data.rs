@@ -493,6 +493,37 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    /// An object with one label point whose only labelled grasp is `grasp` (index into
+    /// views × angles × depths), at friction level `level` and opening `width`, collision-free.
+    fn one_grasp_instance(
+        object_id: u32,
+        pose: Isometry3<f32>,
+        point: Point3<f32>,
+        shape: RefinerShape,
+        grasp: usize,
+        level: u8,
+        width: f32,
+    ) -> Vec<FrameInstance> {
+        let n = shape.num_views * shape.bins();
+        let mut scores = vec![0u8; n];
+        let mut widths = vec![0.0f32; n];
+        scores[grasp] = level;
+        widths[grasp] = width;
+        let labels = Arc::new(ObjectLabels {
+            object_id,
+            num_views: shape.num_views,
+            num_angles: shape.num_angles,
+            num_depths: shape.num_depths,
+            points: vec![point],
+            scores,
+            widths,
+            vacuum_points: Vec::new(),
+            vacuum_normals: Vec::new(),
+            seal: Vec::new(),
+        });
+        vec![FrameInstance { object_id, pose, labels, collision_free: Arc::new(vec![true; n]) }]
+    }
+
     #[test]
     fn levels() {
         assert_eq!(level_at_most(0.8), 4);
@@ -527,30 +558,10 @@ mod tests {
         };
         let templates = fibonacci_views(shape.num_views);
         let bins = shape.bins();
-        let mut scores = vec![0u8; shape.num_views * bins];
-        let mut widths = vec![0.0f32; shape.num_views * bins];
         let target_view = 5;
         let idx = target_view * bins + 2 * shape.num_depths + 1;
-        scores[idx] = 2; // μ = 0.4
-        widths[idx] = 0.05;
-        let labels = Arc::new(ObjectLabels {
-            object_id: 7,
-            num_views: shape.num_views,
-            num_angles: shape.num_angles,
-            num_depths: shape.num_depths,
-            points: vec![Point3::new(0.0, 0.0, 0.5)],
-            scores,
-            widths,
-            vacuum_points: Vec::new(),
-            vacuum_normals: Vec::new(),
-            seal: Vec::new(),
-        });
-        let instances = vec![FrameInstance {
-            object_id: 7,
-            pose: Isometry3::identity(),
-            labels,
-            collision_free: Arc::new(vec![true; shape.num_views * bins]),
-        }];
+        // μ level 2 = 0.4.
+        let instances = one_grasp_instance(7, Isometry3::identity(), Point3::new(0.0, 0.0, 0.5), shape, idx, 2, 0.05);
         let sample = TrainSample {
             points: vec![[0.0, 0.0, 0.5], [0.1, 0.0, 0.6]],
             objectness: vec![1, 0],
@@ -625,30 +636,10 @@ mod tests {
             if approach_cam.z <= 0.2 {
                 continue;
             }
-            let mut scores = vec![0u8; shape.num_views * bins];
-            let mut widths = vec![0.0f32; shape.num_views * bins];
             let idx = v * bins + a * shape.num_depths + d;
-            scores[idx] = 1; // μ = 0.2
-            widths[idx] = 0.04;
             let lp = Point3::new(0.01, 0.02, -0.01);
-            let labels = Arc::new(ObjectLabels {
-                object_id: 3,
-                num_views: shape.num_views,
-                num_angles: shape.num_angles,
-                num_depths: shape.num_depths,
-                points: vec![lp],
-                scores,
-                widths,
-                vacuum_points: Vec::new(),
-                vacuum_normals: Vec::new(),
-                seal: Vec::new(),
-            });
-            let instances = vec![FrameInstance {
-                object_id: 3,
-                pose,
-                labels,
-                collision_free: Arc::new(vec![true; shape.num_views * bins]),
-            }];
+            // μ level 1 = 0.2.
+            let instances = one_grasp_instance(3, pose, lp, shape, idx, 1, 0.04);
             let p = aug * (pose * lp).coords;
             let sample = TrainSample {
                 points: vec![[p.x, p.y, p.z]],

@@ -82,6 +82,15 @@ fn plain(t: Tensor<2>, device: &Device) -> Tensor<2> {
     Tensor::from_data(t.into_data(), device)
 }
 
+/// The batch's frames voxelised together (one sparse tensor for the backbone).
+fn prepare(samples: &[TrainSample], cfg: &TrainConfig) -> Result<PreparedBatch> {
+    if samples.is_empty() {
+        return Err(TrainError::NoData("empty batch".into()));
+    }
+    let frames: Vec<&[Point]> = samples.iter().map(|s| s.points.as_slice()).collect();
+    Ok(PreparedBatch::new(&frames, cfg.model.voxel_size_m)?)
+}
+
 /// Forward and backward of one batch on an autodiff `device`.
 pub fn compute_gradients(
     model: &MultiGraspNet,
@@ -89,11 +98,7 @@ pub fn compute_gradients(
     cfg: &TrainConfig,
     device: &Device,
 ) -> Result<StepGradients> {
-    if samples.is_empty() {
-        return Err(TrainError::NoData("empty batch".into()));
-    }
-    let frames: Vec<&[Point]> = samples.iter().map(|s| s.points.as_slice()).collect();
-    let batch = PreparedBatch::new(&frames, cfg.model.voxel_size_m)?;
+    let batch = prepare(samples, cfg)?;
     let p2v: Vec<u32> = batch.voxels.point_to_voxel().to_vec();
     let point_rows = index(&p2v, device);
 
@@ -286,11 +291,7 @@ pub fn selector_gradients(
     cfg: &TrainConfig,
     device: &Device,
 ) -> Result<StepGradients> {
-    if samples.is_empty() {
-        return Err(TrainError::NoData("empty batch".into()));
-    }
-    let frames: Vec<&[Point]> = samples.iter().map(|s| s.points.as_slice()).collect();
-    let batch = PreparedBatch::new(&frames, cfg.model.voxel_size_m)?;
+    let batch = prepare(samples, cfg)?;
     let point_rows = index(batch.voxels.point_to_voxel(), device);
     let features = plain(frozen.backbone_forward(&batch, &Device::flex()), device);
     let num_voxels = features.dims()[0];
