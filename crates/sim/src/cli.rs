@@ -68,6 +68,12 @@ pub struct GenerateArgs {
     /// Reduced label grid (60 views, 6 angles, 2 depths) for quick previews.
     #[arg(long)]
     pub coarse_labels: bool,
+    /// Spacing of the parallel label points on each object's surface, m (default 0.007).
+    #[arg(long)]
+    pub parallel_label_spacing: Option<f32>,
+    /// Most parallel label points per object (default 1024).
+    #[arg(long)]
+    pub max_parallel_label_points: Option<usize>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -121,15 +127,25 @@ fn with_threads<T: Send>(
 pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
     match cmd {
         DatasetCommand::Generate(a) => with_threads(a.threads, || {
+            let mut labels = if a.coarse_labels {
+                LabelConfig::coarse()
+            } else {
+                LabelConfig::default()
+            };
+            if let Some(s) = a.parallel_label_spacing {
+                if !(s > 0.0 && s.is_finite()) {
+                    anyhow::bail!("--parallel-label-spacing: must be a positive length in metres, got {s}");
+                }
+                labels.parallel_point_spacing = s;
+            }
+            if let Some(n) = a.max_parallel_label_points {
+                labels.max_parallel_points = n.max(labels.min_parallel_points);
+            }
             let config = DatasetConfig {
                 seed: a.seed,
                 cameras: a.cameras.clone(),
                 views_per_scene: a.views,
-                labels: if a.coarse_labels {
-                    LabelConfig::coarse()
-                } else {
-                    LabelConfig::default()
-                },
+                labels,
                 ..DatasetConfig::default()
             };
             let start = std::time::Instant::now();

@@ -38,7 +38,11 @@ pub struct LabelConfig {
     pub num_angles: usize,
     /// Grasp depths, m (GSNet: 0.01 … 0.04).
     pub depths: Vec<f32>,
-    /// Parallel label points per object: surface area / spacing², clamped, m.
+    /// Parallel label points per object: surface area / spacing², clamped, m. A seed takes
+    /// the grasps of its nearest label point, and a label grasp moved by 3 mm collides a
+    /// third of the time (RESULTS.md), so the spacing bounds what the refiner can learn:
+    /// decoded at the trainer's seeds, the labels themselves score 21 / 40 / 60 AP at 20 /
+    /// 10 / 7 mm.
     pub parallel_point_spacing: f32,
     pub min_parallel_points: usize,
     pub max_parallel_points: usize,
@@ -66,9 +70,9 @@ impl Default for LabelConfig {
             num_views: 300,
             num_angles: 12,
             depths: vec![0.01, 0.02, 0.03, 0.04],
-            parallel_point_spacing: 0.02,
+            parallel_point_spacing: 0.007,
             min_parallel_points: 16,
-            max_parallel_points: 128,
+            max_parallel_points: 1024,
             vacuum_point_spacing: 0.008,
             min_vacuum_points: 32,
             max_vacuum_points: 512,
