@@ -43,8 +43,12 @@ pub struct LossWeights {
     pub vacuum_graspness: f32,
     /// β, parallel graspness.
     pub parallel_graspness: f32,
-    /// γ, view graspness.
+    /// γ, view graspness (with `view_loss = "smooth_l1"`).
     pub view: f32,
+    /// How the approach-view scores are trained.
+    pub view_loss: ViewLoss,
+    /// Weight of the view cross-entropy (with `view_loss = "soft_cross_entropy"`).
+    pub view_cross_entropy: f32,
     /// Weight of the SWAD score regression (GSNet: 1).
     pub score: f32,
     /// δ, SWAD width regression.
@@ -63,12 +67,24 @@ pub struct LossWeights {
     pub vacuum_positive_weight: f32,
 }
 
+impl LossWeights {
+    /// The weight of the view term for the configured view loss.
+    pub fn view_weight(&self) -> f32 {
+        match self.view_loss {
+            ViewLoss::SmoothL1 => self.view,
+            ViewLoss::SoftCrossEntropy => self.view_cross_entropy,
+        }
+    }
+}
+
 impl Default for LossWeights {
     fn default() -> Self {
         Self {
             vacuum_graspness: 10.0,
             parallel_graspness: 10.0,
             view: 100.0,
+            view_loss: ViewLoss::SmoothL1,
+            view_cross_entropy: 1.0,
             score: 1.0,
             width: 10.0,
             objectness: 1.0,
@@ -78,6 +94,20 @@ impl Default for LossWeights {
             vacuum_positive_weight: 1.0,
         }
     }
+}
+
+/// Loss of the approach-view scores against the label's view graspness.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ViewLoss {
+    /// GSNet: regress every view's normalised graspness (Smooth L1).
+    #[default]
+    SmoothL1,
+    /// Cross-entropy of the softmax over views against the graspness row normalised to a
+    /// distribution: only the argmax is used at inference, and on this dataset's sparse rows
+    /// (3 % of views carry good grasps on average) the regression's argmax lands on views
+    /// with a fifth of the best view's graspness.
+    SoftCrossEntropy,
 }
 
 /// Data augmentation (GSNet's, with the rotation about the optical axis so the rotated
@@ -108,6 +138,30 @@ pub struct SeedConfig {
     pub num_seeds: usize,
     /// Label graspness above which an object point may be a seed.
     pub graspness_threshold: f32,
+    /// A seed takes the grasps of its nearest label point only when that point is at most
+    /// this far, m: label points are ~2 cm apart, and a grasp moved by a centimetre to a
+    /// neighbouring seed pushes its fingers into the object or the table.
+    pub max_label_distance_m: f32,
+    /// The view each seed is grouped along and scored at.
+    pub view: SeedView,
+}
+
+/// Which approach view a training seed's crop and score/width targets use.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SeedView {
+    /// The label's best view (teacher forcing).
+    #[default]
+    Label,
+    /// Drawn from the network's own view scores, min-max normalised per seed (GSNet's
+    /// ApproachNet in training), so the score head sees the views inference may pick. At
+    /// this project's budget most drawn views carry no grasp and the score head learns to
+    /// answer 0: a parallel model overfit on one scene scored 7.6 AP on it, against 17.0 with
+    /// the label's view (both with the Smooth L1 view loss; RESULTS.md).
+    Predicted,
+    /// Drawn from the label's view graspness, min-max normalised per seed: every good view
+    /// is trained, in proportion to how good it is (14.4 AP in the same test).
+    LabelSampled,
 }
 
 impl Default for SeedConfig {
@@ -115,6 +169,8 @@ impl Default for SeedConfig {
         Self {
             num_seeds: 256,
             graspness_threshold: 0.1,
+            max_label_distance_m: 0.005,
+            view: SeedView::Label,
         }
     }
 }

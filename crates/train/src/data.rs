@@ -4,7 +4,7 @@
 //!
 //! Labels live in the object frame (`models/<name>/`: label points × views × angles ×
 //! depths with μ levels and widths) and per scene (collision masks). A seed takes the
-//! grasps of its nearest label point; a camera-frame template view maps to the nearest
+//! grasps of its nearest label point when that point is within `max_label_distance_m`; a camera-frame template view maps to the nearest
 //! object-frame template view; and the in-plane angle bins are re-expressed in the camera
 //! view's own reference frame, so the targets mean the same grasps the decoder will build.
 
@@ -46,7 +46,7 @@ pub struct FrameKey {
 }
 
 /// Shapes of the refiner targets.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct RefinerShape {
     pub num_views: usize,
     pub num_angles: usize,
@@ -59,19 +59,33 @@ impl RefinerShape {
     }
 }
 
-/// Per-seed targets of the parallel refiner, row-major per seed.
-#[derive(Clone, Debug, Default, PartialEq)]
+/// Per-seed targets of the parallel refiner, row-major per seed. The view targets are
+/// stored; the score and width targets are built for whichever view a seed is grouped along
+/// ([`SeedTargets::grasp_targets`]), because the trainer samples that view from the
+/// network's own view scores (GSNet), not only the label's best one.
+#[derive(Clone, Debug, Default)]
 pub struct SeedTargets {
     /// Indices into the sample's points.
     pub indices: Vec<u32>,
-    /// Camera-frame template view each seed is grouped and scored along (the label's best).
+    /// Camera-frame template view with the most good grasps (the label's best view).
     pub top_view: Vec<usize>,
     /// `[S, views]` view graspness, normalised per seed to [0, 1].
     pub view_graspness: Vec<f32>,
-    /// `[S, angles·depths]` score labels (`1.1 − μ`, 0 for no grasp), bins `a·D + d`.
-    pub scores: Vec<f32>,
-    /// `[S, angles·depths]` widths in metres where the score is positive, else 0.
-    pub widths: Vec<f32>,
+    sources: Vec<SeedLabel>,
+    templates: Arc<Vec<Vector3<f32>>>,
+    shape: RefinerShape,
+}
+
+/// Where a seed's grasp labels come from: the nearest label point of its object.
+#[derive(Clone, Debug)]
+struct SeedLabel {
+    labels: Arc<ObjectLabels>,
+    collision_free: Arc<Vec<bool>>,
+    point: usize,
+    /// Object frame → (augmented) camera frame.
+    to_camera: Matrix3<f32>,
+    /// Camera-frame template → nearest object-frame template.
+    view_map: Arc<Vec<usize>>,
 }
 
 impl SeedTargets {
@@ -81,10 +95,56 @@ impl SeedTargets {
     pub fn is_empty(&self) -> bool {
         self.indices.is_empty()
     }
+
+    pub fn shape(&self) -> RefinerShape {
+        self.shape
+    }
+
+    /// Score (`1.1 − μ`, 0 for no grasp) and width (m, 0 where the score is) targets of
+    /// seed `seed` grouped along camera-frame template `view`, bins `a·D + d`: the label
+    /// point's grasps of the matching object-frame view, their angle bins re-expressed about
+    /// the camera view's own frame.
+    pub fn grasp_targets(&self, seed: usize, view: usize) -> (Vec<f32>, Vec<f32>) {
+        let src = &self.sources[seed];
+        let (nv, na, nd) = (self.shape.num_views, self.shape.num_angles, self.shape.num_depths);
+        let bins = self.shape.bins();
+        let templates = &self.templates;
+        let score_level = level_at_most(MAX_SCORE_MU);
+        let angle_step = std::f32::consts::PI / na as f32;
+        let cam_frame = viewpoint_to_matrix(&(-templates[view]), 0.0).into_inner();
+        let (y0, z0) = (cam_frame.column(1).into_owned(), cam_frame.column(2).into_owned());
+        let v = src.view_map[view];
+        let b = (src.point * nv + v) * bins;
+        let mut scores = vec![0.0f32; bins];
+        let mut widths = vec![0.0f32; bins];
+        for a in 0..na {
+            let g = viewpoint_to_matrix(&(-templates[v]), a as f32 * angle_step).into_inner();
+            let closing = src.to_camera * g.column(1);
+            let phi = closing.dot(&z0).atan2(closing.dot(&y0));
+            let cam_bin = ((phi / angle_step).round() as i64).rem_euclid(na as i64) as usize;
+            for d in 0..nd {
+                let idx = b + a * nd + d;
+                let level = src.labels.scores[idx];
+                if level == 0
+                    || level > score_level
+                    || !src.collision_free.get(idx).copied().unwrap_or(false)
+                {
+                    continue;
+                }
+                let score = SCORE_OFFSET - MU_LEVELS[level as usize - 1];
+                let t = cam_bin * nd + d;
+                if score > scores[t] {
+                    scores[t] = score;
+                    widths[t] = src.labels.widths[idx];
+                }
+            }
+        }
+        (scores, widths)
+    }
 }
 
 /// One training example: what the network sees and every target of SPEC §4.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default)]
 pub struct TrainSample {
     /// Camera-frame points (augmented), metres.
     pub points: Vec<Point>,
@@ -137,7 +197,7 @@ pub struct SimTrainingSet {
     dataset: Dataset,
     frames: Vec<FrameKey>,
     shape: RefinerShape,
-    templates: Vec<Vector3<f32>>,
+    templates: Arc<Vec<Vector3<f32>>>,
     loaded: Mutex<LruCache<FrameKey, Arc<LoadedFrame>>>,
     object_labels: Mutex<HashMap<u32, Arc<ObjectLabels>>>,
 }
@@ -182,7 +242,7 @@ impl SimTrainingSet {
             num_depths: lc.depths.len(),
         };
         Ok(Self {
-            templates: fibonacci_views(shape.num_views),
+            templates: Arc::new(fibonacci_views(shape.num_views)),
             dataset,
             frames,
             shape,
@@ -346,14 +406,14 @@ fn nearest_template(templates: &[Vector3<f32>], d: &Vector3<f32>) -> usize {
 }
 
 /// Builds the refiner targets of the seeds of a sample (teacher forcing: seeds are label-
-/// graspable object points, reduced by farthest point sampling; each is grouped along its
-/// label's best camera view).
+/// graspable object points near a label point, reduced by farthest point sampling; each is
+/// grouped along its label's best camera view).
 fn seed_targets(
     sample: &TrainSample,
     object_of: &[i32],
     instances: &[FrameInstance],
     aug: &Matrix3<f32>,
-    templates: &[Vector3<f32>],
+    templates: &Arc<Vec<Vector3<f32>>>,
     shape: RefinerShape,
     cfg: &SeedConfig,
 ) -> Result<SeedTargets> {
@@ -362,34 +422,57 @@ fn seed_targets(
         .enumerate()
         .map(|(k, inst)| (inst.object_id, k))
         .collect();
-    let candidates: Vec<u32> = (0..sample.points.len())
-        .filter(|&i| {
-            sample.objectness[i] == 1
-                && sample.parallel_graspness[i] > cfg.graspness_threshold
-                && object_of[i] >= 0
-                && by_id.contains_key(&(object_of[i] as u32))
-        })
-        .map(|i| i as u32)
-        .collect();
-    let mut out = SeedTargets::default();
+    let aug_t = aug.transpose();
+    // Each label-graspable object point with its nearest label point, kept when that point
+    // is close enough for the label's grasps to hold at the seed.
+    let max_d2 = cfg.max_label_distance_m * cfg.max_label_distance_m;
+    let mut candidates: Vec<(u32, usize)> = Vec::new();
+    for i in 0..sample.points.len() {
+        if sample.objectness[i] != 1
+            || sample.parallel_graspness[i] <= cfg.graspness_threshold
+            || object_of[i] < 0
+        {
+            continue;
+        }
+        let Some(&k) = by_id.get(&(object_of[i] as u32)) else {
+            continue;
+        };
+        let p = sample.points[i];
+        // Back to the un-augmented camera frame, then into the object frame.
+        let cam = Point3::from(aug_t * Vector3::new(p[0], p[1], p[2]));
+        let q = instances[k].pose.inverse_transform_point(&cam);
+        let mut best = (0usize, f32::MAX);
+        for (j, lp) in instances[k].labels.points.iter().enumerate() {
+            let d = (lp - q).norm_squared();
+            if d < best.1 {
+                best = (j, d);
+            }
+        }
+        if best.1 <= max_d2 {
+            candidates.push((i as u32, best.0));
+        }
+    }
+    let mut out = SeedTargets {
+        templates: templates.clone(),
+        shape,
+        ..SeedTargets::default()
+    };
     if candidates.is_empty() {
         return Ok(out);
     }
     let cand_points: Vec<Point> = candidates
         .iter()
-        .map(|&i| sample.points[i as usize])
+        .map(|&(i, _)| sample.points[i as usize])
         .collect();
     let picked = farthest_point_sampling(&cand_points, cfg.num_seeds.min(candidates.len()))?;
     let (nv, na, nd) = (shape.num_views, shape.num_angles, shape.num_depths);
     let bins = shape.bins();
     let view_level = level_at_most(VIEW_GRASPNESS_MU);
-    let score_level = level_at_most(MAX_SCORE_MU);
-    let aug_t = aug.transpose();
     // Camera-frame template j → object-frame template, per instance (computed on demand).
-    let mut view_maps: HashMap<usize, Vec<usize>> = HashMap::new();
-    let angle_step = std::f32::consts::PI / na as f32;
+    let mut view_maps: HashMap<usize, Arc<Vec<usize>>> = HashMap::new();
     for &c in &picked {
-        let i = candidates[c as usize] as usize;
+        let (i, pi) = candidates[c as usize];
+        let i = i as usize;
         let k = by_id[&(object_of[i] as u32)];
         let inst = &instances[k];
         let labels = &inst.labels;
@@ -409,25 +492,15 @@ fn seed_targets(
                 labels.widths.len()
             )));
         }
-        let p = sample.points[i];
-        // Back to the un-augmented camera frame, then into the object frame.
-        let cam = Point3::from(aug_t * Vector3::new(p[0], p[1], p[2]));
-        let q = inst.pose.inverse_transform_point(&cam);
-        let mut best = (0usize, f32::MAX);
-        for (j, lp) in labels.points.iter().enumerate() {
-            let d = (lp - q).norm_squared();
-            if d < best.1 {
-                best = (j, d);
-            }
-        }
-        let pi = best.0;
         let r_co = inst.pose.rotation.to_rotation_matrix().into_inner();
         let map = view_maps.entry(k).or_insert_with(|| {
             let m = r_co.transpose() * aug_t;
-            templates
-                .iter()
-                .map(|t| nearest_template(templates, &(m * t)))
-                .collect()
+            Arc::new(
+                templates
+                    .iter()
+                    .map(|t| nearest_template(templates, &(m * t)))
+                    .collect(),
+            )
         });
         let grasp_base = |v: usize| (pi * nv + v) * bins;
         let good = |idx: usize, max_level: u8| {
@@ -452,38 +525,16 @@ fn seed_targets(
                 top = j;
             }
         }
-        // Angle bins of the object-frame grasps, re-expressed about the camera view's frame.
-        let v = map[top];
-        let cam_frame = viewpoint_to_matrix(&(-templates[top]), 0.0).into_inner();
-        let (y0, z0) = (cam_frame.column(1).into_owned(), cam_frame.column(2).into_owned());
-        let to_cam = aug * r_co;
-        let mut scores = vec![0.0f32; bins];
-        let mut widths = vec![0.0f32; bins];
-        let b = grasp_base(v);
-        for a in 0..na {
-            let g = viewpoint_to_matrix(&(-templates[v]), a as f32 * angle_step).into_inner();
-            let closing = to_cam * g.column(1);
-            let phi = closing.dot(&z0).atan2(closing.dot(&y0));
-            let cam_bin = ((phi / angle_step).round() as i64).rem_euclid(na as i64) as usize;
-            for d in 0..nd {
-                let idx = b + a * nd + d;
-                if !good(idx, score_level) {
-                    continue;
-                }
-                let level = labels.scores[idx] as usize;
-                let score = SCORE_OFFSET - MU_LEVELS[level - 1];
-                let t = cam_bin * nd + d;
-                if score > scores[t] {
-                    scores[t] = score;
-                    widths[t] = labels.widths[idx];
-                }
-            }
-        }
+        out.sources.push(SeedLabel {
+            labels: labels.clone(),
+            collision_free: inst.collision_free.clone(),
+            point: pi,
+            to_camera: aug * r_co,
+            view_map: map.clone(),
+        });
         out.indices.push(i as u32);
         out.top_view.push(top);
         out.view_graspness.extend(row);
-        out.scores.extend(scores);
-        out.widths.extend(widths);
     }
     Ok(out)
 }
@@ -556,7 +607,7 @@ mod tests {
             num_angles: 6,
             num_depths: 2,
         };
-        let templates = fibonacci_views(shape.num_views);
+        let templates = Arc::new(fibonacci_views(shape.num_views));
         let bins = shape.bins();
         let target_view = 5;
         let idx = target_view * bins + 2 * shape.num_depths + 1;
@@ -585,9 +636,23 @@ mod tests {
         assert!((t.view_graspness[target_view] - 1.0).abs() < 1e-6);
         assert_eq!(t.view_graspness.iter().filter(|&&x| x > 0.0).count(), 1);
         let bin = 2 * shape.num_depths + 1;
-        assert!((t.scores[bin] - (SCORE_OFFSET - 0.4)).abs() < 1e-6);
-        assert_eq!(t.scores.iter().filter(|&&x| x > 0.0).count(), 1);
-        assert!((t.widths[bin] - 0.05).abs() < 1e-6);
+        let (scores, widths) = t.grasp_targets(0, target_view);
+        assert!((scores[bin] - (SCORE_OFFSET - 0.4)).abs() < 1e-6);
+        assert_eq!(scores.iter().filter(|&&x| x > 0.0).count(), 1);
+        assert!((widths[bin] - 0.05).abs() < 1e-6);
+        // Grouped along another view, the seed has no grasp to learn.
+        let (other, _) = t.grasp_targets(0, (target_view + 1) % shape.num_views);
+        assert!(other.iter().all(|&x| x == 0.0));
+
+        // A seed farther from the label point than `max_label_distance_m` gets no targets.
+        let far = TrainSample {
+            points: vec![[0.006, 0.0, 0.5]],
+            ..sample.clone()
+        };
+        let cfg = SeedConfig::default();
+        assert!(cfg.max_label_distance_m < 0.006);
+        let t_far = seed_targets(&far, &[7], &instances, &Matrix3::identity(), &templates, shape, &cfg).unwrap();
+        assert!(t_far.is_empty());
 
         // A colliding grasp gives no targets at all.
         let mut blocked = instances;
@@ -602,7 +667,7 @@ mod tests {
             &SeedConfig::default(),
         )
         .unwrap();
-        assert!(t.scores.iter().all(|&x| x == 0.0));
+        assert!(t.grasp_targets(0, t.top_view[0]).0.iter().all(|&x| x == 0.0));
     }
 
     /// The targets name the labelled grasp: decoded the way inference decodes the SWAD head
@@ -619,7 +684,7 @@ mod tests {
             num_angles: cfg.num_angles,
             num_depths: cfg.num_depths,
         };
-        let templates = fibonacci_views(shape.num_views);
+        let templates = Arc::new(fibonacci_views(shape.num_views));
         let bins = shape.bins();
         let angle_step = std::f32::consts::PI / shape.num_angles as f32;
         let pose = Isometry3::from_parts(
@@ -652,8 +717,8 @@ mod tests {
             let t = seed_targets(&sample, &[3], &instances, &aug, &templates, shape, &SeedConfig::default())
                 .unwrap();
             assert_eq!(t.indices, vec![0]);
-            let mut swad = t.scores.clone();
-            swad.extend(t.widths.iter().map(|w| w * cfg.width_label_scale));
+            let (mut swad, widths) = t.grasp_targets(0, t.top_view[0]);
+            swad.extend(widths.iter().map(|w| w * cfg.width_label_scale));
             let g = decode_parallel(&cfg, Point3::new(p.x, p.y, p.z), &templates[t.top_view[0]], &swad);
             let want = aug * r_co * viewpoint_to_matrix(&-templates[v], a as f32 * angle_step).into_inner();
             let got = g.rotation().into_inner();

@@ -57,6 +57,26 @@ pub fn cross_entropy(logits: Tensor<2>, classes: &[u8], device: &Device) -> Tens
     (logp * onehot).sum().neg() / n.max(1) as f32
 }
 
+/// Cross-entropy of `[N, K]` logits against a target distribution per row: each row of
+/// `weights` (non-negative) is normalised to sum 1, rows without weight are skipped, and the
+/// loss is the mean over the remaining rows of `−Σ_k p_k log softmax(z)_k`.
+pub fn soft_cross_entropy(logits: Tensor<2>, weights: &[f32], device: &Device) -> Tensor<1> {
+    let [n, k] = logits.dims();
+    let mut target = weights.to_vec();
+    let mut rows = 0usize;
+    for row in target.chunks_mut(k.max(1)) {
+        let total: f32 = row.iter().map(|&w| w.max(0.0)).sum();
+        if total > 0.0 {
+            row.iter_mut().for_each(|w| *w = w.max(0.0) / total);
+            rows += 1;
+        } else {
+            row.iter_mut().for_each(|w| *w = 0.0);
+        }
+    }
+    let logp = log_softmax(logits, 1);
+    (logp * matrix(target, n, k, device)).sum().neg() / rows.max(1) as f32
+}
+
 /// Cross-entropy of `[N, K]` logits with a weight per class: `Σ w_{c_i}·(−log p_i) / Σ w_{c_i}`
 /// (0 for an empty batch).
 pub fn weighted_cross_entropy(
@@ -173,6 +193,21 @@ mod tests {
         let e2 = 2f32.exp();
         let expect = (3f32.ln() + -(e2 / (e2 + 2.0)).ln()) / 2.0;
         assert!((l - expect).abs() < 1e-5, "{l} vs {expect}");
+    }
+
+    #[test]
+    fn soft_cross_entropy_hand_computed() {
+        let d = dev();
+        // Row 0: logits (0, ln 3) against (1, 1)/2 → −(ln ¼ + ln ¾)/2; row 1 has no target.
+        let l3 = 3f32.ln();
+        let logits = matrix(vec![0.0, l3, 5.0, -5.0], 2, 2, &d);
+        let l = scalar(soft_cross_entropy(logits.clone(), &[2.0, 2.0, 0.0, 0.0], &d));
+        let expect = -(0.25f32.ln() + 0.75f32.ln()) / 2.0;
+        assert!((l - expect).abs() < 1e-5, "{l} vs {expect}");
+        // A one-hot target is the plain cross-entropy.
+        let one = scalar(soft_cross_entropy(logits.clone().narrow(0, 0, 1), &[0.0, 1.0], &d));
+        let plain = scalar(cross_entropy(logits.narrow(0, 0, 1), &[1], &d));
+        assert!((one - plain).abs() < 1e-6);
     }
 
     #[test]

@@ -15,17 +15,19 @@ use multigrasp_model::heads::{
     ROW_OBJECTNESS_BG, ROW_PARALLEL_GRASPNESS, ROW_VACUUM_GRASPNESS,
 };
 use multigrasp_model::model::group_input;
+use multigrasp_model::sparse::to_vec;
 use multigrasp_model::views::view_rotation;
 use nalgebra::Matrix3;
+use rand::Rng;
 use serde::Serialize;
 
 use crate::balance::{norm, scales};
-use crate::config::TrainConfig;
+use crate::config::{SeedView, TrainConfig, ViewLoss};
 use crate::data::TrainSample;
 use crate::error::{Result, TrainError};
 use crate::loss::{
     balanced_class_weights, column, cross_entropy, index, masked_smooth_l1, matrix, scalar,
-    smooth_l1, weighted_bce_with_logits, weighted_cross_entropy,
+    smooth_l1, soft_cross_entropy, weighted_bce_with_logits, weighted_cross_entropy,
 };
 use crate::pcgrad::{Surgery, combine};
 
@@ -92,10 +94,12 @@ fn prepare(samples: &[TrainSample], cfg: &TrainConfig) -> Result<PreparedBatch> 
 }
 
 /// Forward and backward of one batch on an autodiff `device`.
+/// `rng` draws the refiner's training views (`cfg.seeds.view`).
 pub fn compute_gradients(
     model: &MultiGraspNet,
     samples: &[TrainSample],
     cfg: &TrainConfig,
+    rng: &mut impl Rng,
     device: &Device,
 ) -> Result<StepGradients> {
     let batch = prepare(samples, cfg)?;
@@ -140,12 +144,12 @@ pub fn compute_gradients(
         );
         losses.parallel_graspness = scalar(graspness.clone());
         let mut task = graspness * w.parallel_graspness;
-        if let Some(r) = refiner_losses(model, &batch, &p2v, samples, &leaf, cfg, device)? {
+        if let Some(r) = refiner_losses(model, &batch, &p2v, samples, &leaf, cfg, rng, device)? {
             losses.view = scalar(r.view.clone());
             losses.score = scalar(r.score.clone());
             losses.width = scalar(r.width.clone());
             losses.seeds = r.seeds;
-            task = task + r.view * w.view + r.score * w.score + r.width * w.width;
+            task = task + r.view * w.view_weight() + r.score * w.score + r.width * w.width;
         }
         let grads = task.backward();
         let g = leaf.grad(&grads).map_or_else(zero_grad, |g| plain(g, device));
@@ -230,7 +234,7 @@ pub fn compute_gradients(
         + w.switch * losses.switch
         + if cfg.task.trains_parallel() {
             w.parallel_graspness * losses.parallel_graspness
-                + w.view * losses.view
+                + w.view_weight() * losses.view
                 + w.score * losses.score
                 + w.width * losses.width
         } else {
@@ -319,7 +323,30 @@ struct RefinerLosses {
     seeds: usize,
 }
 
-/// View, score and width losses of the teacher-forced seeds of every frame.
+/// Draws a view index with probability proportional to the min-max normalised `scores`
+/// (GSNet's `torch.multinomial` over them); uniform when they are all equal.
+fn sample_view(scores: &[f32], rng: &mut impl Rng) -> usize {
+    let (lo, hi) = scores
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
+    let span = hi - lo;
+    if !(span > 0.0 && span.is_finite()) {
+        return rng.random_range(0..scores.len());
+    }
+    let total: f32 = scores.iter().map(|&x| (x - lo) / span).sum();
+    let mut u = rng.random::<f32>() * total;
+    for (i, &x) in scores.iter().enumerate() {
+        u -= (x - lo) / span;
+        if u <= 0.0 {
+            return i;
+        }
+    }
+    scores.len() - 1
+}
+
+/// View, score and width losses of the seeds of every frame, each grouped along the view
+/// `cfg.seeds.view` chooses.
+#[allow(clippy::too_many_arguments)]
 fn refiner_losses(
     model: &MultiGraspNet,
     batch: &PreparedBatch,
@@ -327,6 +354,7 @@ fn refiner_losses(
     samples: &[TrainSample],
     features: &Tensor<2>,
     cfg: &TrainConfig,
+    rng: &mut impl Rng,
     device: &Device,
 ) -> Result<Option<RefinerLosses>> {
     let pc = &cfg.model.parallel;
@@ -342,36 +370,21 @@ fn refiner_losses(
     };
     let mut rows = Vec::new();
     let mut view_labels = Vec::new();
-    let mut score_labels = Vec::new();
-    let mut width_labels = Vec::new();
-    let mut members = Vec::new();
-    let mut local_xyz: Vec<f32> = Vec::new();
     for (b, s) in samples.iter().enumerate() {
         let t = &s.seeds;
         if t.is_empty() {
             continue;
         }
-        if t.view_graspness.len() != t.len() * nv || t.scores.len() != t.len() * bins {
+        let shape = t.shape();
+        if shape.num_views != nv || shape.bins() != bins || t.view_graspness.len() != t.len() * nv
+        {
             return Err(TrainError::NoData(format!(
                 "seed targets of frame {b} do not match the model's {nv} views × {bins} bins"
             )));
         }
-        let start = rows.len() as u32;
         let base = batch.frame_offsets[b];
         rows.extend(t.indices.iter().map(|&i| p2v[base + i as usize]));
         view_labels.extend_from_slice(&t.view_graspness);
-        score_labels.extend_from_slice(&t.scores);
-        width_labels.extend(t.widths.iter().map(|w| w * pc.width_label_scale));
-        let seed_pts: Vec<Point> = t.indices.iter().map(|&i| s.points[i as usize]).collect();
-        let rotations: Vec<Matrix3<f32>> = t
-            .top_view
-            .iter()
-            .map(|&v| view_rotation(&views[v]))
-            .collect();
-        let tree = KdTree::new(&seed_pts)?;
-        let g = cylinder_query(&seed_pts, &tree, &seed_pts, &rotations, &query)?;
-        members.extend(g.indices.iter().map(|&m| start + m));
-        local_xyz.extend(g.local_xyz.iter().flatten());
     }
     let s = rows.len();
     if s == 0 {
@@ -380,7 +393,47 @@ fn refiner_losses(
     let seed_features = features.clone().select(0, index(&rows, device));
     let r = &model.refiner;
     let (view_logits, residual) = r.rotation.forward(seed_features.clone());
-    let view = smooth_l1(view_logits, matrix(view_labels, s, nv, device));
+    let predicted = match cfg.seeds.view {
+        SeedView::Predicted => to_vec(view_logits.clone().detach())?,
+        SeedView::Label | SeedView::LabelSampled => Vec::new(),
+    };
+    let view = match cfg.losses.view_loss {
+        ViewLoss::SmoothL1 => smooth_l1(view_logits, matrix(view_labels, s, nv, device)),
+        ViewLoss::SoftCrossEntropy => soft_cross_entropy(view_logits, &view_labels, device),
+    };
+    let mut score_labels = Vec::with_capacity(s * bins);
+    let mut width_labels = Vec::with_capacity(s * bins);
+    let mut members = Vec::new();
+    let mut local_xyz: Vec<f32> = Vec::new();
+    let mut start = 0usize;
+    for sample in samples {
+        let t = &sample.seeds;
+        if t.is_empty() {
+            continue;
+        }
+        let chosen: Vec<usize> = (0..t.len())
+            .map(|j| match cfg.seeds.view {
+                SeedView::Predicted => {
+                    let row = start + j;
+                    sample_view(&predicted[row * nv..(row + 1) * nv], rng)
+                }
+                SeedView::Label => t.top_view[j],
+                SeedView::LabelSampled => sample_view(&t.view_graspness[j * nv..(j + 1) * nv], rng),
+            })
+            .collect();
+        for (j, &v) in chosen.iter().enumerate() {
+            let (scores, widths) = t.grasp_targets(j, v);
+            score_labels.extend(scores);
+            width_labels.extend(widths.iter().map(|w| w * pc.width_label_scale));
+        }
+        let seed_pts: Vec<Point> = t.indices.iter().map(|&i| sample.points[i as usize]).collect();
+        let rotations: Vec<Matrix3<f32>> = chosen.iter().map(|&v| view_rotation(&views[v])).collect();
+        let tree = KdTree::new(&seed_pts)?;
+        let g = cylinder_query(&seed_pts, &tree, &seed_pts, &rotations, &query)?;
+        members.extend(g.indices.iter().map(|&m| start as u32 + m));
+        local_xyz.extend(g.local_xyz.iter().flatten());
+        start += t.len();
+    }
     let grouped = group_input(
         seed_features + residual,
         matrix(local_xyz, members.len(), 3, device),
@@ -406,4 +459,30 @@ fn refiner_losses(
         width,
         seeds: s,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sample_view;
+    use rand::SeedableRng;
+
+    #[test]
+    fn views_are_drawn_in_proportion_to_normalised_scores() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // The lowest score normalises to 0 and is never drawn; 3.0 twice as often as 2.0.
+        let scores = [1.0, 2.0, 3.0, 1.0];
+        let mut counts = [0usize; 4];
+        for _ in 0..30_000 {
+            counts[sample_view(&scores, &mut rng)] += 1;
+        }
+        assert_eq!(counts[0] + counts[3], 0);
+        let ratio = counts[2] as f64 / counts[1] as f64;
+        assert!((ratio - 2.0).abs() < 0.1, "{counts:?}");
+        // All equal (an untrained head): uniform over the views.
+        let mut seen = [false; 5];
+        for _ in 0..200 {
+            seen[sample_view(&[0.5; 5], &mut rng)] = true;
+        }
+        assert!(seen.iter().all(|&s| s));
+    }
 }

@@ -416,7 +416,7 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
             .collect::<Result<_>>()?;
         let g = match &frozen {
             Some(frozen) => selector_gradients(&model, frozen, &samples, cfg, &device)?,
-            None => compute_gradients(&model, &samples, cfg, &device)?,
+            None => compute_gradients(&model, &samples, cfg, &mut rng, &device)?,
         };
         let lr = cfg.learning_rate_at(step);
         model = optim.step(lr, model, g.grads);

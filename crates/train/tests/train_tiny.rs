@@ -8,8 +8,8 @@ use multigrasp_sim::dataset::{DatasetConfig, DatasetWriter};
 use multigrasp_sim::labels::LabelConfig;
 use multigrasp_sim::scene::SceneSplit;
 use multigrasp_train::balance::GradientBalance;
-use multigrasp_train::config::{AugmentConfig, SeedConfig};
-use multigrasp_train::{RunOptions, Task, TrainConfig, train};
+use multigrasp_train::config::{AugmentConfig, SeedConfig, ViewLoss};
+use multigrasp_train::{LossWeights, RunOptions, Task, TrainConfig, train};
 
 fn tiny_dataset(dir: &std::path::Path) -> LabelConfig {
     let cfg = DatasetConfig::preview();
@@ -41,6 +41,11 @@ fn tiny_config(data: &std::path::Path, out: &std::path::Path, labels: &LabelConf
             num_seeds: 32,
             ..SeedConfig::default()
         },
+        // The default model's view loss.
+        losses: LossWeights {
+            view_loss: ViewLoss::SoftCrossEntropy,
+            ..LossWeights::default()
+        },
         steps: 24,
         learning_rate: 2e-3,
         checkpoint_every: 12,
@@ -50,6 +55,18 @@ fn tiny_config(data: &std::path::Path, out: &std::path::Path, labels: &LabelConf
 
 fn mean(v: &[f32]) -> f32 {
     v.iter().sum::<f32>() / v.len() as f32
+}
+
+/// `(seeds, view loss)` of every logged step.
+fn log_refiner(path: &std::path::Path) -> Vec<(u64, f64)> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (v["seeds"].as_u64().unwrap(), v["view"].as_f64().unwrap())
+        })
+        .collect()
 }
 
 fn log_totals(path: &std::path::Path) -> Vec<(usize, f32)> {
@@ -80,6 +97,9 @@ fn tiny_run_lowers_the_loss_and_resumes() {
     assert_eq!(totals.len(), cfg.steps);
     let (early, late) = (mean(&totals[..4]), mean(&totals[totals.len() - 4..]));
     assert!(late < 0.8 * early, "loss {early} → {late}: {totals:?}");
+    // The refiner trained on every step (seeds near label points were found).
+    let refiner = log_refiner(&out.path().join("train_log.jsonl"));
+    assert!(refiner.iter().all(|&(seeds, view)| seeds > 0 && view > 0.0), "{refiner:?}");
 
     // The checkpoint serves: the inference engine loads it and plans a frame.
     let engine = InferenceEngine::from_checkpoint(&report.weights, ComputePath::Fast).unwrap();
