@@ -20,9 +20,6 @@ pub enum PlanError {
     /// The deadline passed, or would pass before the frame could be computed.
     #[error("deadline exceeded: {0}")]
     DeadlineExceeded(String),
-    /// The caller went away.
-    #[error("request cancelled by the client")]
-    Cancelled,
     /// Draining for shutdown (UNAVAILABLE: retry on another replica).
     #[error("server is shutting down; retry on another replica")]
     ShuttingDown,
@@ -68,7 +65,6 @@ impl PlanError {
             PlanError::FailedPrecondition { .. } => "failed_precondition",
             PlanError::TooLarge { .. } | PlanError::QueueFull { .. } => "resource_exhausted",
             PlanError::DeadlineExceeded(_) => "deadline_exceeded",
-            PlanError::Cancelled => "cancelled",
             PlanError::ShuttingDown => "unavailable",
             PlanError::Internal(_) => "internal",
         }

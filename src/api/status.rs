@@ -12,7 +12,6 @@ pub fn code(e: &PlanError) -> Code {
         PlanError::FailedPrecondition { .. } => Code::FailedPrecondition,
         PlanError::TooLarge { .. } | PlanError::QueueFull { .. } => Code::ResourceExhausted,
         PlanError::DeadlineExceeded(_) => Code::DeadlineExceeded,
-        PlanError::Cancelled => Code::Cancelled,
         PlanError::ShuttingDown => Code::Unavailable,
         PlanError::Internal(_) => Code::Internal,
     }
