@@ -1,9 +1,10 @@
 //! Planner answers turned into robot targets: each grasp becomes the TCP pose of its tool in
 //! the robot base frame.
 use multigrasp_proto::v1 as pb;
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 
 use super::CellError;
+use crate::planner::pose::grasp_in_camera;
 use crate::robot::ToolId;
 
 /// One pick the cell can execute.
@@ -28,29 +29,12 @@ impl PickCandidate {
     }
 }
 
-fn vec3(field: &'static str, v: Option<&pb::Vec3>) -> Result<Vector3<f64>, CellError> {
-    let v = v.ok_or(CellError::BadGrasp { field, reason: "missing".into() })?;
-    let out = Vector3::new(v.x as f64, v.y as f64, v.z as f64);
-    if out.iter().all(|c| c.is_finite()) {
-        Ok(out)
-    } else {
-        Err(CellError::BadGrasp { field, reason: "non-finite".into() })
-    }
-}
-
-fn rotation(q: Option<&pb::Quaternion>) -> Result<UnitQuaternion<f64>, CellError> {
-    let q = q.ok_or(CellError::BadGrasp { field: "rotation", reason: "missing".into() })?;
-    let raw = Quaternion::new(q.w as f64, q.x as f64, q.y as f64, q.z as f64);
-    if !(raw.coords.iter().all(|c| c.is_finite()) && raw.norm() > 1e-6) {
-        return Err(CellError::BadGrasp { field: "rotation", reason: "not a usable quaternion".into() });
-    }
-    Ok(UnitQuaternion::from_quaternion(raw))
-}
-
 /// Converts a camera-frame grasp of the planner into a base-frame pick.
 pub fn from_grasp(g: &pb::Grasp, camera_to_base: &Isometry3<f64>) -> Result<PickCandidate, CellError> {
-    let position = vec3("position", g.position.as_ref())?;
-    let rot = rotation(g.rotation.as_ref())?;
+    let pose = grasp_in_camera(g)
+        .map_err(|e| CellError::BadGrasp { field: e.field(), reason: e.to_string() })?
+        .cast::<f64>();
+    let (position, rot) = (pose.translation.vector, pose.rotation);
     let approach = rot * Vector3::x();
     let (tool, tip, width) = match &g.params {
         Some(pb::grasp::Params::Parallel(p)) => {
@@ -133,6 +117,6 @@ mod tests {
         let near = nearest_equivalent(&c, &flipped);
         assert!(near.rotation.angle_to(&flipped) < 1e-6);
         let bad = pb::Grasp { rotation: Some(pb::Quaternion::default()), ..g };
-        assert!(matches!(from_grasp(&bad, &cam), Err(CellError::BadGrasp { field: "rotation", .. })));
+        assert!(matches!(from_grasp(&bad, &cam), Err(CellError::BadGrasp { field: "grasp.rotation", .. })));
     }
 }

@@ -18,6 +18,15 @@ pub enum PoseError {
     ZeroQuaternion { field: &'static str, norm: f32 },
 }
 
+impl PoseError {
+    /// The wire field at fault.
+    pub fn field(&self) -> &'static str {
+        match self {
+            PoseError::Missing { field } | PoseError::NonFinite { field } | PoseError::ZeroQuaternion { field, .. } => field,
+        }
+    }
+}
+
 fn vector(field: &'static str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, PoseError> {
     let v = v.ok_or(PoseError::Missing { field })?;
     let out = Vector3::new(v.x, v.y, v.z);
