@@ -233,7 +233,8 @@ pub struct TrainConfig {
     /// Use at most this many training scenes (None: all), for the small-data table.
     pub max_scenes: Option<usize>,
     /// Decoded frames kept in memory (least recently used evicted). A simulated frame with
-    /// its grasp labels takes ≈ 20 MB, so the default holds ≈ 2.5 GB.
+    /// its grasp labels takes ≈ 20 MB (the scene's collision masks are packed bits, ≈ 7 MB
+    /// with 7 mm label points), so the default holds ≈ 2.5 GB.
     pub frame_cache: usize,
 }
 

@@ -80,7 +80,7 @@ pub struct SeedTargets {
 #[derive(Clone, Debug)]
 struct SeedLabel {
     labels: Arc<ObjectLabels>,
-    collision_free: Arc<Vec<bool>>,
+    collision_free: Arc<BitMask>,
     point: usize,
     /// Object frame → (augmented) camera frame.
     to_camera: Matrix3<f32>,
@@ -127,7 +127,7 @@ impl SeedTargets {
                 let level = src.labels.scores[idx];
                 if level == 0
                     || level > score_level
-                    || !src.collision_free.get(idx).copied().unwrap_or(false)
+                    || !src.collision_free.get(idx)
                 {
                     continue;
                 }
@@ -164,7 +164,30 @@ struct FrameInstance {
     pose: Isometry3<f32>,
     labels: Arc<ObjectLabels>,
     /// Per (label point, view, angle, depth): free of collision with the scene.
-    collision_free: Arc<Vec<bool>>,
+    collision_free: Arc<BitMask>,
+}
+
+/// Per-grasp flags packed 64 to a word: a scene's collision masks with 7 mm label points
+/// are ≈ 57 M grasps, 57 MB as `Vec<bool>` per cached frame.
+#[derive(Clone, Debug, Default)]
+struct BitMask {
+    words: Vec<u64>,
+    len: usize,
+}
+
+impl BitMask {
+    fn from_bools(bits: &[bool]) -> Self {
+        let mut words = vec![0u64; bits.len().div_ceil(64)];
+        for (i, _) in bits.iter().enumerate().filter(|(_, b)| **b) {
+            words[i / 64] |= 1 << (i % 64);
+        }
+        BitMask { words, len: bits.len() }
+    }
+
+    /// Bit `i`; false beyond the end.
+    fn get(&self, i: usize) -> bool {
+        i < self.len && self.words[i / 64] >> (i % 64) & 1 == 1
+    }
 }
 
 /// A labelled frame kept in memory between epochs.
@@ -292,7 +315,7 @@ impl SimTrainingSet {
         let instances = frame_instances(&tf.meta, |id| {
             Ok((
                 self.labels_of(id)?,
-                Arc::new(self.dataset.collision_free(key.scene_id, id)?),
+                Arc::new(BitMask::from_bools(&self.dataset.collision_free(key.scene_id, id)?)),
             ))
         })?;
         let frame = Arc::new(LoadedFrame {
@@ -363,7 +386,7 @@ impl SimTrainingSet {
 
 fn frame_instances(
     meta: &FrameMeta,
-    mut fetch: impl FnMut(u32) -> Result<(Arc<ObjectLabels>, Arc<Vec<bool>>)>,
+    mut fetch: impl FnMut(u32) -> Result<(Arc<ObjectLabels>, Arc<BitMask>)>,
 ) -> Result<Vec<FrameInstance>> {
     meta.object_ids
         .iter()
@@ -505,7 +528,7 @@ fn seed_targets(
         let grasp_base = |v: usize| (pi * nv + v) * bins;
         let good = |idx: usize, max_level: u8| {
             let s = labels.scores[idx];
-            s > 0 && s <= max_level && inst.collision_free.get(idx).copied().unwrap_or(false)
+            s > 0 && s <= max_level && inst.collision_free.get(idx)
         };
         let mut row: Vec<f32> = (0..nv)
             .map(|j| {
@@ -572,7 +595,15 @@ mod tests {
             vacuum_normals: Vec::new(),
             seal: Vec::new(),
         });
-        vec![FrameInstance { object_id, pose, labels, collision_free: Arc::new(vec![true; n]) }]
+        vec![FrameInstance { object_id, pose, labels, collision_free: Arc::new(BitMask::from_bools(&vec![true; n])) }]
+    }
+
+    #[test]
+    fn bit_mask_round_trips() {
+        let bits: Vec<bool> = (0..130).map(|i| i % 3 == 0 || i == 129).collect();
+        let m = BitMask::from_bools(&bits);
+        assert!(bits.iter().enumerate().all(|(i, &b)| m.get(i) == b));
+        assert!(!m.get(130) && !m.get(10_000));
     }
 
     #[test]
@@ -656,7 +687,7 @@ mod tests {
 
         // A colliding grasp gives no targets at all.
         let mut blocked = instances;
-        blocked[0].collision_free = Arc::new(vec![false; shape.num_views * bins]);
+        blocked[0].collision_free = Arc::new(BitMask::from_bools(&vec![false; shape.num_views * bins]));
         let t = seed_targets(
             &sample,
             &[7, -1],
