@@ -2,7 +2,8 @@
 //! semantics of GSNet's `ModelFreeCollisionDetector`: the scene is voxel-downsampled, each
 //! grasp's fingers, palm ("bottom") and the approach corridor behind the palm ("shifting")
 //! are boxes in the grasp frame, and a grasp collides when the points inside those boxes,
-//! divided by the boxes' volume in voxels, exceed `collision_threshold`.
+//! divided by the boxes' volume in voxels, exceed `collision_threshold` (0 by default: any
+//! observed point inside the gripper rejects the grasp).
 
 use std::collections::HashMap;
 
@@ -11,7 +12,12 @@ use multigrasp_geometry::grasp::{PARALLEL_GRASP_HEIGHT, ParallelGrasp};
 use multigrasp_geometry::neighbors::KdTree;
 use serde::{Deserialize, Serialize};
 
-/// Gripper geometry and thresholds; defaults are GSNet's.
+/// Gripper geometry and thresholds. Finger and corridor sizes are GSNet's; the scene voxel
+/// (5 mm) and the threshold (any point) are stricter than GSNet's 1 cm and 1 % of the
+/// gripper volume, which were tuned on GraspNet-1Billion's noisy real clouds: with GSNet's
+/// values 69 % of the default model's scored test_seen grasps hit something in the
+/// simulated evaluator, whose physics collides on any surface point, and its parallel AP
+/// is 9.4 / 14.2 / 6.4 against 15.2 / 20.3 / 8.2 with these (RESULTS.md).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CollisionConfig {
@@ -28,11 +34,11 @@ pub struct CollisionConfig {
 impl Default for CollisionConfig {
     fn default() -> Self {
         CollisionConfig {
-            voxel_size_m: 0.01,
+            voxel_size_m: 0.005,
             finger_width_m: 0.01,
             finger_length_m: 0.06,
             approach_distance_m: 0.05,
-            collision_threshold: 0.01,
+            collision_threshold: 0.0,
         }
     }
 }
