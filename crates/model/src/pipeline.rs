@@ -4,7 +4,7 @@
 //! decoding and the vacuum refiner.
 
 use multigrasp_geometry::Point;
-use multigrasp_geometry::cylinder::{CylinderQuery, cylinder_query};
+use multigrasp_geometry::cylinder::{CylinderGroups, CylinderQuery, cylinder_query};
 use multigrasp_geometry::grasp::VacuumGrasp;
 use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_geometry::normals::{
@@ -13,7 +13,7 @@ use multigrasp_geometry::normals::{
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
-use crate::config::MultiGraspNetConfig;
+use crate::config::{CylinderConfig, MultiGraspNetConfig};
 use crate::decode::decode_parallel;
 use crate::error::{ModelError, Result};
 use crate::geometry::PreparedBatch;
@@ -87,6 +87,27 @@ impl StageTimes {
 
 fn ms(t: std::time::Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
+}
+
+/// CloudCrop's grouping of one frame's seeds: a cylinder along each seed's view (`views[top]`),
+/// filled from the frame's seeds themselves as GSNet does (`grouper(seed_xyz, seed_xyz, …)`),
+/// local coordinates normalised by the radius. Shared by inference and training.
+pub fn group_seeds(
+    seed_pts: &[Point],
+    views: &[Vector3<f32>],
+    top: &[usize],
+    cyl: &CylinderConfig,
+) -> Result<CylinderGroups> {
+    let rotations: Vec<Matrix3<f32>> = top.iter().map(|&v| view_rotation(&views[v])).collect();
+    let query = CylinderQuery {
+        radius_m: cyl.radius_m,
+        hmin_m: cyl.hmin_m,
+        hmax_m: cyl.hmax_m,
+        num_samples: cyl.num_samples,
+        normalize_xyz: true,
+    };
+    let tree = KdTree::new(seed_pts)?;
+    Ok(cylinder_query(seed_pts, &tree, seed_pts, &rotations, &query)?)
 }
 
 /// Runs the whole network on `frames`.
@@ -236,13 +257,6 @@ fn parallel_refine(
 
     let t = std::time::Instant::now();
     let cyl = &cfg.parallel.cylinder;
-    let query = CylinderQuery {
-        radius_m: cyl.radius_m,
-        hmin_m: cyl.hmin_m,
-        hmax_m: cyl.hmax_m,
-        num_samples: cyl.num_samples,
-        normalize_xyz: true,
-    };
     let total = voxel_rows.len();
     let mut members = vec![0u32; total * cyl.num_samples];
     let mut local_xyz = vec![[0.0f32; 3]; total * cyl.num_samples];
@@ -252,12 +266,7 @@ fn parallel_refine(
         }
         let pts = &batch.points[batch.frame_range(b)];
         let seed_pts: Vec<Point> = s.indices.iter().map(|&i| pts[i as usize]).collect();
-        let rotations: Vec<Matrix3<f32>> = (starts[b]..starts[b + 1])
-            .map(|r| view_rotation(&views[top_views[r]]))
-            .collect();
-        // GSNet groups the seeds among themselves (`grouper(seed_xyz, seed_xyz, …)`).
-        let tree = KdTree::new(&seed_pts)?;
-        let g = cylinder_query(&seed_pts, &tree, &seed_pts, &rotations, &query)?;
+        let g = group_seeds(&seed_pts, &views, &top_views[starts[b]..starts[b + 1]], cyl)?;
         let first = starts[b] * cyl.num_samples;
         for (slot, (&m, xyz)) in g.indices.iter().zip(&g.local_xyz).enumerate() {
             members[first + slot] = (starts[b] + m as usize) as u32;

@@ -139,7 +139,13 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
                 labels.parallel_point_spacing = s;
             }
             if let Some(n) = a.max_parallel_label_points {
-                labels.max_parallel_points = n.max(labels.min_parallel_points);
+                if n < labels.min_parallel_points {
+                    anyhow::bail!(
+                        "--max-parallel-label-points: must be at least the minimum of {} points per object, got {n}",
+                        labels.min_parallel_points
+                    );
+                }
+                labels.max_parallel_points = n;
             }
             let config = DatasetConfig {
                 seed: a.seed,

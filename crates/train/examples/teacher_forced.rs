@@ -15,14 +15,13 @@ use std::path::PathBuf;
 use burn::tensor::Device;
 use clap::{Parser, ValueEnum};
 use multigrasp_geometry::Point;
-use multigrasp_geometry::cylinder::{CylinderQuery, cylinder_query};
-use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_model::config::MultiGraspNetConfig;
 use multigrasp_model::decode::decode_parallel;
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::model::group_input;
 use multigrasp_model::sparse::to_vec;
-use multigrasp_model::views::{fibonacci_views, view_rotation};
+use multigrasp_model::pipeline::group_seeds;
+use multigrasp_model::views::fibonacci_views;
 use multigrasp_model::{MultiGraspNet, checkpoint};
 use multigrasp_sim::eval::{FramePredictions, write_predictions};
 use multigrasp_sim::grasp::ParallelGrasp as SimParallel;
@@ -30,7 +29,7 @@ use multigrasp_sim::scene::SceneSplit;
 use multigrasp_train::config::{AugmentConfig, SeedConfig};
 use multigrasp_train::data::SimTrainingSet;
 use multigrasp_train::loss::{index, matrix};
-use nalgebra::{Matrix3, Point3};
+use nalgebra::Point3;
 use rand::SeedableRng;
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
@@ -44,8 +43,8 @@ enum Mode {
 struct Cli {
     #[arg(long)]
     data: PathBuf,
-    #[arg(long, default_value = "train")]
-    split: String,
+    #[arg(long, value_enum, default_value = "train")]
+    split: SceneSplit,
     #[arg(long)]
     weights: Option<PathBuf>,
     #[arg(long, value_enum)]
@@ -63,8 +62,7 @@ struct Cli {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
-    let split: SceneSplit = serde_json::from_str(&format!("\"{}\"", cli.split))?;
-    let set = SimTrainingSet::open(&cli.data, split, None, NonZeroUsize::MIN)?;
+    let set = SimTrainingSet::open(&cli.data, cli.split, None, NonZeroUsize::MIN)?;
     let (cfg, model) = match &cli.weights {
         Some(w) => {
             let (state, manifest) = checkpoint::load(w)?;
@@ -128,17 +126,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         b
                     })
                     .collect();
-                let rot: Vec<Matrix3<f32>> = top.iter().map(|&v| view_rotation(&views[v])).collect();
-                let q = &pc.cylinder;
-                let query = CylinderQuery {
-                    radius_m: q.radius_m,
-                    hmin_m: q.hmin_m,
-                    hmax_m: q.hmax_m,
-                    num_samples: q.num_samples,
-                    normalize_xyz: true,
-                };
-                let tree = KdTree::new(&seed_pts)?;
-                let g = cylinder_query(&seed_pts, &tree, &seed_pts, &rot, &query)?;
+                let g = group_seeds(&seed_pts, &views, &top, &pc.cylinder)?;
                 let xyz: Vec<f32> = g.local_xyz.iter().flatten().copied().collect();
                 let grouped = group_input(
                     sf + residual,

@@ -139,8 +139,9 @@ pub struct SeedConfig {
     /// Label graspness above which an object point may be a seed.
     pub graspness_threshold: f32,
     /// A seed takes the grasps of its nearest label point only when that point is at most
-    /// this far, m: label points are ~2 cm apart, and a grasp moved by a centimetre to a
-    /// neighbouring seed pushes its fingers into the object or the table.
+    /// this far, m: a label grasp moved by 3 mm to a neighbouring seed already collides a
+    /// third of the time (RESULTS.md). With 7 mm label points it drops 7 % of the seeds (329 of
+    /// 355 on the diagnosis scene, `examples/teacher_forced.rs --max-label-distance`).
     pub max_label_distance_m: f32,
     /// The view each seed is grouped along and scored at.
     pub view: SeedView,

@@ -7,8 +7,6 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use multigrasp_geometry::Point;
-use multigrasp_geometry::cylinder::{CylinderQuery, cylinder_query};
-use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_model::MultiGraspNet;
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::heads::{
@@ -16,8 +14,7 @@ use multigrasp_model::heads::{
 };
 use multigrasp_model::model::group_input;
 use multigrasp_model::sparse::to_vec;
-use multigrasp_model::views::view_rotation;
-use nalgebra::Matrix3;
+use multigrasp_model::pipeline::group_seeds;
 use rand::Rng;
 use serde::Serialize;
 
@@ -360,14 +357,6 @@ fn refiner_losses(
     let pc = &cfg.model.parallel;
     let (nv, bins) = (pc.num_views, pc.num_angles * pc.num_depths);
     let views = multigrasp_model::views::fibonacci_views(nv);
-    let cyl = &pc.cylinder;
-    let query = CylinderQuery {
-        radius_m: cyl.radius_m,
-        hmin_m: cyl.hmin_m,
-        hmax_m: cyl.hmax_m,
-        num_samples: cyl.num_samples,
-        normalize_xyz: true,
-    };
     let mut rows = Vec::new();
     let mut view_labels = Vec::new();
     for (b, s) in samples.iter().enumerate() {
@@ -427,9 +416,7 @@ fn refiner_losses(
             width_labels.extend(widths.iter().map(|w| w * pc.width_label_scale));
         }
         let seed_pts: Vec<Point> = t.indices.iter().map(|&i| sample.points[i as usize]).collect();
-        let rotations: Vec<Matrix3<f32>> = chosen.iter().map(|&v| view_rotation(&views[v])).collect();
-        let tree = KdTree::new(&seed_pts)?;
-        let g = cylinder_query(&seed_pts, &tree, &seed_pts, &rotations, &query)?;
+        let g = group_seeds(&seed_pts, &views, &chosen, &pc.cylinder)?;
         members.extend(g.indices.iter().map(|&m| start as u32 + m));
         local_xyz.extend(g.local_xyz.iter().flatten());
         start += t.len();

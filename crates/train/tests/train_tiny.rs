@@ -57,29 +57,19 @@ fn mean(v: &[f32]) -> f32 {
     v.iter().sum::<f32>() / v.len() as f32
 }
 
-/// `(seeds, view loss)` of every logged step.
-fn log_refiner(path: &std::path::Path) -> Vec<(u64, f64)> {
+/// Every line of a training log.
+fn log_lines(path: &std::path::Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path)
         .unwrap()
         .lines()
-        .map(|l| {
-            let v: serde_json::Value = serde_json::from_str(l).unwrap();
-            (v["seeds"].as_u64().unwrap(), v["view"].as_f64().unwrap())
-        })
+        .map(|l| serde_json::from_str(l).unwrap())
         .collect()
 }
 
 fn log_totals(path: &std::path::Path) -> Vec<(usize, f32)> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let v: serde_json::Value = serde_json::from_str(l).unwrap();
-            (
-                v["step"].as_u64().unwrap() as usize,
-                v["total"].as_f64().unwrap() as f32,
-            )
-        })
+    log_lines(path)
+        .iter()
+        .map(|v| (v["step"].as_u64().unwrap() as usize, v["total"].as_f64().unwrap() as f32))
         .collect()
 }
 
@@ -98,7 +88,10 @@ fn tiny_run_lowers_the_loss_and_resumes() {
     let (early, late) = (mean(&totals[..4]), mean(&totals[totals.len() - 4..]));
     assert!(late < 0.8 * early, "loss {early} → {late}: {totals:?}");
     // The refiner trained on every step (seeds near label points were found).
-    let refiner = log_refiner(&out.path().join("train_log.jsonl"));
+    let refiner: Vec<(u64, f64)> = log_lines(&out.path().join("train_log.jsonl"))
+        .iter()
+        .map(|v| (v["seeds"].as_u64().unwrap(), v["view"].as_f64().unwrap()))
+        .collect();
     assert!(refiner.iter().all(|&(seeds, view)| seeds > 0 && view > 0.0), "{refiner:?}");
 
     // The checkpoint serves: the inference engine loads it and plans a frame.
