@@ -57,3 +57,64 @@ async fn vacuum_pick_of_a_box_lands_in_the_bin() {
     let again = execute_pick(&mut arm, &layout, &RunnerConfig::default(), &pick).await.unwrap();
     assert_eq!(again, AttemptOutcome::Missed);
 }
+
+/// A parallel grasp across a box's narrow side, straight down, executed by the arm at every
+/// depth the planners use (1–4 cm past the grasp centre): the arm's fixed fingers must make
+/// each one the grasp the evaluator accepts (the same closing line, 2.5 cm below the top: a
+/// 4 cm deep grasp then has the box between the fingers up to 1.5 cm above the top, where
+/// fingers as short as the shallowest grasp's would put the palm into the box).
+#[tokio::test]
+async fn parallel_picks_of_a_box_hold_at_every_planned_depth() {
+    use multigrasp_sim::grasp::ParallelGrasp;
+    use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+    let lib = ObjectLibrary::standard().unwrap();
+    let config = SceneConfig { min_objects: 1, max_objects: 1, ..SceneConfig::default() };
+    let layout = CellLayout::default();
+    let mut tried = 0;
+    for obj_id in lib.objects.iter().filter(|o| o.family == Family::Box).map(|o| o.id) {
+        let scene = Scene::generate_with(&lib, &[obj_id], &config, 4).unwrap();
+        let obj = &scene.objects[0];
+        let world: Vec<Point3<f32>> = obj.model.surface_points.iter().map(|p| obj.pose * p).collect();
+        let top = world.iter().map(|p| p.z).fold(f32::MIN, f32::max);
+        // The box's narrower horizontal axis and its extent along it.
+        let axes = [obj.pose.rotation * Vector3::x(), obj.pose.rotation * Vector3::y(), obj.pose.rotation * Vector3::z()];
+        let extent = |a: &Vector3<f32>| world.iter().map(|p| p.coords.dot(a)).fold(f32::MIN, f32::max) - world.iter().map(|p| p.coords.dot(a)).fold(f32::MAX, f32::min);
+        let Some(closing) = axes.iter().filter(|a| a.z.abs() < 0.1).min_by(|a, b| extent(a).total_cmp(&extent(b))) else { continue };
+        let (span, height) = (extent(closing), top);
+        if span > 0.07 || height < 0.05 {
+            continue;
+        }
+        let closing = Vector3::new(closing.x, closing.y, 0.0).normalize();
+        let middle = Point3::from(world.iter().map(|p| p.coords).sum::<Vector3<f32>>() / world.len() as f32);
+        let line = Point3::new(middle.x, middle.y, top - 0.025);
+        let approach = -Vector3::z();
+        let rotation = Matrix3::from_columns(&[approach, closing, approach.cross(&closing)]);
+        tried += 1;
+        for depth in [0.01f32, 0.02, 0.03, 0.04] {
+            // graspnetAPI closes at centre + approach · depth / 2: keep that line fixed.
+            let center = line - approach * (depth / 2.0);
+            let grasp = ParallelGrasp { center, rotation, width: span + 0.01, depth, score: 1.0 };
+            let direct = scene.execute_parallel(&grasp, &Default::default());
+            assert!(direct.success, "box {obj_id}, depth {depth}: the evaluator accepts this grasp: {direct:?}");
+            let tip = center + approach * depth;
+            let to_base = layout.base_in_world.inverse();
+            let tip_base = to_base * tip.cast::<f64>();
+            let rot_base = to_base.rotation * UnitQuaternion::from_matrix(&rotation.cast::<f64>());
+            let pick = PickCandidate {
+                tool: ToolId::Parallel,
+                score: 1.0,
+                tcp: Isometry3::from_parts(Translation3::from(tip_base.coords), rot_base),
+                width: grasp.width as f64,
+                object_id: 0,
+                point: to_base * center.cast::<f64>(),
+            };
+            let arm_cfg = SimArmConfig { position_noise: 0.0, rotation_noise: 0.0, ..SimArmConfig::default() };
+            let cell = SimCell::new(scene.clone(), layout.clone(), arm_cfg).unwrap();
+            let mut arm = cell.arm();
+            ensure_tool(&mut arm, &layout, ToolId::Parallel).await.unwrap();
+            let outcome = execute_pick(&mut arm, &layout, &RunnerConfig::default(), &pick).await.unwrap();
+            assert_eq!(outcome, AttemptOutcome::Picked, "box {obj_id}, depth {depth}: {:?}", cell.audit().unwrap().attempts);
+        }
+    }
+    assert!(tried > 0, "the library has a box narrow and tall enough");
+}

@@ -1,6 +1,6 @@
 //! Every constant of the simulated arm, with units.
 use multigrasp_sim::camera::{CameraKind, CameraNoiseModel};
-use multigrasp_sim::grasp_physics::{GripperModel, SuctionCupModel};
+use multigrasp_sim::grasp_physics::{ContactModel, GripperModel, SuctionCupModel};
 
 use super::kinematics::IkConfig;
 use super::motion::MotionConfig;
@@ -27,8 +27,12 @@ pub struct SimArmConfig {
     pub capture_time: f64,
     /// Largest finger force, N.
     pub max_grip_force: f64,
-    /// Reach of the fingertips past the grasp centre: the parallel TCP (fingertip midpoint)
-    /// lies this far along the approach from the centre graspnetAPI's model uses, m.
+    /// Reach of the fingertips past the grasp centre of graspnetAPI's gripper model: the
+    /// parallel TCP (fingertip midpoint) lies this far along the approach from the centre
+    /// the physics uses, so the fingers are `gripper.depth_base` + this long, m. The fingers
+    /// are a real gripper's, one length for every grasp: as long as the deepest grasp the
+    /// planners make (4 cm past the centre), so the palm never lands where a planned grasp
+    /// has finger room; the contacts are found over the whole pad (`gripper.contact`).
     pub finger_depth: f32,
     /// Vacuum supply level: gauge pressure at a perfect seal, kPa.
     pub vacuum_supply_kpa: f64,
@@ -62,12 +66,12 @@ impl Default for SimArmConfig {
             vacuum_off_time: 0.2,
             capture_time: 0.15,
             max_grip_force: 140.0,
-            finger_depth: 0.02,
+            finger_depth: 0.04,
             vacuum_supply_kpa: -80.0,
             dock_position_tolerance: 0.008,
             dock_rotation_tolerance: 3f64.to_radians(),
             table_stop_depth: 0.01,
-            gripper: GripperModel::default(),
+            gripper: GripperModel { contact: ContactModel::FlatPads, ..GripperModel::default() },
             cup: SuctionCupModel::default(),
             camera: CameraKind::Realsense640x360,
             camera_noise: CameraNoiseModel::default(),

@@ -2,7 +2,7 @@
 pub mod parallel;
 pub mod vacuum;
 
-pub use parallel::{GripperModel, ParallelFailure, ParallelOutcome, execute_parallel};
+pub use parallel::{ContactModel, GripperModel, ParallelFailure, ParallelOutcome, execute_parallel};
 pub use vacuum::{SuctionCupModel, VacuumOutcome, execute_vacuum};
 
 use crate::scene::Scene;

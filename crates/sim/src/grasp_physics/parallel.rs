@@ -32,6 +32,24 @@ pub struct GripperModel {
     pub outlier: f32,
     /// A gripper point lower than this below the table top collides with it, m.
     pub table_tolerance: f32,
+    /// Where the jaws touch the object.
+    #[serde(default)]
+    pub contact: ContactModel,
+}
+
+/// How the closing jaws find their contacts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContactModel {
+    /// graspnetAPI's: one closing line through the middle of the fingers' reach past the
+    /// grasp centre (labels and the evaluator, so AP stays comparable with the paper's).
+    #[default]
+    ClosingLine,
+    /// A physical gripper's flat pads: each jaw, moving in, first touches the object point
+    /// nearest to it anywhere on its pad (finger length × height), as rigid jaws do; the
+    /// simulated arm's model. A grasp a few millimetres off the object's widest section
+    /// still closes on it, as on a real gripper, where the single line would hit a slope.
+    FlatPads,
 }
 
 impl Default for GripperModel {
@@ -46,6 +64,7 @@ impl Default for GripperModel {
             min_points_between: 10,
             outlier: 0.05,
             table_tolerance: 0.001,
+            contact: ContactModel::ClosingLine,
         }
     }
 }
@@ -155,6 +174,62 @@ pub fn find_contacts(
         contact_width,
         mu_min,
     })
+}
+
+/// Closing lines per pad along the finger and across its height in `find_pad_contacts`
+/// (5 mm and 6.7 mm apart on a 4 cm × 2 cm pad).
+const PAD_LINES_ALONG: usize = 8;
+const PAD_LINES_ACROSS: usize = 3;
+/// Sections whose widths differ by less than this are equally wide (a flat face), m.
+const PAD_WIDTH_TIE: f32 = 1e-4;
+
+/// Contacts of flat finger pads closing from `opening`. The pads span the fingers, from
+/// the palm (`depth_base` behind the centre) to the tips (`depth` past it), and the
+/// gripper's height; the jaws stop at the object's widest section between them, so of the
+/// closing lines over the pad area the widest carries the contacts (among equally wide
+/// ones, a flat face, the one nearest the closing line of `find_contacts`). A jaw that
+/// starts inside the object on any line fails as in `find_contacts`.
+///
+/// One line carries both contacts, as on compliant rubber pads that conform to the part;
+/// rigid plates would squeeze between each jaw's own nearest point instead.
+pub fn find_pad_contacts(
+    cast: &RayCastFn<'_>,
+    center: &Point3<f32>,
+    rotation: &Matrix3<f32>,
+    opening: f32,
+    depth: f32,
+    g: &GripperModel,
+) -> Result<Contacts, ParallelFailure> {
+    let x: Vector3<f32> = rotation.column(0).into();
+    let z: Vector3<f32> = rotation.column(2).into();
+    let finger = g.depth_base + depth;
+    // (width, distance from the reference line, contacts) of the widest line so far.
+    let mut widest: Option<(f32, f32, Contacts)> = None;
+    let mut failure = ParallelFailure::NoContact;
+    for i in 0..PAD_LINES_ALONG {
+        let along = -g.depth_base + finger * (i as f32 + 0.5) / PAD_LINES_ALONG as f32;
+        for j in 0..PAD_LINES_ACROSS {
+            let up = g.height * ((j as f32 + 0.5) / PAD_LINES_ACROSS as f32 - 0.5);
+            // `find_contacts` closes at its centre + x·depth/2: move that line here.
+            let shift = along - depth * 0.5;
+            let line_center = center + x * shift + z * up;
+            let off = (shift * shift + up * up).sqrt();
+            match find_contacts(cast, &line_center, rotation, opening, depth) {
+                Ok(c) => {
+                    let better = widest.as_ref().is_none_or(|(w, o, _)| {
+                        c.contact_width > w + PAD_WIDTH_TIE || (c.contact_width > w - PAD_WIDTH_TIE && off < *o)
+                    });
+                    if better {
+                        widest = Some((c.contact_width, off, c));
+                    }
+                }
+                Err(ParallelFailure::ObjectWiderThanOpening) => return Err(ParallelFailure::ObjectWiderThanOpening),
+                Err(ParallelFailure::NotForceClosed) => failure = ParallelFailure::NotForceClosed,
+                Err(_) => {}
+            }
+        }
+    }
+    widest.map(|(_, _, c)| c).ok_or(failure)
 }
 
 /// Result of the gripper-volume test.
@@ -295,7 +370,11 @@ pub fn execute_parallel(
     }
     let caster = SceneRaycaster::new(scene);
     let cast = |o: &Point3<f32>, d: &Vector3<f32>, t: f32| caster.cast_object(k, o, d, t);
-    match find_contacts(&cast, &grasp.center, &grasp.rotation, width, grasp.depth) {
+    let contacts = match g.contact {
+        ContactModel::ClosingLine => find_contacts(&cast, &grasp.center, &grasp.rotation, width, grasp.depth),
+        ContactModel::FlatPads => find_pad_contacts(&cast, &grasp.center, &grasp.rotation, width, grasp.depth, g),
+    };
+    match contacts {
         Ok(c) => ParallelOutcome {
             instance,
             mu_min: Some(c.mu_min),
@@ -408,6 +487,54 @@ mod tests {
         assert!(
             (c.normals[0] - Vector3::z()).norm() < 1e-5
                 || (c.normals[0] - Vector3::x()).norm() < 1e-5
+        );
+    }
+
+    fn sphere(r_s: f32) -> Mesh {
+        let rings = 128;
+        let profile: Vec<(f32, f32)> = (0..=rings)
+            .map(|i| {
+                let a = -std::f32::consts::FRAC_PI_2 + std::f32::consts::PI * i as f32 / rings as f32;
+                (r_s * a.cos(), r_s * a.sin())
+            })
+            .collect();
+        Mesh::revolve(&profile, 256, false)
+    }
+
+    #[test]
+    fn pads_find_the_widest_section_a_line_misses() {
+        let g = GripperModel::default();
+        let cast = caster(sphere(0.03));
+        // Approach along −y, closing along x; the closing line of `find_contacts` sits 1 cm
+        // off the equator (in the gripper's height, z): the line needs tan(asin(0.8 / 3)).
+        let r = frame(-Vector3::y(), Vector3::x());
+        let off = Point3::new(0.0, 0.0, 0.008);
+        let line = find_contacts(&cast, &off, &r, 0.1, 0.0).unwrap();
+        assert!((line.mu_min - (0.008f32 / 0.03).asin().tan()).abs() < 0.02, "{}", line.mu_min);
+        let pads = find_pad_contacts(&cast, &off, &r, 0.1, 0.0, &g).unwrap();
+        assert!(pads.mu_min < 0.08, "{}", pads.mu_min);
+        assert!((pads.contact_width - 0.06).abs() < 1e-3, "{}", pads.contact_width);
+        // Along the approach: the line 1.5 cm past the equator, the pad reaching back over it.
+        let deep = Point3::new(0.0, -0.015, 0.0);
+        let line = find_contacts(&cast, &deep, &r, 0.1, 0.0).unwrap();
+        assert!(line.mu_min > 0.5, "{}", line.mu_min);
+        let pads = find_pad_contacts(&cast, &deep, &r, 0.1, 0.0, &g).unwrap();
+        assert!(pads.mu_min < 0.08, "{}", pads.mu_min);
+    }
+
+    #[test]
+    fn pads_on_a_flat_face_squeeze_straight() {
+        let g = GripperModel::default();
+        let cast = caster(Mesh::cuboid(Vector3::new(0.03, 0.04, 0.02)));
+        let r = frame(-Vector3::z(), Vector3::x());
+        let c = find_pad_contacts(&cast, &Point3::new(0.0, 0.0, 0.02), &r, 0.1, 0.02, &g).unwrap();
+        assert!(c.mu_min < 1e-4, "{}", c.mu_min);
+        assert!((c.contact_width - 0.06).abs() < 1e-5);
+        // The contacts face each other, on the closing line of `find_contacts`.
+        assert!((c.points[0].z - c.points[1].z).abs() < 1e-5 && (c.points[0].y - c.points[1].y).abs() < 1e-5);
+        assert_eq!(
+            find_pad_contacts(&cast, &Point3::new(0.0, 0.0, 0.02), &r, 0.05, 0.02, &g).unwrap_err(),
+            ParallelFailure::ObjectWiderThanOpening
         );
     }
 
