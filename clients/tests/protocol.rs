@@ -71,6 +71,14 @@ impl RobotController for ScriptedArm {
     async fn tool_changer(&mut self) -> RobotResult<ToolChangerStatus> { Ok(self.snapshot().tool_changer) }
     async fn lock_tool(&mut self) -> RobotResult<ToolChangerStatus> { Ok(self.snapshot().tool_changer) }
     async fn unlock_tool(&mut self) -> RobotResult<ToolChangerStatus> { Ok(self.snapshot().tool_changer) }
+    async fn attach_tool(&mut self, station: &ToolStation, _: &ToolOffsets) -> RobotResult<ToolChangerStatus> {
+        self.tool = Some(station.tool);
+        Ok(self.tick().tool_changer)
+    }
+    async fn detach_tool(&mut self, _: &ToolStation, _: &ToolOffsets) -> RobotResult<ToolChangerStatus> {
+        self.tool = None;
+        Ok(self.tick().tool_changer)
+    }
 }
 
 struct StillCamera;
@@ -168,4 +176,62 @@ async fn a_grasp_that_failed_is_not_tried_again() {
         .unwrap();
     // The planner proposes only the grasp that just failed: nothing is left to pick.
     assert_eq!((log.attempts.len(), log.stop), (1, Some(StopReason::NothingToPick)));
+}
+
+fn grasp(gripper: pb::GripperType, score: f32, x: f32) -> pb::Grasp {
+    let params = match gripper {
+        pb::GripperType::Vacuum => pb::grasp::Params::Vacuum(pb::VacuumGraspParams::default()),
+        _ => pb::grasp::Params::Parallel(pb::ParallelGraspParams { width: 0.04, depth: 0.02, angle: 0.0, height: 0.02 }),
+    };
+    pb::Grasp {
+        gripper: gripper as i32,
+        score,
+        position: Some(pb::Vec3 { x, y: 0.0, z: 0.05 }),
+        rotation: Some(pb::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
+        params: Some(params),
+        ..Default::default()
+    }
+}
+
+/// Under a switching policy the pick list holds one parallel grasp; all grasps hold a
+/// vacuum grasp on the same part (1 cm away) and a better one on another part (30 cm away).
+struct TwoToolPlanner;
+
+impl PlanSource for TwoToolPlanner {
+    async fn plan(&mut self, frame_id: &str, sequence: u64, _: &[[f32; 3]], _: pb::PlanOptions) -> Result<pb::FramePlan, ClientError> {
+        let pick = grasp(pb::GripperType::Parallel, 0.8, 0.5);
+        Ok(pb::FramePlan {
+            frame_id: frame_id.into(),
+            sequence,
+            parallel_grasps: vec![pick.clone()],
+            vacuum_grasps: vec![grasp(pb::GripperType::Vacuum, 0.9, 0.8), grasp(pb::GripperType::Vacuum, 0.3, 0.51)],
+            switching: Some(pb::SwitchingResult { ranked_picks: vec![pick.clone()], recommended_pick: Some(pick.clone()), ..Default::default() }),
+            recommended_pick: Some(pick),
+            ..Default::default()
+        })
+    }
+    async fn model_info(&mut self) -> Result<pb::ModelInfo, ClientError> {
+        Ok(pb::ModelInfo::default())
+    }
+}
+
+#[tokio::test]
+async fn tool_fallback_tries_the_other_tool_on_the_part_that_was_missed() {
+    let cfg = RunnerConfig { tool_fallback: Some(RunnerConfig::FALLBACK_RADIUS_M), ..RunnerConfig::default() };
+    let run = |cfg: RunnerConfig, policy: Policy| async move {
+        let mut arm = ScriptedArm::new(&[false, false, false]);
+        clear_table(&mut arm, &mut StillCamera, &mut TwoToolPlanner, &CellLayout::default(), policy, Ordering::Greedy, &cfg, |_| {}).await.unwrap()
+    };
+    // The parallel pick misses; the vacuum grasp on the same part goes next (not the better
+    // one elsewhere); after the fallback misses too, nothing untried is left in the list.
+    let log = run(cfg.clone(), Policy::Zscore).await;
+    let tried: Vec<(ToolId, bool)> = log.attempts.iter().map(|a| (a.tool, a.fallback)).collect();
+    assert_eq!(tried, vec![(ToolId::Parallel, false), (ToolId::Vacuum, true)]);
+    assert_eq!(log.attempts[1].score, 0.3);
+    assert_eq!((log.tool_changes, log.stop), (1, Some(StopReason::NothingToPick)));
+    // Off (the paper's protocol), or a single-tool policy: no fallback.
+    let log = run(RunnerConfig::default(), Policy::Zscore).await;
+    assert_eq!((log.attempts.len(), log.stop), (1, Some(StopReason::NothingToPick)));
+    let log = run(cfg, Policy::ParallelOnly).await;
+    assert_eq!(log.attempts.len(), 1);
 }

@@ -39,6 +39,10 @@ pub struct CellArgs {
     /// Write the full report (per scene) as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// After a failed pick under a switching policy, try the other tool on the same part
+    /// next (not in the paper's protocol; see `RunnerConfig::tool_fallback`).
+    #[arg(long)]
+    pub tool_fallback: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -53,7 +57,10 @@ impl CellArgs {
             seed: self.seed,
             layout: CellLayout::default(),
             arm: SimArmConfig::default(),
-            runner: RunnerConfig::default(),
+            runner: RunnerConfig {
+                tool_fallback: self.tool_fallback.then_some(RunnerConfig::FALLBACK_RADIUS_M),
+                ..RunnerConfig::default()
+            },
             progress: !self.quiet,
         }
     }

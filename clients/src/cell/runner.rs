@@ -32,6 +32,18 @@ pub struct RunnerConfig {
     /// follows the paper's protocol literally. Default: one cup diameter and 20°, so a
     /// retry lands on another surface patch.
     pub avoid_failed: Option<(f64, f64)>,
+    /// After a failed pick under a switching policy, the next attempt uses the other tool on
+    /// the same object (its best grasp within this distance, m, of the failed one) when the
+    /// planner has one, once per miss (a failed fallback does not switch back); `None` (the default) follows the paper's protocol. What a camera
+    /// cannot see decides many misses (a porous part will not seal, a slippery one slides
+    /// out of the fingers), and the other tool often takes the part the first could not.
+    pub tool_fallback: Option<f64>,
+}
+
+impl RunnerConfig {
+    /// `tool_fallback` radius of `--tool-fallback`: the other tool's grasps within 4 cm of
+    /// a miss are on the same part for the parts of these scenes (≤ 12 cm across), m.
+    pub const FALLBACK_RADIUS_M: f64 = 0.04;
 }
 
 impl Default for RunnerConfig {
@@ -44,6 +56,7 @@ impl Default for RunnerConfig {
             open_margin: 0.01,
             max_opening: 0.1,
             avoid_failed: Some((0.02, 20f64.to_radians())),
+            tool_fallback: None,
         }
     }
 }
@@ -72,6 +85,9 @@ pub struct AttemptLog {
     pub tool: ToolId,
     pub score: f32,
     pub outcome: AttemptOutcome,
+    /// The other tool tried after this object's failed pick (`RunnerConfig::tool_fallback`).
+    #[serde(default)]
+    pub fallback: bool,
 }
 
 /// What one clear-the-table trial did, from the cell's side.
@@ -209,24 +225,29 @@ where
             _ => plan.recommended_pick.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?,
         };
         on_plan(&planned);
-        let ranked: Vec<PickCandidate> = match cfg.avoid_failed {
-            None => planned,
-            Some((radius, angle)) => planned
-                .into_iter()
-                .filter(|c| !failed.iter().any(|f: &PickCandidate| f.tool == c.tool && (f.point - c.point).norm() < radius && f.approach().angle(&c.approach()) < angle))
-                .collect(),
+        let untried = |c: &PickCandidate| match cfg.avoid_failed {
+            None => true,
+            Some((radius, angle)) => !failed.iter().any(|f: &PickCandidate| f.tool == c.tool && (f.point - c.point).norm() < radius && f.approach().angle(&c.approach()) < angle),
         };
-        if ranked.is_empty() {
-            break StopReason::NothingToPick;
-        }
-        let mounted = robot.state().await?.tool;
-        let pick = &ranked[ordering.choose(&ranked, mounted, failures)];
+        let fallback = match (cfg.tool_fallback, failed.last()) {
+            (Some(radius), Some(miss)) if failures > 0 && policy.switches() && !log.attempts.last().is_some_and(|a| a.fallback) => other_tool_pick(&plan, miss, radius, &frame.camera_to_base, &untried)?,
+            _ => None,
+        };
+        let ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
+        let (pick, is_fallback) = match &fallback {
+            Some(f) => (f, true),
+            None if ranked.is_empty() => break StopReason::NothingToPick,
+            None => {
+                let mounted = robot.state().await?.tool;
+                (&ranked[ordering.choose(&ranked, mounted, failures)], false)
+            }
+        };
         if ensure_tool(robot, layout, pick.tool).await? {
             log.tool_changes += 1;
         }
         let outcome = execute_pick(robot, layout, cfg, pick).await?;
         tracing::debug!(tool = pick.tool.name(), score = pick.score, ?outcome, "pick attempt");
-        log.attempts.push(AttemptLog { tool: pick.tool, score: pick.score, outcome });
+        log.attempts.push(AttemptLog { tool: pick.tool, score: pick.score, outcome, fallback: is_fallback });
         if outcome == AttemptOutcome::Picked {
             failures = 0;
         } else {
@@ -240,4 +261,28 @@ where
     log.stop = Some(stop);
     log.controller_time = robot.state().await?.controller_time.saturating_sub(start);
     Ok(log)
+}
+
+/// The best grasp of the tool other than `miss.tool` within `radius` of the failed grasp
+/// point, from all of the frame's grasps (the switching policy's pick list holds only the
+/// tool it chose per object).
+fn other_tool_pick(
+    plan: &multigrasp_proto::v1::FramePlan,
+    miss: &PickCandidate,
+    radius: f64,
+    camera_to_base: &nalgebra::Isometry3<f64>,
+    untried: &dyn Fn(&PickCandidate) -> bool,
+) -> Result<Option<PickCandidate>, CellError> {
+    let grasps = match miss.tool {
+        ToolId::Parallel => &plan.vacuum_grasps,
+        ToolId::Vacuum => &plan.parallel_grasps,
+    };
+    let mut best: Option<PickCandidate> = None;
+    for g in grasps {
+        let c = from_grasp(g, camera_to_base)?;
+        if (c.point - miss.point).norm() < radius && untried(&c) && best.as_ref().is_none_or(|b| c.score > b.score) {
+            best = Some(c);
+        }
+    }
+    Ok(best)
 }
