@@ -176,22 +176,23 @@ pub fn find_contacts(
     })
 }
 
-/// Closing lines per pad along the finger and across its height in `find_pad_contacts`
-/// (5 mm and 6.7 mm apart on a 4 cm × 2 cm pad).
-const PAD_LINES_ALONG: usize = 8;
-const PAD_LINES_ACROSS: usize = 3;
+/// Closing lines along the finger in `find_pad_contacts`: 2.5 mm apart on the simulated
+/// arm's 6 cm fingers, so the lines of grasps 1–4 cm deep are among them.
+const PAD_LINES: usize = 24;
 /// Sections whose widths differ by less than this are equally wide (a flat face), m.
 const PAD_WIDTH_TIE: f32 = 1e-4;
 
-/// Contacts of flat finger pads closing from `opening`. The pads span the fingers, from
-/// the palm (`depth_base` behind the centre) to the tips (`depth` past it), and the
-/// gripper's height; the jaws stop at the object's widest section between them, so of the
-/// closing lines over the pad area the widest carries the contacts (among equally wide
-/// ones, a flat face, the one nearest the closing line of `find_contacts`). A jaw that
-/// starts inside the object on any line fails as in `find_contacts`.
+/// Contacts of finger pads closing from `opening`. The pads run along the fingers, from the
+/// palm (`depth_base` behind the centre) to the tips (`depth` past it); the jaws stop at the
+/// object's widest section between them, so of the closing lines along the pad (at its
+/// mid-height) the widest carries the contacts (among equally wide ones, a flat face, the
+/// one nearest the closing line of `find_contacts`). A jaw that starts inside the object on
+/// any line fails as in `find_contacts`.
 ///
-/// One line carries both contacts, as on compliant rubber pads that conform to the part;
-/// rigid plates would squeeze between each jaw's own nearest point instead.
+/// This is how a gripper with fingers of one length executes grasps planned at different
+/// depths: the planned closing line is one of the pad's. One line carries both contacts,
+/// as on compliant pads that conform to the part. Lines across the pad's height are left
+/// out: across a curved part (a ring's tube) the widest chord is an oblique one.
 pub fn find_pad_contacts(
     cast: &RayCastFn<'_>,
     center: &Point3<f32>,
@@ -201,32 +202,27 @@ pub fn find_pad_contacts(
     g: &GripperModel,
 ) -> Result<Contacts, ParallelFailure> {
     let x: Vector3<f32> = rotation.column(0).into();
-    let z: Vector3<f32> = rotation.column(2).into();
     let finger = g.depth_base + depth;
     // (width, distance from the reference line, contacts) of the widest line so far.
     let mut widest: Option<(f32, f32, Contacts)> = None;
     let mut failure = ParallelFailure::NoContact;
-    for i in 0..PAD_LINES_ALONG {
-        let along = -g.depth_base + finger * (i as f32 + 0.5) / PAD_LINES_ALONG as f32;
-        for j in 0..PAD_LINES_ACROSS {
-            let up = g.height * ((j as f32 + 0.5) / PAD_LINES_ACROSS as f32 - 0.5);
-            // `find_contacts` closes at its centre + x·depth/2: move that line here.
-            let shift = along - depth * 0.5;
-            let line_center = center + x * shift + z * up;
-            let off = (shift * shift + up * up).sqrt();
-            match find_contacts(cast, &line_center, rotation, opening, depth) {
-                Ok(c) => {
-                    let better = widest.as_ref().is_none_or(|(w, o, _)| {
-                        c.contact_width > w + PAD_WIDTH_TIE || (c.contact_width > w - PAD_WIDTH_TIE && off < *o)
-                    });
-                    if better {
-                        widest = Some((c.contact_width, off, c));
-                    }
+    for i in 0..PAD_LINES {
+        // From the tip back: depth − 2.5 mm, depth − 5 mm, … on 6 cm fingers.
+        let along = depth - finger * (i + 1) as f32 / (PAD_LINES + 1) as f32;
+        // `find_contacts` closes at its centre + x·depth/2: move that line here.
+        let shift = along - depth * 0.5;
+        match find_contacts(cast, &(center + x * shift), rotation, opening, depth) {
+            Ok(c) => {
+                let better = widest.as_ref().is_none_or(|(w, o, _)| {
+                    c.contact_width > w + PAD_WIDTH_TIE || (c.contact_width > w - PAD_WIDTH_TIE && shift.abs() < *o)
+                });
+                if better {
+                    widest = Some((c.contact_width, shift.abs(), c));
                 }
-                Err(ParallelFailure::ObjectWiderThanOpening) => return Err(ParallelFailure::ObjectWiderThanOpening),
-                Err(ParallelFailure::NotForceClosed) => failure = ParallelFailure::NotForceClosed,
-                Err(_) => {}
             }
+            Err(ParallelFailure::ObjectWiderThanOpening) => return Err(ParallelFailure::ObjectWiderThanOpening),
+            Err(ParallelFailure::NotForceClosed) => failure = ParallelFailure::NotForceClosed,
+            Err(_) => {}
         }
     }
     widest.map(|(_, _, c)| c).ok_or(failure)
@@ -505,21 +501,18 @@ mod tests {
     fn pads_find_the_widest_section_a_line_misses() {
         let g = GripperModel::default();
         let cast = caster(sphere(0.03));
-        // Approach along −y, closing along x; the closing line of `find_contacts` sits 1 cm
-        // off the equator (in the gripper's height, z): the line needs tan(asin(0.8 / 3)).
+        // Approach along −y, closing along x; the closing line of `find_contacts` 1.5 cm past
+        // the equator needs tan(asin(1/2)); the pads reach back over the equator.
         let r = frame(-Vector3::y(), Vector3::x());
-        let off = Point3::new(0.0, 0.0, 0.008);
-        let line = find_contacts(&cast, &off, &r, 0.1, 0.0).unwrap();
-        assert!((line.mu_min - (0.008f32 / 0.03).asin().tan()).abs() < 0.02, "{}", line.mu_min);
-        let pads = find_pad_contacts(&cast, &off, &r, 0.1, 0.0, &g).unwrap();
-        assert!(pads.mu_min < 0.08, "{}", pads.mu_min);
-        assert!((pads.contact_width - 0.06).abs() < 1e-3, "{}", pads.contact_width);
-        // Along the approach: the line 1.5 cm past the equator, the pad reaching back over it.
         let deep = Point3::new(0.0, -0.015, 0.0);
         let line = find_contacts(&cast, &deep, &r, 0.1, 0.0).unwrap();
-        assert!(line.mu_min > 0.5, "{}", line.mu_min);
+        assert!((line.mu_min - 0.5f32.asin().tan()).abs() < 0.02, "{}", line.mu_min);
         let pads = find_pad_contacts(&cast, &deep, &r, 0.1, 0.0, &g).unwrap();
         assert!(pads.mu_min < 0.08, "{}", pads.mu_min);
+        assert!((pads.contact_width - 0.06).abs() < 1e-3, "{}", pads.contact_width);
+        // A line already on the equator stays there.
+        let on = find_pad_contacts(&cast, &Point3::new(0.0, 0.0, 0.0), &r, 0.1, 0.0, &g).unwrap();
+        assert!(on.mu_min < 0.05 && (on.points[0].y).abs() < 2e-3, "{:?}", on);
     }
 
     #[test]
