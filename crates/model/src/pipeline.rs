@@ -89,6 +89,18 @@ fn ms(t: std::time::Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// Index of the first largest value (0 for an empty slice): a seed's view, from its view
+/// logits at inference or its label's view graspness in training.
+pub fn first_argmax(values: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate() {
+        if v > values[best] {
+            best = i;
+        }
+    }
+    best
+}
+
 /// CloudCrop's grouping of one frame's seeds: a cylinder along each seed's view (`views[top]`),
 /// filled from the frame's seeds themselves as GSNet does (`grouper(seed_xyz, seed_xyz, …)`),
 /// local coordinates normalised by the radius. Shared by inference and training.
@@ -241,18 +253,7 @@ fn parallel_refine(
     for (f, r) in seed_features.data.iter_mut().zip(&residual.data) {
         *f += r;
     }
-    let top_views: Vec<usize> = (0..view_logits.rows)
-        .map(|r| {
-            let row = view_logits.row(r);
-            let mut best = 0;
-            for (i, &v) in row.iter().enumerate() {
-                if v > row[best] {
-                    best = i;
-                }
-            }
-            best
-        })
-        .collect();
+    let top_views: Vec<usize> = (0..view_logits.rows).map(|r| first_argmax(view_logits.row(r))).collect();
     times.approach_ms = ms(t);
 
     let t = std::time::Instant::now();
@@ -349,4 +350,16 @@ fn vacuum_refine(
         out.vacuum_seeds.push(i);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::first_argmax;
+
+    #[test]
+    fn first_argmax_takes_the_first_of_equal_maxima() {
+        assert_eq!(first_argmax(&[0.1, 0.7, 0.3, 0.7]), 1);
+        assert_eq!(first_argmax(&[-2.0, -1.0]), 1);
+        assert_eq!(first_argmax(&[]), 0);
+    }
 }

@@ -26,7 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err("usage: arm_execution DATA SPLIT [FINGER_DEPTH] [MARGIN]".into());
     }
     let ds = Dataset::open(&PathBuf::from(&a[0]))?;
-    let split: SceneSplit = serde_json::from_str(&format!("\"{}\"", a[1]))?;
+    let split = <SceneSplit as clap::ValueEnum>::from_str(&a[1], true)?;
     let finger_depth: f32 = a.get(2).map(|s| s.parse()).transpose()?.unwrap_or(0.04);
     let margin: f32 = a.get(3).map(|s| s.parse()).transpose()?.unwrap_or(0.01);
     let camera = CameraKind::Realsense640x360;

@@ -22,7 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let ds = Dataset::open(&PathBuf::from(&a[0]))?;
     let out = PathBuf::from(&a[1]);
-    let split: SceneSplit = serde_json::from_str(&format!("\"{}\"", a[2]))?;
+    let split = <SceneSplit as clap::ValueEnum>::from_str(&a[2], true)?;
     let shift = a[3].parse::<f32>()? * 1e-3;
     let tilt = a[4].parse::<f32>()?.to_radians();
     let turn = a[5].parse::<f32>()?.to_radians();

@@ -18,12 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (Some(data), Some(pred)) = (args.first(), args.get(1)) else {
         return Err("usage: parallel_failures DATA PRED [SPLIT]".into());
     };
-    let split = match args.get(2).map(String::as_str).unwrap_or("test_seen") {
-        "train" => SceneSplit::Train,
-        "test_similar" => SceneSplit::TestSimilar,
-        "test_novel" => SceneSplit::TestNovel,
-        _ => SceneSplit::TestSeen,
-    };
+    let split = <SceneSplit as clap::ValueEnum>::from_str(args.get(2).map(String::as_str).unwrap_or("test_seen"), true)?;
     let ds = Dataset::open(&PathBuf::from(data))?;
     let cfg = EvalConfig::default();
     let camera = CameraKind::Realsense640x360;

@@ -20,7 +20,7 @@ use multigrasp_model::decode::decode_parallel;
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::model::group_input;
 use multigrasp_model::sparse::to_vec;
-use multigrasp_model::pipeline::group_seeds;
+use multigrasp_model::pipeline::{first_argmax, group_seeds};
 use multigrasp_model::views::fibonacci_views;
 use multigrasp_model::{MultiGraspNet, checkpoint};
 use multigrasp_sim::eval::{FramePredictions, write_predictions};
@@ -116,14 +116,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         if mode == Mode::LabelView {
                             return t.top_view[j];
                         }
-                        let r = &vl[j * pc.num_views..(j + 1) * pc.num_views];
-                        let mut b = 0;
-                        for (k, &x) in r.iter().enumerate() {
-                            if x > r[b] {
-                                b = k;
-                            }
-                        }
-                        b
+                        first_argmax(&vl[j * pc.num_views..(j + 1) * pc.num_views])
                     })
                     .collect();
                 let g = group_seeds(&seed_pts, &views, &top, &pc.cylinder)?;

@@ -542,12 +542,7 @@ fn seed_targets(
         for x in &mut row {
             *x = (*x - lo) / (hi - lo + 1e-8);
         }
-        let mut top = 0;
-        for (j, &x) in row.iter().enumerate() {
-            if x > row[top] {
-                top = j;
-            }
-        }
+        let top = multigrasp_model::pipeline::first_argmax(&row);
         out.sources.push(SeedLabel {
             labels: labels.clone(),
             collision_free: inst.collision_free.clone(),
