@@ -1,6 +1,6 @@
 //! A short training run on a one-frame dataset lowers the loss, writes a loadable checkpoint,
 //! and resumes exactly where it stopped; the selector task fine-tunes nothing but the
-//! selector of a pretrained checkpoint.
+//! selector of a pretrained checkpoint; the sampled crop views train the refiner too.
 
 use multigrasp_model::checkpoint;
 use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNetConfig, WeightsOrigin};
@@ -8,7 +8,7 @@ use multigrasp_sim::dataset::{DatasetConfig, DatasetWriter};
 use multigrasp_sim::labels::LabelConfig;
 use multigrasp_sim::scene::SceneSplit;
 use multigrasp_train::balance::GradientBalance;
-use multigrasp_train::config::{AugmentConfig, SeedConfig, ViewLoss};
+use multigrasp_train::config::{AugmentConfig, SeedConfig, SeedView, ViewLoss};
 use multigrasp_train::{LossWeights, RunOptions, Task, TrainConfig, train};
 
 fn tiny_dataset(dir: &std::path::Path) -> LabelConfig {
@@ -191,4 +191,29 @@ fn selector_task_moves_only_the_selector_and_equal_norm_trains() {
         .map(|x| x.1)
         .collect();
     assert!(totals[totals.len() - 1] < totals[0], "{totals:?}");
+}
+
+#[test]
+fn sampled_crop_views_train_the_refiner() {
+    let data = tempfile::tempdir().unwrap();
+    let labels = tiny_dataset(data.path());
+    for view in [SeedView::Predicted, SeedView::LabelSampled] {
+        let out = tempfile::tempdir().unwrap();
+        let base = tiny_config(data.path(), out.path(), &labels);
+        let cfg = TrainConfig {
+            steps: 4,
+            checkpoint_every: 4,
+            seeds: SeedConfig { view, ..base.seeds.clone() },
+            ..base
+        };
+        train(&cfg, &RunOptions::default()).unwrap();
+        let lines = log_lines(&out.path().join("train_log.jsonl"));
+        assert_eq!(lines.len(), cfg.steps);
+        for v in &lines {
+            let (seeds, score, width) = (v["seeds"].as_u64().unwrap(), v["score"].as_f64().unwrap(), v["width"].as_f64().unwrap());
+            assert!(seeds > 0 && score.is_finite() && width.is_finite() && score >= 0.0, "{view:?}: {v}");
+        }
+        // Some crop on some step carries a grasp target (score loss above zero).
+        assert!(lines.iter().any(|v| v["score"].as_f64().unwrap() > 0.0), "{view:?}");
+    }
 }
