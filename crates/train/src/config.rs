@@ -305,6 +305,9 @@ impl TrainConfig {
         if self.seeds.num_seeds == 0 {
             return Err(invalid("seeds.num_seeds", "must be at least 1"));
         }
+        if !(self.seeds.max_label_distance_m.is_finite() && self.seeds.max_label_distance_m > 0.0) {
+            return Err(invalid("seeds.max_label_distance_m", "must be finite and positive"));
+        }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return Err(invalid("learning_rate", "must be finite and positive"));
         }
@@ -381,6 +384,14 @@ mod tests {
         assert!(matches!(
             bad.validate(),
             Err(TrainError::Config { field: "steps", .. })
+        ));
+        let bad = TrainConfig {
+            seeds: SeedConfig { max_label_distance_m: 0.0, ..SeedConfig::default() },
+            ..TrainConfig::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(TrainError::Config { field: "seeds.max_label_distance_m", .. })
         ));
     }
 }

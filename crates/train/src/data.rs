@@ -16,6 +16,7 @@ use lru::LruCache;
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::fps::farthest_point_sampling;
+use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_geometry::grasp::viewpoint_to_matrix;
 use multigrasp_model::views::fibonacci_views;
 use multigrasp_sim::camera::CameraKind;
@@ -450,6 +451,8 @@ fn seed_targets(
     // is close enough for the label's grasps to hold at the seed.
     let max_d2 = cfg.max_label_distance_m * cfg.max_label_distance_m;
     let mut candidates: Vec<(u32, usize)> = Vec::new();
+    // Each instance's label points in a kd-tree, built when a point of it first asks.
+    let mut label_trees: HashMap<usize, Option<KdTree>> = HashMap::new();
     for i in 0..sample.points.len() {
         if sample.objectness[i] != 1
             || sample.parallel_graspness[i] <= cfg.graspness_threshold
@@ -464,15 +467,18 @@ fn seed_targets(
         // Back to the un-augmented camera frame, then into the object frame.
         let cam = Point3::from(aug_t * Vector3::new(p[0], p[1], p[2]));
         let q = instances[k].pose.inverse_transform_point(&cam);
-        let mut best = (0usize, f32::MAX);
-        for (j, lp) in instances[k].labels.points.iter().enumerate() {
-            let d = (lp - q).norm_squared();
-            if d < best.1 {
-                best = (j, d);
+        let tree = match label_trees.entry(k) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(e) => {
+                let pts: Vec<Point> = instances[k].labels.points.iter().map(|p| [p.x, p.y, p.z]).collect();
+                e.insert(if pts.is_empty() { None } else { Some(KdTree::new(&pts)?) })
             }
-        }
-        if best.1 <= max_d2 {
-            candidates.push((i as u32, best.0));
+        };
+        let Some(tree) = tree else { continue };
+        if let Some(n) = tree.knn_within(&[q.x, q.y, q.z], 1, cfg.max_label_distance_m)?.first()
+            && n.dist_sq <= max_d2
+        {
+            candidates.push((i as u32, n.index as usize));
         }
     }
     let mut out = SeedTargets {
