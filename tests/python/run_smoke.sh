@@ -4,7 +4,9 @@
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
-venv="${MULTIGRASP_PY_VENV:-/var/tmp/multigrasp-py-venv}"
+# Not MULTIGRASP_*: the server reads every MULTIGRASP_* variable as configuration and
+# refuses unknown keys.
+venv="${SMOKE_PY_VENV:-/var/tmp/multigrasp-py-venv}"
 if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import grpc_tools, grpc_health, grpc_reflection" 2>/dev/null; then
   python3 -m venv "$venv"
   "$venv/bin/pip" install --quiet --disable-pip-version-check \
