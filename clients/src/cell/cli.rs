@@ -71,8 +71,12 @@ pub async fn run(endpoint: &str, args: &CellArgs) -> anyhow::Result<ExperimentRe
     let mut planner = PlannerClient::connect(endpoint, Duration::from_millis(args.deadline_ms)).await?;
     let started = std::time::Instant::now();
     let report = run_experiment(&mut planner, &args.experiment()).await?;
+    let fallback = match report.runner.tool_fallback {
+        Some(r) => format!(", tool fallback within {:.0} cm", r * 100.0),
+        None => String::new(),
+    };
     println!(
-        "Clear-the-table on the simulated cell (synthetic), planner {} {}, seed {}, {:.0} s wall",
+        "Clear-the-table on the simulated cell (synthetic), planner {} {}, seed {}{fallback}, {:.0} s wall",
         report.planner,
         report.planner_version,
         report.seed,

@@ -76,6 +76,9 @@ pub struct ExperimentReport {
     pub planner_version: String,
     pub sets: Vec<SceneSet>,
     pub seed: u64,
+    /// The protocol's settings (failure rule, retries, tool fallback).
+    #[serde(default)]
+    pub runner: RunnerConfig,
     pub rows: Vec<RowResult>,
 }
 
@@ -175,7 +178,7 @@ pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConf
         }
     }
     bar.finish_and_clear();
-    Ok(ExperimentReport { planner: info.planner, planner_version: info.version, sets: cfg.sets.clone(), seed: cfg.seed, rows })
+    Ok(ExperimentReport { planner: info.planner, planner_version: info.version, sets: cfg.sets.clone(), seed: cfg.seed, runner: cfg.runner.clone(), rows })
 }
 
 fn cell(n: u32, d: u32) -> String {
