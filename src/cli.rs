@@ -427,6 +427,7 @@ fn plan(config: Config, args: PlanArgs) -> Result<()> {
             min_score: 0.0,
             collision_check: !args.no_collision_check,
             return_maps: false,
+            approach_limit: None,
         },
     };
     let planner = AnalyticPlanner::new(config.planner.analytic.clone(), config.limits.min_points as usize);

@@ -3,8 +3,8 @@
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::depth::{Aabb, CropFrame};
-use multigrasp_geometry::grasp::GripperKind;
-use multigrasp_geometry::nalgebra::Isometry3;
+use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
+use multigrasp_geometry::nalgebra::{Isometry3, Vector3};
 
 /// One frame to plan, in the camera frame.
 #[derive(Clone, Debug)]
@@ -88,6 +88,26 @@ pub struct PlanOptions {
     pub min_score: f32,
     pub collision_check: bool,
     pub return_maps: bool,
+    pub approach_limit: Option<ApproachLimit>,
+}
+
+/// Grasps must approach within a cone about `reference` (camera frame, unit length); per
+/// gripper, `None` is no limit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ApproachLimit {
+    pub reference: Vector3<f32>,
+    pub parallel_max_rad: Option<f32>,
+    pub vacuum_max_rad: Option<f32>,
+}
+
+impl ApproachLimit {
+    pub fn allows_parallel(&self, g: &ParallelGrasp) -> bool {
+        self.parallel_max_rad.is_none_or(|max| g.approach.angle(&self.reference) <= max)
+    }
+    /// The cup approaches against the surface normal.
+    pub fn allows_vacuum(&self, g: &VacuumGrasp) -> bool {
+        self.vacuum_max_rad.is_none_or(|max| (-g.normal).angle(&self.reference) <= max)
+    }
 }
 
 impl PlanOptions {
@@ -99,6 +119,35 @@ impl PlanOptions {
             min_score: 0.0,
             collision_check: true,
             return_maps: false,
+            approach_limit: None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use multigrasp_geometry::nalgebra::Point3;
+
+    #[test]
+    fn approach_limit_keeps_the_cone_about_the_reference() {
+        let limit = ApproachLimit { reference: Vector3::z(), parallel_max_rad: Some(30f32.to_radians()), vacuum_max_rad: None };
+        let parallel = |approach: Vector3<f32>| ParallelGrasp {
+            center: Point3::origin(),
+            approach: approach.normalize(),
+            angle: 0.0,
+            width: 0.05,
+            depth: 0.02,
+            score: 1.0,
+            object_id: None,
+        };
+        assert!(limit.allows_parallel(&parallel(Vector3::new(0.0, 0.5, 1.0)))); // 26.6°
+        assert!(!limit.allows_parallel(&parallel(Vector3::new(0.0, 0.7, 1.0)))); // 35°
+        // The cup approaches against its normal; no vacuum limit here.
+        let cup = |normal: Vector3<f32>| VacuumGrasp { contact: Point3::origin(), normal, score: 1.0, object_id: None };
+        assert!(limit.allows_vacuum(&cup(Vector3::x())));
+        let vac = ApproachLimit { vacuum_max_rad: Some(0.1), ..limit };
+        assert!(vac.allows_vacuum(&cup(-Vector3::z())));
+        assert!(!vac.allows_vacuum(&cup(Vector3::z())));
     }
 }

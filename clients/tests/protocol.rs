@@ -235,3 +235,33 @@ async fn tool_fallback_tries_the_other_tool_on_the_part_that_was_missed() {
     let log = run(cfg, Policy::ParallelOnly).await;
     assert_eq!(log.attempts.len(), 1);
 }
+
+/// Records the options of every request, answers nothing to pick.
+struct RecordingPlanner(Vec<pb::PlanOptions>);
+
+impl PlanSource for RecordingPlanner {
+    async fn plan(&mut self, frame_id: &str, sequence: u64, _: &[[f32; 3]], options: pb::PlanOptions) -> Result<pb::FramePlan, ClientError> {
+        self.0.push(options);
+        Ok(pb::FramePlan { frame_id: frame_id.into(), sequence, ..Default::default() })
+    }
+    async fn model_info(&mut self) -> Result<pb::ModelInfo, ClientError> {
+        Ok(pb::ModelInfo::default())
+    }
+}
+
+#[tokio::test]
+async fn tilt_limits_ask_for_grasps_from_above_in_the_camera_frame() {
+    let cfg = RunnerConfig { parallel_max_tilt: Some(0.5), ..RunnerConfig::default() };
+    let mut planner = RecordingPlanner(Vec::new());
+    let mut arm = ScriptedArm::new(&[]);
+    clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::Zscore, Ordering::Greedy, &cfg, |_| {}).await.unwrap();
+    // The still camera's frame is the base frame: straight down is −z.
+    let limit = planner.0[0].approach_limit.unwrap();
+    let r = limit.reference.unwrap();
+    assert_eq!((r.x, r.y, r.z), (0.0, 0.0, -1.0));
+    assert_eq!((limit.parallel_max_angle, limit.vacuum_max_angle), (0.5, 0.0));
+    // Off by default.
+    let mut planner = RecordingPlanner(Vec::new());
+    clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::Zscore, Ordering::Greedy, &RunnerConfig::default(), |_| {}).await.unwrap();
+    assert!(planner.0[0].approach_limit.is_none());
+}

@@ -9,7 +9,7 @@ use multigrasp_proto::v1 as pb;
 
 use crate::config::Limits;
 use crate::error::PlanError;
-use crate::frame::{Frame, GripperSet, PlanOptions, SwitchingPolicy, Workspace};
+use crate::frame::{ApproachLimit, Frame, GripperSet, PlanOptions, SwitchingPolicy, Workspace};
 use crate::plan::{GraspMaps, InstanceDecision, Pick, PlanOutcome, Switching};
 use crate::planner::PlannerInfo;
 
@@ -235,7 +235,28 @@ fn options(o: Option<&pb::PlanOptions>, limits: &Limits, planner: &PlannerInfo) 
     opts.min_score = o.min_score;
     opts.collision_check = o.collision_check.unwrap_or(true);
     opts.return_maps = o.return_maps;
+    opts.approach_limit = o.approach_limit.as_ref().map(approach_limit).transpose()?;
     Ok(opts)
+}
+
+fn approach_limit(l: &pb::ApproachLimit) -> Result<ApproachLimit, PlanError> {
+    let r = l.reference.ok_or_else(|| PlanError::invalid("options.approach_limit.reference", "missing"))?;
+    let v = Vector3::new(r.x, r.y, r.z);
+    let n = v.norm();
+    if !(n.is_finite() && n > 1e-6) {
+        return Err(PlanError::invalid("options.approach_limit.reference", format!("({}, {}, {}) must be finite and non-zero", r.x, r.y, r.z)));
+    }
+    let angle = |field: &'static str, a: f32| {
+        if !(a.is_finite() && (0.0..=std::f32::consts::PI).contains(&a)) {
+            return Err(PlanError::invalid(field, format!("{a} rad must be in [0, pi]")));
+        }
+        Ok((a > 0.0).then_some(a))
+    };
+    Ok(ApproachLimit {
+        reference: v / n,
+        parallel_max_rad: angle("options.approach_limit.parallel_max_angle", l.parallel_max_angle)?,
+        vacuum_max_rad: angle("options.approach_limit.vacuum_max_angle", l.vacuum_max_angle)?,
+    })
 }
 
 // ---- domain → proto ----

@@ -65,7 +65,7 @@ pub fn finish(
     let limit = opts.max_grasps_per_gripper;
     let vacuum = if opts.grippers.vacuum {
         timings.time("vacuum_postprocess", || {
-            c.vacuum.retain(|g| g.score >= opts.min_score);
+            c.vacuum.retain(|g| g.score >= opts.min_score && opts.approach_limit.is_none_or(|l| l.allows_vacuum(g)));
             nms::nms_vacuum(&c.vacuum, config.vacuum_nms_translation_m, limit)
         })
     } else {
@@ -73,7 +73,9 @@ pub fn finish(
     };
     let parallel = if opts.grippers.parallel {
         timings.time("parallel_postprocess", || {
-            c.parallel.retain(|g| g.score >= opts.min_score && g.width.is_finite());
+            c.parallel.retain(|g| {
+                g.score >= opts.min_score && g.width.is_finite() && opts.approach_limit.is_none_or(|l| l.allows_parallel(g))
+            });
             if opts.collision_check {
                 let detector = CollisionDetector::new(&c.points, config.collision);
                 c.parallel.retain(|g| !detector.collides(g));

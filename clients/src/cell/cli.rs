@@ -43,6 +43,13 @@ pub struct CellArgs {
     /// next (not in the paper's protocol; see `RunnerConfig::tool_fallback`).
     #[arg(long)]
     pub tool_fallback: bool,
+    /// Ask only for parallel grasps within this many degrees of straight down (not in the
+    /// paper's protocol; see `RunnerConfig::parallel_max_tilt`).
+    #[arg(long)]
+    pub parallel_max_tilt_deg: Option<f64>,
+    /// The same for the suction cup.
+    #[arg(long)]
+    pub vacuum_max_tilt_deg: Option<f64>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -59,6 +66,8 @@ impl CellArgs {
             arm: SimArmConfig::default(),
             runner: RunnerConfig {
                 tool_fallback: self.tool_fallback.then_some(RunnerConfig::FALLBACK_RADIUS_M),
+                parallel_max_tilt: self.parallel_max_tilt_deg.map(f64::to_radians),
+                vacuum_max_tilt: self.vacuum_max_tilt_deg.map(f64::to_radians),
                 ..RunnerConfig::default()
             },
             progress: !self.quiet,
@@ -71,12 +80,17 @@ pub async fn run(endpoint: &str, args: &CellArgs) -> anyhow::Result<ExperimentRe
     let mut planner = PlannerClient::connect(endpoint, Duration::from_millis(args.deadline_ms)).await?;
     let started = std::time::Instant::now();
     let report = run_experiment(&mut planner, &args.experiment()).await?;
-    let fallback = match report.runner.tool_fallback {
-        Some(r) => format!(", tool fallback within {:.0} cm", r * 100.0),
-        None => String::new(),
-    };
+    let mut extras = String::new();
+    if let Some(r) = report.runner.tool_fallback {
+        extras += &format!(", tool fallback within {:.0} cm", r * 100.0);
+    }
+    for (tool, tilt) in [("parallel", report.runner.parallel_max_tilt), ("vacuum", report.runner.vacuum_max_tilt)] {
+        if let Some(t) = tilt {
+            extras += &format!(", {tool} grasps within {:.0}° of vertical", t.to_degrees());
+        }
+    }
     println!(
-        "Clear-the-table on the simulated cell (synthetic), planner {} {}, seed {}{fallback}, {:.0} s wall",
+        "Clear-the-table on the simulated cell (synthetic), planner {} {}, seed {}{extras}, {:.0} s wall",
         report.planner,
         report.planner_version,
         report.seed,

@@ -38,6 +38,11 @@ pub struct RunnerConfig {
     /// cannot see decides many misses (a porous part will not seal, a slippery one slides
     /// out of the fingers), and the other tool often takes the part the first could not.
     pub tool_fallback: Option<f64>,
+    /// Ask the planner only for grasps within this angle of straight down (base frame), rad,
+    /// per gripper (`PlanOptions.approach_limit`); `None`: no limit (the paper's protocol).
+    /// Steep side grasps in clutter meet what the camera does not see.
+    pub parallel_max_tilt: Option<f64>,
+    pub vacuum_max_tilt: Option<f64>,
 }
 
 impl RunnerConfig {
@@ -57,6 +62,8 @@ impl Default for RunnerConfig {
             max_opening: 0.1,
             avoid_failed: Some((0.02, 20f64.to_radians())),
             tool_fallback: None,
+            parallel_max_tilt: None,
+            vacuum_max_tilt: None,
         }
     }
 }
@@ -209,7 +216,7 @@ where
     let mut log = TrialLog::default();
     let mut failures = 0u32;
     let mut failed: Vec<PickCandidate> = Vec::new();
-    let options = policy.plan_options(cfg.max_grasps_per_gripper);
+    let mut options = policy.plan_options(cfg.max_grasps_per_gripper);
     let stop = loop {
         if log.attempts.len() as u32 >= cfg.max_attempts {
             break StopReason::AttemptLimit;
@@ -217,6 +224,14 @@ where
         let frame = camera.capture().await?;
         log.captures += 1;
         let points = crop_to_workspace(&frame.points, &frame.camera_to_base, &layout.workspace);
+        if cfg.parallel_max_tilt.is_some() || cfg.vacuum_max_tilt.is_some() {
+            let down = frame.camera_to_base.inverse_transform_vector(&-Vector3::z());
+            options.approach_limit = Some(multigrasp_proto::v1::ApproachLimit {
+                reference: Some(multigrasp_proto::v1::Vec3 { x: down.x as f32, y: down.y as f32, z: down.z as f32 }),
+                parallel_max_angle: cfg.parallel_max_tilt.unwrap_or(0.0) as f32,
+                vacuum_max_angle: cfg.vacuum_max_tilt.unwrap_or(0.0) as f32,
+            });
+        }
         let asked = Instant::now();
         let plan = planner.plan(&format!("capture-{}", log.captures), log.captures as u64, &points, options.clone()).await?;
         log.planning_time += asked.elapsed();
