@@ -34,9 +34,10 @@ pub struct RunnerConfig {
     pub avoid_failed: Option<(f64, f64)>,
     /// After a failed pick under a switching policy, the next attempt uses the other tool on
     /// the same object (its best grasp within this distance, m, of the failed one) when the
-    /// planner has one, once per miss (a failed fallback does not switch back); `None` (the default) follows the paper's protocol. What a camera
-    /// cannot see decides many misses (a porous part will not seal, a slippery one slides
-    /// out of the fingers), and the other tool often takes the part the first could not.
+    /// planner has one, once per miss (a failed fallback does not switch back); `None` (the
+    /// default) follows the paper's protocol. What a camera cannot see decides many misses
+    /// (a porous part will not seal, a slippery one slides out of the fingers), and the
+    /// other tool often takes the part the first could not.
     pub tool_fallback: Option<f64>,
     /// Ask the planner only for grasps within this angle of straight down (base frame), rad,
     /// per gripper (`PlanOptions.approach_limit`); `None`: no limit (the paper's protocol).

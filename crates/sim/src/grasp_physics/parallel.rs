@@ -45,10 +45,9 @@ pub enum ContactModel {
     /// grasp centre (labels and the evaluator, so AP stays comparable with the paper's).
     #[default]
     ClosingLine,
-    /// A physical gripper's flat pads: each jaw, moving in, first touches the object point
-    /// nearest to it anywhere on its pad (finger length × height), as rigid jaws do; the
-    /// simulated arm's model. A grasp a few millimetres off the object's widest section
-    /// still closes on it, as on a real gripper, where the single line would hit a slope.
+    /// A physical gripper's pads: of closing lines along the whole finger, the widest (where
+    /// the jaws stop) carries the contacts (`find_pad_contacts`); the simulated arm's model.
+    /// Fingers of one length then close on the planned line whatever the planned depth.
     FlatPads,
 }
 
@@ -176,8 +175,8 @@ pub fn find_contacts(
     })
 }
 
-/// Closing lines along the finger in `find_pad_contacts`: 2.5 mm apart on the simulated
-/// arm's 6 cm fingers, so the lines of grasps 1–4 cm deep are among them.
+/// Closing lines along the finger in `find_pad_contacts`: 2.4 mm apart on the simulated
+/// arm's 6 cm fingers, so one lies within 1.2 mm of the line of a grasp planned 1–4 cm deep.
 const PAD_LINES: usize = 24;
 /// Sections whose widths differ by less than this are equally wide (a flat face), m.
 const PAD_WIDTH_TIE: f32 = 1e-4;
@@ -207,7 +206,7 @@ pub fn find_pad_contacts(
     let mut widest: Option<(f32, f32, Contacts)> = None;
     let mut failure = ParallelFailure::NoContact;
     for i in 0..PAD_LINES {
-        // From the tip back: depth − 2.5 mm, depth − 5 mm, … on 6 cm fingers.
+        // From the tip back: depth − 2.4 mm, depth − 4.8 mm, … on 6 cm fingers.
         let along = depth - finger * (i + 1) as f32 / (PAD_LINES + 1) as f32;
         // `find_contacts` closes at its centre + x·depth/2: move that line here.
         let shift = along - depth * 0.5;
