@@ -144,3 +144,49 @@ async fn health_reports_not_serving_while_draining() {
     drop(tx);
     tokio::time::timeout(Duration::from_secs(10), shutdown).await.unwrap().unwrap().unwrap();
 }
+
+/// All grasps of a streamed plan, parallel then vacuum.
+async fn plan_grasps(c: &mut pb::grasp_planner_client::GraspPlannerClient<tonic::transport::Channel>, req: pb::PlanRequest) -> (Vec<pb::Grasp>, Vec<pb::Grasp>) {
+    let mut stream = c.plan(req).await.unwrap().into_inner();
+    let (mut parallel, mut vacuum) = (Vec::new(), Vec::new());
+    while let Some(ev) = stream.next().await {
+        match ev.unwrap().event.unwrap() {
+            pb::plan_event::Event::ParallelGrasps(s) => parallel = s.grasps,
+            pb::plan_event::Event::VacuumGrasps(s) => vacuum = s.grasps,
+            _ => {}
+        }
+    }
+    (parallel, vacuum)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn approach_limit_keeps_grasps_within_the_cone() {
+    let server = start_server(&test_config()).await;
+    let mut c = client(server.addr).await;
+    let points = scene_points(20_000, 1);
+    let limited = |reference: pb::Vec3, parallel_max_angle: f32, vacuum_max_angle: f32| {
+        let mut req = cloud_request("limit", 1, &points);
+        req.options = Some(pb::PlanOptions {
+            approach_limit: Some(pb::ApproachLimit { reference: Some(reference), parallel_max_angle, vacuum_max_angle }),
+            ..Default::default()
+        });
+        req
+    };
+    let angle = |g: &pb::Grasp, r: [f32; 3]| {
+        let a = g.approach.unwrap();
+        ((a.x * r[0] + a.y * r[1] + a.z * r[2]) / (a.x * a.x + a.y * a.y + a.z * a.z).sqrt()).clamp(-1.0, 1.0).acos()
+    };
+    let (_, all_vacuum) = plan_grasps(&mut c, cloud_request("all", 0, &points)).await;
+    assert!(!all_vacuum.is_empty());
+    // The camera looks along +z: grasps from the camera's side approach along +z.
+    let (parallel, vacuum) = plan_grasps(&mut c, limited(pb::Vec3 { x: 0.0, y: 0.0, z: 2.0 }, 0.6, 0.3)).await;
+    assert!(!vacuum.is_empty());
+    assert!(vacuum.iter().all(|g| angle(g, [0.0, 0.0, 1.0]) <= 0.3 + 1e-4));
+    assert!(parallel.iter().all(|g| angle(g, [0.0, 0.0, 1.0]) <= 0.6 + 1e-4));
+    // From behind the table nothing qualifies; a zero angle is no limit for that gripper.
+    let (parallel, vacuum) = plan_grasps(&mut c, limited(pb::Vec3 { x: 0.0, y: 0.0, z: -1.0 }, 0.0, 0.3)).await;
+    assert!(vacuum.is_empty());
+    let (unlimited, _) = plan_grasps(&mut c, cloud_request("all", 0, &points)).await;
+    assert_eq!(parallel.len(), unlimited.len());
+    server.shutdown().await.unwrap();
+}
