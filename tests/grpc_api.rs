@@ -176,8 +176,10 @@ async fn approach_limit_keeps_grasps_within_the_cone() {
         let a = g.approach.unwrap();
         ((a.x * r[0] + a.y * r[1] + a.z * r[2]) / (a.x * a.x + a.y * a.y + a.z * a.z).sqrt()).clamp(-1.0, 1.0).acos()
     };
-    let (_, all_vacuum) = plan_grasps(&mut c, cloud_request("all", 0, &points)).await;
-    assert!(!all_vacuum.is_empty());
+    let (all_parallel, all_vacuum) = plan_grasps(&mut c, cloud_request("all", 0, &points)).await;
+    assert!(!all_parallel.is_empty() && !all_vacuum.is_empty());
+    // The scene has grasps outside the cones below, so the limit has something to drop.
+    assert!(all_vacuum.iter().any(|g| angle(g, [0.0, 0.0, 1.0]) > 0.3));
     // The camera looks along +z: grasps from the camera's side approach along +z.
     let (parallel, vacuum) = plan_grasps(&mut c, limited(pb::Vec3 { x: 0.0, y: 0.0, z: 2.0 }, 0.6, 0.3)).await;
     assert!(!vacuum.is_empty());
@@ -186,7 +188,6 @@ async fn approach_limit_keeps_grasps_within_the_cone() {
     // From behind the table nothing qualifies; a zero angle is no limit for that gripper.
     let (parallel, vacuum) = plan_grasps(&mut c, limited(pb::Vec3 { x: 0.0, y: 0.0, z: -1.0 }, 0.0, 0.3)).await;
     assert!(vacuum.is_empty());
-    let (unlimited, _) = plan_grasps(&mut c, cloud_request("all", 0, &points)).await;
-    assert_eq!(parallel.len(), unlimited.len());
+    assert_eq!(parallel.len(), all_parallel.len());
     server.shutdown().await.unwrap();
 }

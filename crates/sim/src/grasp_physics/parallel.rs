@@ -208,15 +208,16 @@ pub fn find_pad_contacts(
     for i in 0..PAD_LINES {
         // From the tip back: depth − 2.4 mm, depth − 4.8 mm, … on 6 cm fingers.
         let along = depth - finger * (i + 1) as f32 / (PAD_LINES + 1) as f32;
-        // `find_contacts` closes at its centre + x·depth/2: move that line here.
-        let shift = along - depth * 0.5;
-        match find_contacts(cast, &(center + x * shift), rotation, opening, depth) {
+        // Distance from `find_contacts`'s own line (depth/2 past the centre), the tie-break.
+        let off = (along - depth * 0.5).abs();
+        // With depth 0, `find_contacts` closes on the line through the point it is given.
+        match find_contacts(cast, &(center + x * along), rotation, opening, 0.0) {
             Ok(c) => {
                 let better = widest.as_ref().is_none_or(|(w, o, _)| {
-                    c.contact_width > w + PAD_WIDTH_TIE || (c.contact_width > w - PAD_WIDTH_TIE && shift.abs() < *o)
+                    c.contact_width > w + PAD_WIDTH_TIE || (c.contact_width > w - PAD_WIDTH_TIE && off < *o)
                 });
                 if better {
-                    widest = Some((c.contact_width, shift.abs(), c));
+                    widest = Some((c.contact_width, off, c));
                 }
             }
             Err(ParallelFailure::ObjectWiderThanOpening) => return Err(ParallelFailure::ObjectWiderThanOpening),
