@@ -8,7 +8,8 @@ use crate::grasp_physics::{
     GripperModel, ScenePoints, SuctionCupModel, execute_parallel, execute_vacuum, nearest_object,
 };
 use crate::labels::MU_LEVELS;
-use crate::scene::{Scene, SceneSplit};
+use crate::labels::{LabelConfig, ObjectLabels};
+use crate::scene::{Scene, SceneObject, SceneSplit};
 use nalgebra::{Isometry3, Matrix4};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -505,6 +506,63 @@ pub fn write_predictions(
     Ok(())
 }
 
+/// One object's best ground-truth grasps (world frame).
+#[derive(Clone, Debug, Default)]
+pub struct ObjectGroundTruth {
+    /// Label grasps that are collision-free in the scene and force-closed up to the asked μ
+    /// level, spread over the object (at most `GT_CANDIDATES_PER_OBJECT`), score 1 − 0.1 · level.
+    pub parallel: Vec<ParallelGrasp>,
+    /// Vacuum points of positive scene quality (seal × wrench, 0 in collision), best first.
+    pub vacuum: Vec<VacuumGrasp>,
+}
+
+/// The ground truth's best grasps of one scene object from its object-level labels, its
+/// scene collision mask (per label grasp) and its scene vacuum quality (per vacuum point);
+/// parallel grasps force-closed at μ levels 1 ..= `max_level` (1-based, `MU_LEVELS`).
+pub fn object_ground_truth(
+    obj: &SceneObject,
+    labels: &ObjectLabels,
+    collision_free: &[bool],
+    vacuum_quality: &[f32],
+    lc: &LabelConfig,
+    max_level: u8,
+) -> ObjectGroundTruth {
+    let (na, nd) = (lc.num_angles, lc.depths.len());
+    let views = crate::grasp::grasp_views(lc.num_views);
+    let mut best: Vec<ParallelGrasp> = Vec::new();
+    for (i, (&s, &f)) in labels.scores.iter().zip(collision_free).enumerate() {
+        if s == 0 || s > max_level || !f {
+            continue;
+        }
+        let d = i % nd;
+        let a = (i / nd) % na;
+        let v = (i / (nd * na)) % lc.num_views;
+        let p = i / (nd * na * lc.num_views);
+        let g = ParallelGrasp {
+            center: labels.points[p],
+            rotation: crate::grasp::approach_to_matrix(&-views[v], lc.angle(a)),
+            width: labels.widths[i],
+            depth: lc.depths[d],
+            score: 1.0 - 0.1 * f32::from(s),
+        };
+        best.push(g.transformed(&obj.pose));
+    }
+    // Spread the candidates over the object (NMS and top-k pick among them).
+    let step = (best.len() / GT_CANDIDATES_PER_OBJECT).max(1);
+    let parallel = best.into_iter().step_by(step).take(GT_CANDIDATES_PER_OBJECT).collect();
+    let mut vacuum: Vec<VacuumGrasp> = labels
+        .vacuum_points
+        .iter()
+        .zip(&labels.vacuum_normals)
+        .zip(vacuum_quality)
+        .filter(|(_, q)| **q > 0.0)
+        .map(|((p, n), &q)| VacuumGrasp { point: obj.pose * p, normal: obj.pose.rotation * n, score: q })
+        .collect();
+    vacuum.sort_by(|a, b| b.score.total_cmp(&a.score));
+    vacuum.truncate(GT_CANDIDATES_PER_OBJECT);
+    ObjectGroundTruth { parallel, vacuum }
+}
+
 /// The ground truth's best grasps of a frame (camera frame): for each object, its label grasps
 /// that are collision-free and force-closed at the lowest friction level, and its best vacuum
 /// points. Scoring these should approach the metric's ceiling (a sanity check of the metric).
@@ -515,58 +573,15 @@ pub fn ground_truth_predictions(
 ) -> Result<FramePredictions> {
     let scene = ds.scene(scene_id)?;
     let cam_inv = camera_pose(meta).inverse();
-    let lc = &ds.config.labels;
-    let (na, nd) = (lc.num_angles, lc.depths.len());
-    let views = crate::grasp::grasp_views(lc.num_views);
     let mut parallel = Vec::new();
     let mut vacuum = Vec::new();
     for obj in &scene.objects {
         let labels = ds.object_labels(obj.model.id)?;
         let free = ds.collision_free(scene_id, obj.model.id)?;
-        let mut best: Vec<ParallelGrasp> = Vec::new();
-        for (i, (&s, &f)) in labels.scores.iter().zip(&free).enumerate() {
-            // The best levels: force-closed at μ ≤ 0.4.
-            if s == 0 || s > GT_MAX_LEVEL || !f {
-                continue;
-            }
-            let d = i % nd;
-            let a = (i / nd) % na;
-            let v = (i / (nd * na)) % lc.num_views;
-            let p = i / (nd * na * lc.num_views);
-            let g = ParallelGrasp {
-                center: labels.points[p],
-                rotation: crate::grasp::approach_to_matrix(&-views[v], lc.angle(a)),
-                width: labels.widths[i],
-                depth: lc.depths[d],
-                score: 1.0 - 0.1 * f32::from(s),
-            };
-            best.push(g.transformed(&obj.pose).transformed(&cam_inv));
-        }
-        // Spread the candidates over the object (NMS and top-k pick among them).
-        let step = (best.len() / GT_CANDIDATES_PER_OBJECT).max(1);
-        parallel.extend(
-            best.into_iter()
-                .step_by(step)
-                .take(GT_CANDIDATES_PER_OBJECT),
-        );
         let quality = ds.vacuum_quality(scene_id, obj.model.id)?;
-        let mut vs: Vec<VacuumGrasp> = labels
-            .vacuum_points
-            .iter()
-            .zip(&labels.vacuum_normals)
-            .zip(&quality)
-            .filter(|(_, q)| **q > 0.0)
-            .map(|((p, n), &q)| {
-                VacuumGrasp {
-                    point: obj.pose * p,
-                    normal: obj.pose.rotation * n,
-                    score: q,
-                }
-                .transformed(&cam_inv)
-            })
-            .collect();
-        vs.sort_by(|a, b| b.score.total_cmp(&a.score));
-        vacuum.extend(vs.into_iter().take(GT_CANDIDATES_PER_OBJECT));
+        let gt = object_ground_truth(obj, &labels, &free, &quality, &ds.config.labels, GT_MAX_LEVEL);
+        parallel.extend(gt.parallel.iter().map(|g| g.transformed(&cam_inv)));
+        vacuum.extend(gt.vacuum.iter().map(|g| g.transformed(&cam_inv)));
     }
     Ok(FramePredictions {
         parallel: Some(parallel),
