@@ -99,6 +99,7 @@ pub async fn run_scene<P: PlanSource>(
 ) -> Result<(SceneCounts, super::runner::TrialLog, std::collections::BTreeMap<String, u32>), CellError> {
     let arm_cfg = SimArmConfig { seed, ..cfg.arm.clone() };
     let cell = SimCell::new(scene, cfg.layout.clone(), arm_cfg)?;
+    planner.attach_sim(&cell);
     let mut arm = cell.arm();
     let mut camera = cell.camera();
     let mut detected = BTreeSet::new();

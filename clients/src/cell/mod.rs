@@ -40,6 +40,9 @@ pub trait PlanSource: Send {
         options: pb::PlanOptions,
     ) -> impl Future<Output = Result<pb::FramePlan, ClientError>> + Send;
     fn model_info(&mut self) -> impl Future<Output = Result<pb::ModelInfo, ClientError>> + Send;
+    /// Handed each simulated trial's cell before it starts. A planner service ignores it;
+    /// the ground-truth oracle (`examples/oracle_cell.rs`, the cell's ceiling) plans from it.
+    fn attach_sim(&mut self, _cell: &crate::sim_arm::SimCell) {}
 }
 
 impl PlanSource for PlannerClient {

@@ -63,6 +63,12 @@ impl SimCell {
         self.lock().map(|w| w.instances_at(&points))
     }
 
+    /// Ground truth for a planner that may read it (the cell's oracle ceiling): the objects
+    /// on the table now, and the camera's pose in the world frame. Never used for control.
+    pub fn ground_truth_now(&self) -> RobotResult<(Scene, Isometry3<f32>)> {
+        self.lock().map(|w| (w.scene().clone(), w.camera_world()))
+    }
+
     fn lock(&self) -> RobotResult<std::sync::MutexGuard<'_, World>> {
         self.world.lock().map_err(|_| RobotError::Comms { reason: "simulated world poisoned by a panic".into() })
     }

@@ -509,11 +509,21 @@ impl World {
         Ok(self.tool_changer())
     }
 
-    /// Renders a depth frame and returns its cloud (camera frame) with the calibration.
-    pub fn capture(&mut self) -> RobotResult<CameraFrame> {
+    /// The camera's pose in the world (table) frame.
+    pub fn camera_world(&self) -> Isometry3<f32> {
         let eye = self.layout.camera_eye_world.map(|v| v as f32);
         let target = self.layout.camera_target_world.map(|v| v as f32);
-        let camera_world = look_at(&Point3::from(eye), &Point3::from(target), self.layout.camera_up_azimuth as f32);
+        look_at(&Point3::from(eye), &Point3::from(target), self.layout.camera_up_azimuth as f32)
+    }
+
+    /// The objects still on the table, at their current poses (ground truth).
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// Renders a depth frame and returns its cloud (camera frame) with the calibration.
+    pub fn capture(&mut self) -> RobotResult<CameraFrame> {
+        let camera_world = self.camera_world();
         let seed = self.rng.random();
         let frame = render(&self.scene, self.config.camera, &camera_world, &self.config.camera_noise, seed);
         let k = frame.intrinsics;
