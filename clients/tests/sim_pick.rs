@@ -118,3 +118,41 @@ async fn parallel_picks_of_a_box_hold_at_every_planned_depth() {
     }
     assert!(tried > 0, "the library has a box narrow and tall enough");
 }
+
+/// The runner's drawing of the jaws is the simulated arm's gripper: the box physics checks
+/// against the table (fingertips back to the palm's rear face, both fingers, the height).
+#[test]
+fn layout_jaws_are_the_simulated_grippers() {
+    let jaws = CellLayout::default().parallel_jaws;
+    let arm = SimArmConfig::default();
+    let g = &arm.gripper;
+    let close = |a: f64, b: f32| (a - b as f64).abs() < 1e-6;
+    assert!(close(jaws.length, arm.finger_depth + g.depth_base + g.finger_width), "{jaws:?}");
+    assert!(close(jaws.finger_width, g.finger_width));
+    assert!(close(jaws.height, g.height));
+}
+
+/// Straight down with the fingertips 1 mm above the table: raised to the clearance; 2 cm
+/// into the table: beyond the largest raise, left as planned; well above: unchanged.
+#[test]
+fn table_clearance_raises_grazing_grasps_only() {
+    use multigrasp_clients::cell::runner::clear_of_table;
+    let layout = CellLayout::default();
+    let jaws = layout.parallel_jaws;
+    let table = layout.table_top_z();
+    assert!(table.abs() < 1e-12, "the table top is the base's z = 0 in the default cell");
+    let down = |tip_z: f64| Isometry3::from_parts(Translation3::new(0.5, 0.0, tip_z), pointing_down());
+    // Pointing down, the lowest points are the fingertips, half the jaw height off the TCP
+    // only across the closing plane, so the tip's own height.
+    assert!((jaws.lowest_z(&down(0.05), 0.04) - 0.05).abs() < 1e-9);
+    let raised = clear_of_table(&down(0.001), &jaws, 0.04, table, 0.004);
+    assert!((raised.translation.z - 0.004).abs() < 1e-9, "{raised:?}");
+    assert!((jaws.lowest_z(&raised, 0.04) - 0.004).abs() < 1e-9);
+    assert_eq!(raised.rotation, down(0.001).rotation);
+    assert_eq!(clear_of_table(&down(-0.02), &jaws, 0.04, table, 0.004), down(-0.02));
+    assert_eq!(clear_of_table(&down(0.05), &jaws, 0.04, table, 0.004), down(0.05));
+    // A horizontal approach: the jaws' lower edge is half the height below the TCP.
+    let side = Isometry3::from_parts(Translation3::new(0.5, 0.0, 0.011), nalgebra::UnitQuaternion::identity());
+    let r = clear_of_table(&side, &jaws, 0.04, table, 0.004);
+    assert!((jaws.lowest_z(&r, 0.04) - 0.004).abs() < 1e-9 && (r.translation.z - 0.014).abs() < 1e-9, "{r:?}");
+}

@@ -9,6 +9,7 @@ use super::experiment::{ExperimentConfig, ExperimentReport, format_table, run_ex
 use super::layout::CellLayout;
 use super::policy::{Ordering, Policy};
 use super::runner::RunnerConfig;
+use super::PlanSource;
 use crate::planner::PlannerClient;
 use crate::sim_arm::SimArmConfig;
 
@@ -50,6 +51,10 @@ pub struct CellArgs {
     /// The same for the suction cup.
     #[arg(long)]
     pub vacuum_max_tilt_deg: Option<f64>,
+    /// Raise a parallel grasp whose jaws would pass closer than this to the table top
+    /// (`RunnerConfig::table_clearance`; 4 mm when given without a value).
+    #[arg(long, num_args = 0..=1, default_missing_value = "4")]
+    pub table_clearance_mm: Option<f64>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -68,6 +73,7 @@ impl CellArgs {
                 tool_fallback: self.tool_fallback.then_some(RunnerConfig::FALLBACK_RADIUS_M),
                 parallel_max_tilt: self.parallel_max_tilt_deg.map(f64::to_radians),
                 vacuum_max_tilt: self.vacuum_max_tilt_deg.map(f64::to_radians),
+                table_clearance: self.table_clearance_mm.map(|mm| mm / 1000.0),
                 ..RunnerConfig::default()
             },
             progress: !self.quiet,
@@ -78,8 +84,13 @@ impl CellArgs {
 /// Connects to the planner at `endpoint`, runs the experiment, prints the table, writes JSON.
 pub async fn run(endpoint: &str, args: &CellArgs) -> anyhow::Result<ExperimentReport> {
     let mut planner = PlannerClient::connect(endpoint, Duration::from_millis(args.deadline_ms)).await?;
+    run_with(&mut planner, args).await
+}
+
+/// Runs the experiment against `planner`, prints the table, writes JSON.
+pub async fn run_with<P: PlanSource>(planner: &mut P, args: &CellArgs) -> anyhow::Result<ExperimentReport> {
     let started = std::time::Instant::now();
-    let report = run_experiment(&mut planner, &args.experiment()).await?;
+    let report = run_experiment(planner, &args.experiment()).await?;
     let mut extras = String::new();
     if let Some(r) = report.runner.tool_fallback {
         extras += &format!(", tool fallback within {:.0} cm", r * 100.0);
@@ -88,6 +99,9 @@ pub async fn run(endpoint: &str, args: &CellArgs) -> anyhow::Result<ExperimentRe
         if let Some(t) = tilt {
             extras += &format!(", {tool} grasps within {:.0}° of vertical", t.to_degrees());
         }
+    }
+    if let Some(c) = report.runner.table_clearance {
+        extras += &format!(", jaws kept {:.0} mm above the table", c * 1000.0);
     }
     println!(
         "Clear-the-table on the simulated cell (synthetic), planner {} {}, seed {}{extras}, {:.0} s wall",

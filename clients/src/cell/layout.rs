@@ -19,6 +19,43 @@ impl BaseBox {
     }
 }
 
+/// The parallel gripper's jaws as a box in its TCP frame (fingertip midpoint; x = approach,
+/// y = closing): from the fingertips back to the palm's rear face, across both fingers at
+/// the commanded opening, and the jaws' height. The runner keeps this box off the table.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParallelJaws {
+    /// Fingertips to the palm's rear face, m.
+    pub length: f64,
+    /// Thickness of one finger along the closing axis, m.
+    pub finger_width: f64,
+    /// Extent across the closing plane, m.
+    pub height: f64,
+}
+
+impl Default for ParallelJaws {
+    /// The simulated arm's gripper (`SimArmConfig`: 4 cm past the grasp centre, 2 cm palm
+    /// depth, 1 cm fingers, 2 cm high).
+    fn default() -> Self {
+        ParallelJaws { length: 0.07, finger_width: 0.01, height: 0.02 }
+    }
+}
+
+impl ParallelJaws {
+    /// Lowest base-frame z of the jaws at `tcp` with the fingers `opening` apart.
+    pub fn lowest_z(&self, tcp: &Isometry3<f64>, opening: f64) -> f64 {
+        let half = opening / 2.0 + self.finger_width;
+        let mut low = f64::INFINITY;
+        for x in [-self.length, 0.0] {
+            for y in [-half, half] {
+                for z in [-self.height / 2.0, self.height / 2.0] {
+                    low = low.min((tcp * Point3::new(x, y, z)).z);
+                }
+            }
+        }
+        low
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CellLayout {
     /// Robot base in the world (table) frame; the table top is world z = 0, centred at the origin.
@@ -41,6 +78,7 @@ pub struct CellLayout {
     pub pregrasp_distance: f64,
     /// Lift after closing, along base z, m.
     pub lift_height: f64,
+    pub parallel_jaws: ParallelJaws,
 }
 
 /// Coupler pointing straight down: its x axis (approach) along −z of the base.
@@ -74,11 +112,17 @@ impl Default for CellLayout {
             workspace: BaseBox { min: [0.25, -0.30, -0.03], max: [0.85, 0.30, 0.35] },
             pregrasp_distance: 0.08,
             lift_height: 0.15,
+            parallel_jaws: ParallelJaws::default(),
         }
     }
 }
 
 impl CellLayout {
+    /// Height of the table top in the base frame (world z = 0), m.
+    pub fn table_top_z(&self) -> f64 {
+        (self.base_in_world.inverse() * Point3::origin()).z
+    }
+
     pub fn station_for(&self, tool: ToolId) -> Option<&ToolStation> {
         self.stations.iter().find(|s| s.tool == tool)
     }

@@ -3,11 +3,11 @@
 //! attempts fail.
 use std::time::{Duration, Instant};
 
-use nalgebra::{Translation3, Vector3};
+use nalgebra::{Isometry3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::candidates::{PickCandidate, crop_to_workspace, from_grasp, nearest_equivalent};
-use super::layout::CellLayout;
+use super::layout::{CellLayout, ParallelJaws};
 use super::policy::{Ordering, Policy};
 use super::{CellError, PlanSource};
 use crate::robot::*;
@@ -44,12 +44,25 @@ pub struct RunnerConfig {
     /// Steep side grasps in clutter meet what the camera does not see.
     pub parallel_max_tilt: Option<f64>,
     pub vacuum_max_tilt: Option<f64>,
+    /// Keep the parallel jaws (`CellLayout::parallel_jaws`) this far above the table top, m:
+    /// a planned grasp whose jaws would pass lower is raised by the shortfall, up to
+    /// `MAX_TABLE_RAISE_M` (a deeper one is executed as planned and the table stops it).
+    /// Planners accept grasps that graze the table, and the arm's execution error (±2 mm,
+    /// ±2°) then drives the fingertips into it. `None`: execute as planned.
+    #[serde(default)]
+    pub table_clearance: Option<f64>,
 }
 
 impl RunnerConfig {
     /// `tool_fallback` radius of `--tool-fallback`: the other tool's grasps within 4 cm of
     /// a miss are on the same part for the parts of these scenes (≤ 12 cm across), m.
     pub const FALLBACK_RADIUS_M: f64 = 0.04;
+    /// `table_clearance` of `--table-clearance-mm` when given without a value: the arm's
+    /// position error plus its 2° at the fingertips' half-span, m.
+    pub const TABLE_CLEARANCE_M: f64 = 0.004;
+    /// Largest raise of a planned grasp for the table clearance, m: beyond it the grasp is
+    /// somewhere else than planned.
+    pub const MAX_TABLE_RAISE_M: f64 = 0.01;
 }
 
 impl Default for RunnerConfig {
@@ -65,6 +78,7 @@ impl Default for RunnerConfig {
             tool_fallback: None,
             parallel_max_tilt: None,
             vacuum_max_tilt: None,
+            table_clearance: None,
         }
     }
 }
@@ -133,6 +147,22 @@ async fn release<R: RobotController>(robot: &mut R, tool: ToolId, cfg: &RunnerCo
     }
 }
 
+/// The finger opening for a parallel pick.
+fn opening(pick: &PickCandidate, cfg: &RunnerConfig) -> f64 {
+    (pick.width + cfg.open_margin).min(cfg.max_opening)
+}
+
+/// `tcp` raised along base z so the jaws stay `clearance` above the table top, when that
+/// takes at most `RunnerConfig::MAX_TABLE_RAISE_M`; otherwise unchanged.
+pub fn clear_of_table(tcp: &Isometry3<f64>, jaws: &ParallelJaws, opening: f64, table_z: f64, clearance: f64) -> Isometry3<f64> {
+    let shortfall = table_z + clearance - jaws.lowest_z(tcp, opening);
+    if shortfall > 0.0 && shortfall <= RunnerConfig::MAX_TABLE_RAISE_M {
+        Translation3::new(0.0, 0.0, shortfall) * tcp
+    } else {
+        *tcp
+    }
+}
+
 /// Executes one pick: pre-grasp, straight in, close, lift, check the sensor, drop in the bin.
 pub async fn execute_pick<R: RobotController>(
     robot: &mut R,
@@ -141,11 +171,14 @@ pub async fn execute_pick<R: RobotController>(
     pick: &PickCandidate,
 ) -> Result<AttemptOutcome, CellError> {
     let current = robot.state().await?.tcp.rotation;
-    let tcp = nearest_equivalent(pick, &current);
+    let mut tcp = nearest_equivalent(pick, &current);
+    if let (ToolId::Parallel, Some(clearance)) = (pick.tool, cfg.table_clearance) {
+        tcp = clear_of_table(&tcp, &layout.parallel_jaws, opening(pick, cfg), layout.table_top_z(), clearance);
+    }
     let approach = tcp.rotation * Vector3::x();
     let pre = Translation3::from(-approach * layout.pregrasp_distance) * tcp;
     if pick.tool == ToolId::Parallel {
-        robot.set_gripper_width((pick.width + cfg.open_margin).min(cfg.max_opening)).await?;
+        robot.set_gripper_width(opening(pick, cfg)).await?;
     }
     let reached = async {
         robot.move_joint(MoveTarget::Pose(pre)).await?;
