@@ -670,6 +670,61 @@ mod tests {
     }
 
     #[test]
+    fn object_ground_truth_keeps_free_grasps_up_to_the_level_and_cup_points_by_quality() {
+        use crate::objects::{ObjectLibrary, ObjectSplit};
+        let lc = LabelConfig::coarse();
+        let lib = ObjectLibrary::standard().unwrap();
+        let model = lib.get(lib.ids_in(ObjectSplit::Seen)[0]).unwrap().clone();
+        let (nv, na, nd) = (lc.num_views, lc.num_angles, lc.depths.len());
+        let per_point = nv * na * nd;
+        let index = |p: usize, v: usize, a: usize, d: usize| ((p * nv + v) * na + a) * nd + d;
+        let mut scores = vec![0u8; 2 * per_point];
+        let mut widths = vec![0.0f32; 2 * per_point];
+        let mut free = vec![true; 2 * per_point];
+        let kept_a = index(0, 3, 1, 1);
+        let kept_b = index(1, 0, 2, 0);
+        let too_slippery = index(0, 4, 0, 0);
+        let in_collision = index(1, 5, 0, 1);
+        for (i, level, w) in [(kept_a, 1, 0.04), (kept_b, 2, 0.05), (too_slippery, 3, 0.03), (in_collision, 1, 0.02)] {
+            scores[i] = level;
+            widths[i] = w;
+        }
+        free[in_collision] = false;
+        let labels = ObjectLabels {
+            object_id: model.id,
+            num_views: nv,
+            num_angles: na,
+            num_depths: nd,
+            points: vec![Point3::new(0.0, 0.0, 0.01), Point3::new(0.02, 0.0, 0.01)],
+            scores,
+            widths,
+            vacuum_points: vec![Point3::new(0.0, 0.0, 0.02), Point3::new(0.01, 0.0, 0.02), Point3::new(0.02, 0.0, 0.02)],
+            vacuum_normals: vec![Vector3::z(); 3],
+            seal: vec![1.0; 3],
+        };
+        let pose = Isometry3::translation(0.1, -0.2, 0.0);
+        let obj = SceneObject { instance: 4, model, pose };
+        let gt = object_ground_truth(&obj, &labels, &free, &[0.5, 0.0, 0.9], &lc, 2);
+
+        // Level 1 and 2, collision-free; in the world frame; score 1 − 0.1 · level.
+        assert_eq!(gt.parallel.len(), 2);
+        let (a, b) = (&gt.parallel[0], &gt.parallel[1]);
+        assert!((a.center - Point3::new(0.1, -0.2, 0.01)).norm() < 1e-6);
+        assert!((b.center - Point3::new(0.12, -0.2, 0.01)).norm() < 1e-6);
+        assert!((a.score - 0.9).abs() < 1e-6 && (b.score - 0.8).abs() < 1e-6);
+        assert_eq!((a.width, a.depth), (0.04, lc.depths[1]));
+        assert_eq!((b.width, b.depth), (0.05, lc.depths[0]));
+        let views = crate::grasp::grasp_views(nv);
+        let expected = crate::grasp::approach_to_matrix(&-views[3], lc.angle(1));
+        assert!((a.rotation - expected).norm() < 1e-6);
+        // Cup points of positive quality, best first, in the world frame.
+        let v: Vec<(f32, f32)> = gt.vacuum.iter().map(|g| (g.score, g.point.x)).collect();
+        assert_eq!(v.len(), 2);
+        assert_eq!(v[0].0, 0.9);
+        assert!((v[0].1 - 0.12).abs() < 1e-6 && (v[1].1 - 0.1).abs() < 1e-6);
+    }
+
+    #[test]
     fn ground_truth_scores_high_and_noise_scores_low() {
         let dir = tempfile::tempdir().unwrap();
         let cfg = DatasetConfig::preview();
