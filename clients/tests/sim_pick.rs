@@ -142,8 +142,8 @@ fn table_clearance_raises_grazing_grasps_only() {
     let table = layout.table_top_z();
     assert!(table.abs() < 1e-12, "the table top is the base's z = 0 in the default cell");
     let down = |tip_z: f64| Isometry3::from_parts(Translation3::new(0.5, 0.0, tip_z), pointing_down());
-    // Pointing down, the lowest points are the fingertips, half the jaw height off the TCP
-    // only across the closing plane, so the tip's own height.
+    // Pointing down, the fingertips (the TCP's x = 0) are the lowest points: the jaws'
+    // height and opening lie in the horizontal plane, so the lowest z is the TCP's.
     assert!((jaws.lowest_z(&down(0.05), 0.04) - 0.05).abs() < 1e-9);
     let raised = clear_of_table(&down(0.001), &jaws, 0.04, table, 0.004);
     assert!((raised.translation.z - 0.004).abs() < 1e-9, "{raised:?}");
