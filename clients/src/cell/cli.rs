@@ -52,9 +52,10 @@ pub struct CellArgs {
     #[arg(long)]
     pub vacuum_max_tilt_deg: Option<f64>,
     /// Raise a parallel grasp whose jaws would pass closer than this to the table top
-    /// (`RunnerConfig::table_clearance`; 4 mm when given without a value).
-    #[arg(long, num_args = 0..=1, default_missing_value = "4")]
-    pub table_clearance_mm: Option<f64>,
+    /// (`RunnerConfig::table_clearance`; `RunnerConfig::TABLE_CLEARANCE_M`, 4 mm, when given
+    /// without a value).
+    #[arg(long, num_args = 0..=1)]
+    pub table_clearance_mm: Option<Option<f64>>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -73,7 +74,7 @@ impl CellArgs {
                 tool_fallback: self.tool_fallback.then_some(RunnerConfig::FALLBACK_RADIUS_M),
                 parallel_max_tilt: self.parallel_max_tilt_deg.map(f64::to_radians),
                 vacuum_max_tilt: self.vacuum_max_tilt_deg.map(f64::to_radians),
-                table_clearance: self.table_clearance_mm.map(|mm| mm / 1000.0),
+                table_clearance: self.table_clearance_mm.map(|mm| mm.map_or(RunnerConfig::TABLE_CLEARANCE_M, |mm| mm / 1000.0)),
                 ..RunnerConfig::default()
             },
             progress: !self.quiet,
@@ -117,4 +118,28 @@ pub async fn run_with<P: PlanSource>(planner: &mut P, args: &CellArgs) -> anyhow
         println!("\nreport written to {}", path.display());
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        cell: CellArgs,
+    }
+
+    fn clearance(args: &[&str]) -> Option<f64> {
+        let cli = Cli::try_parse_from(std::iter::once("cell").chain(args.iter().copied())).unwrap();
+        cli.cell.experiment().runner.table_clearance
+    }
+
+    #[test]
+    fn table_clearance_flag_is_off_by_default_and_4_mm_bare() {
+        assert_eq!(clearance(&[]), None);
+        assert_eq!(clearance(&["--table-clearance-mm"]), Some(RunnerConfig::TABLE_CLEARANCE_M));
+        assert_eq!(clearance(&["--table-clearance-mm", "6"]), Some(0.006));
+    }
 }
