@@ -54,6 +54,9 @@ pub struct TrainArgs {
     /// Use only the first N training scenes (small-data table).
     #[arg(long)]
     pub max_scenes: Option<usize>,
+    /// What the gripper selector learns to say on an object (config `selector_target`).
+    #[arg(long, value_enum)]
+    pub selector_target: Option<crate::config::SelectorTarget>,
     /// Continue from `<output>/resume/` if a previous run of the same config stopped.
     #[arg(long)]
     pub resume: bool,
@@ -96,6 +99,9 @@ impl TrainArgs {
         if self.max_scenes.is_some() {
             cfg.max_scenes = self.max_scenes;
         }
+        if let Some(t) = self.selector_target {
+            cfg.selector_target = t;
+        }
         cfg.validate()?;
         Ok(cfg)
     }
@@ -130,4 +136,40 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         report.weights.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::config::SelectorTarget;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+
+    #[test]
+    fn flags_override_the_config() {
+        let cli = Cli::try_parse_from([
+            "train",
+            "--config",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/train/default.toml"),
+            "--selector-target",
+            "visible-seal",
+            "--max-scenes",
+            "3",
+            "--no-pcgrad",
+        ])
+        .unwrap();
+        let cfg = cli.train.config().unwrap();
+        assert_eq!(cfg.selector_target, SelectorTarget::VisibleSeal);
+        assert_eq!(cfg.max_scenes, Some(3));
+        assert!(!cfg.pcgrad);
+        // Without the flag the file's (here the default) target stands.
+        let cli = Cli::try_parse_from(["train"]).unwrap();
+        assert_eq!(cli.train.config().unwrap().selector_target, SelectorTarget::ObjectClass);
+    }
 }

@@ -186,13 +186,25 @@ fn provenance(cfg: &TrainConfig, step: usize, wall_s: f64, opts: &RunOptions) ->
         .as_ref()
         .map(|p| format!(", init {}", p.display()))
         .unwrap_or_default();
+    // Only the settings the task reads: PCGrad needs two tasks, and the selector-only task
+    // touches neither the balance nor the backbone.
+    let pcgrad = if cfg.task == Task::Multitask {
+        format!(", pcgrad {}", cfg.pcgrad)
+    } else {
+        String::new()
+    };
+    let shared = if cfg.task == Task::Selector {
+        String::new()
+    } else {
+        format!(
+            ", balance {:?}, selector trains backbone {}",
+            cfg.gradient_balance, cfg.selector_trains_backbone
+        )
+    };
     format!(
-        "multigrasp train: task {:?}{init}, pcgrad {}, balance {:?}, selector trains backbone {}, \
-         selector target {:?}, {step}/{} steps × batch {}, seed {}, data {}, {} points/frame, width ×{}, {:.0} s wall; {}",
+        "multigrasp train: task {:?}{init}{pcgrad}{shared}, selector target {:?}, \
+         {step}/{} steps × batch {}, seed {}, data {}, {} points/frame, width ×{}, {:.0} s wall; {}",
         cfg.task,
-        cfg.pcgrad,
-        cfg.gradient_balance,
-        cfg.selector_trains_backbone,
         cfg.selector_target,
         cfg.steps,
         cfg.batch_size,
