@@ -186,7 +186,9 @@ pub enum SelectorTarget {
     /// Vacuum wherever the frame's vacuum graspness target is positive somewhere on the
     /// object (a sealing cup grasp is visible), parallel elsewhere. On the simulated cell a
     /// ground-truth planner following this rule clears more than one following the labelled
-    /// class (RESULTS.md, the oracle's table).
+    /// class (RESULTS.md, the oracle's table). Use it with `task = "selector"` on a trained
+    /// checkpoint (the shipped default): trained from scratch with the whole network, the
+    /// selector learned to say "cup" on every object (RESULTS.md, Table I).
     VisibleSeal,
 }
 
