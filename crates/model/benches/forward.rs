@@ -193,6 +193,7 @@ fn stage_report(engine: &mut InferenceEngine) {
         median(single.iter().map(|t| t.crop_swad_ms).collect()),
         median(single.iter().map(|t| t.total_ms()).collect())
     );
+    backbone_stages(engine, &frame, &flops, &pool);
     // The burn module's backbone on burn's CPU backends, same frame (the trainable path);
     // `--features ndarray` adds the ndarray backend.
     let pts: Vec<[f32; 3]> = frame.iter().map(|p| [p.x, p.y, p.z]).collect();
@@ -212,6 +213,52 @@ fn stage_report(engine: &mut InferenceEngine) {
             t_burn.push(t.elapsed().as_secs_f64() * 1e3);
         }
         println!("burn {name} backbone (batch 1): {:.1} ms", median(t_burn));
+    }
+}
+
+/// Where the backbone's time goes at batch 1: each stage's median wall time and rate on one
+/// thread and on all threads, with the single-thread GEMM rate of the same run as the floor.
+fn backbone_stages(
+    engine: &InferenceEngine,
+    frame: &[nalgebra::Point3<f32>],
+    flops: &[(String, u64)],
+    single: &rayon::ThreadPool,
+) {
+    let pts: Vec<[f32; 3]> = frame.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let batch = PreparedBatch::new(&[&pts], engine.config().voxel_size_m).expect("prepare");
+    let net = engine.fast_net();
+    let stage_medians = || -> Vec<(String, f64)> {
+        let runs: Vec<Vec<(String, f64)>> = (0..STAGE_RUNS)
+            .map(|_| net.backbone_forward_profiled(&batch.geometry).1)
+            .collect();
+        runs[0]
+            .iter()
+            .enumerate()
+            .map(|(i, (name, _))| (name.clone(), median(runs.iter().map(|r| r[i].1).collect())))
+            .collect()
+    };
+    let one = single.install(stage_medians);
+    let all = stage_medians();
+    let gemm_one = single.install(gemm_gflops);
+    println!(
+        "Backbone stages, batch 1 (medians of {STAGE_RUNS}; GEMM {GEMM_M}x{GEMM_K}x{GEMM_N} on 1 thread: {gemm_one:.1} GFLOP/s):"
+    );
+    println!(
+        "| stage | GFLOP | 1 thread ms | 1 thread GFLOP/s (% GEMM) | {} threads ms | speed-up |",
+        rayon::current_num_threads()
+    );
+    println!("|---|---|---|---|---|---|");
+    for ((name, t1), (_, tn)) in one.iter().zip(&all) {
+        let gflop = flops
+            .iter()
+            .find(|(n, _)| n == &format!("backbone.{name}"))
+            .map_or(0.0, |(_, f)| *f as f64 / 1e9);
+        let rate = gflop / (t1 / 1e3);
+        println!(
+            "| {name} | {gflop:.3} | {t1:.1} | {rate:.1} ({:.0} %) | {tn:.1} | {:.2}× |",
+            100.0 * rate / gemm_one,
+            t1 / tn
+        );
     }
 }
 

@@ -8,6 +8,8 @@
 //! - the crop SharedMLP's first layer split by linearity: `[xyz, f]·W = xyz·W_xyz + (f·W_f)`,
 //!   where `f·W_f` is computed once per seed instead of once per grouped sample (16×).
 
+use std::time::Instant;
+
 use gemm::Parallelism;
 use multigrasp_geometry::kernel_map::KernelMap;
 use rayon::prelude::*;
@@ -669,6 +671,19 @@ impl FastNet {
 
     /// Backbone on a geometry: per-voxel features.
     pub fn backbone_forward(&self, g: &SparseGeometry) -> Mat {
+        self.backbone_forward_profiled(g).0
+    }
+
+    /// [`Self::backbone_forward`] with the wall time of each stage (the stages of
+    /// [`Self::backbone_macs`], in milliseconds), for the benchmarks' per-stage tables.
+    pub fn backbone_forward_profiled(&self, g: &SparseGeometry) -> (Mat, Vec<(String, f64)>) {
+        let mut times = Vec::with_capacity(10);
+        let mut clock = Instant::now();
+        let mut lap = |name: String, times: &mut Vec<(String, f64)>| {
+            let now = Instant::now();
+            times.push((name, (now - clock).as_secs_f64() * 1e3));
+            clock = now;
+        };
         let ones = Mat::from_vec(
             g.level_sizes[0],
             INPUT_CHANNELS,
@@ -677,6 +692,7 @@ impl FastNet {
         let mut h = self.stem.sparse_forward(&ones, &g.stem);
         relu_inplace(&mut h);
         let mut skips = vec![h.clone()];
+        lap("stem".into(), &mut times);
         for i in 0..4 {
             let mut d = self.down[i].sparse_forward(&h, &g.down[i]);
             relu_inplace(&mut d);
@@ -684,6 +700,7 @@ impl FastNet {
             if i < 3 {
                 skips.push(h.clone());
             }
+            lap(format!("block{}", i + 1), &mut times);
         }
         for j in 0..4 {
             let level = 3 - j;
@@ -691,8 +708,11 @@ impl FastNet {
             relu_inplace(&mut u);
             let cat = concat(&u, &skips[level]);
             h = self.decoder[j].forward(&cat, &g.sub[level]);
+            lap(format!("block{}", j + 5), &mut times);
         }
-        self.final_conv.dense_forward(&h)
+        let out = self.final_conv.dense_forward(&h);
+        lap("final".into(), &mut times);
+        (out, times)
     }
 
     /// Multiply-adds per backbone stage on a geometry:

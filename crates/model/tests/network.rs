@@ -136,6 +136,17 @@ fn burn_module_and_fast_path_agree_stage_by_stage() {
     let fb = fast.backbone(&batch).unwrap();
     let bb = burn.backbone(&batch).unwrap();
     rel_close(&fb, &bb, 1e-4);
+    // The benchmarks' per-stage timing runs the same network and names the FLOP stages.
+    let (profiled, stages) = fast.backbone_forward_profiled(&batch.geometry);
+    assert_eq!(profiled.data, fb.data);
+    assert_eq!(
+        stages.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>(),
+        fast.backbone_macs(&batch.geometry)
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect::<Vec<_>>()
+    );
+    assert!(stages.iter().all(|(_, ms)| ms.is_finite() && *ms >= 0.0));
     let (fg, fs) = fast.point_heads(&fb).unwrap();
     let (bg, bs) = burn.point_heads(&fb).unwrap();
     rel_close(&fg, &bg, 1e-4);
