@@ -4,7 +4,9 @@
 //! the fast path.
 //!
 //! `cargo bench -p multigrasp-model --bench forward` (env `MG_BENCH_WIDTH` = width multiplier,
-//! default 1.0).
+//! default 1.0; env `MG_BENCH_WEIGHTS` = a checkpoint, e.g. the shipped
+//! `models/multigraspnet-default.safetensors`, whose configuration then sets the network and
+//! the points per frame, as the server samples them).
 
 use std::time::Instant;
 
@@ -18,7 +20,8 @@ use multigrasp_model::{
     BatchSchedule, ComputePath, InferenceEngine, ModelInput, MultiGraspNet, MultiGraspNetConfig,
 };
 
-const POINTS: usize = 20_000;
+/// Points per frame of the full configuration (the 20 000-point frame).
+const FULL_POINTS: usize = 20_000;
 const BATCHES: [usize; 3] = [1, 2, 4];
 /// GEMM of the reference rate: the shape of a wide decoder layer on ~6 400 voxels.
 const GEMM_M: usize = 6400;
@@ -34,13 +37,25 @@ fn width() -> f32 {
 }
 
 fn engine() -> InferenceEngine {
-    InferenceEngine::random(MultiGraspNetConfig::small(width()), 1, ComputePath::Fast)
-        .expect("engine")
+    match std::env::var_os("MG_BENCH_WEIGHTS") {
+        Some(path) => InferenceEngine::from_checkpoint(std::path::Path::new(&path), ComputePath::Fast)
+            .expect("checkpoint"),
+        None => InferenceEngine::random(MultiGraspNetConfig::small(width()), 1, ComputePath::Fast)
+            .expect("engine"),
+    }
+}
+
+/// Points per frame, set once in `main`: the checkpoint's own count when one is given, else
+/// [`FULL_POINTS`].
+static POINTS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+
+fn points() -> usize {
+    *POINTS.get().unwrap_or(&FULL_POINTS)
 }
 
 fn frames(n: usize) -> Vec<Vec<nalgebra::Point3<f32>>> {
     (0..n)
-        .map(|i| table_top_scene(POINTS, 100 + i as u64))
+        .map(|i| table_top_scene(points(), 100 + i as u64))
         .collect()
 }
 
@@ -80,7 +95,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Per-stage medians, printed as a table for BENCHMARKS.md.
 fn stage_report(engine: &mut InferenceEngine) {
     let peak = gemm_gflops();
-    let frame = table_top_scene(POINTS, 100);
+    let frame = table_top_scene(points(), 100);
     let (voxels, flops) = engine.flops_report(&frame).expect("flops");
     let backbone_flops: u64 = flops
         .iter()
@@ -94,9 +109,9 @@ fn stage_report(engine: &mut InferenceEngine) {
         .sum();
     println!(
         "model: width {} · {} parameters · {} points · {} voxels · backbone {:.2} GFLOP · refiner {:.2} GFLOP · GEMM {}x{}x{} {:.1} GFLOP/s · {} rayon threads",
-        width(),
+        engine.config().backbone.width_multiplier,
         engine.parameter_count(),
-        POINTS,
+        points(),
         voxels,
         backbone_flops as f64 / 1e9,
         refiner_flops as f64 / 1e9,
@@ -265,7 +280,7 @@ fn backbone_stages(
 /// One block8-shaped convolution (224 → 192, kernel 3, level 0 of the frame) under both
 /// thread strategies, throughput in FLOP.
 fn conv_strategies(c: &mut Criterion) {
-    let frame: Vec<[f32; 3]> = table_top_scene(POINTS, 100)
+    let frame: Vec<[f32; 3]> = table_top_scene(points(), 100)
         .iter()
         .map(|p| [p.x, p.y, p.z])
         .collect();
@@ -301,6 +316,9 @@ fn conv_strategies(c: &mut Criterion) {
 
 fn main() {
     let mut engine = engine();
+    if std::env::var_os("MG_BENCH_WEIGHTS").is_some() {
+        let _ = POINTS.set(engine.config().num_points);
+    }
     stage_report(&mut engine);
     let mut c = Criterion::default().sample_size(10).configure_from_args();
     conv_strategies(&mut c);
