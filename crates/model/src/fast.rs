@@ -7,6 +7,7 @@
 //!   race-free in parallel;
 //! - the crop SharedMLP's first layer split by linearity: `[xyz, f]·W = xyz·W_xyz + (f·W_f)`,
 //!   where `f·W_f` is computed once per seed instead of once per grouped sample (16×).
+//! - the crop MLP and its max-pool in tiles of seeds whose activations fit a core's L2.
 
 use std::time::Instant;
 
@@ -28,6 +29,9 @@ use crate::state::StateDict;
 
 /// Rows per rayon task in gathers, scatters and elementwise epilogues.
 const ROWS_PER_TASK: usize = 256;
+/// Seeds per tile of the crop MLP: 32 × 16 samples × 256 floats = 512 KiB per activation
+/// buffer, inside a core's L2.
+const CROP_TILE_SEEDS: usize = 32;
 
 fn parallelism() -> Parallelism {
     Parallelism::Rayon(rayon::current_num_threads().max(1))
@@ -807,14 +811,22 @@ impl NetStages for FastNet {
         // Feature part of layer 0 once per seed (bias and BN shift included).
         let per_seed = self.crop0_feat.dense_forward(&groups.seed_features);
         let ns = self.num_samples;
-        let slots = groups.members.len();
-        let mut h = Mat::zeros(slots, w);
-        h.data
-            .par_chunks_mut(ROWS_PER_TASK * w)
+        let seeds = groups.members.len() / ns.max(1);
+        debug_assert!(self.crop1.cin == w && self.crop1.cout == w);
+        // Layer 0, layer 1 and the max-pool run tile by tile so that a tile's activations
+        // (CROP_TILE_SEEDS · samples rows) stay in cache instead of three passes over
+        // `seeds · samples · 256` floats; max(relu(v)) = max(0, max(v)), so the pool starts at 0.
+        let mut pooled = Mat::zeros(seeds, w);
+        pooled
+            .data
+            .par_chunks_mut(CROP_TILE_SEEDS * w)
             .enumerate()
-            .for_each(|(t, chunk)| {
-                for (r, row) in chunk.chunks_mut(w).enumerate() {
-                    let slot = t * ROWS_PER_TASK + r;
+            .for_each(|(t, out)| {
+                let first_slot = t * CROP_TILE_SEEDS * ns;
+                let rows = out.len() / w * ns;
+                let mut h = vec![0.0f32; rows * w];
+                for (r, row) in h.chunks_mut(w).enumerate() {
+                    let slot = first_slot + r;
                     row.copy_from_slice(per_seed.row(groups.members[slot] as usize));
                     let xyz = groups.local_xyz[slot];
                     for (a, &x) in xyz.iter().enumerate() {
@@ -827,20 +839,16 @@ impl NetStages for FastNet {
                         *v = v.max(0.0);
                     }
                 }
-            });
-        let mut h = self.crop1.dense_forward(&h);
-        relu_inplace(&mut h);
-        let seeds = slots / ns;
-        let mut pooled = Mat::zeros(seeds, w);
-        pooled
-            .data
-            .par_chunks_mut(w)
-            .enumerate()
-            .for_each(|(s, out)| {
-                out.copy_from_slice(h.row(s * ns));
-                for k in 1..ns {
-                    for (o, &v) in out.iter_mut().zip(h.row(s * ns + k)) {
-                        *o = o.max(v);
+                let mut y = vec![0.0f32; rows * w];
+                for row in y.chunks_mut(w) {
+                    row.copy_from_slice(&self.crop1.bias);
+                }
+                gemm_with(&mut y, &h, &self.crop1.weight, rows, w, w, true, Parallelism::None);
+                for (seed_out, samples) in out.chunks_mut(w).zip(y.chunks(ns * w)) {
+                    for sample in samples.chunks(w) {
+                        for (o, &v) in seed_out.iter_mut().zip(sample) {
+                            *o = o.max(v);
+                        }
                     }
                 }
             });
