@@ -208,8 +208,14 @@ pub struct PlannerConfig {
 }
 
 #[derive(Debug, thiserror::Error)]
-#[error("configuration: {0}")]
-pub struct ConfigError(#[from] Box<figment::Error>);
+pub enum ConfigError {
+    /// The sources do not parse into a configuration (unknown key, wrong type, bad file).
+    #[error("configuration: {0}")]
+    Parse(#[from] Box<figment::Error>),
+    /// A value parses but is out of its range: the dotted key and why.
+    #[error("configuration: {field}: {reason}")]
+    Invalid { field: String, reason: String },
+}
 
 impl Config {
     /// Defaults, then `file` if given, then `MULTIGRASP_*` environment variables.
@@ -221,13 +227,51 @@ impl Config {
         // MULTIGRASP_CONFIG names the file (the CLI reads it); it is not a key.
         fig = fig.merge(Env::prefixed(ENV_PREFIX).ignore(&["CONFIG"]).split("__"));
         let config: Config = fig.extract().map_err(Box::new)?;
+        config.validate()?;
         Ok(config)
     }
+
+    /// Range checks serde cannot express (so a bad value stops the server at start-up instead
+    /// of silently changing its grasps).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.planner
+            .analytic
+            .postprocess
+            .validate()
+            .map_err(|(field, reason)| invalid(format!("planner.analytic.postprocess.{field}"), reason))?;
+        self.planner
+            .multigraspnet
+            .postprocess
+            .validate()
+            .map_err(|(field, reason)| invalid(format!("planner.multigraspnet.postprocess.{field}"), reason))
+    }
+}
+
+fn invalid(field: String, reason: String) -> ConfigError {
+    ConfigError::Invalid { field, reason }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn out_of_range_postprocess_values_are_refused_by_name() {
+        assert!(Config::default().validate().is_ok());
+        figment::Jail::expect_with(|jail| {
+            jail.set_env("MULTIGRASP_PLANNER__MULTIGRASPNET__POSTPROCESS__VACUUM_NMS_TRANSLATION_M", "-1");
+            let e = Config::load(None).expect_err("a negative NMS distance");
+            assert!(
+                e.to_string().contains("planner.multigraspnet.postprocess.vacuum_nms_translation_m"),
+                "{e}"
+            );
+            jail.clear_env();
+            jail.set_env("MULTIGRASP_PLANNER__ANALYTIC__POSTPROCESS__COLLISION__COLLISION_THRESHOLD", "1.5");
+            let e = Config::load(None).expect_err("a threshold above 1");
+            assert!(e.to_string().contains("planner.analytic.postprocess.collision.collision_threshold"), "{e}");
+            Ok(())
+        });
+    }
 
     #[test]
     fn file_and_environment_override_defaults() {

@@ -35,6 +35,35 @@ impl Default for PostprocessConfig {
     }
 }
 
+impl PostprocessConfig {
+    /// Checks the ranges: `Err((field, reason))` names the first bad field.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let positive = |field: &'static str, v: f32| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err((field, format!("must be finite and positive, got {v}")))
+            }
+        };
+        let within = |field: &'static str, v: f32, lo: f32, hi: f32| {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err((field, format!("must be within [{lo}, {hi}], got {v}")))
+            }
+        };
+        positive("parallel_nms_translation_m", self.parallel_nms_translation_m)?;
+        within("parallel_nms_rotation_deg", self.parallel_nms_rotation_deg, 0.0, 180.0)?;
+        positive("vacuum_nms_translation_m", self.vacuum_nms_translation_m)?;
+        let c = &self.collision;
+        positive("collision.voxel_size_m", c.voxel_size_m)?;
+        positive("collision.finger_width_m", c.finger_width_m)?;
+        positive("collision.finger_length_m", c.finger_length_m)?;
+        within("collision.approach_distance_m", c.approach_distance_m, 0.0, f32::MAX)?;
+        within("collision.collision_threshold", c.collision_threshold, 0.0, 1.0)
+    }
+}
+
 /// Raw candidates of one frame with the per-point context the planner computed.
 pub struct FrameCandidates {
     /// The points the planner used (camera frame).
