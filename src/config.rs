@@ -234,6 +234,29 @@ impl Config {
     /// Range checks serde cannot express (so a bad value stops the server at start-up instead
     /// of silently changing its grasps).
     pub fn validate(&self) -> Result<(), ConfigError> {
+        let b = &self.batcher;
+        if b.max_batch_size == 0 {
+            return Err(invalid("batcher.max_batch_size".into(), "must be at least 1".into()));
+        }
+        if b.queue_capacity == 0 {
+            return Err(invalid("batcher.queue_capacity".into(), "must be at least 1".into()));
+        }
+        let l = &self.limits;
+        if l.max_points == 0 || l.min_points > l.max_points {
+            return Err(invalid(
+                "limits.min_points".into(),
+                format!("must be at most limits.max_points ({}), which must be positive", l.max_points),
+            ));
+        }
+        if l.default_max_grasps == 0 || l.default_max_grasps > l.max_grasps {
+            return Err(invalid(
+                "limits.default_max_grasps".into(),
+                format!("must be within [1, limits.max_grasps = {}]", l.max_grasps),
+            ));
+        }
+        if l.max_message_bytes == 0 {
+            return Err(invalid("limits.max_message_bytes".into(), "must be positive".into()));
+        }
         self.planner
             .analytic
             .postprocess
@@ -256,7 +279,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn out_of_range_postprocess_values_are_refused_by_name() {
+    fn out_of_range_values_are_refused_by_name() {
         assert!(Config::default().validate().is_ok());
         figment::Jail::expect_with(|jail| {
             jail.set_env("MULTIGRASP_PLANNER__MULTIGRASPNET__POSTPROCESS__VACUUM_NMS_TRANSLATION_M", "-1");
@@ -269,6 +292,14 @@ mod tests {
             jail.set_env("MULTIGRASP_PLANNER__ANALYTIC__POSTPROCESS__COLLISION__COLLISION_THRESHOLD", "1.5");
             let e = Config::load(None).expect_err("a threshold above 1");
             assert!(e.to_string().contains("planner.analytic.postprocess.collision.collision_threshold"), "{e}");
+            jail.clear_env();
+            jail.set_env("MULTIGRASP_BATCHER__MAX_BATCH_SIZE", "0");
+            let e = Config::load(None).expect_err("an empty batch");
+            assert!(e.to_string().contains("batcher.max_batch_size"), "{e}");
+            jail.clear_env();
+            jail.set_env("MULTIGRASP_LIMITS__DEFAULT_MAX_GRASPS", "2000");
+            let e = Config::load(None).expect_err("a default above the maximum");
+            assert!(e.to_string().contains("limits.default_max_grasps"), "{e}");
             Ok(())
         });
     }
