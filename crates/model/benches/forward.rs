@@ -208,11 +208,11 @@ fn stage_report(engine: &mut InferenceEngine) {
         median(single.iter().map(|t| t.crop_swad_ms).collect()),
         median(single.iter().map(|t| t.total_ms()).collect())
     );
-    backbone_stages(engine, &frame, &flops, &pool);
-    // The burn module's backbone on burn's CPU backends, same frame (the trainable path);
-    // `--features ndarray` adds the ndarray backend.
     let pts: Vec<[f32; 3]> = frame.iter().map(|p| [p.x, p.y, p.z]).collect();
     let batch = PreparedBatch::new(&[&pts], engine.config().voxel_size_m).expect("prepare");
+    backbone_stages(engine, &batch, &flops, &pool);
+    // The burn module's backbone on burn's CPU backends, same frame (the trainable path);
+    // `--features ndarray` adds the ndarray backend.
     #[allow(unused_mut)]
     let mut devices = vec![("flex", Device::flex())];
     #[cfg(feature = "ndarray")]
@@ -235,12 +235,10 @@ fn stage_report(engine: &mut InferenceEngine) {
 /// thread and on all threads, with the single-thread GEMM rate of the same run as the floor.
 fn backbone_stages(
     engine: &InferenceEngine,
-    frame: &[nalgebra::Point3<f32>],
+    batch: &PreparedBatch,
     flops: &[(String, u64)],
     single: &rayon::ThreadPool,
 ) {
-    let pts: Vec<[f32; 3]> = frame.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let batch = PreparedBatch::new(&[&pts], engine.config().voxel_size_m).expect("prepare");
     let net = engine.fast_net();
     let stage_medians = || -> Vec<(String, f64)> {
         let runs: Vec<Vec<(String, f64)>> = (0..STAGE_RUNS)

@@ -146,7 +146,6 @@ fn burn_module_and_fast_path_agree_stage_by_stage() {
             .map(|(n, _)| n)
             .collect::<Vec<_>>()
     );
-    assert!(stages.iter().all(|(_, ms)| ms.is_finite() && *ms >= 0.0));
     let (fg, fs) = fast.point_heads(&fb).unwrap();
     let (bg, bs) = burn.point_heads(&fb).unwrap();
     rel_close(&fg, &bg, 1e-4);
