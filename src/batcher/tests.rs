@@ -176,7 +176,10 @@ async fn queued_frames_form_full_batches_in_fifo_order() {
         assert_eq!(handle.await.unwrap().unwrap().batch_size, 2);
     }
     assert!(started.elapsed() < Duration::from_secs(10));
-    let batches = h.batches();
+    let mut batches = h.batches();
+    // "block" and "x" are spawned together and race into the queue; the order under test is
+    // that of the frames queued behind them.
+    batches[0].sort();
     assert_eq!(batches, vec![vec!["block", "x"], vec!["a", "b"], vec!["c", "d"]]);
 }
 
