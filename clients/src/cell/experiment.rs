@@ -13,7 +13,7 @@ use super::metrics::{SceneCounts, Summary, summarize};
 use super::policy::{Ordering, Policy};
 use super::runner::{RunnerConfig, StopReason, clear_table};
 use super::{CellError, PlanSource};
-use crate::sim_arm::{SimArmConfig, SimCell};
+use crate::sim_arm::{AttemptRecord, SimArmConfig, SimCell};
 
 /// A set of scenes drawn from one split.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -57,6 +57,19 @@ pub struct SceneResult {
     pub controller_time_s: f64,
     /// Failed grasps by the physics' reason (e.g. `Collision`, `NoSeal`).
     pub failures: std::collections::BTreeMap<String, u32>,
+    /// Failed grasps by reason and hidden part (`failure_key`), for failure analysis.
+    #[serde(default)]
+    pub failed_parts: std::collections::BTreeMap<String, u32>,
+}
+
+/// `SceneResult::failed_parts` key of a failed attempt: reason, the part's hidden material
+/// and family, and whether the grasp held at the commanded pose (the arm's error spoiled
+/// it) or not (the planned grasp could not hold).
+pub fn failure_key(a: &AttemptRecord) -> Option<String> {
+    let reason = a.failure.as_deref()?;
+    let part = a.part.as_deref().unwrap_or("no part");
+    let cause = if a.holds_as_commanded { "held as commanded" } else { "fails as commanded" };
+    Some(format!("{reason} on {part} ({cause})"))
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -82,6 +95,13 @@ pub struct ExperimentReport {
     pub rows: Vec<RowResult>,
 }
 
+/// A trial's failed attempts counted two ways (`SceneResult::failures`, `failed_parts`).
+#[derive(Clone, Debug, Default)]
+pub struct Failures {
+    pub by_reason: std::collections::BTreeMap<String, u32>,
+    pub by_part: std::collections::BTreeMap<String, u32>,
+}
+
 /// Scene `index` of `set`: exactly `objects_per_scene` objects (fewer if some fall off).
 pub fn make_scene(library: &ObjectLibrary, set: &SceneSet, seed: u64) -> Result<Scene, CellError> {
     let config = SceneConfig { min_objects: set.objects_per_scene, max_objects: set.objects_per_scene, ..SceneConfig::default() };
@@ -96,7 +116,7 @@ pub async fn run_scene<P: PlanSource>(
     policy: Policy,
     ordering: Ordering,
     seed: u64,
-) -> Result<(SceneCounts, super::runner::TrialLog, std::collections::BTreeMap<String, u32>), CellError> {
+) -> Result<(SceneCounts, super::runner::TrialLog, Failures), CellError> {
     let arm_cfg = SimArmConfig { seed, ..cfg.arm.clone() };
     let cell = SimCell::new(scene, cfg.layout.clone(), arm_cfg)?;
     planner.attach_sim(&cell);
@@ -123,9 +143,12 @@ pub async fn run_scene<P: PlanSource>(
         tool_changes: log.tool_changes,
         cycle_time_s: log.controller_time.as_secs_f64() + log.planning_time.as_secs_f64(),
     };
-    let mut failures = std::collections::BTreeMap::new();
-    for reason in audit.attempts.iter().filter_map(|a| a.failure.clone()) {
-        *failures.entry(reason).or_insert(0) += 1;
+    let mut failures = Failures::default();
+    for a in &audit.attempts {
+        if let (Some(reason), Some(key)) = (&a.failure, failure_key(a)) {
+            *failures.by_reason.entry(reason.clone()).or_insert(0) += 1;
+            *failures.by_part.entry(key).or_insert(0) += 1;
+        }
     }
     Ok((counts, log, failures))
 }
@@ -168,7 +191,8 @@ pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConf
                         stop: log.stop,
                         planning_time_s: log.planning_time.as_secs_f64(),
                         controller_time_s: log.controller_time.as_secs_f64(),
-                        failures,
+                        failures: failures.by_reason,
+                        failed_parts: failures.by_part,
                     });
                     counts.push(c);
                     bar.inc(1);
@@ -181,6 +205,9 @@ pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConf
     bar.finish_and_clear();
     Ok(ExperimentReport { planner: info.planner, planner_version: info.version, sets: cfg.sets.clone(), seed: cfg.seed, runner: cfg.runner.clone(), rows })
 }
+
+/// Failure kinds listed per row and set under the tables.
+const FAILURES_LISTED: usize = 3;
 
 fn cell(n: u32, d: u32) -> String {
     if d == 0 { "-".into() } else { format!("{n}/{d} ({:.0}%)", 100.0 * n as f64 / d as f64) }
@@ -231,6 +258,25 @@ pub fn format_table(report: &ExperimentReport) -> String {
             let _ = write!(s, " {} | {:.1} | {:.0} |", m.totals.tool_changes, m.seconds_per_grasp, m.picks_per_hour);
         }
         let _ = writeln!(s);
+    }
+    // The commonest failures of each row, per set, with the hidden part they were on.
+    let _ = writeln!(s);
+    for row in report.rows.iter().filter(|r| r.skipped.is_none()) {
+        for set in &sets {
+            let mut total: std::collections::BTreeMap<&str, u32> = std::collections::BTreeMap::new();
+            for scene in row.scenes.iter().filter(|sc| sc.set == set.name) {
+                for (k, n) in &scene.failed_parts {
+                    *total.entry(k.as_str()).or_insert(0) += n;
+                }
+            }
+            let mut top: Vec<(&str, u32)> = total.into_iter().collect();
+            top.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(b.0)));
+            let listed: Vec<String> = top.iter().take(FAILURES_LISTED).map(|(k, n)| format!("{n} {k}")).collect();
+            let rest: u32 = top.iter().skip(FAILURES_LISTED).map(|(_, n)| n).sum();
+            let tail = if rest > 0 { format!("; {rest} other") } else { String::new() };
+            let what = if listed.is_empty() { "none".to_string() } else { listed.join("; ") };
+            let _ = writeln!(s, "failures, {} / {} / {}: {what}{tail}", row.policy.name(), row.ordering.name(), set.name);
+        }
     }
     // Switch-aware ordering against greedy, per switching policy, over all sets.
     for policy in [Policy::Zscore, Policy::Learned] {

@@ -27,6 +27,13 @@ pub struct AttemptRecord {
     pub success: bool,
     /// Why the physics rejected it (the sim's failure name), when it did.
     pub failure: Option<String>,
+    /// Hidden material and family of the part it was on, e.g. `fabric FlatPack`.
+    #[serde(default)]
+    pub part: Option<String>,
+    /// Whether the same grasp holds at the commanded pose, without the arm's execution
+    /// error: tells a planned grasp that cannot hold from one the error spoiled.
+    #[serde(default)]
+    pub holds_as_commanded: bool,
 }
 
 /// What happened to the objects of the scene: the metrics' ground truth.
@@ -141,6 +148,17 @@ impl World {
 
     fn true_tcp(&self) -> Isometry3<f64> {
         self.tcp * self.error
+    }
+
+    /// The TCP where the controller was told to go (no execution error), world frame.
+    fn commanded_tcp_world(&self) -> Isometry3<f32> {
+        cast_f32(&(self.layout.base_in_world * self.tcp))
+    }
+
+    /// `AttemptRecord::part` of a scene instance.
+    fn part_name(&self, instance: Option<usize>) -> Option<String> {
+        let object = self.scene.objects.iter().find(|o| Some(o.instance) == instance)?;
+        Some(format!("{} {:?}", object.model.material.name, object.model.family))
     }
 
     fn true_coupler(&self) -> Isometry3<f64> {
@@ -366,6 +384,15 @@ impl World {
             score: 1.0,
         };
         let outcome = self.scene.execute_parallel(&grasp, &self.config.gripper);
+        let commanded = self.commanded_tcp_world();
+        let rotation = *commanded.rotation.to_rotation_matrix().matrix();
+        let approach: Vector3<f32> = rotation.column(0).into();
+        let as_commanded = ParallelGrasp {
+            center: Point3::from(commanded.translation.vector - approach * self.config.finger_depth),
+            rotation,
+            ..grasp
+        };
+        let holds_as_commanded = self.scene.execute_parallel(&as_commanded, &self.config.gripper).success;
         self.audit.attempts.push(AttemptRecord {
             tool: ToolId::Parallel,
             instance: outcome.instance,
@@ -375,6 +402,8 @@ impl World {
                 (false, Some(f)) => Some(format!("{f:?}")),
                 (false, None) => Some("FrictionTooLow".into()),
             },
+            part: self.part_name(outcome.instance),
+            holds_as_commanded,
         });
         self.force = force;
         self.advance(self.config.gripper_time);
@@ -406,6 +435,9 @@ impl World {
         let approach: Vector3<f32> = tcp.rotation * Vector3::x();
         let grasp = VacuumGrasp { point: Point3::from(tcp.translation.vector), normal: -approach, score: 1.0 };
         let outcome = self.scene.execute_vacuum(&grasp, &self.config.cup);
+        let commanded = self.commanded_tcp_world();
+        let as_commanded = VacuumGrasp { point: Point3::from(commanded.translation.vector), normal: -(commanded.rotation * Vector3::x()), score: 1.0 };
+        let holds_as_commanded = self.scene.execute_vacuum(&as_commanded, &self.config.cup).success;
         let failure = if outcome.success {
             None
         } else if outcome.instance.is_none() {
@@ -417,7 +449,14 @@ impl World {
         } else {
             Some("TooHeavy".to_string())
         };
-        self.audit.attempts.push(AttemptRecord { tool: ToolId::Vacuum, instance: outcome.instance, success: outcome.success, failure });
+        self.audit.attempts.push(AttemptRecord {
+            tool: ToolId::Vacuum,
+            instance: outcome.instance,
+            success: outcome.success,
+            failure,
+            part: self.part_name(outcome.instance),
+            holds_as_commanded,
+        });
         self.vacuum_on = true;
         let sealed = if outcome.collision || outcome.instance.is_none() { 0.0 } else { outcome.seal as f64 };
         self.pressure_kpa = self.config.vacuum_supply_kpa * sealed;
