@@ -56,6 +56,10 @@ pub struct CellArgs {
     /// without a value).
     #[arg(long, num_args = 0..=1)]
     pub table_clearance_mm: Option<Option<f64>>,
+    /// Try the parts the cell has failed on least first (not in the paper's protocol; see
+    /// `RunnerConfig::defer_failed_parts`).
+    #[arg(long)]
+    pub defer_failed_parts: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -75,6 +79,7 @@ impl CellArgs {
                 parallel_max_tilt: self.parallel_max_tilt_deg.map(f64::to_radians),
                 vacuum_max_tilt: self.vacuum_max_tilt_deg.map(f64::to_radians),
                 table_clearance: self.table_clearance_mm.map(|mm| mm.map_or(RunnerConfig::TABLE_CLEARANCE_M, |mm| mm / 1000.0)),
+                defer_failed_parts: self.defer_failed_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
                 ..RunnerConfig::default()
             },
             progress: !self.quiet,
@@ -100,6 +105,9 @@ pub async fn run_with<P: PlanSource>(planner: &mut P, args: &CellArgs) -> anyhow
         if let Some(t) = tilt {
             extras += &format!(", {tool} grasps within {:.0}° of vertical", t.to_degrees());
         }
+    }
+    if let Some(r) = report.runner.defer_failed_parts {
+        extras += &format!(", least-failed parts first ({:.0} cm)", r * 100.0);
     }
     if let Some(c) = report.runner.table_clearance {
         extras += &format!(", jaws kept {:.0} mm above the table", c * 1000.0);

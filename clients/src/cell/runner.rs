@@ -1,9 +1,10 @@
 //! The clear-the-table protocol of the paper's real-robot experiment: capture, plan, execute
 //! the best pick, re-capture, until the planner finds nothing to pick or three consecutive
 //! attempts fail.
+use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::candidates::{PickCandidate, crop_to_workspace, from_grasp, nearest_equivalent};
@@ -51,6 +52,15 @@ pub struct RunnerConfig {
     /// ±2°) then drives the fingertips into it. `None`: execute as planned.
     #[serde(default)]
     pub table_clearance: Option<f64>,
+    /// Try the parts the cell has failed on least first: a part's failures are the grasps
+    /// that failed in this trial within this distance (m) of any of the frame's grasps on
+    /// the same planner instance, and only the candidates on the least-failed parts are
+    /// offered to the ordering. What the camera cannot see (a porous or slippery part)
+    /// makes one part fail again and again, and under the paper's rule three such misses
+    /// in a row end the trial with pickable parts still on the table. `None`: the planner's
+    /// ranking alone (the paper's protocol).
+    #[serde(default)]
+    pub defer_failed_parts: Option<f64>,
 }
 
 impl RunnerConfig {
@@ -63,6 +73,9 @@ impl RunnerConfig {
     /// Largest raise of a planned grasp for the table clearance, m: beyond it the grasp is
     /// somewhere else than planned.
     pub const MAX_TABLE_RAISE_M: f64 = 0.01;
+    /// `defer_failed_parts` of `--defer-failed-parts`: a failed grasp point within 2 cm
+    /// (one cup diameter) of a part's grasps was on that part, m.
+    pub const DEFER_RADIUS_M: f64 = 0.02;
 }
 
 impl Default for RunnerConfig {
@@ -79,6 +92,7 @@ impl Default for RunnerConfig {
             parallel_max_tilt: None,
             vacuum_max_tilt: None,
             table_clearance: None,
+            defer_failed_parts: None,
         }
     }
 }
@@ -282,7 +296,10 @@ where
             (Some(radius), Some(miss)) if failures > 0 && policy.switches() && !log.attempts.last().is_some_and(|a| a.fallback) => other_tool_pick(&plan, miss, radius, &frame.camera_to_base, &untried)?,
             _ => None,
         };
-        let ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
+        let mut ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
+        if let Some(radius) = cfg.defer_failed_parts {
+            ranked = least_failed_parts(ranked, &plan_grasp_points(&plan, &frame.camera_to_base)?, &failed, radius);
+        }
         let (pick, is_fallback) = match &fallback {
             Some(f) => (f, true),
             None if ranked.is_empty() => break StopReason::NothingToPick,
@@ -312,6 +329,41 @@ where
     Ok(log)
 }
 
+/// Every grasp point of the frame (both grippers) by the planner's instance id, base frame.
+fn plan_grasp_points(
+    plan: &multigrasp_proto::v1::FramePlan,
+    camera_to_base: &nalgebra::Isometry3<f64>,
+) -> Result<BTreeMap<i32, Vec<Point3<f64>>>, CellError> {
+    let mut by_object: BTreeMap<i32, Vec<Point3<f64>>> = BTreeMap::new();
+    for g in plan.parallel_grasps.iter().chain(&plan.vacuum_grasps) {
+        let c = from_grasp(g, camera_to_base)?;
+        by_object.entry(c.object_id).or_default().push(c.point);
+    }
+    Ok(by_object)
+}
+
+/// The candidates on the parts with the fewest failures so far (`RunnerConfig::
+/// defer_failed_parts`), in their ranked order. A part is the candidate's planner instance
+/// (its grasps in `part_points`); a candidate without an instance is a part of its own.
+pub fn least_failed_parts(
+    ranked: Vec<PickCandidate>,
+    part_points: &BTreeMap<i32, Vec<Point3<f64>>>,
+    failed: &[PickCandidate],
+    radius: f64,
+) -> Vec<PickCandidate> {
+    let failures_on = |c: &PickCandidate| -> usize {
+        let own = std::slice::from_ref(&c.point);
+        let points = match part_points.get(&c.object_id) {
+            Some(p) if c.object_id >= 0 => p.as_slice(),
+            _ => own,
+        };
+        failed.iter().filter(|f| points.iter().chain(own).any(|p| (f.point - p).norm() < radius)).count()
+    };
+    let counts: Vec<usize> = ranked.iter().map(failures_on).collect();
+    let Some(&least) = counts.iter().min() else { return ranked };
+    ranked.into_iter().zip(counts).filter(|&(_, n)| n == least).map(|(c, _)| c).collect()
+}
+
 /// The best grasp of the tool other than `miss.tool` within `radius` of the failed grasp
 /// point, from all of the frame's grasps (the switching policy's pick list holds only the
 /// tool it chose per object).
@@ -334,4 +386,35 @@ fn other_tool_pick(
         }
     }
     Ok(best)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cand(object_id: i32, x: f64, score: f32) -> PickCandidate {
+        let point = Point3::new(x, 0.0, 0.0);
+        PickCandidate { tool: ToolId::Vacuum, score, tcp: Isometry3::translation(x, 0.0, 0.0), width: 0.0, object_id, point }
+    }
+
+    #[test]
+    fn parts_failed_on_least_come_first_and_a_part_is_its_planner_instance() {
+        // Part 0 spans x ∈ [0, 0.08]: its best grasp (x = 0.08) is 8 cm from the earlier miss
+        // at x = 0, but another of its grasps lies on the miss.
+        let ranked = vec![cand(0, 0.08, 0.9), cand(1, 0.3, 0.8), cand(-1, 0.6, 0.7), cand(2, 0.9, 0.6)];
+        let parts = BTreeMap::from([(0, vec![Point3::new(0.0, 0.0, 0.0), Point3::new(0.08, 0.0, 0.0)]), (1, vec![Point3::new(0.3, 0.0, 0.0)]), (2, vec![Point3::new(0.9, 0.0, 0.0)])]);
+        let r = RunnerConfig::DEFER_RADIUS_M;
+        let ids = |v: Vec<PickCandidate>| v.iter().map(|c| c.object_id).collect::<Vec<_>>();
+        assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, &[], r)), vec![0, 1, -1, 2]);
+        let miss_on_0 = cand(0, 0.005, 0.9);
+        assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, std::slice::from_ref(&miss_on_0), r)), vec![1, -1, 2]);
+        // A candidate without an instance is judged by its own point.
+        let miss_on_free = cand(-1, 0.61, 0.7);
+        assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, &[miss_on_0.clone(), miss_on_free.clone()], r)), vec![1, 2]);
+        // Every part failed once: all come back, in the planner's order; twice on part 1: it waits.
+        let all = [miss_on_0.clone(), miss_on_free, cand(1, 0.3, 0.8), cand(2, 0.9, 0.6), cand(1, 0.31, 0.8)];
+        assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, &all[..4], r)), vec![0, 1, -1, 2]);
+        assert_eq!(ids(least_failed_parts(ranked, &parts, &all, r)), vec![0, -1, 2]);
+        assert!(least_failed_parts(Vec::new(), &parts, &all, r).is_empty());
+    }
 }
