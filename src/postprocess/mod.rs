@@ -3,6 +3,7 @@
 
 pub mod collision;
 pub mod nms;
+pub mod seal;
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
@@ -12,6 +13,7 @@ use crate::frame::{Frame, SwitchingPolicy};
 use crate::plan::{EventSink, GraspMaps, PlanOutcome, StageEvent, StageTimings};
 use crate::switching::{SwitchingInput, decide};
 use collision::{CollisionConfig, CollisionDetector};
+use seal::{SealCheck, SealCheckConfig};
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -22,6 +24,8 @@ pub struct PostprocessConfig {
     /// suctionnetAPI NMS distance, metres.
     pub vacuum_nms_translation_m: f32,
     pub collision: CollisionConfig,
+    /// Model-free cup fit of vacuum grasps on the observed cloud (`seal.rs`).
+    pub vacuum_seal: SealCheckConfig,
 }
 
 impl Default for PostprocessConfig {
@@ -31,6 +35,7 @@ impl Default for PostprocessConfig {
             parallel_nms_rotation_deg: 30.0,
             vacuum_nms_translation_m: 0.02,
             collision: CollisionConfig::default(),
+            vacuum_seal: SealCheckConfig::default(),
         }
     }
 }
@@ -60,7 +65,8 @@ impl PostprocessConfig {
         positive("collision.finger_width_m", c.finger_width_m)?;
         positive("collision.finger_length_m", c.finger_length_m)?;
         within("collision.approach_distance_m", c.approach_distance_m, 0.0, f32::MAX)?;
-        within("collision.collision_threshold", c.collision_threshold, 0.0, 1.0)
+        within("collision.collision_threshold", c.collision_threshold, 0.0, 1.0)?;
+        self.vacuum_seal.validate()
     }
 }
 
@@ -95,7 +101,12 @@ pub fn finish(
     let vacuum = if opts.grippers.vacuum {
         timings.time("vacuum_postprocess", || {
             c.vacuum.retain(|g| g.score >= opts.min_score && opts.approach_limit.is_none_or(|l| l.allows_vacuum(g)));
-            nms::nms_vacuum(&c.vacuum, config.vacuum_nms_translation_m, limit)
+            if config.vacuum_seal.enabled && !c.vacuum.is_empty() {
+                let check = SealCheck::new(&frame.points, &c.vacuum, config.vacuum_seal);
+                nms::nms_vacuum_accepting(&c.vacuum, config.vacuum_nms_translation_m, limit, |g| check.fits(g))
+            } else {
+                nms::nms_vacuum(&c.vacuum, config.vacuum_nms_translation_m, limit)
+            }
         })
     } else {
         Vec::new()

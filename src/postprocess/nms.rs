@@ -47,6 +47,18 @@ pub fn nms_parallel(
 
 /// Keeps at most `limit` vacuum grasps at least `translation_m` apart, best first.
 pub fn nms_vacuum(grasps: &[VacuumGrasp], translation_m: f32, limit: usize) -> Vec<VacuumGrasp> {
+    nms_vacuum_accepting(grasps, translation_m, limit, |_| true)
+}
+
+/// `nms_vacuum` over the grasps `accept` passes, asking `accept` only about grasps that
+/// survive suppression (the same result as filtering first, with fewer calls: for a costly
+/// test such as the cup fit).
+pub fn nms_vacuum_accepting(
+    grasps: &[VacuumGrasp],
+    translation_m: f32,
+    limit: usize,
+    mut accept: impl FnMut(&VacuumGrasp) -> bool,
+) -> Vec<VacuumGrasp> {
     let t2 = translation_m * translation_m;
     let mut kept: Vec<VacuumGrasp> = Vec::new();
     for i in by_score_desc(grasps.iter().map(|g| g.score)) {
@@ -54,7 +66,7 @@ pub fn nms_vacuum(grasps: &[VacuumGrasp], translation_m: f32, limit: usize) -> V
             break;
         }
         let g = grasps[i];
-        if !kept.iter().any(|k| (k.contact - g.contact).norm_squared() < t2) {
+        if !kept.iter().any(|k| (k.contact - g.contact).norm_squared() < t2) && accept(&g) {
             kept.push(g);
         }
     }
@@ -120,5 +132,29 @@ mod tests {
         assert_eq!(kept[0].score, 0.8);
         let kept = nms_vacuum(&[v(0.0, 0.2), v(0.025, 0.8)], 0.02, 10);
         assert_eq!(kept.len(), 2);
+    }
+
+    #[test]
+    fn accepting_nms_equals_filtering_first_and_asks_only_about_survivors() {
+        // 40 grasps on a line 7 mm apart with pseudo-random scores; every third is refused.
+        let grasps: Vec<VacuumGrasp> = (0..40)
+            .map(|i| VacuumGrasp {
+                contact: Point3::new(i as f32 * 0.007, 0.0, 0.5),
+                normal: -Vector3::z(),
+                score: ((i * 37) % 41) as f32,
+                object_id: None,
+            })
+            .collect();
+        let refused = |g: &VacuumGrasp| (g.score as i32) % 3 == 0;
+        for limit in [1, 3, 5, 40] {
+            let filtered: Vec<VacuumGrasp> = grasps.iter().copied().filter(|g| !refused(g)).collect();
+            let mut asked = 0;
+            let lazy = nms_vacuum_accepting(&grasps, 0.02, limit, |g| {
+                asked += 1;
+                !refused(g)
+            });
+            assert_eq!(lazy, nms_vacuum(&filtered, 0.02, limit), "limit {limit}");
+            assert!(asked < grasps.len(), "limit {limit}: asked about {asked}");
+        }
     }
 }
