@@ -60,6 +60,10 @@ pub struct CellArgs {
     /// `RunnerConfig::defer_failed_parts`).
     #[arg(long)]
     pub defer_failed_parts: bool,
+    /// The same, counting only the cup's misses with a partial vacuum (a part that leaks;
+    /// see `RunnerConfig::defer_leaking_parts`).
+    #[arg(long)]
+    pub defer_leaking_parts: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -80,6 +84,7 @@ impl CellArgs {
                 vacuum_max_tilt: self.vacuum_max_tilt_deg.map(f64::to_radians),
                 table_clearance: self.table_clearance_mm.map(|mm| mm.map_or(RunnerConfig::TABLE_CLEARANCE_M, |mm| mm / 1000.0)),
                 defer_failed_parts: self.defer_failed_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
+                defer_leaking_parts: self.defer_leaking_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
                 ..RunnerConfig::default()
             },
             progress: !self.quiet,
@@ -108,6 +113,9 @@ pub async fn run_with<P: PlanSource>(planner: &mut P, args: &CellArgs) -> anyhow
     }
     if let Some(r) = report.runner.defer_failed_parts {
         extras += &format!(", least-failed parts first ({:.0} cm)", r * 100.0);
+    }
+    if let Some(r) = report.runner.defer_leaking_parts {
+        extras += &format!(", leaking parts last ({:.0} cm)", r * 100.0);
     }
     if let Some(c) = report.runner.table_clearance {
         extras += &format!(", jaws kept {:.0} mm above the table", c * 1000.0);

@@ -61,6 +61,13 @@ pub struct RunnerConfig {
     /// ranking alone (the paper's protocol).
     #[serde(default)]
     pub defer_failed_parts: Option<f64>,
+    /// The same deferral counting only the cup's misses that read a partial vacuum
+    /// (`LEAK_VACUUM_KPA`): the cup sat on the part and air came through it, as through
+    /// fabric or foam, which another spot of the same part will not change. A miss with no
+    /// vacuum at all (the lip off the part, a new spot may hold) or a full one (sealed, too
+    /// heavy at that spot) does not count. `None`: off.
+    #[serde(default)]
+    pub defer_leaking_parts: Option<f64>,
 }
 
 impl RunnerConfig {
@@ -76,6 +83,9 @@ impl RunnerConfig {
     /// `defer_failed_parts` of `--defer-failed-parts`: a failed grasp point within 2 cm
     /// (one cup diameter) of a part's grasps was on that part, m.
     pub const DEFER_RADIUS_M: f64 = 0.02;
+    /// Vacuum a leaking part leaves at the cup, kPa below ambient: more than sensor noise,
+    /// less than half the supply's 80 kPa (a sealed cup reads close to the supply).
+    pub const LEAK_VACUUM_KPA: (f64, f64) = (2.0, 40.0);
 }
 
 impl Default for RunnerConfig {
@@ -93,6 +103,7 @@ impl Default for RunnerConfig {
             vacuum_max_tilt: None,
             table_clearance: None,
             defer_failed_parts: None,
+            defer_leaking_parts: None,
         }
     }
 }
@@ -184,6 +195,37 @@ pub async fn execute_pick<R: RobotController>(
     cfg: &RunnerConfig,
     pick: &PickCandidate,
 ) -> Result<AttemptOutcome, CellError> {
+    Ok(execute_pick_sensed(robot, layout, cfg, pick).await?.outcome)
+}
+
+/// What one pick did, with what the cup's vacuum sensor read when it closed on the part.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PickReport {
+    pub outcome: AttemptOutcome,
+    /// Gauge pressure at the cup right after the vacuum came on, kPa (vacuum picks that got
+    /// that far).
+    pub vacuum_kpa: Option<f64>,
+}
+
+/// `execute_pick`, also reporting the vacuum sensor.
+pub async fn execute_pick_sensed<R: RobotController>(
+    robot: &mut R,
+    layout: &CellLayout,
+    cfg: &RunnerConfig,
+    pick: &PickCandidate,
+) -> Result<PickReport, CellError> {
+    let mut vacuum_kpa = None;
+    let outcome = pick_with(robot, layout, cfg, pick, &mut vacuum_kpa).await?;
+    Ok(PickReport { outcome, vacuum_kpa })
+}
+
+async fn pick_with<R: RobotController>(
+    robot: &mut R,
+    layout: &CellLayout,
+    cfg: &RunnerConfig,
+    pick: &PickCandidate,
+    vacuum_kpa: &mut Option<f64>,
+) -> Result<AttemptOutcome, CellError> {
     let current = robot.state().await?.tcp.rotation;
     let mut tcp = nearest_equivalent(pick, &current);
     if let (ToolId::Parallel, Some(clearance)) = (pick.tool, cfg.table_clearance) {
@@ -213,7 +255,7 @@ pub async fn execute_pick<R: RobotController>(
     let carried = async {
         match pick.tool {
             ToolId::Parallel => robot.grip(cfg.grip_force).await.map(|_| ())?,
-            ToolId::Vacuum => robot.set_vacuum(true).await.map(|_| ())?,
+            ToolId::Vacuum => *vacuum_kpa = Some(robot.set_vacuum(true).await?.pressure_kpa),
         }
         let lift = Translation3::from(Vector3::z() * layout.lift_height) * tcp;
         robot.move_linear(lift).await?;
@@ -264,6 +306,8 @@ where
     let mut log = TrialLog::default();
     let mut failures = 0u32;
     let mut failed: Vec<PickCandidate> = Vec::new();
+    // Misses with a partial vacuum at the cup (`RunnerConfig::defer_leaking_parts`).
+    let mut leaked: Vec<PickCandidate> = Vec::new();
     let mut options = policy.plan_options(cfg.max_grasps_per_gripper);
     let stop = loop {
         if log.attempts.len() as u32 >= cfg.max_attempts {
@@ -300,6 +344,9 @@ where
         if let Some(radius) = cfg.defer_failed_parts {
             ranked = least_failed_parts(ranked, &plan_grasp_points(&plan, &frame.camera_to_base)?, &failed, radius);
         }
+        if let Some(radius) = cfg.defer_leaking_parts {
+            ranked = least_failed_parts(ranked, &plan_grasp_points(&plan, &frame.camera_to_base)?, &leaked, radius);
+        }
         let (pick, is_fallback) = match &fallback {
             Some(f) => (f, true),
             None if ranked.is_empty() => break StopReason::NothingToPick,
@@ -311,13 +358,16 @@ where
         if ensure_tool(robot, layout, pick.tool).await? {
             log.tool_changes += 1;
         }
-        let outcome = execute_pick(robot, layout, cfg, pick).await?;
+        let PickReport { outcome, vacuum_kpa } = execute_pick_sensed(robot, layout, cfg, pick).await?;
         tracing::debug!(tool = pick.tool.name(), score = pick.score, ?outcome, "pick attempt");
         log.attempts.push(AttemptLog { tool: pick.tool, score: pick.score, outcome, fallback: is_fallback });
         if outcome == AttemptOutcome::Picked {
             failures = 0;
         } else {
             failed.push(pick.clone());
+            if leaks(vacuum_kpa) {
+                leaked.push(pick.clone());
+            }
             failures += 1;
             if failures >= cfg.max_consecutive_failures {
                 break StopReason::ConsecutiveFailures;
@@ -327,6 +377,13 @@ where
     log.stop = Some(stop);
     log.controller_time = robot.state().await?.controller_time.saturating_sub(start);
     Ok(log)
+}
+
+/// Whether a missed cup pick's sensor reading says the part leaks (`RunnerConfig::
+/// LEAK_VACUUM_KPA`); `None` (no vacuum pick) never does.
+pub fn leaks(vacuum_kpa: Option<f64>) -> bool {
+    let (low, high) = RunnerConfig::LEAK_VACUUM_KPA;
+    vacuum_kpa.is_some_and(|p| (low..high).contains(&-p))
 }
 
 /// Every grasp point of the frame (both grippers) by the planner's instance id, base frame.
@@ -416,5 +473,16 @@ mod tests {
         assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, &all[..4], r)), vec![0, 1, -1, 2]);
         assert_eq!(ids(least_failed_parts(ranked, &parts, &all, r)), vec![0, -1, 2]);
         assert!(least_failed_parts(Vec::new(), &parts, &all, r).is_empty());
+    }
+
+    #[test]
+    fn only_a_partial_vacuum_reads_as_a_leaking_part() {
+        // The simulated cup reads supply × seal: fabric (porosity 0.85) ≈ −12 kPa, a lip off
+        // the part 0, a sealed cup on a part too heavy for it ≈ −78 kPa.
+        assert!(leaks(Some(-12.0)));
+        assert!(!leaks(Some(0.0)));
+        assert!(!leaks(Some(-1.0)));
+        assert!(!leaks(Some(-78.0)));
+        assert!(!leaks(None));
     }
 }
