@@ -63,13 +63,15 @@ pub struct SceneResult {
 }
 
 /// `SceneResult::failed_parts` key of a failed attempt: reason, the part's hidden material
-/// and family, and whether the grasp held at the commanded pose (the arm's error spoiled
-/// it) or not (the planned grasp could not hold).
+/// and family, whether the grasp held at the commanded pose (the arm's error spoiled it) or
+/// not (the planned grasp could not hold), and for the cup its vacuum sensor's reading.
 pub fn failure_key(a: &AttemptRecord) -> Option<String> {
     let reason = a.failure.as_deref()?;
     let part = a.part.as_deref().unwrap_or("no part");
     let cause = if a.holds_as_commanded { "held as commanded" } else { "fails as commanded" };
-    Some(format!("{reason} on {part} ({cause})"))
+    // `+ 0.0` prints a reading of −0 as 0.
+    let sensor = a.vacuum_kpa.map(|p| format!(", cup at {:.0} kPa", p.round() + 0.0)).unwrap_or_default();
+    Some(format!("{reason} on {part} ({cause}{sensor})"))
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

@@ -34,6 +34,9 @@ pub struct AttemptRecord {
     /// error: tells a planned grasp that cannot hold from one the error spoiled.
     #[serde(default)]
     pub holds_as_commanded: bool,
+    /// What the cup's vacuum sensor read when the vacuum came on, kPa (cup attempts).
+    #[serde(default)]
+    pub vacuum_kpa: Option<f64>,
 }
 
 /// What happened to the objects of the scene: the metrics' ground truth.
@@ -404,6 +407,7 @@ impl World {
             },
             part: self.part_name(outcome.instance),
             holds_as_commanded,
+            vacuum_kpa: None,
         });
         self.force = force;
         self.advance(self.config.gripper_time);
@@ -449,6 +453,8 @@ impl World {
         } else {
             Some("TooHeavy".to_string())
         };
+        let sealed = if outcome.collision || outcome.instance.is_none() { 0.0 } else { outcome.seal as f64 };
+        self.pressure_kpa = self.config.vacuum_supply_kpa * sealed;
         self.audit.attempts.push(AttemptRecord {
             tool: ToolId::Vacuum,
             instance: outcome.instance,
@@ -456,10 +462,9 @@ impl World {
             failure,
             part: self.part_name(outcome.instance),
             holds_as_commanded,
+            vacuum_kpa: Some(self.pressure_kpa),
         });
         self.vacuum_on = true;
-        let sealed = if outcome.collision || outcome.instance.is_none() { 0.0 } else { outcome.seal as f64 };
-        self.pressure_kpa = self.config.vacuum_supply_kpa * sealed;
         self.advance(self.config.vacuum_on_time);
         if outcome.success {
             self.lift(outcome.instance);
