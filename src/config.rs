@@ -293,6 +293,14 @@ mod tests {
             let e = Config::load(None).expect_err("a threshold above 1");
             assert!(e.to_string().contains("planner.analytic.postprocess.collision.collision_threshold"), "{e}");
             jail.clear_env();
+            jail.set_env("MULTIGRASP_PLANNER__MULTIGRASPNET__POSTPROCESS__VACUUM_SEAL__LIP_SECTORS", "2");
+            let e = Config::load(None).expect_err("a lip of two sectors");
+            assert!(e.to_string().contains("planner.multigraspnet.postprocess.vacuum_seal.lip_sectors"), "{e}");
+            jail.clear_env();
+            jail.set_env("MULTIGRASP_PLANNER__ANALYTIC__POSTPROCESS__VACUUM_SEAL__LIP_INSIDE_M", "0.02");
+            let e = Config::load(None).expect_err("a lip band wider than the cup");
+            assert!(e.to_string().contains("planner.analytic.postprocess.vacuum_seal.lip_inside_m"), "{e}");
+            jail.clear_env();
             jail.set_env("MULTIGRASP_BATCHER__MAX_BATCH_SIZE", "0");
             let e = Config::load(None).expect_err("an empty batch");
             assert!(e.to_string().contains("batcher.max_batch_size"), "{e}");

@@ -163,7 +163,8 @@ impl SealCheck {
         let u = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
         let u = (u - n * n.dot(&u)).normalize();
         let v = n.cross(&u);
-        let sectors = c.lip_sectors as usize;
+        // `validate` keeps it ≥ 3; a config built in code without it must not index out of range.
+        let sectors = (c.lip_sectors as usize).max(3);
         let mut filled = vec![false; sectors];
         // Least-squares plane h = k0 + k1 a + k2 b through the lip points (tangent-plane
         // coordinates a, b; height h along the normal).

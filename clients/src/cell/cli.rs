@@ -64,6 +64,10 @@ pub struct CellArgs {
     /// see `RunnerConfig::defer_leaking_parts`).
     #[arg(long)]
     pub defer_leaking_parts: bool,
+    /// Switch-aware ordering keeps the mounted tool until this many attempts in a row have
+    /// failed (`RunnerConfig::switch_after_failures`).
+    #[arg(long, default_value_t = 1)]
+    pub switch_after_failures: u32,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -85,6 +89,7 @@ impl CellArgs {
                 table_clearance: self.table_clearance_mm.map(|mm| mm.map_or(RunnerConfig::TABLE_CLEARANCE_M, |mm| mm / 1000.0)),
                 defer_failed_parts: self.defer_failed_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
                 defer_leaking_parts: self.defer_leaking_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
+                switch_after_failures: self.switch_after_failures,
                 ..RunnerConfig::default()
             },
             progress: !self.quiet,
@@ -113,6 +118,9 @@ pub async fn run_with<P: PlanSource>(planner: &mut P, args: &CellArgs) -> anyhow
     }
     if let Some(r) = report.runner.defer_failed_parts {
         extras += &format!(", least-failed parts first ({:.0} cm)", r * 100.0);
+    }
+    if report.runner.switch_after_failures > 1 {
+        extras += &format!(", switch-aware keeps the tool for {} misses", report.runner.switch_after_failures);
     }
     if let Some(r) = report.runner.defer_leaking_parts {
         extras += &format!(", leaking parts last ({:.0} cm)", r * 100.0);

@@ -56,7 +56,7 @@ pub enum Ordering {
     /// The planner's top pick every time (the paper's protocol).
     Greedy,
     /// The best pick the mounted tool can make first; switch tools only when no object is
-    /// left for it, or after a failed attempt. Each object keeps the gripper its policy
+    /// left for it, or after failed attempts (one by default). Each object keeps the gripper its policy
     /// chose, so only the order changes.
     SwitchAware,
 }
@@ -69,12 +69,14 @@ impl Ordering {
         }
     }
 
-    /// Index of the candidate to execute (`ranked` is best first, non-empty).
-    pub fn choose(self, ranked: &[PickCandidate], mounted: Option<ToolId>, consecutive_failures: u32) -> usize {
+    /// Index of the candidate to execute (`ranked` is best first, non-empty). Switch-aware
+    /// ordering follows the planner's top pick, tool change or not, once `switch_after`
+    /// attempts in a row have failed (`RunnerConfig::switch_after_failures`).
+    pub fn choose(self, ranked: &[PickCandidate], mounted: Option<ToolId>, consecutive_failures: u32, switch_after: u32) -> usize {
         match self {
             Ordering::Greedy => 0,
             Ordering::SwitchAware => {
-                if consecutive_failures > 0 {
+                if consecutive_failures >= switch_after.max(1) {
                     return 0;
                 }
                 ranked.iter().position(|c| Some(c.tool) == mounted).unwrap_or(0)
@@ -95,11 +97,16 @@ mod tests {
     #[test]
     fn switch_aware_keeps_the_mounted_tool_until_it_fails() {
         let ranked = [cand(ToolId::Vacuum, 0.9), cand(ToolId::Parallel, 0.5), cand(ToolId::Vacuum, 0.4)];
-        assert_eq!(Ordering::Greedy.choose(&ranked, Some(ToolId::Parallel), 0), 0);
-        assert_eq!(Ordering::SwitchAware.choose(&ranked, Some(ToolId::Parallel), 0), 1);
-        assert_eq!(Ordering::SwitchAware.choose(&ranked, Some(ToolId::Vacuum), 0), 0);
-        assert_eq!(Ordering::SwitchAware.choose(&ranked, Some(ToolId::Parallel), 1), 0);
-        assert_eq!(Ordering::SwitchAware.choose(&ranked[..1], Some(ToolId::Parallel), 0), 0);
+        assert_eq!(Ordering::Greedy.choose(&ranked, Some(ToolId::Parallel), 0, 1), 0);
+        assert_eq!(Ordering::SwitchAware.choose(&ranked, Some(ToolId::Parallel), 0, 1), 1);
+        assert_eq!(Ordering::SwitchAware.choose(&ranked, Some(ToolId::Vacuum), 0, 1), 0);
+        assert_eq!(Ordering::SwitchAware.choose(&ranked, Some(ToolId::Parallel), 1, 1), 0);
+        assert_eq!(Ordering::SwitchAware.choose(&ranked[..1], Some(ToolId::Parallel), 0, 1), 0);
+        // Allowed two misses, it keeps the mounted tool after one and follows the top after two.
+        assert_eq!(Ordering::SwitchAware.choose(&ranked, Some(ToolId::Parallel), 1, 2), 1);
+        assert_eq!(Ordering::SwitchAware.choose(&ranked, Some(ToolId::Parallel), 2, 2), 0);
+        // 0 reads as 1.
+        assert_eq!(Ordering::SwitchAware.choose(&ranked, Some(ToolId::Parallel), 1, 0), 0);
         let o = Policy::VacuumOnly.plan_options(10);
         assert_eq!(o.grippers, vec![pb::GripperType::Vacuum as i32]);
         assert_eq!(Policy::Learned.plan_options(10).switching, pb::SwitchingPolicy::Learned as i32);

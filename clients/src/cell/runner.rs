@@ -68,6 +68,14 @@ pub struct RunnerConfig {
     /// heavy at that spot) does not count. `None`: off.
     #[serde(default)]
     pub defer_leaking_parts: Option<f64>,
+    /// Switch-aware ordering keeps the mounted tool until this many attempts in a row have
+    /// failed, then follows the planner's top pick (1: after any miss).
+    #[serde(default = "one")]
+    pub switch_after_failures: u32,
+}
+
+fn one() -> u32 {
+    1
 }
 
 impl RunnerConfig {
@@ -104,6 +112,7 @@ impl Default for RunnerConfig {
             table_clearance: None,
             defer_failed_parts: None,
             defer_leaking_parts: None,
+            switch_after_failures: 1,
         }
     }
 }
@@ -352,7 +361,7 @@ where
             None if ranked.is_empty() => break StopReason::NothingToPick,
             None => {
                 let mounted = robot.state().await?.tool;
-                (&ranked[ordering.choose(&ranked, mounted, failures)], false)
+                (&ranked[ordering.choose(&ranked, mounted, failures, cfg.switch_after_failures)], false)
             }
         };
         if ensure_tool(robot, layout, pick.tool).await? {
