@@ -298,3 +298,35 @@ pub fn format_table(report: &ExperimentReport) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::ToolId;
+
+    #[test]
+    fn failure_keys_name_the_reason_the_part_the_commanded_pose_and_the_cup_reading() {
+        let leak = AttemptRecord {
+            tool: ToolId::Vacuum,
+            instance: Some(3),
+            success: false,
+            failure: Some("NoSeal".into()),
+            part: Some("fabric FlatPack".into()),
+            holds_as_commanded: false,
+            vacuum_kpa: Some(-12.04),
+        };
+        assert_eq!(failure_key(&leak).as_deref(), Some("NoSeal on fabric FlatPack (fails as commanded, cup at -12 kPa)"));
+        let off = AttemptRecord { part: None, failure: Some("NoObject".into()), vacuum_kpa: Some(-0.0), ..leak.clone() };
+        assert_eq!(failure_key(&off).as_deref(), Some("NoObject on no part (fails as commanded, cup at 0 kPa)"));
+        let slip = AttemptRecord {
+            tool: ToolId::Parallel,
+            failure: Some("FrictionTooLow".into()),
+            part: Some("metal Torus".into()),
+            holds_as_commanded: true,
+            vacuum_kpa: None,
+            ..leak.clone()
+        };
+        assert_eq!(failure_key(&slip).as_deref(), Some("FrictionTooLow on metal Torus (held as commanded)"));
+        assert_eq!(failure_key(&AttemptRecord { success: true, failure: None, ..leak }), None);
+    }
+}

@@ -350,11 +350,14 @@ where
             _ => None,
         };
         let mut ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
-        if let Some(radius) = cfg.defer_failed_parts {
-            ranked = least_failed_parts(ranked, &plan_grasp_points(&plan, &frame.camera_to_base)?, &failed, radius);
-        }
-        if let Some(radius) = cfg.defer_leaking_parts {
-            ranked = least_failed_parts(ranked, &plan_grasp_points(&plan, &frame.camera_to_base)?, &leaked, radius);
+        if cfg.defer_failed_parts.is_some() || cfg.defer_leaking_parts.is_some() {
+            let parts = plan_grasp_points(&plan, &frame.camera_to_base)?;
+            if let Some(radius) = cfg.defer_failed_parts {
+                ranked = least_failed_parts(ranked, &parts, &failed, radius);
+            }
+            if let Some(radius) = cfg.defer_leaking_parts {
+                ranked = least_failed_parts(ranked, &parts, &leaked, radius);
+            }
         }
         let (pick, is_fallback) = match &fallback {
             Some(f) => (f, true),
