@@ -142,15 +142,17 @@ pub struct SealCheck {
 const MAX_GRID_CELLS: usize = 1 << 22;
 
 impl SealCheck {
-    /// Indexes the points of `points` that a cup at any of `grasps` can reach (a 230 000-point
-    /// frame costs a k-d tree build of ≈ 10 ms; the grasps' neighbourhoods hold a fraction).
+    /// Indexes the points of `points` that a cup at any of `grasps` can reach (indexing a
+    /// whole 228 000-point frame made the fit 13.5 ms a frame, its grasps' neighbourhoods 3.7:
+    /// BENCHMARKS.md).
     pub fn new(points: &[Point], grasps: &[VacuumGrasp], config: SealCheckConfig) -> Self {
         let points = near(points, grasps, config.reach());
         let tree = KdTree::new(&points).ok();
         SealCheck { config, points, tree }
     }
 
-    /// Whether the cup of `g` would seal on the observed surface.
+    /// Whether the cup of `g` would seal on the observed surface; `g` must be one of the
+    /// grasps given to `new` (only their neighbourhoods are indexed).
     pub fn fits(&self, g: &VacuumGrasp) -> bool {
         let Some(tree) = &self.tree else {
             return false;
