@@ -40,16 +40,19 @@ impl Default for PostprocessConfig {
     }
 }
 
+/// `Err((field, reason))` unless `v` is finite and positive: the range check the
+/// post-processing configs share.
+pub(crate) fn positive(field: &'static str, v: f32) -> Result<(), (&'static str, String)> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err((field, format!("must be finite and positive, got {v}")))
+    }
+}
+
 impl PostprocessConfig {
     /// Checks the ranges: `Err((field, reason))` names the first bad field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        let positive = |field: &'static str, v: f32| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err((field, format!("must be finite and positive, got {v}")))
-            }
-        };
         let within = |field: &'static str, v: f32, lo: f32, hi: f32| {
             if (lo..=hi).contains(&v) {
                 Ok(())

@@ -62,9 +62,7 @@ impl SealCheckConfig {
             ("vacuum_seal.max_lip_rms_m", self.max_lip_rms_m),
             ("vacuum_seal.max_poke_m", self.max_poke_m),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err((field, format!("must be finite and positive, got {v}")));
-            }
+            super::positive(field, v)?;
         }
         if self.lip_inside_m >= self.cup_radius_m {
             return Err(("vacuum_seal.lip_inside_m", format!("must be below cup_radius_m ({}), got {}", self.cup_radius_m, self.lip_inside_m)));

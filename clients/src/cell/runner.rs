@@ -223,18 +223,7 @@ pub async fn execute_pick_sensed<R: RobotController>(
     cfg: &RunnerConfig,
     pick: &PickCandidate,
 ) -> Result<PickReport, CellError> {
-    let mut vacuum_kpa = None;
-    let outcome = pick_with(robot, layout, cfg, pick, &mut vacuum_kpa).await?;
-    Ok(PickReport { outcome, vacuum_kpa })
-}
-
-async fn pick_with<R: RobotController>(
-    robot: &mut R,
-    layout: &CellLayout,
-    cfg: &RunnerConfig,
-    pick: &PickCandidate,
-    vacuum_kpa: &mut Option<f64>,
-) -> Result<AttemptOutcome, CellError> {
+    let unsensed = |outcome| PickReport { outcome, vacuum_kpa: None };
     let current = robot.state().await?.tcp.rotation;
     let mut tcp = nearest_equivalent(pick, &current);
     if let (ToolId::Parallel, Some(clearance)) = (pick.tool, cfg.table_clearance) {
@@ -252,19 +241,20 @@ async fn pick_with<R: RobotController>(
     .await;
     match reached {
         Ok(_) => {}
-        Err(RobotError::Unreachable { .. }) => return Ok(AttemptOutcome::Unreachable),
+        Err(RobotError::Unreachable { .. }) => return Ok(unsensed(AttemptOutcome::Unreachable)),
         Err(RobotError::NotReady { .. }) => {
             // A protective stop (e.g. the target below the table): clear it and back off.
             robot.reset_protective_stop().await?;
             robot.move_joint(MoveTarget::Joints(layout.home_joints)).await?;
-            return Ok(AttemptOutcome::Unreachable);
+            return Ok(unsensed(AttemptOutcome::Unreachable));
         }
         Err(e) => return Err(e.into()),
     }
+    let mut vacuum_kpa = None;
     let carried = async {
         match pick.tool {
             ToolId::Parallel => robot.grip(cfg.grip_force).await.map(|_| ())?,
-            ToolId::Vacuum => *vacuum_kpa = Some(robot.set_vacuum(true).await?.pressure_kpa),
+            ToolId::Vacuum => vacuum_kpa = Some(robot.set_vacuum(true).await?.pressure_kpa),
         }
         let lift = Translation3::from(Vector3::z() * layout.lift_height) * tcp;
         robot.move_linear(lift).await?;
@@ -285,12 +275,13 @@ async fn pick_with<R: RobotController>(
             robot.reset_protective_stop().await?;
             release(robot, pick.tool, cfg).await?;
             robot.move_joint(MoveTarget::Joints(layout.home_joints)).await?;
-            return Ok(AttemptOutcome::Missed);
+            return Ok(PickReport { outcome: AttemptOutcome::Missed, vacuum_kpa });
         }
         Err(e) => return Err(e.into()),
     };
     release(robot, pick.tool, cfg).await?;
-    Ok(if held { AttemptOutcome::Picked } else { AttemptOutcome::Missed })
+    let outcome = if held { AttemptOutcome::Picked } else { AttemptOutcome::Missed };
+    Ok(PickReport { outcome, vacuum_kpa })
 }
 
 /// Runs the protocol once. `on_plan` sees every frame's candidates (the harness uses it to
