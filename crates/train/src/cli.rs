@@ -153,10 +153,11 @@ mod tests {
 
     #[test]
     fn flags_override_the_config() {
+        let config = crate::test_support::manifest_dir().join("../../configs/train/default.toml");
         let cli = Cli::try_parse_from([
             "train",
             "--config",
-            concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/train/default.toml"),
+            config.to_str().unwrap(),
             "--selector-target",
             "visible-seal",
             "--max-scenes",

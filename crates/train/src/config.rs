@@ -398,7 +398,7 @@ mod tests {
 
     #[test]
     fn shipped_configs_parse_and_validate() {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/train");
+        let dir = crate::test_support::manifest_dir().join("../../configs/train");
         let mut n = 0;
         for e in std::fs::read_dir(&dir).unwrap() {
             let p = e.unwrap().path();

@@ -18,3 +18,13 @@ pub mod trainer;
 pub use config::{LossWeights, Task, TrainConfig};
 pub use error::{Result, TrainError};
 pub use trainer::{RunOptions, TrainReport, train};
+
+#[cfg(test)]
+mod test_support {
+    /// This crate's directory at test time. Cargo sets `CARGO_MANIFEST_DIR` when it runs a
+    /// test; the compile-time value is the fallback, and goes stale when a shared target
+    /// directory reuses a test binary built for another checkout.
+    pub fn manifest_dir() -> std::path::PathBuf {
+        std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| env!("CARGO_MANIFEST_DIR").into(), Into::into)
+    }
+}
