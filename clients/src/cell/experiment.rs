@@ -60,6 +60,13 @@ pub struct SceneResult {
     /// Failed grasps by reason and hidden part (`failure_key`), for failure analysis.
     #[serde(default)]
     pub failed_parts: std::collections::BTreeMap<String, u32>,
+    /// Objects still on the table when the trial ended, by hidden material and family
+    /// (`material Family`), so a row's lost objects can be told apart by kind.
+    #[serde(default)]
+    pub left_parts: std::collections::BTreeMap<String, u32>,
+    /// Every object the trial began with, keyed as `left_parts`.
+    #[serde(default)]
+    pub parts: std::collections::BTreeMap<String, u32>,
 }
 
 /// `SceneResult::failed_parts` key of a failed attempt: reason, the part's hidden material
@@ -102,6 +109,9 @@ pub struct ExperimentReport {
 pub struct Failures {
     pub by_reason: std::collections::BTreeMap<String, u32>,
     pub by_part: std::collections::BTreeMap<String, u32>,
+    /// `SceneResult::left_parts` and `parts`.
+    pub left: std::collections::BTreeMap<String, u32>,
+    pub initial: std::collections::BTreeMap<String, u32>,
 }
 
 /// Scene `index` of `set`: exactly `objects_per_scene` objects (fewer if some fall off).
@@ -120,6 +130,8 @@ pub async fn run_scene<P: PlanSource>(
     seed: u64,
 ) -> Result<(SceneCounts, super::runner::TrialLog, Failures), CellError> {
     let arm_cfg = SimArmConfig { seed, ..cfg.arm.clone() };
+    let kinds: std::collections::BTreeMap<usize, String> =
+        scene.objects.iter().map(|o| (o.instance, format!("{} {:?}", o.model.material.name, o.model.family))).collect();
     let cell = SimCell::new(scene, cfg.layout.clone(), arm_cfg)?;
     planner.attach_sim(&cell);
     let mut arm = cell.arm();
@@ -129,6 +141,14 @@ pub async fn run_scene<P: PlanSource>(
     let log = clear_table(&mut arm, &mut camera, planner, &cfg.layout, policy, ordering, &cfg.runner, |cands| {
         // Metrics only: which true objects the planned grasps lie on.
         if let Ok(found) = oracle.instances_at_now(cands.iter().map(|c| c.point).collect()) {
+            if tracing::enabled!(tracing::Level::DEBUG) {
+                let mut by_part: std::collections::BTreeMap<String, u32> = std::collections::BTreeMap::new();
+                for (c, i) in cands.iter().zip(&found) {
+                    let part = i.and_then(|i| kinds.get(&i)).map_or("no part".to_string(), |k| format!("{k} #{}", i.unwrap_or(0)));
+                    *by_part.entry(format!("{} on {part}", c.tool.name())).or_insert(0) += 1;
+                }
+                tracing::debug!(?by_part, "planned picks");
+            }
             detected.extend(found.into_iter().flatten());
         }
     })
@@ -150,6 +170,13 @@ pub async fn run_scene<P: PlanSource>(
         if let (Some(reason), Some(key)) = (&a.failure, failure_key(a)) {
             *failures.by_reason.entry(reason.clone()).or_insert(0) += 1;
             *failures.by_part.entry(key).or_insert(0) += 1;
+        }
+    }
+    for i in &audit.initial {
+        let Some(kind) = kinds.get(i) else { continue };
+        *failures.initial.entry(kind.clone()).or_insert(0) += 1;
+        if !cleared.contains(i) {
+            *failures.left.entry(kind.clone()).or_insert(0) += 1;
         }
     }
     Ok((counts, log, failures))
@@ -195,6 +222,8 @@ pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConf
                         controller_time_s: log.controller_time.as_secs_f64(),
                         failures: failures.by_reason,
                         failed_parts: failures.by_part,
+                        left_parts: failures.left,
+                        parts: failures.initial,
                     });
                     counts.push(c);
                     bar.inc(1);
@@ -213,6 +242,32 @@ const FAILURES_LISTED: usize = 3;
 
 fn cell(n: u32, d: u32) -> String {
     if d == 0 { "-".into() } else { format!("{n}/{d} ({:.0}%)", 100.0 * n as f64 / d as f64) }
+}
+
+/// The maps' counts summed per key.
+fn sum_counts<'a>(maps: impl Iterator<Item = &'a std::collections::BTreeMap<String, u32>>) -> std::collections::BTreeMap<&'a str, u32> {
+    let mut total = std::collections::BTreeMap::new();
+    for m in maps {
+        for (k, n) in m {
+            *total.entry(k.as_str()).or_insert(0) += n;
+        }
+    }
+    total
+}
+
+/// The `FAILURES_LISTED` largest counts, each as "n of m" when `of` gives the key's total,
+/// and what the rest add up to.
+fn commonest(counts: std::collections::BTreeMap<&str, u32>, of: Option<&std::collections::BTreeMap<&str, u32>>) -> String {
+    let mut top: Vec<(&str, u32)> = counts.into_iter().collect();
+    top.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(b.0)));
+    let count = |k: &str, n: u32| match of.and_then(|m| m.get(k)) {
+        Some(m) => format!("{n} of {m} {k}"),
+        None => format!("{n} {k}"),
+    };
+    let listed: Vec<String> = top.iter().take(FAILURES_LISTED).map(|&(k, n)| count(k, n)).collect();
+    let rest: u32 = top.iter().skip(FAILURES_LISTED).map(|(_, n)| n).sum();
+    let tail = if rest > 0 { format!("; {rest} other") } else { String::new() };
+    if listed.is_empty() { "none".to_string() } else { format!("{}{tail}", listed.join("; ")) }
 }
 
 /// Table III layout (Markdown): R_object, R_grasp, R_mix, R_seen per set, then the cell's
@@ -261,23 +316,16 @@ pub fn format_table(report: &ExperimentReport) -> String {
         }
         let _ = writeln!(s);
     }
-    // The commonest failures of each row, per set, with the hidden part they were on.
+    // The commonest failures of each row, per set, with the hidden part they were on, and
+    // the kinds of object the trials left on the table.
     let _ = writeln!(s);
     for row in report.rows.iter().filter(|r| r.skipped.is_none()) {
         for set in &sets {
-            let mut total: std::collections::BTreeMap<&str, u32> = std::collections::BTreeMap::new();
-            for scene in row.scenes.iter().filter(|sc| sc.set == set.name) {
-                for (k, n) in &scene.failed_parts {
-                    *total.entry(k.as_str()).or_insert(0) += n;
-                }
-            }
-            let mut top: Vec<(&str, u32)> = total.into_iter().collect();
-            top.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(b.0)));
-            let listed: Vec<String> = top.iter().take(FAILURES_LISTED).map(|(k, n)| format!("{n} {k}")).collect();
-            let rest: u32 = top.iter().skip(FAILURES_LISTED).map(|(_, n)| n).sum();
-            let tail = if rest > 0 { format!("; {rest} other") } else { String::new() };
-            let what = if listed.is_empty() { "none".to_string() } else { listed.join("; ") };
-            let _ = writeln!(s, "failures, {} / {} / {}: {what}{tail}", row.policy.name(), row.ordering.name(), set.name);
+            let scenes = || row.scenes.iter().filter(|sc| sc.set == set.name);
+            let head = format!("{} / {} / {}", row.policy.name(), row.ordering.name(), set.name);
+            let _ = writeln!(s, "failures, {head}: {}", commonest(sum_counts(scenes().map(|sc| &sc.failed_parts)), None));
+            let all = sum_counts(scenes().map(|sc| &sc.parts));
+            let _ = writeln!(s, "left on the table, {head}: {}", commonest(sum_counts(scenes().map(|sc| &sc.left_parts)), Some(&all)));
         }
     }
     // Switch-aware ordering against greedy, per switching policy, over all sets.
@@ -303,6 +351,21 @@ pub fn format_table(report: &ExperimentReport) -> String {
 mod tests {
     use super::*;
     use crate::robot::ToolId;
+
+    #[test]
+    fn listings_sum_the_scenes_and_give_the_totals_of_what_was_left() {
+        let map = |kv: &[(&str, u32)]| kv.iter().map(|(k, n)| (k.to_string(), *n)).collect::<std::collections::BTreeMap<_, _>>();
+        let left = [map(&[("fabric FlatPack", 1), ("metal Torus", 2)]), map(&[("fabric FlatPack", 2), ("wood Box", 1)])];
+        let all = [map(&[("fabric FlatPack", 1), ("metal Torus", 3), ("wood Box", 2)]), map(&[("fabric FlatPack", 2), ("wood Box", 1)])];
+        let totals = sum_counts(all.iter());
+        assert_eq!(
+            commonest(sum_counts(left.iter()), Some(&totals)),
+            "3 of 3 fabric FlatPack; 2 of 3 metal Torus; 1 of 3 wood Box"
+        );
+        let many = map(&[("a", 5), ("b", 4), ("c", 4), ("d", 1), ("e", 2)]);
+        assert_eq!(commonest(sum_counts(std::iter::once(&many)), None), "5 a; 4 b; 4 c; 3 other");
+        assert_eq!(commonest(sum_counts(std::iter::empty()), None), "none");
+    }
 
     #[test]
     fn failure_keys_name_the_reason_the_part_the_commanded_pose_and_the_cup_reading() {
