@@ -424,6 +424,7 @@ fn plan(config: Config, args: PlanArgs) -> Result<()> {
         options: PlanOptions {
             grippers,
             max_grasps_per_gripper: args.max_grasps,
+            max_grasps_per_object: None,
             switching: Some(match args.switching {
                 SwitchingChoice::Zscore => SwitchingPolicy::ZScore,
                 SwitchingChoice::None => SwitchingPolicy::None,

@@ -83,6 +83,8 @@ impl SwitchingPolicy {
 pub struct PlanOptions {
     pub grippers: GripperSet,
     pub max_grasps_per_gripper: usize,
+    /// Cap per object instance and gripper (`None`: none).
+    pub max_grasps_per_object: Option<usize>,
     /// `None`: the planner's default policy.
     pub switching: Option<SwitchingPolicy>,
     pub min_score: f32,
@@ -115,6 +117,7 @@ impl PlanOptions {
         PlanOptions {
             grippers: GripperSet::BOTH,
             max_grasps_per_gripper,
+            max_grasps_per_object: None,
             switching: None,
             min_score: 0.0,
             collision_check: true,

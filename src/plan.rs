@@ -26,8 +26,11 @@ pub struct InstanceDecision {
     pub object_id: u32,
     pub gripper: GripperKind,
     pub num_points: u32,
-    /// Share of the vote (learned) or a margin-derived confidence in [0, 1].
+    /// Share of the vote for `gripper` (learned) or a margin-derived confidence in [0, 1].
     pub confidence: f32,
+    /// Learned: the selector voted for the other gripper, which post-processing left no
+    /// grasp on this instance; its picks rank after every first choice.
+    pub fallback: bool,
 }
 
 /// One executable grasp of either gripper.

@@ -188,7 +188,7 @@ mod tests {
     use GripperKind::{Parallel, Vacuum};
 
     fn decision(object_id: u32, gripper: GripperKind) -> InstanceDecision {
-        InstanceDecision { object_id, gripper, num_points: 10, confidence: 1.0 }
+        InstanceDecision { object_id, gripper, num_points: 10, confidence: 1.0, fallback: false }
     }
 
     #[test]

@@ -45,30 +45,34 @@ pub fn decide(input: &SwitchingInput<'_>) -> Switching {
         SwitchingPolicy::None => Vec::new(),
         SwitchingPolicy::Learned => {
             let selector = input.selector.unwrap_or(&[]);
-            learned_votes(input.instance, selector, input.grippers, &points_per_instance)
+            let votes = learned_votes(input.instance, selector, input.grippers, &points_per_instance);
+            fall_back_where_no_grasp(votes, input.parallel, input.vacuum)
         }
         SwitchingPolicy::ZScore => zscore_choice(input, &z, &points_per_instance),
     };
-    let chosen: BTreeMap<u32, GripperKind> =
-        instances.iter().map(|d| (d.object_id, d.gripper)).collect();
-    let mut picks: Vec<(f32, Pick)> = Vec::new();
+    // Per instance: the gripper whose grasps are kept, and whether it is the selector's
+    // second choice (those picks rank after every first choice).
+    let chosen: BTreeMap<u32, (GripperKind, bool)> =
+        instances.iter().map(|d| (d.object_id, (d.gripper, d.fallback))).collect();
+    // Sort key: (second choice, score), first choices and higher scores first.
+    let mut picks: Vec<((bool, f32), Pick)> = Vec::new();
     let keep = |gripper: GripperKind, object: Option<u32>| match policy {
-        SwitchingPolicy::None => true,
-        _ => object.and_then(|id| chosen.get(&id)).is_some_and(|g| *g == gripper),
+        SwitchingPolicy::None => Some(false),
+        _ => object.and_then(|id| chosen.get(&id)).filter(|(g, _)| *g == gripper).map(|&(_, fallback)| fallback),
     };
     for g in input.parallel {
-        if keep(GripperKind::Parallel, g.object_id) {
+        if let Some(fallback) = keep(GripperKind::Parallel, g.object_id) {
             let key = if policy == SwitchingPolicy::ZScore { z.parallel(g.score) } else { g.score };
-            picks.push((key, Pick::Parallel(*g)));
+            picks.push(((fallback, key), Pick::Parallel(*g)));
         }
     }
     for g in input.vacuum {
-        if keep(GripperKind::Vacuum, g.object_id) {
+        if let Some(fallback) = keep(GripperKind::Vacuum, g.object_id) {
             let key = if policy == SwitchingPolicy::ZScore { z.vacuum(g.score) } else { g.score };
-            picks.push((key, Pick::Vacuum(*g)));
+            picks.push(((fallback, key), Pick::Vacuum(*g)));
         }
     }
-    picks.sort_by(|a, b| b.0.total_cmp(&a.0));
+    picks.sort_by(|a, b| a.0.0.cmp(&b.0.0).then(b.0.1.total_cmp(&a.0.1)));
     picks.truncate(input.max_picks);
     Switching {
         policy,
@@ -157,6 +161,36 @@ pub fn learned_votes(
                 gripper,
                 num_points: points_per_instance.get(&id).copied().unwrap_or(0),
                 confidence,
+                fallback: false,
+            }
+        })
+        .collect()
+}
+
+/// The selector's gripper for an instance, or the other one when post-processing (NMS,
+/// collision check, cup seal fit) left the chosen gripper no grasp on it and the other
+/// has some: otherwise the instance would get no pick at all. The decision then says
+/// `fallback` and its confidence is the other gripper's share of the vote.
+fn fall_back_where_no_grasp(
+    votes: Vec<InstanceDecision>,
+    parallel: &[ParallelGrasp],
+    vacuum: &[VacuumGrasp],
+) -> Vec<InstanceDecision> {
+    let has = |gripper: GripperKind, id: u32| match gripper {
+        GripperKind::Parallel => parallel.iter().any(|g| g.object_id == Some(id)),
+        GripperKind::Vacuum => vacuum.iter().any(|g| g.object_id == Some(id)),
+    };
+    votes
+        .into_iter()
+        .map(|d| {
+            let other = match d.gripper {
+                GripperKind::Parallel => GripperKind::Vacuum,
+                GripperKind::Vacuum => GripperKind::Parallel,
+            };
+            if !has(d.gripper, d.object_id) && has(other, d.object_id) {
+                InstanceDecision { gripper: other, confidence: 1.0 - d.confidence, fallback: true, ..d }
+            } else {
+                d
             }
         })
         .collect()
@@ -198,6 +232,7 @@ fn zscore_choice(
                 gripper,
                 num_points: points_per_instance.get(&id).copied().unwrap_or(0),
                 confidence,
+                fallback: false,
             })
         })
         .collect()
@@ -255,6 +290,27 @@ mod tests {
         // Only the chosen gripper's grasps remain, best score first.
         let picks: Vec<(GripperKind, f32)> = s.ranked_picks.iter().map(|p| (p.gripper(), p.score())).collect();
         assert_eq!(picks, vec![(GripperKind::Parallel, 0.3), (GripperKind::Vacuum, 0.2)]);
+    }
+
+    #[test]
+    fn learned_falls_back_to_the_other_gripper_where_the_chosen_one_has_no_grasp() {
+        // Both instances vote vacuum; post-processing left a cup grasp on instance 0 only.
+        let instance = [Some(0), Some(0), Some(1), Some(1)];
+        let selector = [[0.1, 0.2, 0.7], [0.1, 0.2, 0.7], [0.1, 0.3, 0.6], [0.1, 0.5, 0.4]];
+        let p = [pg(0, 0.9), pg(1, 0.95)];
+        let v = [vg(0, 0.4)];
+        let s = decide(&input(SwitchingPolicy::Learned, &p, &v, &instance, Some(&selector)));
+        assert_eq!((s.instances[0].gripper, s.instances[0].fallback), (GripperKind::Vacuum, false));
+        assert_eq!((s.instances[1].gripper, s.instances[1].fallback), (GripperKind::Parallel, true));
+        // Instance 1 voted vacuum by mass on a 1 : 1 tie: the jaws have the other share.
+        assert!((s.instances[1].confidence - 0.5).abs() < 1e-6);
+        // The fallback pick ranks after every first choice, whatever its score.
+        let picks: Vec<(GripperKind, f32)> = s.ranked_picks.iter().map(|p| (p.gripper(), p.score())).collect();
+        assert_eq!(picks, vec![(GripperKind::Vacuum, 0.4), (GripperKind::Parallel, 0.95)]);
+        // With neither gripper's grasp on an instance there is nothing to fall back to.
+        let s = decide(&input(SwitchingPolicy::Learned, &[], &v, &instance, Some(&selector)));
+        assert_eq!((s.instances[1].gripper, s.instances[1].fallback), (GripperKind::Vacuum, false));
+        assert_eq!(s.ranked_picks.len(), 1);
     }
 
     #[test]

@@ -191,3 +191,29 @@ async fn approach_limit_keeps_grasps_within_the_cone() {
     assert_eq!(parallel.len(), all_parallel.len());
     server.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn per_object_cap_spreads_the_grasps_over_the_instances() {
+    let server = start_server(&test_config()).await;
+    let mut c = client(server.addr).await;
+    let points = scene_points(20_000, 1);
+    let capped = |cap: u32| {
+        let mut req = cloud_request("cap", 1, &points);
+        req.options = Some(pb::PlanOptions { max_grasps_per_object: cap, ..Default::default() });
+        req
+    };
+    let most_per_object = |grasps: &[pb::Grasp]| {
+        let mut n: std::collections::BTreeMap<i32, usize> = std::collections::BTreeMap::new();
+        for g in grasps.iter().filter(|g| g.object_id >= 0) {
+            *n.entry(g.object_id).or_insert(0) += 1;
+        }
+        n.values().copied().max().unwrap_or(0)
+    };
+    let (parallel, vacuum) = plan_grasps(&mut c, cloud_request("all", 0, &points)).await;
+    // Uncapped, some instance holds several grasps of a gripper, so the cap has work to do.
+    assert!(most_per_object(&parallel).max(most_per_object(&vacuum)) > 1);
+    let (parallel, vacuum) = plan_grasps(&mut c, capped(1)).await;
+    assert!(!parallel.is_empty() || !vacuum.is_empty());
+    assert!(most_per_object(&parallel) <= 1 && most_per_object(&vacuum) <= 1);
+    server.shutdown().await.unwrap();
+}

@@ -212,6 +212,13 @@ fn options(o: Option<&pb::PlanOptions>, limits: &Limits, planner: &PlannerInfo) 
     if o.max_grasps_per_gripper > 0 {
         opts.max_grasps_per_gripper = o.max_grasps_per_gripper as usize;
     }
+    if o.max_grasps_per_object > limits.max_grasps {
+        return Err(PlanError::invalid(
+            "options.max_grasps_per_object",
+            format!("{} exceeds the limit of {}", o.max_grasps_per_object, limits.max_grasps),
+        ));
+    }
+    opts.max_grasps_per_object = (o.max_grasps_per_object > 0).then_some(o.max_grasps_per_object as usize);
     opts.switching = match pb::SwitchingPolicy::try_from(o.switching) {
         Ok(pb::SwitchingPolicy::Unspecified) => None,
         Ok(pb::SwitchingPolicy::Learned) => {
@@ -328,6 +335,7 @@ fn instance_decision(d: &InstanceDecision) -> pb::InstanceDecision {
         gripper: gripper_type(d.gripper) as i32,
         num_points: d.num_points,
         confidence: d.confidence,
+        fallback: d.fallback,
     }
 }
 

@@ -100,7 +100,7 @@ pub fn finish(
     timings: &mut StageTimings,
 ) -> PlanOutcome {
     let opts = &frame.options;
-    let limit = opts.max_grasps_per_gripper;
+    let limit = nms::TopK { total: opts.max_grasps_per_gripper, per_object: opts.max_grasps_per_object };
     let vacuum = if opts.grippers.vacuum {
         timings.time("vacuum_postprocess", || {
             c.vacuum.retain(|g| g.score >= opts.min_score && opts.approach_limit.is_none_or(|l| l.allows_vacuum(g)));
@@ -142,7 +142,7 @@ pub fn finish(
             vacuum: &vacuum,
             instance: &c.instance,
             selector: c.selector.as_deref(),
-            max_picks: limit * opts.grippers.iter().count(),
+            max_picks: limit.total * opts.grippers.iter().count(),
         })
     });
     let maps = opts.return_maps.then(|| {

@@ -2,8 +2,49 @@
 //! greedy in descending score; a grasp is suppressed by a kept one that is close in
 //! translation and (parallel only) in rotation.
 
+use std::collections::HashMap;
+
 use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::nalgebra::Matrix3;
+
+/// How many grasps NMS keeps: `total`, and at most `per_object` on any one instance
+/// (grasps without an instance are not capped; `None`: no cap). Without the cap one large
+/// part can take every slot, and a per-instance choice downstream (switching) then finds
+/// no grasp on the other parts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TopK {
+    pub total: usize,
+    pub per_object: Option<usize>,
+}
+
+impl TopK {
+    pub fn total(total: usize) -> Self {
+        TopK { total, per_object: None }
+    }
+}
+
+/// Grasps kept so far per instance, against `TopK::per_object`.
+struct PerObject {
+    cap: Option<usize>,
+    kept: HashMap<u32, usize>,
+}
+
+impl PerObject {
+    fn new(cap: Option<usize>) -> Self {
+        PerObject { cap, kept: HashMap::new() }
+    }
+    fn full(&self, object: Option<u32>) -> bool {
+        match (self.cap, object) {
+            (Some(cap), Some(id)) => self.kept.get(&id).copied().unwrap_or(0) >= cap,
+            _ => false,
+        }
+    }
+    fn keep(&mut self, object: Option<u32>) {
+        if let Some(id) = object {
+            *self.kept.entry(id).or_insert(0) += 1;
+        }
+    }
+}
 
 /// Angle of the rotation taking `a` to `b`, radians.
 pub fn rotation_angle(a: &Matrix3<f32>, b: &Matrix3<f32>) -> f32 {
@@ -25,20 +66,25 @@ pub fn nms_parallel(
     grasps: &[ParallelGrasp],
     translation_m: f32,
     rotation_rad: f32,
-    limit: usize,
+    limit: TopK,
 ) -> Vec<ParallelGrasp> {
     let t2 = translation_m * translation_m;
     let mut kept: Vec<(ParallelGrasp, Matrix3<f32>)> = Vec::new();
+    let mut per_object = PerObject::new(limit.per_object);
     for i in by_score_desc(grasps.iter().map(|g| g.score)) {
-        if kept.len() >= limit {
+        if kept.len() >= limit.total {
             break;
         }
         let g = grasps[i];
+        if per_object.full(g.object_id) {
+            continue;
+        }
         let r = *g.rotation().matrix();
         let suppressed = kept.iter().any(|(k, kr)| {
             (k.center - g.center).norm_squared() < t2 && rotation_angle(kr, &r) < rotation_rad
         });
         if !suppressed {
+            per_object.keep(g.object_id);
             kept.push((g, r));
         }
     }
@@ -46,7 +92,7 @@ pub fn nms_parallel(
 }
 
 /// Keeps at most `limit` vacuum grasps at least `translation_m` apart, best first.
-pub fn nms_vacuum(grasps: &[VacuumGrasp], translation_m: f32, limit: usize) -> Vec<VacuumGrasp> {
+pub fn nms_vacuum(grasps: &[VacuumGrasp], translation_m: f32, limit: TopK) -> Vec<VacuumGrasp> {
     nms_vacuum_accepting(grasps, translation_m, limit, |_| true)
 }
 
@@ -56,17 +102,22 @@ pub fn nms_vacuum(grasps: &[VacuumGrasp], translation_m: f32, limit: usize) -> V
 pub fn nms_vacuum_accepting(
     grasps: &[VacuumGrasp],
     translation_m: f32,
-    limit: usize,
+    limit: TopK,
     mut accept: impl FnMut(&VacuumGrasp) -> bool,
 ) -> Vec<VacuumGrasp> {
     let t2 = translation_m * translation_m;
     let mut kept: Vec<VacuumGrasp> = Vec::new();
+    let mut per_object = PerObject::new(limit.per_object);
     for i in by_score_desc(grasps.iter().map(|g| g.score)) {
-        if kept.len() >= limit {
+        if kept.len() >= limit.total {
             break;
         }
         let g = grasps[i];
+        if per_object.full(g.object_id) {
+            continue;
+        }
         if !kept.iter().any(|k| (k.contact - g.contact).norm_squared() < t2) && accept(&g) {
+            per_object.keep(g.object_id);
             kept.push(g);
         }
     }
@@ -106,7 +157,7 @@ mod tests {
             pg(0.01, 1.2, 0.4), // near but rotated by > 30°: kept
             pg(0.1, 0.0, 0.3),  // far: kept
         ];
-        let kept = nms_parallel(&grasps, 0.03, 30f32.to_radians(), 10);
+        let kept = nms_parallel(&grasps, 0.03, 30f32.to_radians(), TopK::total(10));
         let scores: Vec<f32> = kept.iter().map(|g| g.score).collect();
         assert_eq!(scores, vec![0.9, 0.4, 0.3]);
     }
@@ -114,7 +165,7 @@ mod tests {
     #[test]
     fn limit_caps_the_output() {
         let grasps: Vec<_> = (0..10).map(|i| pg(i as f32 * 0.1, 0.0, i as f32)).collect();
-        let kept = nms_parallel(&grasps, 0.03, 0.5, 3);
+        let kept = nms_parallel(&grasps, 0.03, 0.5, TopK::total(3));
         assert_eq!(kept.iter().map(|g| g.score).collect::<Vec<_>>(), vec![9.0, 8.0, 7.0]);
     }
 
@@ -126,35 +177,58 @@ mod tests {
             score: s,
             object_id: None,
         };
-        let kept = nms_vacuum(&[v(0.0, 0.2), v(0.015, 0.8), v(0.03, 0.5)], 0.02, 10);
+        let kept = nms_vacuum(&[v(0.0, 0.2), v(0.015, 0.8), v(0.03, 0.5)], 0.02, TopK::total(10));
         // 0.015 (0.8) suppresses both 0.0 and 0.03 (within 2 cm).
         assert_eq!(kept.len(), 1);
         assert_eq!(kept[0].score, 0.8);
-        let kept = nms_vacuum(&[v(0.0, 0.2), v(0.025, 0.8)], 0.02, 10);
+        let kept = nms_vacuum(&[v(0.0, 0.2), v(0.025, 0.8)], 0.02, TopK::total(10));
         assert_eq!(kept.len(), 2);
     }
 
     #[test]
     fn accepting_nms_equals_filtering_first_and_asks_only_about_survivors() {
-        // 40 grasps on a line 7 mm apart with pseudo-random scores; every third is refused.
+        // 40 grasps on a line 7 mm apart with pseudo-random scores on four objects (and some
+        // on none); every third is refused.
         let grasps: Vec<VacuumGrasp> = (0..40)
             .map(|i| VacuumGrasp {
                 contact: Point3::new(i as f32 * 0.007, 0.0, 0.5),
                 normal: -Vector3::z(),
                 score: ((i * 37) % 41) as f32,
-                object_id: None,
+                object_id: (i % 5 != 4).then_some((i % 5) as u32),
             })
             .collect();
         let refused = |g: &VacuumGrasp| (g.score as i32) % 3 == 0;
-        for limit in [1, 3, 5, 40] {
-            let filtered: Vec<VacuumGrasp> = grasps.iter().copied().filter(|g| !refused(g)).collect();
-            let mut asked = 0;
-            let lazy = nms_vacuum_accepting(&grasps, 0.02, limit, |g| {
-                asked += 1;
-                !refused(g)
-            });
-            assert_eq!(lazy, nms_vacuum(&filtered, 0.02, limit), "limit {limit}");
-            assert!(asked < grasps.len(), "limit {limit}: asked about {asked}");
+        for total in [1, 3, 5, 40] {
+            for per_object in [None, Some(1), Some(2)] {
+                let limit = TopK { total, per_object };
+                let filtered: Vec<VacuumGrasp> = grasps.iter().copied().filter(|g| !refused(g)).collect();
+                let mut asked = 0;
+                let lazy = nms_vacuum_accepting(&grasps, 0.02, limit, |g| {
+                    asked += 1;
+                    !refused(g)
+                });
+                assert_eq!(lazy, nms_vacuum(&filtered, 0.02, limit), "{limit:?}");
+                assert!(asked < grasps.len(), "{limit:?}: asked about {asked}");
+            }
         }
+    }
+
+    #[test]
+    fn per_object_cap_leaves_room_for_the_other_objects() {
+        // Object 0 has the five best grasps, far apart; objects 1 and 2 one each.
+        let mut grasps: Vec<ParallelGrasp> =
+            (0..5).map(|i| ParallelGrasp { object_id: Some(0), ..pg(i as f32 * 0.1, 0.0, 10.0 - i as f32) }).collect();
+        grasps.push(ParallelGrasp { object_id: Some(1), ..pg(1.0, 0.0, 2.0) });
+        grasps.push(ParallelGrasp { object_id: Some(2), ..pg(2.0, 0.0, 1.0) });
+        grasps.push(ParallelGrasp { object_id: None, ..pg(3.0, 0.0, 0.5) });
+        let ids = |k: &[ParallelGrasp]| k.iter().map(|g| g.object_id).collect::<Vec<_>>();
+        let uncapped = nms_parallel(&grasps, 0.03, 0.5, TopK::total(4));
+        assert_eq!(ids(&uncapped), vec![Some(0); 4]);
+        let capped = nms_parallel(&grasps, 0.03, 0.5, TopK { total: 4, per_object: Some(2) });
+        assert_eq!(ids(&capped), vec![Some(0), Some(0), Some(1), Some(2)]);
+        // The best grasps of the capped object are the ones kept; unassigned grasps are not capped.
+        assert_eq!(capped[1].score, 9.0);
+        let all = nms_parallel(&grasps, 0.03, 0.5, TopK { total: 10, per_object: Some(1) });
+        assert_eq!(ids(&all), vec![Some(0), Some(1), Some(2), None]);
     }
 }

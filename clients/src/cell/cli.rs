@@ -68,6 +68,10 @@ pub struct CellArgs {
     /// failed (`RunnerConfig::switch_after_failures`).
     #[arg(long, default_value_t = 1)]
     pub switch_after_failures: u32,
+    /// Grasps asked of the planner per object and gripper (`RunnerConfig::
+    /// max_grasps_per_object`; 0: no cap).
+    #[arg(long)]
+    pub max_grasps_per_object: Option<u32>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -90,6 +94,7 @@ impl CellArgs {
                 defer_failed_parts: self.defer_failed_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
                 defer_leaking_parts: self.defer_leaking_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
                 switch_after_failures: self.switch_after_failures,
+                max_grasps_per_object: self.max_grasps_per_object.unwrap_or(RunnerConfig::default().max_grasps_per_object),
                 ..RunnerConfig::default()
             },
             progress: !self.quiet,
@@ -121,6 +126,9 @@ pub async fn run_with<P: PlanSource>(planner: &mut P, args: &CellArgs) -> anyhow
     }
     if report.runner.switch_after_failures > 1 {
         extras += &format!(", switch-aware keeps the tool for {} misses", report.runner.switch_after_failures);
+    }
+    if report.runner.max_grasps_per_object > 0 {
+        extras += &format!(", ≤ {} grasps per object", report.runner.max_grasps_per_object);
     }
     if let Some(r) = report.runner.defer_leaking_parts {
         extras += &format!(", leaking parts last ({:.0} cm)", r * 100.0);

@@ -20,6 +20,12 @@ pub struct RunnerConfig {
     /// Safety net against a planner that keeps proposing: stop after this many attempts.
     pub max_attempts: u32,
     pub max_grasps_per_gripper: u32,
+    /// Asked of the planner per object instance and gripper (`PlanOptions.
+    /// max_grasps_per_object`; 0: no cap), so the list holds grasps on several parts: one
+    /// large part (a flat pack takes a cup grasp every 2 cm) would otherwise fill it, and
+    /// after misses on that part the cell would have nothing else to try.
+    #[serde(default)]
+    pub max_grasps_per_object: u32,
     /// Closing force of the parallel gripper, N.
     pub grip_force: f64,
     /// The fingers open this much wider than the planned width before closing, m.
@@ -102,6 +108,7 @@ impl Default for RunnerConfig {
             max_consecutive_failures: 3,
             max_attempts: 40,
             max_grasps_per_gripper: 20,
+            max_grasps_per_object: 0,
             grip_force: 40.0,
             open_margin: 0.01,
             max_opening: 0.1,
@@ -309,6 +316,7 @@ where
     // Misses with a partial vacuum at the cup (`RunnerConfig::defer_leaking_parts`).
     let mut leaked: Vec<PickCandidate> = Vec::new();
     let mut options = policy.plan_options(cfg.max_grasps_per_gripper);
+    options.max_grasps_per_object = cfg.max_grasps_per_object;
     let stop = loop {
         if log.attempts.len() as u32 >= cfg.max_attempts {
             break StopReason::AttemptLimit;

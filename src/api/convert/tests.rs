@@ -160,3 +160,17 @@ fn approach_limits_are_validated_and_normalised() {
     assert_eq!(bad(pb::ApproachLimit { reference: down, parallel_max_angle: 4.0, vacuum_max_angle: 0.0 }), Some("options.approach_limit.parallel_max_angle".to_string()));
     assert_eq!(bad(pb::ApproachLimit { reference: down, parallel_max_angle: 0.0, vacuum_max_angle: f32::NAN }), Some("options.approach_limit.vacuum_max_angle".to_string()));
 }
+
+#[test]
+fn grasp_counts_are_capped_by_the_limit() {
+    let mut req = cloud(&[[0.0, 0.0, 0.5]; 3]);
+    let too_many = limits().max_grasps + 1;
+    req.options = Some(pb::PlanOptions { max_grasps_per_gripper: too_many, ..Default::default() });
+    assert_eq!(err(req.clone()).field(), Some("options.max_grasps_per_gripper"));
+    req.options = Some(pb::PlanOptions { max_grasps_per_object: too_many, ..Default::default() });
+    assert_eq!(err(req.clone()).field(), Some("options.max_grasps_per_object"));
+    req.options = Some(pb::PlanOptions { max_grasps_per_object: 3, ..Default::default() });
+    assert_eq!(frame_from_request(req.clone(), &limits(), &info(false)).unwrap().options.max_grasps_per_object, Some(3));
+    req.options = Some(pb::PlanOptions::default());
+    assert_eq!(frame_from_request(req, &limits(), &info(false)).unwrap().options.max_grasps_per_object, None);
+}
