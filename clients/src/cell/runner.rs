@@ -317,6 +317,8 @@ where
     let mut leaked: Vec<PickCandidate> = Vec::new();
     let mut options = policy.plan_options(cfg.max_grasps_per_gripper);
     options.max_grasps_per_object = cfg.max_grasps_per_object;
+    // The deferrals tell parts apart by the planner's per-point instance labels.
+    options.return_maps = cfg.defer_failed_parts.is_some() || cfg.defer_leaking_parts.is_some();
     let stop = loop {
         if log.attempts.len() as u32 >= cfg.max_attempts {
             break StopReason::AttemptLimit;
@@ -350,7 +352,7 @@ where
         };
         let mut ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
         if cfg.defer_failed_parts.is_some() || cfg.defer_leaking_parts.is_some() {
-            let parts = plan_grasp_points(&plan, &frame.camera_to_base)?;
+            let parts = PartIndex::from_plan(&plan, &frame.camera_to_base)?;
             if let Some(radius) = cfg.defer_failed_parts {
                 ranked = least_failed_parts(ranked, &parts, &failed, radius);
             }
@@ -397,35 +399,87 @@ pub fn leaks(vacuum_kpa: Option<f64>) -> bool {
     vacuum_kpa.is_some_and(|p| (low..high).contains(&-p))
 }
 
-/// Every grasp point of the frame (both grippers) by the planner's instance id, base frame.
-fn plan_grasp_points(
-    plan: &multigrasp_proto::v1::FramePlan,
-    camera_to_base: &nalgebra::Isometry3<f64>,
-) -> Result<BTreeMap<i32, Vec<Point3<f64>>>, CellError> {
-    let mut by_object: BTreeMap<i32, Vec<Point3<f64>>> = BTreeMap::new();
-    for g in plan.parallel_grasps.iter().chain(&plan.vacuum_grasps) {
-        let c = from_grasp(g, camera_to_base)?;
-        by_object.entry(c.object_id).or_default().push(c.point);
+/// Which of the frame's planner instances a base-frame point lies on.
+#[derive(Clone, Debug)]
+pub enum PartIndex {
+    /// The frame's per-point instance labels (`GraspMaps`, asked for with `return_maps`),
+    /// base frame: a point is on the instance of the nearest labelled point.
+    Labels { points: Vec<Point3<f64>>, instance: Vec<i32> },
+    /// A planner that sent no maps: each instance's grasp points (both grippers). Sparse
+    /// on a large part, so a miss between its grasps may go unassigned.
+    GraspPoints(BTreeMap<i32, Vec<Point3<f64>>>),
+}
+
+impl PartIndex {
+    /// From the plan's maps when it has them, else from its grasps.
+    pub fn from_plan(plan: &multigrasp_proto::v1::FramePlan, camera_to_base: &Isometry3<f64>) -> Result<Self, CellError> {
+        if let Some(m) = &plan.maps {
+            let bad = |reason: String| CellError::BadGrasp { field: "maps", reason };
+            let n = m.num_points as usize;
+            if m.points_xyz_le_f32.len() != n * 12 || m.instance_le_i32.len() != n * 4 {
+                return Err(bad(format!(
+                    "{n} points need {} point bytes and {} instance bytes, got {} and {}",
+                    n * 12,
+                    n * 4,
+                    m.points_xyz_le_f32.len(),
+                    m.instance_le_i32.len()
+                )));
+            }
+            let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64;
+            let points = m
+                .points_xyz_le_f32
+                .chunks_exact(12)
+                .map(|b| camera_to_base * Point3::new(f(&b[0..4]), f(&b[4..8]), f(&b[8..12])))
+                .collect();
+            let instance = m.instance_le_i32.chunks_exact(4).map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            return Ok(PartIndex::Labels { points, instance });
+        }
+        let mut by_object: BTreeMap<i32, Vec<Point3<f64>>> = BTreeMap::new();
+        for g in plan.parallel_grasps.iter().chain(&plan.vacuum_grasps) {
+            let c = from_grasp(g, camera_to_base)?;
+            by_object.entry(c.object_id).or_default().push(c.point);
+        }
+        Ok(PartIndex::GraspPoints(by_object))
     }
-    Ok(by_object)
+
+    /// The instance of the labelled point (or grasp point) nearest to `p` within `radius`;
+    /// `None` for background or nothing that close.
+    pub fn instance_at(&self, p: &Point3<f64>, radius: f64) -> Option<i32> {
+        let nearest = |pairs: &mut dyn Iterator<Item = (i32, &Point3<f64>)>| {
+            pairs
+                .map(|(id, q)| (id, (q - p).norm()))
+                .filter(|&(_, d)| d < radius)
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(id, _)| id)
+        };
+        let id = match self {
+            PartIndex::Labels { points, instance } => nearest(&mut instance.iter().copied().zip(points)),
+            PartIndex::GraspPoints(by_object) => {
+                nearest(&mut by_object.iter().flat_map(|(id, pts)| pts.iter().map(move |q| (*id, q))))
+            }
+        };
+        id.filter(|&id| id >= 0)
+    }
 }
 
 /// The candidates on the parts with the fewest failures so far (`RunnerConfig::
 /// defer_failed_parts`), in their ranked order. A part is the candidate's planner instance
-/// (its grasps in `part_points`); a candidate without an instance is a part of its own.
+/// (a failure counts on it when the failed grasp point lies on it, `PartIndex`); a
+/// failure within `radius` of the candidate's own point counts too, and is all that
+/// counts for a candidate without an instance.
 pub fn least_failed_parts(
     ranked: Vec<PickCandidate>,
-    part_points: &BTreeMap<i32, Vec<Point3<f64>>>,
+    parts: &PartIndex,
     failed: &[PickCandidate],
     radius: f64,
 ) -> Vec<PickCandidate> {
+    let failed_on: Vec<Option<i32>> = failed.iter().map(|f| parts.instance_at(&f.point, radius)).collect();
     let failures_on = |c: &PickCandidate| -> usize {
-        let own = std::slice::from_ref(&c.point);
-        let points = match part_points.get(&c.object_id) {
-            Some(p) if c.object_id >= 0 => p.as_slice(),
-            _ => own,
-        };
-        failed.iter().filter(|f| points.iter().chain(own).any(|p| (f.point - p).norm() < radius)).count()
+        failed
+            .iter()
+            .zip(&failed_on)
+            .filter(|(f, on)| (c.object_id >= 0 && **on == Some(c.object_id)) || (f.point - c.point).norm() < radius)
+            .count()
     };
     let counts: Vec<usize> = ranked.iter().map(failures_on).collect();
     let Some(&least) = counts.iter().min() else { return ranked };
@@ -459,6 +513,7 @@ fn other_tool_pick(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use multigrasp_proto::v1 as pb;
 
     fn cand(object_id: i32, x: f64, score: f32) -> PickCandidate {
         let point = Point3::new(x, 0.0, 0.0);
@@ -470,7 +525,7 @@ mod tests {
         // Part 0 spans x ∈ [0, 0.08]: its best grasp (x = 0.08) is 8 cm from the earlier miss
         // at x = 0, but another of its grasps lies on the miss.
         let ranked = vec![cand(0, 0.08, 0.9), cand(1, 0.3, 0.8), cand(-1, 0.6, 0.7), cand(2, 0.9, 0.6)];
-        let parts = BTreeMap::from([(0, vec![Point3::new(0.0, 0.0, 0.0), Point3::new(0.08, 0.0, 0.0)]), (1, vec![Point3::new(0.3, 0.0, 0.0)]), (2, vec![Point3::new(0.9, 0.0, 0.0)])]);
+        let parts = PartIndex::GraspPoints(BTreeMap::from([(0, vec![Point3::new(0.0, 0.0, 0.0), Point3::new(0.08, 0.0, 0.0)]), (1, vec![Point3::new(0.3, 0.0, 0.0)]), (2, vec![Point3::new(0.9, 0.0, 0.0)])]));
         let r = RunnerConfig::DEFER_RADIUS_M;
         let ids = |v: Vec<PickCandidate>| v.iter().map(|c| c.object_id).collect::<Vec<_>>();
         assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, &[], r)), vec![0, 1, -1, 2]);
@@ -484,6 +539,37 @@ mod tests {
         assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, &all[..4], r)), vec![0, 1, -1, 2]);
         assert_eq!(ids(least_failed_parts(ranked, &parts, &all, r)), vec![0, -1, 2]);
         assert!(least_failed_parts(Vec::new(), &parts, &all, r).is_empty());
+    }
+
+    #[test]
+    fn the_planners_point_labels_assign_a_miss_between_a_large_parts_grasps() {
+        // Camera frame = base frame. Part 0 is labelled along x ∈ [0, 0.2] (its only grasp at
+        // x = 0.2), part 1 along x ∈ [0.3, 0.32], background at x = 0.5.
+        let mut xs: Vec<(f32, i32)> = (0..=20).map(|i| (i as f32 * 0.01, 0)).collect();
+        xs.extend([(0.3, 1), (0.32, 1), (0.5, -1)]);
+        let maps = pb::GraspMaps {
+            num_points: xs.len() as u32,
+            points_xyz_le_f32: xs.iter().flat_map(|(x, _)| [*x, 0.0, 0.0]).flat_map(f32::to_le_bytes).collect(),
+            instance_le_i32: xs.iter().flat_map(|(_, id)| id.to_le_bytes()).collect(),
+            ..Default::default()
+        };
+        let plan = pb::FramePlan { maps: Some(maps), ..Default::default() };
+        let parts = PartIndex::from_plan(&plan, &Isometry3::identity()).unwrap();
+        let r = RunnerConfig::DEFER_RADIUS_M;
+        assert_eq!(parts.instance_at(&Point3::new(0.104, 0.0, 0.0), r), Some(0));
+        assert_eq!(parts.instance_at(&Point3::new(0.31, 0.0, 0.0), r), Some(1));
+        assert_eq!(parts.instance_at(&Point3::new(0.5, 0.0, 0.0), r), None);
+        assert_eq!(parts.instance_at(&Point3::new(0.8, 0.0, 0.0), r), None);
+        // A miss 10 cm from part 0's grasp defers part 0; by its grasp points alone it would not.
+        let ranked = vec![cand(0, 0.2, 0.9), cand(1, 0.31, 0.5)];
+        let miss = [cand(0, 0.1, 0.9)];
+        let ids = |v: Vec<PickCandidate>| v.iter().map(|c| c.object_id).collect::<Vec<_>>();
+        assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, &miss, r)), vec![1]);
+        let sparse = PartIndex::GraspPoints(BTreeMap::from([(0, vec![Point3::new(0.2, 0.0, 0.0)]), (1, vec![Point3::new(0.31, 0.0, 0.0)])]));
+        assert_eq!(ids(least_failed_parts(ranked, &sparse, &miss, r)), vec![0, 1]);
+        // Maps whose byte counts disagree with num_points are refused, naming the field.
+        let short = pb::FramePlan { maps: Some(pb::GraspMaps { num_points: 2, ..Default::default() }), ..Default::default() };
+        assert!(matches!(PartIndex::from_plan(&short, &Isometry3::identity()), Err(CellError::BadGrasp { field: "maps", .. })));
     }
 
     #[test]
