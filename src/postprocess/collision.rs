@@ -5,10 +5,9 @@
 //! divided by the boxes' volume in voxels, exceed `collision_threshold` (0 by default: any
 //! observed point inside the gripper rejects the grasp).
 
-use std::collections::HashMap;
-
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{PARALLEL_GRASP_HEIGHT, ParallelGrasp};
+use multigrasp_geometry::nalgebra::Vector3;
 use multigrasp_geometry::neighbors::KdTree;
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +28,22 @@ pub struct CollisionConfig {
     pub approach_distance_m: f32,
     /// Colliding share of the gripper volume (in voxels) above which a grasp is rejected.
     pub collision_threshold: f32,
+    /// Which points the gripper is checked against.
+    pub cloud: CollisionCloud,
+}
+
+/// The cloud of the collision check.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollisionCloud {
+    /// Every point of the frame (validated and cropped), as GSNet's detector reads the whole
+    /// scene cloud. The default: on the simulated cell it doubles the model's parallel picks
+    /// against `Sampled` (RESULTS.md).
+    #[default]
+    Input,
+    /// Only the points the planner sampled (the model's 10 000): cheaper, but a finger that
+    /// enters a part by a few millimetres often falls between them.
+    Sampled,
 }
 
 impl Default for CollisionConfig {
@@ -39,6 +54,7 @@ impl Default for CollisionConfig {
             finger_length_m: 0.06,
             approach_distance_m: 0.05,
             collision_threshold: 0.0,
+            cloud: CollisionCloud::Input,
         }
     }
 }
@@ -63,35 +79,16 @@ impl CollisionDetector {
             return false;
         };
         let c = &self.config;
-        let half_h = PARALLEL_GRASP_HEIGHT * 0.5;
-        let half_w = g.width * 0.5;
-        let outer = half_w + c.finger_width_m;
-        // Local x ranges from the back of the approach corridor to the fingertips.
-        let x_back = g.depth - c.finger_length_m - c.finger_width_m - c.approach_distance_m;
-        let reach = g.depth.abs().max(x_back.abs());
-        let radius = (reach * reach + outer * outer + half_h * half_h).sqrt();
+        let body = GripperBody::new(g, c);
         let r = g.rotation();
         let rt = r.matrix().transpose();
-        let center = [g.center.x, g.center.y, g.center.z];
+        // The query ball is centred on the body's extent along the approach (not on the grasp
+        // centre, which sits near one end of it).
+        let mid = g.center + r * Vector3::new(body.x_back + body.half_len, 0.0, 0.0);
         let mut inside = 0usize;
-        let visited = tree.radius_visit(&center, radius, |i, _| {
+        let visited = tree.radius_visit(&[mid.x, mid.y, mid.z], body.radius(), |i, _| {
             let p = self.points[i as usize];
-            let d = multigrasp_geometry::nalgebra::Vector3::new(
-                p[0] - center[0],
-                p[1] - center[1],
-                p[2] - center[2],
-            );
-            let l = rt * d;
-            let (x, y, z) = (l.x, l.y, l.z);
-            if z <= -half_h || z >= half_h || y <= -outer || y >= outer {
-                return;
-            }
-            let finger_x = x > g.depth - c.finger_length_m && x < g.depth;
-            let in_finger = finger_x && (y < -half_w || y > half_w);
-            let palm_x0 = g.depth - c.finger_length_m;
-            let in_bottom = x <= palm_x0 && x > palm_x0 - c.finger_width_m;
-            let in_shift = x <= palm_x0 - c.finger_width_m && x > x_back;
-            if in_finger || in_bottom || in_shift {
+            if body.contains(&(rt * (Vector3::new(p[0], p[1], p[2]) - g.center.coords))) {
                 inside += 1;
             }
         });
@@ -99,21 +96,78 @@ impl CollisionDetector {
             // A non-finite grasp cannot be checked: treat it as colliding.
             return true;
         }
+        inside as f32 / (body.volume_voxels(g, c) + 1e-6) > c.collision_threshold
+    }
+}
+
+/// The gripper's fingers, palm ("bottom") and approach corridor ("shifting") in the grasp
+/// frame: x along the approach (the grasp centre at 0, fingertips at `depth`), y across
+/// the jaws, z along the finger height.
+struct GripperBody {
+    depth: f32,
+    half_w: f32,
+    outer: f32,
+    half_h: f32,
+    finger_length: f32,
+    finger_width: f32,
+    /// Back of the approach corridor.
+    x_back: f32,
+    half_len: f32,
+}
+
+impl GripperBody {
+    fn new(g: &ParallelGrasp, c: &CollisionConfig) -> Self {
+        let half_w = g.width * 0.5;
+        let x_back = g.depth - c.finger_length_m - c.finger_width_m - c.approach_distance_m;
+        GripperBody {
+            depth: g.depth,
+            half_w,
+            outer: half_w + c.finger_width_m,
+            half_h: PARALLEL_GRASP_HEIGHT * 0.5,
+            finger_length: c.finger_length_m,
+            finger_width: c.finger_width_m,
+            x_back,
+            half_len: 0.5 * (g.depth - x_back),
+        }
+    }
+
+    /// Radius of the ball about the body's middle that holds all of it.
+    fn radius(&self) -> f32 {
+        (self.half_len * self.half_len + self.outer * self.outer + self.half_h * self.half_h).sqrt()
+    }
+
+    /// Whether a grasp-frame point lies in the fingers, the palm or the corridor.
+    fn contains(&self, l: &Vector3<f32>) -> bool {
+        let (x, y, z) = (l.x, l.y, l.z);
+        if z <= -self.half_h || z >= self.half_h || y <= -self.outer || y >= self.outer {
+            return false;
+        }
+        let finger_x = x > self.depth - self.finger_length && x < self.depth;
+        let in_finger = finger_x && (y < -self.half_w || y > self.half_w);
+        let palm_x0 = self.depth - self.finger_length;
+        let in_bottom = x <= palm_x0 && x > palm_x0 - self.finger_width;
+        let in_shift = x <= palm_x0 - self.finger_width && x > self.x_back;
+        in_finger || in_bottom || in_shift
+    }
+
+    /// The three boxes' volume in scene voxels.
+    fn volume_voxels(&self, g: &ParallelGrasp, c: &CollisionConfig) -> f32 {
         let v3 = c.voxel_size_m.powi(3);
         let h = PARALLEL_GRASP_HEIGHT;
         let fingers = 2.0 * h * c.finger_length_m * c.finger_width_m;
         let bottom = h * (g.width + 2.0 * c.finger_width_m) * c.finger_width_m;
         let shifting = h * (g.width + 2.0 * c.finger_width_m) * c.approach_distance_m;
-        let volume = (fingers + bottom + shifting) / v3;
-        inside as f32 / (volume + 1e-6) > c.collision_threshold
+        (fingers + bottom + shifting) / v3
     }
 }
 
 /// One point per occupied voxel (the first), as Open3D's voxel_down_sample keeps a
-/// representative; coordinates are `floor(p / voxel)`.
+/// representative; coordinates are `floor(p / voxel)`. A whole frame (228 000 points) runs
+/// through it per plan, hence the fast non-cryptographic hash.
 fn voxel_downsample(points: &[Point], voxel: f32) -> Vec<Point> {
     let inv = 1.0 / voxel;
-    let mut seen: HashMap<(i32, i32, i32), ()> = HashMap::with_capacity(points.len() / 4);
+    let mut seen: rustc_hash::FxHashSet<(i32, i32, i32)> = rustc_hash::FxHashSet::default();
+    seen.reserve(points.len() / 4);
     let mut out = Vec::new();
     for p in points {
         let key = (
@@ -121,7 +175,7 @@ fn voxel_downsample(points: &[Point], voxel: f32) -> Vec<Point> {
             (p[1] * inv).floor() as i32,
             (p[2] * inv).floor() as i32,
         );
-        if seen.insert(key, ()).is_none() {
+        if seen.insert(key) {
             out.push(*p);
         }
     }
@@ -188,6 +242,41 @@ mod tests {
         // Rotated by 90° the fingers land on the bar.
         g.angle = std::f32::consts::FRAC_PI_2;
         assert!(det.collides(&g));
+    }
+
+    #[test]
+    fn the_query_ball_finds_every_point_in_the_gripper() {
+        // Pseudo-random points in a 30 cm cube and grasps of every orientation, depth and
+        // width; a brute-force scan of all points in the gripper's boxes decides.
+        let mut state = 987654321u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let points: Vec<Point> = (0..300).map(|_| [0.3 * next() - 0.15, 0.3 * next() - 0.15, 0.45 + 0.3 * next()]).collect();
+        let config = CollisionConfig { voxel_size_m: 1e-4, ..CollisionConfig::default() };
+        let det = CollisionDetector::new(&points, config);
+        assert_eq!(det.points.len(), points.len());
+        let (mut hits, mut misses) = (0, 0);
+        for _ in 0..1_000 {
+            let approach = Vector3::new(next() - 0.5, next() - 0.5, next() - 0.5);
+            let g = ParallelGrasp {
+                center: Point3::new(0.2 * next() - 0.1, 0.2 * next() - 0.1, 0.5 + 0.2 * next()),
+                approach: approach.normalize(),
+                angle: std::f32::consts::PI * next(),
+                width: 0.1 * next(),
+                depth: 0.01 + 0.03 * next(),
+                score: 1.0,
+                object_id: None,
+            };
+            let body = GripperBody::new(&g, &config);
+            let rt = g.rotation().matrix().transpose();
+            let brute = points.iter().any(|p| body.contains(&(rt * (Vector3::new(p[0], p[1], p[2]) - g.center.coords))));
+            assert_eq!(det.collides(&g), brute, "{g:?}");
+            if brute { hits += 1 } else { misses += 1 }
+        }
+        // Both outcomes occur, so the comparison means something.
+        assert!(hits > 100 && misses > 100, "{hits} colliding, {misses} free");
     }
 
     #[test]

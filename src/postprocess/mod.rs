@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::frame::{Frame, SwitchingPolicy};
 use crate::plan::{EventSink, GraspMaps, PlanOutcome, StageEvent, StageTimings};
 use crate::switching::{SwitchingInput, decide};
-use collision::{CollisionConfig, CollisionDetector};
+use collision::{CollisionCloud, CollisionConfig, CollisionDetector};
 use seal::{SealCheck, SealCheckConfig};
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -120,7 +120,11 @@ pub fn finish(
                 g.score >= opts.min_score && g.width.is_finite() && opts.approach_limit.is_none_or(|l| l.allows_parallel(g))
             });
             if opts.collision_check {
-                let detector = CollisionDetector::new(&c.points, config.collision);
+                let cloud = match config.collision.cloud {
+                    CollisionCloud::Input => &frame.points,
+                    CollisionCloud::Sampled => &c.points,
+                };
+                let detector = CollisionDetector::new(cloud, config.collision);
                 c.parallel.retain(|g| !detector.collides(g));
             }
             nms::nms_parallel(

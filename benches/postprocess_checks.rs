@@ -1,13 +1,19 @@
-//! What the cup seal fit (`postprocess::seal`) costs a frame: the embedded default model
-//! plans simulated cell frames (the cell's camera over 6-object test_seen / 5-object
-//! test_novel scenes) with the check on and off, alternating, in the same run. Prints the
-//! median vacuum post-processing stage and the median whole plan of each, and their ratio.
+//! What a post-processing check costs a frame: the embedded default model plans simulated
+//! cell frames (the cell's camera over 6-object test_seen / 5-object test_novel scenes) with
+//! the default configuration and with one check changed, alternating, in the same run.
+//! Prints the median post-processing stage of that check's gripper and the median whole
+//! plan of each, and their ratio.
 //!
-//! cargo bench -p multigrasp --bench seal_check [-- --frames N --repeats N]
+//! `--check seal` (default): the cup seal fit (`postprocess::seal`) on against off.
+//! `--check collision`: the parallel collision check against the whole input cloud (the
+//! default) against only the model's sampled points (`collision.cloud = "sampled"`).
+//!
+//! cargo bench -p multigrasp --bench postprocess_checks [-- --check seal|collision --frames N --repeats N]
 
 use std::time::{Duration, Instant};
 
 use multigrasp::config::Config;
+use multigrasp::postprocess::collision::CollisionCloud;
 use multigrasp::frame::{Frame, PlanOptions, SwitchingPolicy};
 use multigrasp::plan::EventSink;
 use multigrasp::planner::{BatchItem, build_planner};
@@ -20,9 +26,13 @@ use multigrasp_sim::scene::{Scene, SceneConfig, SceneSplit};
 /// The cell's camera (`CellLayout::default()` in `clients/`): 70 cm over the table centre.
 const CAMERA_EYE: [f32; 3] = [0.05, 0.0, 0.70];
 
-fn arg(name: &str, default: usize) -> usize {
+fn arg_str(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned()
+}
+
+fn arg(name: &str, default: usize) -> usize {
+    arg_str(name).and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
 fn frames(n: usize) -> Vec<Frame> {
@@ -60,11 +70,23 @@ fn median(v: &mut [Duration]) -> f64 {
 fn main() {
     let n = arg("--frames", 8);
     let repeats = arg("--repeats", 3);
-    let frames = frames(n);
-    let mean_points = frames.iter().map(|f| f.points.len()).sum::<usize>() / n.max(1);
+    let check = arg_str("--check").unwrap_or_else(|| "seal".into());
     let on = Config::default();
     let mut off = Config::default();
-    off.planner.multigraspnet.postprocess.vacuum_seal.enabled = false;
+    let post = &mut off.planner.multigraspnet.postprocess;
+    let (stage_name, labels) = match check.as_str() {
+        "seal" => {
+            post.vacuum_seal.enabled = false;
+            ("vacuum_postprocess", ["cup seal fit on (default)", "cup seal fit off"])
+        }
+        "collision" => {
+            post.collision.cloud = CollisionCloud::Sampled;
+            ("parallel_postprocess", ["collision check on the input cloud (default)", "on the sampled points"])
+        }
+        other => panic!("--check {other}: expected seal or collision"),
+    };
+    let frames = frames(n);
+    let mean_points = frames.iter().map(|f| f.points.len()).sum::<usize>() / n.max(1);
     let mut planners = [build_planner(&on).expect("planner"), build_planner(&off).expect("planner")];
     let sink = EventSink::disabled();
     let mut stage: [Vec<Duration>; 2] = [Vec::new(), Vec::new()];
@@ -77,23 +99,23 @@ fn main() {
                 let outcome = planner.plan_batch(&[BatchItem { frame, events: &sink }]).pop().expect("one result").expect("plan");
                 let elapsed = t.elapsed();
                 if round == 0 {
-                    kept[i] += outcome.vacuum.len();
+                    kept[i] += if stage_name == "vacuum_postprocess" { outcome.vacuum.len() } else { outcome.parallel.len() };
                     continue; // warm-up round
                 }
                 whole[i].push(elapsed);
-                let vacuum = outcome.timings.stages.iter().filter(|(s, _)| *s == "vacuum_postprocess").map(|(_, d)| *d).sum();
-                stage[i].push(vacuum);
+                let d = outcome.timings.stages.iter().filter(|(s, _)| *s == stage_name).map(|(_, d)| *d).sum();
+                stage[i].push(d);
             }
         }
     }
-    println!("seal check: {n} simulated cell frames ({mean_points} points on average), {repeats} rounds, default model");
-    println!("| cup seal fit | vacuum post-processing, median ms | whole plan, median ms | vacuum grasps kept (all frames) |");
+    println!("{check} check: {n} simulated cell frames ({mean_points} points on average), {repeats} rounds, default model");
+    println!("| configuration | {stage_name}, median ms | whole plan, median ms | grasps kept (all frames) |");
     println!("|---|---|---|---|");
     let mut wholes = [0.0; 2];
-    for (i, name) in ["on (default)", "off"].iter().enumerate() {
+    for (i, name) in labels.iter().enumerate() {
         let s = median(&mut stage[i]);
         wholes[i] = median(&mut whole[i]);
         println!("| {name} | {s:.2} | {:.1} | {} |", wholes[i], kept[i]);
     }
-    println!("whole plan, on / off: {:.3}×", wholes[0] / wholes[1]);
+    println!("whole plan, default / changed: {:.3}×", wholes[0] / wholes[1]);
 }
