@@ -70,8 +70,8 @@ pub struct CellArgs {
     pub switch_after_failures: u32,
     /// Grasps asked of the planner per object and gripper (`RunnerConfig::
     /// max_grasps_per_object`; 0: no cap).
-    #[arg(long)]
-    pub max_grasps_per_object: Option<u32>,
+    #[arg(long, default_value_t = 0)]
+    pub max_grasps_per_object: u32,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -94,7 +94,7 @@ impl CellArgs {
                 defer_failed_parts: self.defer_failed_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
                 defer_leaking_parts: self.defer_leaking_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
                 switch_after_failures: self.switch_after_failures,
-                max_grasps_per_object: self.max_grasps_per_object.unwrap_or(RunnerConfig::default().max_grasps_per_object),
+                max_grasps_per_object: self.max_grasps_per_object,
                 ..RunnerConfig::default()
             },
             progress: !self.quiet,

@@ -13,7 +13,7 @@ use super::metrics::{SceneCounts, Summary, summarize};
 use super::policy::{Ordering, Policy};
 use super::runner::{RunnerConfig, StopReason, clear_table};
 use super::{CellError, PlanSource};
-use crate::sim_arm::{AttemptRecord, SimArmConfig, SimCell};
+use crate::sim_arm::{AttemptRecord, SimArmConfig, SimCell, part_kind};
 
 /// A set of scenes drawn from one split.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -104,9 +104,10 @@ pub struct ExperimentReport {
     pub rows: Vec<RowResult>,
 }
 
-/// A trial's failed attempts counted two ways (`SceneResult::failures`, `failed_parts`).
+/// A trial's failed attempts counted two ways (`SceneResult::failures`, `failed_parts`), and
+/// its objects by kind.
 #[derive(Clone, Debug, Default)]
-pub struct Failures {
+pub struct TrialTally {
     pub by_reason: std::collections::BTreeMap<String, u32>,
     pub by_part: std::collections::BTreeMap<String, u32>,
     /// `SceneResult::left_parts` and `parts`.
@@ -128,10 +129,10 @@ pub async fn run_scene<P: PlanSource>(
     policy: Policy,
     ordering: Ordering,
     seed: u64,
-) -> Result<(SceneCounts, super::runner::TrialLog, Failures), CellError> {
+) -> Result<(SceneCounts, super::runner::TrialLog, TrialTally), CellError> {
     let arm_cfg = SimArmConfig { seed, ..cfg.arm.clone() };
     let kinds: std::collections::BTreeMap<usize, String> =
-        scene.objects.iter().map(|o| (o.instance, format!("{} {:?}", o.model.material.name, o.model.family))).collect();
+        scene.objects.iter().map(|o| (o.instance, part_kind(o))).collect();
     let cell = SimCell::new(scene, cfg.layout.clone(), arm_cfg)?;
     planner.attach_sim(&cell);
     let mut arm = cell.arm();
@@ -165,7 +166,7 @@ pub async fn run_scene<P: PlanSource>(
         tool_changes: log.tool_changes,
         cycle_time_s: log.controller_time.as_secs_f64() + log.planning_time.as_secs_f64(),
     };
-    let mut failures = Failures::default();
+    let mut failures = TrialTally::default();
     for a in &audit.attempts {
         if let (Some(reason), Some(key)) = (&a.failure, failure_key(a)) {
             *failures.by_reason.entry(reason.clone()).or_insert(0) += 1;

@@ -21,7 +21,7 @@ pub enum CellError {
     Robot(#[from] RobotError),
     #[error("planner: {0}")]
     Planner(#[from] ClientError),
-    #[error("planner returned a malformed grasp: {field}: {reason}")]
+    #[error("planner returned a malformed plan: {field}: {reason}")]
     BadGrasp { field: &'static str, reason: String },
     #[error("cell layout: {0}")]
     Layout(String),

@@ -17,7 +17,7 @@ use multigrasp_sim::scene::Scene;
 use nalgebra::{Isometry3, Point3};
 
 pub use config::SimArmConfig;
-pub use world::{AttemptRecord, World, WorldAudit};
+pub use world::{AttemptRecord, World, WorldAudit, part_kind};
 
 use crate::cell::layout::CellLayout;
 use crate::robot::*;

@@ -50,6 +50,12 @@ pub struct WorldAudit {
     pub attempts: Vec<AttemptRecord>,
 }
 
+/// A part's hidden material and family, e.g. "fabric FlatPack": how the failure listing
+/// and the leftovers name parts (ground truth, for metrics only).
+pub fn part_kind(object: &SceneObject) -> String {
+    format!("{} {:?}", object.model.material.name, object.model.family)
+}
+
 /// An object lifted off the table by a gripper.
 struct Held {
     object: SceneObject,
@@ -161,7 +167,7 @@ impl World {
     /// `AttemptRecord::part` of a scene instance.
     fn part_name(&self, instance: Option<usize>) -> Option<String> {
         let object = self.scene.objects.iter().find(|o| Some(o.instance) == instance)?;
-        Some(format!("{} {:?}", object.model.material.name, object.model.family))
+        Some(part_kind(object))
     }
 
     fn true_coupler(&self) -> Isometry3<f64> {
