@@ -74,14 +74,15 @@ fn main() {
     let on = Config::default();
     let mut off = Config::default();
     let post = &mut off.planner.multigraspnet.postprocess;
-    let (stage_name, labels) = match check.as_str() {
+    // The stage timed, whether its gripper is the cup, and the two configurations' names.
+    let (stage_name, vacuum, labels) = match check.as_str() {
         "seal" => {
             post.vacuum_seal.enabled = false;
-            ("vacuum_postprocess", ["cup seal fit on (default)", "cup seal fit off"])
+            ("vacuum_postprocess", true, ["cup seal fit on (default)", "cup seal fit off"])
         }
         "collision" => {
             post.collision.cloud = CollisionCloud::Sampled;
-            ("parallel_postprocess", ["collision check on the input cloud (default)", "on the sampled points"])
+            ("parallel_postprocess", false, ["collision check on the input cloud (default)", "on the sampled points"])
         }
         other => panic!("--check {other}: expected seal or collision"),
     };
@@ -99,7 +100,7 @@ fn main() {
                 let outcome = planner.plan_batch(&[BatchItem { frame, events: &sink }]).pop().expect("one result").expect("plan");
                 let elapsed = t.elapsed();
                 if round == 0 {
-                    kept[i] += if stage_name == "vacuum_postprocess" { outcome.vacuum.len() } else { outcome.parallel.len() };
+                    kept[i] += if vacuum { outcome.vacuum.len() } else { outcome.parallel.len() };
                     continue; // warm-up round
                 }
                 whole[i].push(elapsed);

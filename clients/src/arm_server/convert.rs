@@ -117,20 +117,12 @@ pub fn state_from_pb(s: &pb::RobotState) -> RobotResult<RobotState> {
 }
 
 pub fn points_to_le(points: &[[f32; 3]]) -> Vec<u8> {
-    points.iter().flatten().flat_map(|v| v.to_le_bytes()).collect()
+    crate::planner::pack_xyz(points)
 }
 
 pub fn points_from_le(bytes: &[u8]) -> RobotResult<Vec<[f32; 3]>> {
-    if bytes.len() % 12 != 0 {
-        return Err(RobotError::Comms { reason: format!("cloud of {} bytes is not a multiple of 12", bytes.len()) });
-    }
-    Ok(bytes
-        .chunks_exact(12)
-        .map(|c| {
-            let f = |i: usize| f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]);
-            [f(0), f(4), f(8)]
-        })
-        .collect())
+    crate::planner::unpack_xyz(bytes)
+        .ok_or_else(|| RobotError::Comms { reason: format!("cloud of {} bytes is not a multiple of 12", bytes.len()) })
 }
 
 /// A typed error as a gRPC status (code per the robot.proto header, kind in metadata).

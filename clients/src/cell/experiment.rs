@@ -145,7 +145,10 @@ pub async fn run_scene<P: PlanSource>(
             if tracing::enabled!(tracing::Level::DEBUG) {
                 let mut by_part: std::collections::BTreeMap<String, u32> = std::collections::BTreeMap::new();
                 for (c, i) in cands.iter().zip(&found) {
-                    let part = i.and_then(|i| kinds.get(&i)).map_or("no part".to_string(), |k| format!("{k} #{}", i.unwrap_or(0)));
+                    let part = match i.and_then(|i| kinds.get(&i).map(|k| (i, k))) {
+                        Some((i, k)) => format!("{k} #{i}"),
+                        None => "no part".to_string(),
+                    };
                     *by_part.entry(format!("{} on {part} (planner's {})", c.tool.name(), c.object_id)).or_insert(0) += 1;
                 }
                 tracing::debug!(?by_part, "planned picks");

@@ -317,8 +317,6 @@ where
     let mut leaked: Vec<PickCandidate> = Vec::new();
     let mut options = policy.plan_options(cfg.max_grasps_per_gripper);
     options.max_grasps_per_object = cfg.max_grasps_per_object;
-    // The deferrals tell parts apart by the planner's per-point instance labels.
-    options.return_maps = cfg.defer_failed_parts.is_some() || cfg.defer_leaking_parts.is_some();
     let stop = loop {
         if log.attempts.len() as u32 >= cfg.max_attempts {
             break StopReason::AttemptLimit;
@@ -334,6 +332,13 @@ where
                 vacuum_max_angle: cfg.vacuum_max_tilt.unwrap_or(0.0) as f32,
             });
         }
+        // Misses each deferral must place on the frame's parts (`defer_*`): none, no deferring.
+        let to_place: Vec<(f64, &[PickCandidate])> = [(cfg.defer_failed_parts, failed.as_slice()), (cfg.defer_leaking_parts, leaked.as_slice())]
+            .into_iter()
+            .filter_map(|(radius, misses)| radius.filter(|_| !misses.is_empty()).map(|r| (r, misses)))
+            .collect();
+        // The deferrals tell parts apart by the planner's per-point instance labels.
+        options.return_maps = !to_place.is_empty();
         let asked = Instant::now();
         let plan = planner.plan(&format!("capture-{}", log.captures), log.captures as u64, &points, options.clone()).await?;
         log.planning_time += asked.elapsed();
@@ -351,13 +356,10 @@ where
             _ => None,
         };
         let mut ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
-        if cfg.defer_failed_parts.is_some() || cfg.defer_leaking_parts.is_some() {
+        if !to_place.is_empty() {
             let parts = PartIndex::from_plan(&plan, &frame.camera_to_base)?;
-            if let Some(radius) = cfg.defer_failed_parts {
-                ranked = least_failed_parts(ranked, &parts, &failed, radius);
-            }
-            if let Some(radius) = cfg.defer_leaking_parts {
-                ranked = least_failed_parts(ranked, &parts, &leaked, radius);
+            for (radius, misses) in &to_place {
+                ranked = least_failed_parts(ranked, &parts, misses, *radius);
             }
         }
         let (pick, is_fallback) = match &fallback {
@@ -425,11 +427,10 @@ impl PartIndex {
                     m.instance_le_i32.len()
                 )));
             }
-            let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64;
-            let points = m
-                .points_xyz_le_f32
-                .chunks_exact(12)
-                .map(|b| camera_to_base * Point3::new(f(&b[0..4]), f(&b[4..8]), f(&b[8..12])))
+            let points = crate::planner::unpack_xyz(&m.points_xyz_le_f32)
+                .unwrap_or_default()
+                .into_iter()
+                .map(|[x, y, z]| camera_to_base * Point3::new(x as f64, y as f64, z as f64))
                 .collect();
             let instance = m.instance_le_i32.chunks_exact(4).map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
             return Ok(PartIndex::Labels { points, instance });
