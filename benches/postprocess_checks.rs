@@ -55,6 +55,8 @@ fn frames(n: usize) -> Vec<Frame> {
                 dropped_points: 0,
                 points,
                 camera_to_base: None,
+                camera: None,
+                known_supports: Vec::new(),
                 workspace: None,
                 options,
             }

@@ -49,6 +49,7 @@ fn noop_outcome() -> PlanOutcome {
         switching: Switching { policy: SwitchingPolicy::None, instances: vec![], ranked_picks: vec![] },
         maps: None,
         used_points: 0,
+        safety: Default::default(),
         timings: StageTimings::default(),
     }
 }
@@ -61,6 +62,8 @@ fn tiny_frame() -> Frame {
         input_points: 1,
         dropped_points: 0,
         camera_to_base: None,
+        camera: None,
+        known_supports: Vec::new(),
         workspace: None,
         options: PlanOptions::with_defaults(10),
     }
@@ -145,7 +148,7 @@ async fn end_to_end(max_batch_size: usize, concurrency: usize, frames_per_client
                 let req = pb::PlanRequest {
                     frame_id: format!("c{c}"),
                     sequence: s as u64,
-                    input: Some(pb::plan_request::Input::Cloud(pb::PointCloud { xyz_le_f32: points.as_ref().clone() })),
+                    input: Some(pb::plan_request::Input::Cloud(pb::PointCloud { xyz_le_f32: points.as_ref().clone(), ..Default::default() })),
                     ..Default::default()
                 };
                 let t = Instant::now();

@@ -420,6 +420,8 @@ fn plan(config: Config, args: PlanArgs) -> Result<()> {
         dropped_points: cloud.dropped_non_finite,
         points: cloud.points,
         camera_to_base: None,
+        camera: None,
+        known_supports: Vec::new(),
         workspace: None,
         options: PlanOptions {
             grippers,

@@ -2,6 +2,8 @@
 //! Every value here is in domain units and already satisfies the documented limits.
 
 use multigrasp_geometry::Point;
+use multigrasp_geometry::camera::CameraIntrinsics;
+use multigrasp_geometry::plane::Plane;
 use multigrasp_geometry::depth::{Aabb, CropFrame};
 use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::nalgebra::{Isometry3, Vector3};
@@ -18,6 +20,11 @@ pub struct Frame {
     /// Points dropped because a coordinate was NaN or infinite.
     pub dropped_points: usize,
     pub camera_to_base: Option<Isometry3<f32>>,
+    /// The pinhole camera the points came from, when known (always for a depth image): the
+    /// free-space check then uses its pixel grid.
+    pub camera: Option<CameraIntrinsics>,
+    /// Known support surfaces from the request, camera frame, each facing the camera.
+    pub known_supports: Vec<Plane>,
     pub workspace: Option<Workspace>,
     pub options: PlanOptions,
 }

@@ -7,6 +7,8 @@ use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
 use tokio::sync::mpsc::UnboundedSender;
 
 use crate::frame::SwitchingPolicy;
+use crate::postprocess::safety::Rejections;
+use crate::postprocess::support::Supports;
 
 /// Per-point maps over the points the planner used.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -18,6 +20,8 @@ pub struct GraspMaps {
     /// Switching mask: the gripper chosen for the point's object, `None` for background.
     pub gripper: Vec<Option<GripperKind>>,
     pub instance: Vec<Option<u32>>,
+    /// The support each point belongs to (index into `SafetyReport::supports`), if any.
+    pub support: Vec<Option<u8>>,
 }
 
 /// The gripper chosen for one object instance.
@@ -109,7 +113,17 @@ pub struct PlanOutcome {
     pub maps: Option<GraspMaps>,
     /// Points the planner used (after crop and sampling).
     pub used_points: usize,
+    /// The supports used and the grasps the safety checks rejected.
+    pub safety: SafetyReport,
     pub timings: StageTimings,
+}
+
+/// What the model-free safety checks used and did for one frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SafetyReport {
+    pub supports: Supports,
+    pub parallel: Rejections,
+    pub vacuum: Rejections,
 }
 
 /// Partial results a planner publishes as soon as they are ready (for the streaming `Plan`

@@ -9,6 +9,7 @@ use anyhow::{Context, Result, bail};
 use futures::StreamExt;
 use multigrasp_clients::planner::{ClientError, PlannerClient, cloud_request, grasps};
 use multigrasp_geometry::Point;
+use multigrasp_geometry::camera::CameraIntrinsics;
 use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_proto::v1 as pb;
 use multigrasp_sim::camera::CameraKind;
@@ -33,6 +34,8 @@ pub(crate) struct View {
     pub points: Vec<Point>,
     /// Per point, the label image's value: library object id + 1, 0 for table and background.
     pub labels: Vec<u8>,
+    /// The camera that took the view.
+    pub camera: CameraIntrinsics,
 }
 
 impl View {
@@ -55,7 +58,7 @@ pub(crate) fn views<'a>(ds: &'a Dataset, splits: &'a [SceneSplit], camera: Camer
         let config = DepthConfig { units_per_metre: fd.meta.factor_depth as f64, ..DepthConfig::default() };
         let (points, pixels) = depth_to_cloud(&fd.depth_mm, &intrinsics, &config)?.valid_points();
         let labels = pixels.iter().map(|&i| fd.label.get(i as usize).copied().unwrap_or(0)).collect();
-        Ok(View { scene, view, points, labels })
+        Ok(View { scene, view, points, labels, camera: fd.meta.intrinsics })
     }))
 }
 
@@ -88,6 +91,8 @@ pub fn predict_dataset(
                 dropped_points: 0,
                 points: v.points,
                 camera_to_base: None,
+                camera: Some(v.camera),
+                known_supports: Vec::new(),
                 workspace: None,
                 options,
             };
@@ -156,7 +161,14 @@ pub async fn predict_dataset_via_server(
                     continue;
                 }
                 let id = v.frame_id();
-                let req = cloud_request(&id, sequence as u64, &v.points, wire_options());
+                let mut req = cloud_request(&id, sequence as u64, &v.points, wire_options());
+                // The camera goes with the cloud, so the server's free-space check uses the
+                // same pixel grid as in-process.
+                if let Some(pb::plan_request::Input::Cloud(c)) = req.input.as_mut() {
+                    let k = v.camera;
+                    c.intrinsics = Some(pb::CameraIntrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy });
+                    (c.image_width, c.image_height) = (k.width, k.height);
+                }
                 if key_tx.send((v.scene, v.view, id)).is_err() || req_tx.blocking_send(req).is_err() {
                     bail!("the answer side stopped early");
                 }

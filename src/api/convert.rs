@@ -2,6 +2,8 @@
 //! `Frame`s (every error names the field), outcomes are encoded into proto answers.
 
 use multigrasp_geometry::Point;
+use multigrasp_geometry::camera::CameraIntrinsics;
+use multigrasp_geometry::plane::Plane;
 use multigrasp_geometry::depth::{Aabb, CropFrame, DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
@@ -13,6 +15,8 @@ use crate::error::PlanError;
 use crate::frame::{ApproachLimit, Frame, GripperSet, PlanOptions, SwitchingPolicy, Workspace};
 use crate::plan::{GraspMaps, InstanceDecision, Pick, PlanOutcome, Switching};
 use crate::planner::PlannerInfo;
+use crate::postprocess::safety::Rejections;
+use crate::postprocess::support::{SupportSource, Supports};
 
 const XYZ_BYTES: usize = 12;
 
@@ -27,10 +31,17 @@ pub fn frame_from_request(req: pb::PlanRequest, limits: &Limits, planner: &Plann
     let camera_to_base = req.camera_to_base.as_ref().map(|p| pose("camera_to_base", p)).transpose()?;
     let workspace = req.workspace.as_ref().map(|w| workspace(w, camera_to_base.as_ref())).transpose()?;
     let options = options(req.options.as_ref(), limits, planner)?;
-    let ((points, input_points), field) = match req.input {
+    let known_supports = known_supports(&req.known_supports, camera_to_base.as_ref())?;
+    let ((points, input_points), field, camera) = match req.input {
         None => return Err(PlanError::invalid("input", "exactly one of `cloud` or `depth` must be set")),
-        Some(pb::plan_request::Input::Cloud(c)) => (cloud_points(&c.xyz_le_f32, limits)?, "cloud.xyz_le_f32"),
-        Some(pb::plan_request::Input::Depth(d)) => (depth_points(&d, limits)?, "depth.depth_le_u16"),
+        Some(pb::plan_request::Input::Cloud(c)) => {
+            let camera = cloud_camera(&c)?;
+            (cloud_points(&c.xyz_le_f32, limits)?, "cloud.xyz_le_f32", camera)
+        }
+        Some(pb::plan_request::Input::Depth(d)) => {
+            let (points, camera) = depth_points(&d, limits)?;
+            (points, "depth.depth_le_u16", Some(camera))
+        }
     };
     let dropped_points = input_points - points.len();
     if points.len() < limits.min_points as usize {
@@ -51,9 +62,85 @@ pub fn frame_from_request(req: pb::PlanRequest, limits: &Limits, planner: &Plann
         input_points,
         dropped_points,
         camera_to_base,
+        camera,
+        known_supports,
         workspace,
         options,
     })
+}
+
+/// Most known supports a request may carry (a bin's floor and four walls, and some more).
+const MAX_KNOWN_SUPPORTS: usize = 8;
+
+/// The request's known supports, moved from the base frame into the camera frame.
+fn known_supports(planes: &[pb::SupportPlane], camera_to_base: Option<&Isometry3<f32>>) -> Result<Vec<Plane>, PlanError> {
+    if planes.is_empty() {
+        return Ok(Vec::new());
+    }
+    if planes.len() > MAX_KNOWN_SUPPORTS {
+        return Err(PlanError::invalid(
+            "known_supports",
+            format!("{} planes; at most {MAX_KNOWN_SUPPORTS} allowed", planes.len()),
+        ));
+    }
+    let Some(camera_to_base) = camera_to_base else {
+        return Err(PlanError::invalid("known_supports", "known supports are in the base frame and need camera_to_base"));
+    };
+    let base_to_camera = camera_to_base.inverse();
+    planes
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let field = format!("known_supports[{i}]");
+            let normal = vec3(&format!("{field}.normal"), p.normal.as_ref())?;
+            let plane = Plane::new(normal, p.offset).ok_or_else(|| {
+                PlanError::invalid(format!("{field}.normal"), "must be non-zero, with a finite offset")
+            })?;
+            let in_camera = plane.transformed(&base_to_camera);
+            // The camera must see the free side: a support facing away from it means a
+            // flipped normal or a wrong camera_to_base.
+            if !(in_camera.offset > 0.0) {
+                return Err(PlanError::invalid(
+                    field,
+                    format!("the camera is {:.3} m below this support: its normal must point to the side the camera is on", -in_camera.offset),
+                ));
+            }
+            Ok(in_camera)
+        })
+        .collect()
+}
+
+/// The pinhole camera of a cloud, when the request names one.
+fn cloud_camera(c: &pb::PointCloud) -> Result<Option<CameraIntrinsics>, PlanError> {
+    let Some(k) = c.intrinsics.as_ref() else {
+        if c.image_width != 0 || c.image_height != 0 {
+            return Err(PlanError::invalid("cloud.intrinsics", "must be set when image_width or image_height is"));
+        }
+        return Ok(None);
+    };
+    if c.image_width == 0 {
+        return Err(PlanError::invalid("cloud.image_width", "must be > 0 when intrinsics are set"));
+    }
+    if c.image_height == 0 {
+        return Err(PlanError::invalid("cloud.image_height", "must be > 0 when intrinsics are set"));
+    }
+    intrinsics("cloud.intrinsics", k)?;
+    Ok(Some(CameraIntrinsics { width: c.image_width, height: c.image_height, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy }))
+}
+
+/// Checks pinhole intrinsics: finite positive focal lengths, a finite principal point.
+fn intrinsics(field: &str, k: &pb::CameraIntrinsics) -> Result<(), PlanError> {
+    for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(PlanError::invalid(format!("{field}.{name}"), format!("{v} must be finite and > 0")));
+        }
+    }
+    for (name, v) in [("cx", k.cx), ("cy", k.cy)] {
+        if !v.is_finite() {
+            return Err(PlanError::invalid(format!("{field}.{name}"), format!("{v} must be finite")));
+        }
+    }
+    Ok(())
 }
 
 /// Parses packed little-endian xyz f32, dropping non-finite points.
@@ -81,7 +168,7 @@ fn cloud_points(bytes: &[u8], limits: &Limits) -> Result<(Vec<Point>, usize), Pl
     Ok((points, n))
 }
 
-fn depth_points(d: &pb::DepthImage, limits: &Limits) -> Result<(Vec<Point>, usize), PlanError> {
+fn depth_points(d: &pb::DepthImage, limits: &Limits) -> Result<((Vec<Point>, usize), CameraIntrinsics), PlanError> {
     if d.width == 0 {
         return Err(PlanError::invalid("depth.width", "must be > 0"));
     }
@@ -108,16 +195,7 @@ fn depth_points(d: &pb::DepthImage, limits: &Limits) -> Result<(Vec<Point>, usiz
         ));
     }
     let k = d.intrinsics.as_ref().ok_or_else(|| PlanError::invalid("depth.intrinsics", "must be set"))?;
-    for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(PlanError::invalid(format!("depth.intrinsics.{name}"), format!("{v} must be finite and > 0")));
-        }
-    }
-    for (name, v) in [("cx", k.cx), ("cy", k.cy)] {
-        if !v.is_finite() {
-            return Err(PlanError::invalid(format!("depth.intrinsics.{name}"), format!("{v} must be finite")));
-        }
-    }
+    intrinsics("depth.intrinsics", k)?;
     if !(d.depth_scale.is_finite() && d.depth_scale > 0.0) {
         return Err(PlanError::invalid(
             "depth.depth_scale",
@@ -136,7 +214,8 @@ fn depth_points(d: &pb::DepthImage, limits: &Limits) -> Result<(Vec<Point>, usiz
     let config = DepthConfig { units_per_metre: d.depth_scale as f64, ..DepthConfig::default() };
     let cloud = depth_to_cloud(&raw, &intrinsics, &config).map_err(|e| PlanError::invalid("depth", e.to_string()))?;
     let (points, _) = cloud.valid_points();
-    Ok((points, pixels as usize))
+    let camera = CameraIntrinsics { width: d.width, height: d.height, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy };
+    Ok(((points, pixels as usize), camera))
 }
 
 fn vec3(field: &str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, PlanError> {
@@ -326,6 +405,36 @@ pub fn maps(m: &GraspMaps) -> pb::GraspMaps {
             })
             .collect(),
         instance_le_i32: m.instance.iter().flat_map(|i| object_id_to_wire(*i).to_le_bytes()).collect(),
+        support_u8: m.support.iter().map(|s| s.map_or(0, |k| k.saturating_add(1))).collect(),
+    }
+}
+
+fn support_report(s: &Supports) -> pb::SupportReport {
+    let source = match s.source {
+        SupportSource::None => pb::SupportSource::None,
+        SupportSource::Estimated => pb::SupportSource::Estimated,
+        SupportSource::Given => pb::SupportSource::Given,
+    };
+    pb::SupportReport {
+        source: source as i32,
+        surfaces: s
+            .planes
+            .iter()
+            .map(|f| pb::SupportSurface {
+                normal: Some(pb::Vec3 { x: f.plane.normal.x, y: f.plane.normal.y, z: f.plane.normal.z }),
+                offset: f.plane.offset,
+                inliers: f.inliers as u32,
+            })
+            .collect(),
+    }
+}
+
+fn rejections(r: &Rejections) -> pb::SafetyRejections {
+    pb::SafetyRejections {
+        below_support: r.below_support,
+        behind_surface: r.behind_surface,
+        on_support: r.on_support,
+        empty_jaws: r.empty_jaws,
     }
 }
 
@@ -375,6 +484,9 @@ pub fn summary(frame: &Frame, outcome: &PlanOutcome, facts: &SummaryFacts<'_>) -
             .map(|(s, d)| pb::StageTiming { stage: (*s).to_string(), ms: d.as_secs_f32() * 1e3 })
             .collect(),
         planner: facts.planner.to_string(),
+        support: Some(support_report(&outcome.safety.supports)),
+        parallel_rejected: Some(rejections(&outcome.safety.parallel)),
+        vacuum_rejected: Some(rejections(&outcome.safety.vacuum)),
     }
 }
 

@@ -85,6 +85,7 @@ fn empty_outcome() -> PlanOutcome {
         },
         maps: None,
         used_points: 0,
+        safety: Default::default(),
         timings: StageTimings::default(),
     }
 }
@@ -97,6 +98,8 @@ fn frame(id: &str) -> Frame {
         input_points: 1,
         dropped_points: 0,
         camera_to_base: None,
+        camera: None,
+        known_supports: Vec::new(),
         workspace: None,
         options: PlanOptions::with_defaults(10),
     }

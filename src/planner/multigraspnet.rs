@@ -17,6 +17,7 @@ use crate::frame::SwitchingPolicy;
 use crate::plan::{PlanOutcome, StageTimings};
 use crate::planner::prepare::crop_and_sample;
 use crate::planner::{BatchItem, Planner, PlannerInfo};
+use crate::postprocess::support::Supports;
 use crate::postprocess::{FrameCandidates, PostprocessConfig, finish};
 
 /// The default model, trained by `multigrasp train --config configs/train/default.toml` and
@@ -150,25 +151,44 @@ impl Planner for MultiGraspNetPlanner {
                         let t = &mut timings[*i];
                         t.stages.push(("model", inference));
                         let points: Vec<Point> = pts.iter().map(|p| [p.x, p.y, p.z]).collect();
-                        let instance = match t.time("instances", || self.instances(&points, &out.objectness)) {
+                        let frame = batch[*i].frame;
+                        let supports = t.time("support", || {
+                            Supports::of_frame(&points, &frame.known_supports, &self.config.postprocess.support)
+                        });
+                        let instance = match t.time("instances", || self.instances(&points, &out.objectness, &supports)) {
                             Ok(v) => v,
                             Err(e) => {
                                 results[*i] = Some(Err(e));
                                 continue;
                             }
                         };
-                        let mut parallel = out.parallel;
-                        for (g, &s) in parallel.iter_mut().zip(&out.parallel_seeds) {
-                            g.object_id = instance.get(s as usize).copied().flatten();
-                        }
-                        let mut vacuum = out.vacuum;
-                        for (g, &s) in vacuum.iter_mut().zip(&out.vacuum_seeds) {
-                            g.object_id = instance.get(s as usize).copied().flatten();
-                        }
+                        // Grasps seeded on a support are the model planning on the table.
+                        let on_support = |s: u32| points.get(s as usize).is_some_and(|p| supports.holds_point(p));
+                        let parallel: Vec<_> = out
+                            .parallel
+                            .into_iter()
+                            .zip(&out.parallel_seeds)
+                            .filter(|(_, s)| !on_support(**s))
+                            .map(|(mut g, &s)| {
+                                g.object_id = instance.get(s as usize).copied().flatten();
+                                g
+                            })
+                            .collect();
+                        let vacuum: Vec<_> = out
+                            .vacuum
+                            .into_iter()
+                            .zip(&out.vacuum_seeds)
+                            .filter(|(_, s)| !on_support(**s))
+                            .map(|(mut g, &s)| {
+                                g.object_id = instance.get(s as usize).copied().flatten();
+                                g
+                            })
+                            .collect();
                         let candidates = FrameCandidates {
                             points,
                             instance,
                             selector: Some(out.selector),
+                            supports,
                             parallel,
                             vacuum,
                             objectness: out.objectness,
@@ -196,10 +216,13 @@ impl Planner for MultiGraspNetPlanner {
 }
 
 impl MultiGraspNetPlanner {
-    /// Instance of each point: Euclidean clusters of the objectness-positive points.
-    fn instances(&self, points: &[Point], objectness: &[f32]) -> Result<Vec<Option<u32>>, PlanError> {
+    /// Instance of each point: Euclidean clusters of the objectness-positive points that
+    /// belong to no support (a model-free mask after objectness: a model that misreads the
+    /// table as an object cannot plan on it).
+    fn instances(&self, points: &[Point], objectness: &[f32], supports: &Supports) -> Result<Vec<Option<u32>>, PlanError> {
         let object_idx: Vec<usize> = (0..points.len())
             .filter(|&i| objectness.get(i).is_some_and(|o| *o > self.config.objectness_threshold))
+            .filter(|&i| !supports.holds_point(&points[i]))
             .collect();
         let mut instance = vec![None; points.len()];
         if object_idx.is_empty() {

@@ -6,12 +6,14 @@
 //! observed point inside the gripper rejects the grasp).
 
 use multigrasp_geometry::Point;
-use multigrasp_geometry::grasp::{PARALLEL_GRASP_HEIGHT, ParallelGrasp};
+use multigrasp_geometry::grasp::ParallelGrasp;
+use multigrasp_geometry::gripper::JawGeometry;
 use multigrasp_geometry::nalgebra::Vector3;
 use multigrasp_geometry::neighbors::KdTree;
 use serde::{Deserialize, Serialize};
 
-/// Gripper geometry and thresholds. Finger and corridor sizes are GSNet's; the scene voxel
+/// Thresholds of the check; the gripper's dimensions are the shared `GripperGeometry`
+/// (GSNet's finger sizes by default). The corridor length is GSNet's; the scene voxel
 /// (5 mm) and the threshold (any point) are stricter than GSNet's 1 cm and 1 % of the
 /// gripper volume, which were tuned on GraspNet-1Billion's noisy real clouds: with GSNet's
 /// values 69 % of the default model's scored test_seen grasps hit something in the
@@ -22,8 +24,6 @@ use serde::{Deserialize, Serialize};
 pub struct CollisionConfig {
     /// Scene downsampling voxel, metres.
     pub voxel_size_m: f32,
-    pub finger_width_m: f32,
-    pub finger_length_m: f32,
     /// Length of the corridor behind the palm swept while approaching, metres.
     pub approach_distance_m: f32,
     /// Colliding share of the gripper volume (in voxels) above which a grasp is rejected.
@@ -50,8 +50,6 @@ impl Default for CollisionConfig {
     fn default() -> Self {
         CollisionConfig {
             voxel_size_m: 0.005,
-            finger_width_m: 0.01,
-            finger_length_m: 0.06,
             approach_distance_m: 0.05,
             collision_threshold: 0.0,
             cloud: CollisionCloud::Input,
@@ -62,15 +60,16 @@ impl Default for CollisionConfig {
 /// The downsampled scene, indexed once per frame and queried per grasp.
 pub struct CollisionDetector {
     config: CollisionConfig,
+    jaw: JawGeometry,
     points: Vec<Point>,
     tree: Option<KdTree>,
 }
 
 impl CollisionDetector {
-    pub fn new(scene: &[Point], config: CollisionConfig) -> Self {
+    pub fn new(scene: &[Point], config: CollisionConfig, jaw: JawGeometry) -> Self {
         let points = voxel_downsample(scene, config.voxel_size_m);
         let tree = KdTree::new(&points).ok();
-        CollisionDetector { config, points, tree }
+        CollisionDetector { config, jaw, points, tree }
     }
 
     /// Whether `g` collides with the scene.
@@ -79,7 +78,7 @@ impl CollisionDetector {
             return false;
         };
         let c = &self.config;
-        let body = GripperBody::new(g, c);
+        let body = GripperBody::new(g, c, &self.jaw);
         let r = g.rotation();
         let rt = r.matrix().transpose();
         // The query ball is centred on the body's extent along the approach (not on the grasp
@@ -96,7 +95,7 @@ impl CollisionDetector {
             // A non-finite grasp cannot be checked: treat it as colliding.
             return true;
         }
-        inside as f32 / (body.volume_voxels(g, c) + 1e-6) > c.collision_threshold
+        inside as f32 / (body.volume_voxels(c.voxel_size_m) + 1e-6) > c.collision_threshold
     }
 }
 
@@ -109,23 +108,23 @@ struct GripperBody {
     outer: f32,
     half_h: f32,
     finger_length: f32,
-    finger_width: f32,
+    palm_thickness: f32,
     /// Back of the approach corridor.
     x_back: f32,
     half_len: f32,
 }
 
 impl GripperBody {
-    fn new(g: &ParallelGrasp, c: &CollisionConfig) -> Self {
+    fn new(g: &ParallelGrasp, c: &CollisionConfig, jaw: &JawGeometry) -> Self {
         let half_w = g.width * 0.5;
-        let x_back = g.depth - c.finger_length_m - c.finger_width_m - c.approach_distance_m;
+        let x_back = g.depth - jaw.finger_length_m - jaw.palm_thickness_m - c.approach_distance_m;
         GripperBody {
             depth: g.depth,
             half_w,
-            outer: half_w + c.finger_width_m,
-            half_h: PARALLEL_GRASP_HEIGHT * 0.5,
-            finger_length: c.finger_length_m,
-            finger_width: c.finger_width_m,
+            outer: half_w + jaw.finger_width_m,
+            half_h: jaw.finger_height_m * 0.5,
+            finger_length: jaw.finger_length_m,
+            palm_thickness: jaw.palm_thickness_m,
             x_back,
             half_len: 0.5 * (g.depth - x_back),
         }
@@ -145,19 +144,20 @@ impl GripperBody {
         let finger_x = x > self.depth - self.finger_length && x < self.depth;
         let in_finger = finger_x && (y < -self.half_w || y > self.half_w);
         let palm_x0 = self.depth - self.finger_length;
-        let in_bottom = x <= palm_x0 && x > palm_x0 - self.finger_width;
-        let in_shift = x <= palm_x0 - self.finger_width && x > self.x_back;
+        let in_bottom = x <= palm_x0 && x > palm_x0 - self.palm_thickness;
+        let in_shift = x <= palm_x0 - self.palm_thickness && x > self.x_back;
         in_finger || in_bottom || in_shift
     }
 
     /// The three boxes' volume in scene voxels.
-    fn volume_voxels(&self, g: &ParallelGrasp, c: &CollisionConfig) -> f32 {
-        let v3 = c.voxel_size_m.powi(3);
-        let h = PARALLEL_GRASP_HEIGHT;
-        let fingers = 2.0 * h * c.finger_length_m * c.finger_width_m;
-        let bottom = h * (g.width + 2.0 * c.finger_width_m) * c.finger_width_m;
-        let shifting = h * (g.width + 2.0 * c.finger_width_m) * c.approach_distance_m;
-        (fingers + bottom + shifting) / v3
+    fn volume_voxels(&self, voxel_size_m: f32) -> f32 {
+        let h = 2.0 * self.half_h;
+        let finger_width = self.outer - self.half_w;
+        let fingers = 2.0 * h * self.finger_length * finger_width;
+        let across = 2.0 * h * self.outer;
+        let bottom = across * self.palm_thickness;
+        let shifting = across * (self.depth - self.finger_length - self.palm_thickness - self.x_back);
+        (fingers + bottom + shifting) / voxel_size_m.powi(3)
     }
 }
 
@@ -212,14 +212,14 @@ mod tests {
 
     #[test]
     fn fingers_pushed_into_the_table_collide() {
-        let det = CollisionDetector::new(&table(), CollisionConfig::default());
+        let det = CollisionDetector::new(&table(), CollisionConfig::default(), JawGeometry::default());
         // Fingertips reach z = 0.58 + 0.04 = 0.62, 2 cm into the table.
         assert!(det.collides(&top_down(0.58, 0.04)));
     }
 
     #[test]
     fn a_grasp_above_the_table_is_free() {
-        let det = CollisionDetector::new(&table(), CollisionConfig::default());
+        let det = CollisionDetector::new(&table(), CollisionConfig::default(), JawGeometry::default());
         // Fingertips at z = 0.5 + 0.02 = 0.52, 8 cm above the table.
         assert!(!det.collides(&top_down(0.5, 0.02)));
     }
@@ -233,7 +233,7 @@ mod tests {
                 pts.push([-0.0495 + i as f32 * 0.001, -0.0095 + j as f32 * 0.001, 0.52]);
             }
         }
-        let det = CollisionDetector::new(&pts, CollisionConfig::default());
+        let det = CollisionDetector::new(&pts, CollisionConfig::default(), JawGeometry::default());
         let mut g = top_down(0.51, 0.02);
         g.angle = 0.0;
         // Closing axis must be along y for the bar to sit between the fingers.
@@ -255,7 +255,7 @@ mod tests {
         };
         let points: Vec<Point> = (0..300).map(|_| [0.3 * next() - 0.15, 0.3 * next() - 0.15, 0.45 + 0.3 * next()]).collect();
         let config = CollisionConfig { voxel_size_m: 1e-4, ..CollisionConfig::default() };
-        let det = CollisionDetector::new(&points, config);
+        let det = CollisionDetector::new(&points, config, JawGeometry::default());
         assert_eq!(det.points.len(), points.len());
         let (mut hits, mut misses) = (0, 0);
         for _ in 0..1_000 {
@@ -269,7 +269,7 @@ mod tests {
                 score: 1.0,
                 object_id: None,
             };
-            let body = GripperBody::new(&g, &config);
+            let body = GripperBody::new(&g, &config, &JawGeometry::default());
             let rt = g.rotation().matrix().transpose();
             let brute = points.iter().any(|p| body.contains(&(rt * (Vector3::new(p[0], p[1], p[2]) - g.center.coords))));
             assert_eq!(det.collides(&g), brute, "{g:?}");
@@ -281,7 +281,7 @@ mod tests {
 
     #[test]
     fn empty_scene_never_collides() {
-        let det = CollisionDetector::new(&[], CollisionConfig::default());
+        let det = CollisionDetector::new(&[], CollisionConfig::default(), JawGeometry::default());
         assert!(!det.collides(&top_down(0.5, 0.02)));
     }
 }

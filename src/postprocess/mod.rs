@@ -1,19 +1,25 @@
 //! Grasp post-processing shared by every planner: score filter, model-free collision check,
-//! NMS, top-k, object assignment, the switching strategy and the per-point switching mask.
+//! support and free-space safety, NMS, top-k, object assignment, the switching strategy and
+//! the per-point switching mask.
 
 pub mod collision;
 pub mod nms;
+pub mod safety;
 pub mod seal;
+pub mod support;
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
+use multigrasp_geometry::gripper::GripperGeometry;
 use serde::{Deserialize, Serialize};
 
 use crate::frame::{Frame, SwitchingPolicy};
-use crate::plan::{EventSink, GraspMaps, PlanOutcome, StageEvent, StageTimings};
+use crate::plan::{EventSink, GraspMaps, PlanOutcome, SafetyReport, StageEvent, StageTimings};
 use crate::switching::{SwitchingInput, decide};
 use collision::{CollisionCloud, CollisionConfig, CollisionDetector};
+use safety::{FreeSpaceConfig, SafetyCheck};
 use seal::{SealCheck, SealCheckConfig};
+use support::{SupportConfig, Supports};
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -26,6 +32,12 @@ pub struct PostprocessConfig {
     pub collision: CollisionConfig,
     /// Model-free cup fit of vacuum grasps on the observed cloud (`seal.rs`).
     pub vacuum_seal: SealCheckConfig,
+    /// The end-effectors' dimensions, read by every check here.
+    pub gripper: GripperGeometry,
+    /// Support surfaces (`support.rs`).
+    pub support: SupportConfig,
+    /// Unseen space and supports against the gripper's parts (`safety.rs`).
+    pub free_space: FreeSpaceConfig,
 }
 
 impl Default for PostprocessConfig {
@@ -36,6 +48,9 @@ impl Default for PostprocessConfig {
             vacuum_nms_translation_m: 0.02,
             collision: CollisionConfig::default(),
             vacuum_seal: SealCheckConfig::default(),
+            gripper: GripperGeometry::default(),
+            support: SupportConfig::default(),
+            free_space: FreeSpaceConfig::default(),
         }
     }
 }
@@ -65,11 +80,12 @@ impl PostprocessConfig {
         positive("vacuum_nms_translation_m", self.vacuum_nms_translation_m)?;
         let c = &self.collision;
         positive("collision.voxel_size_m", c.voxel_size_m)?;
-        positive("collision.finger_width_m", c.finger_width_m)?;
-        positive("collision.finger_length_m", c.finger_length_m)?;
         within("collision.approach_distance_m", c.approach_distance_m, 0.0, f32::MAX)?;
         within("collision.collision_threshold", c.collision_threshold, 0.0, 1.0)?;
-        self.vacuum_seal.validate()
+        self.gripper.validate()?;
+        self.support.validate()?;
+        self.free_space.validate()?;
+        self.vacuum_seal.validate(&self.gripper.cup)
     }
 }
 
@@ -81,6 +97,9 @@ pub struct FrameCandidates {
     pub instance: Vec<Option<u32>>,
     /// Per-point selector probabilities, for planners with a selector head.
     pub selector: Option<Vec<[f32; 3]>>,
+    /// The frame's support surfaces (the planner found them in `points`, or the request
+    /// gave them); their points carry no instance.
+    pub supports: Supports,
     pub parallel: Vec<ParallelGrasp>,
     pub vacuum: Vec<VacuumGrasp>,
     /// Per-point maps, filled by the planner (objectness, graspness); the switching mask is
@@ -101,42 +120,65 @@ pub fn finish(
 ) -> PlanOutcome {
     let opts = &frame.options;
     let limit = nms::TopK { total: opts.max_grasps_per_gripper, per_object: opts.max_grasps_per_object };
-    let vacuum = if opts.grippers.vacuum {
-        timings.time("vacuum_postprocess", || {
-            c.vacuum.retain(|g| g.score >= opts.min_score && opts.approach_limit.is_none_or(|l| l.allows_vacuum(g)));
-            if config.vacuum_seal.enabled && !c.vacuum.is_empty() {
-                let check = SealCheck::new(&frame.points, &c.vacuum, config.vacuum_seal);
-                nms::nms_vacuum_accepting(&c.vacuum, config.vacuum_nms_translation_m, limit, |g| check.fits(g))
-            } else {
-                nms::nms_vacuum(&c.vacuum, config.vacuum_nms_translation_m, limit)
+    // Support points are never an object, whatever the planner made of them.
+    if !c.supports.is_empty() {
+        for (p, id) in c.points.iter().zip(c.instance.iter_mut()) {
+            if c.supports.holds_point(p) {
+                *id = None;
             }
-        })
+        }
+    }
+    let mut safety = timings.time("free_space", || SafetyCheck::new(frame, &c.points, &c.supports, config.free_space, config.gripper));
+    let mut checked = safety.elapsed;
+    let vacuum = if opts.grippers.vacuum {
+        let start = std::time::Instant::now();
+        c.vacuum.retain(|g| g.score >= opts.min_score && opts.approach_limit.is_none_or(|l| l.allows_vacuum(g)));
+        let kept = if config.vacuum_seal.enabled && !c.vacuum.is_empty() {
+            let check = SealCheck::new(&frame.points, &c.vacuum, config.vacuum_seal, &config.gripper.cup);
+            nms::nms_vacuum_accepting(&c.vacuum, config.vacuum_nms_translation_m, limit, |g| {
+                safety.accept_vacuum(g) && check.fits(g)
+            })
+        } else {
+            nms::nms_vacuum_accepting(&c.vacuum, config.vacuum_nms_translation_m, limit, |g| safety.accept_vacuum(g))
+        };
+        timings.stages.push(("vacuum_postprocess", start.elapsed().saturating_sub(safety.elapsed - checked)));
+        checked = safety.elapsed;
+        kept
     } else {
         Vec::new()
     };
     let parallel = if opts.grippers.parallel {
-        timings.time("parallel_postprocess", || {
-            c.parallel.retain(|g| {
-                g.score >= opts.min_score && g.width.is_finite() && opts.approach_limit.is_none_or(|l| l.allows_parallel(g))
-            });
-            if opts.collision_check {
-                let cloud = match config.collision.cloud {
-                    CollisionCloud::Input => &frame.points,
-                    CollisionCloud::Sampled => &c.points,
-                };
-                let detector = CollisionDetector::new(cloud, config.collision);
-                c.parallel.retain(|g| !detector.collides(g));
-            }
-            nms::nms_parallel(
-                &c.parallel,
-                config.parallel_nms_translation_m,
-                config.parallel_nms_rotation_deg.to_radians(),
-                limit,
-            )
-        })
+        let start = std::time::Instant::now();
+        c.parallel.retain(|g| {
+            g.score >= opts.min_score && g.width.is_finite() && opts.approach_limit.is_none_or(|l| l.allows_parallel(g))
+        });
+        if opts.collision_check {
+            let cloud = match config.collision.cloud {
+                CollisionCloud::Input => &frame.points,
+                CollisionCloud::Sampled => &c.points,
+            };
+            let detector = CollisionDetector::new(cloud, config.collision, config.gripper.jaw);
+            c.parallel.retain(|g| !detector.collides(g));
+        }
+        let kept = nms::nms_parallel_accepting(
+            &c.parallel,
+            config.parallel_nms_translation_m,
+            config.parallel_nms_rotation_deg.to_radians(),
+            limit,
+            |g| safety.accept_parallel(g),
+        );
+        timings.stages.push(("parallel_postprocess", start.elapsed().saturating_sub(safety.elapsed - checked)));
+        kept
     } else {
         Vec::new()
     };
+    // The free-space stage holds the check's set-up and every grasp it judged; the
+    // post-processing stages above exclude it.
+    if let Some((_, d)) = timings.stages.iter_mut().find(|(s, _)| *s == "free_space") {
+        *d = safety.elapsed;
+    }
+    let safety_report = SafetyReport { parallel: safety.parallel, vacuum: safety.vacuum, ..SafetyReport::default() };
+    drop(safety);
     let policy = opts.switching.unwrap_or(default_policy);
     let switching = timings.time("switching", || {
         decide(&SwitchingInput {
@@ -158,12 +200,13 @@ pub fn finish(
             .map(|id| id.and_then(|id| chosen.get(&id).copied()))
             .collect();
         GraspMaps {
-            points: std::mem::take(&mut c.points),
             objectness: std::mem::take(&mut c.objectness),
             parallel_graspness: std::mem::take(&mut c.parallel_graspness),
             vacuum_graspness: std::mem::take(&mut c.vacuum_graspness),
             gripper,
+            support: c.supports.labels(&c.points),
             instance: std::mem::take(&mut c.instance),
+            points: std::mem::take(&mut c.points),
         }
     });
     if let Some(m) = &maps {
@@ -182,6 +225,7 @@ pub fn finish(
         switching,
         maps,
         used_points,
+        safety: SafetyReport { supports: c.supports, ..safety_report },
         timings: std::mem::take(timings),
     }
 }

@@ -68,6 +68,18 @@ pub fn nms_parallel(
     rotation_rad: f32,
     limit: TopK,
 ) -> Vec<ParallelGrasp> {
+    nms_parallel_accepting(grasps, translation_m, rotation_rad, limit, |_| true)
+}
+
+/// `nms_parallel` over the grasps `accept` passes, asking `accept` only about grasps that
+/// survive suppression (the same result as filtering first, with fewer calls).
+pub fn nms_parallel_accepting(
+    grasps: &[ParallelGrasp],
+    translation_m: f32,
+    rotation_rad: f32,
+    limit: TopK,
+    mut accept: impl FnMut(&ParallelGrasp) -> bool,
+) -> Vec<ParallelGrasp> {
     let t2 = translation_m * translation_m;
     let mut kept: Vec<(ParallelGrasp, Matrix3<f32>)> = Vec::new();
     let mut per_object = PerObject::new(limit.per_object);
@@ -83,7 +95,7 @@ pub fn nms_parallel(
         let suppressed = kept.iter().any(|(k, kr)| {
             (k.center - g.center).norm_squared() < t2 && rotation_angle(kr, &r) < rotation_rad
         });
-        if !suppressed {
+        if !suppressed && accept(&g) {
             per_object.keep(g.object_id);
             kept.push((g, r));
         }

@@ -6,11 +6,12 @@
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::VacuumGrasp;
+use multigrasp_geometry::gripper::CupGeometry;
 use multigrasp_geometry::nalgebra::{Matrix3, Vector3};
 use multigrasp_geometry::neighbors::KdTree;
 use serde::{Deserialize, Serialize};
 
-/// Cup geometry and tolerances. The lip and poke sizes are suctionnetAPI's (1 cm ring,
+/// Tolerances of the fit (the cup's radius is the shared `CupGeometry`). The lip and poke sizes are suctionnetAPI's (1 cm ring,
 /// 5 mm poke); the flatness bound is the one its seal score needs to clear the cell's
 /// success threshold (exp(−10⁵ · var) ≥ 0.4 ⇔ RMS ≤ 3 mm) plus the camera's depth noise.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -18,8 +19,6 @@ use serde::{Deserialize, Serialize};
 pub struct SealCheckConfig {
     /// Reject vacuum grasps whose cup does not fit the observed surface.
     pub enabled: bool,
-    /// Radius of the cup's lip, metres.
-    pub cup_radius_m: f32,
     /// Points from this far inside the lip circle to `lip_outside_m` outside it (radially,
     /// in the tangent plane) carry the lip, m. The band reaches farther out than in: the
     /// surface must extend at least to the lip in every sector.
@@ -40,7 +39,6 @@ impl Default for SealCheckConfig {
     fn default() -> Self {
         SealCheckConfig {
             enabled: true,
-            cup_radius_m: 0.01,
             lip_inside_m: 0.0015,
             lip_outside_m: 0.0025,
             lip_sectors: 12,
@@ -53,9 +51,8 @@ impl Default for SealCheckConfig {
 
 impl SealCheckConfig {
     /// Checks the ranges: `Err((field, reason))` names the first bad field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self, cup: &CupGeometry) -> Result<(), (&'static str, String)> {
         for (field, v) in [
-            ("vacuum_seal.cup_radius_m", self.cup_radius_m),
             ("vacuum_seal.lip_inside_m", self.lip_inside_m),
             ("vacuum_seal.lip_outside_m", self.lip_outside_m),
             ("vacuum_seal.lip_height_window_m", self.lip_height_window_m),
@@ -64,8 +61,8 @@ impl SealCheckConfig {
         ] {
             super::positive(field, v)?;
         }
-        if self.lip_inside_m >= self.cup_radius_m {
-            return Err(("vacuum_seal.lip_inside_m", format!("must be below cup_radius_m ({}), got {}", self.cup_radius_m, self.lip_inside_m)));
+        if self.lip_inside_m >= cup.cup_radius_m {
+            return Err(("vacuum_seal.lip_inside_m", format!("must be below gripper.cup.cup_radius_m ({}), got {}", cup.cup_radius_m, self.lip_inside_m)));
         }
         if !(3..=360).contains(&self.lip_sectors) {
             return Err(("vacuum_seal.lip_sectors", format!("must be within [3, 360], got {}", self.lip_sectors)));
@@ -76,8 +73,8 @@ impl SealCheckConfig {
 
 impl SealCheckConfig {
     /// Farthest a point can be from the contact and still matter, metres.
-    fn reach(&self) -> f32 {
-        (self.cup_radius_m + self.lip_outside_m).hypot(self.lip_height_window_m)
+    fn reach(&self, cup_radius_m: f32) -> f32 {
+        (cup_radius_m + self.lip_outside_m).hypot(self.lip_height_window_m)
     }
 }
 
@@ -131,6 +128,7 @@ fn near(points: &[Point], grasps: &[VacuumGrasp], reach: f32) -> Vec<Point> {
 /// grasp.
 pub struct SealCheck {
     config: SealCheckConfig,
+    cup_radius_m: f32,
     points: Vec<Point>,
     tree: Option<KdTree>,
 }
@@ -143,10 +141,11 @@ impl SealCheck {
     /// Indexes the points of `points` that a cup at any of `grasps` can reach (indexing a
     /// whole 228 000-point frame made the fit 13.5 ms a frame, its grasps' neighbourhoods 3.7:
     /// BENCHMARKS.md).
-    pub fn new(points: &[Point], grasps: &[VacuumGrasp], config: SealCheckConfig) -> Self {
-        let points = near(points, grasps, config.reach());
+    pub fn new(points: &[Point], grasps: &[VacuumGrasp], config: SealCheckConfig, cup: &CupGeometry) -> Self {
+        let cup_radius_m = cup.cup_radius_m;
+        let points = near(points, grasps, config.reach(cup_radius_m));
         let tree = KdTree::new(&points).ok();
-        SealCheck { config, points, tree }
+        SealCheck { config, cup_radius_m, points, tree }
     }
 
     /// Whether the cup of `g` would seal on the observed surface; `g` must be one of the
@@ -173,16 +172,16 @@ impl SealCheck {
         let mut lip: Vec<[f32; 3]> = Vec::new();
         let mut inner: Vec<[f32; 3]> = Vec::new();
         let centre = [g.contact.x, g.contact.y, g.contact.z];
-        let reach = c.reach();
+        let reach = c.reach(self.cup_radius_m);
         let visited = tree.radius_visit(&centre, reach, |i, _| {
             let p = self.points[i as usize];
             let d = Vector3::new(p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]);
             let (a, b, h) = (d.dot(&u), d.dot(&v), d.dot(&n));
             let rho = (a * a + b * b).sqrt();
-            if h.abs() > c.lip_height_window_m || rho > c.cup_radius_m + c.lip_outside_m {
+            if h.abs() > c.lip_height_window_m || rho > self.cup_radius_m + c.lip_outside_m {
                 return;
             }
-            if rho >= c.cup_radius_m - c.lip_inside_m {
+            if rho >= self.cup_radius_m - c.lip_inside_m {
                 let t = b.atan2(a).rem_euclid(std::f32::consts::TAU);
                 let k = ((t / std::f32::consts::TAU * sectors as f32) as usize).min(sectors - 1);
                 filled[k] = true;
@@ -232,7 +231,7 @@ mod tests {
     }
 
     fn fits(points: &[Point], g: &VacuumGrasp) -> bool {
-        SealCheck::new(points, std::slice::from_ref(g), SealCheckConfig { enabled: true, ..SealCheckConfig::default() }).fits(g)
+        SealCheck::new(points, std::slice::from_ref(g), SealCheckConfig { enabled: true, ..SealCheckConfig::default() }, &CupGeometry::default()).fits(g)
     }
 
     #[test]
@@ -292,7 +291,7 @@ mod tests {
         };
         let points: Vec<Point> = (0..20_000).map(|_| [next(), next(), 0.5 + next()]).collect();
         let grasps: Vec<VacuumGrasp> = (0..30).map(|_| cup_at(next(), next(), 0.5 + next())).collect();
-        let reach = SealCheckConfig::default().reach();
+        let reach = SealCheckConfig::default().reach(CupGeometry::default().cup_radius_m);
         let kept = near(&points, &grasps, reach);
         let within = |p: &Point| grasps.iter().any(|g| (Point3::from(*p) - g.contact).norm() <= reach);
         let needed = points.iter().filter(|p| within(p)).count();

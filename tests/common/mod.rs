@@ -48,7 +48,7 @@ pub fn cloud_request(frame_id: &str, sequence: u64, points: &[[f32; 3]]) -> pb::
     pb::PlanRequest {
         frame_id: frame_id.into(),
         sequence,
-        input: Some(pb::plan_request::Input::Cloud(pb::PointCloud { xyz_le_f32: xyz_bytes(points) })),
+        input: Some(pb::plan_request::Input::Cloud(pb::PointCloud { xyz_le_f32: xyz_bytes(points), ..Default::default() })),
         ..Default::default()
     }
 }

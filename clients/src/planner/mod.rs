@@ -46,7 +46,7 @@ pub fn cloud_request(frame_id: &str, sequence: u64, points: &[Point], options: p
     pb::PlanRequest {
         frame_id: frame_id.into(),
         sequence,
-        input: Some(pb::plan_request::Input::Cloud(pb::PointCloud { xyz_le_f32: pack_xyz(points) })),
+        input: Some(pb::plan_request::Input::Cloud(pb::PointCloud { xyz_le_f32: pack_xyz(points), ..Default::default() })),
         options: Some(options),
         ..Default::default()
     }

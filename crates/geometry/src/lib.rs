@@ -11,11 +11,14 @@ pub mod error;
 pub mod fps;
 pub mod grasp;
 pub mod grid;
+pub mod gripper;
 pub mod instances;
 pub mod io;
 pub mod kernel_map;
 pub mod neighbors;
 pub mod normals;
+pub mod plane;
+pub mod range_image;
 pub mod synthetic;
 pub mod voxel;
 

@@ -24,6 +24,7 @@ fn cloud(points: &[[f32; 3]]) -> pb::PlanRequest {
         frame_id: "f".into(),
         input: Some(Input::Cloud(pb::PointCloud {
             xyz_le_f32: points.iter().flatten().flat_map(|v| v.to_le_bytes()).collect(),
+            ..Default::default()
         })),
         ..Default::default()
     }

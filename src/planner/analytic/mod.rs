@@ -1,7 +1,8 @@
 //! The analytic planner: geometry only, no learning. It is the product's planner until a
 //! trained model ships and the baseline row of every results table after that.
 //!
-//! Per frame: crop and sample; find the support plane (RANSAC) and keep the points above it;
+//! Per frame: crop and sample; find the support surfaces (RANSAC, shared with every planner:
+//! `postprocess::support`) and keep the points above them;
 //! cluster them into instances; estimate PCA normals; then
 //! - vacuum: every object point with a planar neighbourhood facing the camera is a
 //!   candidate, scored by planarity × facing;
@@ -12,7 +13,6 @@
 //! Candidates then go through the shared post-processing (collision, NMS, switching).
 
 pub mod parallel;
-pub mod support_plane;
 pub mod vacuum;
 
 use multigrasp_geometry::Point;
@@ -27,9 +27,9 @@ use crate::frame::{Frame, SwitchingPolicy};
 use crate::plan::{EventSink, PlanOutcome, StageTimings};
 use crate::planner::prepare::crop_and_sample;
 use crate::planner::{BatchItem, Planner, PlannerInfo};
+use crate::postprocess::support::{SupportConfig, Supports};
 use crate::postprocess::{FrameCandidates, PostprocessConfig, finish};
 use parallel::AntipodalConfig;
-use support_plane::{SupportPlaneConfig, find_support_plane};
 use vacuum::VacuumConfig;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -38,8 +38,8 @@ pub struct AnalyticConfig {
     /// Points sampled from the cropped cloud (SPEC §3 default).
     pub sample_points: usize,
     pub sample_seed: u64,
-    pub support_plane: SupportPlaneConfig,
-    /// Points this far above the support plane or more are object points, metres.
+    /// Points this far above a support or more are object points, metres (the supports
+    /// are `postprocess.support`'s, found even where that check is off).
     pub object_clearance_m: f32,
     pub instances: ClusterConfig,
     /// PCA neighbourhood radius for normals (SuctionNet's 0.015 m), metres.
@@ -54,7 +54,6 @@ impl Default for AnalyticConfig {
         AnalyticConfig {
             sample_points: 20_000,
             sample_seed: 0,
-            support_plane: SupportPlaneConfig::default(),
             object_clearance_m: 0.008,
             instances: ClusterConfig::default(),
             normal_radius_m: 0.015,
@@ -83,14 +82,16 @@ impl AnalyticPlanner {
             crop_and_sample(frame, cfg.sample_points, self.min_points, cfg.sample_seed)
         })?;
         let n = points.len();
-        let plane = timings.time("support_plane", || find_support_plane(&points, &cfg.support_plane));
-        let object_idx: Vec<u32> = (0..n as u32)
-            .filter(|&i| plane.is_none_or(|pl| pl.distance(&points[i as usize]) > cfg.object_clearance_m))
-            .collect();
+        let support_config = SupportConfig { enabled: true, ..cfg.postprocess.support };
+        let segmentation = timings.time("support", || Supports::of_frame(&points, &frame.known_supports, &support_config));
+        let object_idx: Vec<u32> =
+            (0..n as u32).filter(|&i| segmentation.height(&points[i as usize]) > cfg.object_clearance_m).collect();
+        let supports = if cfg.postprocess.support.enabled { segmentation } else { Supports::none() };
         let object_points: Vec<Point> = object_idx.iter().map(|&i| points[i as usize]).collect();
         let mut candidates = FrameCandidates {
             instance: vec![None; n],
             selector: None,
+            supports,
             parallel: Vec::new(),
             vacuum: Vec::new(),
             objectness: vec![0.0; n],

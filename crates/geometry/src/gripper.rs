@@ -1,0 +1,222 @@
+//! The dimensions of the cell's two end-effectors, written once: the server's collision and
+//! free-space checks and the simulated arm all read them from here.
+//!
+//! Jaw frame (graspnetAPI): x along the approach with the grasp centre at 0 and the
+//! fingertips at `depth`, y across the jaws, z along the finger height. Cup frame: the
+//! contact at 0, the cup and its stem along the surface normal (towards the camera).
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::grasp::{PARALLEL_GRASP_HEIGHT, PARALLEL_MAX_WIDTH};
+
+/// Parallel-jaw gripper (2F-85 class): two fingers on a palm.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct JawGeometry {
+    /// Finger length from the palm to the tip, m (GSNet's collision model; the simulated
+    /// arm's fingers reach this far behind their tips).
+    pub finger_length_m: f32,
+    /// Finger thickness along the closing axis, m.
+    pub finger_width_m: f32,
+    /// Finger extent along the jaw z axis, m (graspnetAPI's fixed grasp height).
+    pub finger_height_m: f32,
+    /// Palm thickness along the approach, behind the fingers, m.
+    pub palm_thickness_m: f32,
+    /// Largest opening, m.
+    pub max_opening_m: f32,
+}
+
+impl Default for JawGeometry {
+    fn default() -> Self {
+        JawGeometry {
+            finger_length_m: 0.06,
+            finger_width_m: 0.01,
+            finger_height_m: PARALLEL_GRASP_HEIGHT,
+            palm_thickness_m: 0.01,
+            max_opening_m: PARALLEL_MAX_WIDTH,
+        }
+    }
+}
+
+/// Suction cup on a stem.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CupGeometry {
+    /// Radius of the cup's lip, m (suctionnetAPI's 1 cm ring).
+    pub cup_radius_m: f32,
+    /// The cup reaches this far along the normal from the contact, where the stem starts, m.
+    pub cup_height_m: f32,
+    pub stem_radius_m: f32,
+    /// The stem ends this far along the normal from the contact, m (suctionnetAPI's
+    /// collision cylinder: radius 1 cm from 1 to 10 cm).
+    pub stem_end_m: f32,
+}
+
+impl Default for CupGeometry {
+    fn default() -> Self {
+        CupGeometry { cup_radius_m: 0.01, cup_height_m: 0.01, stem_radius_m: 0.01, stem_end_m: 0.1 }
+    }
+}
+
+/// Both end-effectors of the tool changer.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GripperGeometry {
+    pub jaw: JawGeometry,
+    pub cup: CupGeometry,
+}
+
+impl GripperGeometry {
+    /// `Err((field, reason))` names the first dimension that is not finite and positive, or
+    /// a stem that ends inside the cup.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let j = &self.jaw;
+        let c = &self.cup;
+        for (field, v) in [
+            ("gripper.jaw.finger_length_m", j.finger_length_m),
+            ("gripper.jaw.finger_width_m", j.finger_width_m),
+            ("gripper.jaw.finger_height_m", j.finger_height_m),
+            ("gripper.jaw.palm_thickness_m", j.palm_thickness_m),
+            ("gripper.jaw.max_opening_m", j.max_opening_m),
+            ("gripper.cup.cup_radius_m", c.cup_radius_m),
+            ("gripper.cup.cup_height_m", c.cup_height_m),
+            ("gripper.cup.stem_radius_m", c.stem_radius_m),
+            ("gripper.cup.stem_end_m", c.stem_end_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((field, format!("must be finite and positive, got {v}")));
+            }
+        }
+        if c.stem_end_m <= c.cup_height_m {
+            return Err(("gripper.cup.stem_end_m", format!("must exceed cup_height_m ({}), got {}", c.cup_height_m, c.stem_end_m)));
+        }
+        Ok(())
+    }
+}
+
+/// A box in a gripper frame, `lo` < `hi` on every axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BodyBox {
+    pub lo: Vector3<f32>,
+    pub hi: Vector3<f32>,
+}
+
+impl BodyBox {
+    /// Grid points through the box, at most `spacing` apart on each axis, faces included.
+    pub fn sample(&self, spacing: f32, out: &mut Vec<Vector3<f32>>) {
+        let steps = |a: usize| (((self.hi[a] - self.lo[a]) / spacing).ceil() as usize).max(1);
+        let (nx, ny, nz) = (steps(0), steps(1), steps(2));
+        for i in 0..=nx {
+            for j in 0..=ny {
+                for k in 0..=nz {
+                    let t = Vector3::new(i as f32 / nx as f32, j as f32 / ny as f32, k as f32 / nz as f32);
+                    out.push(self.lo + (self.hi - self.lo).component_mul(&t));
+                }
+            }
+        }
+    }
+}
+
+impl JawGeometry {
+    /// The two fingers of a grasp of opening `width` and depth `depth`, jaw frame.
+    pub fn fingers(&self, width: f32, depth: f32) -> [BodyBox; 2] {
+        let (half_w, half_h) = (0.5 * width, 0.5 * self.finger_height_m);
+        let x = (depth - self.finger_length_m, depth);
+        let outer = half_w + self.finger_width_m;
+        [
+            BodyBox { lo: Vector3::new(x.0, -outer, -half_h), hi: Vector3::new(x.1, -half_w, half_h) },
+            BodyBox { lo: Vector3::new(x.0, half_w, -half_h), hi: Vector3::new(x.1, outer, half_h) },
+        ]
+    }
+
+    /// The palm behind the fingers.
+    pub fn palm(&self, width: f32, depth: f32) -> BodyBox {
+        let x1 = depth - self.finger_length_m;
+        let outer = 0.5 * width + self.finger_width_m;
+        let half_h = 0.5 * self.finger_height_m;
+        BodyBox { lo: Vector3::new(x1 - self.palm_thickness_m, -outer, -half_h), hi: Vector3::new(x1, outer, half_h) }
+    }
+
+    /// The space between the open fingers, where the object must be.
+    pub fn closing_region(&self, width: f32, depth: f32) -> BodyBox {
+        let half_h = 0.5 * self.finger_height_m;
+        BodyBox {
+            lo: Vector3::new(depth - self.finger_length_m, -0.5 * width, -half_h),
+            hi: Vector3::new(depth, 0.5 * width, half_h),
+        }
+    }
+
+    /// The corridor the palm and fingers sweep while the arm comes in from `standoff` back
+    /// along the approach.
+    pub fn approach_corridor(&self, width: f32, depth: f32, standoff: f32) -> BodyBox {
+        let palm = self.palm(width, depth);
+        BodyBox { lo: Vector3::new(palm.lo.x - standoff, palm.lo.y, palm.lo.z), hi: Vector3::new(palm.lo.x, palm.hi.y, palm.hi.z) }
+    }
+}
+
+impl CupGeometry {
+    /// Points on the cup's and stem's mantles and axis from `lip_clearance` above the contact
+    /// up to `standoff` past the stem's end (the way the cup comes in), at most `spacing`
+    /// apart along the axis. Cup frame: z along the normal.
+    pub fn sample(&self, lip_clearance: f32, standoff: f32, spacing: f32, out: &mut Vec<Vector3<f32>>) {
+        const RING: usize = 12;
+        let top = self.stem_end_m + standoff;
+        let steps = (((top - lip_clearance) / spacing).ceil() as usize).max(1);
+        for s in 0..=steps {
+            let h = lip_clearance + (top - lip_clearance) * s as f32 / steps as f32;
+            let r = if h < self.cup_height_m { self.cup_radius_m } else { self.stem_radius_m };
+            out.push(Vector3::new(0.0, 0.0, h));
+            for k in 0..RING {
+                let a = std::f32::consts::TAU * k as f32 / RING as f32;
+                out.push(Vector3::new(r * a.cos(), r * a.sin(), h));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_samples_cover_the_corners_and_keep_the_spacing() {
+        let b = BodyBox { lo: Vector3::new(0.0, 0.0, 0.0), hi: Vector3::new(0.06, 0.01, 0.02) };
+        let mut pts = Vec::new();
+        b.sample(0.005, &mut pts);
+        assert_eq!(pts.len(), 13 * 3 * 5);
+        assert!(pts.contains(&b.lo) && pts.iter().any(|p| (p - b.hi).norm() < 1e-7));
+        assert!(pts.iter().all(|p| (0..3).all(|a| p[a] >= b.lo[a] - 1e-7 && p[a] <= b.hi[a] + 1e-7)));
+    }
+
+    #[test]
+    fn the_jaw_parts_tile_the_gripper() {
+        let j = JawGeometry::default();
+        let [left, right] = j.fingers(0.04, 0.02);
+        assert_eq!((left.lo.x, left.hi.x), (-0.04, 0.02));
+        assert!((right.lo.y - 0.02).abs() < 1e-7 && (right.hi.y - 0.03).abs() < 1e-7);
+        let palm = j.palm(0.04, 0.02);
+        assert_eq!(palm.hi.x, left.lo.x);
+        assert!((palm.lo.x + 0.05).abs() < 1e-7);
+        let corridor = j.approach_corridor(0.04, 0.02, 0.1);
+        assert!((corridor.lo.x + 0.15).abs() < 1e-6 && corridor.hi.x == palm.lo.x);
+        let between = j.closing_region(0.04, 0.02);
+        assert_eq!((between.lo.y, between.hi.y), (-0.02, 0.02));
+        assert!(GripperGeometry::default().validate().is_ok());
+        let mut bad = GripperGeometry::default();
+        bad.cup.stem_end_m = 0.005;
+        assert_eq!(bad.validate().unwrap_err().0, "gripper.cup.stem_end_m");
+    }
+
+    #[test]
+    fn cup_samples_follow_the_cup_then_the_stem() {
+        let c = CupGeometry { stem_radius_m: 0.005, ..CupGeometry::default() };
+        let mut pts = Vec::new();
+        c.sample(0.002, 0.05, 0.005, &mut pts);
+        let radius_at = |h: f32| pts.iter().filter(|p| (p.z - h).abs() < 1e-6).map(|p| p.xy().norm()).fold(0.0f32, f32::max);
+        assert!((radius_at(0.002) - 0.01).abs() < 1e-6);
+        assert!(pts.iter().all(|p| p.z >= 0.002 - 1e-6 && p.z <= 0.15 + 1e-6));
+        assert!((pts.iter().map(|p| p.z).fold(0.0f32, f32::max) - 0.15).abs() < 1e-6);
+        assert!(pts.iter().filter(|p| p.z > 0.02).all(|p| p.xy().norm() <= 0.005 + 1e-6));
+    }
+}

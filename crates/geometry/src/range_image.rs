@@ -1,0 +1,211 @@
+//! A z-buffer of what the camera saw: per pixel, the depth of the nearest observed surface.
+//! Space behind it along the camera ray is occupied or unknown, never known to be free; a
+//! point "behind" the image is one farther along its ray than the surface seen there.
+//!
+//! Built from a depth camera's points with its intrinsics (each valid pixel back-projects to
+//! one point and projects onto the same pixel again, so the buffer is the depth image), or,
+//! for a bare cloud, from a pinhole grid fitted to the cloud's directions (x/z, y/z) with a
+//! pitch from its density. The camera is the frame's origin, looking along +z.
+
+use crate::Point;
+use crate::camera::CameraIntrinsics;
+
+/// Depth of the nearest observed surface per pixel; `f32::INFINITY` where nothing was seen.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RangeImage {
+    pub camera: CameraIntrinsics,
+    depth: Vec<f32>,
+}
+
+/// How a grid is fitted to a cloud without intrinsics.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FittedGrid {
+    /// Pitch = this × the mean spacing of the cloud's directions: above 1 leaves fewer empty
+    /// cells in a subsampled cloud, at the cost of coarser silhouettes.
+    pub pitch_factor: f32,
+    /// Bounds on the pitch, in tangent units (radians near the axis).
+    pub min_pitch: f32,
+    pub max_pitch: f32,
+    /// Largest number of cells; the pitch grows to stay below it.
+    pub max_cells: usize,
+}
+
+impl Default for FittedGrid {
+    fn default() -> Self {
+        FittedGrid { pitch_factor: 1.5, min_pitch: 2e-4, max_pitch: 0.02, max_cells: 4 << 20 }
+    }
+}
+
+/// Points closer to the camera plane than this are not projected (they would blow up x/z).
+const MIN_DEPTH_M: f32 = 1e-3;
+
+impl RangeImage {
+    /// The z-buffer of `points` seen through `camera`: points outside the image or behind the
+    /// camera are left out.
+    pub fn from_points(points: &[Point], camera: CameraIntrinsics) -> RangeImage {
+        let mut depth = vec![f32::INFINITY; camera.width as usize * camera.height as usize];
+        let mut image = RangeImage { camera, depth: Vec::new() };
+        for p in points {
+            if let Some(i) = image.pixel(p) {
+                depth[i] = depth[i].min(p[2]);
+            }
+        }
+        image.depth = depth;
+        image
+    }
+
+    /// The z-buffer of a cloud without intrinsics, on a grid fitted to it; `None` when no
+    /// point lies in front of the camera.
+    pub fn fitted(points: &[Point], grid: &FittedGrid) -> Option<RangeImage> {
+        let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+        let mut count = 0usize;
+        for p in points.iter().filter(|p| p[2] > MIN_DEPTH_M) {
+            let t = [p[0] / p[2], p[1] / p[2]];
+            if !(t[0].is_finite() && t[1].is_finite()) {
+                continue;
+            }
+            for a in 0..2 {
+                lo[a] = lo[a].min(t[a]);
+                hi[a] = hi[a].max(t[a]);
+            }
+            count += 1;
+        }
+        if count == 0 {
+            return None;
+        }
+        let (span_u, span_v) = ((hi[0] - lo[0]).max(1e-6), (hi[1] - lo[1]).max(1e-6));
+        let spacing = (span_u * span_v / count as f32).sqrt();
+        let mut pitch = (grid.pitch_factor * spacing).clamp(grid.min_pitch, grid.max_pitch);
+        let cells = |pitch: f32| ((span_u / pitch).ceil() as usize + 1) * ((span_v / pitch).ceil() as usize + 1);
+        while cells(pitch) > grid.max_cells {
+            pitch *= 1.25;
+        }
+        let camera = CameraIntrinsics {
+            width: (span_u / pitch).ceil() as u32 + 1,
+            height: (span_v / pitch).ceil() as u32 + 1,
+            fx: 1.0 / pitch,
+            fy: 1.0 / pitch,
+            // Pixel centres at integer coordinates: the lowest direction falls on pixel 0.
+            cx: -lo[0] / pitch,
+            cy: -lo[1] / pitch,
+        };
+        Some(RangeImage::from_points(points, camera))
+    }
+
+    /// Row-major index of the pixel `p` projects onto (nearest pixel centre).
+    fn pixel(&self, p: &Point) -> Option<usize> {
+        if !(p[2] > MIN_DEPTH_M) {
+            return None;
+        }
+        let c = &self.camera;
+        let u = (c.fx * p[0] / p[2] + c.cx).round();
+        let v = (c.fy * p[1] / p[2] + c.cy).round();
+        if !(u >= 0.0 && v >= 0.0 && u < c.width as f32 && v < c.height as f32) {
+            return None;
+        }
+        Some(v as usize * c.width as usize + u as usize)
+    }
+
+    /// How far `p` lies behind the surface seen along its ray, metres (negative in front of
+    /// it); `None` where the camera saw nothing on that ray or `p` is outside the view.
+    pub fn depth_behind(&self, p: &Point) -> Option<f32> {
+        let d = self.depth[self.pixel(p)?];
+        d.is_finite().then(|| p[2] - d)
+    }
+
+    /// Pixels with an observation.
+    pub fn observed_pixels(&self) -> usize {
+        self.depth.iter().filter(|d| d.is_finite()).count()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::depth::{DepthConfig, depth_to_cloud};
+
+    fn camera() -> CameraIntrinsics {
+        CameraIntrinsics { width: 64, height: 48, fx: 60.0, fy: 60.0, cx: 31.5, cy: 23.5 }
+    }
+
+    #[test]
+    fn a_depth_image_comes_back_pixel_for_pixel() {
+        let k = camera();
+        // A slanted surface with a hole and a raised block.
+        let raw: Vec<u16> = (0..k.width * k.height)
+            .map(|i| {
+                let (u, v) = (i % k.width, i / k.width);
+                if u == 5 && v == 7 {
+                    0
+                } else if (20..30).contains(&u) && (10..20).contains(&v) {
+                    500
+                } else {
+                    600 + (u + 2 * v) as u16
+                }
+            })
+            .collect();
+        let cloud = depth_to_cloud(&raw, &k.into(), &DepthConfig::default()).unwrap();
+        let (points, _) = cloud.valid_points();
+        let image = RangeImage::from_points(&points, k);
+        assert_eq!(image.observed_pixels(), points.len());
+        for (i, r) in raw.iter().enumerate() {
+            let expected = if *r == 0 { f32::INFINITY } else { *r as f32 / 1000.0 };
+            assert!((image.depth[i] - expected).abs() < 1e-6 || expected.is_infinite() && image.depth[i].is_infinite(), "pixel {i}");
+        }
+        // 2 cm behind the block's centre pixel; in front of it; an unobserved ray.
+        let behind = k.unproject(25.0, 15.0, 0.52);
+        assert!((image.depth_behind(&[behind.x, behind.y, behind.z]).unwrap() - 0.02).abs() < 1e-5);
+        let front = k.unproject(25.0, 15.0, 0.45);
+        assert!(image.depth_behind(&[front.x, front.y, front.z]).unwrap() < 0.0);
+        let hole = k.unproject(5.0, 7.0, 0.9);
+        assert_eq!(image.depth_behind(&[hole.x, hole.y, hole.z]), None);
+        // Outside the view and behind the camera: no observation.
+        assert_eq!(image.depth_behind(&[10.0, 0.0, 0.5]), None);
+        assert_eq!(image.depth_behind(&[0.0, 0.0, -0.5]), None);
+    }
+
+    #[test]
+    fn the_nearest_surface_wins_a_pixel() {
+        let k = camera();
+        let p = k.unproject(10.0, 10.0, 0.8);
+        let q = k.unproject(10.0, 10.0, 0.6);
+        let image = RangeImage::from_points(&[[p.x, p.y, p.z], [q.x, q.y, q.z]], k);
+        assert!((image.depth_behind(&[p.x, p.y, p.z]).unwrap() - 0.2).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_fitted_grid_agrees_with_the_camera_it_came_from() {
+        // A dense table at 0.7 m with a block at 0.6 m, seen by a 160 × 120 camera.
+        let k = CameraIntrinsics { width: 160, height: 120, fx: 150.0, fy: 150.0, cx: 79.5, cy: 59.5 };
+        let mut points = Vec::new();
+        for v in 0..k.height {
+            for u in 0..k.width {
+                let z = if (60..100).contains(&u) && (40..80).contains(&v) { 0.6 } else { 0.7 };
+                let p = k.unproject(u as f32, v as f32, z);
+                points.push([p.x, p.y, p.z]);
+            }
+        }
+        let exact = RangeImage::from_points(&points, k);
+        let fitted = RangeImage::fitted(&points, &FittedGrid::default()).unwrap();
+        // Away from the block's silhouette both say the same about every probe.
+        let mut compared = 0;
+        for v in (2..k.height - 2).step_by(3) {
+            for u in (2..k.width - 2).step_by(3) {
+                let near_edge = [58, 59, 60, 61, 62, 98, 99, 100, 101, 102].contains(&u)
+                    || [38, 39, 40, 41, 42, 78, 79, 80, 81, 82].contains(&v);
+                if near_edge {
+                    continue;
+                }
+                for z in [0.55f32, 0.65, 0.75] {
+                    let p = k.unproject(u as f32, v as f32, z);
+                    let q = [p.x, p.y, p.z];
+                    let (a, b) = (exact.depth_behind(&q).unwrap(), fitted.depth_behind(&q).unwrap());
+                    assert_eq!(a > 0.0, b > 0.0, "pixel ({u}, {v}) at {z}: {a} vs {b}");
+                    compared += 1;
+                }
+            }
+        }
+        assert!(compared > 3000);
+        assert!(RangeImage::fitted(&[[0.0, 0.0, -1.0]], &FittedGrid::default()).is_none());
+    }
+}

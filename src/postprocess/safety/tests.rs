@@ -1,0 +1,226 @@
+//! Constructed scenes, ray-cast by a pinhole camera at the origin looking along +z: a table
+//! at z = 0.6 m and axis-aligned boxes standing on it.
+
+use multigrasp_geometry::Point;
+use multigrasp_geometry::camera::CameraIntrinsics;
+use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
+use multigrasp_geometry::gripper::GripperGeometry;
+use multigrasp_geometry::nalgebra::{Point3, Vector3};
+
+use super::*;
+use crate::frame::{Frame, PlanOptions};
+use crate::postprocess::support::{SupportConfig, Supports};
+
+const TABLE_Z: f32 = 0.6;
+
+/// An axis-aligned box standing on the table.
+#[derive(Clone, Copy)]
+struct Block {
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+fn block(x: (f32, f32), y: (f32, f32), top: f32) -> Block {
+    Block { lo: [x.0, y.0, top], hi: [x.1, y.1, TABLE_Z] }
+}
+
+fn camera() -> CameraIntrinsics {
+    CameraIntrinsics { width: 400, height: 300, fx: 320.0, fy: 320.0, cx: 199.5, cy: 149.5 }
+}
+
+/// Distance along the unit ray `d` to the nearest surface, if any (slab test per box).
+fn cast(d: &Vector3<f32>, blocks: &[Block]) -> Option<f32> {
+    let mut best = (d.z > 1e-6).then(|| TABLE_Z / d.z);
+    for b in blocks {
+        let (mut t0, mut t1) = (0.0f32, f32::INFINITY);
+        for a in 0..3 {
+            let (lo, hi) = (b.lo[a] / d[a], b.hi[a] / d[a]);
+            t0 = t0.max(lo.min(hi));
+            t1 = t1.min(lo.max(hi));
+        }
+        if t0 <= t1 && best.is_none_or(|t| t0 < t) {
+            best = Some(t0);
+        }
+    }
+    best
+}
+
+/// The scene's cloud as the camera sees it, one point per pixel.
+fn render(blocks: &[Block]) -> Vec<Point> {
+    let k = camera();
+    let mut points = Vec::new();
+    for v in 0..k.height {
+        for u in 0..k.width {
+            let d = k.unproject(u as f32, v as f32, 1.0).coords.normalize();
+            if let Some(t) = cast(&d, blocks) {
+                let p = d * t;
+                points.push([p.x, p.y, p.z]);
+            }
+        }
+    }
+    points
+}
+
+fn frame(points: Vec<Point>, camera: Option<CameraIntrinsics>) -> Frame {
+    Frame {
+        frame_id: "constructed".into(),
+        sequence: 0,
+        input_points: points.len(),
+        dropped_points: 0,
+        points,
+        camera_to_base: None,
+        camera,
+        known_supports: Vec::new(),
+        workspace: None,
+        options: PlanOptions::with_defaults(10),
+    }
+}
+
+/// A jaw grasp at `center` approaching along `approach`, closing along x when the approach
+/// is vertical (angle 0) or as `angle` turns it.
+fn jaw(center: [f32; 3], approach: Vector3<f32>, angle: f32, width: f32, depth: f32) -> ParallelGrasp {
+    ParallelGrasp {
+        center: Point3::from(center),
+        approach: approach.normalize(),
+        angle,
+        width,
+        depth,
+        score: 1.0,
+        object_id: None,
+    }
+}
+
+fn cup(contact: [f32; 3], normal: Vector3<f32>) -> VacuumGrasp {
+    VacuumGrasp { contact: Point3::from(contact), normal: normal.normalize(), score: 1.0, object_id: None }
+}
+
+/// A jaw grasp approaching along `approach` whose fingers close along `closing` (one of
+/// the two in-plane angles 0 and 90 degrees gives it for axis-aligned directions).
+fn jaw_closing(center: [f32; 3], approach: Vector3<f32>, closing: Vector3<f32>, width: f32, depth: f32) -> ParallelGrasp {
+    let g = jaw(center, approach, 0.0, width, depth);
+    let g = if g.closing_axis().dot(&closing).abs() > 0.99 { g } else { jaw(center, approach, std::f32::consts::FRAC_PI_2, width, depth) };
+    assert!(g.closing_axis().dot(&closing).abs() > 0.99, "{g:?}");
+    g
+}
+
+struct Scene {
+    frame: Frame,
+    supports: Supports,
+}
+
+impl Scene {
+    fn new(blocks: &[Block], camera: Option<CameraIntrinsics>) -> Scene {
+        let points = render(blocks);
+        let supports = Supports::of_frame(&points, &[], &SupportConfig::default());
+        Scene { frame: frame(points, camera), supports }
+    }
+
+    fn check(&self) -> SafetyCheck<'_> {
+        SafetyCheck::new(&self.frame, &self.frame.points, &self.supports, FreeSpaceConfig::default(), GripperGeometry::default())
+    }
+}
+
+/// A 4 cm box on the optical axis (8 cm tall), one off-axis at x = 0.25 m, one beside the
+/// first that a side approach would pass through.
+fn boxes() -> Vec<Block> {
+    vec![
+        block((-0.02, 0.02), (-0.02, 0.02), 0.52),
+        block((0.23, 0.27), (-0.02, 0.02), 0.52),
+        block((-0.10, -0.07), (-0.03, 0.03), 0.50),
+    ]
+}
+
+#[test]
+fn the_table_is_the_one_support_found() {
+    let scene = Scene::new(&boxes(), Some(camera()));
+    assert_eq!(scene.supports.planes.len(), 1, "{:?}", scene.supports.planes);
+    let table = scene.supports.planes[0].plane;
+    assert!(table.normal.dot(&-Vector3::z()) > 0.9999 && (table.offset - TABLE_Z).abs() < 1e-3, "{table:?}");
+}
+
+#[test]
+fn a_clean_top_grasp_is_kept() {
+    let scene = Scene::new(&boxes(), Some(camera()));
+    let check = scene.check();
+    let g = jaw_closing([0.0, 0.0, 0.54], Vector3::z(), Vector3::x(), 0.06, 0.03);
+    assert_eq!(check.judge_parallel(&g), None);
+    assert_eq!(check.judge_vacuum(&cup([0.0, 0.0, 0.52], -Vector3::z())), None);
+}
+
+#[test]
+fn jaws_straddling_the_table_are_rejected() {
+    let scene = Scene::new(&boxes(), Some(camera()));
+    // Approaching sideways along +y 10 cm from every box, closing vertically across the
+    // table top: one finger is under the table, and only table is between the jaws.
+    let g = jaw_closing([0.1, 0.1, TABLE_Z], Vector3::y(), Vector3::z(), 0.04, 0.02);
+    assert_eq!(scene.check().judge_parallel(&g), Some(Rejection::EmptyJaws));
+    // Without the emptiness test the finger under the table still rejects it.
+    let mut fingers_only = scene.check();
+    fingers_only.objects = None;
+    assert_eq!(fingers_only.judge_parallel_parts(&g), Some(Rejection::BelowSupport));
+    // A cup on bare table.
+    assert_eq!(scene.check().judge_vacuum(&cup([0.1, 0.1, TABLE_Z], -Vector3::z())), Some(Rejection::OnSupport));
+}
+
+#[test]
+fn a_finger_behind_a_visible_wall_is_rejected() {
+    let scene = Scene::new(&boxes(), Some(camera()));
+    let check = scene.check();
+    // The off-axis box shows its top and its -x wall; a top-down grasp closing along x puts
+    // the far finger in the box's shadow (behind its top, as the camera sees it).
+    let g = jaw_closing([0.25, 0.0, 0.54], Vector3::z(), Vector3::x(), 0.06, 0.03);
+    assert_eq!(check.judge_parallel(&g), Some(Rejection::BehindSurface));
+    // The same grasp on the box on the optical axis sees both fingers.
+    let centred = jaw_closing([0.0, 0.0, 0.54], Vector3::z(), Vector3::x(), 0.06, 0.03);
+    assert_eq!(check.judge_parallel(&centred), None);
+}
+
+#[test]
+fn an_approach_through_another_object_is_rejected() {
+    let scene = Scene::new(&boxes(), Some(camera()));
+    let check = scene.check();
+    // Sideways along +x onto the top edge of the centred box (its top face, the part the
+    // camera sees, is between the jaws), closing along y: the palm's corridor runs through
+    // the tall box beside it.
+    let g = jaw_closing([-0.02, 0.0, 0.525], Vector3::x(), Vector3::y(), 0.06, 0.03);
+    assert_eq!(check.judge_parallel(&g), Some(Rejection::BehindSurface));
+    // Without the tall box the same approach is free.
+    let open = Scene::new(&boxes()[..2], Some(camera()));
+    assert_eq!(open.check().judge_parallel(&g), None);
+}
+
+#[test]
+fn a_cloud_without_intrinsics_gives_the_same_verdicts() {
+    let exact = Scene::new(&boxes(), Some(camera()));
+    let fitted = Scene::new(&boxes(), None);
+    let a = exact.check();
+    let b = fitted.check();
+    assert!(b.image.is_some());
+    let grasps = [
+        jaw_closing([0.0, 0.0, 0.54], Vector3::z(), Vector3::x(), 0.06, 0.03),
+        jaw_closing([0.25, 0.0, 0.54], Vector3::z(), Vector3::x(), 0.06, 0.03),
+        jaw_closing([-0.02, 0.0, 0.525], Vector3::x(), Vector3::y(), 0.06, 0.03),
+        jaw_closing([0.1, 0.1, TABLE_Z], Vector3::y(), Vector3::z(), 0.04, 0.02),
+        jaw_closing([0.1, 0.1, TABLE_Z], Vector3::y(), Vector3::x(), 0.04, 0.02),
+    ];
+    for g in &grasps {
+        assert_eq!(a.judge_parallel(g), b.judge_parallel(g), "{g:?}");
+    }
+    for c in [cup([0.0, 0.0, 0.52], -Vector3::z()), cup([0.1, 0.1, TABLE_Z], -Vector3::z()), cup([0.25, 0.0, 0.52], -Vector3::z())] {
+        assert_eq!(a.judge_vacuum(&c), b.judge_vacuum(&c), "{c:?}");
+    }
+}
+
+#[test]
+fn rejections_are_counted_and_a_check_without_supports_or_image_accepts_all() {
+    let scene = Scene::new(&boxes(), Some(camera()));
+    let mut check = scene.check();
+    assert!(!check.accept_vacuum(&cup([0.1, 0.1, TABLE_Z], -Vector3::z())));
+    assert!(check.accept_vacuum(&cup([0.0, 0.0, 0.52], -Vector3::z())));
+    assert_eq!(check.vacuum, Rejections { on_support: 1, ..Rejections::default() });
+    let none = Supports::none();
+    let off = FreeSpaceConfig { enabled: false, ..FreeSpaceConfig::default() };
+    let mut open = SafetyCheck::new(&scene.frame, &scene.frame.points, &none, off, GripperGeometry::default());
+    assert!(open.accept_vacuum(&cup([0.1, 0.1, TABLE_Z], -Vector3::z())));
+    assert!(open.accept_parallel(&jaw_closing([0.25, 0.0, 0.54], Vector3::z(), Vector3::x(), 0.06, 0.03)));
+}

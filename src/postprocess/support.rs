@@ -1,0 +1,211 @@
+//! The support surfaces of a frame (table, bin floor and walls), for every planner and
+//! without a model: the request's known supports when it gives them, else planes found in
+//! the frame. Support points never form an instance, never carry a cup and are never the
+//! only thing between the jaws; no gripper part may go below a support.
+
+use multigrasp_geometry::Point;
+use multigrasp_geometry::plane::{FoundPlane, Plane, PlaneFitConfig, support_planes};
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SupportConfig {
+    pub enabled: bool,
+    /// How planes are searched in a frame without known supports.
+    pub fit: PlaneFitConfig,
+    /// A point less than this above a support belongs to it, metres. Items thinner than
+    /// this (plus the camera's depth noise) merge with the table: 6 mm keeps a 1 cm flat
+    /// pack an object (tested).
+    pub point_tolerance_m: f32,
+    /// A gripper part may reach this far below a support (plane fit and depth noise), m.
+    pub gripper_tolerance_m: f32,
+}
+
+impl Default for SupportConfig {
+    fn default() -> Self {
+        SupportConfig { enabled: true, fit: PlaneFitConfig::default(), point_tolerance_m: 0.006, gripper_tolerance_m: 0.002 }
+    }
+}
+
+impl SupportConfig {
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        super::positive("support.point_tolerance_m", self.point_tolerance_m)?;
+        super::positive("support.gripper_tolerance_m", self.gripper_tolerance_m)?;
+        self.fit.validate().map_err(|(field, reason)| (support_fit_field(field), reason))
+    }
+}
+
+/// `support.fit.<field>` for the fit's own field names.
+fn support_fit_field(field: &'static str) -> &'static str {
+    match field {
+        "inlier_distance_m" => "support.fit.inlier_distance_m",
+        "iterations" => "support.fit.iterations",
+        "max_scored_points" => "support.fit.max_scored_points",
+        "min_inlier_fraction" => "support.fit.min_inlier_fraction",
+        "secondary_inlier_fraction" => "support.fit.secondary_inlier_fraction",
+        "bounding_fraction" => "support.fit.bounding_fraction",
+        _ => "support.fit",
+    }
+}
+
+/// Where a frame's supports came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SupportSource {
+    /// The check is off, or the frame has no plane large enough to be a support.
+    None,
+    /// Found in the frame.
+    Estimated,
+    /// The request's known supports (base frame, moved into the camera frame).
+    Given,
+}
+
+impl SupportSource {
+    pub fn name(self) -> &'static str {
+        match self {
+            SupportSource::None => "none",
+            SupportSource::Estimated => "estimated",
+            SupportSource::Given => "given",
+        }
+    }
+}
+
+/// The supports of one frame, camera frame, each facing the camera.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Supports {
+    pub source: SupportSource,
+    /// With the number of the planner's points within `point_tolerance_m` of each.
+    pub planes: Vec<FoundPlane>,
+    point_tolerance_m: f32,
+    gripper_tolerance_m: f32,
+}
+
+impl Default for Supports {
+    fn default() -> Self {
+        Supports::none()
+    }
+}
+
+impl Supports {
+    /// No supports: nothing is masked or rejected.
+    pub fn none() -> Self {
+        Supports { source: SupportSource::None, planes: Vec::new(), point_tolerance_m: 0.0, gripper_tolerance_m: 0.0 }
+    }
+
+    /// The known supports when there are any, else the planes found in `points` (the
+    /// planner's sampled points).
+    pub fn of_frame(points: &[Point], known: &[Plane], config: &SupportConfig) -> Self {
+        if !config.enabled {
+            return Supports::none();
+        }
+        let (source, planes) = if known.is_empty() {
+            let found = support_planes(points, &config.fit);
+            (if found.is_empty() { SupportSource::None } else { SupportSource::Estimated }, found)
+        } else {
+            (SupportSource::Given, known.iter().map(|&plane| FoundPlane { plane, inliers: 0 }).collect())
+        };
+        let mut supports = Supports {
+            source,
+            planes,
+            point_tolerance_m: config.point_tolerance_m,
+            gripper_tolerance_m: config.gripper_tolerance_m,
+        };
+        // Report how many of the planner's points each support holds, the same way for
+        // found and given planes.
+        for k in 0..supports.planes.len() {
+            let plane = supports.planes[k].plane;
+            supports.planes[k].inliers =
+                points.iter().filter(|p| plane.distance(p) < supports.point_tolerance_m).count();
+        }
+        supports
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.planes.is_empty()
+    }
+
+    /// Height of `p` above the nearest support (negative below one); +∞ without supports.
+    pub fn height(&self, p: &Point) -> f32 {
+        self.planes.iter().map(|s| s.plane.distance(p)).fold(f32::INFINITY, f32::min)
+    }
+
+    /// Whether `p` belongs to a support (or lies below one, outside a bin's wall).
+    pub fn holds_point(&self, p: &Point) -> bool {
+        self.height(p) < self.point_tolerance_m
+    }
+
+    /// Whether a gripper point at `p` would be inside a support.
+    pub fn blocks_gripper(&self, p: &Point) -> bool {
+        self.height(p) < -self.gripper_tolerance_m
+    }
+
+    /// Index of the support each point belongs to (the nearest one it is within the
+    /// tolerance of), for the maps.
+    pub fn labels(&self, points: &[Point]) -> Vec<Option<u8>> {
+        points
+            .iter()
+            .map(|p| {
+                let (k, h) = self
+                    .planes
+                    .iter()
+                    .enumerate()
+                    .map(|(k, s)| (k, s.plane.distance(p)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1))?;
+                (h < self.point_tolerance_m).then_some(k as u8)
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use multigrasp_geometry::nalgebra::Vector3;
+
+    /// A table at z = 0.6 and a 1 cm flat pack lying on it (camera looking down +z).
+    fn table_with_a_flat_pack() -> Vec<Point> {
+        let mut pts = Vec::new();
+        for i in 0..100 {
+            for j in 0..100 {
+                pts.push([-0.2 + i as f32 * 0.004, -0.2 + j as f32 * 0.004, 0.6]);
+            }
+        }
+        for i in 0..30 {
+            for j in 0..20 {
+                pts.push([i as f32 * 0.003, j as f32 * 0.003, 0.59]);
+            }
+        }
+        pts
+    }
+
+    #[test]
+    fn a_flat_pack_stays_an_object_on_a_found_table() {
+        let pts = table_with_a_flat_pack();
+        let s = Supports::of_frame(&pts, &[], &SupportConfig::default());
+        assert_eq!(s.source, SupportSource::Estimated);
+        assert_eq!(s.planes.len(), 1);
+        assert_eq!(s.planes[0].inliers, 100 * 100);
+        assert!(s.holds_point(&[0.1, 0.1, 0.6]) && s.holds_point(&[0.1, 0.1, 0.5945]));
+        // The pack's top, 10 mm above the table, is no support point: 6 mm is the tolerance.
+        assert!(!s.holds_point(&[0.01, 0.01, 0.59]));
+        assert!(!s.holds_point(&[0.01, 0.01, 0.5935]));
+        // Below the table: a finger there is blocked beyond 2 mm.
+        assert!(!s.blocks_gripper(&[0.0, 0.0, 0.6015]));
+        assert!(s.blocks_gripper(&[0.0, 0.0, 0.603]));
+        let labels = s.labels(&pts);
+        assert_eq!(labels.iter().filter(|l| l.is_some()).count(), 100 * 100);
+    }
+
+    #[test]
+    fn known_supports_replace_the_fit_and_off_means_none() {
+        let pts = table_with_a_flat_pack();
+        // A known table 5 cm higher than the cloud's: everything is below it.
+        let known = Plane::new(Vector3::new(0.0, 0.0, -1.0), 0.55).unwrap();
+        let s = Supports::of_frame(&pts, &[known], &SupportConfig::default());
+        assert_eq!(s.source, SupportSource::Given);
+        assert_eq!(s.planes[0].inliers, pts.len());
+        let off = Supports::of_frame(&pts, &[known], &SupportConfig { enabled: false, ..Default::default() });
+        assert_eq!(off.source, SupportSource::None);
+        assert!(!off.holds_point(&[0.0, 0.0, 0.6]) && !off.blocks_gripper(&[0.0, 0.0, 2.0]));
+        assert_eq!(off.height(&[0.0, 0.0, 0.6]), f32::INFINITY);
+    }
+}
