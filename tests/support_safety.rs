@@ -31,7 +31,7 @@ fn camera_pose(distance: f32, tilt_deg: f32, azimuth: f32) -> Isometry3<f32> {
 
 /// A table 6 m wide, so that it fills every view.
 fn scene_config() -> SceneConfig {
-    SceneConfig { table_half_extent: 3.0, min_objects: 0, max_objects: 3, ..SceneConfig::default() }
+    SceneConfig { table_half_extent: 3.0, min_objects: 1, max_objects: 3, ..SceneConfig::default() }
 }
 
 fn depth_request(scene: &Scene, pose: &Isometry3<f32>, seed: u64) -> pb::PlanRequest {
@@ -167,28 +167,31 @@ fn a_depth_image_and_the_same_frame_as_a_cloud_give_the_same_plan() {
     let lib = ObjectLibrary::standard().expect("library");
     let pick = |family: Family| lib.objects.iter().find(|o| o.family == family).expect("object").id;
     let scene = Scene::generate_with(&lib, &[pick(Family::Box), pick(Family::Cylinder)], &scene_config(), 5).expect("scene");
-    let mut planner = AnalyticPlanner::new(AnalyticConfig::default(), 100);
-    for (i, (distance, tilt)) in [(0.6f32, 20.0f32), (1.2, 50.0)].into_iter().enumerate() {
-        let req = depth_request(&scene, &camera_pose(distance, tilt, 1.0 + i as f32), 200 + i as u64);
-        let (_, depth) = plan(&mut planner, req.clone());
-        let (cloud_frame, cloud) = plan(&mut planner, as_cloud(&req, true));
-        assert!(cloud_frame.camera.is_some());
-        assert_eq!(depth.parallel, cloud.parallel, "{distance} m, {tilt} deg");
-        assert_eq!(depth.vacuum, cloud.vacuum, "{distance} m, {tilt} deg");
-        assert_eq!(depth.safety.parallel, cloud.safety.parallel);
-        assert_eq!(depth.safety.vacuum, cloud.safety.vacuum);
-        assert!(depth.safety.parallel.total() + depth.safety.vacuum.total() > 0, "the checks rejected nothing to compare");
-        // Without intrinsics the grid is fitted to the cloud: the same supports, and the
-        // verdicts of the grasps both runs judged agree for the most part.
-        let (_, fitted) = plan(&mut planner, as_cloud(&req, false));
-        assert_eq!(fitted.safety.supports, depth.safety.supports);
-        let kept_both = depth.parallel.iter().filter(|g| fitted.parallel.contains(g)).count();
-        assert!(
-            kept_both * 10 >= depth.parallel.len() * 7,
-            "{distance} m, {tilt} deg: {kept_both} of {} parallel grasps kept with a fitted grid",
-            depth.parallel.len()
-        );
+    let mut rejected = 0;
+    for mut planner in planners() {
+        let name = planner.info().name;
+        for (i, (distance, tilt)) in [(0.6f32, 20.0f32), (1.2, 50.0)].into_iter().enumerate() {
+            let req = depth_request(&scene, &camera_pose(distance, tilt, 1.0 + i as f32), 200 + i as u64);
+            let (_, depth) = plan(planner.as_mut(), req.clone());
+            let (cloud_frame, cloud) = plan(planner.as_mut(), as_cloud(&req, true));
+            assert!(cloud_frame.camera.is_some());
+            assert_eq!(depth.parallel, cloud.parallel, "{name} at {distance} m, {tilt} deg");
+            assert_eq!(depth.vacuum, cloud.vacuum, "{name} at {distance} m, {tilt} deg");
+            assert_eq!(depth.safety, cloud.safety, "{name} at {distance} m, {tilt} deg");
+            rejected += depth.safety.parallel.total() + depth.safety.vacuum.total();
+            // Without intrinsics the grid is fitted to the cloud: the same supports, and
+            // most grasps kept by one run are kept by the other.
+            let (_, fitted) = plan(planner.as_mut(), as_cloud(&req, false));
+            assert_eq!(fitted.safety.supports, depth.safety.supports);
+            let kept_both = depth.parallel.iter().filter(|g| fitted.parallel.contains(g)).count();
+            assert!(
+                kept_both * 10 >= depth.parallel.len() * 7,
+                "{name} at {distance} m, {tilt} deg: {kept_both} of {} parallel grasps kept with a fitted grid",
+                depth.parallel.len()
+            );
+        }
     }
+    assert!(rejected > 0, "the checks rejected nothing: the comparison shows nothing");
 }
 
 #[test]

@@ -13,23 +13,35 @@ pub struct SupportConfig {
     pub enabled: bool,
     /// How planes are searched in a frame without known supports.
     pub fit: PlaneFitConfig,
-    /// A point less than this above a support belongs to it, metres. Items thinner than
-    /// this (plus the camera's depth noise) merge with the table: 6 mm keeps a 1 cm flat
-    /// pack an object (tested).
+    /// A point less than this above a support belongs to it, metres, or less than
+    /// `noise_sigmas` × the depth noise measured on the support at the point's depth where
+    /// that is more. Items thinner than this merge with the table: 6 mm keeps a 1 cm flat
+    /// pack an object at working distance (tested); from 1.5 m, where a depth camera's noise
+    /// reaches 5 mm, a 1 cm pack cannot be told from the table and is not grasped.
     pub point_tolerance_m: f32,
+    /// How many standard deviations of the measured depth noise a support point may lie
+    /// above its support.
+    pub noise_sigmas: f32,
     /// A gripper part may reach this far below a support (plane fit and depth noise), m.
     pub gripper_tolerance_m: f32,
 }
 
 impl Default for SupportConfig {
     fn default() -> Self {
-        SupportConfig { enabled: true, fit: PlaneFitConfig::default(), point_tolerance_m: 0.006, gripper_tolerance_m: 0.002 }
+        SupportConfig {
+            enabled: true,
+            fit: PlaneFitConfig::default(),
+            point_tolerance_m: 0.006,
+            noise_sigmas: 3.0,
+            gripper_tolerance_m: 0.002,
+        }
     }
 }
 
 impl SupportConfig {
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         super::positive("support.point_tolerance_m", self.point_tolerance_m)?;
+        super::positive("support.noise_sigmas", self.noise_sigmas)?;
         super::positive("support.gripper_tolerance_m", self.gripper_tolerance_m)?;
         self.fit.validate().map_err(|(field, reason)| (support_fit_field(field), reason))
     }
@@ -77,7 +89,17 @@ pub struct Supports {
     pub planes: Vec<FoundPlane>,
     point_tolerance_m: f32,
     gripper_tolerance_m: f32,
+    noise_sigmas: f32,
+    /// The supports' measured depth noise σ(z) = `noise_per_m2` · z², 1/m.
+    pub noise_per_m2: f32,
 }
+
+/// Fewest points near the supports for their noise to be measured.
+const NOISE_MIN_SAMPLES: usize = 30;
+/// Points within this many point tolerances of a support are its noise samples.
+const NOISE_BAND: f32 = 3.0;
+/// Median absolute deviation to standard deviation, for Gaussian noise.
+const MAD_TO_SIGMA: f32 = 1.4826;
 
 impl Default for Supports {
     fn default() -> Self {
@@ -88,7 +110,14 @@ impl Default for Supports {
 impl Supports {
     /// No supports: nothing is masked or rejected.
     pub fn none() -> Self {
-        Supports { source: SupportSource::None, planes: Vec::new(), point_tolerance_m: 0.0, gripper_tolerance_m: 0.0 }
+        Supports {
+            source: SupportSource::None,
+            planes: Vec::new(),
+            point_tolerance_m: 0.0,
+            gripper_tolerance_m: 0.0,
+            noise_sigmas: 0.0,
+            noise_per_m2: 0.0,
+        }
     }
 
     /// The known supports when there are any, else the planes found in `points` (the
@@ -108,15 +137,45 @@ impl Supports {
             planes,
             point_tolerance_m: config.point_tolerance_m,
             gripper_tolerance_m: config.gripper_tolerance_m,
+            noise_sigmas: config.noise_sigmas,
+            noise_per_m2: 0.0,
         };
+        supports.noise_per_m2 = supports.measure_noise(points);
         // Report how many of the planner's points each support holds, the same way for
         // found and given planes.
         for k in 0..supports.planes.len() {
             let plane = supports.planes[k].plane;
             supports.planes[k].inliers =
-                points.iter().filter(|p| plane.distance(p) < supports.point_tolerance_m).count();
+                points.iter().filter(|p| plane.distance(p) < supports.tolerance_at(p)).count();
         }
         supports
+    }
+
+    /// The depth noise of the supports as `σ(z) = c·z²` (a stereo depth camera's axial
+    /// error grows with the square of the distance): `c` from the median of `|h| / z²` over
+    /// the points near a support, so that objects standing on it (a minority of those
+    /// points) do not move it.
+    fn measure_noise(&self, points: &[Point]) -> f32 {
+        let band = NOISE_BAND * self.point_tolerance_m;
+        let mut ratios: Vec<f32> = points
+            .iter()
+            .filter(|p| p[2] > 0.0)
+            .filter_map(|p| {
+                let h = self.height(p);
+                (h.abs() < band).then(|| h.abs() / (p[2] * p[2]))
+            })
+            .collect();
+        if ratios.len() < NOISE_MIN_SAMPLES {
+            return 0.0;
+        }
+        let mid = ratios.len() / 2;
+        let (_, median, _) = ratios.select_nth_unstable_by(mid, f32::total_cmp);
+        MAD_TO_SIGMA * *median
+    }
+
+    /// The support-point tolerance at `p`'s depth.
+    fn tolerance_at(&self, p: &Point) -> f32 {
+        self.point_tolerance_m.max(self.noise_sigmas * self.noise_per_m2 * p[2] * p[2])
     }
 
     pub fn is_empty(&self) -> bool {
@@ -130,7 +189,7 @@ impl Supports {
 
     /// Whether `p` belongs to a support (or lies below one, outside a bin's wall).
     pub fn holds_point(&self, p: &Point) -> bool {
-        self.height(p) < self.point_tolerance_m
+        self.height(p) < self.tolerance_at(p)
     }
 
     /// Whether a gripper point at `p` would be inside a support.
@@ -150,7 +209,7 @@ impl Supports {
                     .enumerate()
                     .map(|(k, s)| (k, s.plane.distance(p)))
                     .min_by(|a, b| a.1.total_cmp(&b.1))?;
-                (h < self.point_tolerance_m).then_some(k as u8)
+                (h < self.tolerance_at(p)).then_some(k as u8)
             })
             .collect()
     }
@@ -193,6 +252,40 @@ mod tests {
         assert!(s.blocks_gripper(&[0.0, 0.0, 0.603]));
         let labels = s.labels(&pts);
         assert_eq!(labels.iter().filter(|l| l.is_some()).count(), 100 * 100);
+    }
+
+    #[test]
+    fn the_tolerance_grows_with_the_noise_measured_at_each_depth() {
+        // A tilted table from 0.5 to 1.5 m deep with depth noise 0.5 mm + 2 mm/m² · z²
+        // (a RealSense D435's), on a fixed pseudo-random sequence.
+        let mut state = 12345u64;
+        let mut gauss = || {
+            let mut u = || {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((state >> 40) as f32 + 0.5) / (1u64 << 24) as f32
+            };
+            let (a, b) = (u(), u());
+            (-2.0 * a.ln()).sqrt() * (std::f32::consts::TAU * b).cos()
+        };
+        let mut pts = Vec::new();
+        for i in 0..200 {
+            for j in 0..100 {
+                let (x, y) = (-0.5 + i as f32 * 0.005, -0.25 + j as f32 * 0.005);
+                let z = 1.0 + x;
+                let sigma = 0.0005 + 0.002 * z * z;
+                pts.push([x, y, z + sigma * gauss()]);
+            }
+        }
+        let s = Supports::of_frame(&pts, &[], &SupportConfig::default());
+        assert_eq!(s.planes.len(), 1);
+        let near = s.tolerance_at(&[0.0, 0.0, 0.55]);
+        let far = s.tolerance_at(&[0.0, 0.0, 1.45]);
+        assert_eq!(near, 0.006, "near: {near}");
+        // 3 σ at 1.45 m is 14 mm; the measure sees it within 25 %.
+        assert!((far - 0.0141).abs() < 0.0035, "far: {far}");
+        // Nearly every table point is a support point at every depth.
+        let held = pts.iter().filter(|p| s.holds_point(p)).count();
+        assert!(held as f32 > 0.99 * pts.len() as f32, "{held} of {}", pts.len());
     }
 
     #[test]

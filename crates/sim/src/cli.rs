@@ -74,6 +74,18 @@ pub struct GenerateArgs {
     /// Most parallel label points per object (default 1024).
     #[arg(long)]
     pub max_parallel_label_points: Option<usize>,
+    /// Nearest and farthest camera distance from the look-at point, m (default 0.5 and 0.8,
+    /// the training range).
+    #[arg(long)]
+    pub min_camera_distance: Option<f32>,
+    #[arg(long)]
+    pub max_camera_distance: Option<f32>,
+    /// Largest camera tilt from straight down, degrees (default 35).
+    #[arg(long)]
+    pub max_camera_tilt_deg: Option<f32>,
+    /// Half side of the table top, m (default 0.5; larger fills the frame from afar).
+    #[arg(long)]
+    pub table_half_extent: Option<f32>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -147,13 +159,31 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
                 }
                 labels.max_parallel_points = n;
             }
-            let config = DatasetConfig {
+            let mut config = DatasetConfig {
                 seed: a.seed,
                 cameras: a.cameras.clone(),
                 views_per_scene: a.views,
                 labels,
                 ..DatasetConfig::default()
             };
+            let placement = &mut config.placement;
+            placement.min_distance = a.min_camera_distance.unwrap_or(placement.min_distance);
+            placement.max_distance = a.max_camera_distance.unwrap_or(placement.max_distance);
+            placement.max_tilt_deg = a.max_camera_tilt_deg.unwrap_or(placement.max_tilt_deg);
+            if !(placement.min_distance > 0.0 && placement.min_distance <= placement.max_distance && placement.max_distance.is_finite()) {
+                anyhow::bail!(
+                    "--min-camera-distance / --max-camera-distance: need 0 < min <= max, got {} and {}",
+                    placement.min_distance,
+                    placement.max_distance
+                );
+            }
+            if !(0.0..=89.0).contains(&placement.max_tilt_deg) {
+                anyhow::bail!("--max-camera-tilt-deg: must be within [0, 89], got {}", placement.max_tilt_deg);
+            }
+            if let Some(h) = a.table_half_extent {
+                config.scene.table_half_extent = h;
+            }
+            config.scene.validate().context("--table-half-extent")?;
             let start = std::time::Instant::now();
             let (writer, computed) = DatasetWriter::create(&a.out, config, !a.quiet)
                 .with_context(|| format!("opening dataset {}", a.out.display()))?;
