@@ -7,8 +7,11 @@
 //! `--check seal` (default): the cup seal fit (`postprocess::seal`) on against off.
 //! `--check collision`: the parallel collision check against the whole input cloud (the
 //! default) against only the model's sampled points (`collision.cloud = "sampled"`).
+//! `--check safety`: the support and free-space checks (`postprocess::support`,
+//! `postprocess::safety`: stages `support` and `free_space`) on against both off.
+//! `--points N`: render at 1280×720 and keep N points of each frame (evenly strided).
 //!
-//! cargo bench -p multigrasp --bench postprocess_checks [-- --check seal|collision --frames N --repeats N]
+//! cargo bench -p multigrasp --bench postprocess_checks [-- --check seal|collision|safety --frames N --repeats N --points N]
 
 use std::time::{Duration, Instant};
 
@@ -35,7 +38,8 @@ fn arg(name: &str, default: usize) -> usize {
     arg_str(name).and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
-fn frames(n: usize) -> Vec<Frame> {
+fn frames(n: usize, points_wanted: Option<usize>) -> Vec<Frame> {
+    let camera = if points_wanted.is_some() { CameraKind::Realsense1280x720 } else { CameraKind::Realsense640x360 };
     let library = ObjectLibrary::standard().expect("object library");
     let pose = look_at(&Point3::from(CAMERA_EYE), &Point3::origin(), std::f32::consts::PI);
     (0..n)
@@ -43,9 +47,13 @@ fn frames(n: usize) -> Vec<Frame> {
             let (split, objects) = if k % 2 == 0 { (SceneSplit::TestSeen, 6) } else { (SceneSplit::TestNovel, 5) };
             let config = SceneConfig { min_objects: objects, max_objects: objects, ..SceneConfig::default() };
             let scene = Scene::generate(&library, split, &config, 1000 + k as u64).expect("scene");
-            let image = render(&scene, CameraKind::Realsense640x360, &pose, &CameraNoiseModel::default(), k as u64);
+            let image = render(&scene, camera, &pose, &CameraNoiseModel::default(), k as u64);
             let depth = DepthConfig { units_per_metre: 1000.0, ..DepthConfig::default() };
-            let (points, _) = depth_to_cloud(&image.depth_mm, &Intrinsics::from(image.intrinsics), &depth).expect("cloud").valid_points();
+            let (mut points, _) = depth_to_cloud(&image.depth_mm, &Intrinsics::from(image.intrinsics), &depth).expect("cloud").valid_points();
+            if let Some(want) = points_wanted {
+                let stride = points.len() as f64 / want as f64;
+                points = (0..want.min(points.len())).map(|i| points[(i as f64 * stride) as usize]).collect();
+            }
             let mut options = PlanOptions::with_defaults(20);
             options.switching = Some(SwitchingPolicy::Learned);
             Frame {
@@ -64,6 +72,20 @@ fn frames(n: usize) -> Vec<Frame> {
         .collect()
 }
 
+/// The machine line every benchmark prints above its table.
+fn multigrasp_bench_machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| c.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|s| s.trim().to_string()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    #[cfg(target_arch = "x86_64")]
+    let avx512 = if std::arch::is_x86_feature_detected!("avx512f") { "yes" } else { "no" };
+    #[cfg(not(target_arch = "x86_64"))]
+    let avx512 = "n/a";
+    format!("machine: {cpu}, {cores} cores, AVX-512 {avx512}")
+}
+
 fn median(v: &mut [Duration]) -> f64 {
     v.sort();
     v[v.len() / 2].as_secs_f64() * 1e3
@@ -80,15 +102,21 @@ fn main() {
     let (stage_name, vacuum, labels) = match check.as_str() {
         "seal" => {
             post.vacuum_seal.enabled = false;
-            ("vacuum_postprocess", true, ["cup seal fit on (default)", "cup seal fit off"])
+            (&["vacuum_postprocess"][..], true, ["cup seal fit on (default)", "cup seal fit off"])
         }
         "collision" => {
             post.collision.cloud = CollisionCloud::Sampled;
-            ("parallel_postprocess", false, ["collision check on the input cloud (default)", "on the sampled points"])
+            (&["parallel_postprocess"][..], false, ["collision check on the input cloud (default)", "on the sampled points"])
         }
-        other => panic!("--check {other}: expected seal or collision"),
+        "safety" => {
+            post.support.enabled = false;
+            post.free_space.enabled = false;
+            (&["support", "free_space"][..], false, ["support and free-space checks on (default)", "both off"])
+        }
+        other => panic!("--check {other}: expected seal, collision or safety"),
     };
-    let frames = frames(n);
+    let points_wanted = arg_str("--points").map(|v| v.parse().expect("--points N"));
+    let frames = frames(n, points_wanted);
     let mean_points = frames.iter().map(|f| f.points.len()).sum::<usize>() / n.max(1);
     let mut planners = [build_planner(&on).expect("planner"), build_planner(&off).expect("planner")];
     let sink = EventSink::disabled();
@@ -106,13 +134,14 @@ fn main() {
                     continue; // warm-up round
                 }
                 whole[i].push(elapsed);
-                let d = outcome.timings.stages.iter().filter(|(s, _)| *s == stage_name).map(|(_, d)| *d).sum();
+                let d = outcome.timings.stages.iter().filter(|(s, _)| stage_name.contains(s)).map(|(_, d)| *d).sum();
                 stage[i].push(d);
             }
         }
     }
     println!("{check} check: {n} simulated cell frames ({mean_points} points on average), {repeats} rounds, default model");
-    println!("| configuration | {stage_name}, median ms | whole plan, median ms | grasps kept (all frames) |");
+    println!("{}", multigrasp_bench_machine());
+    println!("| configuration | {}, median ms | whole plan, median ms | grasps kept (all frames) |", stage_name.join(" + "));
     println!("|---|---|---|---|");
     let mut wholes = [0.0; 2];
     for (i, name) in labels.iter().enumerate() {

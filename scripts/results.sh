@@ -10,7 +10,8 @@
 # printed (a single-task model's other head is untrained).
 #
 # Environment: DATA (dataset root, default data/sim), BIN (multigrasp binary, default
-# target/release/multigrasp, built if missing), OUT (work directory, default data/results).
+# target/release/multigrasp, built if missing), OUT (work directory, default data/results),
+# SAFETY=off (both planners without the support and free-space checks, for comparison).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/sim}
@@ -20,6 +21,14 @@ if [[ ! -x "$BIN" ]]; then
   cargo build --release --bin multigrasp
 fi
 mkdir -p "$OUT"
+if [[ "${SAFETY:-on}" == off ]]; then
+  for p in ANALYTIC MULTIGRASPNET; do
+    export MULTIGRASP_PLANNER__${p}__POSTPROCESS__SUPPORT__ENABLED=false
+    export MULTIGRASP_PLANNER__${p}__POSTPROCESS__FREE_SPACE__ENABLED=false
+  done
+fi
+echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $(nproc) cores, AVX-512 $(grep -q avx512f /proc/cpuinfo && echo yes || echo no); commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown); $(date -u +%Y-%m-%d); data $DATA; safety checks ${SAFETY:-on}"
+echo
 run() { # name planner [weights]
   local name=$1 planner=$2 weights=${3:-}
   local pred="$OUT/pred-$name"
@@ -57,4 +66,15 @@ for arg in sys.argv[1:]:
             m = by.get(split, {}).get(g)
             cells += ["%.2f" % m[k] if m else "–" for k in ("ap", "ap_08", "ap_04")]
         print("| %s | %s | %s |" % (r["method"], g, " | ".join(cells)))
+print()
+print("Returned grasps that touch or cross the table (a jaw part > 3 mm below it, a cup contact < 3 mm above it), all test splits:")
+print()
+print("| method | parallel touching / returned | vacuum touching / returned |")
+print("|---|---|---|")
+for arg in sys.argv[1:]:
+    path, _, only = arg.partition("@")
+    r = json.load(open(path))
+    c = {k: sum(s.get("support_contacts", {}).get(k, 0) for s in r["splits"]) for k in ("parallel_touching", "parallel_total", "vacuum_touching", "vacuum_total")}
+    share = lambda t, n: "%d / %d (%.1f %%)" % (t, n, 100.0 * t / n) if n else "–"
+    print("| %s | %s | %s |" % (r["method"], share(c["parallel_touching"], c["parallel_total"]), share(c["vacuum_touching"], c["vacuum_total"])))
 PY

@@ -1,4 +1,5 @@
 //! Every constant of the simulated arm, with units.
+use multigrasp_geometry::gripper::GripperGeometry;
 use multigrasp_sim::camera::{CameraKind, CameraNoiseModel};
 use multigrasp_sim::grasp_physics::{ContactModel, GripperModel, SuctionCupModel};
 
@@ -29,7 +30,8 @@ pub struct SimArmConfig {
     pub max_grip_force: f64,
     /// Reach of the fingertips past the grasp centre of graspnetAPI's gripper model: the
     /// parallel TCP (fingertip midpoint) lies this far along the approach from the centre
-    /// the physics uses, so the fingers are `gripper.depth_base` + this long, m. The fingers
+    /// the physics uses, so the fingers are `gripper.depth_base` + this long, m (the
+    /// jaw's `finger_length_m`). The fingers
     /// are a real gripper's, one length for every grasp: as long as the deepest grasp the
     /// planners make (4 cm past the centre), so the palm never lands where a planned grasp
     /// has finger room; the contacts are found over the whole pad (`gripper.contact`).
@@ -52,7 +54,10 @@ pub struct SimArmConfig {
 }
 
 impl Default for SimArmConfig {
+    /// The cell's grippers are the server's (`GripperGeometry::default()`): one description.
     fn default() -> Self {
+        let gripper = GripperGeometry::default();
+        let jaw = GripperModel { contact: ContactModel::FlatPads, ..GripperModel::with_jaw(&gripper.jaw) };
         SimArmConfig {
             motion: MotionConfig::default(),
             ik: IkConfig::default(),
@@ -66,13 +71,13 @@ impl Default for SimArmConfig {
             vacuum_off_time: 0.2,
             capture_time: 0.15,
             max_grip_force: 140.0,
-            finger_depth: 0.04,
+            finger_depth: gripper.jaw.finger_length_m - jaw.depth_base,
             vacuum_supply_kpa: -80.0,
             dock_position_tolerance: 0.008,
             dock_rotation_tolerance: 3f64.to_radians(),
             table_stop_depth: 0.01,
-            gripper: GripperModel { contact: ContactModel::FlatPads, ..GripperModel::default() },
-            cup: SuctionCupModel::default(),
+            gripper: jaw,
+            cup: SuctionCupModel::with_cup(&gripper.cup),
             camera: CameraKind::Realsense640x360,
             camera_noise: CameraNoiseModel::default(),
             seed: 0,

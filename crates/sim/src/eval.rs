@@ -10,6 +10,7 @@ use crate::grasp_physics::{
 use crate::labels::MU_LEVELS;
 use crate::labels::{LabelConfig, ObjectLabels};
 use crate::scene::{Scene, SceneObject, SceneSplit};
+use multigrasp_geometry::gripper::JawGeometry;
 use nalgebra::{Isometry3, Matrix4};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -279,6 +280,42 @@ pub struct SceneResult {
     pub frames: usize,
     pub parallel: Option<PrecisionTable>,
     pub vacuum: Option<PrecisionTable>,
+    /// Every predicted grasp (not only the scored top k) against the true table top.
+    #[serde(default)]
+    pub support_contacts: SupportContacts,
+}
+
+/// How many predicted grasps touch or cross the table: a jaw part (the cell's
+/// `JawGeometry`: fingers and palm) more than `SUPPORT_CONTACT_M` below the table top, or a
+/// cup contact less than that above it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SupportContacts {
+    pub parallel_touching: usize,
+    pub parallel_total: usize,
+    pub vacuum_touching: usize,
+    pub vacuum_total: usize,
+}
+
+impl std::ops::AddAssign for SupportContacts {
+    fn add_assign(&mut self, o: Self) {
+        self.parallel_touching += o.parallel_touching;
+        self.parallel_total += o.parallel_total;
+        self.vacuum_touching += o.vacuum_touching;
+        self.vacuum_total += o.vacuum_total;
+    }
+}
+
+/// The margin of `SupportContacts`, m: the server's gripper tolerance (2 mm) and 1 mm more.
+pub const SUPPORT_CONTACT_M: f32 = 0.003;
+
+/// Whether a world-frame jaw grasp reaches below the table top (z = 0).
+fn jaw_touches_table(g: &ParallelGrasp, jaw: &JawGeometry) -> bool {
+    let mut local = Vec::new();
+    for f in jaw.fingers(g.width, g.depth) {
+        f.sample(0.003, &mut local);
+    }
+    jaw.palm(g.width, g.depth).sample(0.003, &mut local);
+    local.iter().any(|l| (g.center + g.rotation * l).z < -SUPPORT_CONTACT_M)
 }
 
 /// Camera → world pose of a frame.
@@ -301,14 +338,20 @@ pub fn evaluate_scene(
     let points = ScenePoints::new(scene);
     let mut par = Vec::new();
     let mut vac = Vec::new();
+    let mut contacts = SupportContacts::default();
+    let jaw = JawGeometry::default();
     for (meta, pred) in frames {
         let pose = camera_pose(meta);
         if let Some(p) = &pred.parallel {
             let world: Vec<ParallelGrasp> = p.iter().map(|g| g.transformed(&pose)).collect();
+            contacts.parallel_total += world.len();
+            contacts.parallel_touching += world.iter().filter(|g| jaw_touches_table(g, &jaw)).count();
             par.push(evaluate_parallel(scene, &points, &world, cfg));
         }
         if let Some(v) = &pred.vacuum {
             let world: Vec<VacuumGrasp> = v.iter().map(|g| g.transformed(&pose)).collect();
+            contacts.vacuum_total += world.len();
+            contacts.vacuum_touching += world.iter().filter(|g| g.point.z < SUPPORT_CONTACT_M).count();
             vac.push(evaluate_vacuum(scene, &points, &world, cfg));
         }
     }
@@ -321,6 +364,7 @@ pub fn evaluate_scene(
         frames: frames.len(),
         parallel: mean(&par, MU_LEVELS.len()),
         vacuum: mean(&vac, VACUUM_THRESHOLDS.len()),
+        support_contacts: contacts,
     }
 }
 
@@ -357,6 +401,9 @@ pub struct SplitReport {
     pub split: SceneSplit,
     pub parallel: Option<ApSummary>,
     pub vacuum: Option<ApSummary>,
+    /// Summed over the split's scenes.
+    #[serde(default)]
+    pub support_contacts: SupportContacts,
     pub scenes: Vec<SceneResult>,
 }
 
@@ -376,6 +423,10 @@ impl SplitReport {
             split,
             parallel: summarise(&par, MU_LEVELS.len(), cfg.top_k, 3, 1),
             vacuum: summarise(&vac, VACUUM_THRESHOLDS.len(), cfg.top_k, 3, 1),
+            support_contacts: scenes.iter().fold(SupportContacts::default(), |mut a, s| {
+                a += s.support_contacts;
+                a
+            }),
             scenes,
         }
     }

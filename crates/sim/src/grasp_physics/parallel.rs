@@ -6,6 +6,7 @@ use crate::grasp::ParallelGrasp;
 use crate::mesh::RayCastFn;
 use crate::raycast::SceneRaycaster;
 use crate::scene::Scene;
+use multigrasp_geometry::gripper::JawGeometry;
 use nalgebra::{Matrix3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -53,11 +54,19 @@ pub enum ContactModel {
 
 impl Default for GripperModel {
     fn default() -> Self {
+        GripperModel::with_jaw(&JawGeometry::default())
+    }
+}
+
+impl GripperModel {
+    /// graspnetAPI's evaluator model (fingers 2 cm behind the grasp centre, SPEC §5) with the
+    /// cell's finger sizes and opening.
+    pub fn with_jaw(jaw: &JawGeometry) -> Self {
         GripperModel {
-            height: 0.02,
-            finger_width: 0.01,
+            height: jaw.finger_height_m,
+            finger_width: jaw.finger_width_m,
             depth_base: 0.02,
-            max_width: 0.1,
+            max_width: jaw.max_opening_m,
             width_margin: 0.01,
             approach_clearance: 0.0,
             min_points_between: 10,

@@ -6,6 +6,7 @@ use crate::math::any_orthogonal;
 use crate::mesh::RayCastFn;
 use crate::raycast::SceneRaycaster;
 use crate::scene::Scene;
+use multigrasp_geometry::gripper::CupGeometry;
 use nalgebra::{Matrix3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 use std::f32::consts::{PI, TAU};
@@ -40,15 +41,22 @@ pub struct SuctionCupModel {
 
 impl Default for SuctionCupModel {
     fn default() -> Self {
+        SuctionCupModel::with_cup(&CupGeometry::default())
+    }
+}
+
+impl SuctionCupModel {
+    /// suctionnetAPI's model (SPEC §5) with the cell's cup and stem.
+    pub fn with_cup(cup: &CupGeometry) -> Self {
         SuctionCupModel {
-            radius: 0.01,
+            radius: cup.cup_radius_m,
             ring_bins: 72,
             variance_scale: 1e5,
             max_poke: 0.005,
             probe_height: 0.02,
-            body_radius: 0.01,
-            body_start: 0.01,
-            body_end: 0.1,
+            body_radius: cup.stem_radius_m,
+            body_start: cup.cup_height_m,
+            body_end: cup.stem_end_m,
             vacuum_force_scale: 15.6,
             gravity: 9.81,
             success_threshold: 0.4,
