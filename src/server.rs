@@ -6,6 +6,8 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
+use prost::Message as _;
+use prost_types::{FileDescriptorProto, FileDescriptorSet};
 use tokio::net::TcpListener;
 use tokio::sync::{oneshot, watch};
 use tokio::task::JoinHandle;
@@ -29,6 +31,8 @@ pub enum ServeError {
     Worker(std::io::Error),
     #[error("reflection service: {0}")]
     Reflection(#[from] tonic_reflection::server::Error),
+    #[error("reflection service: the embedded multigrasp descriptor set does not decode: {0}")]
+    Descriptor(#[from] prost::DecodeError),
     #[error("transport: {0}")]
     Transport(#[from] tonic::transport::Error),
     #[error(transparent)]
@@ -88,6 +92,40 @@ fn remap_transport_status<B>(mut resp: http::Response<B>) -> http::Response<B> {
     resp
 }
 
+/// Every service the planner port serves: reflection advertises exactly these (not, say,
+/// `multigrasp.v1.RobotController`, whose proto shares the descriptor set but which the
+/// robot-cell side serves).
+pub const SERVED_SERVICES: [&str; 4] = [
+    multigrasp_proto::v1::grasp_planner_server::SERVICE_NAME,
+    tonic_health::pb::health_server::SERVICE_NAME,
+    tonic_reflection::pb::v1::server_reflection_server::SERVICE_NAME,
+    tonic_reflection::pb::v1alpha::server_reflection_server::SERVICE_NAME,
+];
+
+/// The files of the encoded descriptor set `encoded` that declare one of `services`, with
+/// the files they import (transitively): what reflection needs to describe those services
+/// and nothing of the others.
+fn descriptors_of_services(encoded: &[u8], services: &[&str]) -> Result<FileDescriptorSet, prost::DecodeError> {
+    let all = FileDescriptorSet::decode(encoded)?;
+    let declares_served = |f: &FileDescriptorProto| {
+        f.service.iter().any(|s| services.contains(&format!("{}.{}", f.package(), s.name()).as_str()))
+    };
+    let mut wanted: Vec<&str> = all.file.iter().filter(|f| declares_served(f)).map(|f| f.name()).collect();
+    let mut next = 0;
+    while let Some(&name) = wanted.get(next) {
+        if let Some(file) = all.file.iter().find(|f| f.name() == name) {
+            for dep in &file.dependency {
+                if !wanted.contains(&dep.as_str()) {
+                    wanted.push(dep);
+                }
+            }
+        }
+        next += 1;
+    }
+    let file = all.file.iter().filter(|f| wanted.contains(&f.name())).cloned().collect();
+    Ok(FileDescriptorSet { file })
+}
+
 /// Binds `config.server.listen` (port 0 picks a free port) and serves `planner`.
 pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerHandle, ServeError> {
     // Secrets and certificates first: a misconfigured server must not bind at all.
@@ -104,10 +142,17 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<GraspPlannerServer<PlannerService>>().await;
     // Both reflection versions: grpcurl and grpcio's reflection client still speak v1alpha.
+    let planner_files = descriptors_of_services(multigrasp_proto::FILE_DESCRIPTOR_SET, &SERVED_SERVICES)?;
     let reflection_builder = || {
-        tonic_reflection::server::Builder::configure()
-            .register_encoded_file_descriptor_set(multigrasp_proto::FILE_DESCRIPTOR_SET)
-            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        SERVED_SERVICES.iter().fold(
+            tonic_reflection::server::Builder::configure()
+                .register_file_descriptor_set(planner_files.clone())
+                .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+                // Each version describes the other too, as both are served here.
+                .register_encoded_file_descriptor_set(tonic_reflection::pb::v1::FILE_DESCRIPTOR_SET)
+                .register_encoded_file_descriptor_set(tonic_reflection::pb::v1alpha::FILE_DESCRIPTOR_SET),
+            |builder, &name| builder.with_service_name(name),
+        )
     };
     let reflection = reflection_builder().build_v1()?;
     let reflection_alpha = reflection_builder().build_v1alpha()?;

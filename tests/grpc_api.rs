@@ -100,9 +100,30 @@ async fn model_info_health_and_reflection() {
     let mut resp = refl.server_reflection_info(futures::stream::iter([req])).await.unwrap().into_inner();
     let first = resp.next().await.unwrap().unwrap();
     let Some(MessageResponse::ListServicesResponse(list)) = first.message_response else { panic!("no service list") };
-    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-    assert!(names.contains(&"multigrasp.v1.GraspPlanner".to_string()), "{names:?}");
-    assert!(names.contains(&"grpc.health.v1.Health".to_string()), "{names:?}");
+    let mut names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    names.sort();
+    // Exactly what this port serves: RobotController shares the proto package but is served
+    // by the robot-cell side, so it must be neither listed nor described here.
+    assert_eq!(
+        names,
+        ["grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection", "grpc.reflection.v1alpha.ServerReflection", "multigrasp.v1.GraspPlanner"],
+    );
+    let describe = |symbol: &str| ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::FileContainingSymbol(symbol.into())),
+    };
+    let mut resp = refl
+        .server_reflection_info(futures::stream::iter([describe("multigrasp.v1.GraspPlanner"), describe("multigrasp.v1.RobotController")]))
+        .await
+        .unwrap()
+        .into_inner();
+    let planner = resp.next().await.unwrap().unwrap().message_response;
+    assert!(matches!(planner, Some(MessageResponse::FileDescriptorResponse(ref f)) if !f.file_descriptor_proto.is_empty()), "{planner:?}");
+    // tonic's reflection ends the stream with NOT_FOUND for an unknown symbol.
+    match resp.next().await.unwrap() {
+        Err(status) => assert_eq!(status.code(), Code::NotFound, "{status:?}"),
+        Ok(answer) => panic!("RobotController must not be described on the planner port: {answer:?}"),
+    }
     server.shutdown().await.unwrap();
 }
 
