@@ -11,9 +11,8 @@ use multigrasp_geometry::io::read_point_cloud;
 
 use crate::config::{Config, PlannerKind};
 use crate::frame::{Frame, GripperSet, PlanOptions, SwitchingPolicy};
-use crate::plan::{EventSink, Pick};
-use crate::planner::analytic::AnalyticPlanner;
-use crate::planner::{Planner, build_planner};
+use crate::plan::{EventSink, Pick, PlanOutcome};
+use crate::planner::{BatchItem, PlannerInfo, build_planner};
 use crate::{export, metrics, server};
 
 #[derive(Parser, Debug)]
@@ -22,6 +21,10 @@ pub struct Cli {
     /// Log filter, e.g. `info` or `multigrasp=debug`.
     #[arg(long, global = true, env = "RUST_LOG", default_value = "info")]
     pub log: String,
+    /// Log lines as text (coloured only on a terminal) or as one JSON object per line, for
+    /// log collectors.
+    #[arg(long, global = true, value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -230,8 +233,27 @@ pub enum GripperChoice {
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum SwitchingChoice {
+    /// The gripper-selector head's vote (planners with one: multigraspnet).
+    Learned,
     Zscore,
     None,
+}
+
+impl From<SwitchingChoice> for SwitchingPolicy {
+    fn from(c: SwitchingChoice) -> Self {
+        match c {
+            SwitchingChoice::Learned => SwitchingPolicy::Learned,
+            SwitchingChoice::Zscore => SwitchingPolicy::ZScore,
+            SwitchingChoice::None => SwitchingPolicy::None,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    #[default]
+    Text,
+    Json,
 }
 
 #[derive(Args, Debug)]
@@ -241,13 +263,18 @@ pub struct PlanArgs {
     /// Cloud in the camera frame, metres: .ply, .pcd or .npy (N×3 float).
     #[arg(long)]
     pub input: PathBuf,
+    /// Planner (overrides planner.kind; by default the one `serve` serves).
+    #[arg(long, value_enum)]
+    pub planner: Option<PlannerKind>,
     #[arg(long, value_enum, default_value = "both")]
     pub grippers: GripperChoice,
     /// Grasps per gripper.
     #[arg(long, default_value_t = 10)]
     pub max_grasps: usize,
-    #[arg(long, value_enum, default_value = "zscore")]
-    pub switching: SwitchingChoice,
+    /// Gripper choice per object; default the planner's own (learned for multigraspnet,
+    /// zscore for analytic).
+    #[arg(long, value_enum)]
+    pub switching: Option<SwitchingChoice>,
     /// Skip the model-free collision check.
     #[arg(long)]
     pub no_collision_check: bool,
@@ -259,13 +286,30 @@ pub struct PlanArgs {
     pub suction_npy: Option<PathBuf>,
 }
 
-pub fn init_tracing(filter: &str) {
+/// Colour codes only for a person at a terminal: a file, a pipe or a log collector gets
+/// plain text. A non-empty `NO_COLOR` (no-color.org) turns colour off on a terminal too.
+fn log_colour(is_terminal: bool, no_color: Option<&std::ffi::OsStr>) -> bool {
+    is_terminal && no_color.is_none_or(|v| v.is_empty())
+}
+
+/// Logs go to stdout (tracing-subscriber's default writer), so that is the stream whose
+/// terminal decides the colour.
+pub fn init_tracing(filter: &str, format: LogFormat) {
+    use std::io::IsTerminal;
     let filter = EnvFilter::try_new(filter).unwrap_or_else(|_| EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_target(false).try_init();
+    let colour = log_colour(std::io::stdout().is_terminal(), std::env::var_os("NO_COLOR").as_deref());
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_target(false).with_ansi(colour);
+    // A second initialisation (tests) keeps the first subscriber.
+    let _ = match format {
+        LogFormat::Text => builder.try_init(),
+        // One object per line, the event's fields at the top level beside `level`, `timestamp`
+        // and the frame's span (`frame_id`, `sequence`).
+        LogFormat::Json => builder.with_ansi(false).json().flatten_event(true).try_init(),
+    };
 }
 
 pub fn run(cli: Cli) -> Result<()> {
-    init_tracing(&cli.log);
+    init_tracing(&cli.log, cli.log_format);
     match cli.command {
         Command::Serve(args) => {
             let mut config = args.config.load()?;
@@ -406,7 +450,27 @@ fn demo(mut config: Config, args: DemoArgs) -> Result<()> {
     })
 }
 
-fn plan(config: Config, args: PlanArgs) -> Result<()> {
+#[derive(Debug, thiserror::Error)]
+pub enum PlanCommandError {
+    #[error("--switching learned needs a gripper-selector head; planner '{0}' has none (use zscore or none)")]
+    NoSelector(String),
+    #[error("planner '{0}' returned no result for the frame")]
+    NoResult(String),
+}
+
+/// One planned cloud file: which planner planned it, and what it found.
+struct PlannedFile {
+    planner: PlannerInfo,
+    frame: Frame,
+    outcome: PlanOutcome,
+}
+
+/// Plans `args.input` with the planner `serve` would serve (`--planner` overrides
+/// planner.kind), so that a file planned here matches what the server answers.
+fn plan_file(mut config: Config, args: &PlanArgs) -> Result<PlannedFile> {
+    if let Some(p) = args.planner {
+        config.planner.kind = p;
+    }
     let cloud = read_point_cloud(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
     let grippers = match args.grippers {
         GripperChoice::Both => GripperSet::BOTH,
@@ -425,23 +489,33 @@ fn plan(config: Config, args: PlanArgs) -> Result<()> {
             grippers,
             max_grasps_per_gripper: args.max_grasps,
             max_grasps_per_object: None,
-            switching: Some(match args.switching {
-                SwitchingChoice::Zscore => SwitchingPolicy::ZScore,
-                SwitchingChoice::None => SwitchingPolicy::None,
-            }),
+            switching: args.switching.map(SwitchingPolicy::from),
             min_score: 0.0,
             collision_check: !args.no_collision_check,
             return_maps: false,
             approach_limit: None,
         },
     };
-    let planner = AnalyticPlanner::new(config.planner.analytic.clone(), config.limits.min_points as usize);
-    let outcome = planner.plan_frame(&frame, &EventSink::disabled())?;
+    let mut planner = build_planner(&config).context("loading the planner")?;
+    let info = planner.info();
+    if frame.options.switching == Some(SwitchingPolicy::Learned) && !info.has_selector {
+        return Err(PlanCommandError::NoSelector(info.name).into());
+    }
+    let outcome = planner
+        .plan_batch(&[BatchItem { frame: &frame, events: &EventSink::disabled() }])
+        .pop()
+        .ok_or_else(|| PlanCommandError::NoResult(info.name.clone()))?
+        .with_context(|| format!("planning {}", frame.frame_id))?;
+    Ok(PlannedFile { planner: info, frame, outcome })
+}
+
+fn plan(config: Config, args: PlanArgs) -> Result<()> {
+    let PlannedFile { planner, frame, outcome } = plan_file(config, &args)?;
     println!(
         "{}: {} points, planner {}, {:.1} ms",
         frame.frame_id,
         outcome.used_points,
-        planner.info().name,
+        planner.name,
         outcome.timings.total().as_secs_f64() * 1e3
     );
     println!("{:>4} {:>8} {:>7} {:>6} {:>24} {:>24} {:>8}", "rank", "gripper", "score", "object", "position (m)", "approach", "width");
@@ -550,5 +624,55 @@ mod tests {
             Command::Serve(a) => assert_eq!(a.config.path.as_deref(), Some(std::path::Path::new("mg.toml"))),
             other => panic!("parsed as {other:?}"),
         }
+    }
+
+    fn plan_args(extra: &[&str], input: &std::path::Path) -> PlanArgs {
+        let input = input.display().to_string();
+        let argv = ["multigrasp", "plan", "--input", input.as_str()].into_iter().chain(extra.iter().copied());
+        match Cli::try_parse_from(argv).unwrap().command {
+            Command::Plan(a) => a,
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn plan_uses_the_planner_serve_serves_and_honours_planner() {
+        let dir = tempfile::tempdir().unwrap();
+        let cloud = dir.path().join("scene.ply");
+        let scene = multigrasp_geometry::synthetic::tabletop_scene(5_000, 0.0005, 3).unwrap();
+        multigrasp_geometry::io::write_ply_file(&cloud, &scene.points, None).unwrap();
+        // `serve` serves config.planner.kind, the learned planner by default.
+        assert_eq!(Config::default().planner.kind, PlannerKind::Multigraspnet);
+        let learned = plan_file(Config::default(), &plan_args(&[], &cloud)).unwrap();
+        assert_eq!(learned.planner.name, "multigraspnet");
+        assert_eq!(learned.outcome.switching.policy, SwitchingPolicy::Learned);
+
+        let analytic = plan_file(Config::default(), &plan_args(&["--planner", "analytic"], &cloud)).unwrap();
+        assert_eq!(analytic.planner.name, "analytic");
+        assert_eq!(analytic.outcome.switching.policy, SwitchingPolicy::ZScore);
+        let mut configured = Config::default();
+        configured.planner.kind = PlannerKind::Analytic;
+        assert_eq!(plan_file(configured, &plan_args(&["--switching", "none"], &cloud)).unwrap().planner.name, "analytic");
+
+        let err = plan_file(Config::default(), &plan_args(&["--planner", "analytic", "--switching", "learned"], &cloud))
+            .err()
+            .expect("the analytic planner has no selector");
+        assert!(matches!(err.downcast_ref::<PlanCommandError>(), Some(PlanCommandError::NoSelector(name)) if name == "analytic"), "{err:#}");
+    }
+
+    #[test]
+    fn log_colour_only_on_a_terminal_without_no_color() {
+        use std::ffi::OsStr;
+        assert!(log_colour(true, None));
+        assert!(log_colour(true, Some(OsStr::new(""))));
+        assert!(!log_colour(true, Some(OsStr::new("1"))));
+        assert!(!log_colour(false, None));
+    }
+
+    #[test]
+    fn log_format_is_global() {
+        let cli = Cli::try_parse_from(["multigrasp", "serve", "--log-format", "json"]).unwrap();
+        assert_eq!(cli.log_format, LogFormat::Json);
+        assert_eq!(Cli::try_parse_from(["multigrasp", "serve"]).unwrap().log_format, LogFormat::Text);
     }
 }
