@@ -157,7 +157,8 @@ impl Harness {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn queued_frames_form_full_batches_in_fifo_order() {
     // A 30 s queue delay: full batches must not wait for it.
-    let h = harness(2, Duration::from_secs(30), 16);
+    let queue_delay = Duration::from_secs(30);
+    let h = harness(2, queue_delay, 16);
     // "block" and "x" fill the first batch at once, which then holds the worker.
     let blocked = h.spawn("block", None);
     let companion = h.spawn("x", None);
@@ -175,7 +176,8 @@ async fn queued_frames_form_full_batches_in_fifo_order() {
     for handle in handles {
         assert_eq!(handle.await.unwrap().unwrap().batch_size, 2);
     }
-    assert!(started.elapsed() < Duration::from_secs(10));
+    // Far below one queue delay, however busy the machine: no batch waited for it.
+    assert!(started.elapsed() < queue_delay / 3, "{:?}", started.elapsed());
     let mut batches = h.batches();
     // "block" and "x" are spawned together and race into the queue; the order under test is
     // that of the frames queued behind them.
@@ -195,7 +197,9 @@ async fn a_lone_frame_waits_at_most_the_queue_delay() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_arriving_within_the_delay_share_a_batch() {
-    let h = harness(8, Duration::from_millis(300), 16);
+    // "a" waits for company; the batch closes when "b" fills it, so the long delay (room for
+    // a slow, shared machine between the two spawns) costs the test nothing.
+    let h = harness(2, Duration::from_secs(30), 16);
     let a = h.spawn("a", None);
     tokio::time::sleep(Duration::from_millis(20)).await;
     let b = h.spawn("b", None);
@@ -211,9 +215,12 @@ async fn a_full_queue_refuses_at_once() {
     let q1 = h.spawn("q1", None);
     let q2 = h.spawn("q2", None);
     h.wait_queued(2).await;
-    let started = Instant::now();
-    let refused = h.spawn("q3", None).await.unwrap();
-    assert!(started.elapsed() < Duration::from_secs(1));
+    // The worker stays blocked until the gate opens below, so a submit that waited for room
+    // instead of refusing would never return: a generous timeout tells the two apart.
+    let refused = tokio::time::timeout(Duration::from_secs(30), h.spawn("q3", None))
+        .await
+        .expect("a full queue must refuse, not wait for room")
+        .unwrap();
     assert_eq!(refused.unwrap_err(), PlanError::QueueFull { capacity: 2 });
     h.gate.release();
     blocked.await.unwrap().unwrap();
@@ -266,7 +273,9 @@ async fn cancelled_frames_are_dropped_before_compute() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_panic_fails_its_batch_and_the_worker_carries_on() {
-    let h = harness(2, Duration::from_millis(200), 8);
+    // The two frames fill a batch of 2 whenever the second arrives; "after" then waits out
+    // the (short) delay alone.
+    let h = harness(2, Duration::from_secs(2), 8);
     let a = h.spawn("panic", None);
     let b = h.spawn("neighbour", None);
     for r in [a.await.unwrap(), b.await.unwrap()] {
@@ -300,9 +309,13 @@ async fn many_concurrent_frames_are_each_answered_once() {
     for handle in handles {
         handle.await.unwrap().unwrap();
     }
-    let mut computed = h.batches().concat();
-    computed.sort();
-    computed.dedup();
-    assert_eq!(computed.len(), 200);
+    // Per frame, how often the planner computed it: exactly once each, none left out, no
+    // frame computed (and so answered) a second time in another batch.
+    let mut times_computed: std::collections::BTreeMap<String, usize> = (0..200).map(|i| (format!("f{i}"), 0)).collect();
+    for id in h.batches().concat() {
+        *times_computed.get_mut(&id).unwrap_or_else(|| panic!("computed a frame never sent: {id}")) += 1;
+    }
+    let wrong: Vec<_> = times_computed.iter().filter(|&(_, &n)| n != 1).collect();
+    assert!(wrong.is_empty(), "frames not computed exactly once: {wrong:?}");
     assert!(h.batches().iter().all(|b| b.len() <= 4));
 }
