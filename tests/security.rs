@@ -231,7 +231,7 @@ async fn a_misconfigured_server_does_not_start() {
 }
 
 /// `multigrasp health` (the image's HEALTHCHECK) against the plaintext health port and
-/// the TLS port; a port nobody serves fails.
+/// the TLS port; once the server has stopped, the same health port fails to connect.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_subcommand_probes_plaintext_and_tls_ports() {
     let pki = Pki::new();
@@ -248,8 +248,8 @@ async fn health_subcommand_probes_plaintext_and_tls_ports() {
             .expect("run multigrasp health");
         (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr))
     };
-    let health_addr = server.health_addr.unwrap().to_string();
-    let (ok, out) = probe(vec!["--addr".into(), health_addr]).await;
+    let health_addr = server.health_addr.expect("health listener").to_string();
+    let (ok, out) = probe(vec!["--addr".into(), health_addr.clone()]).await;
     assert!(ok && out.contains("SERVING"), "{out}");
     let ca = pki.path("ca.pem").display().to_string();
     let (ok, out) = probe(vec!["--addr".into(), server.addr.to_string(), "--ca".into(), ca]).await;
@@ -257,6 +257,9 @@ async fn health_subcommand_probes_plaintext_and_tls_ports() {
     let (ok, out) = probe(vec!["--addr".into(), server.addr.to_string(), "--timeout-ms".into(), "1000".into()]).await;
     assert!(!ok, "plaintext to the TLS port must fail: {out}");
     server.shutdown().await.unwrap();
-    let (ok, out) = probe(vec!["--addr".into(), config.server.listen.to_string(), "--timeout-ms".into(), "500".into()]).await;
+    // The bound address that answered SERVING above, now served by nobody: the probe must
+    // fail for want of a connection, not for a NOT_SERVING answer from a listener left open.
+    let (ok, out) = probe(vec!["--addr".into(), health_addr.clone(), "--timeout-ms".into(), "2000".into()]).await;
     assert!(!ok, "{out}");
+    assert!(out.contains(&format!("cannot connect to {health_addr}")), "{out}");
 }
