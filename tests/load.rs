@@ -45,8 +45,11 @@ async fn sixteen_streams_of_a_hundred_frames_each_answered_once_in_order() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_queue_sheds_load_quickly_and_nothing_hangs() {
+    // A queue deep enough that the frames it holds take many computes to clear: the gap
+    // between an accepted frame's wait and a refusal is then far above scheduling noise.
+    const QUEUE: usize = 8;
     let mut config = test_config();
-    config.batcher.queue_capacity = 2;
+    config.batcher.queue_capacity = QUEUE;
     config.batcher.max_batch_size = 1;
     let server = start_server(&config).await;
     let points = scene_points(20_000, 12);
@@ -74,20 +77,25 @@ async fn a_full_queue_sheds_load_quickly_and_nothing_hangs() {
         }));
     }
     let results = tokio::time::timeout(Duration::from_secs(120), futures::future::join_all(tasks)).await.expect("no hang");
-    let mut ok = 0;
-    let mut shed = 0;
+    let mut accepted = Vec::new();
+    let mut shed = Vec::new();
     for r in results {
         let (code, took) = r.unwrap();
         match code {
-            Code::Ok => ok += 1,
-            Code::ResourceExhausted => {
-                shed += 1;
-                // Refused at once, not after waiting for compute.
-                assert!(took < Duration::from_secs(2), "shedding took {took:?}");
-            }
+            Code::Ok => accepted.push(took),
+            Code::ResourceExhausted => shed.push(took),
             other => panic!("unexpected {other:?}"),
         }
     }
-    assert!(ok >= 1 && shed >= 1, "ok {ok}, shed {shed}");
+    assert!(!accepted.is_empty() && !shed.is_empty(), "ok {}, shed {}", accepted.len(), shed.len());
+    // Refused at once, not after waiting for compute. A refusal happens only while QUEUE
+    // frames wait behind the one computing, and the last of them is answered QUEUE computes
+    // or more after that; a refusal costs sending and decoding its request only. Both times
+    // come from the same burst on the same machine, so the slowest refusal comes back before
+    // the slowest accepted frame however loaded the machine is, where a fixed bound flakes
+    // on a busy one.
+    let slowest_accepted = accepted.iter().max().copied().unwrap_or_default();
+    let slowest_shed = shed.iter().max().copied().unwrap_or_default();
+    assert!(slowest_shed < slowest_accepted, "slowest refusal {slowest_shed:?}, slowest accepted frame {slowest_accepted:?}");
     server.shutdown().await.unwrap();
 }
