@@ -122,7 +122,7 @@ async fn model_info_health_and_reflection() {
     // tonic's reflection ends the stream with NOT_FOUND for an unknown symbol.
     match resp.next().await.unwrap() {
         Err(status) => assert_eq!(status.code(), Code::NotFound, "{status:?}"),
-        Ok(answer) => panic!("RobotController must not be described on the planner port: {answer:?}"),
+        Ok(_) => panic!("RobotController must not be described on the planner port"),
     }
     server.shutdown().await.unwrap();
 }
