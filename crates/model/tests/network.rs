@@ -397,13 +397,7 @@ fn numpy_reference_network_matches() {
     let pts_t = expected.get("points").unwrap();
     let pts: Vec<[f32; 3]> = pts_t.data.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
     let batch = PreparedBatch::new(&[&pts], cfg.voxel_size_m).unwrap();
-    let levels: Vec<usize> = expected
-        .get("level_sizes")
-        .map(|t| t.data.iter().map(|&v| v as usize).collect())
-        .unwrap_or_default();
-    if !levels.is_empty() {
-        assert_eq!(batch.geometry.level_sizes, levels);
-    }
+    assert_eq!(batch.geometry.level_sizes, reference_level_sizes(&dir));
     let p2v = batch.voxels.point_to_voxel();
     let fast = FastNet::from_state(&cfg, &state).unwrap();
     let model = MultiGraspNet::from_state(&cfg, &state, &Device::flex()).unwrap();
@@ -437,6 +431,24 @@ fn numpy_reference_network_matches() {
         );
         eprintln!("{label}: max relative difference to numpy {d:e}");
     }
+}
+
+/// Voxels per U-Net level in the numpy reference. They are stored as I64, which
+/// `checkpoint::from_safetensors` (floats only) skips, so they are read here directly.
+fn reference_level_sizes(fixtures: &std::path::Path) -> Vec<usize> {
+    let bytes = std::fs::read(fixtures.join("tiny_expected.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let t = st
+        .tensor("level_sizes")
+        .expect("the reference records level_sizes");
+    assert_eq!(t.dtype(), safetensors::tensor::Dtype::I64);
+    let levels: Vec<usize> = t
+        .data()
+        .chunks_exact(8)
+        .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as usize)
+        .collect();
+    assert!(!levels.is_empty());
+    levels
 }
 
 /// Object-safe shim over the two `NetStages` implementations for the loop above.
