@@ -175,3 +175,52 @@ fn grasp_counts_are_capped_by_the_limit() {
     req.options = Some(pb::PlanOptions::default());
     assert_eq!(frame_from_request(req, &limits(), &info(false)).unwrap().options.max_grasps_per_object, None);
 }
+
+#[test]
+fn cloud_intrinsics_need_an_image_size_and_valid_focal_lengths() {
+    let with = |k: Option<pb::CameraIntrinsics>, w: u32, h: u32| {
+        let mut req = cloud(&[[0.0, 0.0, 0.5], [0.1, 0.0, 0.5]]);
+        if let Some(Input::Cloud(c)) = &mut req.input {
+            (c.intrinsics, c.image_width, c.image_height) = (k, w, h);
+        }
+        req
+    };
+    let k = pb::CameraIntrinsics { fx: 300.0, fy: 300.0, cx: 160.0, cy: 120.0 };
+    let f = frame_from_request(with(Some(k), 320, 240), &limits(), &info(false)).unwrap();
+    assert_eq!(f.camera.map(|c| (c.width, c.height, c.fx)), Some((320, 240, 300.0)));
+    assert!(frame_from_request(with(None, 0, 0), &limits(), &info(false)).unwrap().camera.is_none());
+    assert_eq!(err(with(Some(k), 0, 240)).field(), Some("cloud.image_width"));
+    assert_eq!(err(with(Some(k), 320, 0)).field(), Some("cloud.image_height"));
+    assert_eq!(err(with(None, 320, 240)).field(), Some("cloud.intrinsics"));
+    assert_eq!(err(with(Some(pb::CameraIntrinsics { fx: 0.0, ..k }), 320, 240)).field(), Some("cloud.intrinsics.fx"));
+    assert_eq!(err(with(Some(pb::CameraIntrinsics { cy: f32::NAN, ..k }), 320, 240)).field(), Some("cloud.intrinsics.cy"));
+}
+
+#[test]
+fn known_supports_are_checked_and_moved_into_the_camera_frame() {
+    let support = |x: f32, y: f32, z: f32, offset: f32| pb::SupportPlane { normal: Some(pb::Vec3 { x, y, z }), offset };
+    // The camera 0.7 m above the base origin, looking straight down (camera z = base -z).
+    let camera_to_base = pb::Pose {
+        translation: Some(pb::Vec3 { x: 0.0, y: 0.0, z: 0.7 }),
+        rotation: Some(pb::Quaternion { x: 1.0, y: 0.0, z: 0.0, w: 0.0 }),
+    };
+    let mut req = cloud(&[[0.0, 0.0, 0.5], [0.1, 0.0, 0.5]]);
+    req.camera_to_base = Some(camera_to_base);
+    req.known_supports = vec![support(0.0, 0.0, 2.0, -0.1)];
+    let f = frame_from_request(req.clone(), &limits(), &info(false)).unwrap();
+    // The table z = 0.05 in the base is 0.65 m in front of the camera, facing it.
+    let p = f.known_supports[0];
+    assert!((p.normal - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-6 && (p.offset - 0.65).abs() < 1e-6, "{p:?}");
+    assert!(p.distance(&[0.0, 0.0, 0.65]).abs() < 1e-6);
+    req.known_supports = vec![support(0.0, 0.0, 0.0, 0.0)];
+    assert_eq!(err(req.clone()).field(), Some("known_supports[0].normal"));
+    req.known_supports = vec![support(0.0, 0.0, 1.0, f32::NAN)];
+    assert_eq!(err(req.clone()).field(), Some("known_supports[0].normal"));
+    req.known_supports = vec![support(0.0, 0.0, 1.0, -0.9)];
+    assert_eq!(err(req.clone()).field(), Some("known_supports[0]"), "the camera is below a table at 0.9 m");
+    req.known_supports = vec![support(0.0, 0.0, 1.0, 0.0); 9];
+    assert_eq!(err(req.clone()).field(), Some("known_supports"));
+    req.known_supports = vec![support(0.0, 0.0, 1.0, 0.0)];
+    req.camera_to_base = None;
+    assert_eq!(err(req).field(), Some("known_supports"));
+}
