@@ -205,9 +205,9 @@ impl<'a> SafetyCheck<'a> {
         self.judge_body(local.iter().map(|l| g.contact.coords + r * l))
     }
 
-    /// Supports first (cheaper, and the stronger reason), then the z-buffer.
+    /// The first violation among `points`: per point, the supports (cheaper), then the
+    /// z-buffer.
     fn judge_body(&self, points: impl Iterator<Item = Vector3<f32>>) -> Option<Rejection> {
-        let mut behind = false;
         for w in points {
             let p = [w.x, w.y, w.z];
             if !p.iter().all(|v| v.is_finite()) {
@@ -216,11 +216,13 @@ impl<'a> SafetyCheck<'a> {
             if self.supports.blocks_gripper(&p) {
                 return Some(Rejection::BelowSupport);
             }
-            if !behind && let Some(image) = &self.image {
-                behind = image.depth_behind(&p).is_some_and(|d| d > self.config.tolerance_m);
+            if let Some(image) = &self.image
+                && image.depth_behind(&p).is_some_and(|d| d > self.config.tolerance_m)
+            {
+                return Some(Rejection::BehindSurface);
             }
         }
-        behind.then_some(Rejection::BehindSurface)
+        None
     }
 
     /// Whether any non-support point of the frame lies in `region` (a box of `g`'s frame).

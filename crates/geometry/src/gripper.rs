@@ -103,13 +103,20 @@ pub struct BodyBox {
 }
 
 impl BodyBox {
-    /// Grid points through the box, at most `spacing` apart on each axis, faces included.
+    /// Grid points on the box's faces, at most `spacing` apart on each axis. The faces are
+    /// enough for the checks that use them: a box reaches below a plane at a corner, and a
+    /// box point behind an observed surface has a face point behind it too (the exit of its
+    /// camera ray from the box).
     pub fn sample(&self, spacing: f32, out: &mut Vec<Vector3<f32>>) {
         let steps = |a: usize| (((self.hi[a] - self.lo[a]) / spacing).ceil() as usize).max(1);
         let (nx, ny, nz) = (steps(0), steps(1), steps(2));
         for i in 0..=nx {
             for j in 0..=ny {
                 for k in 0..=nz {
+                    let on_face = i == 0 || i == nx || j == 0 || j == ny || k == 0 || k == nz;
+                    if !on_face {
+                        continue;
+                    }
                     let t = Vector3::new(i as f32 / nx as f32, j as f32 / ny as f32, k as f32 / nz as f32);
                     out.push(self.lo + (self.hi - self.lo).component_mul(&t));
                 }
@@ -184,7 +191,8 @@ mod tests {
         let b = BodyBox { lo: Vector3::new(0.0, 0.0, 0.0), hi: Vector3::new(0.06, 0.01, 0.02) };
         let mut pts = Vec::new();
         b.sample(0.005, &mut pts);
-        assert_eq!(pts.len(), 13 * 3 * 5);
+        // 13 × 3 × 5 grid points less the 11 × 1 × 3 inside.
+        assert_eq!(pts.len(), 13 * 3 * 5 - 11 * 3);
         assert!(pts.contains(&b.lo) && pts.iter().any(|p| (p - b.hi).norm() < 1e-7));
         assert!(pts.iter().all(|p| (0..3).all(|a| p[a] >= b.lo[a] - 1e-7 && p[a] <= b.hi[a] + 1e-7)));
     }

@@ -91,7 +91,7 @@ impl Default for PlaneFitConfig {
         PlaneFitConfig {
             inlier_distance_m: 0.006,
             iterations: 200,
-            max_scored_points: 4096,
+            max_scored_points: 2048,
             min_inlier_fraction: 0.15,
             secondary_inlier_fraction: 0.05,
             max_planes: 4,
