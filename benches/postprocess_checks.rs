@@ -123,6 +123,8 @@ fn main() {
     let mut stage: [Vec<Duration>; 2] = [Vec::new(), Vec::new()];
     let mut whole: [Vec<Duration>; 2] = [Vec::new(), Vec::new()];
     let mut kept = [0usize; 2];
+    // Per stage of `stage_name`, the default configuration's times.
+    let mut parts: Vec<Vec<Duration>> = vec![Vec::new(); stage_name.len()];
     for round in 0..=repeats {
         for frame in &frames {
             for (i, planner) in planners.iter_mut().enumerate() {
@@ -135,6 +137,11 @@ fn main() {
                 }
                 whole[i].push(elapsed);
                 let d = outcome.timings.stages.iter().filter(|(s, _)| stage_name.contains(s)).map(|(_, d)| *d).sum();
+                if i == 0 {
+                    for (k, name) in stage_name.iter().enumerate() {
+                        parts[k].push(outcome.timings.stages.iter().filter(|(s, _)| s == name).map(|(_, d)| *d).sum());
+                    }
+                }
                 stage[i].push(d);
             }
         }
@@ -150,4 +157,8 @@ fn main() {
         println!("| {name} | {s:.2} | {:.1} | {} |", wholes[i], kept[i]);
     }
     println!("whole plan, default / changed: {:.3}×", wholes[0] / wholes[1]);
+    if stage_name.len() > 1 {
+        let each: Vec<String> = stage_name.iter().zip(parts.iter_mut()).map(|(n, v)| format!("{n} {:.2} ms", median(v))).collect();
+        println!("default configuration, median per stage: {}", each.join(", "));
+    }
 }
