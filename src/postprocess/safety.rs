@@ -30,7 +30,9 @@ pub struct FreeSpaceConfig {
     /// The cup's samples start this far above the contact (its lip touches the surface), m.
     pub lip_clearance_m: f32,
     /// For a cloud without intrinsics: the fitted grid's pitch in units of the cloud's mean
-    /// angular spacing (above 1 leaves fewer empty cells in a subsampled cloud).
+    /// angular spacing. Below 1 keeps silhouettes sharp in a sparse cloud (a cell takes its
+    /// nearest point, so a coarse cell at an object's edge hides the space beside it; an
+    /// empty cell constrains nothing, and a gripper part spans many cells).
     pub fitted_grid_pitch_factor: f32,
 }
 
@@ -42,7 +44,7 @@ impl Default for FreeSpaceConfig {
             approach_standoff_m: 0.05,
             sample_spacing_m: 0.005,
             lip_clearance_m: 0.003,
-            fitted_grid_pitch_factor: 1.5,
+            fitted_grid_pitch_factor: 0.75,
         }
     }
 }

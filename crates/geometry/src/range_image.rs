@@ -20,8 +20,8 @@ pub struct RangeImage {
 /// How a grid is fitted to a cloud without intrinsics.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FittedGrid {
-    /// Pitch = this × the mean spacing of the cloud's directions: above 1 leaves fewer empty
-    /// cells in a subsampled cloud, at the cost of coarser silhouettes.
+    /// Pitch = this × the mean spacing of the cloud's directions: below 1 keeps silhouettes
+    /// sharp (a cell holds its nearest point) and leaves empty cells, which constrain nothing.
     pub pitch_factor: f32,
     /// Bounds on the pitch, in tangent units (radians near the axis).
     pub min_pitch: f32,
@@ -32,7 +32,7 @@ pub struct FittedGrid {
 
 impl Default for FittedGrid {
     fn default() -> Self {
-        FittedGrid { pitch_factor: 1.5, min_pitch: 2e-4, max_pitch: 0.02, max_cells: 4 << 20 }
+        FittedGrid { pitch_factor: 0.75, min_pitch: 2e-4, max_pitch: 0.02, max_cells: 4 << 20 }
     }
 }
 
