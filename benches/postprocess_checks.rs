@@ -16,10 +16,10 @@
 use std::time::{Duration, Instant};
 
 use multigrasp::config::Config;
-use multigrasp::postprocess::collision::CollisionCloud;
 use multigrasp::frame::{Frame, PlanOptions, SwitchingPolicy};
 use multigrasp::plan::EventSink;
 use multigrasp::planner::{BatchItem, build_planner};
+use multigrasp::postprocess::collision::CollisionCloud;
 use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_geometry::nalgebra::Point3;
 use multigrasp_sim::camera::{CameraKind, CameraNoiseModel, look_at, render};
@@ -49,7 +49,8 @@ fn frames(n: usize, points_wanted: Option<usize>) -> Vec<Frame> {
             let scene = Scene::generate(&library, split, &config, 1000 + k as u64).expect("scene");
             let image = render(&scene, camera, &pose, &CameraNoiseModel::default(), k as u64);
             let depth = DepthConfig { units_per_metre: 1000.0, ..DepthConfig::default() };
-            let (mut points, _) = depth_to_cloud(&image.depth_mm, &Intrinsics::from(image.intrinsics), &depth).expect("cloud").valid_points();
+            let (mut points, _) =
+                depth_to_cloud(&image.depth_mm, &Intrinsics::from(image.intrinsics), &depth).expect("cloud").valid_points();
             if let Some(want) = points_wanted {
                 let stride = points.len() as f64 / want as f64;
                 points = (0..want.min(points.len())).map(|i| points[(i as f64 * stride) as usize]).collect();

@@ -71,11 +71,7 @@ fn tiny_frame() -> Frame {
 
 fn arg(name: &str, default: usize) -> usize {
     let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
 fn micros(h: &Histogram<u64>, q: f64) -> f64 {
@@ -93,11 +89,8 @@ async fn batcher_overhead(n: usize) {
         std::hint::black_box(r);
         direct.record(t.elapsed().as_nanos() as u64).ok();
     }
-    let batcher = Batcher::start(
-        Box::new(NoopPlanner),
-        BatcherConfig { max_batch_size: 1, max_queue_delay_us: 0, queue_capacity: 64 },
-    )
-    .expect("batcher");
+    let batcher = Batcher::start(Box::new(NoopPlanner), BatcherConfig { max_batch_size: 1, max_queue_delay_us: 0, queue_capacity: 64 })
+        .expect("batcher");
     let mut through = Histogram::<u64>::new(3).expect("histogram");
     for _ in 0..n {
         let t = Instant::now();
@@ -110,10 +103,7 @@ async fn batcher_overhead(n: usize) {
     println!("|---|---|---|");
     println!("| direct call | {:.2} | {:.2} |", micros(&direct, 0.5) / 1e3, micros(&direct, 0.99) / 1e3);
     println!("| through the batcher | {:.2} | {:.2} |", micros(&through, 0.5) / 1e3, micros(&through, 0.99) / 1e3);
-    println!(
-        "| overhead (batcher − direct) | {:.2} | |",
-        (micros(&through, 0.5) - micros(&direct, 0.5)) / 1e3
-    );
+    println!("| overhead (batcher − direct) | {:.2} | |", (micros(&through, 0.5) - micros(&direct, 0.5)) / 1e3);
     println!();
 }
 
@@ -137,10 +127,8 @@ async fn end_to_end(max_batch_size: usize, concurrency: usize, frames_per_client
     for c in 0..concurrency {
         let points = points.clone();
         tasks.push(tokio::spawn(async move {
-            let mut client = GraspPlannerClient::connect(format!("http://{addr}"))
-                .await
-                .expect("connect")
-                .max_decoding_message_size(64 << 20);
+            let mut client =
+                GraspPlannerClient::connect(format!("http://{addr}")).await.expect("connect").max_decoding_message_size(64 << 20);
             let mut hist = Histogram::<u64>::new(3).expect("histogram");
             let mut batch_sum = 0usize;
             // One frame in flight per client: latency is the cell's request→answer time.
@@ -148,7 +136,10 @@ async fn end_to_end(max_batch_size: usize, concurrency: usize, frames_per_client
                 let req = pb::PlanRequest {
                     frame_id: format!("c{c}"),
                     sequence: s as u64,
-                    input: Some(pb::plan_request::Input::Cloud(pb::PointCloud { xyz_le_f32: points.as_ref().clone(), ..Default::default() })),
+                    input: Some(pb::plan_request::Input::Cloud(pb::PointCloud {
+                        xyz_le_f32: points.as_ref().clone(),
+                        ..Default::default()
+                    })),
                     ..Default::default()
                 };
                 let t = Instant::now();

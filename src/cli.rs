@@ -351,7 +351,12 @@ pub fn run(cli: Cli) -> Result<()> {
                 &args.out,
                 config.limits.min_points as usize,
             )?;
-            println!("{n} frames planned by {} in {:.1} s; predictions in {}", planner.info().name, started.elapsed().as_secs_f64(), args.out.display());
+            println!(
+                "{n} frames planned by {} in {:.1} s; predictions in {}",
+                planner.info().name,
+                started.elapsed().as_secs_f64(),
+                args.out.display()
+            );
             Ok(())
         }
         Command::SyntheticCloud(args) => {
@@ -367,16 +372,14 @@ fn predict_via_server(args: PredictArgs) -> Result<()> {
     use multigrasp_clients::planner::{BearerToken, ClientConfig, PlannerClient, TlsOptions};
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     runtime.block_on(async move {
-        let mut config = ClientConfig::new(args.servers.iter().cloned())
-            .with_deadline(std::time::Duration::from_millis(args.deadline_ms));
+        let mut config = ClientConfig::new(args.servers.iter().cloned()).with_deadline(std::time::Duration::from_millis(args.deadline_ms));
         if args.server_ca.is_some() || args.server_domain.is_some() {
             config.tls = Some(TlsOptions { ca: args.server_ca.clone(), domain: args.server_domain.clone(), ..TlsOptions::default() });
         }
         config.token = args.token_file.as_deref().map(BearerToken::from_file).transpose()?;
         let client = PlannerClient::with_config(config).await?;
         let started = std::time::Instant::now();
-        let n = crate::predict::predict_dataset_via_server(&client, &args.data, &args.split.splits(), args.camera, &args.out)
-            .await?;
+        let n = crate::predict::predict_dataset_via_server(&client, &args.data, &args.split.splits(), args.camera, &args.out).await?;
         println!(
             "{n} frames planned by {} in {:.1} s; predictions in {}",
             args.servers.join(", "),
@@ -412,11 +415,7 @@ fn serve(config: Config) -> Result<()> {
 
 fn health(config: Config, args: HealthArgs) -> Result<()> {
     use crate::probe::{ProbeTarget, ProbeTls, check, target_from_config};
-    let tls = args.ca.map(|ca| ProbeTls {
-        ca,
-        domain: args.domain,
-        identity: args.cert.zip(args.key),
-    });
+    let tls = args.ca.map(|ca| ProbeTls { ca, domain: args.domain, identity: args.cert.zip(args.key) });
     let target = match args.addr {
         Some(addr) => ProbeTarget { addr, tls },
         None => target_from_config(&config, tls)?,
@@ -538,22 +537,14 @@ fn plan(config: Config, args: PlanArgs) -> Result<()> {
         );
     }
     for d in &outcome.switching.instances {
-        println!(
-            "object {:>3}: {:>8} ({} points, confidence {:.2})",
-            d.object_id,
-            d.gripper.name(),
-            d.num_points,
-            d.confidence
-        );
+        println!("object {:>3}: {:>8} ({} points, confidence {:.2})", d.object_id, d.gripper.name(), d.num_points, d.confidence);
     }
     if let Some(path) = &args.graspnet_npy {
-        export::write(path, &export::graspnet_array(&outcome.parallel))
-            .with_context(|| format!("writing {}", path.display()))?;
+        export::write(path, &export::graspnet_array(&outcome.parallel)).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} parallel grasps to {}", outcome.parallel.len(), path.display());
     }
     if let Some(path) = &args.suction_npy {
-        export::write(path, &export::suction_array(&outcome.vacuum))
-            .with_context(|| format!("writing {}", path.display()))?;
+        export::write(path, &export::suction_array(&outcome.vacuum)).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} vacuum grasps to {}", outcome.vacuum.len(), path.display());
     }
     Ok(())
@@ -565,18 +556,11 @@ fn model_selector(args: SelectorArgs) -> Result<()> {
         config.weights = args.weights.clone();
     }
     let engine = crate::planner::multigraspnet::load_engine(&config).context("loading the model")?;
-    let reports = crate::selector_eval::evaluate_selector(
-        &engine,
-        &args.data,
-        &args.split.splits(),
-        args.camera,
-        config.sample_seed,
-        args.target,
-    )?;
+    let reports =
+        crate::selector_eval::evaluate_selector(&engine, &args.data, &args.split.splits(), args.camera, config.sample_seed, args.target)?;
     print!("{}", crate::selector_eval::table(&reports));
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&reports)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, serde_json::to_string_pretty(&reports)?).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }
@@ -659,7 +643,10 @@ mod tests {
         let err = plan_file(Config::default(), &plan_args(&["--planner", "analytic", "--switching", "learned"], &cloud))
             .err()
             .expect("the analytic planner has no selector");
-        assert!(matches!(err.downcast_ref::<PlanCommandError>(), Some(PlanCommandError::NoSelector(name)) if name == "analytic"), "{err:#}");
+        assert!(
+            matches!(err.downcast_ref::<PlanCommandError>(), Some(PlanCommandError::NoSelector(name)) if name == "analytic"),
+            "{err:#}"
+        );
     }
 
     #[test]

@@ -174,11 +174,7 @@ pub struct BatcherConfig {
 
 impl Default for BatcherConfig {
     fn default() -> Self {
-        BatcherConfig {
-            max_batch_size: 4,
-            max_queue_delay_us: 2_000,
-            queue_capacity: 64,
-        }
+        BatcherConfig { max_batch_size: 4, max_queue_delay_us: 2_000, queue_capacity: 64 }
     }
 }
 
@@ -249,10 +245,7 @@ impl Config {
             ));
         }
         if l.default_max_grasps == 0 || l.default_max_grasps > l.max_grasps {
-            return Err(invalid(
-                "limits.default_max_grasps".into(),
-                format!("must be within [1, limits.max_grasps = {}]", l.max_grasps),
-            ));
+            return Err(invalid("limits.default_max_grasps".into(), format!("must be within [1, limits.max_grasps = {}]", l.max_grasps)));
         }
         if l.max_message_bytes == 0 {
             return Err(invalid("limits.max_message_bytes".into(), "must be positive".into()));
@@ -284,10 +277,7 @@ mod tests {
         figment::Jail::expect_with(|jail| {
             jail.set_env("MULTIGRASP_PLANNER__MULTIGRASPNET__POSTPROCESS__VACUUM_NMS_TRANSLATION_M", "-1");
             let e = Config::load(None).expect_err("a negative NMS distance");
-            assert!(
-                e.to_string().contains("planner.multigraspnet.postprocess.vacuum_nms_translation_m"),
-                "{e}"
-            );
+            assert!(e.to_string().contains("planner.multigraspnet.postprocess.vacuum_nms_translation_m"), "{e}");
             jail.clear_env();
             jail.set_env("MULTIGRASP_PLANNER__ANALYTIC__POSTPROCESS__COLLISION__COLLISION_THRESHOLD", "1.5");
             let e = Config::load(None).expect_err("a threshold above 1");
@@ -315,10 +305,7 @@ mod tests {
     #[test]
     fn file_and_environment_override_defaults() {
         figment::Jail::expect_with(|jail| {
-            jail.create_file(
-                "mg.toml",
-                "[batcher]\nmax_batch_size = 8\n[server]\nlisten = \"0.0.0.0:6000\"\n",
-            )?;
+            jail.create_file("mg.toml", "[batcher]\nmax_batch_size = 8\n[server]\nlisten = \"0.0.0.0:6000\"\n")?;
             jail.set_env("MULTIGRASP_BATCHER__QUEUE_CAPACITY", "7");
             jail.set_env("MULTIGRASP_CONFIG", "mg.toml");
             let c = Config::load(Some(Path::new("mg.toml"))).map_err(|e| e.to_string())?;

@@ -51,9 +51,9 @@ impl PlanError {
     /// The request field at fault, when there is one.
     pub fn field(&self) -> Option<&str> {
         match self {
-            PlanError::InvalidArgument { field, .. }
-            | PlanError::FailedPrecondition { field, .. }
-            | PlanError::TooLarge { field, .. } => Some(field),
+            PlanError::InvalidArgument { field, .. } | PlanError::FailedPrecondition { field, .. } | PlanError::TooLarge { field, .. } => {
+                Some(field)
+            }
             _ => None,
         }
     }

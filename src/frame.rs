@@ -3,10 +3,10 @@
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::camera::CameraIntrinsics;
-use multigrasp_geometry::plane::Plane;
 use multigrasp_geometry::depth::{Aabb, CropFrame};
 use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::nalgebra::{Isometry3, Vector3};
+use multigrasp_geometry::plane::Plane;
 
 /// One frame to plan, in the camera frame.
 #[derive(Clone, Debug)]

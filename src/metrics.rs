@@ -20,13 +20,9 @@ const PANICS: &str = "multigrasp_planner_panics_total";
 const FRAME_LATENCY: &str = "multigrasp_frame_latency_seconds";
 
 /// Latency buckets from 0.5 ms to 10 s.
-const SECONDS_BUCKETS: &[f64] = &[
-    0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 2.0, 5.0, 10.0,
-];
+const SECONDS_BUCKETS: &[f64] = &[0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 2.0, 5.0, 10.0];
 /// One bucket per batch size up to 16, then powers of two.
-const BATCH_BUCKETS: &[f64] = &[
-    1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 16.0, 32.0, 64.0,
-];
+const BATCH_BUCKETS: &[f64] = &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 16.0, 32.0, 64.0];
 
 /// Starts the HTTP exporter on `addr` (`GET /metrics`).
 pub fn install(addr: SocketAddr) -> Result<(), BuildError> {

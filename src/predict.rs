@@ -97,10 +97,7 @@ pub fn predict_dataset(
                 options,
             };
             let sink = EventSink::disabled();
-            let result = planner
-                .plan_batch(&[BatchItem { frame: &frame, events: &sink }])
-                .pop()
-                .context("planner returned no result")?;
+            let result = planner.plan_batch(&[BatchItem { frame: &frame, events: &sink }]).pop().context("planner returned no result")?;
             let outcome = result.with_context(|| format!("planning {}", frame.frame_id))?;
             FramePredictions {
                 parallel: Some(outcome.parallel.iter().map(SimParallel::from).collect()),

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
+use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
-use tonic_health::pb::HealthCheckRequest;
 
 use crate::config::Config;
 
@@ -86,9 +86,7 @@ pub async fn check(target: &ProbeTarget, service: &str, timeout: Duration) -> Re
             .map_err(|status| ProbeError::Rpc { addr, service: service.to_string(), status })?;
         Ok(ServingStatus::try_from(answer.into_inner().status).unwrap_or(ServingStatus::Unknown))
     };
-    tokio::time::timeout(timeout, work)
-        .await
-        .map_err(|_| ProbeError::Timeout { addr, timeout_ms: timeout.as_millis() })?
+    tokio::time::timeout(timeout, work).await.map_err(|_| ProbeError::Timeout { addr, timeout_ms: timeout.as_millis() })?
 }
 
 fn client_tls(tls: &ProbeTls) -> Result<ClientTlsConfig, ProbeError> {

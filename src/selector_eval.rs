@@ -120,11 +120,9 @@ pub fn evaluate_selector(
                 })
                 .collect();
             // Label value = library object id + 1.
-            let instance: Vec<Option<u32>> =
-                idx.iter().map(|&i| u32::from(v.labels[i as usize]).checked_sub(1)).collect();
-            let out = engine
-                .infer_batch(&[ModelInput { points: &points }])
-                .with_context(|| format!("scene {} view {}", v.scene, v.view))?;
+            let instance: Vec<Option<u32>> = idx.iter().map(|&i| u32::from(v.labels[i as usize]).checked_sub(1)).collect();
+            let out =
+                engine.infer_batch(&[ModelInput { points: &points }]).with_context(|| format!("scene {} view {}", v.scene, v.view))?;
             let Some(out) = out.first() else { continue };
             let mut sizes: BTreeMap<u32, u32> = BTreeMap::new();
             for id in instance.iter().flatten() {
@@ -148,9 +146,7 @@ pub fn evaluate_selector(
 
 /// Each object's gripper in one frame under the visible-seal rule (the trainer's target).
 fn visible_seal_truth(ds: &Dataset, scene: u32, camera: CameraKind, view: usize) -> Result<BTreeMap<u32, GripperKind>> {
-    let tf = ds
-        .training_frame(scene, camera, view)
-        .with_context(|| format!("labels of scene {scene} view {view}"))?;
+    let tf = ds.training_frame(scene, camera, view).with_context(|| format!("labels of scene {scene} view {view}"))?;
     let sealing = sealing_objects(&tf.object_id, &tf.vacuum_graspness);
     let mut truth = BTreeMap::new();
     for &o in &tf.object_id {
@@ -163,9 +159,7 @@ fn visible_seal_truth(ds: &Dataset, scene: u32, camera: CameraKind, view: usize)
 
 /// A Markdown table of the reports.
 pub fn table(reports: &[SplitSelectorReport]) -> String {
-    let mut s = String::from(
-        "| split | frames | object views | accuracy | parallel recall | vacuum recall |\n|---|---|---|---|---|---|\n",
-    );
+    let mut s = String::from("| split | frames | object views | accuracy | parallel recall | vacuum recall |\n|---|---|---|---|---|---|\n");
     let pct = |x: Option<f64>| x.map_or_else(|| "–".to_string(), |x| format!("{:.1} %", 100.0 * x));
     for r in reports {
         let c = &r.counts;
@@ -217,13 +211,7 @@ mod tests {
     fn votes_follow_the_serving_rule() {
         // Object 5: two vacuum points, one parallel → vacuum; object 6: parallel.
         let instance = [Some(5), Some(5), Some(5), Some(6), None];
-        let selector = [
-            [0.1, 0.2, 0.7],
-            [0.1, 0.3, 0.6],
-            [0.1, 0.8, 0.1],
-            [0.2, 0.5, 0.3],
-            [0.9, 0.05, 0.05],
-        ];
+        let selector = [[0.1, 0.2, 0.7], [0.1, 0.3, 0.6], [0.1, 0.8, 0.1], [0.2, 0.5, 0.3], [0.9, 0.05, 0.05]];
         let sizes = BTreeMap::from([(5, 3), (6, 1)]);
         let d = learned_votes(&instance, &selector, GripperSet::BOTH, &sizes);
         let mut c = SelectorCounts::default();

@@ -107,9 +107,8 @@ pub const SERVED_SERVICES: [&str; 4] = [
 /// and nothing of the others.
 fn descriptors_of_services(encoded: &[u8], services: &[&str]) -> Result<FileDescriptorSet, prost::DecodeError> {
     let all = FileDescriptorSet::decode(encoded)?;
-    let declares_served = |f: &FileDescriptorProto| {
-        f.service.iter().any(|s| services.contains(&format!("{}.{}", f.package(), s.name()).as_str()))
-    };
+    let declares_served =
+        |f: &FileDescriptorProto| f.service.iter().any(|s| services.contains(&format!("{}.{}", f.package(), s.name()).as_str()));
     let mut wanted: Vec<&str> = all.file.iter().filter(|f| declares_served(f)).map(|f| f.name()).collect();
     let mut next = 0;
     while let Some(&name) = wanted.get(next) {
@@ -157,9 +156,7 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
     let reflection = reflection_builder().build_v1()?;
     let reflection_alpha = reflection_builder().build_v1alpha()?;
     let limit = config.limits.max_message_bytes;
-    let planner_service = GraspPlannerServer::new(service)
-        .max_decoding_message_size(limit)
-        .max_encoding_message_size(limit);
+    let planner_service = GraspPlannerServer::new(service).max_decoding_message_size(limit).max_encoding_message_size(limit);
 
     let (shutdown_tx, shutdown_rx) = oneshot::channel::<()>();
     let grace = config.server.shutdown_grace();
@@ -188,9 +185,8 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
     };
     // Plaintext and health only: the kubelet's gRPC probe speaks neither TLS nor tokens.
     // It reports what the main port's reporter says, so it turns NOT_SERVING on drain too.
-    let health_only = health_listener.map(|l| {
-        tokio::spawn(Server::builder().add_service(health_service.clone()).serve_with_incoming(TcpListenerStream::new(l)))
-    });
+    let health_only = health_listener
+        .map(|l| tokio::spawn(Server::builder().add_service(health_service.clone()).serve_with_incoming(TcpListenerStream::new(l))));
 
     let security = format!(
         "tls={} mtls={} tokens={}",

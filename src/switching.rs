@@ -52,8 +52,7 @@ pub fn decide(input: &SwitchingInput<'_>) -> Switching {
     };
     // Per instance: the gripper whose grasps are kept, and whether it is the selector's
     // second choice (those picks rank after every first choice).
-    let chosen: BTreeMap<u32, (GripperKind, bool)> =
-        instances.iter().map(|d| (d.object_id, (d.gripper, d.fallback))).collect();
+    let chosen: BTreeMap<u32, (GripperKind, bool)> = instances.iter().map(|d| (d.object_id, (d.gripper, d.fallback))).collect();
     // Sort key: (second choice, score), first choices and higher scores first.
     let mut picks: Vec<((bool, f32), Pick)> = Vec::new();
     let keep = |gripper: GripperKind, object: Option<u32>| match policy {
@@ -74,11 +73,7 @@ pub fn decide(input: &SwitchingInput<'_>) -> Switching {
     }
     picks.sort_by(|a, b| a.0.0.cmp(&b.0.0).then(b.0.1.total_cmp(&a.0.1)));
     picks.truncate(input.max_picks);
-    Switching {
-        policy,
-        instances,
-        ranked_picks: picks.into_iter().map(|(_, p)| p).collect(),
-    }
+    Switching { policy, instances, ranked_picks: picks.into_iter().map(|(_, p)| p).collect() }
 }
 
 /// Per-frame normalisation of each gripper's scores.
@@ -89,10 +84,7 @@ struct ZScores {
 
 impl ZScores {
     fn new(parallel: &[ParallelGrasp], vacuum: &[VacuumGrasp]) -> Self {
-        ZScores {
-            parallel: mean_std(parallel.iter().map(|g| g.score)),
-            vacuum: mean_std(vacuum.iter().map(|g| g.score)),
-        }
+        ZScores { parallel: mean_std(parallel.iter().map(|g| g.score)), vacuum: mean_std(vacuum.iter().map(|g| g.score)) }
     }
     fn parallel(&self, s: f32) -> f32 {
         normalise(s, self.parallel)
@@ -148,11 +140,7 @@ pub fn learned_votes(
                 _ => {
                     let total = count[0] + count[1];
                     let parallel_wins = if count[0] != count[1] { count[0] > count[1] } else { mass[0] >= mass[1] };
-                    let share = if total > 0 {
-                        count[if parallel_wins { 0 } else { 1 }] as f32 / total as f32
-                    } else {
-                        0.5
-                    };
+                    let share = if total > 0 { count[if parallel_wins { 0 } else { 1 }] as f32 / total as f32 } else { 0.5 };
                     (if parallel_wins { GripperKind::Parallel } else { GripperKind::Vacuum }, share)
                 }
             };
@@ -171,11 +159,7 @@ pub fn learned_votes(
 /// collision check, cup seal fit) left the chosen gripper no grasp on it and the other
 /// has some: otherwise the instance would get no pick at all. The decision then says
 /// `fallback` and its confidence is the other gripper's share of the vote.
-fn fall_back_where_no_grasp(
-    votes: Vec<InstanceDecision>,
-    parallel: &[ParallelGrasp],
-    vacuum: &[VacuumGrasp],
-) -> Vec<InstanceDecision> {
+fn fall_back_where_no_grasp(votes: Vec<InstanceDecision>, parallel: &[ParallelGrasp], vacuum: &[VacuumGrasp]) -> Vec<InstanceDecision> {
     let has = |gripper: GripperKind, id: u32| match gripper {
         GripperKind::Parallel => parallel.iter().any(|g| g.object_id == Some(id)),
         GripperKind::Vacuum => vacuum.iter().any(|g| g.object_id == Some(id)),
@@ -196,11 +180,7 @@ fn fall_back_where_no_grasp(
         .collect()
 }
 
-fn zscore_choice(
-    input: &SwitchingInput<'_>,
-    z: &ZScores,
-    points_per_instance: &BTreeMap<u32, u32>,
-) -> Vec<InstanceDecision> {
+fn zscore_choice(input: &SwitchingInput<'_>, z: &ZScores, points_per_instance: &BTreeMap<u32, u32>) -> Vec<InstanceDecision> {
     // Best z-score per instance and gripper.
     let mut best: BTreeMap<u32, [Option<f32>; 2]> = BTreeMap::new();
     let mut offer = |id: Option<u32>, slot: usize, zs: f32| {

@@ -33,9 +33,7 @@ pub fn server_tls(config: &TlsConfig) -> Result<Option<ServerTlsConfig>, TlsErro
     if PrivateKeyDer::from_pem_slice(&key).is_err() {
         return Err(TlsError::NoPem { key: "key", path: key_path.to_path_buf(), what: "private key" });
     }
-    let mut tls = ServerTlsConfig::new()
-        .identity(Identity::from_pem(cert, key))
-        .timeout(config.handshake_timeout());
+    let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(cert, key)).timeout(config.handshake_timeout());
     if let Some(ca_path) = &config.client_ca {
         // With a client CA, tonic requires a client certificate (client_auth_optional is
         // false by default): that is mutual TLS.
@@ -74,7 +72,10 @@ mod tests {
     fn off_without_files_and_errors_name_the_key() {
         assert!(server_tls(&TlsConfig::default()).unwrap().is_none());
         let only_cert = TlsConfig { cert: Some("/nonexistent/cert.pem".into()), ..TlsConfig::default() };
-        assert_eq!(server_tls(&only_cert).unwrap_err().to_string(), "server.tls.key: must be set when server.tls is used (cert and key go together)");
+        assert_eq!(
+            server_tls(&only_cert).unwrap_err().to_string(),
+            "server.tls.key: must be set when server.tls is used (cert and key go together)"
+        );
         let dir = tempfile::tempdir().unwrap();
         let junk = dir.path().join("junk.pem");
         std::fs::write(&junk, "not a certificate").unwrap();

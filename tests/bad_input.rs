@@ -123,11 +123,7 @@ async fn a_bad_frame_in_a_stream_gets_its_own_error_and_the_stream_goes_on() {
     let server = start_server(&test_config()).await;
     let mut c = client(server.addr).await;
     let good = scene_points(2_000, 9);
-    let frames = vec![
-        cloud_request("f0", 0, &good),
-        cloud_request("f1", 1, &[]),
-        cloud_request("f2", 2, &good),
-    ];
+    let frames = vec![cloud_request("f0", 0, &good), cloud_request("f1", 1, &[]), cloud_request("f2", 2, &good)];
     let answers = plan_stream_all(&mut c, frames).await;
     let ids: Vec<(&str, u64)> = answers.iter().map(|a| (a.frame_id.as_str(), a.sequence)).collect();
     assert_eq!(ids, [("f0", 0), ("f1", 1), ("f2", 2)]);

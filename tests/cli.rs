@@ -32,14 +32,10 @@ fn piped_text_logs_carry_no_colour_codes() {
 fn json_logs_are_one_object_per_line() {
     let (ok, stdout) = serve_on_a_taken_port(&["--log-format", "json"]);
     assert!(!ok, "the port is taken: {stdout}");
-    let lines: Vec<serde_json::Value> = stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not a JSON line ({e}): {l:?}")))
-        .collect();
-    let metrics = lines
-        .iter()
-        .find(|l| l["message"] == "Prometheus metrics at /metrics")
-        .unwrap_or_else(|| panic!("no metrics line: {stdout}"));
+    let lines: Vec<serde_json::Value> =
+        stdout.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not a JSON line ({e}): {l:?}"))).collect();
+    let metrics =
+        lines.iter().find(|l| l["message"] == "Prometheus metrics at /metrics").unwrap_or_else(|| panic!("no metrics line: {stdout}"));
     assert_eq!(metrics["level"], "INFO", "{metrics}");
     // The event's fields sit at the top level, where collectors index them.
     assert!(metrics["addr"].as_str().is_some_and(|a| a.starts_with("127.0.0.1:")), "{metrics}");

@@ -132,9 +132,7 @@ fn feed(frames: Vec<pb::PlanRequest>) -> tokio_stream::wrappers::ReceiverStream<
 async fn a_drained_replica_hands_its_stream_to_another_in_order() {
     let a = start_server(&test_config()).await;
     let b = start_server(&test_config()).await;
-    let client = PlannerClient::with_config(config([format!("http://{}", a.addr), format!("http://{}", b.addr)]))
-        .await
-        .unwrap();
+    let client = PlannerClient::with_config(config([format!("http://{}", a.addr), format!("http://{}", b.addr)])).await.unwrap();
     let a_uri = format!("http://{}", a.addr);
     let points = scene_points(1_000, 4);
     // The first stream opens on `a` (round robin starts at the first target).

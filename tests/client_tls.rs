@@ -36,10 +36,7 @@ fn issuer() -> CertifiedIssuer<'static, KeyPair> {
 
 fn leaf(names: &[&str], ca: &CertifiedIssuer<'static, KeyPair>) -> (String, String) {
     let key = KeyPair::generate().unwrap();
-    let cert = CertificateParams::new(names.iter().map(|s| s.to_string()).collect::<Vec<_>>())
-        .unwrap()
-        .signed_by(&key, &**ca)
-        .unwrap();
+    let cert = CertificateParams::new(names.iter().map(|s| s.to_string()).collect::<Vec<_>>()).unwrap().signed_by(&key, &**ca).unwrap();
     (cert.pem(), key.serialize_pem())
 }
 
@@ -63,9 +60,8 @@ async fn tls_server(pki: &Pki) -> SocketAddr {
     };
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<GraspPlannerServer<PlannerService>>().await;
-    let tls = ServerTlsConfig::new()
-        .identity(Identity::from_pem(&pki.server.0, &pki.server.1))
-        .client_ca_root(Certificate::from_pem(&pki.ca));
+    let tls =
+        ServerTlsConfig::new().identity(Identity::from_pem(&pki.server.0, &pki.server.1)).client_ca_root(Certificate::from_pem(&pki.ca));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let server = Server::builder()

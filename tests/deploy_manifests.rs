@@ -10,11 +10,7 @@ fn deploy_manifests_validate_and_carry_a_valid_config() {
     let root_dir = manifest_dir();
     let root = root_dir.as_path();
     let out = tempfile::tempdir().expect("tempdir");
-    let output = std::process::Command::new("bash")
-        .arg(root.join("deploy/validate.sh"))
-        .arg(out.path())
-        .output()
-        .expect("run bash");
+    let output = std::process::Command::new("bash").arg(root.join("deploy/validate.sh")).arg(out.path()).output().expect("run bash");
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "deploy/validate.sh failed\nstdout:\n{stdout}\nstderr:\n{stderr}");

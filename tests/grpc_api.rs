@@ -86,15 +86,14 @@ async fn model_info_health_and_reflection() {
 
     let channel = tonic::transport::Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
     let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
-    let status = health
-        .check(tonic_health::pb::HealthCheckRequest { service: "multigrasp.v1.GraspPlanner".into() })
-        .await
-        .unwrap()
-        .into_inner();
+    let status =
+        health.check(tonic_health::pb::HealthCheckRequest { service: "multigrasp.v1.GraspPlanner".into() }).await.unwrap().into_inner();
     assert_eq!(status.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
 
     use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
-    use tonic_reflection::pb::v1::{ServerReflectionRequest, server_reflection_request::MessageRequest, server_reflection_response::MessageResponse};
+    use tonic_reflection::pb::v1::{
+        ServerReflectionRequest, server_reflection_request::MessageRequest, server_reflection_response::MessageResponse,
+    };
     let mut refl = ServerReflectionClient::new(channel);
     let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
     let mut resp = refl.server_reflection_info(futures::stream::iter([req])).await.unwrap().into_inner();
@@ -106,7 +105,12 @@ async fn model_info_health_and_reflection() {
     // by the robot-cell side, so it must be neither listed nor described here.
     assert_eq!(
         names,
-        ["grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection", "grpc.reflection.v1alpha.ServerReflection", "multigrasp.v1.GraspPlanner"],
+        [
+            "grpc.health.v1.Health",
+            "grpc.reflection.v1.ServerReflection",
+            "grpc.reflection.v1alpha.ServerReflection",
+            "multigrasp.v1.GraspPlanner"
+        ],
     );
     let describe = |symbol: &str| ServerReflectionRequest {
         host: String::new(),
@@ -167,7 +171,10 @@ async fn health_reports_not_serving_while_draining() {
 }
 
 /// All grasps of a streamed plan, parallel then vacuum.
-async fn plan_grasps(c: &mut pb::grasp_planner_client::GraspPlannerClient<tonic::transport::Channel>, req: pb::PlanRequest) -> (Vec<pb::Grasp>, Vec<pb::Grasp>) {
+async fn plan_grasps(
+    c: &mut pb::grasp_planner_client::GraspPlannerClient<tonic::transport::Channel>,
+    req: pb::PlanRequest,
+) -> (Vec<pb::Grasp>, Vec<pb::Grasp>) {
     let mut stream = c.plan(req).await.unwrap().into_inner();
     let (mut parallel, mut vacuum) = (Vec::new(), Vec::new());
     while let Some(ev) = stream.next().await {

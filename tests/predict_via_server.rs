@@ -52,17 +52,13 @@ async fn in_process_and_via_server_predictions_are_identical() {
     let (d, l) = (data.path().to_path_buf(), local.path().to_path_buf());
     let min_points = config.limits.min_points as usize;
     let mut planner = build_planner(&config).unwrap();
-    let n_local = tokio::task::spawn_blocking(move || predict_dataset(planner.as_mut(), &d, &splits, camera, &l, min_points))
-        .await
-        .unwrap()
-        .unwrap();
+    let n_local =
+        tokio::task::spawn_blocking(move || predict_dataset(planner.as_mut(), &d, &splits, camera, &l, min_points)).await.unwrap().unwrap();
 
     let server = start_server(&config).await;
-    let client = PlannerClient::with_config(
-        ClientConfig::new([format!("http://{}", server.addr)]).with_deadline(Duration::from_secs(60)),
-    )
-    .await
-    .unwrap();
+    let client = PlannerClient::with_config(ClientConfig::new([format!("http://{}", server.addr)]).with_deadline(Duration::from_secs(60)))
+        .await
+        .unwrap();
     let remote = tempfile::tempdir().unwrap();
     let n_remote = predict_dataset_via_server(&client, data.path(), &splits, camera, remote.path()).await.unwrap();
     server.shutdown().await.unwrap();

@@ -132,7 +132,13 @@ fn grasps_on_boxes_cylinders_and_a_flat_pack_stay_off_the_table() {
     let scene = Scene::generate_with(&lib, &ids, &scene_config(), 3).expect("scene");
     let (surface, owners) = scene.surface_points();
     let owner_of = |p: &Point3<f32>| {
-        surface.iter().zip(&owners).map(|(q, o)| ((q - p).norm(), *o)).min_by(|a, b| a.0.total_cmp(&b.0)).filter(|(d, _)| *d < 0.01).map(|(_, o)| o)
+        surface
+            .iter()
+            .zip(&owners)
+            .map(|(q, o)| ((q - p).norm(), *o))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .filter(|(d, _)| *d < 0.01)
+            .map(|(_, o)| o)
     };
     let pack_index = scene.objects.iter().position(|o| o.model.id == pack).expect("the pack is in the scene") as u32;
     for mut planner in planners() {

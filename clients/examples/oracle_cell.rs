@@ -82,7 +82,10 @@ struct Oracle {
 }
 
 impl Oracle {
-    fn candidates(&mut self, options: &pb::PlanOptions) -> Result<(Vec<Candidate>, Vec<Candidate>, HashMap<usize, GripperClass>), ClientError> {
+    fn candidates(
+        &mut self,
+        options: &pb::PlanOptions,
+    ) -> Result<(Vec<Candidate>, Vec<Candidate>, HashMap<usize, GripperClass>), ClientError> {
         let cell = self.cell.as_ref().ok_or_else(|| oracle_error("no simulated cell attached"))?;
         let (scene, camera_world) = cell.ground_truth_now().map_err(|e| oracle_error(e))?;
         for obj in &scene.objects {
@@ -99,13 +102,15 @@ impl Oracle {
             let r = l.reference.as_ref()?;
             Some((Vector3::new(r.x, r.y, r.z).normalize(), l.parallel_max_angle, l.vacuum_max_angle))
         });
-        let within = |approach: &Vector3<f32>, max_angle: f32| max_angle <= 0.0 || limit.is_none_or(|(r, _, _)| approach.angle(&r) <= max_angle);
+        let within =
+            |approach: &Vector3<f32>, max_angle: f32| max_angle <= 0.0 || limit.is_none_or(|(r, _, _)| approach.angle(&r) <= max_angle);
         let (mut parallel, mut vacuum, mut class) = (Vec::new(), Vec::new(), HashMap::new());
         for inst in &scene_labels.instances {
             let obj = &scene.objects[inst.object_index];
             let Some(l) = labels.get(&inst.object_id) else { continue };
             class.insert(obj.instance, obj.model.gripper);
-            let ObjectGroundTruth { parallel: p, vacuum: v } = object_ground_truth(obj, l, &inst.collision_free, &inst.vacuum_quality, lc, MU_LEVELS.len() as u8);
+            let ObjectGroundTruth { parallel: p, vacuum: v } =
+                object_ground_truth(obj, l, &inst.collision_free, &inst.vacuum_quality, lc, MU_LEVELS.len() as u8);
             let mut p = p;
             p.sort_by(|a, b| b.score.total_cmp(&a.score).then(b.center.z.total_cmp(&a.center.z)));
             let parallel_grasps = p.iter().map(|g| {
@@ -161,7 +166,13 @@ fn mean_std(v: &[Candidate]) -> (f32, f32) {
 }
 
 impl PlanSource for Oracle {
-    async fn plan(&mut self, frame_id: &str, sequence: u64, _points: &[[f32; 3]], options: pb::PlanOptions) -> Result<pb::FramePlan, ClientError> {
+    async fn plan(
+        &mut self,
+        frame_id: &str,
+        sequence: u64,
+        _points: &[[f32; 3]],
+        options: pb::PlanOptions,
+    ) -> Result<pb::FramePlan, ClientError> {
         let (parallel, vacuum, class) = self.candidates(&options)?;
         let wants = |g: pb::GripperType| options.grippers.is_empty() || options.grippers.contains(&(g as i32));
         let (parallel, vacuum) = (
@@ -220,7 +231,12 @@ impl PlanSource for Oracle {
             parallel_grasps: parallel.into_iter().take(k).map(|c| c.grasp).collect(),
             vacuum_grasps: vacuum.into_iter().take(k).map(|c| c.grasp).collect(),
             recommended_pick: ranked.first().cloned(),
-            switching: Some(pb::SwitchingResult { policy: options.switching, instances: Vec::new(), ranked_picks: ranked.clone(), recommended_pick: ranked.first().cloned() }),
+            switching: Some(pb::SwitchingResult {
+                policy: options.switching,
+                instances: Vec::new(),
+                ranked_picks: ranked.clone(),
+                recommended_pick: ranked.first().cloned(),
+            }),
             ..Default::default()
         })
     }

@@ -1,9 +1,9 @@
 //! The robot-cell side of multigrasp: what PLCs, robot controllers and orchestration
 //! systems link against. Free of the model's dependencies.
 
-pub mod planner;
+pub mod arm_server;
+pub mod cell;
 pub mod loadgen;
+pub mod planner;
 pub mod robot;
 pub mod sim_arm;
-pub mod cell;
-pub mod arm_server;

@@ -46,7 +46,10 @@ fn apply(w: &mut World, layout: &CellLayout, op: Op) -> RobotResult<()> {
         Op::Approach(i) => w.move_to(MoveTarget::Pose(layout.stations[i].approach() * to_tcp), false).map(|_| ()),
         Op::Dock(i) => w.move_to(MoveTarget::Pose(layout.stations[i].dock * to_tcp), true).map(|_| ()),
         Op::Table => {
-            let p = nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(0.55, 0.0, 0.2), multigrasp_clients::cell::layout::pointing_down());
+            let p = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(0.55, 0.0, 0.2),
+                multigrasp_clients::cell::layout::pointing_down(),
+            );
             w.move_to(MoveTarget::Pose(p), false).map(|_| ())
         }
         Op::Lock => w.lock().map(|_| ()),

@@ -3,10 +3,10 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
+use multigrasp_clients::cell::PlanSource;
 use multigrasp_clients::cell::layout::CellLayout;
 use multigrasp_clients::cell::policy::{Ordering, Policy};
 use multigrasp_clients::cell::runner::{AttemptOutcome, RunnerConfig, StopReason, clear_table};
-use multigrasp_clients::cell::PlanSource;
 use multigrasp_clients::planner::ClientError;
 use multigrasp_clients::robot::*;
 use multigrasp_proto::v1 as pb;
@@ -34,7 +34,13 @@ impl ScriptedArm {
             tcp: Isometry3::identity(),
             tool: self.tool,
             safety: SafetyState::Normal,
-            tool_changer: ToolChangerStatus { locked: true, tool_present: self.tool.is_some(), in_stand: false, tool_id: self.tool, station: None },
+            tool_changer: ToolChangerStatus {
+                locked: true,
+                tool_present: self.tool.is_some(),
+                in_stand: false,
+                tool_id: self.tool,
+                station: None,
+            },
             controller_time: self.clock,
         }
     }
@@ -44,12 +50,24 @@ impl ScriptedArm {
 }
 
 impl RobotController for ScriptedArm {
-    async fn state(&mut self) -> RobotResult<RobotState> { Ok(self.snapshot()) }
-    async fn move_joint(&mut self, _: MoveTarget) -> RobotResult<RobotState> { Ok(self.tick()) }
-    async fn move_linear(&mut self, _: Isometry3<f64>) -> RobotResult<RobotState> { Ok(self.tick()) }
-    async fn move_path(&mut self, _: Vec<PathSegment>) -> RobotResult<RobotState> { Ok(self.tick()) }
-    async fn stop(&mut self) -> RobotResult<RobotState> { Ok(self.snapshot()) }
-    async fn reset_protective_stop(&mut self) -> RobotResult<RobotState> { Ok(self.snapshot()) }
+    async fn state(&mut self) -> RobotResult<RobotState> {
+        Ok(self.snapshot())
+    }
+    async fn move_joint(&mut self, _: MoveTarget) -> RobotResult<RobotState> {
+        Ok(self.tick())
+    }
+    async fn move_linear(&mut self, _: Isometry3<f64>) -> RobotResult<RobotState> {
+        Ok(self.tick())
+    }
+    async fn move_path(&mut self, _: Vec<PathSegment>) -> RobotResult<RobotState> {
+        Ok(self.tick())
+    }
+    async fn stop(&mut self) -> RobotResult<RobotState> {
+        Ok(self.snapshot())
+    }
+    async fn reset_protective_stop(&mut self) -> RobotResult<RobotState> {
+        Ok(self.snapshot())
+    }
     async fn set_gripper_width(&mut self, width: f64) -> RobotResult<GripperStatus> {
         self.holding = false;
         Ok(GripperStatus { width, force: 0.0, object_detected: false })
@@ -62,15 +80,25 @@ impl RobotController for ScriptedArm {
         Ok(GripperStatus { width: 0.05, force: 0.0, object_detected: self.holding })
     }
     async fn set_vacuum(&mut self, on: bool) -> RobotResult<VacuumStatus> {
-        if on { self.close() } else { self.holding = false }
+        if on {
+            self.close()
+        } else {
+            self.holding = false
+        }
         Ok(VacuumStatus { on, pressure_kpa: 0.0, part_present: self.holding })
     }
     async fn vacuum_status(&mut self) -> RobotResult<VacuumStatus> {
         Ok(VacuumStatus { on: true, pressure_kpa: -60.0, part_present: self.holding })
     }
-    async fn tool_changer(&mut self) -> RobotResult<ToolChangerStatus> { Ok(self.snapshot().tool_changer) }
-    async fn lock_tool(&mut self) -> RobotResult<ToolChangerStatus> { Ok(self.snapshot().tool_changer) }
-    async fn unlock_tool(&mut self) -> RobotResult<ToolChangerStatus> { Ok(self.snapshot().tool_changer) }
+    async fn tool_changer(&mut self) -> RobotResult<ToolChangerStatus> {
+        Ok(self.snapshot().tool_changer)
+    }
+    async fn lock_tool(&mut self) -> RobotResult<ToolChangerStatus> {
+        Ok(self.snapshot().tool_changer)
+    }
+    async fn unlock_tool(&mut self) -> RobotResult<ToolChangerStatus> {
+        Ok(self.snapshot().tool_changer)
+    }
     async fn attach_tool(&mut self, station: &ToolStation, _: &ToolOffsets) -> RobotResult<ToolChangerStatus> {
         self.tool = Some(station.tool);
         Ok(self.tick().tool_changer)
@@ -109,7 +137,11 @@ impl PlanSource for CountingPlanner {
         Ok(pb::FramePlan {
             frame_id: frame_id.into(),
             sequence,
-            switching: Some(pb::SwitchingResult { ranked_picks: picks.clone(), recommended_pick: picks.first().cloned(), ..Default::default() }),
+            switching: Some(pb::SwitchingResult {
+                ranked_picks: picks.clone(),
+                recommended_pick: picks.first().cloned(),
+                ..Default::default()
+            }),
             recommended_pick: picks.first().cloned(),
             ..Default::default()
         })
@@ -125,9 +157,7 @@ async fn trial(script: &[bool], frames_with_picks: usize) -> multigrasp_clients:
     let layout = CellLayout::default();
     // The paper's rule literally: the same grasp may be tried again.
     let cfg = RunnerConfig { avoid_failed: None, ..RunnerConfig::default() };
-    clear_table(&mut arm, &mut StillCamera, &mut planner, &layout, Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {})
-        .await
-        .unwrap()
+    clear_table(&mut arm, &mut StillCamera, &mut planner, &layout, Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {}).await.unwrap()
 }
 
 #[tokio::test]
@@ -161,9 +191,10 @@ async fn the_attempt_limit_bounds_a_planner_that_never_runs_dry() {
     let mut arm = ScriptedArm::new(&script);
     let mut planner = CountingPlanner { frames_with_picks: usize::MAX, calls: 0 };
     let cfg = RunnerConfig { max_attempts: 7, avoid_failed: None, ..RunnerConfig::default() };
-    let log = clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {})
-        .await
-        .unwrap();
+    let log =
+        clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {})
+            .await
+            .unwrap();
     assert_eq!((log.attempts.len(), log.stop), (7, Some(StopReason::AttemptLimit)));
 }
 
@@ -171,9 +202,18 @@ async fn the_attempt_limit_bounds_a_planner_that_never_runs_dry() {
 async fn a_grasp_that_failed_is_not_tried_again() {
     let mut arm = ScriptedArm::new(&[false, true]);
     let mut planner = CountingPlanner { frames_with_picks: usize::MAX, calls: 0 };
-    let log = clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::ParallelOnly, Ordering::Greedy, &RunnerConfig::default(), |_| {})
-        .await
-        .unwrap();
+    let log = clear_table(
+        &mut arm,
+        &mut StillCamera,
+        &mut planner,
+        &CellLayout::default(),
+        Policy::ParallelOnly,
+        Ordering::Greedy,
+        &RunnerConfig::default(),
+        |_| {},
+    )
+    .await
+    .unwrap();
     // The planner proposes only the grasp that just failed: nothing is left to pick.
     assert_eq!((log.attempts.len(), log.stop), (1, Some(StopReason::NothingToPick)));
 }
@@ -205,7 +245,11 @@ impl PlanSource for TwoToolPlanner {
             sequence,
             parallel_grasps: vec![pick.clone()],
             vacuum_grasps: vec![grasp(pb::GripperType::Vacuum, 0.9, 0.8), grasp(pb::GripperType::Vacuum, 0.3, 0.51)],
-            switching: Some(pb::SwitchingResult { ranked_picks: vec![pick.clone()], recommended_pick: Some(pick.clone()), ..Default::default() }),
+            switching: Some(pb::SwitchingResult {
+                ranked_picks: vec![pick.clone()],
+                recommended_pick: Some(pick.clone()),
+                ..Default::default()
+            }),
             recommended_pick: Some(pick),
             ..Default::default()
         })
@@ -220,7 +264,9 @@ async fn tool_fallback_tries_the_other_tool_on_the_part_that_was_missed() {
     let cfg = RunnerConfig { tool_fallback: Some(RunnerConfig::FALLBACK_RADIUS_M), ..RunnerConfig::default() };
     let run = |cfg: RunnerConfig, policy: Policy| async move {
         let mut arm = ScriptedArm::new(&[false, false, false]);
-        clear_table(&mut arm, &mut StillCamera, &mut TwoToolPlanner, &CellLayout::default(), policy, Ordering::Greedy, &cfg, |_| {}).await.unwrap()
+        clear_table(&mut arm, &mut StillCamera, &mut TwoToolPlanner, &CellLayout::default(), policy, Ordering::Greedy, &cfg, |_| {})
+            .await
+            .unwrap()
     };
     // The parallel pick misses; the vacuum grasp on the same part goes next (not the better
     // one elsewhere); after the fallback misses too, nothing untried is left in the list.
@@ -240,7 +286,13 @@ async fn tool_fallback_tries_the_other_tool_on_the_part_that_was_missed() {
 struct RecordingPlanner(Vec<pb::PlanOptions>);
 
 impl PlanSource for RecordingPlanner {
-    async fn plan(&mut self, frame_id: &str, sequence: u64, _: &[[f32; 3]], options: pb::PlanOptions) -> Result<pb::FramePlan, ClientError> {
+    async fn plan(
+        &mut self,
+        frame_id: &str,
+        sequence: u64,
+        _: &[[f32; 3]],
+        options: pb::PlanOptions,
+    ) -> Result<pb::FramePlan, ClientError> {
         self.0.push(options);
         Ok(pb::FramePlan { frame_id: frame_id.into(), sequence, ..Default::default() })
     }
@@ -254,7 +306,9 @@ async fn tilt_limits_ask_for_grasps_from_above_in_the_camera_frame() {
     let cfg = RunnerConfig { parallel_max_tilt: Some(0.5), ..RunnerConfig::default() };
     let mut planner = RecordingPlanner(Vec::new());
     let mut arm = ScriptedArm::new(&[]);
-    clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::Zscore, Ordering::Greedy, &cfg, |_| {}).await.unwrap();
+    clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::Zscore, Ordering::Greedy, &cfg, |_| {})
+        .await
+        .unwrap();
     // The still camera's frame is the base frame: straight down is −z.
     let limit = planner.0[0].approach_limit.unwrap();
     let r = limit.reference.unwrap();
@@ -262,6 +316,17 @@ async fn tilt_limits_ask_for_grasps_from_above_in_the_camera_frame() {
     assert_eq!((limit.parallel_max_angle, limit.vacuum_max_angle), (0.5, 0.0));
     // Off by default.
     let mut planner = RecordingPlanner(Vec::new());
-    clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::Zscore, Ordering::Greedy, &RunnerConfig::default(), |_| {}).await.unwrap();
+    clear_table(
+        &mut arm,
+        &mut StillCamera,
+        &mut planner,
+        &CellLayout::default(),
+        Policy::Zscore,
+        Ordering::Greedy,
+        &RunnerConfig::default(),
+        |_| {},
+    )
+    .await
+    .unwrap();
     assert!(planner.0[0].approach_limit.is_none());
 }

@@ -27,7 +27,10 @@ async fn vacuum_pick_of_a_box_lands_in_the_bin() {
         .collect();
     assert!(up.len() > 10, "the box rests on a face");
     let top = Point3::from(up.iter().map(|p| p.coords).sum::<nalgebra::Vector3<f32>>() / up.len() as f32);
-    let direct = scene.execute_vacuum(&multigrasp_sim::grasp::VacuumGrasp { point: top, normal: nalgebra::Vector3::z(), score: 1.0 }, &Default::default());
+    let direct = scene.execute_vacuum(
+        &multigrasp_sim::grasp::VacuumGrasp { point: top, normal: nalgebra::Vector3::z(), score: 1.0 },
+        &Default::default(),
+    );
     assert!(direct.success, "the physics accepts this grasp: {direct:?}");
     let instance = obj.instance;
     let layout = CellLayout::default();
@@ -78,7 +81,9 @@ async fn parallel_picks_of_a_box_hold_at_every_planned_depth() {
         let top = world.iter().map(|p| p.z).fold(f32::MIN, f32::max);
         // The box's narrower horizontal axis and its extent along it.
         let axes = [obj.pose.rotation * Vector3::x(), obj.pose.rotation * Vector3::y(), obj.pose.rotation * Vector3::z()];
-        let extent = |a: &Vector3<f32>| world.iter().map(|p| p.coords.dot(a)).fold(f32::MIN, f32::max) - world.iter().map(|p| p.coords.dot(a)).fold(f32::MAX, f32::min);
+        let extent = |a: &Vector3<f32>| {
+            world.iter().map(|p| p.coords.dot(a)).fold(f32::MIN, f32::max) - world.iter().map(|p| p.coords.dot(a)).fold(f32::MAX, f32::min)
+        };
         let Some(closing) = axes.iter().filter(|a| a.z.abs() < 0.1).min_by(|a, b| extent(a).total_cmp(&extent(b))) else { continue };
         let (span, height) = (extent(closing), top);
         if span > 0.07 || height < 0.05 {

@@ -1,13 +1,13 @@
 //! The one place where proto messages meet domain types: requests are validated into
 //! `Frame`s (every error names the field), outcomes are encoded into proto answers.
 
+use multigrasp_clients::planner::grasps::{object_id_to_wire, parallel_to_wire, vacuum_to_wire};
 use multigrasp_geometry::Point;
 use multigrasp_geometry::camera::CameraIntrinsics;
-use multigrasp_geometry::plane::Plane;
 use multigrasp_geometry::depth::{Aabb, CropFrame, DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
-use multigrasp_clients::planner::grasps::{object_id_to_wire, parallel_to_wire, vacuum_to_wire};
+use multigrasp_geometry::plane::Plane;
 use multigrasp_proto::v1 as pb;
 
 use crate::config::Limits;
@@ -23,10 +23,7 @@ const XYZ_BYTES: usize = 12;
 /// Validates a request into a frame for `planner`, under `limits`.
 pub fn frame_from_request(req: pb::PlanRequest, limits: &Limits, planner: &PlannerInfo) -> Result<Frame, PlanError> {
     if req.frame_id.len() > limits.max_frame_id_bytes {
-        return Err(PlanError::invalid(
-            "frame_id",
-            format!("{} bytes; at most {} allowed", req.frame_id.len(), limits.max_frame_id_bytes),
-        ));
+        return Err(PlanError::invalid("frame_id", format!("{} bytes; at most {} allowed", req.frame_id.len(), limits.max_frame_id_bytes)));
     }
     let camera_to_base = req.camera_to_base.as_ref().map(|p| pose("camera_to_base", p)).transpose()?;
     let workspace = req.workspace.as_ref().map(|w| workspace(w, camera_to_base.as_ref())).transpose()?;
@@ -78,10 +75,7 @@ fn known_supports(planes: &[pb::SupportPlane], camera_to_base: Option<&Isometry3
         return Ok(Vec::new());
     }
     if planes.len() > MAX_KNOWN_SUPPORTS {
-        return Err(PlanError::invalid(
-            "known_supports",
-            format!("{} planes; at most {MAX_KNOWN_SUPPORTS} allowed", planes.len()),
-        ));
+        return Err(PlanError::invalid("known_supports", format!("{} planes; at most {MAX_KNOWN_SUPPORTS} allowed", planes.len())));
     }
     let Some(camera_to_base) = camera_to_base else {
         return Err(PlanError::invalid("known_supports", "known supports are in the base frame and need camera_to_base"));
@@ -93,16 +87,18 @@ fn known_supports(planes: &[pb::SupportPlane], camera_to_base: Option<&Isometry3
         .map(|(i, p)| {
             let field = format!("known_supports[{i}]");
             let normal = vec3(&format!("{field}.normal"), p.normal.as_ref())?;
-            let plane = Plane::new(normal, p.offset).ok_or_else(|| {
-                PlanError::invalid(format!("{field}.normal"), "must be non-zero, with a finite offset")
-            })?;
+            let plane = Plane::new(normal, p.offset)
+                .ok_or_else(|| PlanError::invalid(format!("{field}.normal"), "must be non-zero, with a finite offset"))?;
             let in_camera = plane.transformed(&base_to_camera);
             // The camera must see the free side: a support facing away from it means a
             // flipped normal or a wrong camera_to_base.
             if !(in_camera.offset > 0.0) {
                 return Err(PlanError::invalid(
                     field,
-                    format!("the camera is {:.3} m below this support: its normal must point to the side the camera is on", -in_camera.offset),
+                    format!(
+                        "the camera is {:.3} m below this support: its normal must point to the side the camera is on",
+                        -in_camera.offset
+                    ),
                 ));
             }
             Ok(in_camera)
@@ -186,12 +182,7 @@ fn depth_points(d: &pb::DepthImage, limits: &Limits) -> Result<((Vec<Point>, usi
     if d.depth_le_u16.len() != expected {
         return Err(PlanError::invalid(
             "depth.depth_le_u16",
-            format!(
-                "{} bytes, but {}x{} u16 pixels need {expected}",
-                d.depth_le_u16.len(),
-                d.width,
-                d.height
-            ),
+            format!("{} bytes, but {}x{} u16 pixels need {expected}", d.depth_le_u16.len(), d.width, d.height),
         ));
     }
     let k = d.intrinsics.as_ref().ok_or_else(|| PlanError::invalid("depth.intrinsics", "must be set"))?;
@@ -203,14 +194,7 @@ fn depth_points(d: &pb::DepthImage, limits: &Limits) -> Result<((Vec<Point>, usi
         ));
     }
     let raw: Vec<u16> = d.depth_le_u16.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
-    let intrinsics = Intrinsics {
-        width: d.width,
-        height: d.height,
-        fx: k.fx as f64,
-        fy: k.fy as f64,
-        cx: k.cx as f64,
-        cy: k.cy as f64,
-    };
+    let intrinsics = Intrinsics { width: d.width, height: d.height, fx: k.fx as f64, fy: k.fy as f64, cx: k.cx as f64, cy: k.cy as f64 };
     let config = DepthConfig { units_per_metre: d.depth_scale as f64, ..DepthConfig::default() };
     let cloud = depth_to_cloud(&raw, &intrinsics, &config).map_err(|e| PlanError::invalid("depth", e.to_string()))?;
     let (points, _) = cloud.valid_points();
@@ -232,10 +216,7 @@ fn pose(field: &str, p: &pb::Pose) -> Result<Isometry3<f32>, PlanError> {
     let quat = Quaternion::new(q.w, q.x, q.y, q.z);
     let norm = quat.norm();
     if !(norm.is_finite() && norm > 1e-6) {
-        return Err(PlanError::invalid(
-            format!("{field}.rotation"),
-            "quaternion must be finite and non-zero",
-        ));
+        return Err(PlanError::invalid(format!("{field}.rotation"), "quaternion must be finite and non-zero"));
     }
     Ok(Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_quaternion(quat)))
 }
@@ -254,10 +235,7 @@ fn workspace(w: &pb::WorkspaceBox, camera_to_base: Option<&Isometry3<f32>>) -> R
         },
         Err(_) => return Err(PlanError::invalid("workspace.frame", format!("unknown enum value {}", w.frame))),
     };
-    Ok(Workspace {
-        bbox: Aabb { min: [min.x, min.y, min.z], max: [max.x, max.y, max.z] },
-        frame,
-    })
+    Ok(Workspace { bbox: Aabb { min: [min.x, min.y, min.z], max: [max.x, max.y, max.z] }, frame })
 }
 
 fn options(o: Option<&pb::PlanOptions>, limits: &Limits, planner: &PlannerInfo) -> Result<PlanOptions, PlanError> {
@@ -331,7 +309,10 @@ fn approach_limit(l: &pb::ApproachLimit) -> Result<ApproachLimit, PlanError> {
     let v = Vector3::new(r.x, r.y, r.z);
     let n = v.norm();
     if !(n.is_finite() && n > 1e-6) {
-        return Err(PlanError::invalid("options.approach_limit.reference", format!("({}, {}, {}) must be finite and non-zero", r.x, r.y, r.z)));
+        return Err(PlanError::invalid(
+            "options.approach_limit.reference",
+            format!("({}, {}, {}) must be finite and non-zero", r.x, r.y, r.z),
+        ));
     }
     let angle = |field: &'static str, a: f32| {
         if !(a.is_finite() && (0.0..=std::f32::consts::PI).contains(&a)) {
@@ -371,17 +352,11 @@ pub fn pick(p: &Pick, camera_to_base: Option<&Isometry3<f32>>) -> pb::Grasp {
 }
 
 pub fn grasp_set_parallel(grasps: &[ParallelGrasp], t: Option<&Isometry3<f32>>) -> pb::GraspSet {
-    pb::GraspSet {
-        gripper: pb::GripperType::Parallel as i32,
-        grasps: grasps.iter().map(|g| parallel_to_wire(g, t)).collect(),
-    }
+    pb::GraspSet { gripper: pb::GripperType::Parallel as i32, grasps: grasps.iter().map(|g| parallel_to_wire(g, t)).collect() }
 }
 
 pub fn grasp_set_vacuum(grasps: &[VacuumGrasp], t: Option<&Isometry3<f32>>) -> pb::GraspSet {
-    pb::GraspSet {
-        gripper: pb::GripperType::Vacuum as i32,
-        grasps: grasps.iter().map(|g| vacuum_to_wire(g, t)).collect(),
-    }
+    pb::GraspSet { gripper: pb::GripperType::Vacuum as i32, grasps: grasps.iter().map(|g| vacuum_to_wire(g, t)).collect() }
 }
 
 fn le_f32(values: impl Iterator<Item = f32>) -> Vec<u8> {

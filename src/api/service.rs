@@ -156,9 +156,7 @@ impl GraspPlanner for PlannerService {
                     Ok(planned) => {
                         let t = frame.camera_to_base.as_ref();
                         let o = &planned.outcome;
-                        let _ = tx
-                            .send(Ok(event(&frame, pb::plan_event::Event::Switching(convert::switching(&o.switching, t)))))
-                            .await;
+                        let _ = tx.send(Ok(event(&frame, pb::plan_event::Event::Switching(convert::switching(&o.switching, t))))).await;
                         let summary = convert::summary(&frame, o, &svc.facts(&planned, started));
                         let _ = tx.send(Ok(event(&frame, pb::plan_event::Event::Summary(summary)))).await;
                         m::request("Plan", "OK");
@@ -177,10 +175,7 @@ impl GraspPlanner for PlannerService {
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
-    async fn plan_stream(
-        &self,
-        request: Request<Streaming<pb::PlanRequest>>,
-    ) -> Result<Response<FramePlanStream>, Status> {
+    async fn plan_stream(&self, request: Request<Streaming<pb::PlanRequest>>) -> Result<Response<FramePlanStream>, Status> {
         let deadline = request_deadline(&request, Instant::now());
         let incoming = request.into_inner();
         let svc = self.clone();
@@ -208,11 +203,7 @@ impl GraspPlanner for PlannerService {
             })
             .buffered(STREAM_PIPELINE_DEPTH);
         let tail = futures::stream::once(async move {
-            if cut.load(std::sync::atomic::Ordering::Acquire) {
-                Some(Err(to_status(&PlanError::ShuttingDown)))
-            } else {
-                None
-            }
+            if cut.load(std::sync::atomic::Ordering::Acquire) { Some(Err(to_status(&PlanError::ShuttingDown))) } else { None }
         })
         .filter_map(|x| async move { x });
         // End the stream at the first transport error (the client's stream is broken).
@@ -231,16 +222,9 @@ impl GraspPlanner for PlannerService {
         Ok(Response::new(Box::pin(stream)))
     }
 
-    async fn get_model_info(
-        &self,
-        _request: Request<pb::GetModelInfoRequest>,
-    ) -> Result<Response<pb::ModelInfo>, Status> {
+    async fn get_model_info(&self, _request: Request<pb::GetModelInfoRequest>) -> Result<Response<pb::ModelInfo>, Status> {
         m::request("GetModelInfo", "OK");
-        Ok(Response::new(convert::model_info(
-            self.batcher.info(),
-            &self.limits,
-            self.batcher.config().max_batch_size,
-        )))
+        Ok(Response::new(convert::model_info(self.batcher.info(), &self.limits, self.batcher.config().max_batch_size)))
     }
 }
 

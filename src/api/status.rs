@@ -36,11 +36,7 @@ pub fn auth_status(e: &AuthError) -> Status {
 
 /// A per-frame error inside a `FramePlan`.
 pub fn frame_error(e: &PlanError) -> pb::FrameError {
-    pb::FrameError {
-        code: code(e) as i32,
-        message: e.to_string(),
-        field: e.field().unwrap_or_default().to_string(),
-    }
+    pb::FrameError { code: code(e) as i32, message: e.to_string(), field: e.field().unwrap_or_default().to_string() }
 }
 
 pub use multigrasp_proto::code_name;

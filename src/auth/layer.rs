@@ -27,11 +27,8 @@ pub enum Access {
     Authenticated,
 }
 
-const OPEN_SERVICES: [&str; 3] = [
-    "grpc.health.v1.Health",
-    "grpc.reflection.v1.ServerReflection",
-    "grpc.reflection.v1alpha.ServerReflection",
-];
+const OPEN_SERVICES: [&str; 3] =
+    ["grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection", "grpc.reflection.v1alpha.ServerReflection"];
 
 /// The access rule of a gRPC path `/package.Service/Method`.
 pub fn access_of(path: &str) -> Access {

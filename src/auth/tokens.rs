@@ -40,11 +40,7 @@ impl TokenEntry {
 
 impl fmt::Debug for TokenEntry {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_struct("TokenEntry")
-            .field("name", &self.name)
-            .field("roles", &self.roles)
-            .field("digest", &"<redacted>")
-            .finish()
+        f.debug_struct("TokenEntry").field("name", &self.name).field("roles", &self.roles).field("digest", &"<redacted>").finish()
     }
 }
 
@@ -82,8 +78,7 @@ impl TokenTable {
         }
         let mut table = TokenTable::default();
         if let Some(path) = &config.tokens_file {
-            let text = std::fs::read_to_string(path)
-                .map_err(|source| TokenLoadError::Read { path: path.clone(), source })?;
+            let text = std::fs::read_to_string(path).map_err(|source| TokenLoadError::Read { path: path.clone(), source })?;
             table.add_text(&display_source(path), &text, config.min_token_bytes)?;
         }
         if let Some(name) = &config.tokens_env {
@@ -109,25 +104,15 @@ impl TokenTable {
                 if fields.is_empty() {
                     continue;
                 }
-                let line_err = |reason: String| TokenLoadError::Line {
-                    source_name: source_name.to_string(),
-                    line: line_no,
-                    reason,
-                };
+                let line_err = |reason: String| TokenLoadError::Line { source_name: source_name.to_string(), line: line_no, reason };
                 let [name, roles, secret] = fields[..] else {
-                    return Err(line_err(format!(
-                        "expected `<name> <role,role> <token>`, found {} fields",
-                        fields.len()
-                    )));
+                    return Err(line_err(format!("expected `<name> <role,role> <token>`, found {} fields", fields.len())));
                 };
                 let roles = roles
                     .split(',')
                     .map(|r| {
                         Role::parse(r).ok_or_else(|| {
-                            line_err(format!(
-                                "token `{name}`: unknown role `{r}` (roles: {})",
-                                Role::ALL.map(Role::name).join(", ")
-                            ))
+                            line_err(format!("token `{name}`: unknown role `{r}` (roles: {})", Role::ALL.map(Role::name).join(", ")))
                         })
                     })
                     .collect::<Result<Vec<_>, _>>()?;
@@ -216,12 +201,8 @@ mod tests {
 
     fn table() -> TokenTable {
         let mut t = TokenTable::default();
-        t.add_text(
-            "test",
-            &format!("# comment\ncell plan {PLAN}\n\n dash info {INFO} # trailing\nops plan,info ops-token-0123456789"),
-            16,
-        )
-        .unwrap();
+        t.add_text("test", &format!("# comment\ncell plan {PLAN}\n\n dash info {INFO} # trailing\nops plan,info ops-token-0123456789"), 16)
+            .unwrap();
         t
     }
 

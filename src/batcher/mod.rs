@@ -70,27 +70,11 @@ impl Batcher {
         let info = planner.info();
         let capacity = config.queue_capacity.max(1);
         let (tx, rx) = crossbeam_channel::bounded(capacity);
-        let shared = Arc::new(Shared {
-            draining: AtomicBool::new(false),
-            in_flight: AtomicUsize::new(0),
-            compute_estimate_ns: AtomicU64::new(0),
-        });
-        let worker = Worker {
-            planner,
-            rx,
-            config: config.clone(),
-            shared: shared.clone(),
-        };
-        let handle = std::thread::Builder::new()
-            .name("planner-worker".into())
-            .spawn(move || worker.run())?;
-        Ok(Batcher {
-            tx,
-            config,
-            info,
-            shared,
-            worker: std::sync::Mutex::new(Some(handle)),
-        })
+        let shared =
+            Arc::new(Shared { draining: AtomicBool::new(false), in_flight: AtomicUsize::new(0), compute_estimate_ns: AtomicU64::new(0) });
+        let worker = Worker { planner, rx, config: config.clone(), shared: shared.clone() };
+        let handle = std::thread::Builder::new().name("planner-worker".into()).spawn(move || worker.run())?;
+        Ok(Batcher { tx, config, info, shared, worker: std::sync::Mutex::new(Some(handle)) })
     }
 
     pub fn info(&self) -> &PlannerInfo {
@@ -113,36 +97,21 @@ impl Batcher {
 
     /// Queues `frame` and waits for its result. Dropping the returned future cancels the
     /// frame: if it has not been computed yet, it never will be.
-    pub async fn submit(
-        &self,
-        frame: Frame,
-        deadline: Option<Instant>,
-        events: EventSink,
-    ) -> Result<Planned, PlanError> {
+    pub async fn submit(&self, frame: Frame, deadline: Option<Instant>, events: EventSink) -> Result<Planned, PlanError> {
         if self.shared.draining.load(Ordering::Acquire) {
             return Err(PlanError::ShuttingDown);
         }
         if let Some(d) = deadline
             && d <= Instant::now()
         {
-            return Err(PlanError::DeadlineExceeded(
-                "the deadline had already passed when the frame arrived".into(),
-            ));
+            return Err(PlanError::DeadlineExceeded("the deadline had already passed when the frame arrived".into()));
         }
         let (reply, rx) = oneshot::channel();
-        let job = Job {
-            frame,
-            events,
-            deadline,
-            enqueued: Instant::now(),
-            reply,
-        };
+        let job = Job { frame, events, deadline, enqueued: Instant::now(), reply };
         match self.tx.try_send(job) {
             Ok(()) => {}
             Err(TrySendError::Full(_)) => {
-                return Err(PlanError::QueueFull {
-                    capacity: self.config.queue_capacity,
-                });
+                return Err(PlanError::QueueFull { capacity: self.config.queue_capacity });
             }
             Err(TrySendError::Disconnected(_)) => return Err(PlanError::ShuttingDown),
         }
@@ -272,13 +241,7 @@ impl Worker {
         for job in &batch {
             m::queue_wait(start - job.enqueued);
         }
-        let items: Vec<BatchItem<'_>> = batch
-            .iter()
-            .map(|j| BatchItem {
-                frame: &j.frame,
-                events: &j.events,
-            })
-            .collect();
+        let items: Vec<BatchItem<'_>> = batch.iter().map(|j| BatchItem { frame: &j.frame, events: &j.events }).collect();
         let planner = &mut self.planner;
         let results = catch_unwind(AssertUnwindSafe(|| planner.plan_batch(&items)));
         drop(items);
@@ -304,12 +267,7 @@ impl Worker {
                 for (stage, d) in &outcome.timings.stages {
                     m::stage_time(stage, *d);
                 }
-                Planned {
-                    outcome,
-                    batch_size: n,
-                    queue_wait: start - job.enqueued,
-                    compute,
-                }
+                Planned { outcome, batch_size: n, queue_wait: start - job.enqueued, compute }
             });
             // A caller that went away mid-compute simply does not read its answer.
             let _ = job.reply.send(result);
@@ -319,11 +277,7 @@ impl Worker {
     fn update_estimate(&self, compute: Duration) {
         let old = self.shared.compute_estimate_ns.load(Ordering::Relaxed) as f64;
         let new = compute.as_nanos() as f64;
-        let est = if old == 0.0 {
-            new
-        } else {
-            old + COMPUTE_ESTIMATE_ALPHA * (new - old)
-        };
+        let est = if old == 0.0 { new } else { old + COMPUTE_ESTIMATE_ALPHA * (new - old) };
         self.shared.compute_estimate_ns.store(est as u64, Ordering::Relaxed);
     }
 }

@@ -78,11 +78,7 @@ fn empty_outcome() -> PlanOutcome {
     PlanOutcome {
         parallel: vec![],
         vacuum: vec![],
-        switching: Switching {
-            policy: SwitchingPolicy::None,
-            instances: vec![],
-            ranked_picks: vec![],
-        },
+        switching: Switching { policy: SwitchingPolicy::None, instances: vec![], ranked_picks: vec![] },
         maps: None,
         used_points: 0,
         safety: Default::default(),
@@ -114,20 +110,9 @@ struct Harness {
 fn harness(max_batch_size: usize, max_queue_delay: Duration, queue_capacity: usize) -> Harness {
     let batches = Arc::new(Mutex::new(Vec::new()));
     let gate = Arc::new(Gate::default());
-    let planner = FakePlanner {
-        batches: batches.clone(),
-        gate: gate.clone(),
-    };
-    let config = BatcherConfig {
-        max_batch_size,
-        max_queue_delay_us: max_queue_delay.as_micros() as u64,
-        queue_capacity,
-    };
-    Harness {
-        batcher: Arc::new(Batcher::start(Box::new(planner), config).unwrap()),
-        batches,
-        gate,
-    }
+    let planner = FakePlanner { batches: batches.clone(), gate: gate.clone() };
+    let config = BatcherConfig { max_batch_size, max_queue_delay_us: max_queue_delay.as_micros() as u64, queue_capacity };
+    Harness { batcher: Arc::new(Batcher::start(Box::new(planner), config).unwrap()), batches, gate }
 }
 
 impl Harness {

@@ -47,9 +47,6 @@ pub fn build_planner(config: &Config) -> Result<Box<dyn Planner>, multigrasp_mod
     let min_points = config.limits.min_points as usize;
     Ok(match config.planner.kind {
         PlannerKind::Analytic => Box::new(analytic::AnalyticPlanner::new(config.planner.analytic.clone(), min_points)),
-        PlannerKind::Multigraspnet => Box::new(multigraspnet::MultiGraspNetPlanner::new(
-            config.planner.multigraspnet.clone(),
-            min_points,
-        )?),
+        PlannerKind::Multigraspnet => Box::new(multigraspnet::MultiGraspNetPlanner::new(config.planner.multigraspnet.clone(), min_points)?),
     })
 }

@@ -65,18 +65,11 @@ impl Default for MultiGraspNetPlannerConfig {
 /// The network `config` names: random, a checkpoint, or the embedded default model.
 pub fn load_engine(config: &MultiGraspNetPlannerConfig) -> Result<InferenceEngine, multigrasp_model::ModelError> {
     match (&config.weights, config.random_init) {
-        (_, true) => InferenceEngine::random(
-            MultiGraspNetConfig::small(config.width_multiplier),
-            config.random_seed,
-            ComputePath::Fast,
-        ),
+        (_, true) => InferenceEngine::random(MultiGraspNetConfig::small(config.width_multiplier), config.random_seed, ComputePath::Fast),
         (Some(path), false) => InferenceEngine::from_checkpoint(path, ComputePath::Fast),
-        (None, false) => InferenceEngine::from_checkpoint_bytes(
-            DEFAULT_WEIGHTS,
-            DEFAULT_MANIFEST,
-            DEFAULT_WEIGHTS_LABEL,
-            ComputePath::Fast,
-        ),
+        (None, false) => {
+            InferenceEngine::from_checkpoint_bytes(DEFAULT_WEIGHTS, DEFAULT_MANIFEST, DEFAULT_WEIGHTS_LABEL, ComputePath::Fast)
+        }
     }
 }
 
@@ -127,9 +120,8 @@ impl Planner for MultiGraspNetPlanner {
         // Prepare every frame; the ones that fail answer alone.
         let mut prepared: Vec<(usize, Vec<Point3<f32>>)> = Vec::new();
         for (i, item) in batch.iter().enumerate() {
-            let sampled = timings[i].time("prepare", || {
-                crop_and_sample(item.frame, self.sample_points(), self.min_points, self.config.sample_seed)
-            });
+            let sampled =
+                timings[i].time("prepare", || crop_and_sample(item.frame, self.sample_points(), self.min_points, self.config.sample_seed));
             match sampled {
                 Ok(points) => prepared.push((i, points.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect())),
                 Err(e) => results[i] = Some(Err(e)),
@@ -152,9 +144,8 @@ impl Planner for MultiGraspNetPlanner {
                         t.stages.push(("model", inference));
                         let points: Vec<Point> = pts.iter().map(|p| [p.x, p.y, p.z]).collect();
                         let frame = batch[*i].frame;
-                        let supports = t.time("support", || {
-                            Supports::of_frame(&points, &frame.known_supports, &self.config.postprocess.support)
-                        });
+                        let supports =
+                            t.time("support", || Supports::of_frame(&points, &frame.known_supports, &self.config.postprocess.support));
                         let instance = match t.time("instances", || self.instances(&points, &out.objectness, &supports)) {
                             Ok(v) => v,
                             Err(e) => {
@@ -196,22 +187,13 @@ impl Planner for MultiGraspNetPlanner {
                             vacuum_graspness: out.vacuum_graspness,
                         };
                         let item = &batch[*i];
-                        results[*i] = Some(Ok(finish(
-                            item.frame,
-                            candidates,
-                            SwitchingPolicy::Learned,
-                            &self.config.postprocess,
-                            item.events,
-                            t,
-                        )));
+                        results[*i] =
+                            Some(Ok(finish(item.frame, candidates, SwitchingPolicy::Learned, &self.config.postprocess, item.events, t)));
                     }
                 }
             }
         }
-        results
-            .into_iter()
-            .map(|r| r.unwrap_or_else(|| Err(PlanError::Internal("frame left unplanned".into()))))
-            .collect()
+        results.into_iter().map(|r| r.unwrap_or_else(|| Err(PlanError::Internal("frame left unplanned".into())))).collect()
     }
 }
 
@@ -229,8 +211,8 @@ impl MultiGraspNetPlanner {
             return Ok(instance);
         }
         let object_points: Vec<Point> = object_idx.iter().map(|&i| points[i]).collect();
-        let clusters = euclidean_clusters(&object_points, &self.config.instances)
-            .map_err(|e| PlanError::Internal(format!("instances: {e}")))?;
+        let clusters =
+            euclidean_clusters(&object_points, &self.config.instances).map_err(|e| PlanError::Internal(format!("instances: {e}")))?;
         for (k, &i) in object_idx.iter().enumerate() {
             instance[i] = clusters.labels[k];
         }

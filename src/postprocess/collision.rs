@@ -48,12 +48,7 @@ pub enum CollisionCloud {
 
 impl Default for CollisionConfig {
     fn default() -> Self {
-        CollisionConfig {
-            voxel_size_m: 0.005,
-            approach_distance_m: 0.05,
-            collision_threshold: 0.0,
-            cloud: CollisionCloud::Input,
-        }
+        CollisionConfig { voxel_size_m: 0.005, approach_distance_m: 0.05, collision_threshold: 0.0, cloud: CollisionCloud::Input }
     }
 }
 
@@ -170,11 +165,7 @@ fn voxel_downsample(points: &[Point], voxel: f32) -> Vec<Point> {
     seen.reserve(points.len() / 4);
     let mut out = Vec::new();
     for p in points {
-        let key = (
-            (p[0] * inv).floor() as i32,
-            (p[1] * inv).floor() as i32,
-            (p[2] * inv).floor() as i32,
-        );
+        let key = ((p[0] * inv).floor() as i32, (p[1] * inv).floor() as i32, (p[2] * inv).floor() as i32);
         if seen.insert(key) {
             out.push(*p);
         }

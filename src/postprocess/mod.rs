@@ -58,22 +58,14 @@ impl Default for PostprocessConfig {
 /// `Err((field, reason))` unless `v` is finite and positive: the range check the
 /// post-processing configs share.
 pub(crate) fn positive(field: &'static str, v: f32) -> Result<(), (&'static str, String)> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err((field, format!("must be finite and positive, got {v}")))
-    }
+    if v.is_finite() && v > 0.0 { Ok(()) } else { Err((field, format!("must be finite and positive, got {v}"))) }
 }
 
 impl PostprocessConfig {
     /// Checks the ranges: `Err((field, reason))` names the first bad field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let within = |field: &'static str, v: f32, lo: f32, hi: f32| {
-            if (lo..=hi).contains(&v) {
-                Ok(())
-            } else {
-                Err((field, format!("must be within [{lo}, {hi}], got {v}")))
-            }
+            if (lo..=hi).contains(&v) { Ok(()) } else { Err((field, format!("must be within [{lo}, {hi}], got {v}"))) }
         };
         positive("parallel_nms_translation_m", self.parallel_nms_translation_m)?;
         within("parallel_nms_rotation_deg", self.parallel_nms_rotation_deg, 0.0, 180.0)?;
@@ -135,9 +127,7 @@ pub fn finish(
         c.vacuum.retain(|g| g.score >= opts.min_score && opts.approach_limit.is_none_or(|l| l.allows_vacuum(g)));
         let kept = if config.vacuum_seal.enabled && !c.vacuum.is_empty() {
             let check = SealCheck::new(&frame.points, &c.vacuum, config.vacuum_seal, &config.gripper.cup);
-            nms::nms_vacuum_accepting(&c.vacuum, config.vacuum_nms_translation_m, limit, |g| {
-                safety.accept_vacuum(g) && check.fits(g)
-            })
+            nms::nms_vacuum_accepting(&c.vacuum, config.vacuum_nms_translation_m, limit, |g| safety.accept_vacuum(g) && check.fits(g))
         } else {
             nms::nms_vacuum_accepting(&c.vacuum, config.vacuum_nms_translation_m, limit, |g| safety.accept_vacuum(g))
         };
@@ -149,9 +139,7 @@ pub fn finish(
     };
     let parallel = if opts.grippers.parallel {
         let start = std::time::Instant::now();
-        c.parallel.retain(|g| {
-            g.score >= opts.min_score && g.width.is_finite() && opts.approach_limit.is_none_or(|l| l.allows_parallel(g))
-        });
+        c.parallel.retain(|g| g.score >= opts.min_score && g.width.is_finite() && opts.approach_limit.is_none_or(|l| l.allows_parallel(g)));
         if opts.collision_check {
             let cloud = match config.collision.cloud {
                 CollisionCloud::Input => &frame.points,
@@ -192,13 +180,8 @@ pub fn finish(
         })
     });
     let maps = opts.return_maps.then(|| {
-        let chosen: std::collections::BTreeMap<u32, _> =
-            switching.instances.iter().map(|d| (d.object_id, d.gripper)).collect();
-        let gripper = c
-            .instance
-            .iter()
-            .map(|id| id.and_then(|id| chosen.get(&id).copied()))
-            .collect();
+        let chosen: std::collections::BTreeMap<u32, _> = switching.instances.iter().map(|d| (d.object_id, d.gripper)).collect();
+        let gripper = c.instance.iter().map(|id| id.and_then(|id| chosen.get(&id).copied())).collect();
         GraspMaps {
             objectness: std::mem::take(&mut c.objectness),
             parallel_graspness: std::mem::take(&mut c.parallel_graspness),

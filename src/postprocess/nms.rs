@@ -62,12 +62,7 @@ fn by_score_desc(scores: impl Iterator<Item = f32>) -> Vec<usize> {
 
 /// Keeps at most `limit` parallel grasps; a candidate within `translation_m` and
 /// `rotation_rad` of a kept grasp is suppressed. Output is best first.
-pub fn nms_parallel(
-    grasps: &[ParallelGrasp],
-    translation_m: f32,
-    rotation_rad: f32,
-    limit: TopK,
-) -> Vec<ParallelGrasp> {
+pub fn nms_parallel(grasps: &[ParallelGrasp], translation_m: f32, rotation_rad: f32, limit: TopK) -> Vec<ParallelGrasp> {
     nms_parallel_accepting(grasps, translation_m, rotation_rad, limit, |_| true)
 }
 
@@ -92,9 +87,7 @@ pub fn nms_parallel_accepting(
             continue;
         }
         let r = *g.rotation().matrix();
-        let suppressed = kept.iter().any(|(k, kr)| {
-            (k.center - g.center).norm_squared() < t2 && rotation_angle(kr, &r) < rotation_rad
-        });
+        let suppressed = kept.iter().any(|(k, kr)| (k.center - g.center).norm_squared() < t2 && rotation_angle(kr, &r) < rotation_rad);
         if !suppressed && accept(&g) {
             per_object.keep(g.object_id);
             kept.push((g, r));
@@ -183,12 +176,7 @@ mod tests {
 
     #[test]
     fn vacuum_nms_by_distance() {
-        let v = |x: f32, s: f32| VacuumGrasp {
-            contact: Point3::new(x, 0.0, 0.5),
-            normal: -Vector3::z(),
-            score: s,
-            object_id: None,
-        };
+        let v = |x: f32, s: f32| VacuumGrasp { contact: Point3::new(x, 0.0, 0.5), normal: -Vector3::z(), score: s, object_id: None };
         let kept = nms_vacuum(&[v(0.0, 0.2), v(0.015, 0.8), v(0.03, 0.5)], 0.02, TopK::total(10));
         // 0.015 (0.8) suppresses both 0.0 and 0.03 (within 2 cm).
         assert_eq!(kept.len(), 1);

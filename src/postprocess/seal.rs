@@ -62,7 +62,10 @@ impl SealCheckConfig {
             super::positive(field, v)?;
         }
         if self.lip_inside_m >= cup.cup_radius_m {
-            return Err(("vacuum_seal.lip_inside_m", format!("must be below gripper.cup.cup_radius_m ({}), got {}", cup.cup_radius_m, self.lip_inside_m)));
+            return Err((
+                "vacuum_seal.lip_inside_m",
+                format!("must be below gripper.cup.cup_radius_m ({}), got {}", cup.cup_radius_m, self.lip_inside_m),
+            ));
         }
         if !(3..=360).contains(&self.lip_sectors) {
             return Err(("vacuum_seal.lip_sectors", format!("must be within [3, 360], got {}", self.lip_sectors)));
@@ -81,7 +84,8 @@ impl SealCheckConfig {
 /// The points within `reach` of some grasp's contact, and some more: every point in the
 /// grid cells (`reach` wide) around the contacts' cells.
 fn near(points: &[Point], grasps: &[VacuumGrasp], reach: f32) -> Vec<Point> {
-    let contacts: Vec<[f32; 3]> = grasps.iter().map(|g| [g.contact.x, g.contact.y, g.contact.z]).filter(|c| c.iter().all(|x| x.is_finite())).collect();
+    let contacts: Vec<[f32; 3]> =
+        grasps.iter().map(|g| [g.contact.x, g.contact.y, g.contact.z]).filter(|c| c.iter().all(|x| x.is_finite())).collect();
     if contacts.is_empty() || !(reach.is_finite() && reach > 0.0) {
         return Vec::new();
     }
@@ -231,7 +235,13 @@ mod tests {
     }
 
     fn fits(points: &[Point], g: &VacuumGrasp) -> bool {
-        SealCheck::new(points, std::slice::from_ref(g), SealCheckConfig { enabled: true, ..SealCheckConfig::default() }, &CupGeometry::default()).fits(g)
+        SealCheck::new(
+            points,
+            std::slice::from_ref(g),
+            SealCheckConfig { enabled: true, ..SealCheckConfig::default() },
+            &CupGeometry::default(),
+        )
+        .fits(g)
     }
 
     #[test]

@@ -145,8 +145,7 @@ impl Supports {
         // found and given planes.
         for k in 0..supports.planes.len() {
             let plane = supports.planes[k].plane;
-            supports.planes[k].inliers =
-                points.iter().filter(|p| plane.distance(p) < supports.tolerance_at(p)).count();
+            supports.planes[k].inliers = points.iter().filter(|p| plane.distance(p) < supports.tolerance_at(p)).count();
         }
         supports
     }
@@ -203,12 +202,7 @@ impl Supports {
         points
             .iter()
             .map(|p| {
-                let (k, h) = self
-                    .planes
-                    .iter()
-                    .enumerate()
-                    .map(|(k, s)| (k, s.plane.distance(p)))
-                    .min_by(|a, b| a.1.total_cmp(&b.1))?;
+                let (k, h) = self.planes.iter().enumerate().map(|(k, s)| (k, s.plane.distance(p))).min_by(|a, b| a.1.total_cmp(&b.1))?;
                 (h < self.tolerance_at(p)).then_some(k as u8)
             })
             .collect()

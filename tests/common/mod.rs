@@ -54,10 +54,7 @@ pub fn cloud_request(frame_id: &str, sequence: u64, points: &[[f32; 3]]) -> pb::
 }
 
 /// Sends `frames` on one `PlanStream` and collects every answer (panics on a stream error).
-pub async fn plan_stream_all(
-    c: &mut GraspPlannerClient<Channel>,
-    frames: Vec<pb::PlanRequest>,
-) -> Vec<pb::FramePlan> {
+pub async fn plan_stream_all(c: &mut GraspPlannerClient<Channel>, frames: Vec<pb::PlanRequest>) -> Vec<pb::FramePlan> {
     use futures::StreamExt;
     c.plan_stream(futures::stream::iter(frames))
         .await

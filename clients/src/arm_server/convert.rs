@@ -166,7 +166,9 @@ pub fn status_to_error(operation: &str, s: &Status, deadline: Duration) -> Robot
             RobotError::InvalidArgument { field: field.to_string(), reason: reason.to_string() }
         }
         // tonic reports a client-side deadline expiry as CANCELLED "Timeout expired".
-        _ if s.code() == Code::DeadlineExceeded || (s.code() == Code::Cancelled && message.contains("Timeout expired")) => RobotError::Timeout { operation: operation.to_string(), after: deadline },
+        _ if s.code() == Code::DeadlineExceeded || (s.code() == Code::Cancelled && message.contains("Timeout expired")) => {
+            RobotError::Timeout { operation: operation.to_string(), after: deadline }
+        }
         _ => RobotError::Comms { reason: format!("{operation}: {} {message}", s.code()) },
     }
 }

@@ -186,9 +186,8 @@ impl RemoteArm {
             .connect()
             .await
             .map_err(|e| RobotError::Comms { reason: format!("connect {endpoint}: {e}") })?;
-        let inner = RobotControllerClient::new(channel)
-            .max_decoding_message_size(MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let inner =
+            RobotControllerClient::new(channel).max_decoding_message_size(MAX_MESSAGE_BYTES).max_encoding_message_size(MAX_MESSAGE_BYTES);
         Ok(RemoteArm { inner, deadline })
     }
 

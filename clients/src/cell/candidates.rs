@@ -31,9 +31,7 @@ impl PickCandidate {
 
 /// Converts a camera-frame grasp of the planner into a base-frame pick.
 pub fn from_grasp(g: &pb::Grasp, camera_to_base: &Isometry3<f64>) -> Result<PickCandidate, CellError> {
-    let pose = grasp_in_camera(g)
-        .map_err(|e| CellError::BadGrasp { field: e.field(), reason: e.to_string() })?
-        .cast::<f64>();
+    let pose = grasp_in_camera(g).map_err(|e| CellError::BadGrasp { field: e.field(), reason: e.to_string() })?.cast::<f64>();
     let (position, rot) = (pose.translation.vector, pose.rotation);
     let approach = rot * Vector3::x();
     let (tool, tip, width) = match &g.params {
@@ -79,11 +77,7 @@ pub fn nearest_equivalent(c: &PickCandidate, current: &UnitQuaternion<f64>) -> I
 
 /// Keeps the points (camera frame) that lie in the base-frame workspace box.
 pub fn crop_to_workspace(points: &[[f32; 3]], camera_to_base: &Isometry3<f64>, ws: &super::layout::BaseBox) -> Vec<[f32; 3]> {
-    points
-        .iter()
-        .filter(|p| ws.contains(&(camera_to_base * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64))))
-        .copied()
-        .collect()
+    points.iter().filter(|p| ws.contains(&(camera_to_base * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)))).copied().collect()
 }
 
 #[cfg(test)]

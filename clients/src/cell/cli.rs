@@ -5,11 +5,11 @@ use std::time::Duration;
 
 use clap::Args;
 
+use super::PlanSource;
 use super::experiment::{ExperimentConfig, ExperimentReport, format_table, run_experiment};
 use super::layout::CellLayout;
 use super::policy::{Ordering, Policy};
 use super::runner::RunnerConfig;
-use super::PlanSource;
 use crate::planner::PlannerClient;
 use crate::sim_arm::SimArmConfig;
 

@@ -131,8 +131,7 @@ pub async fn run_scene<P: PlanSource>(
     seed: u64,
 ) -> Result<(SceneCounts, super::runner::TrialLog, TrialTally), CellError> {
     let arm_cfg = SimArmConfig { seed, ..cfg.arm.clone() };
-    let kinds: std::collections::BTreeMap<usize, String> =
-        scene.objects.iter().map(|o| (o.instance, part_kind(o))).collect();
+    let kinds: std::collections::BTreeMap<usize, String> = scene.objects.iter().map(|o| (o.instance, part_kind(o))).collect();
     let cell = SimCell::new(scene, cfg.layout.clone(), arm_cfg)?;
     planner.attach_sim(&cell);
     let mut arm = cell.arm();
@@ -238,7 +237,14 @@ pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConf
         }
     }
     bar.finish_and_clear();
-    Ok(ExperimentReport { planner: info.planner, planner_version: info.version, sets: cfg.sets.clone(), seed: cfg.seed, runner: cfg.runner.clone(), rows })
+    Ok(ExperimentReport {
+        planner: info.planner,
+        planner_version: info.version,
+        sets: cfg.sets.clone(),
+        seed: cfg.seed,
+        runner: cfg.runner.clone(),
+        rows,
+    })
 }
 
 /// Failure kinds listed per row and set under the tables.
@@ -362,10 +368,7 @@ mod tests {
         let left = [map(&[("fabric FlatPack", 1), ("metal Torus", 2)]), map(&[("fabric FlatPack", 2), ("wood Box", 1)])];
         let all = [map(&[("fabric FlatPack", 1), ("metal Torus", 3), ("wood Box", 2)]), map(&[("fabric FlatPack", 2), ("wood Box", 1)])];
         let totals = sum_counts(all.iter());
-        assert_eq!(
-            commonest(sum_counts(left.iter()), Some(&totals)),
-            "3 of 3 fabric FlatPack; 2 of 3 metal Torus; 1 of 3 wood Box"
-        );
+        assert_eq!(commonest(sum_counts(left.iter()), Some(&totals)), "3 of 3 fabric FlatPack; 2 of 3 metal Torus; 1 of 3 wood Box");
         let many = map(&[("a", 5), ("b", 4), ("c", 4), ("d", 1), ("e", 2)]);
         assert_eq!(commonest(sum_counts(std::iter::once(&many)), None), "5 a; 4 b; 4 c; 3 other");
         assert_eq!(commonest(sum_counts(std::iter::empty()), None), "none");

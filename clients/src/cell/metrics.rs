@@ -73,8 +73,26 @@ mod tests {
         // Scene A: 6 objects, 5 cleared with 7 grasps (5 good; 6 of the 7 on cleared objects),
         // 6 detected, 2 tool changes, 70 s. Scene B: 5 objects, 4 cleared with 5 grasps
         // (4 good, all 5 on cleared objects), 5 detected, 1 change, 50 s.
-        let a = SceneCounts { objects: 6, cleared: 5, grasps: 7, successful_grasps: 5, grasps_on_cleared: 6, detected: 6, tool_changes: 2, cycle_time_s: 70.0 };
-        let b = SceneCounts { objects: 5, cleared: 4, grasps: 5, successful_grasps: 4, grasps_on_cleared: 5, detected: 5, tool_changes: 1, cycle_time_s: 50.0 };
+        let a = SceneCounts {
+            objects: 6,
+            cleared: 5,
+            grasps: 7,
+            successful_grasps: 5,
+            grasps_on_cleared: 6,
+            detected: 6,
+            tool_changes: 2,
+            cycle_time_s: 70.0,
+        };
+        let b = SceneCounts {
+            objects: 5,
+            cleared: 4,
+            grasps: 5,
+            successful_grasps: 4,
+            grasps_on_cleared: 5,
+            detected: 5,
+            tool_changes: 1,
+            cycle_time_s: 50.0,
+        };
         let s = summarize(&[a, b]);
         assert_eq!(s.totals.objects, 11);
         assert!((s.r_object - 9.0 / 11.0).abs() < 1e-12);

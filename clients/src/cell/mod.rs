@@ -46,7 +46,13 @@ pub trait PlanSource: Send {
 }
 
 impl PlanSource for PlannerClient {
-    async fn plan(&mut self, frame_id: &str, sequence: u64, points: &[[f32; 3]], options: pb::PlanOptions) -> Result<pb::FramePlan, ClientError> {
+    async fn plan(
+        &mut self,
+        frame_id: &str,
+        sequence: u64,
+        points: &[[f32; 3]],
+        options: pb::PlanOptions,
+    ) -> Result<pb::FramePlan, ClientError> {
         self.plan_cloud(frame_id, sequence, points, options).await
     }
     async fn model_info(&mut self) -> Result<pb::ModelInfo, ClientError> {

@@ -197,11 +197,7 @@ fn opening(pick: &PickCandidate, cfg: &RunnerConfig) -> f64 {
 /// takes at most `RunnerConfig::MAX_TABLE_RAISE_M`; otherwise unchanged.
 pub fn clear_of_table(tcp: &Isometry3<f64>, jaws: &ParallelJaws, opening: f64, table_z: f64, clearance: f64) -> Isometry3<f64> {
     let shortfall = table_z + clearance - jaws.lowest_z(tcp, opening);
-    if shortfall > 0.0 && shortfall <= RunnerConfig::MAX_TABLE_RAISE_M {
-        Translation3::new(0.0, 0.0, shortfall) * tcp
-    } else {
-        *tcp
-    }
+    if shortfall > 0.0 && shortfall <= RunnerConfig::MAX_TABLE_RAISE_M { Translation3::new(0.0, 0.0, shortfall) * tcp } else { *tcp }
 }
 
 /// Executes one pick: pre-grasp, straight in, close, lift, check the sensor, drop in the bin.
@@ -333,26 +329,33 @@ where
             });
         }
         // Misses each deferral must place on the frame's parts (`defer_*`): none, no deferring.
-        let to_place: Vec<(f64, &[PickCandidate])> = [(cfg.defer_failed_parts, failed.as_slice()), (cfg.defer_leaking_parts, leaked.as_slice())]
-            .into_iter()
-            .filter_map(|(radius, misses)| radius.filter(|_| !misses.is_empty()).map(|r| (r, misses)))
-            .collect();
+        let to_place: Vec<(f64, &[PickCandidate])> =
+            [(cfg.defer_failed_parts, failed.as_slice()), (cfg.defer_leaking_parts, leaked.as_slice())]
+                .into_iter()
+                .filter_map(|(radius, misses)| radius.filter(|_| !misses.is_empty()).map(|r| (r, misses)))
+                .collect();
         // The deferrals tell parts apart by the planner's per-point instance labels.
         options.return_maps = !to_place.is_empty();
         let asked = Instant::now();
         let plan = planner.plan(&format!("capture-{}", log.captures), log.captures as u64, &points, options.clone()).await?;
         log.planning_time += asked.elapsed();
         let planned: Vec<PickCandidate> = match &plan.switching {
-            Some(s) if !s.ranked_picks.is_empty() => s.ranked_picks.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?,
+            Some(s) if !s.ranked_picks.is_empty() => {
+                s.ranked_picks.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?
+            }
             _ => plan.recommended_pick.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?,
         };
         on_plan(&planned);
         let untried = |c: &PickCandidate| match cfg.avoid_failed {
             None => true,
-            Some((radius, angle)) => !failed.iter().any(|f: &PickCandidate| f.tool == c.tool && (f.point - c.point).norm() < radius && f.approach().angle(&c.approach()) < angle),
+            Some((radius, angle)) => !failed.iter().any(|f: &PickCandidate| {
+                f.tool == c.tool && (f.point - c.point).norm() < radius && f.approach().angle(&c.approach()) < angle
+            }),
         };
         let fallback = match (cfg.tool_fallback, failed.last()) {
-            (Some(radius), Some(miss)) if failures > 0 && policy.switches() && !log.attempts.last().is_some_and(|a| a.fallback) => other_tool_pick(&plan, miss, radius, &frame.camera_to_base, &untried)?,
+            (Some(radius), Some(miss)) if failures > 0 && policy.switches() && !log.attempts.last().is_some_and(|a| a.fallback) => {
+                other_tool_pick(&plan, miss, radius, &frame.camera_to_base, &untried)?
+            }
             _ => None,
         };
         let mut ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
@@ -447,17 +450,11 @@ impl PartIndex {
     /// `None` for background or nothing that close.
     pub fn instance_at(&self, p: &Point3<f64>, radius: f64) -> Option<i32> {
         let nearest = |pairs: &mut dyn Iterator<Item = (i32, &Point3<f64>)>| {
-            pairs
-                .map(|(id, q)| (id, (q - p).norm()))
-                .filter(|&(_, d)| d < radius)
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .map(|(id, _)| id)
+            pairs.map(|(id, q)| (id, (q - p).norm())).filter(|&(_, d)| d < radius).min_by(|a, b| a.1.total_cmp(&b.1)).map(|(id, _)| id)
         };
         let id = match self {
             PartIndex::Labels { points, instance } => nearest(&mut instance.iter().copied().zip(points)),
-            PartIndex::GraspPoints(by_object) => {
-                nearest(&mut by_object.iter().flat_map(|(id, pts)| pts.iter().map(move |q| (*id, q))))
-            }
+            PartIndex::GraspPoints(by_object) => nearest(&mut by_object.iter().flat_map(|(id, pts)| pts.iter().map(move |q| (*id, q)))),
         };
         id.filter(|&id| id >= 0)
     }
@@ -468,12 +465,7 @@ impl PartIndex {
 /// (a failure counts on it when the failed grasp point lies on it, `PartIndex`); a
 /// failure within `radius` of the candidate's own point counts too, and is all that
 /// counts for a candidate without an instance.
-pub fn least_failed_parts(
-    ranked: Vec<PickCandidate>,
-    parts: &PartIndex,
-    failed: &[PickCandidate],
-    radius: f64,
-) -> Vec<PickCandidate> {
+pub fn least_failed_parts(ranked: Vec<PickCandidate>, parts: &PartIndex, failed: &[PickCandidate], radius: f64) -> Vec<PickCandidate> {
     let failed_on: Vec<Option<i32>> = failed.iter().map(|f| parts.instance_at(&f.point, radius)).collect();
     let failures_on = |c: &PickCandidate| -> usize {
         failed
@@ -526,7 +518,11 @@ mod tests {
         // Part 0 spans x ∈ [0, 0.08]: its best grasp (x = 0.08) is 8 cm from the earlier miss
         // at x = 0, but another of its grasps lies on the miss.
         let ranked = vec![cand(0, 0.08, 0.9), cand(1, 0.3, 0.8), cand(-1, 0.6, 0.7), cand(2, 0.9, 0.6)];
-        let parts = PartIndex::GraspPoints(BTreeMap::from([(0, vec![Point3::new(0.0, 0.0, 0.0), Point3::new(0.08, 0.0, 0.0)]), (1, vec![Point3::new(0.3, 0.0, 0.0)]), (2, vec![Point3::new(0.9, 0.0, 0.0)])]));
+        let parts = PartIndex::GraspPoints(BTreeMap::from([
+            (0, vec![Point3::new(0.0, 0.0, 0.0), Point3::new(0.08, 0.0, 0.0)]),
+            (1, vec![Point3::new(0.3, 0.0, 0.0)]),
+            (2, vec![Point3::new(0.9, 0.0, 0.0)]),
+        ]));
         let r = RunnerConfig::DEFER_RADIUS_M;
         let ids = |v: Vec<PickCandidate>| v.iter().map(|c| c.object_id).collect::<Vec<_>>();
         assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, &[], r)), vec![0, 1, -1, 2]);
@@ -566,7 +562,8 @@ mod tests {
         let miss = [cand(0, 0.1, 0.9)];
         let ids = |v: Vec<PickCandidate>| v.iter().map(|c| c.object_id).collect::<Vec<_>>();
         assert_eq!(ids(least_failed_parts(ranked.clone(), &parts, &miss, r)), vec![1]);
-        let sparse = PartIndex::GraspPoints(BTreeMap::from([(0, vec![Point3::new(0.2, 0.0, 0.0)]), (1, vec![Point3::new(0.31, 0.0, 0.0)])]));
+        let sparse =
+            PartIndex::GraspPoints(BTreeMap::from([(0, vec![Point3::new(0.2, 0.0, 0.0)]), (1, vec![Point3::new(0.31, 0.0, 0.0)])]));
         assert_eq!(ids(least_failed_parts(ranked, &sparse, &miss, r)), vec![0, 1]);
         // Maps whose byte counts disagree with num_points are refused, naming the field.
         let short = pb::FramePlan { maps: Some(pb::GraspMaps { num_points: 2, ..Default::default() }), ..Default::default() };

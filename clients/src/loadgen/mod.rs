@@ -112,13 +112,10 @@ pub async fn run(client: &PlannerClient, spec: &LoadSpec) -> Result<Report, Load
     }
     let recorder = Arc::new(Mutex::new(Recorder::new()));
     let started = Instant::now();
-    let budget =
-        Arc::new(Budget { issued: AtomicU64::new(0), frames: spec.frames, end: spec.duration.map(|d| started + d) });
+    let budget = Arc::new(Budget { issued: AtomicU64::new(0), frames: spec.frames, end: spec.duration.map(|d| started + d) });
     match spec.mode {
         Mode::Closed { concurrency } => closed_loop(client, spec, concurrency, budget, recorder.clone()).await,
-        Mode::Open { rate_hz, max_in_flight } => {
-            open_loop(client, spec, rate_hz, max_in_flight, started, budget, recorder.clone()).await
-        }
+        Mode::Open { rate_hz, max_in_flight } => open_loop(client, spec, rate_hz, max_in_flight, started, budget, recorder.clone()).await,
     }
     let elapsed = started.elapsed();
     let rec = recorder.lock().await;

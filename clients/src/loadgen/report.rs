@@ -31,8 +31,8 @@ impl Recorder {
     pub fn new() -> Self {
         // Constant bounds within hdrhistogram's limits (low ≥ 1, high ≥ 2·low, sigfigs ≤ 5):
         // no input reaches this.
-        let latency_us = Histogram::new_with_bounds(1, MAX_TRACKED_LATENCY_US, HISTOGRAM_SIGFIGS)
-            .expect("constant histogram bounds are valid");
+        let latency_us =
+            Histogram::new_with_bounds(1, MAX_TRACKED_LATENCY_US, HISTOGRAM_SIGFIGS).expect("constant histogram bounds are valid");
         Recorder { latency_us, ok: 0, errors: BTreeMap::new() }
     }
 

@@ -33,18 +33,13 @@ impl ClientError {
         match self {
             ClientError::Status(s) => Some(s.code()),
             ClientError::Frame { code, .. } => Some(Code::from(*code)),
-            ClientError::Connect { .. } | ClientError::Dns { .. } | ClientError::NoAddresses { .. } => {
-                Some(Code::Unavailable)
-            }
+            ClientError::Connect { .. } | ClientError::Dns { .. } | ClientError::NoAddresses { .. } => Some(Code::Unavailable),
             _ => None,
         }
     }
 
     pub(crate) fn deadline(what: &str, deadline: Duration) -> Self {
-        ClientError::Status(Status::deadline_exceeded(format!(
-            "{what}: no answer within the {} ms deadline",
-            deadline.as_millis()
-        )))
+        ClientError::Status(Status::deadline_exceeded(format!("{what}: no answer within the {} ms deadline", deadline.as_millis())))
     }
 }
 

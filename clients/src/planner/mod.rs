@@ -88,12 +88,7 @@ impl PlannerClient {
     }
 
     fn settings(&self, wire: WireDeadline) -> StreamSettings {
-        StreamSettings {
-            deadline: self.config.deadline,
-            wire,
-            window: self.config.stream_window,
-            retry: self.config.retry.clone(),
-        }
+        StreamSettings { deadline: self.config.deadline, wire, window: self.config.stream_window, retry: self.config.retry.clone() }
     }
 
     /// Continuous operation: one answer per frame, in order. A replica that fails mid-stream
@@ -110,10 +105,7 @@ impl PlannerClient {
     pub async fn plan(&self, request: pb::PlanRequest) -> Result<pb::FramePlan, ClientError> {
         use futures::StreamExt;
         let mut answers = stream::spawn(self.pool.clone(), self.settings(WireDeadline::FrontFrame), futures::stream::iter([request]));
-        answers
-            .next()
-            .await
-            .unwrap_or_else(|| Err(ClientError::Status(tonic::Status::unavailable("stream ended without an answer"))))
+        answers.next().await.unwrap_or_else(|| Err(ClientError::Status(tonic::Status::unavailable("stream ended without an answer"))))
     }
 
     /// Plans one cloud (camera frame, metres) and returns the whole answer.

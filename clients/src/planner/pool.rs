@@ -10,9 +10,9 @@ use std::time::Duration;
 use multigrasp_proto::v1::grasp_planner_client::GraspPlannerClient;
 use tonic::metadata::AsciiMetadataValue;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
+use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
-use tonic_health::pb::HealthCheckRequest;
 
 use super::config::{ClientConfig, HEALTH_SERVICE, TlsOptions};
 use super::error::ClientError;
@@ -62,9 +62,7 @@ impl Connector {
                     None => tls.with_webpki_roots(),
                 };
                 tls = match (&t.client_cert, &t.client_key) {
-                    (Some(c), Some(k)) => {
-                        tls.identity(Identity::from_pem(read_pem("client_cert", c)?, read_pem("client_key", k)?))
-                    }
+                    (Some(c), Some(k)) => tls.identity(Identity::from_pem(read_pem("client_cert", c)?, read_pem("client_key", k)?)),
                     (None, None) => tls,
                     _ => {
                         return Err(ClientError::Tls {
@@ -109,13 +107,7 @@ impl Connector {
         let planner = GraspPlannerClient::new(channel.clone())
             .max_decoding_message_size(self.max_message_bytes)
             .max_encoding_message_size(self.max_message_bytes);
-        Ok(Replica {
-            uri: uri.to_string(),
-            planner,
-            health: HealthClient::new(channel),
-            healthy: AtomicBool::new(true),
-            origin,
-        })
+        Ok(Replica { uri: uri.to_string(), planner, health: HealthClient::new(channel), healthy: AtomicBool::new(true), origin })
     }
 }
 

@@ -57,10 +57,7 @@ pub fn from_pb(p: &pb::Pose) -> Result<Isometry3<f32>, PoseError> {
 pub fn to_pb(iso: &Isometry3<f32>) -> pb::Pose {
     let t = iso.translation.vector;
     let q = iso.rotation;
-    pb::Pose {
-        translation: Some(pb::Vec3 { x: t.x, y: t.y, z: t.z }),
-        rotation: Some(pb::Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }),
-    }
+    pb::Pose { translation: Some(pb::Vec3 { x: t.x, y: t.y, z: t.z }), rotation: Some(pb::Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }) }
 }
 
 /// The grasp's tool pose in the camera frame.
@@ -110,11 +107,7 @@ impl BaseGrasp {
 
 /// The frame's ranked picks (best first) in the base frame.
 pub fn ranked_picks_in_base(plan: &pb::FramePlan, camera_to_base: &Isometry3<f32>) -> Result<Vec<BaseGrasp>, PoseError> {
-    plan.switching
-        .iter()
-        .flat_map(|s| s.ranked_picks.iter())
-        .map(|g| BaseGrasp::from_grasp(g, camera_to_base))
-        .collect()
+    plan.switching.iter().flat_map(|s| s.ranked_picks.iter()).map(|g| BaseGrasp::from_grasp(g, camera_to_base)).collect()
 }
 
 #[cfg(test)]
@@ -137,10 +130,7 @@ mod tests {
     /// Camera 0.6 m above the base origin looking straight down (optical z = −base z,
     /// x = base x, y = −base y): a rotation of π about x.
     fn overhead_camera() -> Isometry3<f32> {
-        Isometry3::from_parts(
-            Translation3::new(0.0, 0.0, 0.6),
-            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI),
-        )
+        Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.6), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI))
     }
 
     #[test]

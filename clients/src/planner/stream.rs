@@ -157,12 +157,7 @@ impl Driver {
                     // A closed session shows up on the answer side and is then retried.
                     let _ = tx.send(req.clone());
                 }
-                self.pending.push_back(Pending {
-                    req,
-                    deadline_at: Instant::now() + self.settings.deadline,
-                    attempts: 0,
-                    expired: false,
-                });
+                self.pending.push_back(Pending { req, deadline_at: Instant::now() + self.settings.deadline, attempts: 0, expired: false });
             }
             None => {
                 self.input_done = true;

@@ -38,11 +38,7 @@ pub trait RobotController: Send {
 
     /// Takes the tool of `station`: approach above the stand → straight in → lock → verify
     /// (locked, the expected tool present) → retreat with the tool.
-    fn attach_tool(
-        &mut self,
-        station: &ToolStation,
-        offsets: &ToolOffsets,
-    ) -> impl Future<Output = RobotResult<ToolChangerStatus>> + Send
+    fn attach_tool(&mut self, station: &ToolStation, offsets: &ToolOffsets) -> impl Future<Output = RobotResult<ToolChangerStatus>> + Send
     where
         Self: Sized,
     {
@@ -65,32 +61,23 @@ pub trait RobotController: Send {
             }
             let docked = dock(self, &station, to_tcp_empty).await?;
             verified(docked.in_stand && docked.tool_present && docked.tool_id == Some(station.tool), || {
-                format!(
-                    "attach at station {}: expected the {} tool in the stand, sensors say {docked:?}",
-                    station.id,
-                    station.tool.name()
-                )
+                format!("attach at station {}: expected the {} tool in the stand, sensors say {docked:?}", station.id, station.tool.name())
             })?;
             let locked = self.lock_tool().await?;
             verified(locked.locked && locked.tool_id == Some(station.tool), || {
                 format!("attach at station {}: lock not verified: {locked:?}", station.id)
             })?;
             let after = retreat(self, &station, to_tcp_tool).await?;
-            verified(
-                after.locked && after.tool_present && after.tool_id == Some(station.tool) && !after.in_stand,
-                || format!("attach at station {}: tool lost on retreat: {after:?}", station.id),
-            )?;
+            verified(after.locked && after.tool_present && after.tool_id == Some(station.tool) && !after.in_stand, || {
+                format!("attach at station {}: tool lost on retreat: {after:?}", station.id)
+            })?;
             Ok(after)
         }
     }
 
     /// Leaves the mounted tool in `station`: approach → straight in → unlock → verify →
     /// retreat without the tool.
-    fn detach_tool(
-        &mut self,
-        station: &ToolStation,
-        offsets: &ToolOffsets,
-    ) -> impl Future<Output = RobotResult<ToolChangerStatus>> + Send
+    fn detach_tool(&mut self, station: &ToolStation, offsets: &ToolOffsets) -> impl Future<Output = RobotResult<ToolChangerStatus>> + Send
     where
         Self: Sized,
     {
@@ -124,11 +111,7 @@ pub trait RobotController: Send {
 
 /// Joint move above `station`, then straight into its dock; the changer's sensors there.
 /// `to_tcp` is the coupler → TCP offset of what the coupler carries on the way in.
-async fn dock<R: RobotController>(
-    robot: &mut R,
-    station: &ToolStation,
-    to_tcp: Isometry3<f64>,
-) -> RobotResult<ToolChangerStatus> {
+async fn dock<R: RobotController>(robot: &mut R, station: &ToolStation, to_tcp: Isometry3<f64>) -> RobotResult<ToolChangerStatus> {
     robot
         .move_path(vec![
             PathSegment { kind: MotionKind::Joint, pose: station.approach() * to_tcp },
@@ -139,11 +122,7 @@ async fn dock<R: RobotController>(
 }
 
 /// Straight back out of the dock to the approach pose; the changer's sensors there.
-async fn retreat<R: RobotController>(
-    robot: &mut R,
-    station: &ToolStation,
-    to_tcp: Isometry3<f64>,
-) -> RobotResult<ToolChangerStatus> {
+async fn retreat<R: RobotController>(robot: &mut R, station: &ToolStation, to_tcp: Isometry3<f64>) -> RobotResult<ToolChangerStatus> {
     robot.move_linear(station.approach() * to_tcp).await?;
     robot.tool_changer().await
 }

@@ -30,7 +30,9 @@ impl ToolId {
 pub enum SafetyState {
     Normal,
     /// Motion is refused until `reset_protective_stop`.
-    ProtectiveStop { reason: String },
+    ProtectiveStop {
+        reason: String,
+    },
 }
 
 /// What an industrial tool changer's sensors report.

@@ -7,14 +7,7 @@ use crate::robot::JointVector;
 /// UR5e standard DH parameters: d, a (m), alpha (rad) per joint.
 pub const UR5E_D: [f64; 6] = [0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996];
 pub const UR5E_A: [f64; 6] = [0.0, -0.425, -0.3922, 0.0, 0.0, 0.0];
-pub const UR5E_ALPHA: [f64; 6] = [
-    std::f64::consts::FRAC_PI_2,
-    0.0,
-    0.0,
-    std::f64::consts::FRAC_PI_2,
-    -std::f64::consts::FRAC_PI_2,
-    0.0,
-];
+pub const UR5E_ALPHA: [f64; 6] = [std::f64::consts::FRAC_PI_2, 0.0, 0.0, std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_2, 0.0];
 /// UR5e joint range: ±360° on every joint.
 pub const JOINT_LIMIT_RAD: f64 = 2.0 * std::f64::consts::PI;
 

@@ -52,11 +52,7 @@ pub fn trapezoid_time(distance: f64, v: f64, a: f64) -> f64 {
 impl MotionConfig {
     /// Joint move: the slowest joint sets the time (all joints arrive together).
     pub fn joint_move(&self, from: &JointVector, to: &JointVector) -> Duration {
-        let t = from
-            .iter()
-            .zip(to)
-            .map(|(a, b)| trapezoid_time(b - a, self.joint_speed, self.joint_acceleration))
-            .fold(0.0, f64::max);
+        let t = from.iter().zip(to).map(|(a, b)| trapezoid_time(b - a, self.joint_speed, self.joint_acceleration)).fold(0.0, f64::max);
         Duration::from_secs_f64(t + self.settle_time)
     }
 
@@ -64,8 +60,11 @@ impl MotionConfig {
     pub fn linear_move(&self, from: &Isometry3<f64>, to: &Isometry3<f64>) -> Duration {
         let dist = (to.translation.vector - from.translation.vector).norm();
         let angle = from.rotation.angle_to(&to.rotation);
-        let t = trapezoid_time(dist, self.linear_speed, self.linear_acceleration)
-            .max(trapezoid_time(angle, self.rotation_speed, self.rotation_acceleration));
+        let t = trapezoid_time(dist, self.linear_speed, self.linear_acceleration).max(trapezoid_time(
+            angle,
+            self.rotation_speed,
+            self.rotation_acceleration,
+        ));
         Duration::from_secs_f64(t + self.settle_time)
     }
 }

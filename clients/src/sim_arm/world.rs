@@ -105,11 +105,7 @@ fn cast_f32(iso: &Isometry3<f64>) -> Isometry3<f32> {
 impl World {
     /// The arm at home with the parallel gripper on, the vacuum gripper in its stand.
     pub fn new(scene: Scene, layout: CellLayout, config: SimArmConfig) -> RobotResult<World> {
-        let stands = layout
-            .stations
-            .iter()
-            .map(|s| (s.tool != ToolId::Parallel).then_some(s.tool))
-            .collect();
+        let stands = layout.stations.iter().map(|s| (s.tool != ToolId::Parallel).then_some(s.tool)).collect();
         let initial: Vec<usize> = scene.objects.iter().map(|o| o.instance).collect();
         let mut w = World {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
@@ -229,10 +225,7 @@ impl World {
         }
         let tc = self.tool_changer();
         if tc.tool_present && !tc.locked && !tc.in_stand {
-            return Err(RobotError::interlock(
-                Interlock::MotionUnlockedInMidAir,
-                "a tool sits on the unlocked coupler outside its stand",
-            ));
+            return Err(RobotError::interlock(Interlock::MotionUnlockedInMidAir, "a tool sits on the unlocked coupler outside its stand"));
         }
         Ok(())
     }
@@ -251,13 +244,14 @@ impl World {
             MoveTarget::Pose(tcp) => {
                 check_pose("pose", tcp)?;
                 let flange = tcp * self.coupler_to_tcp().inverse() * self.flange_to_coupler().inverse();
-                let q = kinematics::inverse_from(&flange, &[self.joints, self.layout.home_joints], &self.config.ik)
-                    .ok_or_else(|| RobotError::Unreachable {
+                let q = kinematics::inverse_from(&flange, &[self.joints, self.layout.home_joints], &self.config.ik).ok_or_else(|| {
+                    RobotError::Unreachable {
                         reason: format!(
                             "no joint solution for TCP at ({:.3}, {:.3}, {:.3}) m",
                             tcp.translation.x, tcp.translation.y, tcp.translation.z
                         ),
-                    })?;
+                    }
+                })?;
                 Ok((q, *tcp))
             }
         }
@@ -265,17 +259,9 @@ impl World {
 
     fn sample_error(&mut self) -> Isometry3<f64> {
         let p = self.config.position_noise;
-        let t = Vector3::new(
-            self.rng.random_range(-p..=p),
-            self.rng.random_range(-p..=p),
-            self.rng.random_range(-p..=p),
-        );
+        let t = Vector3::new(self.rng.random_range(-p..=p), self.rng.random_range(-p..=p), self.rng.random_range(-p..=p));
         let axis = loop {
-            let v = Vector3::new(
-                self.rng.random_range(-1.0..=1.0),
-                self.rng.random_range(-1.0..=1.0),
-                self.rng.random_range(-1.0..=1.0),
-            );
+            let v = Vector3::new(self.rng.random_range(-1.0..=1.0), self.rng.random_range(-1.0..=1.0), self.rng.random_range(-1.0..=1.0));
             let n = v.norm();
             if n > 1e-3 && n <= 1.0 {
                 break v / n;
@@ -307,11 +293,7 @@ impl World {
                 ));
             }
         }
-        let dt = if linear {
-            self.config.motion.linear_move(&self.tcp, &tcp)
-        } else {
-            self.config.motion.joint_move(&self.joints, &q)
-        };
+        let dt = if linear { self.config.motion.linear_move(&self.tcp, &tcp) } else { self.config.motion.joint_move(&self.joints, &q) };
         self.joints = q;
         self.tcp = tcp;
         self.error = self.sample_error();
@@ -345,11 +327,7 @@ impl World {
     }
 
     pub fn vacuum_status(&self) -> VacuumStatus {
-        VacuumStatus {
-            on: self.vacuum_on,
-            pressure_kpa: self.pressure_kpa,
-            part_present: self.vacuum_on && self.contact != Contact::None,
-        }
+        VacuumStatus { on: self.vacuum_on, pressure_kpa: self.pressure_kpa, part_present: self.vacuum_on && self.contact != Contact::None }
     }
 
     fn need_tool(&self, tool: ToolId, rule: Interlock) -> RobotResult<()> {
@@ -396,11 +374,8 @@ impl World {
         let commanded = self.commanded_tcp_world();
         let rotation = *commanded.rotation.to_rotation_matrix().matrix();
         let approach: Vector3<f32> = rotation.column(0).into();
-        let as_commanded = ParallelGrasp {
-            center: Point3::from(commanded.translation.vector - approach * self.config.finger_depth),
-            rotation,
-            ..grasp
-        };
+        let as_commanded =
+            ParallelGrasp { center: Point3::from(commanded.translation.vector - approach * self.config.finger_depth), rotation, ..grasp };
         let holds_as_commanded = self.scene.execute_parallel(&as_commanded, &self.config.gripper).success;
         self.audit.attempts.push(AttemptRecord {
             tool: ToolId::Parallel,
@@ -446,7 +421,8 @@ impl World {
         let grasp = VacuumGrasp { point: Point3::from(tcp.translation.vector), normal: -approach, score: 1.0 };
         let outcome = self.scene.execute_vacuum(&grasp, &self.config.cup);
         let commanded = self.commanded_tcp_world();
-        let as_commanded = VacuumGrasp { point: Point3::from(commanded.translation.vector), normal: -(commanded.rotation * Vector3::x()), score: 1.0 };
+        let as_commanded =
+            VacuumGrasp { point: Point3::from(commanded.translation.vector), normal: -(commanded.rotation * Vector3::x()), score: 1.0 };
         let holds_as_commanded = self.scene.execute_vacuum(&as_commanded, &self.config.cup).success;
         let failure = if outcome.success {
             None
@@ -577,14 +553,8 @@ impl World {
         let seed = self.rng.random();
         let frame = render(&self.scene, self.config.camera, &camera_world, &self.config.camera_noise, seed);
         let k = frame.intrinsics;
-        let intrinsics = Intrinsics {
-            width: k.width,
-            height: k.height,
-            fx: k.fx as f64,
-            fy: k.fy as f64,
-            cx: k.cx as f64,
-            cy: k.cy as f64,
-        };
+        let intrinsics =
+            Intrinsics { width: k.width, height: k.height, fx: k.fx as f64, fy: k.fy as f64, cx: k.cx as f64, cy: k.cy as f64 };
         let cloud = depth_to_cloud(&frame.depth_mm, &intrinsics, &DepthConfig::default())
             .map_err(|e| RobotError::not_ready(format!("camera frame: {e}")))?;
         let (points, _) = cloud.valid_points();
@@ -601,8 +571,7 @@ impl World {
             .iter()
             .map(|p| {
                 let w = (self.layout.base_in_world * p).cast::<f32>();
-                nearest_object(&sp.points, &sp.owners, &w, self.config.cup.assign_distance)
-                    .map(|k| self.scene.objects[k].instance)
+                nearest_object(&sp.points, &sp.owners, &w, self.config.cup.assign_distance).map(|k| self.scene.objects[k].instance)
             })
             .collect()
     }

@@ -15,9 +15,7 @@ use multigrasp_geometry::instances::{ClusterConfig, euclidean_clusters};
 use multigrasp_geometry::kernel_map::CoordinatePyramid;
 use multigrasp_geometry::nalgebra::Matrix3;
 use multigrasp_geometry::neighbors::KdTree;
-use multigrasp_geometry::normals::{
-    NeighbourhoodSearch, NormalConfig, estimate_normals, estimate_normals_at,
-};
+use multigrasp_geometry::normals::{NeighbourhoodSearch, NormalConfig, estimate_normals, estimate_normals_at};
 use multigrasp_geometry::synthetic::tabletop_scene;
 use multigrasp_geometry::voxel::Voxelization;
 
@@ -58,80 +56,31 @@ fn unet_maps(points: &[Point]) -> usize {
 fn benches(c: &mut Criterion) {
     let pts = cloud();
     let tree = KdTree::new(&pts).unwrap_or_else(|e| panic!("{e}"));
-    let seeds: Vec<Point> = farthest_point_sampling(&pts, SEEDS)
-        .unwrap_or_else(|e| panic!("{e}"))
-        .iter()
-        .map(|&i| pts[i as usize])
-        .collect();
+    let seeds: Vec<Point> =
+        farthest_point_sampling(&pts, SEEDS).unwrap_or_else(|e| panic!("{e}")).iter().map(|&i| pts[i as usize]).collect();
 
-    c.bench_function("voxelize_20k", |b| {
-        b.iter(|| Voxelization::new(black_box(&pts), VOXEL_M))
-    });
-    c.bench_function("voxelize_and_unet_kernel_maps_20k", |b| {
-        b.iter(|| unet_maps(black_box(&pts)))
-    });
-    c.bench_function("fps_1024_of_20k", |b| {
-        b.iter(|| farthest_point_sampling(black_box(&pts), SEEDS))
-    });
-    c.bench_function("kdtree_build_20k", |b| {
-        b.iter(|| KdTree::new(black_box(&pts)))
-    });
-    c.bench_function("knn16_20k_queries", |b| {
-        b.iter(|| tree.knn_batch(black_box(&pts), 16))
-    });
-    c.bench_function("radius_0.015_20k_queries", |b| {
-        b.iter(|| tree.radius_batch(black_box(&pts), 0.015))
-    });
-    let radius = NormalConfig {
-        search: NeighbourhoodSearch::Radius { radius_m: 0.015 },
-        ..Default::default()
-    };
-    let hybrid = NormalConfig {
-        search: NeighbourhoodSearch::Hybrid {
-            radius_m: 0.015,
-            max_nn: 30,
-        },
-        ..Default::default()
-    };
-    c.bench_function("normals_radius_0.015_20k", |b| {
-        b.iter(|| estimate_normals(black_box(&pts), &tree, &radius))
-    });
-    c.bench_function("normals_hybrid_0.015_30_20k", |b| {
-        b.iter(|| estimate_normals(black_box(&pts), &tree, &hybrid))
-    });
-    c.bench_function("normals_radius_0.015_1024_queries", |b| {
-        b.iter(|| estimate_normals_at(black_box(&pts), &tree, &seeds, &radius))
-    });
+    c.bench_function("voxelize_20k", |b| b.iter(|| Voxelization::new(black_box(&pts), VOXEL_M)));
+    c.bench_function("voxelize_and_unet_kernel_maps_20k", |b| b.iter(|| unet_maps(black_box(&pts))));
+    c.bench_function("fps_1024_of_20k", |b| b.iter(|| farthest_point_sampling(black_box(&pts), SEEDS)));
+    c.bench_function("kdtree_build_20k", |b| b.iter(|| KdTree::new(black_box(&pts))));
+    c.bench_function("knn16_20k_queries", |b| b.iter(|| tree.knn_batch(black_box(&pts), 16)));
+    c.bench_function("radius_0.015_20k_queries", |b| b.iter(|| tree.radius_batch(black_box(&pts), 0.015)));
+    let radius = NormalConfig { search: NeighbourhoodSearch::Radius { radius_m: 0.015 }, ..Default::default() };
+    let hybrid = NormalConfig { search: NeighbourhoodSearch::Hybrid { radius_m: 0.015, max_nn: 30 }, ..Default::default() };
+    c.bench_function("normals_radius_0.015_20k", |b| b.iter(|| estimate_normals(black_box(&pts), &tree, &radius)));
+    c.bench_function("normals_hybrid_0.015_30_20k", |b| b.iter(|| estimate_normals(black_box(&pts), &tree, &hybrid)));
+    c.bench_function("normals_radius_0.015_1024_queries", |b| b.iter(|| estimate_normals_at(black_box(&pts), &tree, &seeds, &radius)));
     let rots = vec![Matrix3::identity(); SEEDS];
     let seed_tree = KdTree::new(&seeds).unwrap_or_else(|e| panic!("{e}"));
     let cyl = CylinderQuery::default();
-    c.bench_function("cylinder_1024_seeds_on_1024", |b| {
-        b.iter(|| cylinder_query(black_box(&seeds), &seed_tree, &seeds, &rots, &cyl))
-    });
-    c.bench_function("cylinder_1024_seeds_on_20k", |b| {
-        b.iter(|| cylinder_query(black_box(&pts), &tree, &seeds, &rots, &cyl))
-    });
-    c.bench_function("euclidean_clusters_20k", |b| {
-        b.iter(|| euclidean_clusters(black_box(&pts), &ClusterConfig::default()))
-    });
+    c.bench_function("cylinder_1024_seeds_on_1024", |b| b.iter(|| cylinder_query(black_box(&seeds), &seed_tree, &seeds, &rots, &cyl)));
+    c.bench_function("cylinder_1024_seeds_on_20k", |b| b.iter(|| cylinder_query(black_box(&pts), &tree, &seeds, &rots, &cyl)));
+    c.bench_function("euclidean_clusters_20k", |b| b.iter(|| euclidean_clusters(black_box(&pts), &ClusterConfig::default())));
 
-    let k = Intrinsics {
-        width: 1280,
-        height: 720,
-        fx: 927.17,
-        fy: 927.37,
-        cx: 651.32,
-        cy: 349.62,
-    };
-    let depth: Vec<u16> = (0..k.num_pixels())
-        .map(|i| 500 + (i % 997) as u16)
-        .collect();
-    c.bench_function("depth_to_cloud_1280x720", |b| {
-        b.iter(|| depth_to_cloud(black_box(&depth), &k, &DepthConfig::default()))
-    });
-    c.bench_function("sample_20k_of_900k", |b| {
-        b.iter(|| sample_indices(black_box(921_600), N, 7))
-    });
+    let k = Intrinsics { width: 1280, height: 720, fx: 927.17, fy: 927.37, cx: 651.32, cy: 349.62 };
+    let depth: Vec<u16> = (0..k.num_pixels()).map(|i| 500 + (i % 997) as u16).collect();
+    c.bench_function("depth_to_cloud_1280x720", |b| b.iter(|| depth_to_cloud(black_box(&depth), &k, &DepthConfig::default())));
+    c.bench_function("sample_20k_of_900k", |b| b.iter(|| sample_indices(black_box(921_600), N, 7)));
 }
 
 criterion_group! {

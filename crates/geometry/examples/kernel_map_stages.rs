@@ -31,17 +31,12 @@ fn main() -> Result<(), multigrasp_geometry::GeometryError> {
             }
         }
         let e = Instant::now();
-        let up: Vec<_> = (0..4)
-            .filter_map(|l| pyr.down_map(l).map(|m| m.transposed()))
-            .collect();
+        let up: Vec<_> = (0..4).filter_map(|l| pyr.down_map(l).map(|m| m.transposed())).collect();
         let f = Instant::now();
         pairs = stem.num_pairs() + sub.iter().map(|m| m.num_pairs()).sum::<usize>();
         drop((stem, sub, up, pyr, vox));
         let g = Instant::now();
-        for (i, (x, y)) in [(a, b), (b, c), (c, d), (d, e), (e, f), (f, g)]
-            .iter()
-            .enumerate()
-        {
+        for (i, (x, y)) in [(a, b), (b, c), (c, d), (d, e), (e, f), (f, g)].iter().enumerate() {
             t[i] += (*y - *x).as_secs_f64();
         }
     }

@@ -10,9 +10,7 @@ use std::time::Instant;
 use multigrasp_geometry::fps::farthest_point_sampling;
 use multigrasp_geometry::io::write_ply_file;
 use multigrasp_geometry::neighbors::KdTree;
-use multigrasp_geometry::normals::{
-    NeighbourhoodSearch, NormalConfig, NormalEstimate, estimate_normals,
-};
+use multigrasp_geometry::normals::{NeighbourhoodSearch, NormalConfig, NormalEstimate, estimate_normals};
 use multigrasp_geometry::synthetic::tabletop_scene;
 use multigrasp_geometry::{GeometryError, Point};
 
@@ -51,11 +49,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let usage = "usage: open3d_compare OUT_DIR NOISE_M [POINTS] [REPEATS]";
     let out_dir = PathBuf::from(args.get(1).ok_or(usage)?);
     let noise: f64 = args.get(2).ok_or(usage)?.parse()?;
-    let n: usize = args
-        .get(3)
-        .map(|s| s.parse())
-        .transpose()?
-        .unwrap_or(20_000);
+    let n: usize = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(20_000);
     let repeats: usize = args.get(4).map(|s| s.parse()).transpose()?.unwrap_or(15);
 
     let scene = tabletop_scene(n, noise, 1)?;
@@ -63,17 +57,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     write_ply_file(&path, &scene.points, Some(&scene.normals))?;
 
     let pts = &scene.points;
-    let radius = NormalConfig {
-        search: NeighbourhoodSearch::Radius { radius_m: RADIUS_M },
-        ..Default::default()
-    };
-    let hybrid = NormalConfig {
-        search: NeighbourhoodSearch::Hybrid {
-            radius_m: RADIUS_M,
-            max_nn: MAX_NN,
-        },
-        ..Default::default()
-    };
+    let radius = NormalConfig { search: NeighbourhoodSearch::Radius { radius_m: RADIUS_M }, ..Default::default() };
+    let hybrid = NormalConfig { search: NeighbourhoodSearch::Hybrid { radius_m: RADIUS_M, max_nn: MAX_NN }, ..Default::default() };
     // The tree build is part of the normals cost, as in Open3D's estimate_normals.
     let run = |cfg: &NormalConfig| -> Result<Vec<NormalEstimate>, GeometryError> {
         let tree = KdTree::new(pts)?;

@@ -26,14 +26,7 @@ impl CameraIntrinsics {
 
     /// GraspNet-1Billion's RealSense D435 colour-aligned intrinsics at 1280×720.
     pub fn realsense_d435_1280x720() -> Self {
-        Self {
-            width: 1280,
-            height: 720,
-            fx: 927.17,
-            fy: 927.37,
-            cx: 651.32,
-            cy: 349.62,
-        }
+        Self { width: 1280, height: 720, fx: 927.17, fy: 927.37, cx: 651.32, cy: 349.62 }
     }
 
     /// The same camera at 640×360 (half resolution, pixel-centre convention).
@@ -66,14 +59,7 @@ impl CameraIntrinsics {
 
 impl From<CameraIntrinsics> for Intrinsics {
     fn from(c: CameraIntrinsics) -> Self {
-        Intrinsics {
-            width: c.width,
-            height: c.height,
-            fx: c.fx as f64,
-            fy: c.fy as f64,
-            cx: c.cx as f64,
-            cy: c.cy as f64,
-        }
+        Intrinsics { width: c.width, height: c.height, fx: c.fx as f64, fy: c.fy as f64, cx: c.cx as f64, cy: c.cy as f64 }
     }
 }
 

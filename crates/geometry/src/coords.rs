@@ -36,18 +36,11 @@ pub fn pack(batch: u32, xyz: [i32; 3]) -> Option<u64> {
 /// Packs a coordinate given as `i64`s (e.g. straight from quantisation), reporting range errors.
 pub(crate) fn pack_checked(batch: usize, xyz: [i64; 3], index: usize) -> Result<u64> {
     if batch > BATCH_MAX {
-        return Err(GeometryError::BatchOutOfRange {
-            batch,
-            max: BATCH_MAX,
-        });
+        return Err(GeometryError::BatchOutOfRange { batch, max: BATCH_MAX });
     }
     let in_range = |c: i64| (COORD_MIN as i64..=COORD_MAX as i64).contains(&c);
     if !xyz.iter().all(|&c| in_range(c)) {
-        return Err(GeometryError::CoordinateOutOfRange {
-            index,
-            coord: xyz,
-            limit: COORD_MAX as i64,
-        });
+        return Err(GeometryError::CoordinateOutOfRange { index, coord: xyz, limit: COORD_MAX as i64 });
     }
     Ok(pack(batch as u32, [xyz[0] as i32, xyz[1] as i32, xyz[2] as i32]).unwrap_or_default())
 }
@@ -100,15 +93,8 @@ pub struct CoordHashMap {
 impl CoordHashMap {
     /// An empty map sized for `capacity` keys.
     pub fn with_capacity(capacity: usize) -> Self {
-        let slots = (capacity.max(1) * LOAD_FACTOR_INVERSE)
-            .next_power_of_two()
-            .max(16);
-        Self {
-            keys: vec![EMPTY; slots],
-            values: vec![0; slots],
-            shift: 64 - slots.trailing_zeros(),
-            len: 0,
-        }
+        let slots = (capacity.max(1) * LOAD_FACTOR_INVERSE).next_power_of_two().max(16);
+        Self { keys: vec![EMPTY; slots], values: vec![0; slots], shift: 64 - slots.trailing_zeros(), len: 0 }
     }
 
     #[inline]
@@ -203,11 +189,7 @@ pub(crate) fn sorted_order(keys: &[u64]) -> Vec<u32> {
     let rank_bits: u32 = widths.iter().sum();
     let index_bits = 64 - (keys.len().saturating_sub(1) as u64).leading_zeros();
     if rank_bits + index_bits > 64 {
-        let mut keyed: Vec<(u64, u32)> = keys
-            .iter()
-            .enumerate()
-            .map(|(i, &k)| (k, i as u32))
-            .collect();
+        let mut keyed: Vec<(u64, u32)> = keys.iter().enumerate().map(|(i, &k)| (k, i as u32)).collect();
         keyed.sort_unstable();
         return keyed.into_iter().map(|(_, i)| i).collect();
     }
@@ -254,11 +236,7 @@ mod tests {
 
     #[test]
     fn pack_roundtrip_extremes() {
-        for xyz in [
-            [0, 0, 0],
-            [COORD_MIN, COORD_MAX, -1],
-            [COORD_MAX, COORD_MIN, 1],
-        ] {
+        for xyz in [[0, 0, 0], [COORD_MIN, COORD_MAX, -1], [COORD_MAX, COORD_MIN, 1]] {
             let key = pack(7, xyz).unwrap();
             assert_eq!(unpack(key), (7, xyz));
             assert_eq!(key_x(key), xyz[0]);
@@ -287,14 +265,7 @@ mod tests {
     #[test]
     fn sorted_order_wide_keys_fall_back() {
         // Every field spans 16 bits: rank and index cannot share a word.
-        let keys = [
-            u64::MAX - 1,
-            0,
-            0xFFFF_0000_FFFF_0000,
-            0,
-            0x0000_FFFF_0000_FFFF,
-            7,
-        ];
+        let keys = [u64::MAX - 1, 0, 0xFFFF_0000_FFFF_0000, 0, 0x0000_FFFF_0000_FFFF, 7];
         assert_eq!(sorted_order(&keys), reference_order(&keys));
         assert_eq!(sorted_order(&[]), Vec::<u32>::new());
         assert_eq!(sorted_order(&[42]), vec![0]);

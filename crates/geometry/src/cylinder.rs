@@ -30,13 +30,7 @@ pub struct CylinderQuery {
 
 impl Default for CylinderQuery {
     fn default() -> Self {
-        Self {
-            radius_m: 0.05,
-            hmin_m: -0.02,
-            hmax_m: 0.04,
-            num_samples: 16,
-            normalize_xyz: true,
-        }
+        Self { radius_m: 0.05, hmin_m: -0.02, hmax_m: 0.04, num_samples: 16, normalize_xyz: true }
     }
 }
 
@@ -51,11 +45,7 @@ impl CylinderQuery {
             });
         }
         if self.num_samples == 0 {
-            return Err(GeometryError::InvalidCount {
-                name: "num_samples",
-                value: 0,
-                reason: "must be ≥ 1",
-            });
+            return Err(GeometryError::InvalidCount { name: "num_samples", value: 0, reason: "must be ≥ 1" });
         }
         Ok(())
     }
@@ -63,9 +53,7 @@ impl CylinderQuery {
     /// Whether local coordinates `l` lie inside the cylinder.
     #[inline]
     fn contains(&self, l: &Vector3<f32>) -> bool {
-        l.y * l.y + l.z * l.z < self.radius_m * self.radius_m
-            && l.x > self.hmin_m
-            && l.x < self.hmax_m
+        l.y * l.y + l.z * l.z < self.radius_m * self.radius_m && l.x > self.hmin_m && l.x < self.hmax_m
     }
 }
 
@@ -93,36 +81,18 @@ pub fn cylinder_query(
     check_cloud(cloud, "cloud")?;
     check_finite(centers, "centers")?;
     if tree.len() != cloud.len() {
-        return Err(GeometryError::LengthMismatch {
-            what: "kd-tree",
-            expected: cloud.len(),
-            actual: tree.len(),
-        });
+        return Err(GeometryError::LengthMismatch { what: "kd-tree", expected: cloud.len(), actual: tree.len() });
     }
     if rotations.len() != centers.len() {
-        return Err(GeometryError::LengthMismatch {
-            what: "rotations",
-            expected: centers.len(),
-            actual: rotations.len(),
-        });
+        return Err(GeometryError::LengthMismatch { what: "rotations", expected: centers.len(), actual: rotations.len() });
     }
-    if let Some(index) = rotations
-        .iter()
-        .position(|r| !r.iter().all(|v| v.is_finite()))
-    {
-        return Err(GeometryError::NonFinitePoint {
-            what: "rotations",
-            index,
-        });
+    if let Some(index) = rotations.iter().position(|r| !r.iter().all(|v| v.is_finite())) {
+        return Err(GeometryError::NonFinitePoint { what: "rotations", index });
     }
     // Every inside point lies within this sphere around the seed.
     let reach = query.hmin_m.abs().max(query.hmax_m.abs());
     let bound = (query.radius_m * query.radius_m + reach * reach).sqrt();
-    let scale = if query.normalize_xyz {
-        1.0 / query.radius_m
-    } else {
-        1.0
-    };
+    let scale = if query.normalize_xyz { 1.0 / query.radius_m } else { 1.0 };
     let s = query.num_samples;
 
     let per_seed: Vec<(Vec<u32>, Vec<Point>, u32)> = centers
@@ -180,12 +150,7 @@ mod tests {
     use nalgebra::{Rotation3, Unit};
     use proptest::prelude::*;
 
-    fn brute_force(
-        cloud: &[Point],
-        c: &Point,
-        r: &Matrix3<f32>,
-        q: &CylinderQuery,
-    ) -> (Vec<u32>, u32) {
+    fn brute_force(cloud: &[Point], c: &Point, r: &Matrix3<f32>, q: &CylinderQuery) -> (Vec<u32>, u32) {
         let mut idx = Vec::new();
         for (i, p) in cloud.iter().enumerate() {
             let l = r.transpose() * (Vector3::from(*p) - Vector3::from(*c));
@@ -201,19 +166,9 @@ mod tests {
 
     #[test]
     fn hand_computed_axis_aligned() {
-        let cloud = [
-            [0.0, 0.0, 0.0],
-            [0.03, 0.0, 0.0],
-            [0.05, 0.0, 0.0],
-            [0.0, 0.06, 0.0],
-            [-0.01, 0.0, 0.049],
-        ];
+        let cloud = [[0.0, 0.0, 0.0], [0.03, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.06, 0.0], [-0.01, 0.0, 0.049]];
         let tree = KdTree::new(&cloud).unwrap();
-        let q = CylinderQuery {
-            num_samples: 4,
-            normalize_xyz: false,
-            ..Default::default()
-        };
+        let q = CylinderQuery { num_samples: 4, normalize_xyz: false, ..Default::default() };
         let g = cylinder_query(&cloud, &tree, &[[0.0; 3]], &[Matrix3::identity()], &q).unwrap();
         assert_eq!(g.counts, vec![3]);
         assert_eq!(g.indices, vec![0, 1, 4, 0]);

@@ -39,11 +39,7 @@ impl Intrinsics {
         check_positive("fy", self.fy)?;
         for (name, v) in [("cx", self.cx), ("cy", self.cy)] {
             if !v.is_finite() {
-                return Err(GeometryError::InvalidParameter {
-                    name,
-                    value: v,
-                    reason: "must be finite",
-                });
+                return Err(GeometryError::InvalidParameter { name, value: v, reason: "must be finite" });
             }
         }
         Ok(())
@@ -76,11 +72,7 @@ pub const DEFAULT_MAX_DEPTH_M: f64 = 3.0;
 
 impl Default for DepthConfig {
     fn default() -> Self {
-        Self {
-            units_per_metre: MILLIMETRE_UNITS_PER_METRE,
-            min_depth_m: DEFAULT_MIN_DEPTH_M,
-            max_depth_m: DEFAULT_MAX_DEPTH_M,
-        }
+        Self { units_per_metre: MILLIMETRE_UNITS_PER_METRE, min_depth_m: DEFAULT_MIN_DEPTH_M, max_depth_m: DEFAULT_MAX_DEPTH_M }
     }
 }
 
@@ -88,19 +80,14 @@ impl DepthConfig {
     /// A config from a RealSense-style depth scale in metres per unit.
     pub fn from_metres_per_unit(metres_per_unit: f64) -> Result<Self> {
         check_positive("metres_per_unit", metres_per_unit)?;
-        Ok(Self {
-            units_per_metre: 1.0 / metres_per_unit,
-            ..Self::default()
-        })
+        Ok(Self { units_per_metre: 1.0 / metres_per_unit, ..Self::default() })
     }
 
     fn validate(&self) -> Result<()> {
         check_positive("units_per_metre", self.units_per_metre)?;
         if !(self.min_depth_m.is_finite() && self.min_depth_m >= 0.0) {
             return Err(GeometryError::InvalidParameter {
-                name: "min_depth_m",
-                value: self.min_depth_m,
-                reason: "must be finite and ≥ 0",
+                name: "min_depth_m", value: self.min_depth_m, reason: "must be finite and ≥ 0"
             });
         }
         if self.max_depth_m.is_nan() || self.max_depth_m <= self.min_depth_m {
@@ -159,19 +146,11 @@ impl OrganizedCloud {
 }
 
 /// Back-projects a row-major depth image into an organised cloud in the camera frame.
-pub fn depth_to_cloud<D: DepthPixel>(
-    depth: &[D],
-    intrinsics: &Intrinsics,
-    config: &DepthConfig,
-) -> Result<OrganizedCloud> {
+pub fn depth_to_cloud<D: DepthPixel>(depth: &[D], intrinsics: &Intrinsics, config: &DepthConfig) -> Result<OrganizedCloud> {
     intrinsics.validate()?;
     config.validate()?;
     if depth.len() != intrinsics.num_pixels() {
-        return Err(GeometryError::LengthMismatch {
-            what: "depth image",
-            expected: intrinsics.num_pixels(),
-            actual: depth.len(),
-        });
+        return Err(GeometryError::LengthMismatch { what: "depth image", expected: intrinsics.num_pixels(), actual: depth.len() });
     }
     let w = intrinsics.width as usize;
     let mut points = vec![[0.0f32; 3]; depth.len()];
@@ -182,19 +161,10 @@ pub fn depth_to_cloud<D: DepthPixel>(
             continue;
         }
         let (u, v) = ((i % w) as f64, (i / w) as f64);
-        points[i] = [
-            ((u - intrinsics.cx) * z / intrinsics.fx) as f32,
-            ((v - intrinsics.cy) * z / intrinsics.fy) as f32,
-            z as f32,
-        ];
+        points[i] = [((u - intrinsics.cx) * z / intrinsics.fx) as f32, ((v - intrinsics.cy) * z / intrinsics.fy) as f32, z as f32];
         valid[i] = true;
     }
-    Ok(OrganizedCloud {
-        width: intrinsics.width,
-        height: intrinsics.height,
-        points,
-        valid,
-    })
+    Ok(OrganizedCloud { width: intrinsics.width, height: intrinsics.height, points, valid })
 }
 
 /// Axis-aligned box, metres, bounds inclusive.
@@ -244,12 +214,7 @@ pub fn crop_indices(points: &[Point], workspace: &Aabb, frame: &CropFrame) -> Re
             workspace.contains(&[q.x, q.y, q.z])
         }
     };
-    Ok(points
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| p.iter().all(|c| c.is_finite()) && inside(p))
-        .map(|(i, _)| i as u32)
-        .collect())
+    Ok(points.iter().enumerate().filter(|(_, p)| p.iter().all(|c| c.is_finite()) && inside(p)).map(|(i, _)| i as u32).collect())
 }
 
 /// GSNet's sampling of `target` indices out of `available`, reproducible from `seed`: without
@@ -257,9 +222,7 @@ pub fn crop_indices(points: &[Point], workspace: &Aabb, frame: &CropFrame) -> Re
 /// The result is sorted ascending so the sample keeps the input's (pixel) order.
 pub fn sample_indices(available: usize, target: usize, seed: u64) -> Result<Vec<u32>> {
     if available == 0 {
-        return Err(GeometryError::Empty {
-            what: "cloud to sample",
-        });
+        return Err(GeometryError::Empty { what: "cloud to sample" });
     }
     if target == 0 || available > u32::MAX as usize {
         return Err(GeometryError::InvalidCount {
@@ -271,10 +234,7 @@ pub fn sample_indices(available: usize, target: usize, seed: u64) -> Result<Vec<
     // ChaCha8 is specified bit-for-bit, so a seed reproduces across platforms and rand releases.
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut out: Vec<u32> = if available >= target {
-        index::sample(&mut rng, available, target)
-            .into_iter()
-            .map(|i| i as u32)
-            .collect()
+        index::sample(&mut rng, available, target).into_iter().map(|i| i as u32).collect()
     } else {
         let mut all: Vec<u32> = (0..available as u32).collect();
         all.extend((0..target - available).map(|_| rng.random_range(0..available as u32)));
@@ -289,14 +249,7 @@ pub fn gather(points: &[Point], indices: &[u32]) -> Result<Vec<Point>> {
     indices
         .iter()
         .map(|&i| {
-            points
-                .get(i as usize)
-                .copied()
-                .ok_or(GeometryError::IndexOutOfRange {
-                    what: "gather",
-                    index: i as usize,
-                    len: points.len(),
-                })
+            points.get(i as usize).copied().ok_or(GeometryError::IndexOutOfRange { what: "gather", index: i as usize, len: points.len() })
         })
         .collect()
 }
@@ -308,26 +261,12 @@ mod tests {
 
     fn cam() -> Intrinsics {
         // GraspNet RealSense D435 intrinsics, 1280×720.
-        Intrinsics {
-            width: 1280,
-            height: 720,
-            fx: 927.17,
-            fy: 927.37,
-            cx: 651.32,
-            cy: 349.62,
-        }
+        Intrinsics { width: 1280, height: 720, fx: 927.17, fy: 927.37, cx: 651.32, cy: 349.62 }
     }
 
     #[test]
     fn hand_computed_back_projection() {
-        let k = Intrinsics {
-            width: 3,
-            height: 2,
-            fx: 2.0,
-            fy: 4.0,
-            cx: 1.0,
-            cy: 0.5,
-        };
+        let k = Intrinsics { width: 3, height: 2, fx: 2.0, fy: 4.0, cx: 1.0, cy: 0.5 };
         let depth: [u16; 6] = [1000, 0, 2000, 500, 65535, 1500];
         let c = depth_to_cloud(&depth, &k, &DepthConfig::default()).unwrap();
         assert_eq!(c.valid, vec![true, false, true, true, false, true]);
@@ -341,14 +280,7 @@ mod tests {
 
     #[test]
     fn float_depth_with_realsense_scale() {
-        let k = Intrinsics {
-            width: 2,
-            height: 1,
-            fx: 1.0,
-            fy: 1.0,
-            cx: 0.0,
-            cy: 0.0,
-        };
+        let k = Intrinsics { width: 2, height: 1, fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0 };
         let cfg = DepthConfig::from_metres_per_unit(1.0).unwrap();
         let c = depth_to_cloud(&[0.5f32, f32::NAN], &k, &cfg).unwrap();
         assert_eq!(c.valid, vec![true, false]);
@@ -361,63 +293,27 @@ mod tests {
         for bad in [
             Intrinsics { fx: 0.0, ..cam() },
             Intrinsics { fy: -1.0, ..cam() },
-            Intrinsics {
-                cx: f64::NAN,
-                ..cam()
-            },
+            Intrinsics { cx: f64::NAN, ..cam() },
             Intrinsics { width: 0, ..cam() },
         ] {
             assert!(depth_to_cloud(&d, &bad, &DepthConfig::default()).is_err());
         }
-        assert!(matches!(
-            depth_to_cloud(&d[1..], &cam(), &DepthConfig::default()),
-            Err(GeometryError::LengthMismatch { .. })
-        ));
-        let bad_cfg = DepthConfig {
-            units_per_metre: 0.0,
-            ..Default::default()
-        };
+        assert!(matches!(depth_to_cloud(&d[1..], &cam(), &DepthConfig::default()), Err(GeometryError::LengthMismatch { .. })));
+        let bad_cfg = DepthConfig { units_per_metre: 0.0, ..Default::default() };
         assert!(depth_to_cloud(&d, &cam(), &bad_cfg).is_err());
         assert!(DepthConfig::from_metres_per_unit(0.0).is_err());
     }
 
     #[test]
     fn crop_in_camera_and_base_frames() {
-        let pts = [
-            [0.0, 0.0, 0.5],
-            [0.0, 0.0, 1.5],
-            [f32::NAN, 0.0, 0.5],
-            [0.2, 0.0, 0.5],
-        ];
-        let ws = Aabb {
-            min: [-0.1, -0.1, 0.0],
-            max: [0.1, 0.1, 1.0],
-        };
-        assert_eq!(
-            crop_indices(&pts, &ws, &CropFrame::Camera).unwrap(),
-            vec![0]
-        );
+        let pts = [[0.0, 0.0, 0.5], [0.0, 0.0, 1.5], [f32::NAN, 0.0, 0.5], [0.2, 0.0, 0.5]];
+        let ws = Aabb { min: [-0.1, -0.1, 0.0], max: [0.1, 0.1, 1.0] };
+        assert_eq!(crop_indices(&pts, &ws, &CropFrame::Camera).unwrap(), vec![0]);
         // Base frame 0.5 m behind the camera along z: camera z 0.5 → base z 1.0.
         let t = Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.5), UnitQuaternion::identity());
-        let ws_base = Aabb {
-            min: [-0.1, -0.1, 0.9],
-            max: [0.1, 0.1, 1.1],
-        };
-        assert_eq!(
-            crop_indices(&pts, &ws_base, &CropFrame::Base { camera_to_base: t }).unwrap(),
-            vec![0]
-        );
-        assert!(
-            crop_indices(
-                &pts,
-                &Aabb {
-                    min: [1.0; 3],
-                    max: [0.0; 3]
-                },
-                &CropFrame::Camera
-            )
-            .is_err()
-        );
+        let ws_base = Aabb { min: [-0.1, -0.1, 0.9], max: [0.1, 0.1, 1.1] };
+        assert_eq!(crop_indices(&pts, &ws_base, &CropFrame::Base { camera_to_base: t }).unwrap(), vec![0]);
+        assert!(crop_indices(&pts, &Aabb { min: [1.0; 3], max: [0.0; 3] }, &CropFrame::Camera).is_err());
     }
 
     #[test]
@@ -430,10 +326,7 @@ mod tests {
         assert_eq!(u.len(), 100, "without replacement");
         let b = sample_indices(10, 25, 1).unwrap();
         assert_eq!(b.len(), 25);
-        assert!(
-            (0..10u32).all(|i| b.contains(&i)),
-            "every point kept before repeating"
-        );
+        assert!((0..10u32).all(|i| b.contains(&i)), "every point kept before repeating");
         assert!(sample_indices(0, 5, 1).is_err());
         assert!(sample_indices(5, 0, 1).is_err());
         assert!(gather(&[[0.0; 3]], &[1]).is_err());

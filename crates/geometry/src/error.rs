@@ -17,43 +17,23 @@ pub enum GeometryError {
 
     /// A scalar parameter is out of its valid range (zero voxel size, negative radius, ...).
     #[error("invalid parameter `{name}` = {value}: {reason}")]
-    InvalidParameter {
-        name: &'static str,
-        value: f64,
-        reason: &'static str,
-    },
+    InvalidParameter { name: &'static str, value: f64, reason: &'static str },
 
     /// A count or size parameter is out of its valid range.
     #[error("invalid parameter `{name}` = {value}: {reason}")]
-    InvalidCount {
-        name: &'static str,
-        value: usize,
-        reason: &'static str,
-    },
+    InvalidCount { name: &'static str, value: usize, reason: &'static str },
 
     /// Two inputs that must agree in length do not.
     #[error("length mismatch: {what} has {actual} elements, expected {expected}")]
-    LengthMismatch {
-        what: &'static str,
-        expected: usize,
-        actual: usize,
-    },
+    LengthMismatch { what: &'static str, expected: usize, actual: usize },
 
     /// An index refers past the end of the cloud it indexes.
     #[error("{what}: index {index} out of range for {len} points")]
-    IndexOutOfRange {
-        what: &'static str,
-        index: usize,
-        len: usize,
-    },
+    IndexOutOfRange { what: &'static str, index: usize, len: usize },
 
     /// A voxel coordinate does not fit the packed coordinate key (see `voxel::COORD_LIMIT`).
     #[error("voxel coordinate {coord:?} of point {index} is outside the supported range ±{limit}")]
-    CoordinateOutOfRange {
-        index: usize,
-        coord: [i64; 3],
-        limit: i64,
-    },
+    CoordinateOutOfRange { index: usize, coord: [i64; 3], limit: i64 },
 
     /// A batch index does not fit the packed coordinate key.
     #[error("batch index {batch} exceeds the supported maximum {max}")]
@@ -65,10 +45,7 @@ pub enum GeometryError {
 
     /// A point-cloud file could not be parsed.
     #[error("{format} parse error: {reason}")]
-    Parse {
-        format: &'static str,
-        reason: String,
-    },
+    Parse { format: &'static str, reason: String },
 
     /// An I/O error while reading or writing a file.
     #[error("I/O error on {path}: {message}")]
@@ -80,10 +57,7 @@ pub type Result<T> = std::result::Result<T, GeometryError>;
 
 /// Checks that every point is finite; the first offending index is reported.
 pub(crate) fn check_finite(points: &[[f32; 3]], what: &'static str) -> Result<()> {
-    match points
-        .iter()
-        .position(|p| !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite()))
-    {
+    match points.iter().position(|p| !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite())) {
         Some(index) => Err(GeometryError::NonFinitePoint { what, index }),
         None => Ok(()),
     }
@@ -102,10 +76,6 @@ pub(crate) fn check_positive(name: &'static str, value: f64) -> Result<()> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(GeometryError::InvalidParameter {
-            name,
-            value,
-            reason: "must be finite and > 0",
-        })
+        Err(GeometryError::InvalidParameter { name, value, reason: "must be finite and > 0" })
     }
 }

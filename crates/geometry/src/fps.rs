@@ -35,31 +35,17 @@ struct Block {
 pub fn farthest_point_sampling(points: &[Point], num_samples: usize) -> Result<Vec<u32>> {
     check_cloud(points, "point cloud")?;
     if num_samples == 0 || num_samples > points.len() {
-        return Err(GeometryError::InvalidCount {
-            name: "num_samples",
-            value: num_samples,
-            reason: "must be in 1..=number of points",
-        });
+        return Err(GeometryError::InvalidCount { name: "num_samples", value: num_samples, reason: "must be in 1..=number of points" });
     }
     if points.len() > u32::MAX as usize {
-        return Err(GeometryError::InvalidCount {
-            name: "points",
-            value: points.len(),
-            reason: "at most u32::MAX points",
-        });
+        return Err(GeometryError::InvalidCount { name: "points", value: points.len(), reason: "at most u32::MAX points" });
     }
     Ok(BlockedSampler::new(points).run(points, num_samples))
 }
 
 /// Farthest point sampling of several clouds in parallel (one task per cloud).
-pub fn farthest_point_sampling_batch(
-    clouds: &[&[Point]],
-    num_samples: usize,
-) -> Result<Vec<Vec<u32>>> {
-    clouds
-        .par_iter()
-        .map(|c| farthest_point_sampling(c, num_samples))
-        .collect()
+pub fn farthest_point_sampling_batch(clouds: &[&[Point]], num_samples: usize) -> Result<Vec<Vec<u32>>> {
+    clouds.par_iter().map(|c| farthest_point_sampling(c, num_samples)).collect()
 }
 
 struct BlockedSampler {
@@ -76,12 +62,7 @@ impl BlockedSampler {
         let mut order: Vec<u32> = (0..points.len() as u32).collect();
         let mut ranges = Vec::new();
         split(points, &mut order, 0, &mut ranges);
-        let pick = |axis: usize| {
-            order
-                .iter()
-                .map(|&i| points[i as usize][axis])
-                .collect::<Vec<f32>>()
-        };
+        let pick = |axis: usize| order.iter().map(|&i| points[i as usize][axis]).collect::<Vec<f32>>();
         let (xs, ys, zs) = (pick(0), pick(1), pick(2));
         let blocks = ranges
             .into_iter()
@@ -94,23 +75,10 @@ impl BlockedSampler {
                         hi[a] = hi[a].max(v);
                     }
                 }
-                Block {
-                    start,
-                    end,
-                    lo,
-                    hi,
-                    max_dist: f32::INFINITY,
-                }
+                Block { start, end, lo, hi, max_dist: f32::INFINITY }
             })
             .collect();
-        Self {
-            dist: vec![f32::INFINITY; points.len()],
-            xs,
-            ys,
-            zs,
-            original: order,
-            blocks,
-        }
+        Self { dist: vec![f32::INFINITY; points.len()], xs, ys, zs, original: order, blocks }
     }
 
     fn run(mut self, points: &[Point], num_samples: usize) -> Vec<u32> {
@@ -140,18 +108,11 @@ impl BlockedSampler {
             let p = points[last as usize];
             for b in 0..self.blocks.len() {
                 let block = &self.blocks[b];
-                if box_distance_sq(&block.lo, &block.hi, &p) * (1.0 - BOUND_MARGIN) > block.max_dist
-                {
+                if box_distance_sq(&block.lo, &block.hi, &p) * (1.0 - BOUND_MARGIN) > block.max_dist {
                     continue;
                 }
                 let (s, e) = (block.start, block.end);
-                let max = update_block(
-                    &self.xs[s..e],
-                    &self.ys[s..e],
-                    &self.zs[s..e],
-                    &mut self.dist[s..e],
-                    p,
-                );
+                let max = update_block(&self.xs[s..e], &self.ys[s..e], &self.zs[s..e], &mut self.dist[s..e], p);
                 self.blocks[b].max_dist = max;
             }
             last = self.argmax();
@@ -162,11 +123,7 @@ impl BlockedSampler {
 
     /// Original index of the point with the largest distance, lowest original index on ties.
     fn argmax(&self) -> u32 {
-        let best = self
-            .blocks
-            .iter()
-            .map(|b| b.max_dist)
-            .fold(f32::NEG_INFINITY, f32::max);
+        let best = self.blocks.iter().map(|b| b.max_dist).fold(f32::NEG_INFINITY, f32::max);
         let mut winner = u32::MAX;
         for block in self.blocks.iter().filter(|b| b.max_dist == best) {
             for i in block.start..block.end {
@@ -193,13 +150,9 @@ fn split(points: &[Point], order: &mut [u32], offset: usize, ranges: &mut Vec<(u
             hi[a] = hi[a].max(points[i as usize][a]);
         }
     }
-    let axis = (0..3)
-        .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
-        .unwrap_or(0);
+    let axis = (0..3).max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b]))).unwrap_or(0);
     let mid = order.len() / 2;
-    order.select_nth_unstable_by(mid, |&a, &b| {
-        points[a as usize][axis].total_cmp(&points[b as usize][axis])
-    });
+    order.select_nth_unstable_by(mid, |&a, &b| points[a as usize][axis].total_cmp(&points[b as usize][axis]));
     let (left, right) = order.split_at_mut(mid);
     split(points, left, offset, ranges);
     split(points, right, offset + mid, ranges);
@@ -276,12 +229,7 @@ mod tests {
 
     #[test]
     fn hand_computed_line() {
-        let pts = [
-            [0.0, 0.0, 0.0],
-            [1.0, 0.0, 0.0],
-            [3.0, 0.0, 0.0],
-            [10.0, 0.0, 0.0],
-        ];
+        let pts = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [3.0, 0.0, 0.0], [10.0, 0.0, 0.0]];
         // 0 → 10 (farthest), then 3 (dist 3 vs 1 from {0, 10}): 3 is 3 from 0, 7 from 10.
         assert_eq!(farthest_point_sampling(&pts, 3).unwrap(), vec![0, 3, 2]);
         assert_eq!(farthest_point_sampling(&pts, 4).unwrap(), vec![0, 3, 2, 1]);
@@ -289,31 +237,15 @@ mod tests {
 
     #[test]
     fn ties_go_to_lowest_index() {
-        let pts = [
-            [0.0, 0.0, 0.0],
-            [1.0, 0.0, 0.0],
-            [-1.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0],
-        ];
+        let pts = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
         assert_eq!(farthest_point_sampling(&pts, 2).unwrap(), vec![0, 1]);
     }
 
     #[test]
     fn equals_brute_force_on_a_large_random_cloud() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let pts: Vec<Point> = (0..3000)
-            .map(|_| {
-                [
-                    rng.random(),
-                    rng.random::<f32>() * 0.5,
-                    rng.random::<f32>() * 0.1,
-                ]
-            })
-            .collect();
-        assert_eq!(
-            farthest_point_sampling(&pts, 256).unwrap(),
-            brute_force_fps(&pts, 256)
-        );
+        let pts: Vec<Point> = (0..3000).map(|_| [rng.random(), rng.random::<f32>() * 0.5, rng.random::<f32>() * 0.1]).collect();
+        assert_eq!(farthest_point_sampling(&pts, 256).unwrap(), brute_force_fps(&pts, 256));
     }
 
     #[test]
@@ -326,9 +258,7 @@ mod tests {
 
     #[test]
     fn batch_matches_single() {
-        let a: Vec<Point> = (0..100)
-            .map(|i| [i as f32, (i * i % 7) as f32, 0.0])
-            .collect();
+        let a: Vec<Point> = (0..100).map(|i| [i as f32, (i * i % 7) as f32, 0.0]).collect();
         let b: Vec<Point> = (0..50).map(|i| [0.0, i as f32, (i % 3) as f32]).collect();
         let batch = farthest_point_sampling_batch(&[&a, &b], 10).unwrap();
         assert_eq!(batch[0], farthest_point_sampling(&a, 10).unwrap());

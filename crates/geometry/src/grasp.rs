@@ -60,11 +60,7 @@ pub fn viewpoint_to_matrix(towards: &Vector3<f32>, angle: f32) -> Rotation3<f32>
 fn view_frame(towards: &Vector3<f32>) -> (Matrix3<f32>, bool) {
     let x = towards.normalize();
     let y_raw = Vector3::new(-x.y, x.x, 0.0);
-    let (y, vertical) = if y_raw.norm() == 0.0 {
-        (Vector3::y(), true)
-    } else {
-        (y_raw.normalize(), false)
-    };
+    let (y, vertical) = if y_raw.norm() == 0.0 { (Vector3::y(), true) } else { (y_raw.normalize(), false) };
     let z = x.cross(&y);
     (Matrix3::from_columns(&[x, y, z]), vertical)
 }
@@ -121,29 +117,14 @@ impl ParallelGrasp {
         let (r2, _) = view_frame(&approach);
         let r1 = r2.transpose() * rotation.matrix();
         let angle = r1[(2, 1)].atan2(r1[(1, 1)]);
-        ParallelGrasp {
-            center,
-            approach: approach.normalize(),
-            angle,
-            width,
-            depth,
-            score,
-            object_id,
-        }
+        ParallelGrasp { center, approach: approach.normalize(), angle, width, depth, score, object_id }
     }
 
     /// The same physical grasp expressed in another frame (`to_frame` maps this grasp's
     /// frame into the target frame, e.g. camera → robot base).
     pub fn transformed(&self, to_frame: &Isometry3<f32>) -> Self {
         let rotation = to_frame.rotation.to_rotation_matrix() * self.rotation();
-        ParallelGrasp::from_rotation(
-            to_frame * self.center,
-            &rotation,
-            self.width,
-            self.depth,
-            self.score,
-            self.object_id,
-        )
+        ParallelGrasp::from_rotation(to_frame * self.center, &rotation, self.width, self.depth, self.score, self.object_id)
     }
 
     /// graspnetAPI row `[score, width, height, depth, R(9, row-major), t(3), object_id]`.
@@ -170,19 +151,10 @@ impl ParallelGrasp {
     /// Reads a graspnetAPI row (the rotation is re-orthonormalised, since exported files
     /// carry float noise).
     pub fn from_graspnet_row(row: &[f32; GRASPNET_ROW_LEN]) -> Self {
-        let m = Matrix3::new(
-            row[4], row[5], row[6], row[7], row[8], row[9], row[10], row[11], row[12],
-        );
+        let m = Matrix3::new(row[4], row[5], row[6], row[7], row[8], row[9], row[10], row[11], row[12]);
         let rotation = Rotation3::from_matrix(&m);
         let object_id = (row[16] >= 0.0).then_some(row[16] as u32);
-        ParallelGrasp::from_rotation(
-            Point3::new(row[13], row[14], row[15]),
-            &rotation,
-            row[1],
-            row[3],
-            row[0],
-            object_id,
-        )
+        ParallelGrasp::from_rotation(Point3::new(row[13], row[14], row[15]), &rotation, row[1], row[3], row[0], object_id)
     }
 }
 
@@ -219,24 +191,12 @@ impl VacuumGrasp {
     }
 
     pub fn transformed(&self, to_frame: &Isometry3<f32>) -> Self {
-        VacuumGrasp {
-            contact: to_frame * self.contact,
-            normal: to_frame.rotation * self.normal,
-            ..*self
-        }
+        VacuumGrasp { contact: to_frame * self.contact, normal: to_frame.rotation * self.normal, ..*self }
     }
 
     /// suctionnetAPI row `[score, n(3), c(3)]`.
     pub fn to_suction_row(&self) -> [f32; SUCTION_ROW_LEN] {
-        [
-            self.score,
-            self.normal.x,
-            self.normal.y,
-            self.normal.z,
-            self.contact.x,
-            self.contact.y,
-            self.contact.z,
-        ]
+        [self.score, self.normal.x, self.normal.y, self.normal.z, self.contact.x, self.contact.y, self.contact.z]
     }
 
     pub fn from_suction_row(row: &[f32; SUCTION_ROW_LEN]) -> Self {
@@ -270,11 +230,7 @@ mod tests {
     fn hand_computed_downward_approach() {
         // Approach along -z is vertical: y falls back to [0, 1, 0], z = x × y = [1, 0, 0].
         let r = viewpoint_to_matrix(&Vector3::new(0.0, 0.0, -1.0), 0.0);
-        let expected = Matrix3::from_columns(&[
-            Vector3::new(0.0, 0.0, -1.0),
-            Vector3::new(0.0, 1.0, 0.0),
-            Vector3::new(1.0, 0.0, 0.0),
-        ]);
+        let expected = Matrix3::from_columns(&[Vector3::new(0.0, 0.0, -1.0), Vector3::new(0.0, 1.0, 0.0), Vector3::new(1.0, 0.0, 0.0)]);
         assert_close(r.matrix(), &expected);
         // Rotating by 90° about x maps y onto z.
         let r90 = viewpoint_to_matrix(&Vector3::new(0.0, 0.0, -1.0), FRAC_PI_2);
@@ -284,14 +240,7 @@ mod tests {
 
     #[test]
     fn rotation_is_proper_and_angle_round_trips() {
-        for (i, towards) in [
-            Vector3::new(0.3, -0.2, -0.9),
-            Vector3::new(-1.0, 0.5, 0.1),
-            Vector3::new(0.0, 0.0, 1.0),
-        ]
-        .iter()
-        .enumerate()
-        {
+        for (i, towards) in [Vector3::new(0.3, -0.2, -0.9), Vector3::new(-1.0, 0.5, 0.1), Vector3::new(0.0, 0.0, 1.0)].iter().enumerate() {
             let angle = -1.2 + i as f32;
             let g = ParallelGrasp {
                 center: Point3::new(0.1, 0.2, 0.5),
@@ -352,12 +301,7 @@ mod tests {
 
     #[test]
     fn suction_row_round_trip() {
-        let v = VacuumGrasp {
-            contact: Point3::new(0.1, -0.2, 0.6),
-            normal: Vector3::new(0.0, 0.6, -0.8),
-            score: 0.5,
-            object_id: None,
-        };
+        let v = VacuumGrasp { contact: Point3::new(0.1, -0.2, 0.6), normal: Vector3::new(0.0, 0.6, -0.8), score: 0.5, object_id: None };
         let row = v.to_suction_row();
         assert_eq!(row, [0.5, 0.0, 0.6, -0.8, 0.1, -0.2, 0.6]);
         assert_eq!(VacuumGrasp::from_suction_row(&row), v);

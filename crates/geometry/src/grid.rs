@@ -57,21 +57,12 @@ impl RadiusGrid {
             cells: CoordHashMap::with_capacity(points.len()),
             cell_ranges: Vec::new(),
         };
-        let mut keyed: Vec<(u64, u32)> = points
-            .iter()
-            .enumerate()
-            .map(|(i, p)| {
-                (
-                    grid.cell_key(&grid.cell_of(p)).unwrap_or_default(),
-                    i as u32,
-                )
-            })
-            .collect();
+        let mut keyed: Vec<(u64, u32)> =
+            points.iter().enumerate().map(|(i, p)| (grid.cell_key(&grid.cell_of(p)).unwrap_or_default(), i as u32)).collect();
         keyed.sort_unstable();
         for (n, &(key, i)) in keyed.iter().enumerate() {
             if n == 0 || keyed[n - 1].0 != key {
-                grid.cells
-                    .insert_if_absent(key, grid.cell_ranges.len() as u32);
+                grid.cells.insert_if_absent(key, grid.cell_ranges.len() as u32);
                 grid.cell_ranges.push((n as u32, n as u32));
             }
             if let Some(last) = grid.cell_ranges.last_mut() {

@@ -24,10 +24,7 @@ pub const DEFAULT_MIN_CLUSTER_POINTS: usize = 20;
 
 impl Default for ClusterConfig {
     fn default() -> Self {
-        Self {
-            tolerance_m: DEFAULT_CLUSTER_TOLERANCE_M,
-            min_points: DEFAULT_MIN_CLUSTER_POINTS,
-        }
+        Self { tolerance_m: DEFAULT_CLUSTER_TOLERANCE_M, min_points: DEFAULT_MIN_CLUSTER_POINTS }
     }
 }
 
@@ -47,10 +44,7 @@ pub fn euclidean_clusters(points: &[Point], config: &ClusterConfig) -> Result<Cl
     check_positive("tolerance_m", config.tolerance_m as f64)?;
     check_finite(points, "point cloud")?;
     if points.is_empty() {
-        return Ok(Clustering {
-            labels: Vec::new(),
-            members: Vec::new(),
-        });
+        return Ok(Clustering { labels: Vec::new(), members: Vec::new() });
     }
     let tol = config.tolerance_m as f64;
     let mut lo = [f64::INFINITY; 3];
@@ -69,14 +63,8 @@ pub fn euclidean_clusters(points: &[Point], config: &ClusterConfig) -> Result<Cl
         });
     }
     // Cells of edge `tol`: linked points are in the same or an adjacent cell.
-    let cell_of = |p: &Point| {
-        [0, 1, 2].map(|a| ((p[a] as f64 - lo[a]) / tol).floor() as i32 + crate::coords::COORD_MIN)
-    };
-    let mut order: Vec<(u64, u32)> = points
-        .iter()
-        .enumerate()
-        .map(|(i, p)| (pack(0, cell_of(p)).unwrap_or_default(), i as u32))
-        .collect();
+    let cell_of = |p: &Point| [0, 1, 2].map(|a| ((p[a] as f64 - lo[a]) / tol).floor() as i32 + crate::coords::COORD_MIN);
+    let mut order: Vec<(u64, u32)> = points.iter().enumerate().map(|(i, p)| (pack(0, cell_of(p)).unwrap_or_default(), i as u32)).collect();
     order.sort_unstable();
     let mut cells = CoordHashMap::with_capacity(order.len());
     let mut starts = Vec::new();
@@ -138,13 +126,8 @@ fn label_components(forest: &mut DisjointSets, min_points: usize) -> Clustering 
             kept.push(m);
         }
     }
-    let labels = (0..n)
-        .map(|i| by_root[forest.find(i)].and_then(|k| relabel[k as usize]))
-        .collect();
-    Clustering {
-        labels,
-        members: kept,
-    }
+    let labels = (0..n).map(|i| by_root[forest.find(i)].and_then(|k| relabel[k as usize])).collect();
+    Clustering { labels, members: kept }
 }
 
 /// Union-find with path halving and union by size.
@@ -155,10 +138,7 @@ struct DisjointSets {
 
 impl DisjointSets {
     fn new(n: usize) -> Self {
-        Self {
-            parent: (0..n).collect(),
-            size: vec![1; n],
-        }
+        Self { parent: (0..n).collect(), size: vec![1; n] }
     }
 
     fn find(&mut self, mut x: usize) -> usize {
@@ -217,33 +197,10 @@ mod tests {
 
     #[test]
     fn bad_input() {
-        assert!(
-            euclidean_clusters(
-                &[[0.0; 3]],
-                &ClusterConfig {
-                    tolerance_m: 0.0,
-                    ..Default::default()
-                }
-            )
-            .is_err()
-        );
+        assert!(euclidean_clusters(&[[0.0; 3]], &ClusterConfig { tolerance_m: 0.0, ..Default::default() }).is_err());
         assert!(euclidean_clusters(&[[f32::NAN; 3]], &ClusterConfig::default()).is_err());
-        assert!(
-            euclidean_clusters(
-                &[[0.0; 3], [1000.0, 0.0, 0.0]],
-                &ClusterConfig {
-                    tolerance_m: 1e-4,
-                    ..Default::default()
-                }
-            )
-            .is_err()
-        );
-        assert!(
-            euclidean_clusters(&[], &ClusterConfig::default())
-                .unwrap()
-                .members
-                .is_empty()
-        );
+        assert!(euclidean_clusters(&[[0.0; 3], [1000.0, 0.0, 0.0]], &ClusterConfig { tolerance_m: 1e-4, ..Default::default() }).is_err());
+        assert!(euclidean_clusters(&[], &ClusterConfig::default()).unwrap().members.is_empty());
     }
 
     proptest! {

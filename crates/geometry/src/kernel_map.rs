@@ -46,45 +46,28 @@ impl CoordinateSet {
             }
         }
         row_starts.push(keys.len() as u32);
-        Self {
-            stride,
-            keys,
-            row_starts,
-            row_keys,
-            rows,
-        }
+        Self { stride, keys, row_starts, row_keys, rows }
     }
 
     /// Builds a set from `[batch, x, y, z]` rows (any order, duplicates merged). Every
     /// coordinate must be a multiple of `stride`, which must be a power of two.
     pub fn from_coords(coords: &[[i32; 4]], stride: u32) -> Result<Self> {
         if stride == 0 || !stride.is_power_of_two() {
-            return Err(GeometryError::InvalidStride {
-                stride,
-                reason: "tensor strides are powers of two",
-            });
+            return Err(GeometryError::InvalidStride { stride, reason: "tensor strides are powers of two" });
         }
         let mut keys = Vec::with_capacity(coords.len());
         for (index, c) in coords.iter().enumerate() {
             if c[0] < 0 {
-                return Err(GeometryError::BatchOutOfRange {
-                    batch: 0,
-                    max: crate::coords::BATCH_MAX,
-                });
+                return Err(GeometryError::BatchOutOfRange { batch: 0, max: crate::coords::BATCH_MAX });
             }
             if c[1..].iter().any(|&v| v.rem_euclid(stride as i32) != 0) {
-                return Err(GeometryError::InvalidStride {
-                    stride,
-                    reason: "coordinates must be multiples of the tensor stride",
-                });
+                return Err(GeometryError::InvalidStride { stride, reason: "coordinates must be multiples of the tensor stride" });
             }
-            let key = pack(c[0] as u32, [c[1], c[2], c[3]]).ok_or(
-                GeometryError::CoordinateOutOfRange {
-                    index,
-                    coord: [c[1] as i64, c[2] as i64, c[3] as i64],
-                    limit: crate::coords::COORD_MAX as i64,
-                },
-            )?;
+            let key = pack(c[0] as u32, [c[1], c[2], c[3]]).ok_or(GeometryError::CoordinateOutOfRange {
+                index,
+                coord: [c[1] as i64, c[2] as i64, c[3] as i64],
+                limit: crate::coords::COORD_MAX as i64,
+            })?;
             keys.push(key);
         }
         keys.sort_unstable();
@@ -130,23 +113,15 @@ impl CoordinateSet {
 
     fn index_of_key(&self, key: u64) -> Option<usize> {
         let row = self.rows.get(row_of(key))? as usize;
-        let (a, b) = (
-            self.row_starts[row] as usize,
-            self.row_starts[row + 1] as usize,
-        );
+        let (a, b) = (self.row_starts[row] as usize, self.row_starts[row + 1] as usize);
         self.keys[a..b].binary_search(&key).ok().map(|i| a + i)
     }
 
     /// The coarser set of stride `2·s` (`floor(c / 2s)·2s`) and the strided (kernel 2,
     /// stride 2) map from this set into it.
     pub fn downsample(&self) -> Result<(CoordinateSet, KernelMap)> {
-        let coarse_stride = self
-            .stride
-            .checked_mul(2)
-            .ok_or(GeometryError::InvalidStride {
-                stride: self.stride,
-                reason: "stride overflow",
-            })?;
+        let coarse_stride =
+            self.stride.checked_mul(2).ok_or(GeometryError::InvalidStride { stride: self.stride, reason: "stride overflow" })?;
         // Parent key and kernel offset of every fine voxel. Key fields are coordinates plus
         // 2^15, so while the step divides 2^15, flooring to the step clears the fields' low
         // bits; past that (strides of 2^15 and more) the coordinates are unpacked.
@@ -155,15 +130,7 @@ impl CoordinateSet {
             let low = (coarse_stride - 1) as u64;
             let mask = !(low | low << 16 | low << 32);
             let bit = |key: u64, a: u32| ((key >> (16 * a + shift)) & 1) as u8;
-            self.keys
-                .iter()
-                .map(|&key| {
-                    (
-                        key & mask,
-                        bit(key, 0) | bit(key, 1) << 1 | bit(key, 2) << 2,
-                    )
-                })
-                .unzip()
+            self.keys.iter().map(|&key| (key & mask, bit(key, 0) | bit(key, 1) << 1 | bit(key, 2) << 2)).unzip()
         } else {
             let (s, step) = (self.stride as i64, 2 * self.stride as i64);
             let mut pkeys = Vec::with_capacity(self.len());
@@ -261,9 +228,7 @@ impl CoordinateSet {
         // (one per i_x). The groups below the centre group are searched in full, the centre
         // group for i_x < K/2; all other offsets are mirrors or the centre.
         let centre_group = centre / kk;
-        let searched: Vec<(usize, usize)> = (0..=centre_group)
-            .map(|g| (g, if g == centre_group { kk / 2 } else { kk }))
-            .collect();
+        let searched: Vec<(usize, usize)> = (0..=centre_group).map(|g| (g, if g == centre_group { kk / 2 } else { kk })).collect();
 
         let parallel = self.len() >= PARALLEL_MIN_VOXELS;
         let count_group = |&(g, nx): &(usize, usize)| {
@@ -271,11 +236,8 @@ impl CoordinateSet {
             self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, _, _| count[ix] += 1);
             count
         };
-        let counts: Vec<Vec<usize>> = if parallel {
-            searched.par_iter().map(count_group).collect()
-        } else {
-            searched.iter().map(count_group).collect()
-        };
+        let counts: Vec<Vec<usize>> =
+            if parallel { searched.par_iter().map(count_group).collect() } else { searched.iter().map(count_group).collect() };
         let mut sizes = vec![0usize; volume];
         for (&(g, _), count) in searched.iter().zip(&counts) {
             for (ix, &n) in count.iter().enumerate() {
@@ -305,20 +267,12 @@ impl CoordinateSet {
         let mut tasks = Vec::with_capacity(searched.len());
         for &(g, nx) in &searched {
             let mirror = kk * kk + 1 - g;
-            let pieces = (
-                in_pieces[g].take(),
-                out_pieces[g].take(),
-                in_pieces[mirror].take(),
-                out_pieces[mirror].take(),
-            );
+            let pieces = (in_pieces[g].take(), out_pieces[g].take(), in_pieces[mirror].take(), out_pieces[mirror].take());
             if let (Some(own_in), Some(own_out), Some(mir_in), Some(mir_out)) = pieces {
                 tasks.push((g, nx, own_in, own_out, mir_in, mir_out));
             }
         }
-        if let (Some(ids_in), Some(ids_out)) = (
-            in_pieces[centre_group + 1].take(),
-            out_pieces[centre_group + 1].take(),
-        ) {
+        if let (Some(ids_in), Some(ids_out)) = (in_pieces[centre_group + 1].take(), out_pieces[centre_group + 1].take()) {
             for (v, (a, b)) in ids_in.iter_mut().zip(ids_out.iter_mut()).enumerate() {
                 (*a, *b) = (v as u32, v as u32);
             }
@@ -329,9 +283,7 @@ impl CoordinateSet {
             let own_start = ranges[kk * g];
             let mir_start = ranges[volume - kk * g - nx];
             let mut own: Vec<usize> = (0..nx).map(|ix| ranges[kk * g + ix] - own_start).collect();
-            let mut mir: Vec<usize> = (0..nx)
-                .map(|ix| ranges[volume - 1 - kk * g - ix] - mir_start)
-                .collect();
+            let mut mir: Vec<usize> = (0..nx).map(|ix| ranges[volume - 1 - kk * g - ix] - mir_start).collect();
             // The counting pass ran the same deterministic merge, so every cursor stays
             // inside its offset's range.
             self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, i, j| {
@@ -430,14 +382,7 @@ impl CoordinateSet {
 
 /// One neighbour-row group's write job: group, searched `i_x` count, `(in, out)` pieces of its
 /// own offsets and of their mirrors.
-type WriteTask<'a> = (
-    usize,
-    usize,
-    &'a mut [u32],
-    &'a mut [u32],
-    &'a mut [u32],
-    &'a mut [u32],
-);
+type WriteTask<'a> = (usize, usize, &'a mut [u32], &'a mut [u32], &'a mut [u32], &'a mut [u32]);
 
 /// Splits `data` at the ascending absolute positions `bounds` (first 0, last `data.len()`)
 /// into `bounds.len() − 1` consecutive pieces.
@@ -508,11 +453,7 @@ impl KernelMap {
         for k in 0..self.volume() {
             let (a, b) = (self.ranges[k], self.ranges[k + 1]);
             if !out_indices[a..b].windows(2).all(|w| w[0] < w[1]) {
-                let mut list: Vec<(u32, u32)> = out_indices[a..b]
-                    .iter()
-                    .copied()
-                    .zip(in_indices[a..b].iter().copied())
-                    .collect();
+                let mut list: Vec<(u32, u32)> = out_indices[a..b].iter().copied().zip(in_indices[a..b].iter().copied()).collect();
                 list.sort_unstable();
                 for (n, (o, i)) in list.into_iter().enumerate() {
                     out_indices[a + n] = o;
@@ -596,11 +537,7 @@ impl CoordinatePyramid {
     /// Builds `num_levels` levels from a base set (usually [`crate::voxel::Voxelization::coords`]).
     pub fn new(base: &CoordinateSet, num_levels: usize) -> Result<Self> {
         if num_levels == 0 {
-            return Err(GeometryError::InvalidCount {
-                name: "num_levels",
-                value: 0,
-                reason: "a pyramid has at least one level",
-            });
+            return Err(GeometryError::InvalidCount { name: "num_levels", value: 0, reason: "a pyramid has at least one level" });
         }
         let mut levels = vec![base.clone()];
         let mut down = Vec::with_capacity(num_levels - 1);
@@ -635,13 +572,8 @@ mod tests {
     use std::collections::{BTreeSet, HashMap};
 
     /// Reference: for every output u and offset k, look `u + offset_k` up in a std HashMap.
-    fn brute_force(
-        input: &CoordinateSet,
-        output: &CoordinateSet,
-        offsets: &[[i32; 3]],
-    ) -> Vec<BTreeSet<(u32, u32)>> {
-        let index: HashMap<[i32; 4], usize> =
-            input.coords().enumerate().map(|(i, c)| (c, i)).collect();
+    fn brute_force(input: &CoordinateSet, output: &CoordinateSet, offsets: &[[i32; 3]]) -> Vec<BTreeSet<(u32, u32)>> {
+        let index: HashMap<[i32; 4], usize> = input.coords().enumerate().map(|(i, c)| (c, i)).collect();
         offsets
             .iter()
             .map(|o| {
@@ -680,9 +612,7 @@ mod tests {
     fn submanifold_mirror_offsets_are_swapped_pairs() {
         // Counting pass + mirrored write: offset V−1−k holds offset k's pairs swapped, the
         // centre is the identity, and offset sizes add up.
-        let coords: Vec<[i32; 4]> = (0..60)
-            .map(|n| [n % 2, (n * 7) % 11 - 5, (n * 5) % 9 - 4, (n * 3) % 7 - 3])
-            .collect();
+        let coords: Vec<[i32; 4]> = (0..60).map(|n| [n % 2, (n * 7) % 11 - 5, (n * 5) % 9 - 4, (n * 3) % 7 - 3]).collect();
         let set = CoordinateSet::from_coords(&coords, 1).unwrap();
         for kernel in [1, 3, 5, 7, 9] {
             let map = set.submanifold_map(kernel).unwrap();
@@ -696,10 +626,7 @@ mod tests {
             }
             let total: usize = (0..v).map(|k| map.pairs(k).0.len()).sum();
             assert_eq!(total, map.num_pairs());
-            assert_eq!(
-                as_sets(&map),
-                brute_force(&set, &set, &kernel_offsets(kernel, 1))
-            );
+            assert_eq!(as_sets(&map), brute_force(&set, &set, &kernel_offsets(kernel, 1)));
         }
     }
 
@@ -728,10 +655,7 @@ mod tests {
     fn assert_submanifold_maps_match_brute_force(set: &CoordinateSet) {
         for kernel in [3, 5] {
             let map = set.submanifold_map(kernel).unwrap();
-            assert_eq!(
-                as_sets(&map),
-                brute_force(set, set, &kernel_offsets(kernel, 1))
-            );
+            assert_eq!(as_sets(&map), brute_force(set, set, &kernel_offsets(kernel, 1)));
             assert_sorted_by_out(&map);
         }
     }
@@ -791,19 +715,7 @@ mod tests {
         assert_eq!(o[3], [-2, 0, -2]);
         assert_eq!(o[13], [0, 0, 0]);
         assert_eq!(o[26], [2, 2, 2]);
-        assert_eq!(
-            kernel_offsets(2, 4),
-            vec![
-                [0, 0, 0],
-                [4, 0, 0],
-                [0, 4, 0],
-                [4, 4, 0],
-                [0, 0, 4],
-                [4, 0, 4],
-                [0, 4, 4],
-                [4, 4, 4]
-            ]
-        );
+        assert_eq!(kernel_offsets(2, 4), vec![[0, 0, 0], [4, 0, 0], [0, 4, 0], [4, 4, 0], [0, 0, 4], [4, 0, 4], [0, 4, 4], [4, 4, 4]]);
     }
 
     #[test]
@@ -819,8 +731,7 @@ mod tests {
 
     #[test]
     fn negative_coordinates_downsample_with_floor() {
-        let set =
-            CoordinateSet::from_coords(&[[0, -1, 0, 0], [0, -2, 0, 0], [0, 1, 0, 0]], 1).unwrap();
+        let set = CoordinateSet::from_coords(&[[0, -1, 0, 0], [0, -2, 0, 0], [0, 1, 0, 0]], 1).unwrap();
         let (coarse, map) = set.downsample().unwrap();
         let c: Vec<[i32; 4]> = coarse.coords().collect();
         assert_eq!(c, vec![[0, -2, 0, 0], [0, 0, 0, 0]]);
@@ -838,20 +749,14 @@ mod tests {
         let (coarse, down) = set.downsample().unwrap();
         let c: Vec<[i32; 4]> = coarse.coords().collect();
         assert_eq!(c, vec![[0, 0, -(1 << 15), 0], [0, -(1 << 15), 0, 0]]);
-        assert_eq!(
-            as_sets(&down),
-            brute_force(&set, &coarse, &kernel_offsets(2, 1 << 14))
-        );
+        assert_eq!(as_sets(&down), brute_force(&set, &coarse, &kernel_offsets(2, 1 << 14)));
         let origin = CoordinateSet::from_coords(&[[1, 0, 0, 0]], 1 << 15).unwrap();
         let (coarse, down) = origin.downsample().unwrap();
         assert_eq!(coarse.coords().collect::<Vec<_>>(), vec![[1, 0, 0, 0]]);
         assert_eq!(down.pairs(0), (&[0u32][..], &[0u32][..]));
         // −2^15 floors to −2^16, which no key can hold: an error, not a wrong parent.
         let low = CoordinateSet::from_coords(&[[0, -(1 << 15), 0, 0]], 1 << 15).unwrap();
-        assert!(matches!(
-            low.downsample(),
-            Err(GeometryError::InvalidStride { .. })
-        ));
+        assert!(matches!(low.downsample(), Err(GeometryError::InvalidStride { .. })));
     }
 
     #[test]
@@ -865,10 +770,7 @@ mod tests {
     }
 
     fn coords_strategy() -> impl Strategy<Value = Vec<[i32; 4]>> {
-        proptest::collection::vec(
-            (0i32..2, -6i32..6, -6i32..6, -6i32..6).prop_map(|(b, x, y, z)| [b, x, y, z]),
-            1..250,
-        )
+        proptest::collection::vec((0i32..2, -6i32..6, -6i32..6, -6i32..6).prop_map(|(b, x, y, z)| [b, x, y, z]), 1..250)
     }
 
     proptest! {

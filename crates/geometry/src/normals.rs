@@ -52,9 +52,7 @@ pub const DEFAULT_MIN_PLANARITY_RATIO: f64 = 1.0e-3;
 impl Default for NormalConfig {
     fn default() -> Self {
         Self {
-            search: NeighbourhoodSearch::Radius {
-                radius_m: DEFAULT_NORMAL_RADIUS_M,
-            },
+            search: NeighbourhoodSearch::Radius { radius_m: DEFAULT_NORMAL_RADIUS_M },
             min_neighbours: MIN_PCA_NEIGHBOURS,
             viewpoint: [0.0; 3],
             min_planarity_ratio: DEFAULT_MIN_PLANARITY_RATIO,
@@ -88,9 +86,7 @@ pub struct NormalEstimate {
 impl NormalConfig {
     fn validate(&self) -> Result<()> {
         match self.search {
-            NeighbourhoodSearch::Radius { radius_m } => {
-                check_positive("radius_m", radius_m as f64)?
-            }
+            NeighbourhoodSearch::Radius { radius_m } => check_positive("radius_m", radius_m as f64)?,
             NeighbourhoodSearch::Knn { k } => check_nonzero("k", k)?,
             NeighbourhoodSearch::Hybrid { radius_m, max_nn } => {
                 check_positive("radius_m", radius_m as f64)?;
@@ -98,8 +94,7 @@ impl NormalConfig {
             }
         }
         check_finite(std::slice::from_ref(&self.viewpoint), "viewpoint")?;
-        if !(self.min_planarity_ratio.is_finite() && (0.0..1.0).contains(&self.min_planarity_ratio))
-        {
+        if !(self.min_planarity_ratio.is_finite() && (0.0..1.0).contains(&self.min_planarity_ratio)) {
             return Err(GeometryError::InvalidParameter {
                 name: "min_planarity_ratio",
                 value: self.min_planarity_ratio,
@@ -111,44 +106,23 @@ impl NormalConfig {
 }
 
 fn check_nonzero(name: &'static str, v: usize) -> Result<()> {
-    if v == 0 {
-        Err(GeometryError::InvalidCount {
-            name,
-            value: v,
-            reason: "must be ≥ 1",
-        })
-    } else {
-        Ok(())
-    }
+    if v == 0 { Err(GeometryError::InvalidCount { name, value: v, reason: "must be ≥ 1" }) } else { Ok(()) }
 }
 
 /// Normals of every point of `cloud`; `tree` must index `cloud` (radius searches use a grid
 /// built here instead; the tree serves the kNN and hybrid searches).
-pub fn estimate_normals(
-    cloud: &[Point],
-    tree: &KdTree,
-    config: &NormalConfig,
-) -> Result<Vec<NormalEstimate>> {
+pub fn estimate_normals(cloud: &[Point], tree: &KdTree, config: &NormalConfig) -> Result<Vec<NormalEstimate>> {
     estimate_normals_at(cloud, tree, cloud, config)
 }
 
 /// Normals at arbitrary query positions (e.g. the 1024 vacuum seeds) from the neighbours in
 /// `cloud`; `tree` must index `cloud`.
-pub fn estimate_normals_at(
-    cloud: &[Point],
-    tree: &KdTree,
-    queries: &[Point],
-    config: &NormalConfig,
-) -> Result<Vec<NormalEstimate>> {
+pub fn estimate_normals_at(cloud: &[Point], tree: &KdTree, queries: &[Point], config: &NormalConfig) -> Result<Vec<NormalEstimate>> {
     config.validate()?;
     check_cloud(cloud, "cloud")?;
     check_finite(queries, "queries")?;
     if tree.len() != cloud.len() {
-        return Err(GeometryError::LengthMismatch {
-            what: "kd-tree",
-            expected: cloud.len(),
-            actual: tree.len(),
-        });
+        return Err(GeometryError::LengthMismatch { what: "kd-tree", expected: cloud.len(), actual: tree.len() });
     }
     // Same-radius queries run on a uniform grid (several times faster than the tree here).
     let grid = match config.search {
@@ -195,12 +169,7 @@ struct Covariance {
 
 impl Covariance {
     fn new(origin: Point) -> Self {
-        Self {
-            origin: origin.map(f64::from),
-            n: 0,
-            sum: [0.0; 3],
-            sum_sq: [0.0; 6],
-        }
+        Self { origin: origin.map(f64::from), n: 0, sum: [0.0; 3], sum_sq: [0.0; 6] }
     }
 
     #[inline]
@@ -222,14 +191,7 @@ impl Covariance {
         let n = self.n as f64;
         let m = self.sum.map(|s| s / n);
         let c = |k: usize, a: usize, b: usize| self.sum_sq[k] / n - m[a] * m[b];
-        let (xx, xy, xz, yy, yz, zz) = (
-            c(0, 0, 0),
-            c(1, 0, 1),
-            c(2, 0, 2),
-            c(3, 1, 1),
-            c(4, 1, 2),
-            c(5, 2, 2),
-        );
+        let (xx, xy, xz, yy, yz, zz) = (c(0, 0, 0), c(1, 0, 1), c(2, 0, 2), c(3, 1, 1), c(4, 1, 2), c(5, 2, 2));
         Matrix3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz)
     }
 
@@ -240,12 +202,7 @@ impl Covariance {
             // A query at the viewpoint itself has no "towards": fall back to facing the camera axis.
             if norm > 0.0 { v / norm } else { -Vector3::z() }
         };
-        let fallback = |quality| NormalEstimate {
-            normal: to_point(&towards_view),
-            curvature: 0.0,
-            neighbours: self.n,
-            quality,
-        };
+        let fallback = |quality| NormalEstimate { normal: to_point(&towards_view), curvature: 0.0, neighbours: self.n, quality };
         if (self.n as usize) < config.min_neighbours.max(MIN_PCA_NEIGHBOURS) {
             return fallback(NormalQuality::TooFewNeighbours);
         }
@@ -256,11 +213,7 @@ impl Covariance {
         if l2.is_nan() || l2 <= 0.0 || l1 < config.min_planarity_ratio * l2 {
             return fallback(NormalQuality::Degenerate);
         }
-        let oriented = if normal.dot(&towards_view) < 0.0 {
-            -normal
-        } else {
-            normal
-        };
+        let oriented = if normal.dot(&towards_view) < 0.0 { -normal } else { normal };
         NormalEstimate {
             normal: to_point(&oriented),
             curvature: (l0.max(0.0) / (l0.max(0.0) + l1 + l2)) as f32,
@@ -303,33 +256,18 @@ pub(crate) fn smallest_eigenvector(a: &Matrix3<f64>) -> Option<([f64; 3], Vector
     let l_mid = 3.0 * q - l_max - l_min;
 
     let shifted = m - Matrix3::identity() * l_min;
-    let rows = [
-        shifted.row(0).transpose(),
-        shifted.row(1).transpose(),
-        shifted.row(2).transpose(),
-    ];
-    let candidates = [
-        rows[0].cross(&rows[1]),
-        rows[0].cross(&rows[2]),
-        rows[1].cross(&rows[2]),
-    ];
-    let best = candidates
-        .iter()
-        .max_by(|x, y| x.norm_squared().total_cmp(&y.norm_squared()))
-        .copied()
-        .unwrap_or_else(Vector3::zeros);
+    let rows = [shifted.row(0).transpose(), shifted.row(1).transpose(), shifted.row(2).transpose()];
+    let candidates = [rows[0].cross(&rows[1]), rows[0].cross(&rows[2]), rows[1].cross(&rows[2])];
+    let best = candidates.iter().max_by(|x, y| x.norm_squared().total_cmp(&y.norm_squared())).copied().unwrap_or_else(Vector3::zeros);
     let row_scale = rows.iter().map(|r| r.norm_squared()).fold(0.0, f64::max);
     let values = [l_min * scale, l_mid * scale, l_max * scale];
     // The cross-product vector is exact only if l_min is well separated from l_mid.
-    if best.norm_squared() > CROSS_PRODUCT_RELATIVE_FLOOR * row_scale * row_scale
-        && l_mid - l_min > 1e-6 * (l_max - l_min)
-    {
+    if best.norm_squared() > CROSS_PRODUCT_RELATIVE_FLOOR * row_scale * row_scale && l_mid - l_min > 1e-6 * (l_max - l_min) {
         return Some((values, best.normalize()));
     }
     let eig = SymmetricEigen::new(m);
     let (i_min, _) = eig.eigenvalues.argmin();
-    let mut sorted =
-        [eig.eigenvalues[0], eig.eigenvalues[1], eig.eigenvalues[2]].map(|v| v * scale);
+    let mut sorted = [eig.eigenvalues[0], eig.eigenvalues[1], eig.eigenvalues[2]].map(|v| v * scale);
     sorted.sort_by(f64::total_cmp);
     Some((sorted, eig.eigenvectors.column(i_min).normalize()))
 }
@@ -349,11 +287,7 @@ mod tests {
     }
 
     fn mean_error(est: &[NormalEstimate], truth: &[Vector3<f64>]) -> f64 {
-        est.iter()
-            .zip(truth)
-            .map(|(e, t)| angle_deg(&e.normal, t))
-            .sum::<f64>()
-            / est.len() as f64
+        est.iter().zip(truth).map(|(e, t)| angle_deg(&e.normal, t)).sum::<f64>() / est.len() as f64
     }
 
     /// Noisy samples of a tilted plane 0.5 m in front of the camera, with the true normal.
@@ -363,11 +297,7 @@ mod tests {
         let gauss = Normal::new(0.0, noise).unwrap_or_else(|_| Normal::new(0.0, 0.0).unwrap());
         let pts = (0..n)
             .map(|_| {
-                let local = Vector3::new(
-                    rng.random_range(-0.1..0.1),
-                    rng.random_range(-0.1..0.1),
-                    gauss.sample(rng),
-                );
+                let local = Vector3::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), gauss.sample(rng));
                 let p = rot * local + Vector3::new(0.0, 0.0, 0.5);
                 [p.x as f32, p.y as f32, p.z as f32]
             })
@@ -386,12 +316,7 @@ mod tests {
         let centre = Vector3::new(0.0, 0.0, 0.5);
         let (mut sphere_pts, mut sphere_n) = (Vec::new(), Vec::new());
         while sphere_pts.len() < 8000 {
-            let d = Vector3::new(
-                gauss.sample(&mut rng) * 1e3,
-                gauss.sample(&mut rng) * 1e3,
-                gauss.sample(&mut rng) * 1e3,
-            )
-            .normalize();
+            let d = Vector3::new(gauss.sample(&mut rng) * 1e3, gauss.sample(&mut rng) * 1e3, gauss.sample(&mut rng) * 1e3).normalize();
             if d.z > -0.3 {
                 continue;
             }
@@ -405,37 +330,20 @@ mod tests {
         while cyl_pts.len() < 8000 {
             let theta: f64 = rng.random_range(-1.2..1.2);
             let d = Vector3::new(theta.sin(), 0.0, -theta.cos());
-            let p = centre
-                + d * (0.08 + gauss.sample(&mut rng))
-                + Vector3::new(0.0, rng.random_range(-0.1..0.1), 0.0);
+            let p = centre + d * (0.08 + gauss.sample(&mut rng)) + Vector3::new(0.0, rng.random_range(-0.1..0.1), 0.0);
             cyl_pts.push([p.x as f32, p.y as f32, p.z as f32]);
             cyl_n.push(d);
         }
 
-        let config = NormalConfig {
-            search: NeighbourhoodSearch::Radius { radius_m: 0.015 },
-            ..Default::default()
-        };
-        for (name, pts, truth) in [
-            ("plane", plane_pts, plane_n),
-            ("sphere", sphere_pts, sphere_n),
-            ("cylinder", cyl_pts, cyl_n),
-        ] {
+        let config = NormalConfig { search: NeighbourhoodSearch::Radius { radius_m: 0.015 }, ..Default::default() };
+        for (name, pts, truth) in [("plane", plane_pts, plane_n), ("sphere", sphere_pts, sphere_n), ("cylinder", cyl_pts, cyl_n)] {
             let tree = KdTree::new(&pts).unwrap();
             let est = estimate_normals(&pts, &tree, &config).unwrap();
-            assert!(
-                est.iter().all(|e| e.quality == NormalQuality::Good),
-                "{name}"
-            );
+            assert!(est.iter().all(|e| e.quality == NormalQuality::Good), "{name}");
             let err = mean_error(&est, &truth);
             assert!(err < 1.0, "{name}: mean error {err}°");
             // Orientation: every normal faces the camera at the origin.
-            assert!(
-                est.iter()
-                    .zip(&pts)
-                    .all(|(e, p)| (0..3).map(|a| e.normal[a] * -p[a]).sum::<f32>() > 0.0),
-                "{name}"
-            );
+            assert!(est.iter().zip(&pts).all(|(e, p)| (0..3).map(|a| e.normal[a] * -p[a]).sum::<f32>() > 0.0), "{name}");
         }
     }
 
@@ -451,49 +359,28 @@ mod tests {
         for (i, s) in subset.iter().enumerate() {
             assert_eq!(*s, full[i * 97]);
         }
-        for search in [
-            NeighbourhoodSearch::Knn { k: 30 },
-            NeighbourhoodSearch::Hybrid {
-                radius_m: 0.015,
-                max_nn: 30,
-            },
-        ] {
-            let est =
-                estimate_normals_at(&pts, &tree, &queries, &NormalConfig { search, ..config })
-                    .unwrap();
-            assert!(
-                est.iter()
-                    .all(|e| e.quality == NormalQuality::Good && e.neighbours <= 30)
-            );
+        for search in [NeighbourhoodSearch::Knn { k: 30 }, NeighbourhoodSearch::Hybrid { radius_m: 0.015, max_nn: 30 }] {
+            let est = estimate_normals_at(&pts, &tree, &queries, &NormalConfig { search, ..config }).unwrap();
+            assert!(est.iter().all(|e| e.quality == NormalQuality::Good && e.neighbours <= 30));
         }
     }
 
     #[test]
     fn degenerate_neighbourhoods_are_flagged() {
-        let config = NormalConfig {
-            search: NeighbourhoodSearch::Radius { radius_m: 0.05 },
-            ..Default::default()
-        };
+        let config = NormalConfig { search: NeighbourhoodSearch::Radius { radius_m: 0.05 }, ..Default::default() };
         // Two points: too few.
         let two = [[0.0, 0.0, 1.0], [0.01, 0.0, 1.0]];
         let tree = KdTree::new(&two).unwrap();
         let est = estimate_normals(&two, &tree, &config).unwrap();
-        assert!(
-            est.iter()
-                .all(|e| e.quality == NormalQuality::TooFewNeighbours)
-        );
-        assert!(
-            (est[0].normal[2] + 1.0).abs() < 1e-6,
-            "falls back to facing the camera"
-        );
+        assert!(est.iter().all(|e| e.quality == NormalQuality::TooFewNeighbours));
+        assert!((est[0].normal[2] + 1.0).abs() < 1e-6, "falls back to facing the camera");
         // Collinear and coincident points: no unique normal.
         let line: Vec<Point> = (0..20).map(|i| [i as f32 * 0.001, 0.0, 1.0]).collect();
         let same = vec![[0.2, 0.1, 1.0]; 10];
         for pts in [line, same] {
             let tree = KdTree::new(&pts).unwrap();
             let est = estimate_normals(&pts, &tree, &config).unwrap();
-            assert!(est.iter().all(|e| e.quality == NormalQuality::Degenerate
-                && e.normal.iter().all(|v| v.is_finite())));
+            assert!(est.iter().all(|e| e.quality == NormalQuality::Degenerate && e.normal.iter().all(|v| v.is_finite())));
         }
     }
 
@@ -504,28 +391,13 @@ mod tests {
         for search in [
             NeighbourhoodSearch::Radius { radius_m: 0.0 },
             NeighbourhoodSearch::Knn { k: 0 },
-            NeighbourhoodSearch::Hybrid {
-                radius_m: f32::NAN,
-                max_nn: 3,
-            },
+            NeighbourhoodSearch::Hybrid { radius_m: f32::NAN, max_nn: 3 },
         ] {
-            assert!(
-                estimate_normals(
-                    &pts,
-                    &tree,
-                    &NormalConfig {
-                        search,
-                        ..Default::default()
-                    }
-                )
-                .is_err()
-            );
+            assert!(estimate_normals(&pts, &tree, &NormalConfig { search, ..Default::default() }).is_err());
         }
         let other = KdTree::new(&[[0.0; 3], [1.0; 3]]).unwrap();
         assert!(estimate_normals(&pts, &other, &NormalConfig::default()).is_err());
-        assert!(
-            estimate_normals_at(&pts, &tree, &[[f32::NAN; 3]], &NormalConfig::default()).is_err()
-        );
+        assert!(estimate_normals_at(&pts, &tree, &[[f32::NAN; 3]], &NormalConfig::default()).is_err());
     }
 
     proptest! {

@@ -105,11 +105,7 @@ impl PlaneFitConfig {
     /// `Err((field, reason))` names the first field out of range.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let fraction = |field: &'static str, v: f32| {
-            if v.is_finite() && (0.0..=1.0).contains(&v) {
-                Ok(())
-            } else {
-                Err((field, format!("must be within [0, 1], got {v}")))
-            }
+            if v.is_finite() && (0.0..=1.0).contains(&v) { Ok(()) } else { Err((field, format!("must be within [0, 1], got {v}"))) }
         };
         if !(self.inlier_distance_m.is_finite() && self.inlier_distance_m > 0.0) {
             return Err(("inlier_distance_m", format!("must be finite and positive, got {}", self.inlier_distance_m)));
@@ -161,8 +157,7 @@ pub fn support_planes(points: &[Point], config: &PlaneFitConfig) -> Vec<FoundPla
         }
         let fitted = refit(points, plane, config.inlier_distance_m);
         let tol = config.inlier_distance_m;
-        let (inliers, rest): (Vec<Point>, Vec<Point>) =
-            remaining.iter().partition(|p| fitted.plane.distance(p).abs() < tol);
+        let (inliers, rest): (Vec<Point>, Vec<Point>) = remaining.iter().partition(|p| fitted.plane.distance(p).abs() < tol);
         if inliers.is_empty() {
             break;
         }
@@ -188,10 +183,7 @@ fn scored_subset(points: &[Point], config: &PlaneFitConfig) -> Vec<Point> {
         return points.to_vec();
     }
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x5eed_5eed);
-    rand::seq::index::sample(&mut rng, points.len(), config.max_scored_points)
-        .into_iter()
-        .map(|i| points[i])
-        .collect()
+    rand::seq::index::sample(&mut rng, points.len(), config.max_scored_points).into_iter().map(|i| points[i]).collect()
 }
 
 /// The best of `config.iterations` three-point hypotheses and its inlier count.
@@ -215,11 +207,8 @@ fn ransac(points: &[Point], config: &PlaneFitConfig, rng: &mut ChaCha8Rng) -> Op
 /// Least-squares plane of `plane`'s inliers among `points` (smallest eigenvector of their
 /// covariance), with its inlier count; `plane` itself when fewer than three are inliers.
 fn refit(points: &[Point], plane: Plane, tol: f32) -> FoundPlane {
-    let inliers: Vec<Vector3<f64>> = points
-        .iter()
-        .filter(|p| plane.distance(p).abs() < tol)
-        .map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-        .collect();
+    let inliers: Vec<Vector3<f64>> =
+        points.iter().filter(|p| plane.distance(p).abs() < tol).map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)).collect();
     let count = |pl: &Plane| points.iter().filter(|p| pl.distance(p).abs() < tol).count();
     if inliers.len() < 3 {
         return FoundPlane { plane, inliers: inliers.len() };
@@ -336,10 +325,7 @@ mod tests {
     fn transformed_planes_keep_their_points() {
         let plane = Plane::new(Vector3::new(0.0, 0.0, 2.0), -1.0).unwrap();
         assert!((plane.offset + 0.5).abs() < 1e-6);
-        let t = Isometry3::from_parts(
-            Translation3::new(0.1, -0.2, 0.3),
-            UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1),
-        );
+        let t = Isometry3::from_parts(Translation3::new(0.1, -0.2, 0.3), UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1));
         let moved = plane.transformed(&t);
         for p in [[0.0, 0.0, 0.5f32], [1.0, -2.0, 0.5], [0.3, 0.1, 0.9]] {
             let q = t * nalgebra::Point3::from(p);

@@ -191,8 +191,8 @@ mod tests {
         let mut compared = 0;
         for v in (2..k.height - 2).step_by(3) {
             for u in (2..k.width - 2).step_by(3) {
-                let near_edge = [58, 59, 60, 61, 62, 98, 99, 100, 101, 102].contains(&u)
-                    || [38, 39, 40, 41, 42, 78, 79, 80, 81, 82].contains(&v);
+                let near_edge =
+                    [58, 59, 60, 61, 62, 98, 99, 100, 101, 102].contains(&u) || [38, 39, 40, 41, 42, 78, 79, 80, 81, 82].contains(&v);
                 if near_edge {
                     continue;
                 }

@@ -48,11 +48,7 @@ fn shapes() -> Vec<Shape> {
 /// Samples `num_points` points with normal noise of standard deviation `noise_m`.
 pub fn tabletop_scene(num_points: usize, noise_m: f64, seed: u64) -> Result<SyntheticScene> {
     if !(noise_m.is_finite() && noise_m >= 0.0) {
-        return Err(GeometryError::InvalidParameter {
-            name: "noise_m",
-            value: noise_m,
-            reason: "must be finite and ≥ 0",
-        });
+        return Err(GeometryError::InvalidParameter { name: "noise_m", value: noise_m, reason: "must be finite and ≥ 0" });
     }
     let gauss = Normal::new(0.0, noise_m).map_err(|_| GeometryError::InvalidParameter {
         name: "noise_m",
@@ -71,10 +67,7 @@ pub fn tabletop_scene(num_points: usize, noise_m: f64, seed: u64) -> Result<Synt
     weights.extend(shapes.iter().map(area));
     let total: f64 = weights.iter().sum();
 
-    let mut scene = SyntheticScene {
-        points: Vec::with_capacity(num_points),
-        normals: Vec::with_capacity(num_points),
-    };
+    let mut scene = SyntheticScene { points: Vec::with_capacity(num_points), normals: Vec::with_capacity(num_points) };
     while scene.points.len() < num_points {
         let mut pick = rng.random::<f64>() * total;
         let mut which = 0;
@@ -83,17 +76,9 @@ pub fn tabletop_scene(num_points: usize, noise_m: f64, seed: u64) -> Result<Synt
             which += 1;
         }
         let sample = if which == 0 {
-            let p = Vector3::new(
-                rng.random_range(-TABLE_HALF_M..TABLE_HALF_M),
-                rng.random_range(-TABLE_HALF_M..TABLE_HALF_M),
-                TABLE_Z_M,
-            );
+            let p = Vector3::new(rng.random_range(-TABLE_HALF_M..TABLE_HALF_M), rng.random_range(-TABLE_HALF_M..TABLE_HALF_M), TABLE_Z_M);
             // Skip table points hidden under the objects' footprints (rough occlusion).
-            if shapes.iter().any(|s| covers(s, &p)) {
-                None
-            } else {
-                Some((p, -Vector3::z()))
-            }
+            if shapes.iter().any(|s| covers(s, &p)) { None } else { Some((p, -Vector3::z())) }
         } else {
             surface_sample(&shapes[which - 1], &mut rng)
         };
@@ -118,11 +103,7 @@ fn surface_sample(s: &Shape, rng: &mut ChaCha8Rng) -> Option<(Vector3<f64>, Vect
     match s {
         Shape::Sphere(c, r) => {
             // Uniform on the sphere, keeping the cap that faces the camera.
-            let d: Vector3<f64> = Vector3::new(
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-            );
+            let d: Vector3<f64> = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
             let len = d.norm();
             if !(0.05..=1.0).contains(&len) {
                 return None;
@@ -132,16 +113,12 @@ fn surface_sample(s: &Shape, rng: &mut ChaCha8Rng) -> Option<(Vector3<f64>, Vect
             (n.dot(&(Point3::origin().coords - p)) > 0.0).then_some((p, n))
         }
         Shape::Cylinder(c, r, h) => {
-            let theta: f64 =
-                rng.random_range(-std::f64::consts::FRAC_PI_2..std::f64::consts::FRAC_PI_2);
+            let theta: f64 = rng.random_range(-std::f64::consts::FRAC_PI_2..std::f64::consts::FRAC_PI_2);
             let n = Vector3::new(theta.sin(), 0.0, -theta.cos());
             let p = c + n * *r + Vector3::new(0.0, rng.random_range(-*h..*h), 0.0);
             (n.dot(&(-p)) > 0.0).then_some((p, n))
         }
-        Shape::BoxTop(c, a, b) => Some((
-            c + Vector3::new(rng.random_range(-*a..*a), rng.random_range(-*b..*b), 0.0),
-            -Vector3::z(),
-        )),
+        Shape::BoxTop(c, a, b) => Some((c + Vector3::new(rng.random_range(-*a..*a), rng.random_range(-*b..*b), 0.0), -Vector3::z())),
     }
 }
 

@@ -34,16 +34,10 @@ impl Voxelization {
         check_positive("voxel_size", voxel_size as f64)?;
         let total: usize = clouds.iter().map(|c| c.len()).sum();
         if total == 0 {
-            return Err(GeometryError::Empty {
-                what: "point cloud",
-            });
+            return Err(GeometryError::Empty { what: "point cloud" });
         }
         if total > u32::MAX as usize {
-            return Err(GeometryError::InvalidCount {
-                name: "points",
-                value: total,
-                reason: "at most u32::MAX points per voxelisation",
-            });
+            return Err(GeometryError::InvalidCount { name: "points", value: total, reason: "at most u32::MAX points per voxelisation" });
         }
         let inv = 1.0 / voxel_size as f64;
         let mut point_keys: Vec<u64> = Vec::with_capacity(total);
@@ -126,10 +120,7 @@ impl Voxelization {
 
     /// All points of voxel `v`, ascending.
     pub fn points_of_voxel(&self, v: usize) -> &[u32] {
-        match (
-            self.voxel_point_offsets.get(v),
-            self.voxel_point_offsets.get(v + 1),
-        ) {
+        match (self.voxel_point_offsets.get(v), self.voxel_point_offsets.get(v + 1)) {
             (Some(&a), Some(&b)) => &self.voxel_points[a as usize..b as usize],
             _ => &[],
         }
@@ -137,10 +128,7 @@ impl Voxelization {
 
     /// Range of point indices belonging to batch item `b` in the concatenated input.
     pub fn batch_points(&self, b: usize) -> std::ops::Range<usize> {
-        match (
-            self.batch_point_offsets.get(b),
-            self.batch_point_offsets.get(b + 1),
-        ) {
+        match (self.batch_point_offsets.get(b), self.batch_point_offsets.get(b + 1)) {
             (Some(&s), Some(&e)) => s..e,
             _ => 0..0,
         }
@@ -169,12 +157,7 @@ mod tests {
 
     #[test]
     fn hand_computed_quantisation() {
-        let pts = [
-            [0.001, 0.001, 0.001],
-            [-0.001, 0.0, 0.0],
-            [0.004, 0.0049, 0.0],
-            [0.012, -0.011, 0.02],
-        ];
+        let pts = [[0.001, 0.001, 0.001], [-0.001, 0.0, 0.0], [0.004, 0.0049, 0.0], [0.012, -0.011, 0.02]];
         let v = Voxelization::new(&pts, 0.005).unwrap();
         assert_eq!(v.num_voxels(), 3);
         // Points 0 and 2 share voxel (0,0,0); point 1 is at x = -1.
@@ -191,23 +174,11 @@ mod tests {
     #[test]
     fn bad_input_is_an_error() {
         let pts = [[0.0, 0.0, 0.0]];
-        assert!(matches!(
-            Voxelization::new(&pts, 0.0),
-            Err(GeometryError::InvalidParameter { .. })
-        ));
+        assert!(matches!(Voxelization::new(&pts, 0.0), Err(GeometryError::InvalidParameter { .. })));
         assert!(Voxelization::new(&pts, f32::NAN).is_err());
-        assert!(matches!(
-            Voxelization::new(&[], 0.005),
-            Err(GeometryError::Empty { .. })
-        ));
-        assert!(matches!(
-            Voxelization::new(&[[f32::NAN, 0.0, 0.0]], 0.005),
-            Err(GeometryError::NonFinitePoint { index: 0, .. })
-        ));
-        assert!(matches!(
-            Voxelization::new(&[[1.0e6, 0.0, 0.0]], 0.005),
-            Err(GeometryError::CoordinateOutOfRange { .. })
-        ));
+        assert!(matches!(Voxelization::new(&[], 0.005), Err(GeometryError::Empty { .. })));
+        assert!(matches!(Voxelization::new(&[[f32::NAN, 0.0, 0.0]], 0.005), Err(GeometryError::NonFinitePoint { index: 0, .. })));
+        assert!(matches!(Voxelization::new(&[[1.0e6, 0.0, 0.0]], 0.005), Err(GeometryError::CoordinateOutOfRange { .. })));
     }
 
     #[test]
@@ -223,9 +194,7 @@ mod tests {
 
     #[test]
     fn floor_matches_std() {
-        for t in [
-            0.0f64, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999, -2.999, 1e300, -1e300, 4.5e15, -4.5e15,
-        ] {
+        for t in [0.0f64, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999, -2.999, 1e300, -1e300, 4.5e15, -4.5e15] {
             let expect = t.floor() as i64;
             assert_eq!(floor_to_i64(t), expect, "{t}");
         }

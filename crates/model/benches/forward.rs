@@ -16,9 +16,7 @@ use multigrasp_model::fast::{ConvStrategy, FoldedConv, gemm_into};
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::mat::Mat;
 use multigrasp_model::scene::table_top_scene;
-use multigrasp_model::{
-    BatchSchedule, ComputePath, InferenceEngine, ModelInput, MultiGraspNet, MultiGraspNetConfig,
-};
+use multigrasp_model::{BatchSchedule, ComputePath, InferenceEngine, ModelInput, MultiGraspNet, MultiGraspNetConfig};
 
 /// Points per frame of the full configuration (the 20 000-point frame).
 const FULL_POINTS: usize = 20_000;
@@ -30,18 +28,13 @@ const GEMM_N: usize = 256;
 const STAGE_RUNS: usize = 5;
 
 fn width() -> f32 {
-    std::env::var("MG_BENCH_WIDTH")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(1.0)
+    std::env::var("MG_BENCH_WIDTH").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0)
 }
 
 fn engine() -> InferenceEngine {
     match std::env::var_os("MG_BENCH_WEIGHTS") {
-        Some(path) => InferenceEngine::from_checkpoint(std::path::Path::new(&path), ComputePath::Fast)
-            .expect("checkpoint"),
-        None => InferenceEngine::random(MultiGraspNetConfig::small(width()), 1, ComputePath::Fast)
-            .expect("engine"),
+        Some(path) => InferenceEngine::from_checkpoint(std::path::Path::new(&path), ComputePath::Fast).expect("checkpoint"),
+        None => InferenceEngine::random(MultiGraspNetConfig::small(width()), 1, ComputePath::Fast).expect("engine"),
     }
 }
 
@@ -54,9 +47,7 @@ fn points() -> usize {
 }
 
 fn frames(n: usize) -> Vec<Vec<nalgebra::Point3<f32>>> {
-    (0..n)
-        .map(|i| table_top_scene(points(), 100 + i as u64))
-        .collect()
+    (0..n).map(|i| table_top_scene(points(), 100 + i as u64)).collect()
 }
 
 fn gemm_gflops() -> f64 {
@@ -97,16 +88,8 @@ fn stage_report(engine: &mut InferenceEngine) {
     let peak = gemm_gflops();
     let frame = table_top_scene(points(), 100);
     let (voxels, flops) = engine.flops_report(&frame).expect("flops");
-    let backbone_flops: u64 = flops
-        .iter()
-        .filter(|(n, _)| n.starts_with("backbone"))
-        .map(|(_, f)| f)
-        .sum();
-    let refiner_flops: u64 = flops
-        .iter()
-        .filter(|(n, _)| n == "parallel_refiner")
-        .map(|(_, f)| f)
-        .sum();
+    let backbone_flops: u64 = flops.iter().filter(|(n, _)| n.starts_with("backbone")).map(|(_, f)| f).sum();
+    let refiner_flops: u64 = flops.iter().filter(|(n, _)| n == "parallel_refiner").map(|(_, f)| f).sum();
     println!(
         "model: width {} · {} parameters · {} points · {} voxels · backbone {:.2} GFLOP · refiner {:.2} GFLOP · GEMM {}x{}x{} {:.1} GFLOP/s · {} rayon threads",
         engine.config().backbone.width_multiplier,
@@ -147,9 +130,7 @@ fn stage_report(engine: &mut InferenceEngine) {
                 runs.push(engine.infer_batch_timed(&inputs).expect("forward").1);
                 walls.push(t.elapsed().as_secs_f64() * 1e3);
             }
-            let m = |f: &dyn Fn(&multigrasp_model::pipeline::StageTimes) -> f64| {
-                median(runs.iter().map(f).collect())
-            };
+            let m = |f: &dyn Fn(&multigrasp_model::pipeline::StageTimes) -> f64| median(runs.iter().map(f).collect());
             let cpu_ms_per_frame = match (cpu0, process_cpu_s()) {
                 (Some(a), Some(z)) => 1e3 * (z - a) / (STAGE_RUNS * b) as f64,
                 _ => f64::NAN,
@@ -158,11 +139,7 @@ fn stage_report(engine: &mut InferenceEngine) {
             let wall = median(walls);
             // Joint: the backbone time is wall time on all threads; frame-parallel: CPU time
             // summed over workers, so divide by the cores in use for a per-core rate.
-            let cores = if schedule == BatchSchedule::Joint {
-                1.0
-            } else {
-                (b.min(rayon::current_num_threads())) as f64
-            };
+            let cores = if schedule == BatchSchedule::Joint { 1.0 } else { (b.min(rayon::current_num_threads())) as f64 };
             let gflops = b as f64 * backbone_flops as f64 / (backbone / 1e3) / 1e9 * cores;
             println!(
                 "| {schedule:?} | {b} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {:.0} | {:.1} ({:.0} %) |",
@@ -185,16 +162,12 @@ fn stage_report(engine: &mut InferenceEngine) {
     }
     engine.set_schedule(BatchSchedule::FrameParallel);
     // The same batch-1 forward on one thread: the scaling of the two-thread figures above.
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .expect("pool");
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
     let fr = frames(1);
     let inputs: Vec<ModelInput> = fr.iter().map(|f| ModelInput { points: f }).collect();
     let cpu0 = process_cpu_s();
-    let single: Vec<multigrasp_model::pipeline::StageTimes> = (0..STAGE_RUNS)
-        .map(|_| pool.install(|| engine.infer_batch_timed(&inputs).expect("forward").1))
-        .collect();
+    let single: Vec<multigrasp_model::pipeline::StageTimes> =
+        (0..STAGE_RUNS).map(|_| pool.install(|| engine.infer_batch_timed(&inputs).expect("forward").1)).collect();
     let cpu = match (cpu0, process_cpu_s()) {
         (Some(a), Some(z)) => 1e3 * (z - a) / STAGE_RUNS as f64,
         _ => f64::NAN,
@@ -202,9 +175,7 @@ fn stage_report(engine: &mut InferenceEngine) {
     println!(
         "1 thread, batch 1: CPU {cpu:.0} ms/frame; wall: backbone {:.1} ms ({:.1} GFLOP/s), crop+swad {:.1} ms, total {:.1} ms",
         median(single.iter().map(|t| t.backbone_ms).collect()),
-        backbone_flops as f64
-            / (median(single.iter().map(|t| t.backbone_ms).collect()) / 1e3)
-            / 1e9,
+        backbone_flops as f64 / (median(single.iter().map(|t| t.backbone_ms).collect()) / 1e3) / 1e9,
         median(single.iter().map(|t| t.crop_swad_ms).collect()),
         median(single.iter().map(|t| t.total_ms()).collect())
     );
@@ -218,8 +189,7 @@ fn stage_report(engine: &mut InferenceEngine) {
     #[cfg(feature = "ndarray")]
     devices.push(("ndarray", Device::ndarray()));
     for (name, device) in devices {
-        let model = MultiGraspNet::from_state(engine.config(), engine.state_dict(), &device)
-            .expect("model");
+        let model = MultiGraspNet::from_state(engine.config(), engine.state_dict(), &device).expect("model");
         let mut t_burn = Vec::new();
         for _ in 0..3 {
             let t = Instant::now();
@@ -233,55 +203,29 @@ fn stage_report(engine: &mut InferenceEngine) {
 
 /// Where the backbone's time goes at batch 1: each stage's median wall time and rate on one
 /// thread and on all threads, with the single-thread GEMM rate of the same run as the floor.
-fn backbone_stages(
-    engine: &InferenceEngine,
-    batch: &PreparedBatch,
-    flops: &[(String, u64)],
-    single: &rayon::ThreadPool,
-) {
+fn backbone_stages(engine: &InferenceEngine, batch: &PreparedBatch, flops: &[(String, u64)], single: &rayon::ThreadPool) {
     let net = engine.fast_net();
     let stage_medians = || -> Vec<(String, f64)> {
-        let runs: Vec<Vec<(String, f64)>> = (0..STAGE_RUNS)
-            .map(|_| net.backbone_forward_profiled(&batch.geometry).1)
-            .collect();
-        runs[0]
-            .iter()
-            .enumerate()
-            .map(|(i, (name, _))| (name.clone(), median(runs.iter().map(|r| r[i].1).collect())))
-            .collect()
+        let runs: Vec<Vec<(String, f64)>> = (0..STAGE_RUNS).map(|_| net.backbone_forward_profiled(&batch.geometry).1).collect();
+        runs[0].iter().enumerate().map(|(i, (name, _))| (name.clone(), median(runs.iter().map(|r| r[i].1).collect()))).collect()
     };
     let one = single.install(stage_medians);
     let all = stage_medians();
     let gemm_one = single.install(gemm_gflops);
-    println!(
-        "Backbone stages, batch 1 (medians of {STAGE_RUNS}; GEMM {GEMM_M}x{GEMM_K}x{GEMM_N} on 1 thread: {gemm_one:.1} GFLOP/s):"
-    );
-    println!(
-        "| stage | GFLOP | 1 thread ms | 1 thread GFLOP/s (% GEMM) | {} threads ms | speed-up |",
-        rayon::current_num_threads()
-    );
+    println!("Backbone stages, batch 1 (medians of {STAGE_RUNS}; GEMM {GEMM_M}x{GEMM_K}x{GEMM_N} on 1 thread: {gemm_one:.1} GFLOP/s):");
+    println!("| stage | GFLOP | 1 thread ms | 1 thread GFLOP/s (% GEMM) | {} threads ms | speed-up |", rayon::current_num_threads());
     println!("|---|---|---|---|---|---|");
     for ((name, t1), (_, tn)) in one.iter().zip(&all) {
-        let gflop = flops
-            .iter()
-            .find(|(n, _)| n == &format!("backbone.{name}"))
-            .map_or(0.0, |(_, f)| *f as f64 / 1e9);
+        let gflop = flops.iter().find(|(n, _)| n == &format!("backbone.{name}")).map_or(0.0, |(_, f)| *f as f64 / 1e9);
         let rate = gflop / (t1 / 1e3);
-        println!(
-            "| {name} | {gflop:.3} | {t1:.1} | {rate:.1} ({:.0} %) | {tn:.1} | {:.2}× |",
-            100.0 * rate / gemm_one,
-            t1 / tn
-        );
+        println!("| {name} | {gflop:.3} | {t1:.1} | {rate:.1} ({:.0} %) | {tn:.1} | {:.2}× |", 100.0 * rate / gemm_one, t1 / tn);
     }
 }
 
 /// One block8-shaped convolution (224 → 192, kernel 3, level 0 of the frame) under both
 /// thread strategies, throughput in FLOP.
 fn conv_strategies(c: &mut Criterion) {
-    let frame: Vec<[f32; 3]> = table_top_scene(points(), 100)
-        .iter()
-        .map(|p| [p.x, p.y, p.z])
-        .collect();
+    let frame: Vec<[f32; 3]> = table_top_scene(points(), 100).iter().map(|p| [p.x, p.y, p.z]).collect();
     let batch = PreparedBatch::new(&[&frame], 0.005).expect("prepare");
     let map = &batch.geometry.sub[0];
     let (cin, cout) = (224, 192);
@@ -289,24 +233,13 @@ fn conv_strategies(c: &mut Criterion) {
         volume: 27,
         cin,
         cout,
-        weight: (0..27 * cin * cout)
-            .map(|i| ((i % 17) as f32 - 8.0) * 1e-3)
-            .collect(),
+        weight: (0..27 * cin * cout).map(|i| ((i % 17) as f32 - 8.0) * 1e-3).collect(),
         bias: vec![0.0; cout],
     };
-    let x = Mat::from_vec(
-        map.num_in(),
-        cin,
-        (0..map.num_in() * cin)
-            .map(|i| (i % 13) as f32 * 0.1)
-            .collect(),
-    );
+    let x = Mat::from_vec(map.num_in(), cin, (0..map.num_in() * cin).map(|i| (i % 13) as f32 * 0.1).collect());
     let mut group = c.benchmark_group("sparse_conv_224x192_k3");
     group.throughput(Throughput::Elements(2 * conv.macs(map)));
-    for (name, s) in [
-        ("row_parallel", ConvStrategy::RowParallel),
-        ("offset_parallel", ConvStrategy::OffsetParallel),
-    ] {
+    for (name, s) in [("row_parallel", ConvStrategy::RowParallel), ("offset_parallel", ConvStrategy::OffsetParallel)] {
         group.bench_function(name, |b| b.iter(|| conv.sparse_forward_with(&x, map, s)));
     }
     group.finish();

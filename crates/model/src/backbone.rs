@@ -29,21 +29,9 @@ impl DeviceGeometry {
         Self {
             level_sizes: g.level_sizes.clone(),
             stem: DeviceKernelMap::new(&g.stem, device),
-            sub: g
-                .sub
-                .iter()
-                .map(|m| DeviceKernelMap::new(m, device))
-                .collect(),
-            down: g
-                .down
-                .iter()
-                .map(|m| DeviceKernelMap::new(m, device))
-                .collect(),
-            up: g
-                .up
-                .iter()
-                .map(|m| DeviceKernelMap::new(m, device))
-                .collect(),
+            sub: g.sub.iter().map(|m| DeviceKernelMap::new(m, device)).collect(),
+            down: g.down.iter().map(|m| DeviceKernelMap::new(m, device)).collect(),
+            up: g.up.iter().map(|m| DeviceKernelMap::new(m, device)).collect(),
         }
     }
 }
@@ -67,44 +55,20 @@ pub struct BasicBlock {
 }
 
 impl BasicBlock {
-    pub fn init(
-        cin: usize,
-        cout: usize,
-        prefix: &str,
-        src: &mut ParamSource<'_>,
-        device: &Device,
-    ) -> Result<Self> {
-        let conv1 = SparseConvConfig::new(cin, cout, BLOCK_KERNEL).init(
-            &format!("{prefix}.conv1"),
-            src,
-            device,
-        )?;
+    pub fn init(cin: usize, cout: usize, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
+        let conv1 = SparseConvConfig::new(cin, cout, BLOCK_KERNEL).init(&format!("{prefix}.conv1"), src, device)?;
         let norm1 = SparseBatchNorm::init(cout, &format!("{prefix}.norm1"), src, device)?;
-        let conv2 = SparseConvConfig::new(cout, cout, BLOCK_KERNEL).init(
-            &format!("{prefix}.conv2"),
-            src,
-            device,
-        )?;
+        let conv2 = SparseConvConfig::new(cout, cout, BLOCK_KERNEL).init(&format!("{prefix}.conv2"), src, device)?;
         let norm2 = SparseBatchNorm::init(cout, &format!("{prefix}.norm2"), src, device)?;
         let downsample = if cin != cout {
             Some(Downsample {
-                conv: SparseConvConfig::new(cin, cout, 1).init(
-                    &format!("{prefix}.downsample.0"),
-                    src,
-                    device,
-                )?,
+                conv: SparseConvConfig::new(cin, cout, 1).init(&format!("{prefix}.downsample.0"), src, device)?,
                 norm: SparseBatchNorm::init(cout, &format!("{prefix}.downsample.1"), src, device)?,
             })
         } else {
             None
         };
-        Ok(Self {
-            conv1,
-            norm1,
-            conv2,
-            norm2,
-            downsample,
-        })
+        Ok(Self { conv1, norm1, conv2, norm2, downsample })
     }
 
     /// `sub` is the kernel-3 map of the block's level (the 1×1 residual projection needs none).
@@ -133,10 +97,7 @@ impl BasicBlock {
 
 /// A 1×1 sparse convolution is a plain matmul on the voxel rows (identity kernel map).
 pub fn pointwise_sparse(conv: &SparseConv3d, x: Tensor<2>) -> Tensor<2> {
-    let w = conv
-        .kernel
-        .val()
-        .reshape([conv.in_channels, conv.out_channels]);
+    let w = conv.kernel.val().reshape([conv.in_channels, conv.out_channels]);
     let y = x.matmul(w);
     match &conv.bias {
         Some(b) => y + b.val(),
@@ -145,19 +106,10 @@ pub fn pointwise_sparse(conv: &SparseConv3d, x: Tensor<2>) -> Tensor<2> {
 }
 
 /// Names of the down-sampling convolutions and their BNs, by level.
-pub const DOWN_NAMES: [(&str, &str); 4] = [
-    ("conv1p1s2", "bn1"),
-    ("conv2p2s2", "bn2"),
-    ("conv3p4s2", "bn3"),
-    ("conv4p8s2", "bn4"),
-];
+pub const DOWN_NAMES: [(&str, &str); 4] = [("conv1p1s2", "bn1"), ("conv2p2s2", "bn2"), ("conv3p4s2", "bn3"), ("conv4p8s2", "bn4")];
 /// Names of the transposed convolutions and their BNs, coarsest first.
-pub const UP_NAMES: [(&str, &str); 4] = [
-    ("convtr4p16s2", "bntr4"),
-    ("convtr5p8s2", "bntr5"),
-    ("convtr6p4s2", "bntr6"),
-    ("convtr7p2s2", "bntr7"),
-];
+pub const UP_NAMES: [(&str, &str); 4] =
+    [("convtr4p16s2", "bntr4"), ("convtr5p8s2", "bntr5"), ("convtr6p4s2", "bntr6"), ("convtr7p2s2", "bntr7")];
 
 /// Per-stage layer plan: `(input channels, output channels)` of each conv, derived from the
 /// config; shared by the burn module, the fast path and the FLOP counter.
@@ -170,20 +122,12 @@ pub struct BackbonePlan {
 
 impl BackbonePlan {
     pub fn new(cfg: &BackboneConfig) -> Self {
-        Self {
-            init_dim: cfg.init_dim(),
-            planes: cfg.planes(),
-            out_channels: cfg.out_channels,
-        }
+        Self { init_dim: cfg.init_dim(), planes: cfg.planes(), out_channels: cfg.out_channels }
     }
 
     /// Channels entering down-sampling conv `i` (0..4): the previous stage's width.
     pub fn down_channels(&self, i: usize) -> usize {
-        if i == 0 {
-            self.init_dim
-        } else {
-            self.planes[i - 1]
-        }
+        if i == 0 { self.init_dim } else { self.planes[i - 1] }
     }
 
     /// `(input, output)` of encoder block `i` (0..4).
@@ -193,11 +137,7 @@ impl BackbonePlan {
 
     /// `(input, output)` of transposed conv `j` (0..4, coarsest first).
     pub fn up_conv(&self, j: usize) -> (usize, usize) {
-        let cin = if j == 0 {
-            self.planes[3]
-        } else {
-            self.planes[3 + j]
-        };
+        let cin = if j == 0 { self.planes[3] } else { self.planes[3 + j] };
         (cin, self.planes[4 + j])
     }
 
@@ -213,10 +153,7 @@ impl BackbonePlan {
 
     /// `(input, output)` of decoder block `j` (0..4): up width + skip width → up width.
     pub fn decoder_block(&self, j: usize) -> (usize, usize) {
-        (
-            self.planes[4 + j] + self.skip_channels(j),
-            self.planes[4 + j],
-        )
+        (self.planes[4 + j] + self.skip_channels(j), self.planes[4 + j])
     }
 
     pub fn final_in(&self) -> usize {
@@ -242,19 +179,10 @@ pub struct MinkUNet14D {
 
 impl MinkUNet14D {
     /// Parameters under `{prefix}.` (GSNet: `backbone`).
-    pub fn init(
-        cfg: &BackboneConfig,
-        prefix: &str,
-        src: &mut ParamSource<'_>,
-        device: &Device,
-    ) -> Result<Self> {
+    pub fn init(cfg: &BackboneConfig, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
         let plan = BackbonePlan::new(cfg);
         let p = |n: &str| format!("{prefix}.{n}");
-        let conv0p1s1 = SparseConvConfig::new(INPUT_CHANNELS, plan.init_dim, STEM_KERNEL).init(
-            &p("conv0p1s1"),
-            src,
-            device,
-        )?;
+        let conv0p1s1 = SparseConvConfig::new(INPUT_CHANNELS, plan.init_dim, STEM_KERNEL).init(&p("conv0p1s1"), src, device)?;
         let bn0 = SparseBatchNorm::init(plan.init_dim, &p("bn0"), src, device)?;
         let mut down = Vec::new();
         let mut down_bn = Vec::new();
@@ -264,13 +192,7 @@ impl MinkUNet14D {
             down.push(SparseConvConfig::new(c, c, RESAMPLE_KERNEL).init(&p(conv), src, device)?);
             down_bn.push(SparseBatchNorm::init(c, &p(bn), src, device)?);
             let (bi, bo) = plan.encoder_block(i);
-            encoder.push(BasicBlock::init(
-                bi,
-                bo,
-                &p(&format!("block{}.0", i + 1)),
-                src,
-                device,
-            )?);
+            encoder.push(BasicBlock::init(bi, bo, &p(&format!("block{}.0", i + 1)), src, device)?);
         }
         let mut up = Vec::new();
         let mut up_bn = Vec::new();
@@ -280,28 +202,10 @@ impl MinkUNet14D {
             up.push(SparseConvConfig::new(ci, co, RESAMPLE_KERNEL).init(&p(conv), src, device)?);
             up_bn.push(SparseBatchNorm::init(co, &p(bn), src, device)?);
             let (bi, bo) = plan.decoder_block(j);
-            decoder.push(BasicBlock::init(
-                bi,
-                bo,
-                &p(&format!("block{}.0", j + 5)),
-                src,
-                device,
-            )?);
+            decoder.push(BasicBlock::init(bi, bo, &p(&format!("block{}.0", j + 5)), src, device)?);
         }
-        let final_conv = SparseConvConfig::new(plan.final_in(), plan.out_channels, 1)
-            .with_bias(true)
-            .init(&p("final"), src, device)?;
-        Ok(Self {
-            conv0p1s1,
-            bn0,
-            down,
-            down_bn,
-            encoder,
-            up,
-            up_bn,
-            decoder,
-            final_conv,
-        })
+        let final_conv = SparseConvConfig::new(plan.final_in(), plan.out_channels, 1).with_bias(true).init(&p("final"), src, device)?;
+        Ok(Self { conv0p1s1, bn0, down, down_bn, encoder, up, up_bn, decoder, final_conv })
     }
 
     /// All-ones input features `[V, 3]` → per-voxel features `[V, out_channels]`.

@@ -66,20 +66,14 @@ pub struct Manifest {
 
 /// Path of the manifest belonging to a weights file.
 pub fn manifest_path(weights: &Path) -> PathBuf {
-    let mut name = weights
-        .file_stem()
-        .map(|s| s.to_os_string())
-        .unwrap_or_default();
+    let mut name = weights.file_stem().map(|s| s.to_os_string()).unwrap_or_default();
     name.push(".");
     name.push(MANIFEST_SUFFIX);
     weights.with_file_name(name)
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> ModelError {
-    ModelError::Io {
-        path: path.display().to_string(),
-        source,
-    }
+    ModelError::Io { path: path.display().to_string(), source }
 }
 
 fn st_err(e: safetensors::SafeTensorError) -> ModelError {
@@ -93,18 +87,8 @@ pub fn round_to(state: &StateDict, dtype: StorageDtype) -> StateDict {
         StorageDtype::F16 => {
             let mut out = StateDict::new();
             for (n, t) in state.iter() {
-                let data = t
-                    .data
-                    .iter()
-                    .map(|&v| half::f16::from_f32(v).to_f32())
-                    .collect();
-                out.insert(
-                    n.clone(),
-                    ParamTensor {
-                        shape: t.shape.clone(),
-                        data,
-                    },
-                );
+                let data = t.data.iter().map(|&v| half::f16::from_f32(v).to_f32()).collect();
+                out.insert(n.clone(), ParamTensor { shape: t.shape.clone(), data });
             }
             out
         }
@@ -118,11 +102,7 @@ pub fn to_safetensors(state: &StateDict, dtype: StorageDtype) -> Result<Vec<u8>>
         .map(|(n, t)| {
             let bytes = match dtype {
                 StorageDtype::F32 => t.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
-                StorageDtype::F16 => t
-                    .data
-                    .iter()
-                    .flat_map(|&v| half::f16::from_f32(v).to_le_bytes())
-                    .collect(),
+                StorageDtype::F16 => t.data.iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect(),
             };
             (n.clone(), t.shape.clone(), bytes)
         })
@@ -133,12 +113,7 @@ pub fn to_safetensors(state: &StateDict, dtype: StorageDtype) -> Result<Vec<u8>>
     };
     let views = buffers
         .iter()
-        .map(|(n, s, b)| {
-            Ok((
-                n.as_str(),
-                TensorView::new(st_dtype, s.clone(), b).map_err(st_err)?,
-            ))
-        })
+        .map(|(n, s, b)| Ok((n.as_str(), TensorView::new(st_dtype, s.clone(), b).map_err(st_err)?)))
         .collect::<Result<Vec<_>>>()?;
     safetensors::serialize(views, None).map_err(st_err)
 }
@@ -152,33 +127,16 @@ pub fn from_safetensors(bytes: &[u8]) -> Result<(StateDict, Vec<String>)> {
     for (name, view) in st.iter() {
         let d = view.data();
         let data: Vec<f32> = match view.dtype() {
-            Dtype::F32 => d
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
-            Dtype::F16 => d
-                .chunks_exact(2)
-                .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
-                .collect(),
-            Dtype::BF16 => d
-                .chunks_exact(2)
-                .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
-                .collect(),
-            Dtype::F64 => d
-                .chunks_exact(8)
-                .map(|c| {
-                    f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32
-                })
-                .collect(),
+            Dtype::F32 => d.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+            Dtype::F16 => d.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+            Dtype::BF16 => d.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+            Dtype::F64 => d.chunks_exact(8).map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32).collect(),
             _ => {
                 skipped.push(name.to_string());
                 continue;
             }
         };
-        out.insert(
-            name.to_string(),
-            ParamTensor::new(view.shape().to_vec(), data)?,
-        );
+        out.insert(name.to_string(), ParamTensor::new(view.shape().to_vec(), data)?);
     }
     Ok((out, skipped))
 }
@@ -207,8 +165,7 @@ pub fn save(
     };
     std::fs::write(weights, &bytes).map_err(|e| io_err(weights, e))?;
     let mpath = manifest_path(weights);
-    let json = serde_json::to_string_pretty(&manifest)
-        .map_err(|e| ModelError::Checkpoint(e.to_string()))?;
+    let json = serde_json::to_string_pretty(&manifest).map_err(|e| ModelError::Checkpoint(e.to_string()))?;
     std::fs::write(&mpath, json).map_err(|e| io_err(&mpath, e))?;
     Ok(manifest)
 }
@@ -224,8 +181,7 @@ pub fn load(weights: &Path) -> Result<(StateDict, Manifest)> {
 /// Loads weights and manifest from memory (a checkpoint embedded in the binary); `label`
 /// names it in errors. The same checks as [`load`].
 pub fn load_bytes(bytes: &[u8], manifest_json: &str, label: &str) -> Result<(StateDict, Manifest)> {
-    let manifest: Manifest = serde_json::from_str(manifest_json)
-        .map_err(|e| ModelError::Checkpoint(format!("{label}: {e}")))?;
+    let manifest: Manifest = serde_json::from_str(manifest_json).map_err(|e| ModelError::Checkpoint(format!("{label}: {e}")))?;
     if manifest.format_version != FORMAT_VERSION || manifest.model != MODEL_NAME {
         return Err(ModelError::Checkpoint(format!(
             "{label}: model {} format {}, this build reads {MODEL_NAME} format {FORMAT_VERSION}",
@@ -235,18 +191,12 @@ pub fn load_bytes(bytes: &[u8], manifest_json: &str, label: &str) -> Result<(Sta
     manifest.config.validate()?;
     let file_sha = hex(&Sha256::digest(bytes));
     if file_sha != manifest.file_sha256 {
-        return Err(ModelError::ChecksumMismatch {
-            expected: manifest.file_sha256.clone(),
-            found: file_sha,
-        });
+        return Err(ModelError::ChecksumMismatch { expected: manifest.file_sha256.clone(), found: file_sha });
     }
     let (state, _) = from_safetensors(bytes)?;
     let found = state.sha256();
     if found != manifest.weights_sha256 {
-        return Err(ModelError::ChecksumMismatch {
-            expected: manifest.weights_sha256.clone(),
-            found,
-        });
+        return Err(ModelError::ChecksumMismatch { expected: manifest.weights_sha256.clone(), found });
     }
     check_complete(&manifest.config, &state)?;
     Ok((state, manifest))
@@ -254,12 +204,9 @@ pub fn load_bytes(bytes: &[u8], manifest_json: &str, label: &str) -> Result<(Sta
 
 /// Checks that `state` holds exactly the parameters `config` needs, with their shapes.
 pub fn check_complete(config: &MultiGraspNetConfig, state: &StateDict) -> Result<()> {
-    let reference =
-        MultiGraspNet::from_state(config, state, &burn::tensor::Device::flex())?.state_dict()?;
+    let reference = MultiGraspNet::from_state(config, state, &burn::tensor::Device::flex())?.state_dict()?;
     if let Some(extra) = state.names().find(|n| reference.get(n).is_none()) {
-        return Err(ModelError::Checkpoint(format!(
-            "unexpected parameter `{extra}`"
-        )));
+        return Err(ModelError::Checkpoint(format!("unexpected parameter `{extra}`")));
     }
     Ok(())
 }
@@ -278,11 +225,7 @@ pub struct ImportReport {
 /// Converts a GSNet state dict (as saved by the Python snippet above) to this model's state
 /// dict: the backbone, ViewNet, crop and SWAD tensors are used as they are (same names and
 /// layout); the map predictor gains its vacuum row and the selector is initialised from `seed`.
-pub fn import_gsnet(
-    config: &MultiGraspNetConfig,
-    gsnet: &StateDict,
-    seed: u64,
-) -> Result<(StateDict, ImportReport)> {
+pub fn import_gsnet(config: &MultiGraspNetConfig, gsnet: &StateDict, seed: u64) -> Result<(StateDict, ImportReport)> {
     let mut src = gsnet.clone();
     let mut report = ImportReport::default();
     let c = config.backbone.out_channels;
@@ -298,14 +241,9 @@ pub fn import_gsnet(
             wd.extend_from_slice(&iw[gsnet_rows * c..]);
             let mut bd = b.data.clone();
             bd.push(ib[gsnet_rows]);
-            src.insert(
-                gw.clone(),
-                ParamTensor::new(vec![GRASPABLE_ROWS, c, 1], wd)?,
-            );
+            src.insert(gw.clone(), ParamTensor::new(vec![GRASPABLE_ROWS, c, 1], wd)?);
             src.insert(gb.clone(), ParamTensor::new(vec![GRASPABLE_ROWS], bd)?);
-            report
-                .initialised
-                .push(format!("{gw} row {gsnet_rows} (vacuum graspness)"));
+            report.initialised.push(format!("{gw} row {gsnet_rows} (vacuum graspness)"));
         }
     }
     let mut out = StateDict::new();
@@ -313,20 +251,10 @@ pub fn import_gsnet(
         match src.remove(name) {
             Some(v) => {
                 if !crate::state::shapes_compatible(&v.shape, &t.shape) {
-                    return Err(ModelError::ShapeMismatch {
-                        name: name.clone(),
-                        expected: t.shape.clone(),
-                        found: v.shape,
-                    });
+                    return Err(ModelError::ShapeMismatch { name: name.clone(), expected: t.shape.clone(), found: v.shape });
                 }
                 report.imported += 1;
-                out.insert(
-                    name.clone(),
-                    ParamTensor {
-                        shape: t.shape.clone(),
-                        data: v.data,
-                    },
-                );
+                out.insert(name.clone(), ParamTensor { shape: t.shape.clone(), data: v.data });
             }
             None => {
                 if !name.starts_with(SELECTOR_CONV) && !is_buffer(name) {
@@ -339,10 +267,6 @@ pub fn import_gsnet(
     }
     report.ignored = src.names().map(str::to_string).collect();
     // The result must build the network.
-    MultiGraspNet::init(
-        config,
-        &mut ParamSource::state(&out),
-        &burn::tensor::Device::flex(),
-    )?;
+    MultiGraspNet::init(config, &mut ParamSource::state(&out), &burn::tensor::Device::flex())?;
     Ok((out, report))
 }

@@ -72,10 +72,7 @@ impl BackboneConfig {
 
 impl Default for BackboneConfig {
     fn default() -> Self {
-        Self {
-            width_multiplier: 1.0,
-            out_channels: 512,
-        }
+        Self { width_multiplier: 1.0, out_channels: 512 }
     }
 }
 
@@ -95,12 +92,7 @@ pub struct CylinderConfig {
 
 impl Default for CylinderConfig {
     fn default() -> Self {
-        Self {
-            radius_m: 0.05,
-            hmin_m: -0.02,
-            hmax_m: 0.04,
-            num_samples: 16,
-        }
+        Self { radius_m: 0.05, hmin_m: -0.02, hmax_m: 0.04, num_samples: 16 }
     }
 }
 
@@ -118,11 +110,7 @@ pub struct SamplingConfig {
 
 impl Default for SamplingConfig {
     fn default() -> Self {
-        Self {
-            num_seeds: 1024,
-            parallel_threshold: 0.1,
-            vacuum_threshold: 0.1,
-        }
+        Self { num_seeds: 1024, parallel_threshold: 0.1, vacuum_threshold: 0.1 }
     }
 }
 
@@ -176,11 +164,7 @@ pub struct VacuumRefinerConfig {
 
 impl Default for VacuumRefinerConfig {
     fn default() -> Self {
-        Self {
-            normal_radius_m: 0.015,
-            normal_max_neighbours: 30,
-            normal_min_neighbours: 5,
-        }
+        Self { normal_radius_m: 0.015, normal_max_neighbours: 30, normal_min_neighbours: 5 }
     }
 }
 
@@ -213,10 +197,7 @@ impl Default for MultiGraspNetConfig {
 }
 
 fn invalid(field: &'static str, reason: impl Into<String>) -> ModelError {
-    ModelError::InvalidConfig {
-        field,
-        reason: reason.into(),
-    }
+    ModelError::InvalidConfig { field, reason: reason.into() }
 }
 
 impl MultiGraspNetConfig {
@@ -230,21 +211,10 @@ impl MultiGraspNetConfig {
     /// Checks every field; the modules assume a validated config.
     pub fn validate(&self) -> Result<()> {
         let pos = |field: &'static str, v: f32| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(invalid(
-                    field,
-                    format!("must be finite and positive, got {v}"),
-                ))
-            }
+            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(invalid(field, format!("must be finite and positive, got {v}"))) }
         };
         let nonzero = |field: &'static str, v: usize| {
-            if v > 0 {
-                Ok(())
-            } else {
-                Err(invalid(field, "must be at least 1"))
-            }
+            if v > 0 { Ok(()) } else { Err(invalid(field, "must be at least 1")) }
         };
         nonzero("num_points", self.num_points)?;
         pos("voxel_size_m", self.voxel_size_m)?;
@@ -255,10 +225,7 @@ impl MultiGraspNetConfig {
         nonzero("backbone.out_channels", self.backbone.out_channels)?;
         nonzero("sampling.num_seeds", self.sampling.num_seeds)?;
         for (field, t) in [
-            (
-                "sampling.parallel_threshold",
-                self.sampling.parallel_threshold,
-            ),
+            ("sampling.parallel_threshold", self.sampling.parallel_threshold),
             ("sampling.vacuum_threshold", self.sampling.vacuum_threshold),
         ] {
             if !(0.0..1.0).contains(&t) {
@@ -280,15 +247,9 @@ impl MultiGraspNetConfig {
             return Err(invalid("parallel.cylinder", "need hmin_m < 0 < hmax_m"));
         }
         pos("vacuum.normal_radius_m", self.vacuum.normal_radius_m)?;
-        nonzero(
-            "vacuum.normal_max_neighbours",
-            self.vacuum.normal_max_neighbours,
-        )?;
+        nonzero("vacuum.normal_max_neighbours", self.vacuum.normal_max_neighbours)?;
         if self.vacuum.normal_min_neighbours < 3 {
-            return Err(invalid(
-                "vacuum.normal_min_neighbours",
-                "a plane needs at least 3 points",
-            ));
+            return Err(invalid("vacuum.normal_min_neighbours", "a plane needs at least 3 points"));
         }
         Ok(())
     }
@@ -319,24 +280,14 @@ mod tests {
         let back: MultiGraspNetConfig = serde_json::from_str(&json).unwrap();
         assert_eq!(back, c);
         // Missing fields fall back to defaults.
-        let partial: MultiGraspNetConfig =
-            serde_json::from_str(r#"{"backbone":{"width_multiplier":0.5}}"#).unwrap();
+        let partial: MultiGraspNetConfig = serde_json::from_str(r#"{"backbone":{"width_multiplier":0.5}}"#).unwrap();
         assert_eq!(partial.backbone.planes(), [16, 32, 64, 128, 96, 96, 96, 96]);
     }
 
     #[test]
     fn rejects_bad_fields() {
-        let c = MultiGraspNetConfig {
-            voxel_size_m: 0.0,
-            ..Default::default()
-        };
-        assert!(matches!(
-            c.validate(),
-            Err(ModelError::InvalidConfig {
-                field: "voxel_size_m",
-                ..
-            })
-        ));
+        let c = MultiGraspNetConfig { voxel_size_m: 0.0, ..Default::default() };
+        assert!(matches!(c.validate(), Err(ModelError::InvalidConfig { field: "voxel_size_m", .. })));
         let mut c = MultiGraspNetConfig::default();
         c.parallel.cylinder.hmin_m = 0.01;
         assert!(c.validate().is_err());

@@ -8,12 +8,7 @@ use crate::config::ParallelRefinerConfig;
 /// Decodes one seed: `swad` holds `2·A·D` values, scores first (`a·D + d`), then widths.
 /// The best (angle, depth) bin by score gives angle `a·π/A`, depth `(d + 1)·step`, and width
 /// `margin · w / label_scale` clamped to `[0, max_width]`.
-pub fn decode_parallel(
-    cfg: &ParallelRefinerConfig,
-    center: Point3<f32>,
-    view: &Vector3<f32>,
-    swad: &[f32],
-) -> ParallelGrasp {
+pub fn decode_parallel(cfg: &ParallelRefinerConfig, center: Point3<f32>, view: &Vector3<f32>, swad: &[f32]) -> ParallelGrasp {
     let bins = cfg.num_angles * cfg.num_depths;
     let (scores, widths) = swad.split_at(bins);
     let mut best = 0;
@@ -25,8 +20,7 @@ pub fn decode_parallel(
     }
     let angle_bin = best / cfg.num_depths;
     let depth_bin = best % cfg.num_depths;
-    let width =
-        (cfg.width_margin * widths[best] / cfg.width_label_scale).clamp(0.0, cfg.max_width_m);
+    let width = (cfg.width_margin * widths[best] / cfg.width_label_scale).clamp(0.0, cfg.max_width_m);
     ParallelGrasp {
         center,
         approach: -view.normalize(),
@@ -61,15 +55,9 @@ mod tests {
         assert!((row[4 + 6] - -1.0).abs() < 1e-6);
         // Widths clamp to the gripper's range.
         swad[48 + 22] = 5.0;
-        assert_eq!(
-            decode_parallel(&cfg, Point3::origin(), &view, &swad).width,
-            cfg.max_width_m
-        );
+        assert_eq!(decode_parallel(&cfg, Point3::origin(), &view, &swad).width, cfg.max_width_m);
         swad[48 + 22] = -1.0;
-        assert_eq!(
-            decode_parallel(&cfg, Point3::origin(), &view, &swad).width,
-            0.0
-        );
+        assert_eq!(decode_parallel(&cfg, Point3::origin(), &view, &swad).width, 0.0);
     }
 
     #[test]

@@ -37,11 +37,7 @@ pub enum WeightsOrigin {
     /// Untrained: seeded random initialisation. Outputs are not meaningful grasps.
     RandomInit { seed: u64 },
     /// Loaded from a checkpoint.
-    Checkpoint {
-        path: String,
-        trained: bool,
-        source: String,
-    },
+    Checkpoint { path: String, trained: bool, source: String },
 }
 
 /// What the engine runs, for `GetModelInfo`.
@@ -94,20 +90,13 @@ pub enum BatchSchedule {
 
 impl InferenceEngine {
     /// An engine over a state dict.
-    pub fn new(
-        config: MultiGraspNetConfig,
-        state: StateDict,
-        origin: WeightsOrigin,
-        path: ComputePath,
-    ) -> Result<Self> {
+    pub fn new(config: MultiGraspNetConfig, state: StateDict, origin: WeightsOrigin, path: ComputePath) -> Result<Self> {
         config.validate()?;
         checkpoint::check_complete(&config, &state)?;
         let fast = FastNet::from_state(&config, &state)?;
         let burn = match path {
             ComputePath::Fast => None,
-            ComputePath::Burn(device) => {
-                Some((MultiGraspNet::from_state(&config, &state, &device)?, device))
-            }
+            ComputePath::Burn(device) => Some((MultiGraspNet::from_state(&config, &state, &device)?, device)),
         };
         let provenance = Provenance {
             model: checkpoint::MODEL_NAME.to_string(),
@@ -124,10 +113,7 @@ impl InferenceEngine {
                     .num_threads(1)
                     .thread_name(move |_| format!("mg-model-{i}"))
                     .build()
-                    .map_err(|e| ModelError::InvalidConfig {
-                        field: "threads",
-                        reason: format!("cannot start worker pool: {e}"),
-                    })
+                    .map_err(|e| ModelError::InvalidConfig { field: "threads", reason: format!("cannot start worker pool: {e}") })
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
@@ -151,28 +137,16 @@ impl InferenceEngine {
     /// Loads a checkpoint written by [`checkpoint::save`] (checksums verified).
     pub fn from_checkpoint(weights: &Path, path: ComputePath) -> Result<Self> {
         let (state, manifest): (StateDict, Manifest) = checkpoint::load(weights)?;
-        let origin = WeightsOrigin::Checkpoint {
-            path: weights.display().to_string(),
-            trained: manifest.trained,
-            source: manifest.source.clone(),
-        };
+        let origin =
+            WeightsOrigin::Checkpoint { path: weights.display().to_string(), trained: manifest.trained, source: manifest.source.clone() };
         Self::new(manifest.config, state, origin, path)
     }
 
     /// Loads a checkpoint held in memory (e.g. the default model embedded in the server
     /// binary); `label` is reported as its path.
-    pub fn from_checkpoint_bytes(
-        weights: &[u8],
-        manifest_json: &str,
-        label: &str,
-        path: ComputePath,
-    ) -> Result<Self> {
+    pub fn from_checkpoint_bytes(weights: &[u8], manifest_json: &str, label: &str, path: ComputePath) -> Result<Self> {
         let (state, manifest) = checkpoint::load_bytes(weights, manifest_json, label)?;
-        let origin = WeightsOrigin::Checkpoint {
-            path: label.to_string(),
-            trained: manifest.trained,
-            source: manifest.source.clone(),
-        };
+        let origin = WeightsOrigin::Checkpoint { path: label.to_string(), trained: manifest.trained, source: manifest.source.clone() };
         Self::new(manifest.config, state, origin, path)
     }
 
@@ -182,37 +156,22 @@ impl InferenceEngine {
     }
 
     /// [`Self::infer_batch`] with the wall time of each stage.
-    pub fn infer_batch_timed(
-        &self,
-        inputs: &[ModelInput<'_>],
-    ) -> Result<(Vec<ModelOutput>, StageTimes)> {
-        let frames: Vec<Vec<Point>> = inputs
-            .iter()
-            .map(|i| i.points.iter().map(|p| [p.x, p.y, p.z]).collect())
-            .collect();
+    pub fn infer_batch_timed(&self, inputs: &[ModelInput<'_>]) -> Result<(Vec<ModelOutput>, StageTimes)> {
+        let frames: Vec<Vec<Point>> = inputs.iter().map(|i| i.points.iter().map(|p| [p.x, p.y, p.z]).collect()).collect();
         for (frame, f) in frames.iter().enumerate() {
             if f.is_empty() {
-                return Err(ModelError::InvalidInput {
-                    frame,
-                    reason: "no points".into(),
-                });
+                return Err(ModelError::InvalidInput { frame, reason: "no points".into() });
             }
         }
         let refs: Vec<&[Point]> = frames.iter().map(Vec::as_slice).collect();
         let mut times = StageTimes::default();
         let out = match &self.burn {
-            None if self.schedule == BatchSchedule::FrameParallel
-                && refs.len() > 1
-                && self.workers.len() > 1 =>
-            {
+            None if self.schedule == BatchSchedule::FrameParallel && refs.len() > 1 && self.workers.len() > 1 => {
                 return self.frame_parallel(&refs);
             }
             None => pipeline::forward(&self.fast, &self.config, &self.views, &refs, &mut times)?,
             Some((model, device)) => {
-                let stages = BurnStages {
-                    model,
-                    device: device.clone(),
-                };
+                let stages = BurnStages { model, device: device.clone() };
                 pipeline::forward(&stages, &self.config, &self.views, &refs, &mut times)?
             }
         };
@@ -249,18 +208,8 @@ impl InferenceEngine {
                             let Some(frame) = frames.get(i) else { break };
                             let r = pool.install(|| {
                                 let mut t = StageTimes::default();
-                                pipeline::forward(
-                                    &self.fast,
-                                    &self.config,
-                                    &self.views,
-                                    &[frame],
-                                    &mut t,
-                                )
-                                .and_then(|mut o| {
-                                    o.pop()
-                                        .map(|o| (o, t))
-                                        .ok_or_else(|| ModelError::Tensor("empty forward".into()))
-                                })
+                                pipeline::forward(&self.fast, &self.config, &self.views, &[frame], &mut t)
+                                    .and_then(|mut o| o.pop().map(|o| (o, t)).ok_or_else(|| ModelError::Tensor("empty forward".into())))
                             });
                             done.push((i, r));
                         }
@@ -268,10 +217,7 @@ impl InferenceEngine {
                     })
                 })
                 .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().unwrap_or_default())
-                .collect()
+            handles.into_iter().map(|h| h.join().unwrap_or_default()).collect()
         });
         let mut slots: Vec<Option<ModelOutput>> = vec![None; frames.len()];
         let mut times = StageTimes::default();
@@ -283,12 +229,7 @@ impl InferenceEngine {
         let outputs = slots
             .into_iter()
             .enumerate()
-            .map(|(frame, o)| {
-                o.ok_or_else(|| ModelError::InvalidInput {
-                    frame,
-                    reason: "worker thread panicked".into(),
-                })
-            })
+            .map(|(frame, o)| o.ok_or_else(|| ModelError::InvalidInput { frame, reason: "worker thread panicked".into() }))
             .collect::<Result<Vec<_>>>()?;
         Ok((outputs, times))
     }
@@ -323,27 +264,14 @@ impl InferenceEngine {
     /// the backbone stages (stem, block1..block8 with their resampling convs, final), the
     /// point heads and the parallel refiner at the configured seed count. Also returns the
     /// voxel count of the frame.
-    pub fn flops_report(
-        &self,
-        points: &[nalgebra::Point3<f32>],
-    ) -> Result<(usize, Vec<(String, u64)>)> {
+    pub fn flops_report(&self, points: &[nalgebra::Point3<f32>]) -> Result<(usize, Vec<(String, u64)>)> {
         let pts: Vec<Point> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
         let batch = crate::geometry::PreparedBatch::new(&[&pts], self.config.voxel_size_m)?;
         let g = &batch.geometry;
-        let mut out: Vec<(String, u64)> = self
-            .fast
-            .backbone_macs(g)
-            .into_iter()
-            .map(|(n, m)| (format!("backbone.{n}"), 2 * m))
-            .collect();
-        let heads = g.level_sizes[0]
-            * self.config.backbone.out_channels
-            * (crate::heads::GRASPABLE_ROWS + crate::config::SELECTOR_CLASSES);
+        let mut out: Vec<(String, u64)> = self.fast.backbone_macs(g).into_iter().map(|(n, m)| (format!("backbone.{n}"), 2 * m)).collect();
+        let heads = g.level_sizes[0] * self.config.backbone.out_channels * (crate::heads::GRASPABLE_ROWS + crate::config::SELECTOR_CLASSES);
         out.push(("heads".to_string(), 2 * heads as u64));
-        out.push((
-            "parallel_refiner".to_string(),
-            2 * self.fast.refiner_macs(self.config.sampling.num_seeds),
-        ));
+        out.push(("parallel_refiner".to_string(), 2 * self.fast.refiner_macs(self.config.sampling.num_seeds)));
         Ok((g.level_sizes[0], out))
     }
 
@@ -362,11 +290,7 @@ pub fn parameter_count_by_module(state: &StateDict) -> Vec<(String, usize)> {
             continue;
         }
         let parts: Vec<&str> = name.split('.').collect();
-        let key = if parts[0] == "backbone" && parts.len() > 2 {
-            format!("{}.{}", parts[0], parts[1])
-        } else {
-            parts[0].to_string()
-        };
+        let key = if parts[0] == "backbone" && parts.len() > 2 { format!("{}.{}", parts[0], parts[1]) } else { parts[0].to_string() };
         match groups.iter_mut().find(|(k, _)| *k == key) {
             Some((_, n)) => *n += t.num_elements(),
             None => groups.push((key, t.num_elements())),

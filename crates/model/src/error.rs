@@ -19,11 +19,7 @@ pub enum ModelError {
     MissingParameter(String),
     /// A parameter has the wrong shape.
     #[error("parameter `{name}` has shape {found:?}, expected {expected:?}")]
-    ShapeMismatch {
-        name: String,
-        expected: Vec<usize>,
-        found: Vec<usize>,
-    },
+    ShapeMismatch { name: String, expected: Vec<usize>, found: Vec<usize> },
     /// A checkpoint file or manifest is malformed.
     #[error("checkpoint: {0}")]
     Checkpoint(String),

@@ -17,8 +17,7 @@ use rayon::prelude::*;
 
 use crate::backbone::{BackbonePlan, DOWN_NAMES, RESAMPLE_KERNEL, UP_NAMES};
 use crate::config::{
-    BLOCK_KERNEL, BN_EPSILON, CROP_MLP_WIDTH, GROUP_XYZ_CHANNELS, INPUT_CHANNELS,
-    MultiGraspNetConfig, SELECTOR_CLASSES, STEM_KERNEL,
+    BLOCK_KERNEL, BN_EPSILON, CROP_MLP_WIDTH, GROUP_XYZ_CHANNELS, INPUT_CHANNELS, MultiGraspNetConfig, SELECTOR_CLASSES, STEM_KERNEL,
 };
 use crate::error::Result;
 use crate::geometry::{PreparedBatch, SparseGeometry};
@@ -38,15 +37,7 @@ fn parallelism() -> Parallelism {
 }
 
 /// `dst (m×n) (+)= lhs (m×k) · rhs (k×n)`, all row-major and contiguous, on all rayon threads.
-pub fn gemm_into(
-    dst: &mut [f32],
-    lhs: &[f32],
-    rhs: &[f32],
-    m: usize,
-    k: usize,
-    n: usize,
-    accumulate: bool,
-) {
+pub fn gemm_into(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool) {
     gemm_with(dst, lhs, rhs, m, k, n, accumulate, parallelism())
 }
 
@@ -62,9 +53,7 @@ pub enum ConvStrategy {
 
 /// Splits the offsets into `groups` sets of about equal pair counts (largest first, greedy).
 fn balance_offsets(map: &KernelMap, groups: usize) -> Vec<Vec<usize>> {
-    let mut order: Vec<usize> = (0..map.volume())
-        .filter(|&k| !map.pairs(k).0.is_empty())
-        .collect();
+    let mut order: Vec<usize> = (0..map.volume()).filter(|&k| !map.pairs(k).0.is_empty()).collect();
     order.sort_by_key(|&k| std::cmp::Reverse(map.pairs(k).0.len()));
     let mut sets = vec![Vec::new(); groups];
     let mut load = vec![0usize; groups];
@@ -78,31 +67,16 @@ fn balance_offsets(map: &KernelMap, groups: usize) -> Vec<Vec<usize>> {
 
 fn add_inplace(m: &mut Mat, other: &Mat) {
     let w = ROWS_PER_TASK * m.cols.max(1);
-    m.data
-        .par_chunks_mut(w)
-        .zip(other.data.par_chunks(w))
-        .for_each(|(a, b)| {
-            for (x, y) in a.iter_mut().zip(b) {
-                *x += y;
-            }
-        });
+    m.data.par_chunks_mut(w).zip(other.data.par_chunks(w)).for_each(|(a, b)| {
+        for (x, y) in a.iter_mut().zip(b) {
+            *x += y;
+        }
+    });
 }
 
 #[allow(clippy::too_many_arguments)]
-fn gemm_with(
-    dst: &mut [f32],
-    lhs: &[f32],
-    rhs: &[f32],
-    m: usize,
-    k: usize,
-    n: usize,
-    accumulate: bool,
-    par: Parallelism,
-) {
-    assert!(
-        dst.len() >= m * n && lhs.len() >= m * k && rhs.len() >= k * n,
-        "gemm operand sizes"
-    );
+fn gemm_with(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool, par: Parallelism) {
+    assert!(dst.len() >= m * n && lhs.len() >= m * k && rhs.len() >= k * n, "gemm operand sizes");
     if m == 0 || n == 0 {
         return;
     }
@@ -152,30 +126,10 @@ pub struct FoldedConv {
 impl FoldedConv {
     /// Sparse kernel `{name}.kernel` (+ bias `{name}.bias` if `has_bias`), then the BN
     /// `{bn}.bn.*` if given.
-    fn sparse(
-        s: &StateDict,
-        name: &str,
-        volume: usize,
-        cin: usize,
-        cout: usize,
-        has_bias: bool,
-        bn: Option<&str>,
-    ) -> Result<Self> {
-        let weight = s
-            .fetch(&format!("{name}.kernel"), &[volume, cin, cout])?
-            .to_vec();
-        let bias = if has_bias {
-            s.fetch(&format!("{name}.bias"), &[1, cout])?.to_vec()
-        } else {
-            vec![0.0; cout]
-        };
-        let conv = Self {
-            volume,
-            cin,
-            cout,
-            weight,
-            bias,
-        };
+    fn sparse(s: &StateDict, name: &str, volume: usize, cin: usize, cout: usize, has_bias: bool, bn: Option<&str>) -> Result<Self> {
+        let weight = s.fetch(&format!("{name}.kernel"), &[volume, cin, cout])?.to_vec();
+        let bias = if has_bias { s.fetch(&format!("{name}.bias"), &[1, cout])?.to_vec() } else { vec![0.0; cout] };
+        let conv = Self { volume, cin, cout, weight, bias };
         match bn {
             Some(bn) => conv.fold_bn(s, bn),
             None => Ok(conv),
@@ -183,14 +137,7 @@ impl FoldedConv {
     }
 
     /// PyTorch 1×1 conv `{name}.weight` `[out, in, 1…]` (+ `{name}.bias`), then BN.
-    fn torch(
-        s: &StateDict,
-        name: &str,
-        cin: usize,
-        cout: usize,
-        has_bias: bool,
-        bn: Option<&str>,
-    ) -> Result<Self> {
+    fn torch(s: &StateDict, name: &str, cin: usize, cout: usize, has_bias: bool, bn: Option<&str>) -> Result<Self> {
         let w = s.fetch(&format!("{name}.weight"), &[cout, cin])?;
         let mut weight = vec![0.0; cin * cout];
         for o in 0..cout {
@@ -198,18 +145,8 @@ impl FoldedConv {
                 weight[i * cout + o] = w[o * cin + i];
             }
         }
-        let bias = if has_bias {
-            s.fetch(&format!("{name}.bias"), &[cout])?.to_vec()
-        } else {
-            vec![0.0; cout]
-        };
-        let conv = Self {
-            volume: 1,
-            cin,
-            cout,
-            weight,
-            bias,
-        };
+        let bias = if has_bias { s.fetch(&format!("{name}.bias"), &[cout])?.to_vec() } else { vec![0.0; cout] };
+        let conv = Self { volume: 1, cin, cout, weight, bias };
         match bn {
             Some(bn) => conv.fold_bn(s, bn),
             None => Ok(conv),
@@ -222,9 +159,7 @@ impl FoldedConv {
         let b = s.fetch(&format!("{bn}.bn.bias"), &[c])?;
         let m = s.fetch(&format!("{bn}.bn.running_mean"), &[c])?;
         let v = s.fetch(&format!("{bn}.bn.running_var"), &[c])?;
-        let scale: Vec<f32> = (0..c)
-            .map(|o| g[o] / (v[o] + BN_EPSILON as f32).sqrt())
-            .collect();
+        let scale: Vec<f32> = (0..c).map(|o| g[o] / (v[o] + BN_EPSILON as f32).sqrt()).collect();
         for row in self.weight.chunks_mut(c) {
             for (w, sc) in row.iter_mut().zip(&scale) {
                 *w *= sc;
@@ -290,20 +225,9 @@ impl FoldedConv {
     }
 
     /// `out += Σ_{k ∈ offsets} scatter(gather(x, in_k) · W_k, out_k)`, one GEMM per offset.
-    fn accumulate(
-        &self,
-        x: &Mat,
-        map: &KernelMap,
-        offsets: &[usize],
-        out: &mut Mat,
-        par: Parallelism,
-    ) {
+    fn accumulate(&self, x: &Mat, map: &KernelMap, offsets: &[usize], out: &mut Mat, par: Parallelism) {
         let cin = self.cin;
-        let max_pairs = offsets
-            .iter()
-            .map(|&k| map.pairs(k).0.len())
-            .max()
-            .unwrap_or(0);
+        let max_pairs = offsets.iter().map(|&k| map.pairs(k).0.len()).max().unwrap_or(0);
         let mut gathered = vec![0.0f32; max_pairs * cin];
         let mut product = vec![0.0f32; max_pairs * self.cout];
         let serial = matches!(par, Parallelism::None);
@@ -315,16 +239,7 @@ impl FoldedConv {
             }
             if map.num_in() == map.num_out() && is_identity(ins, outs, map.num_out()) {
                 // The centre offset of a submanifold map: GEMM straight into the output.
-                gemm_with(
-                    &mut out.data,
-                    &x.data,
-                    self.kernel(k),
-                    n,
-                    cin,
-                    self.cout,
-                    true,
-                    par,
-                );
+                gemm_with(&mut out.data, &x.data, self.kernel(k), n, cin, self.cout, true, par);
                 continue;
             }
             if serial {
@@ -332,25 +247,13 @@ impl FoldedConv {
                     d.copy_from_slice(x.row(r as usize));
                 }
             } else {
-                gathered[..n * cin]
-                    .par_chunks_mut(ROWS_PER_TASK * cin)
-                    .zip(ins.par_chunks(ROWS_PER_TASK))
-                    .for_each(|(dst, rows)| {
-                        for (d, &r) in dst.chunks_mut(cin).zip(rows) {
-                            d.copy_from_slice(x.row(r as usize));
-                        }
-                    });
+                gathered[..n * cin].par_chunks_mut(ROWS_PER_TASK * cin).zip(ins.par_chunks(ROWS_PER_TASK)).for_each(|(dst, rows)| {
+                    for (d, &r) in dst.chunks_mut(cin).zip(rows) {
+                        d.copy_from_slice(x.row(r as usize));
+                    }
+                });
             }
-            gemm_with(
-                &mut product,
-                &gathered,
-                self.kernel(k),
-                n,
-                cin,
-                self.cout,
-                false,
-                par,
-            );
+            gemm_with(&mut product, &gathered, self.kernel(k), n, cin, self.cout, false, par);
             if serial {
                 let c = self.cout;
                 for (src, &o) in product.chunks(c).zip(outs) {
@@ -369,36 +272,21 @@ impl FoldedConv {
         debug_assert_eq!(x.cols, self.cin);
         let mut out = Mat::zeros(x.rows, self.cout);
         fill_bias(&mut out, &self.bias);
-        gemm_into(
-            &mut out.data,
-            &x.data,
-            &self.weight,
-            x.rows,
-            self.cin,
-            self.cout,
-            true,
-        );
+        gemm_into(&mut out.data, &x.data, &self.weight, x.rows, self.cin, self.cout, true);
         out
     }
 }
 
 fn is_identity(ins: &[u32], outs: &[u32], n: usize) -> bool {
-    ins.len() == n
-        && ins
-            .iter()
-            .zip(outs)
-            .enumerate()
-            .all(|(j, (&i, &o))| i as usize == j && o as usize == j)
+    ins.len() == n && ins.iter().zip(outs).enumerate().all(|(j, (&i, &o))| i as usize == j && o as usize == j)
 }
 
 fn fill_bias(out: &mut Mat, bias: &[f32]) {
-    out.data
-        .par_chunks_mut(ROWS_PER_TASK * bias.len())
-        .for_each(|chunk| {
-            for row in chunk.chunks_mut(bias.len()) {
-                row.copy_from_slice(bias);
-            }
-        });
+    out.data.par_chunks_mut(ROWS_PER_TASK * bias.len()).for_each(|chunk| {
+        for row in chunk.chunks_mut(bias.len()) {
+            row.copy_from_slice(bias);
+        }
+    });
 }
 
 /// `out[outs[j]] += product[j]`; `outs` has no repeated row (one kernel offset).
@@ -406,22 +294,19 @@ fn scatter_add(out: &mut Mat, product: &[f32], outs: &[u32]) {
     let c = out.cols;
     let rows = out.rows;
     let base = SendPtr(out.data.as_mut_ptr());
-    product
-        .par_chunks(ROWS_PER_TASK * c)
-        .zip(outs.par_chunks(ROWS_PER_TASK))
-        .for_each(|(src, idx)| {
-            let base = &base;
-            for (s, &o) in src.chunks(c).zip(idx) {
-                let o = o as usize;
-                assert!(o < rows, "kernel map row out of range");
-                // SAFETY: `o < rows`, and rows are distinct within one offset, so no two
-                // tasks write the same row.
-                let dst = unsafe { std::slice::from_raw_parts_mut(base.0.add(o * c), c) };
-                for (d, v) in dst.iter_mut().zip(s) {
-                    *d += v;
-                }
+    product.par_chunks(ROWS_PER_TASK * c).zip(outs.par_chunks(ROWS_PER_TASK)).for_each(|(src, idx)| {
+        let base = &base;
+        for (s, &o) in src.chunks(c).zip(idx) {
+            let o = o as usize;
+            assert!(o < rows, "kernel map row out of range");
+            // SAFETY: `o < rows`, and rows are distinct within one offset, so no two
+            // tasks write the same row.
+            let dst = unsafe { std::slice::from_raw_parts_mut(base.0.add(o * c), c) };
+            for (d, v) in dst.iter_mut().zip(s) {
+                *d += v;
             }
-        });
+        }
+    });
 }
 
 struct SendPtr(*mut f32);
@@ -430,25 +315,20 @@ unsafe impl Sync for SendPtr {}
 unsafe impl Send for SendPtr {}
 
 fn relu_inplace(m: &mut Mat) {
-    m.data
-        .par_chunks_mut(ROWS_PER_TASK * m.cols.max(1))
-        .for_each(|c| {
-            for v in c {
-                *v = v.max(0.0);
-            }
-        });
+    m.data.par_chunks_mut(ROWS_PER_TASK * m.cols.max(1)).for_each(|c| {
+        for v in c {
+            *v = v.max(0.0);
+        }
+    });
 }
 
 fn add_relu_inplace(m: &mut Mat, other: &Mat) {
     let w = ROWS_PER_TASK * m.cols.max(1);
-    m.data
-        .par_chunks_mut(w)
-        .zip(other.data.par_chunks(w))
-        .for_each(|(a, b)| {
-            for (x, y) in a.iter_mut().zip(b) {
-                *x = (*x + y).max(0.0);
-            }
-        });
+    m.data.par_chunks_mut(w).zip(other.data.par_chunks(w)).for_each(|(a, b)| {
+        for (x, y) in a.iter_mut().zip(b) {
+            *x = (*x + y).max(0.0);
+        }
+    });
 }
 
 /// Channel concatenation `[a | b]`.
@@ -474,24 +354,8 @@ impl FastBlock {
     fn load(s: &StateDict, prefix: &str, cin: usize, cout: usize) -> Result<Self> {
         let kv = (BLOCK_KERNEL as usize).pow(3);
         Ok(Self {
-            conv1: FoldedConv::sparse(
-                s,
-                &format!("{prefix}.conv1"),
-                kv,
-                cin,
-                cout,
-                false,
-                Some(&format!("{prefix}.norm1")),
-            )?,
-            conv2: FoldedConv::sparse(
-                s,
-                &format!("{prefix}.conv2"),
-                kv,
-                cout,
-                cout,
-                false,
-                Some(&format!("{prefix}.norm2")),
-            )?,
+            conv1: FoldedConv::sparse(s, &format!("{prefix}.conv1"), kv, cin, cout, false, Some(&format!("{prefix}.norm1")))?,
+            conv2: FoldedConv::sparse(s, &format!("{prefix}.conv2"), kv, cout, cout, false, Some(&format!("{prefix}.norm2")))?,
             downsample: if cin != cout {
                 Some(FoldedConv::sparse(
                     s,
@@ -520,12 +384,7 @@ impl FastBlock {
     }
 
     fn macs(&self, sub: &KernelMap, rows: usize) -> u64 {
-        self.conv1.macs(sub)
-            + self.conv2.macs(sub)
-            + self
-                .downsample
-                .as_ref()
-                .map_or(0, |d| (rows * d.cin * d.cout) as u64)
+        self.conv1.macs(sub) + self.conv2.macs(sub) + self.downsample.as_ref().map_or(0, |d| (rows * d.cin * d.cout) as u64)
     }
 }
 
@@ -557,57 +416,24 @@ impl FastNet {
         cfg.validate()?;
         let plan = BackbonePlan::new(&cfg.backbone);
         let b = |n: &str| format!("backbone.{n}");
-        let stem = FoldedConv::sparse(
-            s,
-            &b("conv0p1s1"),
-            (STEM_KERNEL as usize).pow(3),
-            INPUT_CHANNELS,
-            plan.init_dim,
-            false,
-            Some(&b("bn0")),
-        )?;
+        let stem =
+            FoldedConv::sparse(s, &b("conv0p1s1"), (STEM_KERNEL as usize).pow(3), INPUT_CHANNELS, plan.init_dim, false, Some(&b("bn0")))?;
         let resample = (RESAMPLE_KERNEL as usize).pow(3);
         let mut down = Vec::new();
         let mut encoder = Vec::new();
         for (i, (conv, bn)) in DOWN_NAMES.iter().enumerate() {
             let c = plan.down_channels(i);
-            down.push(FoldedConv::sparse(
-                s,
-                &b(conv),
-                resample,
-                c,
-                c,
-                false,
-                Some(&b(bn)),
-            )?);
+            down.push(FoldedConv::sparse(s, &b(conv), resample, c, c, false, Some(&b(bn)))?);
             let (bi, bo) = plan.encoder_block(i);
-            encoder.push(FastBlock::load(
-                s,
-                &b(&format!("block{}.0", i + 1)),
-                bi,
-                bo,
-            )?);
+            encoder.push(FastBlock::load(s, &b(&format!("block{}.0", i + 1)), bi, bo)?);
         }
         let mut up = Vec::new();
         let mut decoder = Vec::new();
         for (j, (conv, bn)) in UP_NAMES.iter().enumerate() {
             let (ci, co) = plan.up_conv(j);
-            up.push(FoldedConv::sparse(
-                s,
-                &b(conv),
-                resample,
-                ci,
-                co,
-                false,
-                Some(&b(bn)),
-            )?);
+            up.push(FoldedConv::sparse(s, &b(conv), resample, ci, co, false, Some(&b(bn)))?);
             let (bi, bo) = plan.decoder_block(j);
-            decoder.push(FastBlock::load(
-                s,
-                &b(&format!("block{}.0", j + 5)),
-                bi,
-                bo,
-            )?);
+            decoder.push(FastBlock::load(s, &b(&format!("block{}.0", j + 5)), bi, bo)?);
         }
         let c = cfg.backbone.out_channels;
         let final_conv = FoldedConv::sparse(s, &b("final"), 1, plan.final_in(), c, true, None)?;
@@ -616,23 +442,12 @@ impl FastNet {
         let sel = FoldedConv::torch(s, SELECTOR_CONV, c, SELECTOR_CLASSES, true, None)?;
         let heads = hstack(&g, &sel);
 
-        let crop0 = FoldedConv::torch(
-            s,
-            "crop.mlps.layer0.conv",
-            GROUP_XYZ_CHANNELS + c,
-            CROP_MLP_WIDTH,
-            false,
-            Some("crop.mlps.layer0.bn"),
-        )?;
+        let crop0 =
+            FoldedConv::torch(s, "crop.mlps.layer0.conv", GROUP_XYZ_CHANNELS + c, CROP_MLP_WIDTH, false, Some("crop.mlps.layer0.bn"))?;
         let split = GROUP_XYZ_CHANNELS * CROP_MLP_WIDTH;
         let crop0_xyz = crop0.weight[..split].to_vec();
-        let crop0_feat = FoldedConv {
-            volume: 1,
-            cin: c,
-            cout: CROP_MLP_WIDTH,
-            weight: crop0.weight[split..].to_vec(),
-            bias: crop0.bias.clone(),
-        };
+        let crop0_feat =
+            FoldedConv { volume: 1, cin: c, cout: CROP_MLP_WIDTH, weight: crop0.weight[split..].to_vec(), bias: crop0.bias.clone() };
         Ok(Self {
             stem,
             down,
@@ -642,33 +457,12 @@ impl FastNet {
             final_conv,
             heads,
             rotation1: FoldedConv::torch(s, "rotation.conv1", c, c, true, None)?,
-            rotation2: FoldedConv::torch(
-                s,
-                "rotation.conv2",
-                c,
-                cfg.parallel.num_views,
-                true,
-                None,
-            )?,
+            rotation2: FoldedConv::torch(s, "rotation.conv2", c, cfg.parallel.num_views, true, None)?,
             crop0_xyz,
             crop0_feat,
-            crop1: FoldedConv::torch(
-                s,
-                "crop.mlps.layer1.conv",
-                CROP_MLP_WIDTH,
-                CROP_MLP_WIDTH,
-                false,
-                Some("crop.mlps.layer1.bn"),
-            )?,
+            crop1: FoldedConv::torch(s, "crop.mlps.layer1.conv", CROP_MLP_WIDTH, CROP_MLP_WIDTH, false, Some("crop.mlps.layer1.bn"))?,
             swad1: FoldedConv::torch(s, "swad.conv1", CROP_MLP_WIDTH, CROP_MLP_WIDTH, true, None)?,
-            swad2: FoldedConv::torch(
-                s,
-                "swad.conv_swad",
-                CROP_MLP_WIDTH,
-                cfg.swad_outputs(),
-                true,
-                None,
-            )?,
+            swad2: FoldedConv::torch(s, "swad.conv_swad", CROP_MLP_WIDTH, cfg.swad_outputs(), true, None)?,
             num_samples: cfg.parallel.cylinder.num_samples,
         })
     }
@@ -688,11 +482,7 @@ impl FastNet {
             times.push((name, (now - clock).as_secs_f64() * 1e3));
             clock = now;
         };
-        let ones = Mat::from_vec(
-            g.level_sizes[0],
-            INPUT_CHANNELS,
-            vec![1.0; g.level_sizes[0] * INPUT_CHANNELS],
-        );
+        let ones = Mat::from_vec(g.level_sizes[0], INPUT_CHANNELS, vec![1.0; g.level_sizes[0] * INPUT_CHANNELS]);
         let mut h = self.stem.sparse_forward(&ones, &g.stem);
         relu_inplace(&mut h);
         let mut skips = vec![h.clone()];
@@ -724,21 +514,16 @@ impl FastNet {
     pub fn backbone_macs(&self, g: &SparseGeometry) -> Vec<(String, u64)> {
         let mut out = vec![("stem".to_string(), self.stem.macs(&g.stem))];
         for i in 0..4 {
-            let m = self.down[i].macs(&g.down[i])
-                + self.encoder[i].macs(&g.sub[i + 1], g.level_sizes[i + 1]);
+            let m = self.down[i].macs(&g.down[i]) + self.encoder[i].macs(&g.sub[i + 1], g.level_sizes[i + 1]);
             out.push((format!("block{}", i + 1), m));
         }
         for j in 0..4 {
             let level = 3 - j;
-            let m = self.up[j].macs(&g.up[level])
-                + self.decoder[j].macs(&g.sub[level], g.level_sizes[level]);
+            let m = self.up[j].macs(&g.up[level]) + self.decoder[j].macs(&g.sub[level], g.level_sizes[level]);
             out.push((format!("block{}", j + 5), m));
         }
         let f = &self.final_conv;
-        out.push((
-            "final".to_string(),
-            (g.level_sizes[0] * f.cin * f.cout) as u64,
-        ));
+        out.push(("final".to_string(), (g.level_sizes[0] * f.cin * f.cout) as u64));
         out
     }
 
@@ -747,8 +532,7 @@ impl FastNet {
         let per_seed = self.rotation1.cin * self.rotation1.cout
             + self.rotation2.cin * self.rotation2.cout
             + self.crop0_feat.cin * self.crop0_feat.cout
-            + self.num_samples
-                * (GROUP_XYZ_CHANNELS * CROP_MLP_WIDTH + self.crop1.cin * self.crop1.cout)
+            + self.num_samples * (GROUP_XYZ_CHANNELS * CROP_MLP_WIDTH + self.crop1.cin * self.crop1.cout)
             + self.swad1.cin * self.swad1.cout
             + self.swad2.cin * self.swad2.cout;
         (seeds * per_seed) as u64
@@ -765,13 +549,7 @@ fn hstack(a: &FoldedConv, b: &FoldedConv) -> FoldedConv {
     }
     let mut bias = a.bias.clone();
     bias.extend_from_slice(&b.bias);
-    FoldedConv {
-        volume: 1,
-        cin: a.cin,
-        cout,
-        weight,
-        bias,
-    }
+    FoldedConv { volume: 1, cin: a.cin, cout, weight, bias }
 }
 
 fn split_cols(m: &Mat, at: usize) -> (Mat, Mat) {
@@ -782,10 +560,7 @@ fn split_cols(m: &Mat, at: usize) -> (Mat, Mat) {
         a.extend_from_slice(&row[..at]);
         b.extend_from_slice(&row[at..]);
     }
-    (
-        Mat::from_vec(m.rows, at, a),
-        Mat::from_vec(m.rows, m.cols - at, b),
-    )
+    (Mat::from_vec(m.rows, at, a), Mat::from_vec(m.rows, m.cols - at, b))
 }
 
 impl NetStages for FastNet {
@@ -794,10 +569,7 @@ impl NetStages for FastNet {
     }
 
     fn point_heads(&self, features: &Mat) -> Result<(Mat, Mat)> {
-        Ok(split_cols(
-            &self.heads.dense_forward(features),
-            GRASPABLE_ROWS,
-        ))
+        Ok(split_cols(&self.heads.dense_forward(features), GRASPABLE_ROWS))
     }
 
     fn approach(&self, seed_features: &Mat) -> Result<(Mat, Mat)> {
@@ -817,41 +589,37 @@ impl NetStages for FastNet {
         // (CROP_TILE_SEEDS · samples rows) stay in cache instead of three passes over
         // `seeds · samples · 256` floats; max(relu(v)) = max(0, max(v)), so the pool starts at 0.
         let mut pooled = Mat::zeros(seeds, w);
-        pooled
-            .data
-            .par_chunks_mut(CROP_TILE_SEEDS * w)
-            .enumerate()
-            .for_each(|(t, out)| {
-                let first_slot = t * CROP_TILE_SEEDS * ns;
-                let rows = out.len() / w * ns;
-                let mut h = vec![0.0f32; rows * w];
-                for (r, row) in h.chunks_mut(w).enumerate() {
-                    let slot = first_slot + r;
-                    row.copy_from_slice(per_seed.row(groups.members[slot] as usize));
-                    let xyz = groups.local_xyz[slot];
-                    for (a, &x) in xyz.iter().enumerate() {
-                        let wr = &self.crop0_xyz[a * w..(a + 1) * w];
-                        for (v, &wv) in row.iter_mut().zip(wr) {
-                            *v += x * wv;
-                        }
-                    }
-                    for v in row.iter_mut() {
-                        *v = v.max(0.0);
+        pooled.data.par_chunks_mut(CROP_TILE_SEEDS * w).enumerate().for_each(|(t, out)| {
+            let first_slot = t * CROP_TILE_SEEDS * ns;
+            let rows = out.len() / w * ns;
+            let mut h = vec![0.0f32; rows * w];
+            for (r, row) in h.chunks_mut(w).enumerate() {
+                let slot = first_slot + r;
+                row.copy_from_slice(per_seed.row(groups.members[slot] as usize));
+                let xyz = groups.local_xyz[slot];
+                for (a, &x) in xyz.iter().enumerate() {
+                    let wr = &self.crop0_xyz[a * w..(a + 1) * w];
+                    for (v, &wv) in row.iter_mut().zip(wr) {
+                        *v += x * wv;
                     }
                 }
-                let mut y = vec![0.0f32; rows * w];
-                for row in y.chunks_mut(w) {
-                    row.copy_from_slice(&self.crop1.bias);
+                for v in row.iter_mut() {
+                    *v = v.max(0.0);
                 }
-                gemm_with(&mut y, &h, &self.crop1.weight, rows, w, w, true, Parallelism::None);
-                for (seed_out, samples) in out.chunks_mut(w).zip(y.chunks(ns * w)) {
-                    for sample in samples.chunks(w) {
-                        for (o, &v) in seed_out.iter_mut().zip(sample) {
-                            *o = o.max(v);
-                        }
+            }
+            let mut y = vec![0.0f32; rows * w];
+            for row in y.chunks_mut(w) {
+                row.copy_from_slice(&self.crop1.bias);
+            }
+            gemm_with(&mut y, &h, &self.crop1.weight, rows, w, w, true, Parallelism::None);
+            for (seed_out, samples) in out.chunks_mut(w).zip(y.chunks(ns * w)) {
+                for sample in samples.chunks(w) {
+                    for (o, &v) in seed_out.iter_mut().zip(sample) {
+                        *o = o.max(v);
                     }
                 }
-            });
+            }
+        });
         let mut x = self.swad1.dense_forward(&pooled);
         relu_inplace(&mut x);
         Ok(self.swad2.dense_forward(&x))

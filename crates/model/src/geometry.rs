@@ -44,21 +44,12 @@ impl SparseGeometry {
             up.push(m.transposed());
             down.push(m.clone());
         }
-        Ok(Self {
-            level_sizes,
-            stem,
-            sub,
-            down,
-            up,
-        })
+        Ok(Self { level_sizes, stem, sub, down, up })
     }
 }
 
 fn missing(what: &str, l: usize) -> ModelError {
-    ModelError::InvalidConfig {
-        field: "backbone",
-        reason: format!("coordinate pyramid lacks {what} {l}"),
-    }
+    ModelError::InvalidConfig { field: "backbone", reason: format!("coordinate pyramid lacks {what} {l}") }
 }
 
 /// The frames of one forward, voxelised together (frame `b` is batch index `b`).
@@ -77,16 +68,10 @@ impl PreparedBatch {
     pub fn new(frames: &[&[Point]], voxel_size_m: f32) -> Result<Self> {
         for (frame, f) in frames.iter().enumerate() {
             if f.is_empty() {
-                return Err(ModelError::InvalidInput {
-                    frame,
-                    reason: "no points".into(),
-                });
+                return Err(ModelError::InvalidInput { frame, reason: "no points".into() });
             }
             if let Some(i) = f.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
-                return Err(ModelError::InvalidInput {
-                    frame,
-                    reason: format!("point {i} is not finite"),
-                });
+                return Err(ModelError::InvalidInput { frame, reason: format!("point {i} is not finite") });
             }
         }
         let voxels = Voxelization::batched(frames, voxel_size_m)?;
@@ -97,12 +82,7 @@ impl PreparedBatch {
             points.extend_from_slice(f);
             frame_offsets.push(points.len());
         }
-        Ok(Self {
-            points,
-            frame_offsets,
-            voxels,
-            geometry,
-        })
+        Ok(Self { points, frame_offsets, voxels, geometry })
     }
 
     pub fn num_frames(&self) -> usize {

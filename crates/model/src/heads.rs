@@ -35,24 +35,8 @@ pub struct PointHeads {
 impl PointHeads {
     pub fn init(feature_dim: usize, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
         Ok(Self {
-            graspable: Pointwise::init(
-                feature_dim,
-                GRASPABLE_ROWS,
-                true,
-                1,
-                GRASPABLE_CONV,
-                src,
-                device,
-            )?,
-            selector: Pointwise::init(
-                feature_dim,
-                SELECTOR_CLASSES,
-                true,
-                1,
-                SELECTOR_CONV,
-                src,
-                device,
-            )?,
+            graspable: Pointwise::init(feature_dim, GRASPABLE_ROWS, true, 1, GRASPABLE_CONV, src, device)?,
+            selector: Pointwise::init(feature_dim, SELECTOR_CLASSES, true, 1, SELECTOR_CONV, src, device)?,
         })
     }
 
@@ -85,11 +69,7 @@ pub fn decode_point(graspable: &[f32], selector: &[f32]) -> PointMaps {
     // Two-class softmax = sigmoid of the logit difference.
     let objectness = sigmoid(graspable[ROW_OBJECTNESS_OBJ] - graspable[ROW_OBJECTNESS_BG]);
     let m = selector.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let e = [
-        (selector[0] - m).exp(),
-        (selector[1] - m).exp(),
-        (selector[2] - m).exp(),
-    ];
+    let e = [(selector[0] - m).exp(), (selector[1] - m).exp(), (selector[2] - m).exp()];
     let s = e[0] + e[1] + e[2];
     PointMaps {
         objectness,

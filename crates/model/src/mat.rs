@@ -10,11 +10,7 @@ pub struct Mat {
 
 impl Mat {
     pub fn zeros(rows: usize, cols: usize) -> Self {
-        Self {
-            rows,
-            cols,
-            data: vec![0.0; rows * cols],
-        }
+        Self { rows, cols, data: vec![0.0; rows * cols] }
     }
 
     /// Wraps data; `data.len()` must be `rows · cols` (an internal invariant of every caller).
@@ -43,10 +39,6 @@ impl Mat {
     /// Largest absolute difference to another matrix of the same shape.
     pub fn max_abs_diff(&self, other: &Mat) -> f32 {
         debug_assert_eq!((self.rows, self.cols), (other.rows, other.cols));
-        self.data
-            .iter()
-            .zip(&other.data)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max)
+        self.data.iter().zip(&other.data).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max)
     }
 }

@@ -24,11 +24,7 @@ pub struct MultiGraspNet {
 
 impl MultiGraspNet {
     /// Builds the network with parameters from `src` (random or a state dict).
-    pub fn init(
-        cfg: &MultiGraspNetConfig,
-        src: &mut ParamSource<'_>,
-        device: &Device,
-    ) -> Result<Self> {
+    pub fn init(cfg: &MultiGraspNetConfig, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
         cfg.validate()?;
         Ok(Self {
             backbone: MinkUNet14D::init(&cfg.backbone, "backbone", src, device)?,
@@ -43,11 +39,7 @@ impl MultiGraspNet {
     }
 
     /// Loads from a state dict in GSNet naming.
-    pub fn from_state(
-        cfg: &MultiGraspNetConfig,
-        state: &StateDict,
-        device: &Device,
-    ) -> Result<Self> {
+    pub fn from_state(cfg: &MultiGraspNetConfig, state: &StateDict, device: &Device) -> Result<Self> {
         Self::init(cfg, &mut ParamSource::state(state), device)
     }
 
@@ -70,12 +62,7 @@ impl MultiGraspNet {
 }
 
 /// CloudCrop's grouped input `[xyz | seed_features[members]]`, differentiable in the features.
-pub fn group_input(
-    seed_features: Tensor<2>,
-    local_xyz: Tensor<2>,
-    members: &[u32],
-    device: &Device,
-) -> Tensor<2> {
+pub fn group_input(seed_features: Tensor<2>, local_xyz: Tensor<2>, members: &[u32], device: &Device) -> Tensor<2> {
     let gathered = seed_features.select(0, indices(members, device));
     Tensor::cat(vec![local_xyz, gathered], 1)
 }
@@ -108,11 +95,7 @@ impl NetStages for BurnStages<'_> {
     }
 
     fn approach(&self, seed_features: &Mat) -> Result<(Mat, Mat)> {
-        let (v, r) = self
-            .model
-            .refiner
-            .rotation
-            .forward(self.upload(seed_features));
+        let (v, r) = self.model.refiner.rotation.forward(self.upload(seed_features));
         Ok((to_mat(v)?, to_mat(r)?))
     }
 
@@ -120,17 +103,7 @@ impl NetStages for BurnStages<'_> {
         let r = &self.model.refiner;
         let feats = self.upload(&groups.seed_features);
         let xyz: Vec<f32> = groups.local_xyz.iter().flatten().copied().collect();
-        let xyz = matrix(
-            xyz,
-            groups.local_xyz.len(),
-            GROUP_XYZ_CHANNELS,
-            &self.device,
-        );
-        to_mat(
-            r.swad.forward(
-                r.crop
-                    .forward(group_input(feats, xyz, &groups.members, &self.device)),
-            ),
-        )
+        let xyz = matrix(xyz, groups.local_xyz.len(), GROUP_XYZ_CHANNELS, &self.device);
+        to_mat(r.swad.forward(r.crop.forward(group_input(feats, xyz, &groups.members, &self.device))))
     }
 }

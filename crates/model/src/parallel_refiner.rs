@@ -24,12 +24,7 @@ pub struct ApproachNet {
 }
 
 impl ApproachNet {
-    pub fn init(
-        c: usize,
-        views: usize,
-        src: &mut ParamSource<'_>,
-        device: &Device,
-    ) -> Result<Self> {
+    pub fn init(c: usize, views: usize, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
         Ok(Self {
             conv1: Pointwise::init(c, c, true, 1, "rotation.conv1", src, device)?,
             conv2: Pointwise::init(c, views, true, 1, "rotation.conv2", src, device)?,
@@ -56,13 +51,7 @@ pub struct MlpLayer {
 }
 
 impl MlpLayer {
-    fn init(
-        cin: usize,
-        cout: usize,
-        prefix: &str,
-        src: &mut ParamSource<'_>,
-        device: &Device,
-    ) -> Result<Self> {
+    fn init(cin: usize, cout: usize, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
         Ok(Self {
             conv: Pointwise::init(cin, cout, false, 2, &format!("{prefix}.conv"), src, device)?,
             bn: SparseBatchNorm::init(cout, &format!("{prefix}.bn"), src, device)?,
@@ -88,27 +77,10 @@ pub struct CloudCrop {
 }
 
 impl CloudCrop {
-    pub fn init(
-        c: usize,
-        num_samples: usize,
-        src: &mut ParamSource<'_>,
-        device: &Device,
-    ) -> Result<Self> {
+    pub fn init(c: usize, num_samples: usize, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
         Ok(Self {
-            layer0: MlpLayer::init(
-                GROUP_XYZ_CHANNELS + c,
-                CROP_MLP_WIDTH,
-                "crop.mlps.layer0",
-                src,
-                device,
-            )?,
-            layer1: MlpLayer::init(
-                CROP_MLP_WIDTH,
-                CROP_MLP_WIDTH,
-                "crop.mlps.layer1",
-                src,
-                device,
-            )?,
+            layer0: MlpLayer::init(GROUP_XYZ_CHANNELS + c, CROP_MLP_WIDTH, "crop.mlps.layer0", src, device)?,
+            layer1: MlpLayer::init(CROP_MLP_WIDTH, CROP_MLP_WIDTH, "crop.mlps.layer1", src, device)?,
             num_samples,
         })
     }
@@ -118,9 +90,7 @@ impl CloudCrop {
         let h = self.layer1.forward(self.layer0.forward(grouped));
         let [rows, c] = h.dims();
         let seeds = rows / self.num_samples;
-        h.reshape([seeds, self.num_samples, c])
-            .max_dim(1)
-            .reshape([seeds, c])
+        h.reshape([seeds, self.num_samples, c]).max_dim(1).reshape([seeds, c])
     }
 
     pub fn export(&self, out: &mut StateDict) -> Result<()> {
@@ -140,24 +110,8 @@ pub struct SwadNet {
 impl SwadNet {
     pub fn init(outputs: usize, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
         Ok(Self {
-            conv1: Pointwise::init(
-                CROP_MLP_WIDTH,
-                CROP_MLP_WIDTH,
-                true,
-                1,
-                "swad.conv1",
-                src,
-                device,
-            )?,
-            conv_swad: Pointwise::init(
-                CROP_MLP_WIDTH,
-                outputs,
-                true,
-                1,
-                "swad.conv_swad",
-                src,
-                device,
-            )?,
+            conv1: Pointwise::init(CROP_MLP_WIDTH, CROP_MLP_WIDTH, true, 1, "swad.conv1", src, device)?,
+            conv_swad: Pointwise::init(CROP_MLP_WIDTH, outputs, true, 1, "swad.conv_swad", src, device)?,
         })
     }
 
@@ -180,11 +134,7 @@ pub struct ParallelRefiner {
 }
 
 impl ParallelRefiner {
-    pub fn init(
-        cfg: &MultiGraspNetConfig,
-        src: &mut ParamSource<'_>,
-        device: &Device,
-    ) -> Result<Self> {
+    pub fn init(cfg: &MultiGraspNetConfig, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
         let c = cfg.backbone.out_channels;
         Ok(Self {
             rotation: ApproachNet::init(c, cfg.parallel.num_views, src, device)?,

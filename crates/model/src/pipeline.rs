@@ -7,9 +7,7 @@ use multigrasp_geometry::Point;
 use multigrasp_geometry::cylinder::{CylinderGroups, CylinderQuery, cylinder_query};
 use multigrasp_geometry::grasp::VacuumGrasp;
 use multigrasp_geometry::neighbors::KdTree;
-use multigrasp_geometry::normals::{
-    NeighbourhoodSearch, NormalConfig, NormalQuality, estimate_normals_at,
-};
+use multigrasp_geometry::normals::{NeighbourhoodSearch, NormalConfig, NormalQuality, estimate_normals_at};
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
@@ -104,20 +102,10 @@ pub fn first_argmax(values: &[f32]) -> usize {
 /// CloudCrop's grouping of one frame's seeds: a cylinder along each seed's view (`views[top]`),
 /// filled from the frame's seeds themselves as GSNet does (`grouper(seed_xyz, seed_xyz, …)`),
 /// local coordinates normalised by the radius. Shared by inference and training.
-pub fn group_seeds(
-    seed_pts: &[Point],
-    views: &[Vector3<f32>],
-    top: &[usize],
-    cyl: &CylinderConfig,
-) -> Result<CylinderGroups> {
+pub fn group_seeds(seed_pts: &[Point], views: &[Vector3<f32>], top: &[usize], cyl: &CylinderConfig) -> Result<CylinderGroups> {
     let rotations: Vec<Matrix3<f32>> = top.iter().map(|&v| view_rotation(&views[v])).collect();
-    let query = CylinderQuery {
-        radius_m: cyl.radius_m,
-        hmin_m: cyl.hmin_m,
-        hmax_m: cyl.hmax_m,
-        num_samples: cyl.num_samples,
-        normalize_xyz: true,
-    };
+    let query =
+        CylinderQuery { radius_m: cyl.radius_m, hmin_m: cyl.hmin_m, hmax_m: cyl.hmax_m, num_samples: cyl.num_samples, normalize_xyz: true };
     let tree = KdTree::new(seed_pts)?;
     Ok(cylinder_query(seed_pts, &tree, seed_pts, &rotations, &query)?)
 }
@@ -143,16 +131,11 @@ pub fn forward(
 
     let t = std::time::Instant::now();
     let (graspable, selector) = net.point_heads(&voxel_features)?;
-    let voxel_maps: Vec<PointMaps> = (0..graspable.rows)
-        .map(|v| decode_point(graspable.row(v), selector.row(v)))
-        .collect();
+    let voxel_maps: Vec<PointMaps> = (0..graspable.rows).map(|v| decode_point(graspable.row(v), selector.row(v))).collect();
     let p2v = batch.voxels.point_to_voxel();
     let mut outputs: Vec<ModelOutput> = (0..batch.num_frames())
         .map(|b| {
-            let maps: Vec<&PointMaps> = batch
-                .frame_range(b)
-                .map(|i| &voxel_maps[p2v[i] as usize])
-                .collect();
+            let maps: Vec<&PointMaps> = batch.frame_range(b).map(|i| &voxel_maps[p2v[i] as usize]).collect();
             ModelOutput {
                 objectness: maps.iter().map(|m| m.objectness).collect(),
                 parallel_graspness: maps.iter().map(|m| m.parallel_graspness).collect(),
@@ -172,18 +155,8 @@ pub fn forward(
         .enumerate()
         .map(|(b, out)| {
             let pts = &batch.points[batch.frame_range(b)];
-            let sp: Vec<f32> = out
-                .objectness
-                .iter()
-                .zip(&out.parallel_graspness)
-                .map(|(o, g)| o * g)
-                .collect();
-            let sv: Vec<f32> = out
-                .objectness
-                .iter()
-                .zip(&out.vacuum_graspness)
-                .map(|(o, g)| o * g)
-                .collect();
+            let sp: Vec<f32> = out.objectness.iter().zip(&out.parallel_graspness).map(|(o, g)| o * g).collect();
+            let sv: Vec<f32> = out.objectness.iter().zip(&out.vacuum_graspness).map(|(o, g)| o * g).collect();
             let (p, v) = rayon::join(
                 || sample_seeds(pts, &sp, s.parallel_threshold, s.num_seeds),
                 || sample_seeds(pts, &sv, s.vacuum_threshold, s.num_seeds),
@@ -194,29 +167,13 @@ pub fn forward(
     let (parallel_seeds, vacuum_seeds): (Vec<Seeds>, Vec<Seeds>) = seeds.into_iter().unzip();
     times.sampling_ms = ms(t);
 
-    parallel_refine(
-        net,
-        cfg,
-        views,
-        &batch,
-        &voxel_features,
-        &parallel_seeds,
-        &mut outputs,
-        times,
-    )?;
+    parallel_refine(net, cfg, views, &batch, &voxel_features, &parallel_seeds, &mut outputs, times)?;
 
     let t = std::time::Instant::now();
     outputs
         .par_iter_mut()
         .enumerate()
-        .try_for_each(|(b, out)| {
-            vacuum_refine(
-                cfg,
-                &batch.points[batch.frame_range(b)],
-                &vacuum_seeds[b],
-                out,
-            )
-        })?;
+        .try_for_each(|(b, out)| vacuum_refine(cfg, &batch.points[batch.frame_range(b)], &vacuum_seeds[b], out))?;
     times.vacuum_ms = ms(t);
     Ok(outputs)
 }
@@ -274,23 +231,13 @@ fn parallel_refine(
             local_xyz[first + slot] = *xyz;
         }
     }
-    let groups = Groups {
-        seed_features,
-        members,
-        local_xyz,
-    };
+    let groups = Groups { seed_features, members, local_xyz };
     times.grouping_ms = ms(t);
 
     let t = std::time::Instant::now();
     let swad = net.crop_swad(&groups)?;
     if swad.rows != total || swad.cols != cfg.swad_outputs() {
-        return Err(ModelError::Tensor(format!(
-            "SWAD output {}×{}, expected {}×{}",
-            swad.rows,
-            swad.cols,
-            total,
-            cfg.swad_outputs()
-        )));
+        return Err(ModelError::Tensor(format!("SWAD output {}×{}, expected {}×{}", swad.rows, swad.cols, total, cfg.swad_outputs())));
     }
     for (b, s) in seeds.iter().enumerate() {
         let pts = &batch.points[batch.frame_range(b)];
@@ -298,12 +245,7 @@ fn parallel_refine(
         for j in 0..s.distinct {
             let r = starts[b] + j;
             let p = pts[s.indices[j] as usize];
-            let g = decode_parallel(
-                &cfg.parallel,
-                Point3::from(p),
-                &views[top_views[r]],
-                swad.row(r),
-            );
+            let g = decode_parallel(&cfg.parallel, Point3::from(p), &views[top_views[r]], swad.row(r));
             out.parallel.push(g);
             out.parallel_seeds.push(s.indices[j]);
         }
@@ -314,12 +256,7 @@ fn parallel_refine(
 
 /// Vacuum refiner: the surface normal at each distinct seed, oriented towards the camera
 /// (the origin of the camera frame); the score is the predicted vacuum graspness.
-fn vacuum_refine(
-    cfg: &MultiGraspNetConfig,
-    points: &[Point],
-    seeds: &Seeds,
-    out: &mut ModelOutput,
-) -> Result<()> {
+fn vacuum_refine(cfg: &MultiGraspNetConfig, points: &[Point], seeds: &Seeds, out: &mut ModelOutput) -> Result<()> {
     if seeds.distinct == 0 {
         return Ok(());
     }
@@ -328,10 +265,7 @@ fn vacuum_refine(
     let distinct = &seeds.indices[..seeds.distinct];
     let queries: Vec<Point> = distinct.iter().map(|&i| points[i as usize]).collect();
     let normal_cfg = NormalConfig {
-        search: NeighbourhoodSearch::Hybrid {
-            radius_m: v.normal_radius_m,
-            max_nn: v.normal_max_neighbours,
-        },
+        search: NeighbourhoodSearch::Hybrid { radius_m: v.normal_radius_m, max_nn: v.normal_max_neighbours },
         min_neighbours: v.normal_min_neighbours,
         viewpoint: [0.0; 3],
         ..NormalConfig::default()

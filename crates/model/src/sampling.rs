@@ -19,18 +19,8 @@ pub struct Seeds {
 }
 
 /// Selects seeds among `points` with `score[i] > threshold`.
-pub fn sample_seeds(
-    points: &[Point],
-    scores: &[f32],
-    threshold: f32,
-    num_seeds: usize,
-) -> Result<Seeds> {
-    let candidates: Vec<u32> = scores
-        .iter()
-        .enumerate()
-        .filter(|&(_, &s)| s > threshold)
-        .map(|(i, _)| i as u32)
-        .collect();
+pub fn sample_seeds(points: &[Point], scores: &[f32], threshold: f32, num_seeds: usize) -> Result<Seeds> {
+    let candidates: Vec<u32> = scores.iter().enumerate().filter(|&(_, &s)| s > threshold).map(|(i, _)| i as u32).collect();
     if candidates.is_empty() || num_seeds == 0 {
         return Ok(Seeds::default());
     }
@@ -38,9 +28,7 @@ pub fn sample_seeds(
     let m = num_seeds.min(candidates.len());
     let picked = farthest_point_sampling(&cand_points, m)?;
     let distinct = picked.len();
-    let indices = (0..num_seeds)
-        .map(|j| candidates[picked[j % distinct] as usize])
-        .collect();
+    let indices = (0..num_seeds).map(|j| candidates[picked[j % distinct] as usize]).collect();
     Ok(Seeds { indices, distinct })
 }
 

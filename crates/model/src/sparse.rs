@@ -18,9 +18,7 @@ use crate::state::{Init, ParamSource, ParamTensor, StateDict};
 
 /// Reads a float tensor back into a row-major `Vec<f32>`.
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
-    t.into_data()
-        .try_into_vec::<f32>()
-        .map_err(|e| ModelError::Tensor(format!("{e:?}")))
+    t.into_data().try_into_vec::<f32>().map_err(|e| ModelError::Tensor(format!("{e:?}")))
 }
 
 /// A `[rows, cols]` float tensor from row-major data.
@@ -57,13 +55,7 @@ impl DeviceKernelMap {
             outs.extend_from_slice(o);
             counts.push(i.len());
         }
-        Self {
-            in_rows: indices(&ins, device),
-            out_rows: indices(&outs, device),
-            counts,
-            num_in: map.num_in(),
-            num_out: map.num_out(),
-        }
+        Self { in_rows: indices(&ins, device), out_rows: indices(&outs, device), counts, num_in: map.num_in(), num_out: map.num_out() }
     }
 
     pub fn volume(&self) -> usize {
@@ -104,12 +96,7 @@ pub struct SparseConvConfig {
 
 impl SparseConvConfig {
     pub fn new(in_channels: usize, out_channels: usize, kernel_size: u32) -> Self {
-        Self {
-            in_channels,
-            out_channels,
-            kernel_size,
-            bias: false,
-        }
+        Self { in_channels, out_channels, kernel_size, bias: false }
     }
 
     pub fn with_bias(mut self, bias: bool) -> Self {
@@ -131,29 +118,13 @@ impl SparseConvConfig {
     }
 
     /// Builds the layer, parameters named `{prefix}.kernel` / `{prefix}.bias`.
-    pub fn init(
-        &self,
-        prefix: &str,
-        src: &mut ParamSource<'_>,
-        device: &Device,
-    ) -> Result<SparseConv3d> {
+    pub fn init(&self, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<SparseConv3d> {
         let kv = self.volume();
         let fan_in = kv * self.in_channels;
-        let k = src.take(
-            &format!("{prefix}.kernel"),
-            &self.kernel_shape(),
-            Init::KaimingUniform { fan_in },
-        )?;
-        let kernel = Tensor::from_data(
-            TensorData::new(k, [kv, self.in_channels, self.out_channels]),
-            device,
-        );
+        let k = src.take(&format!("{prefix}.kernel"), &self.kernel_shape(), Init::KaimingUniform { fan_in })?;
+        let kernel = Tensor::from_data(TensorData::new(k, [kv, self.in_channels, self.out_channels]), device);
         let bias = if self.bias {
-            let b = src.take(
-                &format!("{prefix}.bias"),
-                &[1, self.out_channels],
-                Init::TorchDefault { fan_in },
-            )?;
+            let b = src.take(&format!("{prefix}.bias"), &[1, self.out_channels], Init::TorchDefault { fan_in })?;
             Some(Param::from_tensor(matrix(b, 1, self.out_channels, device)))
         } else {
             None
@@ -171,11 +142,7 @@ impl SparseConvConfig {
 impl SparseConv3d {
     /// `x`: `[map.num_in, in]` → `[map.num_out, out]`. The map must match the kernel volume.
     pub fn forward(&self, x: Tensor<2>, map: &DeviceKernelMap) -> Tensor<2> {
-        debug_assert_eq!(
-            map.volume(),
-            self.kernel_volume,
-            "kernel map / kernel volume"
-        );
+        debug_assert_eq!(map.volume(), self.kernel_volume, "kernel map / kernel volume");
         debug_assert_eq!(x.dims()[0], map.num_in, "kernel map / input rows");
         let device = x.device();
         let mut out = Tensor::<2>::zeros([map.num_out, self.out_channels], &device);
@@ -189,10 +156,7 @@ impl SparseConv3d {
                     continue;
                 }
                 let g = gathered.clone().narrow(0, start, n);
-                let w = weight
-                    .clone()
-                    .narrow(0, k, 1)
-                    .reshape([self.in_channels, self.out_channels]);
+                let w = weight.clone().narrow(0, k, 1).reshape([self.in_channels, self.out_channels]);
                 parts.push(g.matmul(w));
                 start += n;
             }
@@ -211,15 +175,9 @@ impl SparseConv3d {
         } else {
             vec![self.kernel_volume, self.in_channels, self.out_channels]
         };
-        out.insert(
-            format!("{prefix}.kernel"),
-            ParamTensor::new(shape, to_vec(self.kernel.val())?)?,
-        );
+        out.insert(format!("{prefix}.kernel"), ParamTensor::new(shape, to_vec(self.kernel.val())?)?);
         if let Some(b) = &self.bias {
-            out.insert(
-                format!("{prefix}.bias"),
-                ParamTensor::new(vec![1, self.out_channels], to_vec(b.val())?)?,
-            );
+            out.insert(format!("{prefix}.bias"), ParamTensor::new(vec![1, self.out_channels], to_vec(b.val())?)?);
         }
         Ok(())
     }
@@ -234,12 +192,7 @@ pub struct SparseBatchNorm {
 
 impl SparseBatchNorm {
     /// Parameters `{prefix}.bn.{weight,bias,running_mean,running_var}`.
-    pub fn init(
-        channels: usize,
-        prefix: &str,
-        src: &mut ParamSource<'_>,
-        device: &Device,
-    ) -> Result<Self> {
+    pub fn init(channels: usize, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
         let p = format!("{prefix}.bn");
         let mut vec1 = |suffix: &str, init: Init| -> Result<Tensor<1>> {
             let v = src.take(&format!("{p}.{suffix}"), &[channels], init)?;
@@ -281,10 +234,7 @@ impl SparseBatchNorm {
             ("running_mean", self.bn.running_mean.value()),
             ("running_var", self.bn.running_var.value()),
         ] {
-            out.insert(
-                format!("{p}.{suffix}"),
-                ParamTensor::new(vec![c], to_vec(t)?)?,
-            );
+            out.insert(format!("{p}.{suffix}"), ParamTensor::new(vec![c], to_vec(t)?)?);
         }
         Ok(())
     }
@@ -313,30 +263,15 @@ impl Pointwise {
         let mut shape = vec![out_channels, in_channels];
         shape.extend(std::iter::repeat_n(1, torch_spatial_dims));
         let fan_in = in_channels;
-        let w = src.take(
-            &format!("{prefix}.weight"),
-            &shape,
-            Init::TorchDefault { fan_in },
-        )?;
+        let w = src.take(&format!("{prefix}.weight"), &shape, Init::TorchDefault { fan_in })?;
         let weight = Param::from_tensor(matrix(w, out_channels, in_channels, device));
         let bias = if bias {
-            let b = src.take(
-                &format!("{prefix}.bias"),
-                &[out_channels],
-                Init::TorchDefault { fan_in },
-            )?;
-            Some(Param::from_tensor(Tensor::from_data(
-                TensorData::new(b, [out_channels]),
-                device,
-            )))
+            let b = src.take(&format!("{prefix}.bias"), &[out_channels], Init::TorchDefault { fan_in })?;
+            Some(Param::from_tensor(Tensor::from_data(TensorData::new(b, [out_channels]), device)))
         } else {
             None
         };
-        Ok(Self {
-            weight,
-            bias,
-            torch_spatial_dims,
-        })
+        Ok(Self { weight, bias, torch_spatial_dims })
     }
 
     /// `[rows, in]` → `[rows, out]`.
@@ -352,15 +287,9 @@ impl Pointwise {
         let [o, i] = self.weight.val().dims();
         let mut shape = vec![o, i];
         shape.extend(std::iter::repeat_n(1, self.torch_spatial_dims));
-        out.insert(
-            format!("{prefix}.weight"),
-            ParamTensor::new(shape, to_vec(self.weight.val())?)?,
-        );
+        out.insert(format!("{prefix}.weight"), ParamTensor::new(shape, to_vec(self.weight.val())?)?);
         if let Some(b) = &self.bias {
-            out.insert(
-                format!("{prefix}.bias"),
-                ParamTensor::new(vec![o], to_vec(b.val())?)?,
-            );
+            out.insert(format!("{prefix}.bias"), ParamTensor::new(vec![o], to_vec(b.val())?)?);
         }
         Ok(())
     }

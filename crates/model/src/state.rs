@@ -26,10 +26,7 @@ impl ParamTensor {
     pub fn new(shape: Vec<usize>, data: Vec<f32>) -> Result<Self> {
         let n: usize = shape.iter().product();
         if n != data.len() {
-            return Err(ModelError::Checkpoint(format!(
-                "tensor of shape {shape:?} needs {n} values, got {}",
-                data.len()
-            )));
+            return Err(ModelError::Checkpoint(format!("tensor of shape {shape:?} needs {n} values, got {}", data.len())));
         }
         Ok(Self { shape, data })
     }
@@ -51,9 +48,7 @@ pub fn shapes_compatible(a: &[usize], b: &[usize]) -> bool {
 /// Names of batch-norm buffers: state, not learned parameters (PyTorch's `parameters()`
 /// excludes them, and so does [`StateDict::num_parameters`]).
 pub fn is_buffer(name: &str) -> bool {
-    name.ends_with(".running_mean")
-        || name.ends_with(".running_var")
-        || name.ends_with(".num_batches_tracked")
+    name.ends_with(".running_mean") || name.ends_with(".running_var") || name.ends_with(".num_batches_tracked")
 }
 
 /// Ordered map of parameter name → tensor.
@@ -97,20 +92,14 @@ impl StateDict {
 
     /// Learned parameters (batch-norm running statistics excluded).
     pub fn num_parameters(&self) -> usize {
-        self.tensors
-            .iter()
-            .filter(|(n, _)| !is_buffer(n))
-            .map(|(_, t)| t.num_elements())
-            .sum()
+        self.tensors.iter().filter(|(n, _)| !is_buffer(n)).map(|(_, t)| t.num_elements()).sum()
     }
 
     /// Learned parameters under a name prefix (e.g. `backbone.block1`).
     pub fn num_parameters_under(&self, prefix: &str) -> usize {
         self.tensors
             .iter()
-            .filter(|(n, _)| {
-                !is_buffer(n) && (n.as_str() == prefix || n.starts_with(&format!("{prefix}.")))
-            })
+            .filter(|(n, _)| !is_buffer(n) && (n.as_str() == prefix || n.starts_with(&format!("{prefix}."))))
             .map(|(_, t)| t.num_elements())
             .sum()
     }
@@ -118,16 +107,9 @@ impl StateDict {
     /// Tensor `name`, checked against the expected shape (up to singleton axes), with the
     /// data in row-major order of `expected`.
     pub fn fetch(&self, name: &str, expected: &[usize]) -> Result<&[f32]> {
-        let t = self
-            .tensors
-            .get(name)
-            .ok_or_else(|| ModelError::MissingParameter(name.to_string()))?;
+        let t = self.tensors.get(name).ok_or_else(|| ModelError::MissingParameter(name.to_string()))?;
         if !shapes_compatible(&t.shape, expected) {
-            return Err(ModelError::ShapeMismatch {
-                name: name.to_string(),
-                expected: expected.to_vec(),
-                found: t.shape.clone(),
-            });
+            return Err(ModelError::ShapeMismatch { name: name.to_string(), expected: expected.to_vec(), found: t.shape.clone() });
         }
         Ok(&t.data)
     }
@@ -215,54 +197,32 @@ mod tests {
     #[test]
     fn fetch_accepts_singleton_axes_and_rejects_others() {
         let mut s = StateDict::new();
-        s.insert(
-            "a.weight",
-            ParamTensor::new(vec![4, 3, 1], vec![0.5; 12]).unwrap(),
-        );
+        s.insert("a.weight", ParamTensor::new(vec![4, 3, 1], vec![0.5; 12]).unwrap());
         assert_eq!(s.fetch("a.weight", &[4, 3]).unwrap().len(), 12);
-        assert!(matches!(
-            s.fetch("a.weight", &[3, 4]),
-            Err(ModelError::ShapeMismatch { .. })
-        ));
-        assert!(matches!(
-            s.fetch("b", &[1]),
-            Err(ModelError::MissingParameter(_))
-        ));
+        assert!(matches!(s.fetch("a.weight", &[3, 4]), Err(ModelError::ShapeMismatch { .. })));
+        assert!(matches!(s.fetch("b", &[1]), Err(ModelError::MissingParameter(_))));
     }
 
     #[test]
     fn counts_exclude_buffers_and_hash_is_stable() {
         let mut s = StateDict::new();
-        s.insert(
-            "x.bn.weight",
-            ParamTensor::new(vec![2], vec![1.0, 2.0]).unwrap(),
-        );
-        s.insert(
-            "x.bn.running_mean",
-            ParamTensor::new(vec![2], vec![0.0, 0.0]).unwrap(),
-        );
+        s.insert("x.bn.weight", ParamTensor::new(vec![2], vec![1.0, 2.0]).unwrap());
+        s.insert("x.bn.running_mean", ParamTensor::new(vec![2], vec![0.0, 0.0]).unwrap());
         assert_eq!(s.num_parameters(), 2);
         assert_eq!(s.num_parameters_under("x"), 2);
         assert_eq!(s.num_parameters_under("x.b"), 0);
         let h = s.sha256();
         assert_eq!(h.len(), 64);
         let mut t = s.clone();
-        t.insert(
-            "x.bn.weight",
-            ParamTensor::new(vec![2], vec![1.0, 2.5]).unwrap(),
-        );
+        t.insert("x.bn.weight", ParamTensor::new(vec![2], vec![1.0, 2.5]).unwrap());
         assert_ne!(t.sha256(), h);
         assert_eq!(s.clone().sha256(), h);
     }
 
     #[test]
     fn random_source_is_deterministic_and_bounded() {
-        let a = ParamSource::random(7)
-            .take("w", &[10, 10], Init::KaimingUniform { fan_in: 6 })
-            .unwrap();
-        let b = ParamSource::random(7)
-            .take("w", &[10, 10], Init::KaimingUniform { fan_in: 6 })
-            .unwrap();
+        let a = ParamSource::random(7).take("w", &[10, 10], Init::KaimingUniform { fan_in: 6 }).unwrap();
+        let b = ParamSource::random(7).take("w", &[10, 10], Init::KaimingUniform { fan_in: 6 }).unwrap();
         assert_eq!(a, b);
         assert!(a.iter().all(|v| v.abs() <= 1.0));
     }

@@ -9,9 +9,7 @@ use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::mat::Mat;
 use multigrasp_model::pipeline::NetStages;
 use multigrasp_model::state::{ParamTensor, StateDict};
-use multigrasp_model::{
-    ComputePath, InferenceEngine, ModelError, ModelInput, MultiGraspNet, MultiGraspNetConfig,
-};
+use multigrasp_model::{ComputePath, InferenceEngine, ModelError, ModelInput, MultiGraspNet, MultiGraspNetConfig};
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -41,10 +39,7 @@ fn small_config() -> MultiGraspNetConfig {
 #[test]
 fn full_configuration_has_gsnet_parameter_count() {
     let cfg = MultiGraspNetConfig::default();
-    let state = MultiGraspNet::random(&cfg, 1, &Device::flex())
-        .unwrap()
-        .state_dict()
-        .unwrap();
+    let state = MultiGraspNet::random(&cfg, 1, &Device::flex()).unwrap().state_dict().unwrap();
     let total = state.num_parameters();
     // GSNet ≈ 15.35 M; this model adds one vacuum-graspness row and the 3-class selector.
     assert!((15_300_000..15_400_000).contains(&total), "{total}");
@@ -57,58 +52,28 @@ fn full_configuration_has_gsnet_parameter_count() {
     assert_eq!(get("swad"), 256 * 256 + 256 + 96 * 256 + 96);
     assert_eq!(by.iter().map(|(_, c)| c).sum::<usize>(), total);
     // GSNet names and MinkowskiEngine layouts.
-    assert_eq!(
-        state.get("backbone.conv0p1s1.kernel").unwrap().shape,
-        vec![125, 3, 32]
-    );
-    assert_eq!(
-        state
-            .get("backbone.block2.0.downsample.0.kernel")
-            .unwrap()
-            .shape,
-        vec![32, 64]
-    );
-    assert_eq!(
-        state.get("backbone.convtr4p16s2.kernel").unwrap().shape,
-        vec![8, 256, 192]
-    );
-    assert_eq!(
-        state.get("backbone.final.bias").unwrap().shape,
-        vec![1, 512]
-    );
-    assert_eq!(
-        state.get("crop.mlps.layer0.conv.weight").unwrap().shape,
-        vec![256, 515, 1, 1]
-    );
+    assert_eq!(state.get("backbone.conv0p1s1.kernel").unwrap().shape, vec![125, 3, 32]);
+    assert_eq!(state.get("backbone.block2.0.downsample.0.kernel").unwrap().shape, vec![32, 64]);
+    assert_eq!(state.get("backbone.convtr4p16s2.kernel").unwrap().shape, vec![8, 256, 192]);
+    assert_eq!(state.get("backbone.final.bias").unwrap().shape, vec![1, 512]);
+    assert_eq!(state.get("crop.mlps.layer0.conv.weight").unwrap().shape, vec![256, 515, 1, 1]);
     assert!(state.get("backbone.bn0.bn.running_var").is_some());
 }
 
 /// Randomises BN statistics so folding is exercised (fresh BN is the identity).
 fn perturbed_state(cfg: &MultiGraspNetConfig, seed: u64) -> StateDict {
-    let base = MultiGraspNet::random(cfg, seed, &Device::flex())
-        .unwrap()
-        .state_dict()
-        .unwrap();
+    let base = MultiGraspNet::random(cfg, seed, &Device::flex()).unwrap().state_dict().unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(seed + 1);
     let mut out = StateDict::new();
     for (name, t) in base.iter() {
         let data = if name.ends_with(".bn.running_mean") || name.ends_with(".bn.bias") {
-            t.data
-                .iter()
-                .map(|_| rng.random_range(-0.2f32..0.2))
-                .collect()
+            t.data.iter().map(|_| rng.random_range(-0.2f32..0.2)).collect()
         } else if name.ends_with(".bn.running_var") || name.ends_with(".bn.weight") {
-            t.data
-                .iter()
-                .map(|_| rng.random_range(0.5f32..1.5))
-                .collect()
+            t.data.iter().map(|_| rng.random_range(0.5f32..1.5)).collect()
         } else {
             t.data.clone()
         };
-        out.insert(
-            name.clone(),
-            ParamTensor::new(t.shape.clone(), data).unwrap(),
-        );
+        out.insert(name.clone(), ParamTensor::new(t.shape.clone(), data).unwrap());
     }
     out
 }
@@ -127,10 +92,7 @@ fn burn_module_and_fast_path_agree_stage_by_stage() {
     let device = Device::flex();
     let model = MultiGraspNet::from_state(&cfg, &state, &device).unwrap();
     let fast = FastNet::from_state(&cfg, &state).unwrap();
-    let burn = multigrasp_model::model::BurnStages {
-        model: &model,
-        device,
-    };
+    let burn = multigrasp_model::model::BurnStages { model: &model, device };
     let pts: Vec<[f32; 3]> = scene(3000, 5).iter().map(|p| [p.x, p.y, p.z]).collect();
     let batch = PreparedBatch::new(&[&pts], cfg.voxel_size_m).unwrap();
     let fb = fast.backbone(&batch).unwrap();
@@ -141,10 +103,7 @@ fn burn_module_and_fast_path_agree_stage_by_stage() {
     assert_eq!(profiled.data, fb.data);
     assert_eq!(
         stages.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>(),
-        fast.backbone_macs(&batch.geometry)
-            .into_iter()
-            .map(|(n, _)| n)
-            .collect::<Vec<_>>()
+        fast.backbone_macs(&batch.geometry).into_iter().map(|(n, _)| n).collect::<Vec<_>>()
     );
     let (fg, fs) = fast.point_heads(&fb).unwrap();
     let (bg, bs) = burn.point_heads(&fb).unwrap();
@@ -160,21 +119,9 @@ fn burn_module_and_fast_path_agree_stage_by_stage() {
     let groups = multigrasp_model::pipeline::Groups {
         seed_features: seeds.clone(),
         members: (0..40 * ns).map(|_| rng.random_range(0..40u32)).collect(),
-        local_xyz: (0..40 * ns)
-            .map(|_| {
-                [
-                    rng.random_range(-1.0..1.0),
-                    rng.random_range(-1.0..1.0),
-                    0.3,
-                ]
-            })
-            .collect(),
+        local_xyz: (0..40 * ns).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.3]).collect(),
     };
-    rel_close(
-        &fast.crop_swad(&groups).unwrap(),
-        &burn.crop_swad(&groups).unwrap(),
-        1e-4,
-    );
+    rel_close(&fast.crop_swad(&groups).unwrap(), &burn.crop_swad(&groups).unwrap(), 1e-4);
 }
 
 #[test]
@@ -182,33 +129,17 @@ fn engine_outputs_are_consistent_and_batching_matches_single_frames() {
     let cfg = small_config();
     let state = perturbed_state(&cfg, 4);
     let origin = multigrasp_model::WeightsOrigin::RandomInit { seed: 4 };
-    let engine = InferenceEngine::new(
-        cfg.clone(),
-        state.clone(),
-        origin.clone(),
-        ComputePath::Fast,
-    )
-    .unwrap();
+    let engine = InferenceEngine::new(cfg.clone(), state.clone(), origin.clone(), ComputePath::Fast).unwrap();
     let a = scene(2500, 1);
     let b = scene(1800, 2);
-    let both = engine
-        .infer_batch(&[ModelInput { points: &a }, ModelInput { points: &b }])
-        .unwrap();
+    let both = engine.infer_batch(&[ModelInput { points: &a }, ModelInput { points: &b }]).unwrap();
     let one_a = engine.infer_batch(&[ModelInput { points: &a }]).unwrap();
     let one_b = engine.infer_batch(&[ModelInput { points: &b }]).unwrap();
     assert_eq!(both.len(), 2);
     // Random weights still pass the 0.1 threshold somewhere, so both refiners run.
-    assert!(
-        !both[0].parallel.is_empty() && !both[0].vacuum.is_empty(),
-        "{} {}",
-        both[0].parallel.len(),
-        both[0].vacuum.len()
-    );
+    assert!(!both[0].parallel.is_empty() && !both[0].vacuum.is_empty(), "{} {}", both[0].parallel.len(), both[0].vacuum.len());
     assert!(both[0].parallel.len() <= cfg.sampling.num_seeds);
-    for (batched, single, n) in [
-        (&both[0], &one_a[0], a.len()),
-        (&both[1], &one_b[0], b.len()),
-    ] {
+    for (batched, single, n) in [(&both[0], &one_a[0], a.len()), (&both[1], &one_b[0], b.len())] {
         assert_eq!(batched.objectness.len(), n);
         assert_eq!(batched.selector.len(), n);
         for (x, y) in batched.objectness.iter().zip(&single.objectness) {
@@ -234,17 +165,10 @@ fn engine_outputs_are_consistent_and_batching_matches_single_frames() {
         }
     }
     // The joint schedule (one forward over the batched sparse tensor) gives the same result.
-    let joint = InferenceEngine::new(
-        cfg.clone(),
-        state.clone(),
-        origin.clone(),
-        ComputePath::Fast,
-    )
-    .unwrap()
-    .with_schedule(multigrasp_model::BatchSchedule::Joint);
-    let jb = joint
-        .infer_batch(&[ModelInput { points: &a }, ModelInput { points: &b }])
-        .unwrap();
+    let joint = InferenceEngine::new(cfg.clone(), state.clone(), origin.clone(), ComputePath::Fast)
+        .unwrap()
+        .with_schedule(multigrasp_model::BatchSchedule::Joint);
+    let jb = joint.infer_batch(&[ModelInput { points: &a }, ModelInput { points: &b }]).unwrap();
     for (j, f) in jb.iter().zip(&both) {
         assert_eq!(j.parallel_seeds, f.parallel_seeds);
         assert_eq!(j.vacuum_seeds, f.vacuum_seeds);
@@ -255,23 +179,12 @@ fn engine_outputs_are_consistent_and_batching_matches_single_frames() {
     // The burn path through the whole pipeline gives the same seeds on the same frame.
     let burn = InferenceEngine::new(cfg, state, origin, ComputePath::Burn(Device::flex())).unwrap();
     let out = burn.infer_batch(&[ModelInput { points: &a }]).unwrap();
-    for (x, y) in out[0]
-        .parallel_graspness
-        .iter()
-        .zip(&one_a[0].parallel_graspness)
-    {
+    for (x, y) in out[0].parallel_graspness.iter().zip(&one_a[0].parallel_graspness) {
         assert!((x - y).abs() < 1e-4);
     }
-    assert!(matches!(
-        engine.infer_batch(&[ModelInput { points: &[] }]),
-        Err(ModelError::InvalidInput { frame: 0, .. })
-    ));
+    assert!(matches!(engine.infer_batch(&[ModelInput { points: &[] }]), Err(ModelError::InvalidInput { frame: 0, .. })));
     let nan = [Point3::new(f32::NAN, 0.0, 0.5)];
-    assert!(
-        engine
-            .infer_batch(&[ModelInput { points: &a }, ModelInput { points: &nan }])
-            .is_err()
-    );
+    assert!(engine.infer_batch(&[ModelInput { points: &a }, ModelInput { points: &nan }]).is_err());
     fn send_sync<T: Send + Sync>() {}
     send_sync::<InferenceEngine>();
 }
@@ -301,18 +214,13 @@ fn checkpoints_round_trip_and_detect_tampering() {
             assert!((a - b).abs() <= 1e-3 * (1.0 + a.abs()), "{name}");
         }
     }
-    assert!(
-        std::fs::metadata(&p16).unwrap().len() < std::fs::metadata(&p32).unwrap().len() * 6 / 10
-    );
+    assert!(std::fs::metadata(&p16).unwrap().len() < std::fs::metadata(&p32).unwrap().len() * 6 / 10);
 
     let mut bytes = std::fs::read(&p32).unwrap();
     let last = bytes.len() - 1;
     bytes[last] ^= 0x40;
     std::fs::write(&p32, &bytes).unwrap();
-    assert!(matches!(
-        checkpoint::load(&p32),
-        Err(ModelError::ChecksumMismatch { .. })
-    ));
+    assert!(matches!(checkpoint::load(&p32), Err(ModelError::ChecksumMismatch { .. })));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -323,41 +231,17 @@ fn gsnet_import_fills_vacuum_row_and_selector() {
     let c = cfg.backbone.out_channels;
     let w = gsnet.remove("graspable.conv_graspable.weight").unwrap();
     let b = gsnet.remove("graspable.conv_graspable.bias").unwrap();
-    gsnet.insert(
-        "graspable.conv_graspable.weight",
-        ParamTensor::new(vec![3, c, 1], w.data[..3 * c].to_vec()).unwrap(),
-    );
-    gsnet.insert(
-        "graspable.conv_graspable.bias",
-        ParamTensor::new(vec![3], b.data[..3].to_vec()).unwrap(),
-    );
+    gsnet.insert("graspable.conv_graspable.weight", ParamTensor::new(vec![3, c, 1], w.data[..3 * c].to_vec()).unwrap());
+    gsnet.insert("graspable.conv_graspable.bias", ParamTensor::new(vec![3], b.data[..3].to_vec()).unwrap());
     gsnet.remove("selector.conv_selector.weight");
     gsnet.remove("selector.conv_selector.bias");
-    gsnet.insert(
-        "backbone.bn0.bn.num_batches_tracked_like",
-        ParamTensor::new(vec![1], vec![0.0]).unwrap(),
-    );
+    gsnet.insert("backbone.bn0.bn.num_batches_tracked_like", ParamTensor::new(vec![1], vec![0.0]).unwrap());
     let (state, report) = checkpoint::import_gsnet(&cfg, &gsnet, 0).unwrap();
     assert_eq!(report.initialised.len(), 3);
-    assert_eq!(
-        report.ignored,
-        vec!["backbone.bn0.bn.num_batches_tracked_like".to_string()]
-    );
-    assert_eq!(
-        &state.get("graspable.conv_graspable.weight").unwrap().data[..3 * c],
-        &w.data[..3 * c]
-    );
-    assert_eq!(
-        state.get("backbone.conv0p1s1.kernel"),
-        gsnet.get("backbone.conv0p1s1.kernel")
-    );
-    InferenceEngine::new(
-        cfg,
-        state,
-        multigrasp_model::WeightsOrigin::RandomInit { seed: 0 },
-        ComputePath::Fast,
-    )
-    .unwrap();
+    assert_eq!(report.ignored, vec!["backbone.bn0.bn.num_batches_tracked_like".to_string()]);
+    assert_eq!(&state.get("graspable.conv_graspable.weight").unwrap().data[..3 * c], &w.data[..3 * c]);
+    assert_eq!(state.get("backbone.conv0p1s1.kernel"), gsnet.get("backbone.conv0p1s1.kernel"));
+    InferenceEngine::new(cfg, state, multigrasp_model::WeightsOrigin::RandomInit { seed: 0 }, ComputePath::Fast).unwrap();
 }
 
 /// The numpy reference (scripts/numpy_reference.py) of a tiny backbone + heads, imported
@@ -365,20 +249,12 @@ fn gsnet_import_fills_vacuum_row_and_selector() {
 #[test]
 fn numpy_reference_network_matches() {
     let dir = manifest_dir().join("tests/fixtures");
-    let (weights, _) =
-        checkpoint::from_safetensors(&std::fs::read(dir.join("tiny_weights.safetensors")).unwrap())
-            .unwrap();
-    let (expected, _) = checkpoint::from_safetensors(
-        &std::fs::read(dir.join("tiny_expected.safetensors")).unwrap(),
-    )
-    .unwrap();
+    let (weights, _) = checkpoint::from_safetensors(&std::fs::read(dir.join("tiny_weights.safetensors")).unwrap()).unwrap();
+    let (expected, _) = checkpoint::from_safetensors(&std::fs::read(dir.join("tiny_expected.safetensors")).unwrap()).unwrap();
     let mut cfg = MultiGraspNetConfig::small(0.125);
     cfg.backbone.out_channels = 16;
     // The reference covers the backbone and point heads; the refiner comes from a seed.
-    let mut state = MultiGraspNet::random(&cfg, 0, &Device::flex())
-        .unwrap()
-        .state_dict()
-        .unwrap();
+    let mut state = MultiGraspNet::random(&cfg, 0, &Device::flex()).unwrap().state_dict().unwrap();
     let mut imported = 0;
     for (name, t) in weights.iter() {
         assert!(state.get(name).is_some(), "unknown name {name}");
@@ -387,12 +263,7 @@ fn numpy_reference_network_matches() {
     }
     assert_eq!(
         imported,
-        state
-            .names()
-            .filter(|n| n.starts_with("backbone")
-                || n.starts_with("graspable")
-                || n.starts_with("selector"))
-            .count()
+        state.names().filter(|n| n.starts_with("backbone") || n.starts_with("graspable") || n.starts_with("selector")).count()
     );
     let pts_t = expected.get("points").unwrap();
     let pts: Vec<[f32; 3]> = pts_t.data.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
@@ -401,34 +272,16 @@ fn numpy_reference_network_matches() {
     let p2v = batch.voxels.point_to_voxel();
     let fast = FastNet::from_state(&cfg, &state).unwrap();
     let model = MultiGraspNet::from_state(&cfg, &state, &Device::flex()).unwrap();
-    let burn = multigrasp_model::model::BurnStages {
-        model: &model,
-        device: Device::flex(),
-    };
-    for (label, net) in [
-        ("fast", &fast as &dyn NetStagesDyn),
-        ("burn", &burn as &dyn NetStagesDyn),
-    ] {
+    let burn = multigrasp_model::model::BurnStages { model: &model, device: Device::flex() };
+    for (label, net) in [("fast", &fast as &dyn NetStagesDyn), ("burn", &burn as &dyn NetStagesDyn)] {
         let f = net.backbone_dyn(&batch);
         let per_point = f.gather_rows(p2v);
         let e = expected.get("features").unwrap();
         let exp = Mat::from_vec(pts.len(), 16, e.data.clone());
         let d = rel_close(&per_point, &exp, 1e-4);
         let (g, s) = net.heads_dyn(&per_point);
-        rel_close(
-            &g,
-            &Mat::from_vec(
-                pts.len(),
-                4,
-                expected.get("graspable").unwrap().data.clone(),
-            ),
-            1e-4,
-        );
-        rel_close(
-            &s,
-            &Mat::from_vec(pts.len(), 3, expected.get("selector").unwrap().data.clone()),
-            1e-4,
-        );
+        rel_close(&g, &Mat::from_vec(pts.len(), 4, expected.get("graspable").unwrap().data.clone()), 1e-4);
+        rel_close(&s, &Mat::from_vec(pts.len(), 3, expected.get("selector").unwrap().data.clone()), 1e-4);
         eprintln!("{label}: max relative difference to numpy {d:e}");
     }
 }
@@ -438,15 +291,9 @@ fn numpy_reference_network_matches() {
 fn reference_level_sizes(fixtures: &std::path::Path) -> Vec<usize> {
     let bytes = std::fs::read(fixtures.join("tiny_expected.safetensors")).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let t = st
-        .tensor("level_sizes")
-        .expect("the reference records level_sizes");
+    let t = st.tensor("level_sizes").expect("the reference records level_sizes");
     assert_eq!(t.dtype(), safetensors::tensor::Dtype::I64);
-    let levels: Vec<usize> = t
-        .data()
-        .chunks_exact(8)
-        .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as usize)
-        .collect();
+    let levels: Vec<usize> = t.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as usize).collect();
     assert!(!levels.is_empty());
     levels
 }
@@ -471,13 +318,8 @@ fn degenerate_frames_do_not_fail() {
     let engine = InferenceEngine::random(cfg, 2, ComputePath::Fast).unwrap();
     let one = [Point3::new(0.0, 0.0, 0.5)];
     let same: Vec<Point3<f32>> = (0..50).map(|_| Point3::new(0.01, 0.02, 0.6)).collect();
-    let line: Vec<Point3<f32>> = (0..40)
-        .map(|i| Point3::new(i as f32 * 0.004, 0.0, 0.6))
-        .collect();
-    let far = [
-        Point3::new(40.0, -30.0, 90.0),
-        Point3::new(-40.0, 30.0, 0.1),
-    ];
+    let line: Vec<Point3<f32>> = (0..40).map(|i| Point3::new(i as f32 * 0.004, 0.0, 0.6)).collect();
+    let far = [Point3::new(40.0, -30.0, 90.0), Point3::new(-40.0, 30.0, 0.1)];
     let outs = engine
         .infer_batch(&[
             ModelInput { points: &one },
@@ -493,10 +335,7 @@ fn degenerate_frames_do_not_fail() {
     }
     // Coordinates beyond the voxel grid's range are rejected, not wrapped.
     let huge = [Point3::new(1.0e6, 0.0, 0.0)];
-    assert!(matches!(
-        engine.infer_batch(&[ModelInput { points: &huge }]),
-        Err(ModelError::Geometry(_))
-    ));
+    assert!(matches!(engine.infer_batch(&[ModelInput { points: &huge }]), Err(ModelError::Geometry(_))));
 }
 
 /// The package directory at run time (`cargo test` sets it): a test binary reused from

@@ -39,10 +39,7 @@ fn random_vec(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
 
 /// Dense lookup: coordinate → feature row.
 fn dense(set: &CoordinateSet, feats: &[f32], c: usize) -> HashMap<[i32; 4], Vec<f32>> {
-    set.coords()
-        .enumerate()
-        .map(|(i, k)| (k, feats[i * c..(i + 1) * c].to_vec()))
-        .collect()
+    set.coords().enumerate().map(|(i, k)| (k, feats[i * c..(i + 1) * c].to_vec())).collect()
 }
 
 /// `Σ_k grid[u + off_k] · W[k]` over every output coordinate; `off(i)` in voxel units.
@@ -82,29 +79,14 @@ fn run_both(map: &KernelMap, x: &[f32], w: &[f32], kernel: u32) -> (Vec<f32>, Ve
     let device = Device::flex();
     let volume = (kernel as usize).pow(3);
     let mut state = StateDict::new();
-    state.insert(
-        "c.kernel",
-        ParamTensor::new(vec![volume, CIN, COUT], w.to_vec()).unwrap(),
-    );
-    let conv = SparseConvConfig::new(CIN, COUT, kernel)
-        .init("c", &mut ParamSource::state(&state), &device)
-        .unwrap();
+    state.insert("c.kernel", ParamTensor::new(vec![volume, CIN, COUT], w.to_vec()).unwrap());
+    let conv = SparseConvConfig::new(CIN, COUT, kernel).init("c", &mut ParamSource::state(&state), &device).unwrap();
     let xt = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [map.num_in(), CIN]), &device);
     let burn_out = to_vec(conv.forward(xt, &DeviceKernelMap::new(map, &device))).unwrap();
-    let fast = FoldedConv {
-        volume,
-        cin: CIN,
-        cout: COUT,
-        weight: w.to_vec(),
-        bias: vec![0.0; COUT],
-    };
+    let fast = FoldedConv { volume, cin: CIN, cout: COUT, weight: w.to_vec(), bias: vec![0.0; COUT] };
     let xm = Mat::from_vec(map.num_in(), CIN, x.to_vec());
-    let fast_out = fast
-        .sparse_forward_with(&xm, map, ConvStrategy::OffsetParallel)
-        .data;
-    let row_par = fast
-        .sparse_forward_with(&xm, map, ConvStrategy::RowParallel)
-        .data;
+    let fast_out = fast.sparse_forward_with(&xm, map, ConvStrategy::OffsetParallel).data;
+    let row_par = fast.sparse_forward_with(&xm, map, ConvStrategy::RowParallel).data;
     assert_close(&row_par, &fast_out, 1e-6, "row-parallel vs offset-parallel");
     (burn_out, fast_out)
 }
@@ -112,10 +94,7 @@ fn run_both(map: &KernelMap, x: &[f32], w: &[f32], kernel: u32) -> (Vec<f32>, Ve
 fn assert_close(a: &[f32], b: &[f32], tol: f32, what: &str) {
     assert_eq!(a.len(), b.len(), "{what}: lengths");
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
-        assert!(
-            (x - y).abs() <= tol * (1.0 + y.abs()),
-            "{what}[{i}]: {x} vs {y}"
-        );
+        assert!((x - y).abs() <= tol * (1.0 + y.abs()), "{what}[{i}]: {x} vs {y}");
     }
 }
 
@@ -129,15 +108,7 @@ fn submanifold_matches_dense_reference() {
         let x = random_vec(&mut rng, set.len() * CIN);
         let w = random_vec(&mut rng, (kernel as usize).pow(3) * CIN * COUT);
         let half = kernel as i32 / 2;
-        let expected = reference(
-            &set,
-            &dense(&set, &x, CIN),
-            &w,
-            kernel as i32,
-            |i| i.map(|v| (v - half) * stride),
-            CIN,
-            COUT,
-        );
+        let expected = reference(&set, &dense(&set, &x, CIN), &w, kernel as i32, |i| i.map(|v| (v - half) * stride), CIN, COUT);
         let (b, f) = run_both(&map, &x, &w, kernel);
         assert_close(&b, &expected, 1e-5, "burn submanifold");
         assert_close(&f, &expected, 1e-5, "fast submanifold");
@@ -155,14 +126,7 @@ fn strided_and_transposed_match_dense_reference() {
         let step = 2 * stride;
         let mut expect_coarse: Vec<[i32; 4]> = coords
             .iter()
-            .map(|c| {
-                [
-                    c[0],
-                    c[1].div_euclid(step) * step,
-                    c[2].div_euclid(step) * step,
-                    c[3].div_euclid(step) * step,
-                ]
-            })
+            .map(|c| [c[0], c[1].div_euclid(step) * step, c[2].div_euclid(step) * step, c[3].div_euclid(step) * step])
             .collect();
         expect_coarse.sort();
         expect_coarse.dedup();
@@ -172,15 +136,7 @@ fn strided_and_transposed_match_dense_reference() {
 
         let w = random_vec(&mut rng, 8 * CIN * COUT);
         let x = random_vec(&mut rng, fine.len() * CIN);
-        let expected = reference(
-            &coarse,
-            &dense(&fine, &x, CIN),
-            &w,
-            2,
-            |i| i.map(|v| v * stride),
-            CIN,
-            COUT,
-        );
+        let expected = reference(&coarse, &dense(&fine, &x, CIN), &w, 2, |i| i.map(|v| v * stride), CIN, COUT);
         let (b, f) = run_both(&down, &x, &w, 2);
         assert_close(&b, &expected, 1e-5, "burn strided");
         assert_close(&f, &expected, 1e-5, "fast strided");
@@ -188,15 +144,7 @@ fn strided_and_transposed_match_dense_reference() {
         // Transposed: fine[f] += coarse[c]·W[k] where f = c + off_k.
         let up = down.transposed();
         let xc = random_vec(&mut rng, coarse.len() * CIN);
-        let expected = reference(
-            &fine,
-            &dense(&coarse, &xc, CIN),
-            &w,
-            2,
-            |i| i.map(|v| -v * stride),
-            CIN,
-            COUT,
-        );
+        let expected = reference(&fine, &dense(&coarse, &xc, CIN), &w, 2, |i| i.map(|v| -v * stride), CIN, COUT);
         let (b, f) = run_both(&up, &xc, &w, 2);
         assert_close(&b, &expected, 1e-5, "burn transposed");
         assert_close(&f, &expected, 1e-5, "fast transposed");
@@ -209,25 +157,13 @@ fn batch_norm_eval_matches_formula_and_folding() {
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let c = 4;
     let mut state = StateDict::new();
-    for (name, lo, hi) in [
-        ("weight", 0.5, 2.0),
-        ("bias", -1.0, 1.0),
-        ("running_mean", -1.0, 1.0),
-        ("running_var", 0.2, 3.0),
-    ] {
+    for (name, lo, hi) in [("weight", 0.5, 2.0), ("bias", -1.0, 1.0), ("running_mean", -1.0, 1.0), ("running_var", 0.2, 3.0)] {
         let v: Vec<f32> = (0..c).map(|_| rng.random_range(lo..hi)).collect();
-        state.insert(
-            format!("n.bn.{name}"),
-            ParamTensor::new(vec![c], v).unwrap(),
-        );
+        state.insert(format!("n.bn.{name}"), ParamTensor::new(vec![c], v).unwrap());
     }
     let bn = SparseBatchNorm::init(c, "n", &mut ParamSource::state(&state), &device).unwrap();
     let x = random_vec(&mut rng, 5 * c);
-    let y = to_vec(bn.forward(Tensor::from_data(
-        TensorData::new(x.clone(), [5, c]),
-        &device,
-    )))
-    .unwrap();
+    let y = to_vec(bn.forward(Tensor::from_data(TensorData::new(x.clone(), [5, c]), &device))).unwrap();
     let g = |n: &str| state.get(&format!("n.bn.{n}")).unwrap().data.clone();
     let (w, b, m, v) = (g("weight"), g("bias"), g("running_mean"), g("running_var"));
     let expected: Vec<f32> = (0..5 * c)
@@ -256,13 +192,8 @@ fn conv_bn_relu_gradients_match_finite_differences() {
 
     let loss = |x: &[f32], w: &[f32], grad: bool| {
         let mut state = StateDict::new();
-        state.insert(
-            "c.kernel",
-            ParamTensor::new(vec![27, CIN, COUT], w.to_vec()).unwrap(),
-        );
-        let conv = SparseConvConfig::new(CIN, COUT, 3)
-            .init("c", &mut ParamSource::state(&state), &device)
-            .unwrap();
+        state.insert("c.kernel", ParamTensor::new(vec![27, CIN, COUT], w.to_vec()).unwrap());
+        let conv = SparseConvConfig::new(CIN, COUT, 3).init("c", &mut ParamSource::state(&state), &device).unwrap();
         let bn = SparseBatchNorm::init(COUT, "n", &mut ParamSource::random(0), &device).unwrap();
         let mut xt = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [n, CIN]), &device);
         if grad {
@@ -279,29 +210,14 @@ fn conv_bn_relu_gradients_match_finite_differences() {
     };
     let (l, xt, conv) = loss(&x0, &w0, true);
     let grads = l.backward();
-    let gx = xt
-        .grad(&grads)
-        .unwrap()
-        .into_data()
-        .try_into_vec::<f32>()
-        .unwrap();
-    let gw = conv
-        .kernel
-        .val()
-        .grad(&grads)
-        .unwrap()
-        .into_data()
-        .try_into_vec::<f32>()
-        .unwrap();
+    let gx = xt.grad(&grads).unwrap().into_data().try_into_vec::<f32>().unwrap();
+    let gw = conv.kernel.val().grad(&grads).unwrap().into_data().try_into_vec::<f32>().unwrap();
 
     let eps = 2e-3f32;
     let check = |analytic: f32, plus: f64, minus: f64, what: &str| {
         let numeric = (plus - minus) / (2.0 * eps as f64);
         let tol = 2e-2 * (1.0 + numeric.abs());
-        assert!(
-            ((analytic as f64) - numeric).abs() <= tol,
-            "{what}: autodiff {analytic} vs finite differences {numeric}"
-        );
+        assert!(((analytic as f64) - numeric).abs() <= tol, "{what}: autodiff {analytic} vs finite differences {numeric}");
     };
     for i in (0..x0.len()).step_by(x0.len() / 12 + 1) {
         let (mut p, mut m) = (x0.clone(), x0.clone());

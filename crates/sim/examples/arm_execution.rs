@@ -33,7 +33,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let line = GripperModel::default();
     let pads = GripperModel { contact: ContactModel::FlatPads, ..GripperModel::default() };
-    let names = ["evaluator", "pads same grasp", "+margin", "+fixed finger (line)", "+fixed finger (pads)", "+noise (line)", "+noise (pads)"];
+    let names =
+        ["evaluator", "pads same grasp", "+margin", "+fixed finger (line)", "+fixed finger (pads)", "+noise (line)", "+noise (pads)"];
     let mut ok = vec![0usize; names.len()];
     let mut total = 0usize;
     let mut why: Vec<std::collections::BTreeMap<String, usize>> = vec![Default::default(); names.len()];

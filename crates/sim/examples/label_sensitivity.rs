@@ -30,10 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     for id in ds.scene_ids(split)? {
         for view in 0..ds.read_scene_record(id)?.views {
-            let meta_path = scene_dir(&ds.root, id)
-                .join(camera.name())
-                .join("meta")
-                .join(format!("{view:04}.json"));
+            let meta_path = scene_dir(&ds.root, id).join(camera.name()).join("meta").join(format!("{view:04}.json"));
             let meta: FrameMeta = serde_json::from_str(&std::fs::read_to_string(meta_path)?)?;
             let mut pred = ground_truth_predictions(&ds, id, &meta)?;
             for g in pred.parallel.iter_mut().flatten() {
@@ -45,10 +42,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     * Rotation3::from_axis_angle(&Unit::new_normalize(approach.cross(&dir)), tilt);
                 g.rotation = r.matrix() * g.rotation;
             }
-            let pred = FramePredictions {
-                parallel: pred.parallel,
-                vacuum: Some(Vec::new()),
-            };
+            let pred = FramePredictions { parallel: pred.parallel, vacuum: Some(Vec::new()) };
             write_predictions(&out, id, camera, view, &pred)?;
         }
     }

@@ -28,10 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let points = ScenePoints::new(&scene);
         for view in 0..ds.read_scene_record(id)?.views {
             let meta: FrameMeta = serde_json::from_str(&std::fs::read_to_string(
-                multigrasp_sim::dataset::scene_dir(&ds.root, id)
-                    .join(camera.name())
-                    .join("meta")
-                    .join(format!("{view:04}.json")),
+                multigrasp_sim::dataset::scene_dir(&ds.root, id).join(camera.name()).join("meta").join(format!("{view:04}.json")),
             )?)?;
             let pose = camera_pose(&meta);
             let pred = read_predictions(&PathBuf::from(pred), id, camera, view)?;

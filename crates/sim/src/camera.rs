@@ -111,12 +111,7 @@ pub struct CameraPlacement {
 
 impl Default for CameraPlacement {
     fn default() -> Self {
-        CameraPlacement {
-            min_distance: 0.5,
-            max_distance: 0.8,
-            max_tilt_deg: 35.0,
-            target_jitter: 0.04,
-        }
+        CameraPlacement { min_distance: 0.5, max_distance: 0.8, max_tilt_deg: 35.0, target_jitter: 0.04 }
     }
 }
 
@@ -129,8 +124,7 @@ impl CameraPlacement {
         let jitter_r = self.target_jitter * rng.random::<f32>().sqrt();
         let jitter_a = rng.random_range(0.0..std::f32::consts::TAU);
         let target = Point3::new(jitter_r * jitter_a.cos(), jitter_r * jitter_a.sin(), 0.0);
-        let eye =
-            target + Vector3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos()) * d;
+        let eye = target + Vector3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos()) * d;
         let roll = rng.random_range(-0.3f32..0.3);
         look_at(&eye, &target, az + std::f32::consts::PI + roll)
     }
@@ -148,10 +142,7 @@ pub fn look_at(eye: &Point3<f32>, target: &Point3<f32>, up_azimuth: f32) -> Isom
     let y = y.normalize();
     let x = y.cross(&z);
     let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
-    Isometry3::from_parts(
-        Translation3::from(eye.coords),
-        UnitQuaternion::from_rotation_matrix(&r),
-    )
+    Isometry3::from_parts(Translation3::from(eye.coords), UnitQuaternion::from_rotation_matrix(&r))
 }
 
 /// One rendered view.
@@ -174,22 +165,12 @@ impl Frame {
     /// Camera-frame point of pixel (u, v) with depth z.
     pub fn unproject(&self, u: usize, v: usize, z: f32) -> Point3<f32> {
         let k = &self.intrinsics;
-        Point3::new(
-            (u as f32 - k.cx) * z / k.fx,
-            (v as f32 - k.cy) * z / k.fy,
-            z,
-        )
+        Point3::new((u as f32 - k.cx) * z / k.fx, (v as f32 - k.cy) * z / k.fy, z)
     }
 }
 
 /// Renders depth and segmentation of `scene` from `camera_pose`. Deterministic in `seed`.
-pub fn render(
-    scene: &Scene,
-    camera: CameraKind,
-    camera_pose: &Isometry3<f32>,
-    noise: &CameraNoiseModel,
-    seed: u64,
-) -> Frame {
+pub fn render(scene: &Scene, camera: CameraKind, camera_pose: &Isometry3<f32>, noise: &CameraNoiseModel, seed: u64) -> Frame {
     let k = camera.intrinsics();
     let (w, h) = (k.width as usize, k.height as usize);
     let caster = SceneRaycaster::new(scene);
@@ -200,8 +181,7 @@ pub fn render(
         .map(|v| {
             (0..w)
                 .map(|u| {
-                    let dir_cam =
-                        Vector3::new((u as f32 - k.cx) / k.fx, (v as f32 - k.cy) / k.fy, 1.0);
+                    let dir_cam = Vector3::new((u as f32 - k.cx) / k.fx, (v as f32 - k.cy) / k.fy, 1.0);
                     let scale = dir_cam.norm();
                     let dir = camera_pose.rotation * (dir_cam / scale);
                     match caster.cast(&origin, &dir, noise.max_depth * scale * 1.5) {
@@ -209,9 +189,7 @@ pub fn render(
                             let z = hit.toi / scale;
                             let label = match hit.target {
                                 HitTarget::Table => 0,
-                                HitTarget::Object(i) => {
-                                    (scene.objects[i].model.id + 1).min(255) as u8
-                                }
+                                HitTarget::Object(i) => (scene.objects[i].model.id + 1).min(255) as u8,
                             };
                             (z, label, hit.normal.dot(&-dir).abs())
                         }
@@ -229,8 +207,7 @@ pub fn render(
     let depth_mm: Vec<u16> = (0..h)
         .into_par_iter()
         .flat_map_iter(|v| {
-            let mut rng =
-                ChaCha8Rng::seed_from_u64(seed ^ (v as u64).wrapping_mul(0x2545_F491_4F6C_DD1D));
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (v as u64).wrapping_mul(0x2545_F491_4F6C_DD1D));
             let clean = &clean;
             let cos_inc = &cos_inc;
             (0..w)
@@ -240,36 +217,22 @@ pub fn render(
                     if z < noise.min_depth || z > noise.max_depth {
                         return 0u16;
                     }
-                    let edge = [(0i64, 1i64), (0, -1), (1, 0), (-1, 0)]
-                        .iter()
-                        .any(|(du, dv)| {
-                            let (uu, vv) = (u as i64 + du, v as i64 + dv);
-                            uu >= 0
-                                && vv >= 0
-                                && (uu as usize) < w
-                                && (vv as usize) < h
-                                && (clean[vv as usize * w + uu as usize] - z).abs()
-                                    > noise.edge_jump
-                        });
+                    let edge = [(0i64, 1i64), (0, -1), (1, 0), (-1, 0)].iter().any(|(du, dv)| {
+                        let (uu, vv) = (u as i64 + du, v as i64 + dv);
+                        uu >= 0
+                            && vv >= 0
+                            && (uu as usize) < w
+                            && (vv as usize) < h
+                            && (clean[vv as usize * w + uu as usize] - z).abs() > noise.edge_jump
+                    });
                     let c = cos_inc[i];
-                    let p_graze = if c >= cos_start {
-                        0.0
-                    } else {
-                        ((cos_start - c) / (cos_start - cos_full).max(1e-6)).min(1.0)
-                    };
-                    let p_drop = 1.0
-                        - (1.0 - noise.random_dropout)
-                            * (1.0 - p_graze)
-                            * (1.0 - if edge { noise.edge_dropout } else { 0.0 });
+                    let p_graze = if c >= cos_start { 0.0 } else { ((cos_start - c) / (cos_start - cos_full).max(1e-6)).min(1.0) };
+                    let p_drop = 1.0 - (1.0 - noise.random_dropout) * (1.0 - p_graze) * (1.0 - if edge { noise.edge_dropout } else { 0.0 });
                     if rng.random::<f32>() < p_drop {
                         return 0;
                     }
                     let sigma = noise.sigma_base + noise.sigma_quadratic * z * z;
-                    let zn = if sigma > 0.0 {
-                        Normal::new(z, sigma).map_or(z, |d| d.sample(&mut rng))
-                    } else {
-                        z
-                    };
+                    let zn = if sigma > 0.0 { Normal::new(z, sigma).map_or(z, |d| d.sample(&mut rng)) } else { z };
                     let q = noise.quantisation.max(1e-6);
                     let mm = ((zn / q).round() * q * 1000.0).round();
                     mm.clamp(0.0, u16::MAX as f32) as u16
@@ -277,14 +240,7 @@ pub fn render(
                 .collect::<Vec<_>>()
         })
         .collect();
-    Frame {
-        camera,
-        intrinsics: k,
-        camera_pose: *camera_pose,
-        depth_mm,
-        label,
-        clean_depth: clean,
-    }
+    Frame { camera, intrinsics: k, camera_pose: *camera_pose, depth_mm, label, clean_depth: clean }
 }
 
 #[cfg(test)]
@@ -298,20 +254,12 @@ mod tests {
         let lib = ObjectLibrary::standard().unwrap();
         let scene = Scene::generate(&lib, SceneSplit::Train, &SceneConfig::default(), 3).unwrap();
         let pose = look_at(&Point3::new(0.0, 0.0, 0.6), &Point3::origin(), 0.0);
-        let f = render(
-            &scene,
-            CameraKind::Realsense640x360,
-            &pose,
-            &CameraNoiseModel::noiseless(),
-            1,
-        );
+        let f = render(&scene, CameraKind::Realsense640x360, &pose, &CameraNoiseModel::noiseless(), 1);
         let k = f.intrinsics;
         // Centre pixels: table at 0.6 m unless an object is there.
         let n_obj = f.label.iter().filter(|&&l| l > 0).count();
         assert!(n_obj > 1000, "{n_obj}");
-        let table_px: Vec<usize> = (0..f.label.len())
-            .filter(|&i| f.label[i] == 0 && f.depth_mm[i] > 0)
-            .collect();
+        let table_px: Vec<usize> = (0..f.label.len()).filter(|&i| f.label[i] == 0 && f.depth_mm[i] > 0).collect();
         assert!(!table_px.is_empty());
         for &i in table_px.iter().take(2000) {
             // A table pixel unprojects to z ≈ 0 in the world.
@@ -320,20 +268,8 @@ mod tests {
             assert!(p.z.abs() < 0.0015, "table point at z={}", p.z);
         }
         // Noisy render is deterministic and has dropouts.
-        let a = render(
-            &scene,
-            CameraKind::Realsense640x360,
-            &pose,
-            &CameraNoiseModel::default(),
-            5,
-        );
-        let b = render(
-            &scene,
-            CameraKind::Realsense640x360,
-            &pose,
-            &CameraNoiseModel::default(),
-            5,
-        );
+        let a = render(&scene, CameraKind::Realsense640x360, &pose, &CameraNoiseModel::default(), 5);
+        let b = render(&scene, CameraKind::Realsense640x360, &pose, &CameraNoiseModel::default(), 5);
         assert_eq!(a.depth_mm, b.depth_mm);
         let valid_clean = f.depth_mm.iter().filter(|&&d| d > 0).count();
         let valid_noisy = a.depth_mm.iter().filter(|&&d| d > 0).count();

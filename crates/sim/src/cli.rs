@@ -28,11 +28,7 @@ impl SplitArg {
             SplitArg::TestSeen => vec![SceneSplit::TestSeen],
             SplitArg::TestSimilar => vec![SceneSplit::TestSimilar],
             SplitArg::TestNovel => vec![SceneSplit::TestNovel],
-            SplitArg::Test => vec![
-                SceneSplit::TestSeen,
-                SceneSplit::TestSimilar,
-                SceneSplit::TestNovel,
-            ],
+            SplitArg::Test => vec![SceneSplit::TestSeen, SceneSplit::TestSimilar, SceneSplit::TestNovel],
             SplitArg::All => SceneSplit::ALL.to_vec(),
         }
     }
@@ -122,16 +118,9 @@ pub struct EvaluateArgs {
     pub out: Option<PathBuf>,
 }
 
-fn with_threads<T: Send>(
-    threads: Option<usize>,
-    f: impl FnOnce() -> anyhow::Result<T> + Send,
-) -> anyhow::Result<T> {
+fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> anyhow::Result<T> + Send) -> anyhow::Result<T> {
     match threads {
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .context("building the thread pool")?
-            .install(f),
+        Some(n) => rayon::ThreadPoolBuilder::new().num_threads(n).build().context("building the thread pool")?.install(f),
         None => f(),
     }
 }
@@ -139,11 +128,7 @@ fn with_threads<T: Send>(
 pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
     match cmd {
         DatasetCommand::Generate(a) => with_threads(a.threads, || {
-            let mut labels = if a.coarse_labels {
-                LabelConfig::coarse()
-            } else {
-                LabelConfig::default()
-            };
+            let mut labels = if a.coarse_labels { LabelConfig::coarse() } else { LabelConfig::default() };
             if let Some(s) = a.parallel_label_spacing {
                 if !(s > 0.0 && s.is_finite()) {
                     anyhow::bail!("--parallel-label-spacing: must be a positive length in metres, got {s}");
@@ -159,13 +144,8 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
                 }
                 labels.max_parallel_points = n;
             }
-            let mut config = DatasetConfig {
-                seed: a.seed,
-                cameras: a.cameras.clone(),
-                views_per_scene: a.views,
-                labels,
-                ..DatasetConfig::default()
-            };
+            let mut config =
+                DatasetConfig { seed: a.seed, cameras: a.cameras.clone(), views_per_scene: a.views, labels, ..DatasetConfig::default() };
             let placement = &mut config.placement;
             placement.min_distance = a.min_camera_distance.unwrap_or(placement.min_distance);
             placement.max_distance = a.max_camera_distance.unwrap_or(placement.max_distance);
@@ -185,12 +165,10 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
             }
             config.scene.validate().context("--table-half-extent")?;
             let start = std::time::Instant::now();
-            let (writer, computed) = DatasetWriter::create(&a.out, config, !a.quiet)
-                .with_context(|| format!("opening dataset {}", a.out.display()))?;
+            let (writer, computed) =
+                DatasetWriter::create(&a.out, config, !a.quiet).with_context(|| format!("opening dataset {}", a.out.display()))?;
             let object_secs = start.elapsed().as_secs_f64();
-            let report = writer
-                .generate(&a.split.splits(), a.scenes)
-                .context("generating scenes")?;
+            let report = writer.generate(&a.split.splits(), a.scenes).context("generating scenes")?;
             eprintln!(
                 "dataset {}: object labels {computed} computed ({object_secs:.1} s); scenes {} generated, {} already finished ({:.1} s)",
                 a.out.display(),
@@ -201,8 +179,7 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
             Ok(())
         }),
         DatasetCommand::Info(a) => {
-            let ds = Dataset::open(&a.data)
-                .with_context(|| format!("opening dataset {}", a.data.display()))?;
+            let ds = Dataset::open(&a.data).with_context(|| format!("opening dataset {}", a.data.display()))?;
             println!("{}", serde_json::to_string_pretty(&ds.config)?);
             for s in SceneSplit::ALL {
                 println!("{:>12}: {} scenes", s.name(), ds.scene_ids(s)?.len());
@@ -214,26 +191,13 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
 }
 
 pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
-    let ds = Dataset::open(&args.data)
-        .with_context(|| format!("opening dataset {}", args.data.display()))?;
-    let method = if args.predictions.is_none() && args.method == "predictions" {
-        "ground truth".to_string()
-    } else {
-        args.method.clone()
-    };
-    let report = evaluate_dataset(
-        &ds,
-        &args.split.splits(),
-        args.camera,
-        args.predictions.as_deref(),
-        &method,
-        &EvalConfig::default(),
-    )
-    .context("evaluating")?;
+    let ds = Dataset::open(&args.data).with_context(|| format!("opening dataset {}", args.data.display()))?;
+    let method = if args.predictions.is_none() && args.method == "predictions" { "ground truth".to_string() } else { args.method.clone() };
+    let report = evaluate_dataset(&ds, &args.split.splits(), args.camera, args.predictions.as_deref(), &method, &EvalConfig::default())
+        .context("evaluating")?;
     print!("{}", report.table());
     if let Some(out) = &args.out {
-        crate::io::write_json(out, &report)
-            .with_context(|| format!("writing {}", out.display()))?;
+        crate::io::write_json(out, &report).with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
 }
@@ -267,12 +231,7 @@ mod tests {
         ]) else {
             panic!("not a generate command");
         };
-        assert_eq!(
-            (g.scenes, g.split, g.cameras),
-            (3, SplitArg::TestSeen, vec![CameraKind::Realsense1280x720])
-        );
-        assert!(
-            matches!(Top::parse_from(["x", "evaluate", "--split", "test_novel"]), Top::Evaluate(e) if e.split == SplitArg::TestNovel)
-        );
+        assert_eq!((g.scenes, g.split, g.cameras), (3, SplitArg::TestSeen, vec![CameraKind::Realsense1280x720]));
+        assert!(matches!(Top::parse_from(["x", "evaluate", "--split", "test_novel"]), Top::Evaluate(e) if e.split == SplitArg::TestNovel));
     }
 }

@@ -3,12 +3,10 @@
 use crate::camera::{CameraIntrinsics, CameraKind, CameraNoiseModel, CameraPlacement, render};
 use crate::error::{Result, SimError};
 use crate::io::{
-    packbits, read_json, read_npy, read_png_grey, unpackbits, write_json, write_json_atomic,
-    write_npy, write_ply, write_png_u8, write_png_u16,
+    packbits, read_json, read_npy, read_png_grey, unpackbits, write_json, write_json_atomic, write_npy, write_ply, write_png_u8,
+    write_png_u16,
 };
-use crate::labels::{
-    LabelConfig, ObjectLabels, compute_frame_labels, compute_object_labels, compute_scene_labels,
-};
+use crate::labels::{LabelConfig, ObjectLabels, compute_frame_labels, compute_object_labels, compute_scene_labels};
 use crate::objects::{LibraryConfig, ObjectInfo, ObjectLibrary, ObjectModel};
 use crate::scene::{Scene, SceneConfig, SceneObject, SceneSplit};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -58,17 +56,8 @@ impl DatasetConfig {
     /// family and split, 4–5 objects per scene, one view, the coarse label grid.
     pub fn preview() -> Self {
         DatasetConfig {
-            library: LibraryConfig {
-                seen_per_family: 1,
-                similar_per_family: 1,
-                novel_per_family: 1,
-                ..LibraryConfig::default()
-            },
-            scene: SceneConfig {
-                min_objects: 4,
-                max_objects: 5,
-                ..SceneConfig::default()
-            },
+            library: LibraryConfig { seen_per_family: 1, similar_per_family: 1, novel_per_family: 1, ..LibraryConfig::default() },
+            scene: SceneConfig { min_objects: 4, max_objects: 5, ..SceneConfig::default() },
             labels: LabelConfig::coarse(),
             views_per_scene: 1,
             ..DatasetConfig::default()
@@ -111,10 +100,7 @@ fn to_mat(iso: &Isometry3<f32>) -> [[f32; 4]; 4] {
 fn from_mat(m: &[[f32; 4]; 4]) -> Isometry3<f32> {
     let mat = Matrix4::from_fn(|i, j| m[i][j]);
     let r = nalgebra::Rotation3::from_matrix(&mat.fixed_view::<3, 3>(0, 0).into_owned());
-    Isometry3::from_parts(
-        nalgebra::Translation3::new(m[0][3], m[1][3], m[2][3]),
-        nalgebra::UnitQuaternion::from_rotation_matrix(&r),
-    )
+    Isometry3::from_parts(nalgebra::Translation3::new(m[0][3], m[1][3], m[2][3]), nalgebra::UnitQuaternion::from_rotation_matrix(&r))
 }
 
 /// One object instance of `scene.json`.
@@ -164,25 +150,13 @@ pub fn scene_dir(root: &Path, scene_id: u32) -> PathBuf {
 fn write_object_labels(dir: &Path, l: &ObjectLabels) -> Result<()> {
     let p = l.points.len() as u64;
     let (v, a, d) = (l.num_views as u64, l.num_angles as u64, l.num_depths as u64);
-    let flat = |pts: &[Point3<f32>]| {
-        pts.iter()
-            .flat_map(|p| [p.x, p.y, p.z])
-            .collect::<Vec<f32>>()
-    };
+    let flat = |pts: &[Point3<f32>]| pts.iter().flat_map(|p| [p.x, p.y, p.z]).collect::<Vec<f32>>();
     write_npy(&dir.join("parallel_points.npy"), &[p, 3], &flat(&l.points))?;
     write_npy(&dir.join("parallel_scores.npy"), &[p, v, a, d], &l.scores)?;
     write_npy(&dir.join("parallel_widths.npy"), &[p, v, a, d], &l.widths)?;
     let q = l.vacuum_points.len() as u64;
-    write_npy(
-        &dir.join("vacuum_points.npy"),
-        &[q, 3],
-        &flat(&l.vacuum_points),
-    )?;
-    let normals: Vec<f32> = l
-        .vacuum_normals
-        .iter()
-        .flat_map(|n| [n.x, n.y, n.z])
-        .collect();
+    write_npy(&dir.join("vacuum_points.npy"), &[q, 3], &flat(&l.vacuum_points))?;
+    let normals: Vec<f32> = l.vacuum_normals.iter().flat_map(|n| [n.x, n.y, n.z]).collect();
     write_npy(&dir.join("vacuum_normals.npy"), &[q, 3], &normals)?;
     write_npy(&dir.join("vacuum_seal.npy"), &[q], &l.seal)
 }
@@ -192,36 +166,21 @@ fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLabels> {
         let path = dir.join(name);
         let (shape, data) = read_npy::<f32>(&path)?;
         if shape.len() != 2 || shape[1] != 3 {
-            return Err(SimError::format(
-                path,
-                format!("expected (N, 3), found {shape:?}"),
-            ));
+            return Err(SimError::format(path, format!("expected (N, 3), found {shape:?}")));
         }
-        Ok(data
-            .chunks_exact(3)
-            .map(|c| Point3::new(c[0], c[1], c[2]))
-            .collect())
+        Ok(data.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect())
     };
     let points = pts("parallel_points.npy")?;
     let scores_path = dir.join("parallel_scores.npy");
     let (shape, scores) = read_npy::<u8>(&scores_path)?;
     if shape.len() != 4 || shape[0] as usize != points.len() {
-        return Err(SimError::format(
-            scores_path,
-            format!("unexpected shape {shape:?}"),
-        ));
+        return Err(SimError::format(scores_path, format!("unexpected shape {shape:?}")));
     }
     let (_, widths) = read_npy::<f32>(&dir.join("parallel_widths.npy"))?;
     let vacuum_points = pts("vacuum_points.npy")?;
-    let vacuum_normals = pts("vacuum_normals.npy")?
-        .into_iter()
-        .map(|p| p.coords)
-        .collect::<Vec<Vector3<f32>>>();
+    let vacuum_normals = pts("vacuum_normals.npy")?.into_iter().map(|p| p.coords).collect::<Vec<Vector3<f32>>>();
     let (_, seal) = read_npy::<f32>(&dir.join("vacuum_seal.npy"))?;
-    if widths.len() != scores.len()
-        || seal.len() != vacuum_points.len()
-        || vacuum_normals.len() != vacuum_points.len()
-    {
+    if widths.len() != scores.len() || seal.len() != vacuum_points.len() || vacuum_normals.len() != vacuum_points.len() {
         return Err(SimError::format(dir, "label arrays disagree in length"));
     }
     Ok(ObjectLabels {
@@ -240,9 +199,7 @@ fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLabels> {
 
 fn bar(multi: &MultiProgress, len: u64, msg: &'static str) -> ProgressBar {
     let pb = multi.add(ProgressBar::new(len));
-    if let Ok(style) = ProgressStyle::with_template(
-        "{msg:>16} [{elapsed_precise}] {wide_bar} {pos}/{len} (eta {eta})",
-    ) {
+    if let Ok(style) = ProgressStyle::with_template("{msg:>16} [{elapsed_precise}] {wide_bar} {pos}/{len} (eta {eta})") {
         pb.set_style(style);
     }
     pb.set_message(msg);
@@ -271,33 +228,21 @@ impl DatasetWriter {
     /// Opens `root` for writing. An existing dataset must have been made with the same
     /// configuration (so a resumed run never mixes two). Object models and their labels are
     /// written (or loaded when already there) now.
-    pub fn create(
-        root: &Path,
-        config: DatasetConfig,
-        show_progress: bool,
-    ) -> Result<(Self, usize)> {
+    pub fn create(root: &Path, config: DatasetConfig, show_progress: bool) -> Result<(Self, usize)> {
         config.scene.validate()?;
         if config.cameras.is_empty() || config.views_per_scene == 0 {
-            return Err(SimError::InvalidConfig {
-                field: "cameras",
-                reason: "need at least one camera and one view".into(),
-            });
+            return Err(SimError::InvalidConfig { field: "cameras", reason: "need at least one camera and one view".into() });
         }
         let cfg_path = root.join("dataset.json");
         if cfg_path.exists() {
             // Compare after a typed round trip so f32 → decimal → f64 rounding does not differ.
             let existing: DatasetConfig = read_json(&cfg_path)?;
-            let existing = serde_json::to_value(&existing)
-                .map_err(|e| SimError::format(&cfg_path, e.to_string()))?;
-            let wanted = serde_json::to_value(&config)
-                .map_err(|e| SimError::format(&cfg_path, e.to_string()))?;
+            let existing = serde_json::to_value(&existing).map_err(|e| SimError::format(&cfg_path, e.to_string()))?;
+            let wanted = serde_json::to_value(&config).map_err(|e| SimError::format(&cfg_path, e.to_string()))?;
             if existing != wanted {
                 return Err(SimError::InvalidConfig {
                     field: "dataset.json",
-                    reason: format!(
-                        "{} holds a dataset made with another configuration",
-                        root.display()
-                    ),
+                    reason: format!("{} holds a dataset made with another configuration", root.display()),
                 });
             }
         } else {
@@ -306,11 +251,8 @@ impl DatasetWriter {
         let library = ObjectLibrary::new(config.library.clone())?;
         let infos: Vec<ObjectInfo> = library.objects.iter().map(|o| o.info()).collect();
         write_json(&root.join("models").join("objects.json"), &infos)?;
-        let progress = MultiProgress::with_draw_target(if show_progress {
-            ProgressDrawTarget::stderr()
-        } else {
-            ProgressDrawTarget::hidden()
-        });
+        let progress =
+            MultiProgress::with_draw_target(if show_progress { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() });
         let pb = bar(&progress, library.objects.len() as u64, "object labels");
         let computed = std::sync::atomic::AtomicUsize::new(0);
         let object_labels = library
@@ -335,16 +277,7 @@ impl DatasetWriter {
             .collect::<Result<HashMap<_, _>>>()?;
         pb.finish();
         let computed = computed.into_inner();
-        Ok((
-            DatasetWriter {
-                root: root.to_path_buf(),
-                config,
-                library,
-                object_labels,
-                progress,
-            },
-            computed,
-        ))
+        Ok((DatasetWriter { root: root.to_path_buf(), config, library, object_labels, progress }, computed))
     }
 
     pub fn library(&self) -> &ObjectLibrary {
@@ -352,8 +285,7 @@ impl DatasetWriter {
     }
 
     fn scene_seed(&self, id: u32) -> u64 {
-        self.config.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            ^ (u64::from(id) + 1).wrapping_mul(0xD1B5_4A32_D192_ED03)
+        self.config.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (u64::from(id) + 1).wrapping_mul(0xD1B5_4A32_D192_ED03)
     }
 
     /// Generates one scene unless it is already finished. Returns whether it was generated.
@@ -376,49 +308,21 @@ impl DatasetWriter {
             let p = inst.point_graspness.len() as u64;
             let stem = format!("{:03}", obj.model.id);
             let packed = packbits(&inst.collision_free, ad as usize);
-            write_npy(
-                &ld.join(format!("collision_free_{stem}.npy")),
-                &[p, lc.num_views as u64, ad.div_ceil(8)],
-                &packed,
-            )?;
-            write_npy(
-                &ld.join(format!("point_graspness_{stem}.npy")),
-                &[p],
-                &inst.point_graspness,
-            )?;
-            write_npy(
-                &ld.join(format!("vacuum_quality_{stem}.npy")),
-                &[inst.vacuum_quality.len() as u64],
-                &inst.vacuum_quality,
-            )?;
+            write_npy(&ld.join(format!("collision_free_{stem}.npy")), &[p, lc.num_views as u64, ad.div_ceil(8)], &packed)?;
+            write_npy(&ld.join(format!("point_graspness_{stem}.npy")), &[p], &inst.point_graspness)?;
+            write_npy(&ld.join(format!("vacuum_quality_{stem}.npy")), &[inst.vacuum_quality.len() as u64], &inst.vacuum_quality)?;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00CA_3E4A);
         for view in 0..self.config.views_per_scene {
             let pose = self.config.placement.sample(&mut rng);
             for &cam in &self.config.cameras {
-                let frame = render(
-                    &scene,
-                    cam,
-                    &pose,
-                    &self.config.noise,
-                    seed ^ ((view as u64) << 32) ^ cam as u64,
-                );
+                let frame = render(&scene, cam, &pose, &self.config.noise, seed ^ ((view as u64) << 32) ^ cam as u64);
                 let fl = compute_frame_labels(&scene, &sl, &get, &frame, lc);
                 let cd = dir.join(cam.name());
                 let (w, h) = (frame.intrinsics.width, frame.intrinsics.height);
                 let stem = format!("{view:04}");
-                write_png_u16(
-                    &cd.join("depth").join(format!("{stem}.png")),
-                    w,
-                    h,
-                    &frame.depth_mm,
-                )?;
-                write_png_u8(
-                    &cd.join("label").join(format!("{stem}.png")),
-                    w,
-                    h,
-                    &frame.label,
-                )?;
+                write_png_u16(&cd.join("depth").join(format!("{stem}.png")), w, h, &frame.depth_mm)?;
+                write_png_u8(&cd.join("label").join(format!("{stem}.png")), w, h, &frame.label)?;
                 let cam_inv = pose.inverse();
                 let meta = FrameMeta {
                     camera: cam,
@@ -426,53 +330,22 @@ impl DatasetWriter {
                     factor_depth: FACTOR_DEPTH,
                     camera_pose: to_mat(&pose),
                     object_ids: scene.objects.iter().map(|o| o.model.id).collect(),
-                    object_poses: scene
-                        .objects
-                        .iter()
-                        .map(|o| to_mat(&(cam_inv * o.pose)))
-                        .collect(),
+                    object_poses: scene.objects.iter().map(|o| to_mat(&(cam_inv * o.pose))).collect(),
                 };
                 write_json(&cd.join("meta").join(format!("{stem}.json")), &meta)?;
                 let fd = cd.join("labels");
                 let (hw, hh) = (u64::from(h), u64::from(w));
-                write_npy(
-                    &fd.join(format!("{stem}_parallel_graspness.npy")),
-                    &[hw, hh],
-                    &fl.parallel_graspness,
-                )?;
-                write_npy(
-                    &fd.join(format!("{stem}_vacuum_graspness.npy")),
-                    &[hw, hh],
-                    &fl.vacuum_graspness,
-                )?;
-                write_npy(
-                    &fd.join(format!("{stem}_gripper.npy")),
-                    &[hw, hh],
-                    &fl.gripper,
-                )?;
+                write_npy(&fd.join(format!("{stem}_parallel_graspness.npy")), &[hw, hh], &fl.parallel_graspness)?;
+                write_npy(&fd.join(format!("{stem}_vacuum_graspness.npy")), &[hw, hh], &fl.vacuum_graspness)?;
+                write_npy(&fd.join(format!("{stem}_gripper.npy")), &[hw, hh], &fl.gripper)?;
                 let vis: Vec<u32> = fl
                     .visible_points
                     .iter()
-                    .flat_map(|&(li, pi)| {
-                        [
-                            scene.objects[sl.instances[li as usize].object_index]
-                                .model
-                                .id,
-                            pi,
-                        ]
-                    })
+                    .flat_map(|&(li, pi)| [scene.objects[sl.instances[li as usize].object_index].model.id, pi])
                     .collect();
                 let k = fl.visible_points.len() as u64;
-                write_npy(
-                    &fd.join(format!("{stem}_visible_points.npy")),
-                    &[k, 2],
-                    &vis,
-                )?;
-                write_npy(
-                    &fd.join(format!("{stem}_view_graspness.npy")),
-                    &[k, lc.num_views as u64],
-                    &fl.view_graspness,
-                )?;
+                write_npy(&fd.join(format!("{stem}_visible_points.npy")), &[k, 2], &vis)?;
+                write_npy(&fd.join(format!("{stem}_view_graspness.npy")), &[k, lc.num_views as u64], &fl.view_graspness)?;
                 write_npy(
                     &fd.join(format!("{stem}_view_index_map.npy")),
                     &[sl.instances.len() as u64, lc.num_views as u64],
@@ -488,12 +361,7 @@ impl DatasetWriter {
             objects: scene
                 .objects
                 .iter()
-                .map(|o| ObjectRecord {
-                    instance: o.instance,
-                    object_id: o.model.id,
-                    name: o.model.name.clone(),
-                    pose: to_mat(&o.pose),
-                })
+                .map(|o| ObjectRecord { instance: o.instance, object_id: o.model.id, name: o.model.name.clone(), pose: to_mat(&o.pose) })
                 .collect(),
             cameras: self.config.cameras.clone(),
             views: self.config.views_per_scene,
@@ -505,10 +373,7 @@ impl DatasetWriter {
     /// Generates `scenes` scenes of each split in `splits`, in parallel, skipping finished ones.
     pub fn generate(&self, splits: &[SceneSplit], scenes: u32) -> Result<GenerationReport> {
         let start = std::time::Instant::now();
-        let jobs: Vec<(SceneSplit, u32)> = splits
-            .iter()
-            .flat_map(|&s| (0..scenes).map(move |i| (s, i)))
-            .collect();
+        let jobs: Vec<(SceneSplit, u32)> = splits.iter().flat_map(|&s| (0..scenes).map(move |i| (s, i))).collect();
         let pb = bar(&self.progress, jobs.len() as u64, "scenes");
         let results = jobs
             .par_iter()
@@ -577,11 +442,7 @@ impl Dataset {
     pub fn open(root: &Path) -> Result<Self> {
         let config: DatasetConfig = read_json(&root.join("dataset.json"))?;
         let library = ObjectLibrary::new(config.library.clone())?;
-        Ok(Dataset {
-            root: root.to_path_buf(),
-            config,
-            library,
-        })
+        Ok(Dataset { root: root.to_path_buf(), config, library })
     }
 
     /// Finished scenes of a split, ascending.
@@ -596,11 +457,7 @@ impl Dataset {
         for entry in entries {
             let entry = entry.map_err(|e| SimError::io(&dir, e))?;
             let name = entry.file_name();
-            let Some(id) = name
-                .to_str()
-                .and_then(|n| n.strip_prefix("scene_"))
-                .and_then(|n| n.parse::<u32>().ok())
-            else {
+            let Some(id) = name.to_str().and_then(|n| n.strip_prefix("scene_")).and_then(|n| n.parse::<u32>().ok()) else {
                 continue;
             };
             if split_of(id) == Some(split) && entry.path().join("scene.json").exists() {
@@ -621,19 +478,9 @@ impl Dataset {
         let objects = rec
             .objects
             .iter()
-            .map(|o| {
-                Ok(SceneObject {
-                    instance: o.instance,
-                    model: self.library.get(o.object_id)?.clone(),
-                    pose: from_mat(&o.pose),
-                })
-            })
+            .map(|o| Ok(SceneObject { instance: o.instance, model: self.library.get(o.object_id)?.clone(), pose: from_mat(&o.pose) }))
             .collect::<Result<Vec<_>>>()?;
-        Ok(Scene {
-            seed: rec.seed,
-            objects,
-            config: self.config.scene.clone(),
-        })
+        Ok(Scene { seed: rec.seed, objects, config: self.config.scene.clone() })
     }
 
     pub fn read_frame(&self, id: u32, camera: CameraKind, view: usize) -> Result<FrameData> {
@@ -644,24 +491,12 @@ impl Dataset {
         let label_path = cd.join("label").join(format!("{stem}.png"));
         let (lw, lh, label) = read_png_grey(&label_path)?;
         if (w, h) != (meta.intrinsics.width, meta.intrinsics.height) || (lw, lh) != (w, h) {
-            return Err(SimError::format(
-                label_path,
-                "image size disagrees with the intrinsics",
-            ));
+            return Err(SimError::format(label_path, "image size disagrees with the intrinsics"));
         }
-        Ok(FrameData {
-            meta,
-            depth_mm: depth,
-            label: label.into_iter().map(|v| v.min(255) as u8).collect(),
-        })
+        Ok(FrameData { meta, depth_mm: depth, label: label.into_iter().map(|v| v.min(255) as u8).collect() })
     }
 
-    pub fn read_frame_labels(
-        &self,
-        id: u32,
-        camera: CameraKind,
-        view: usize,
-    ) -> Result<FrameLabelData> {
+    pub fn read_frame_labels(&self, id: u32, camera: CameraKind, view: usize) -> Result<FrameLabelData> {
         let fd = scene_dir(&self.root, id).join(camera.name()).join("labels");
         let stem = format!("{view:04}");
         let f = |name: &str| fd.join(format!("{stem}_{name}.npy"));
@@ -669,30 +504,18 @@ impl Dataset {
             parallel_graspness: read_npy::<f32>(&f("parallel_graspness"))?.1,
             vacuum_graspness: read_npy::<f32>(&f("vacuum_graspness"))?.1,
             gripper: read_npy::<u8>(&f("gripper"))?.1,
-            visible_points: read_npy::<u32>(&f("visible_points"))?
-                .1
-                .chunks_exact(2)
-                .map(|c| [c[0], c[1]])
-                .collect(),
+            visible_points: read_npy::<u32>(&f("visible_points"))?.1.chunks_exact(2).map(|c| [c[0], c[1]]).collect(),
             view_graspness: read_npy::<f32>(&f("view_graspness"))?.1,
             view_index_map: read_npy::<u16>(&f("view_index_map"))?.1,
         })
     }
 
     /// The frame as a labelled point cloud (what the trainer samples its N points from).
-    pub fn training_frame(
-        &self,
-        id: u32,
-        camera: CameraKind,
-        view: usize,
-    ) -> Result<TrainingFrame> {
+    pub fn training_frame(&self, id: u32, camera: CameraKind, view: usize) -> Result<TrainingFrame> {
         let frame = self.read_frame(id, camera, view)?;
         let labels = self.read_frame_labels(id, camera, view)?;
         let n = frame.depth_mm.len();
-        if labels.parallel_graspness.len() != n
-            || labels.vacuum_graspness.len() != n
-            || labels.gripper.len() != n
-        {
+        if labels.parallel_graspness.len() != n || labels.vacuum_graspness.len() != n || labels.gripper.len() != n {
             return Err(SimError::format(
                 scene_dir(&self.root, id).join(camera.name()).join("labels"),
                 "label maps disagree with the image size",
@@ -715,8 +538,7 @@ impl Dataset {
             }
             let z = f32::from(d) / frame.meta.factor_depth;
             let (u, v) = ((i % w) as f32, (i / w) as f32);
-            out.points
-                .push(Point3::new((u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z));
+            out.points.push(Point3::new((u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z));
             out.pixels.push(i as u32);
             out.object_id.push(i32::from(frame.label[i]) - 1);
             out.parallel_graspness.push(labels.parallel_graspness[i]);
@@ -734,17 +556,13 @@ impl Dataset {
 
     /// Scene-level vacuum quality (seal × wrench, 0 in collision) of one object's vacuum points.
     pub fn vacuum_quality(&self, id: u32, object_id: u32) -> Result<Vec<f32>> {
-        let path = scene_dir(&self.root, id)
-            .join("labels")
-            .join(format!("vacuum_quality_{object_id:03}.npy"));
+        let path = scene_dir(&self.root, id).join("labels").join(format!("vacuum_quality_{object_id:03}.npy"));
         Ok(read_npy::<f32>(&path)?.1)
     }
 
     /// Scene-level collision mask of one object (per label grasp).
     pub fn collision_free(&self, id: u32, object_id: u32) -> Result<Vec<bool>> {
-        let path = scene_dir(&self.root, id)
-            .join("labels")
-            .join(format!("collision_free_{object_id:03}.npy"));
+        let path = scene_dir(&self.root, id).join("labels").join(format!("collision_free_{object_id:03}.npy"));
         let (_, bytes) = read_npy::<u8>(&path)?;
         let lc = &self.config.labels;
         Ok(unpackbits(&bytes, lc.num_angles * lc.depths.len()))
@@ -766,28 +584,16 @@ mod tests {
         // Resuming skips the finished scene and reuses the object labels.
         let (writer2, computed2) = DatasetWriter::create(dir.path(), cfg.clone(), false).unwrap();
         assert_eq!(computed2, 0);
-        assert_eq!(
-            writer2.generate(&[SceneSplit::Train], 1).unwrap().skipped,
-            1
-        );
+        assert_eq!(writer2.generate(&[SceneSplit::Train], 1).unwrap().skipped, 1);
         // Another configuration is refused.
-        let other = DatasetConfig {
-            seed: 9,
-            ..cfg.clone()
-        };
+        let other = DatasetConfig { seed: 9, ..cfg.clone() };
         assert!(DatasetWriter::create(dir.path(), other, false).is_err());
 
         let ds = Dataset::open(dir.path()).unwrap();
         let ids = ds.scene_ids(SceneSplit::Train).unwrap();
         assert_eq!(ids, vec![0]);
         let scene = ds.scene(0).unwrap();
-        let regenerated = Scene::generate(
-            &ds.library,
-            SceneSplit::Train,
-            &cfg.scene,
-            ds.read_scene_record(0).unwrap().seed,
-        )
-        .unwrap();
+        let regenerated = Scene::generate(&ds.library, SceneSplit::Train, &cfg.scene, ds.read_scene_record(0).unwrap().seed).unwrap();
         assert_eq!(scene.objects.len(), regenerated.objects.len());
         for (a, b) in scene.objects.iter().zip(&regenerated.objects) {
             assert_eq!(a.model.id, b.model.id);
@@ -797,47 +603,23 @@ mod tests {
         let cam = cfg.cameras[0];
         let frame = ds.read_frame(0, cam, 0).unwrap();
         let pose = from_mat(&frame.meta.camera_pose);
-        let rendered = render(
-            &regenerated,
-            cam,
-            &pose,
-            &cfg.noise,
-            ds.read_scene_record(0).unwrap().seed ^ cam as u64,
-        );
+        let rendered = render(&regenerated, cam, &pose, &cfg.noise, ds.read_scene_record(0).unwrap().seed ^ cam as u64);
         assert_eq!(frame.label, rendered.label);
-        let same = frame
-            .depth_mm
-            .iter()
-            .zip(&rendered.depth_mm)
-            .filter(|(a, b)| a == b)
-            .count();
+        let same = frame.depth_mm.iter().zip(&rendered.depth_mm).filter(|(a, b)| a == b).count();
         assert!(same as f32 > 0.99 * frame.depth_mm.len() as f32, "{same}");
         let labels = ds.read_frame_labels(0, cam, 0).unwrap();
         let tf = ds.training_frame(0, cam, 0).unwrap();
-        assert_eq!(
-            tf.points.len(),
-            frame.depth_mm.iter().filter(|&&d| d > 0).count()
-        );
+        assert_eq!(tf.points.len(), frame.depth_mm.iter().filter(|&&d| d > 0).count());
         // Camera-frame points land on the table (z ≈ 0 in the world) or on objects above it.
         for (p, &o) in tf.points.iter().zip(&tf.object_id).step_by(97) {
             let zw = (pose * p).z;
-            if o < 0 {
-                assert!(zw.abs() < 0.01, "table point at {zw}")
-            } else {
-                assert!(zw > -0.01)
-            }
+            if o < 0 { assert!(zw.abs() < 0.01, "table point at {zw}") } else { assert!(zw > -0.01) }
         }
         assert_eq!(labels.parallel_graspness.len(), frame.depth_mm.len());
-        assert_eq!(
-            labels.view_graspness.len(),
-            labels.visible_points.len() * cfg.labels.num_views
-        );
+        assert_eq!(labels.view_graspness.len(), labels.visible_points.len() * cfg.labels.num_views);
         let ol = ds.object_labels(scene.objects[0].model.id).unwrap();
         let cf = ds.collision_free(0, scene.objects[0].model.id).unwrap();
         assert_eq!(cf.len(), ol.scores.len());
-        assert_eq!(
-            packbits(&unpackbits(&[0b1010_0000, 0xff], 12), 12),
-            vec![0b1010_0000, 0xf0]
-        );
+        assert_eq!(packbits(&unpackbits(&[0b1010_0000, 0xff], 12), 12), vec![0b1010_0000, 0xf0]);
     }
 }

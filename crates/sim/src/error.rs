@@ -20,26 +20,16 @@ pub enum SimError {
     #[error("file {path} is malformed: {reason}")]
     Format { path: PathBuf, reason: String },
     #[error("prediction row {row} of {path}: {reason}")]
-    Prediction {
-        path: PathBuf,
-        row: usize,
-        reason: String,
-    },
+    Prediction { path: PathBuf, row: usize, reason: String },
 }
 
 pub type Result<T> = std::result::Result<T, SimError>;
 
 impl SimError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        SimError::Io {
-            path: path.into(),
-            source,
-        }
+        SimError::Io { path: path.into(), source }
     }
     pub(crate) fn format(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        SimError::Format {
-            path: path.into(),
-            reason: reason.into(),
-        }
+        SimError::Format { path: path.into(), reason: reason.into() }
     }
 }

@@ -4,9 +4,7 @@ use crate::camera::CameraKind;
 use crate::dataset::{Dataset, FrameMeta};
 use crate::error::{Result, SimError};
 use crate::grasp::{ParallelGrasp, VacuumGrasp};
-use crate::grasp_physics::{
-    GripperModel, ScenePoints, SuctionCupModel, execute_parallel, execute_vacuum, nearest_object,
-};
+use crate::grasp_physics::{GripperModel, ScenePoints, SuctionCupModel, execute_parallel, execute_vacuum, nearest_object};
 use crate::labels::MU_LEVELS;
 use crate::labels::{LabelConfig, ObjectLabels};
 use crate::scene::{Scene, SceneObject, SceneSplit};
@@ -97,13 +95,7 @@ impl PrecisionTable {
     }
     /// Mean over k at one level, in percent.
     pub fn ap_at(&self, level: usize) -> f32 {
-        100.0
-            * self
-                .precision
-                .iter()
-                .filter_map(|r| r.get(level))
-                .sum::<f32>()
-            / self.precision.len().max(1) as f32
+        100.0 * self.precision.iter().filter_map(|r| r.get(level)).sum::<f32>() / self.precision.len().max(1) as f32
     }
 }
 
@@ -162,43 +154,17 @@ fn top_per_object<T: Copy>(
 
 /// The grasps the parallel metric scores: NMS, nearest-object assignment, top per object,
 /// top k overall (sorted by descending score).
-pub fn select_parallel(
-    points: &ScenePoints,
-    grasps: &[ParallelGrasp],
-    cfg: &EvalConfig,
-) -> Vec<(ParallelGrasp, Option<usize>)> {
-    let mut gs: Vec<ParallelGrasp> = grasps
-        .iter()
-        .map(|g| ParallelGrasp {
-            width: g.width.clamp(0.0, cfg.gripper.max_width),
-            ..*g
-        })
-        .collect();
+pub fn select_parallel(points: &ScenePoints, grasps: &[ParallelGrasp], cfg: &EvalConfig) -> Vec<(ParallelGrasp, Option<usize>)> {
+    let mut gs: Vec<ParallelGrasp> =
+        grasps.iter().map(|g| ParallelGrasp { width: g.width.clamp(0.0, cfg.gripper.max_width), ..*g }).collect();
     nms_parallel(&mut gs, cfg.nms_translation, cfg.nms_rotation_deg);
-    let assigned: Vec<(ParallelGrasp, Option<usize>)> = gs
-        .iter()
-        .map(|g| {
-            (
-                *g,
-                nearest_object(
-                    &points.points,
-                    &points.owners,
-                    &g.center,
-                    cfg.assign_distance,
-                ),
-            )
-        })
-        .collect();
+    let assigned: Vec<(ParallelGrasp, Option<usize>)> =
+        gs.iter().map(|g| (*g, nearest_object(&points.points, &points.owners, &g.center, cfg.assign_distance))).collect();
     top_per_object(&assigned, |x| x.0.score, |x| x.1, cfg.per_object, cfg.top_k)
 }
 
 /// Evaluates parallel grasps (world frame) in a scene: precision@k × μ.
-pub fn evaluate_parallel(
-    scene: &Scene,
-    points: &ScenePoints,
-    grasps: &[ParallelGrasp],
-    cfg: &EvalConfig,
-) -> PrecisionTable {
+pub fn evaluate_parallel(scene: &Scene, points: &ScenePoints, grasps: &[ParallelGrasp], cfg: &EvalConfig) -> PrecisionTable {
     let chosen = select_parallel(points, grasps, cfg);
     let ok: Vec<Vec<bool>> = chosen
         .iter()
@@ -214,37 +180,16 @@ pub fn evaluate_parallel(
 }
 
 /// The grasps the vacuum metric scores (as `select_parallel`).
-pub fn select_vacuum(
-    points: &ScenePoints,
-    grasps: &[VacuumGrasp],
-    cfg: &EvalConfig,
-) -> Vec<(VacuumGrasp, Option<usize>)> {
+pub fn select_vacuum(points: &ScenePoints, grasps: &[VacuumGrasp], cfg: &EvalConfig) -> Vec<(VacuumGrasp, Option<usize>)> {
     let mut gs = grasps.to_vec();
     nms_vacuum(&mut gs, cfg.vacuum_nms_translation);
-    let assigned: Vec<(VacuumGrasp, Option<usize>)> = gs
-        .iter()
-        .map(|g| {
-            (
-                *g,
-                nearest_object(
-                    &points.points,
-                    &points.owners,
-                    &g.point,
-                    cfg.assign_distance,
-                ),
-            )
-        })
-        .collect();
+    let assigned: Vec<(VacuumGrasp, Option<usize>)> =
+        gs.iter().map(|g| (*g, nearest_object(&points.points, &points.owners, &g.point, cfg.assign_distance))).collect();
     top_per_object(&assigned, |x| x.0.score, |x| x.1, cfg.per_object, cfg.top_k)
 }
 
 /// Evaluates vacuum grasps (world frame): precision@k × seal·wrench threshold.
-pub fn evaluate_vacuum(
-    scene: &Scene,
-    points: &ScenePoints,
-    grasps: &[VacuumGrasp],
-    cfg: &EvalConfig,
-) -> PrecisionTable {
+pub fn evaluate_vacuum(scene: &Scene, points: &ScenePoints, grasps: &[VacuumGrasp], cfg: &EvalConfig) -> PrecisionTable {
     let chosen = select_vacuum(points, grasps, cfg);
     let ok: Vec<Vec<bool>> = chosen
         .iter()
@@ -252,15 +197,9 @@ pub fn evaluate_vacuum(
             if obj.is_none() {
                 return vec![false; VACUUM_THRESHOLDS.len()];
             }
-            let cup = SuctionCupModel {
-                assign_distance: cfg.assign_distance,
-                ..cfg.cup.clone()
-            };
+            let cup = SuctionCupModel { assign_distance: cfg.assign_distance, ..cfg.cup.clone() };
             let out = execute_vacuum(scene, points, g, &cup);
-            VACUUM_THRESHOLDS
-                .iter()
-                .map(|&t| out.success_at(t))
-                .collect()
+            VACUUM_THRESHOLDS.iter().map(|&t| out.success_at(t)).collect()
         })
         .collect();
     PrecisionTable::from_successes(&ok, cfg.top_k, VACUUM_THRESHOLDS.len())
@@ -322,19 +261,11 @@ fn jaw_touches_table(g: &ParallelGrasp, jaw: &JawGeometry) -> bool {
 pub fn camera_pose(meta: &FrameMeta) -> Isometry3<f32> {
     let m = Matrix4::from_fn(|i, j| meta.camera_pose[i][j]);
     let r = nalgebra::Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
-    Isometry3::from_parts(
-        nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
-        nalgebra::UnitQuaternion::from_rotation_matrix(&r),
-    )
+    Isometry3::from_parts(nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]), nalgebra::UnitQuaternion::from_rotation_matrix(&r))
 }
 
 /// Evaluates the frames of one scene; `frames[i]` are the predictions of view i (camera frame).
-pub fn evaluate_scene(
-    scene: &Scene,
-    scene_id: u32,
-    frames: &[(FrameMeta, FramePredictions)],
-    cfg: &EvalConfig,
-) -> SceneResult {
+pub fn evaluate_scene(scene: &Scene, scene_id: u32, frames: &[(FrameMeta, FramePredictions)], cfg: &EvalConfig) -> SceneResult {
     let points = ScenePoints::new(scene);
     let mut par = Vec::new();
     let mut vac = Vec::new();
@@ -356,8 +287,7 @@ pub fn evaluate_scene(
         }
     }
     let mean = |t: &Vec<PrecisionTable>, levels| {
-        (!t.is_empty())
-            .then(|| PrecisionTable::mean_with(&t.iter().collect::<Vec<_>>(), cfg.top_k, levels))
+        (!t.is_empty()).then(|| PrecisionTable::mean_with(&t.iter().collect::<Vec<_>>(), cfg.top_k, levels))
     };
     SceneResult {
         scene_id,
@@ -377,23 +307,12 @@ pub struct ApSummary {
     pub scenes: usize,
 }
 
-fn summarise(
-    results: &[&PrecisionTable],
-    levels: usize,
-    top_k: usize,
-    i08: usize,
-    i04: usize,
-) -> Option<ApSummary> {
+fn summarise(results: &[&PrecisionTable], levels: usize, top_k: usize, i08: usize, i04: usize) -> Option<ApSummary> {
     if results.is_empty() {
         return None;
     }
     let t = PrecisionTable::mean_with(results, top_k, levels);
-    Some(ApSummary {
-        ap: t.ap(),
-        ap_08: t.ap_at(i08),
-        ap_04: t.ap_at(i04),
-        scenes: results.len(),
-    })
+    Some(ApSummary { ap: t.ap(), ap_08: t.ap_at(i08), ap_04: t.ap_at(i04), scenes: results.len() })
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -437,24 +356,11 @@ impl EvaluationReport {
     pub fn table(&self) -> String {
         let mut s = String::new();
         let cell = |a: Option<ApSummary>| {
-            a.map_or_else(
-                || "     -      -      -".to_string(),
-                |a| format!("{:6.2} {:6.2} {:6.2}", a.ap, a.ap_08, a.ap_04),
-            )
+            a.map_or_else(|| "     -      -      -".to_string(), |a| format!("{:6.2} {:6.2} {:6.2}", a.ap, a.ap_08, a.ap_04))
         };
-        s.push_str(&format!(
-            "Method: {}   camera: {}\n",
-            self.method,
-            self.camera.name()
-        ));
-        s.push_str(&format!(
-            "{:<9}|{:^22}|{:^22}|{:^22}\n",
-            "Gripper", "Seen", "Similar", "Novel"
-        ));
-        s.push_str(&format!(
-            "{:<9}|{:^22}|{:^22}|{:^22}\n",
-            "", "AP   AP0.8  AP0.4", "AP   AP0.8  AP0.4", "AP   AP0.8  AP0.4"
-        ));
+        s.push_str(&format!("Method: {}   camera: {}\n", self.method, self.camera.name()));
+        s.push_str(&format!("{:<9}|{:^22}|{:^22}|{:^22}\n", "Gripper", "Seen", "Similar", "Novel"));
+        s.push_str(&format!("{:<9}|{:^22}|{:^22}|{:^22}\n", "", "AP   AP0.8  AP0.4", "AP   AP0.8  AP0.4", "AP   AP0.8  AP0.4"));
         let find = |sp: SceneSplit| self.splits.iter().find(|r| r.split == sp);
         for (name, pick) in [("Parallel", 0usize), ("Vacuum", 1)] {
             let get = |sp| find(sp).and_then(|r| if pick == 0 { r.parallel } else { r.vacuum });
@@ -473,12 +379,7 @@ impl EvaluationReport {
 /// Reads prediction files of a frame: `<dir>/scene_XXXX/<camera>/parallel/VVVV.npy` (N×17
 /// graspnetAPI rows) and `.../vacuum/VVVV.npy` (N×7 suction rows), camera frame. A missing
 /// file means that gripper was not predicted.
-pub fn read_predictions(
-    dir: &Path,
-    scene_id: u32,
-    camera: CameraKind,
-    view: usize,
-) -> Result<FramePredictions> {
+pub fn read_predictions(dir: &Path, scene_id: u32, camera: CameraKind, view: usize) -> Result<FramePredictions> {
     let base = dir.join(format!("scene_{scene_id:04}")).join(camera.name());
     let read = |sub: &str, width: usize| -> Result<Option<Vec<Vec<f32>>>> {
         let path = base.join(sub).join(format!("{view:04}.npy"));
@@ -487,10 +388,7 @@ pub fn read_predictions(
         }
         let (shape, data) = crate::io::read_npy::<f32>(&path)?;
         if !(shape.len() == 2 && shape[1] as usize == width || shape.len() == 1 && shape[0] == 0) {
-            return Err(SimError::format(
-                &path,
-                format!("expected (N, {width}), found {shape:?}"),
-            ));
+            return Err(SimError::format(&path, format!("expected (N, {width}), found {shape:?}")));
         }
         Ok(Some(data.chunks_exact(width).map(|c| c.to_vec()).collect()))
     };
@@ -499,13 +397,11 @@ pub fn read_predictions(
             rows.iter()
                 .enumerate()
                 .map(|(i, r)| {
-                    ParallelGrasp::from_graspnet_row(r)
-                        .map(|g| g.0)
-                        .ok_or_else(|| SimError::Prediction {
-                            path: base.join("parallel"),
-                            row: i,
-                            reason: "non-finite value".into(),
-                        })
+                    ParallelGrasp::from_graspnet_row(r).map(|g| g.0).ok_or_else(|| SimError::Prediction {
+                        path: base.join("parallel"),
+                        row: i,
+                        reason: "non-finite value".into(),
+                    })
                 })
                 .collect::<Result<Vec<_>>>()?,
         ),
@@ -530,29 +426,15 @@ pub fn read_predictions(
 }
 
 /// Writes predictions in the layout `read_predictions` reads.
-pub fn write_predictions(
-    dir: &Path,
-    scene_id: u32,
-    camera: CameraKind,
-    view: usize,
-    pred: &FramePredictions,
-) -> Result<()> {
+pub fn write_predictions(dir: &Path, scene_id: u32, camera: CameraKind, view: usize, pred: &FramePredictions) -> Result<()> {
     let base = dir.join(format!("scene_{scene_id:04}")).join(camera.name());
     if let Some(p) = &pred.parallel {
         let rows: Vec<f32> = p.iter().flat_map(|g| g.to_graspnet_row(-1)).collect();
-        crate::io::write_npy(
-            &base.join("parallel").join(format!("{view:04}.npy")),
-            &[p.len() as u64, 17],
-            &rows,
-        )?;
+        crate::io::write_npy(&base.join("parallel").join(format!("{view:04}.npy")), &[p.len() as u64, 17], &rows)?;
     }
     if let Some(v) = &pred.vacuum {
         let rows: Vec<f32> = v.iter().flat_map(|g| g.to_suction_row()).collect();
-        crate::io::write_npy(
-            &base.join("vacuum").join(format!("{view:04}.npy")),
-            &[v.len() as u64, 7],
-            &rows,
-        )?;
+        crate::io::write_npy(&base.join("vacuum").join(format!("{view:04}.npy")), &[v.len() as u64, 7], &rows)?;
     }
     Ok(())
 }
@@ -617,11 +499,7 @@ pub fn object_ground_truth(
 /// The ground truth's best grasps of a frame (camera frame): for each object, its label grasps
 /// that are collision-free and force-closed at the lowest friction level, and its best vacuum
 /// points. Scoring these should approach the metric's ceiling (a sanity check of the metric).
-pub fn ground_truth_predictions(
-    ds: &Dataset,
-    scene_id: u32,
-    meta: &FrameMeta,
-) -> Result<FramePredictions> {
+pub fn ground_truth_predictions(ds: &Dataset, scene_id: u32, meta: &FrameMeta) -> Result<FramePredictions> {
     let scene = ds.scene(scene_id)?;
     let cam_inv = camera_pose(meta).inverse();
     let mut parallel = Vec::new();
@@ -634,10 +512,7 @@ pub fn ground_truth_predictions(
         parallel.extend(gt.parallel.iter().map(|g| g.transformed(&cam_inv)));
         vacuum.extend(gt.vacuum.iter().map(|g| g.transformed(&cam_inv)));
     }
-    Ok(FramePredictions {
-        parallel: Some(parallel),
-        vacuum: Some(vacuum),
-    })
+    Ok(FramePredictions { parallel: Some(parallel), vacuum: Some(vacuum) })
 }
 
 /// Evaluates every finished scene of `splits` with predictions from `pred` (files, or the
@@ -662,10 +537,7 @@ pub fn evaluate_dataset(
                 let mut frames = Vec::new();
                 for view in 0..rec.views {
                     let meta: FrameMeta = crate::io::read_json(
-                        &crate::dataset::scene_dir(&ds.root, id)
-                            .join(camera.name())
-                            .join("meta")
-                            .join(format!("{view:04}.json")),
+                        &crate::dataset::scene_dir(&ds.root, id).join(camera.name()).join("meta").join(format!("{view:04}.json")),
                     )?;
                     let p = match pred {
                         Some(dir) => read_predictions(dir, id, camera, view)?,
@@ -678,11 +550,7 @@ pub fn evaluate_dataset(
             .collect::<Result<Vec<_>>>()?;
         reports.push(SplitReport::new(split, scenes, cfg));
     }
-    Ok(EvaluationReport {
-        method: method.to_string(),
-        camera,
-        splits: reports,
-    })
+    Ok(EvaluationReport { method: method.to_string(), camera, splits: reports })
 }
 
 #[cfg(test)]
@@ -705,19 +573,10 @@ mod tests {
     #[test]
     fn nms_keeps_best_of_close_grasps() {
         let r = crate::grasp::approach_to_matrix(&-Vector3::z(), 0.0);
-        let g = |x: f32, s: f32| ParallelGrasp {
-            center: Point3::new(x, 0.0, 0.0),
-            rotation: r,
-            width: 0.05,
-            depth: 0.02,
-            score: s,
-        };
+        let g = |x: f32, s: f32| ParallelGrasp { center: Point3::new(x, 0.0, 0.0), rotation: r, width: 0.05, depth: 0.02, score: s };
         let mut v = vec![g(0.0, 0.5), g(0.01, 0.9), g(0.1, 0.1)];
         nms_parallel(&mut v, 0.03, 30.0);
-        assert_eq!(
-            v.iter().map(|g| g.score).collect::<Vec<_>>(),
-            vec![0.9, 0.1]
-        );
+        assert_eq!(v.iter().map(|g| g.score).collect::<Vec<_>>(), vec![0.9, 0.1]);
     }
 
     #[test]
@@ -783,15 +642,7 @@ mod tests {
         w.generate(&[SceneSplit::TestSeen], 1).unwrap();
         let ds = Dataset::open(dir.path()).unwrap();
         let ec = EvalConfig::default();
-        let gt = evaluate_dataset(
-            &ds,
-            &[SceneSplit::TestSeen],
-            cfg.cameras[0],
-            None,
-            "gt",
-            &ec,
-        )
-        .unwrap();
+        let gt = evaluate_dataset(&ds, &[SceneSplit::TestSeen], cfg.cameras[0], None, "gt", &ec).unwrap();
         let par = gt.splits[0].parallel.unwrap();
         let vac = gt.splits[0].vacuum.unwrap();
         // Ceiling: with n chosen grasps all succeeding, AP = mean_k min(n, k)/k.
@@ -800,37 +651,13 @@ mod tests {
         let meta0 = ds.read_frame(1000, cfg.cameras[0], 0).unwrap().meta;
         let gt_pred = ground_truth_predictions(&ds, 1000, &meta0).unwrap();
         let pose = camera_pose(&meta0);
-        let ceiling = |n: usize| {
-            100.0
-                * (1..=ec.top_k)
-                    .map(|k| n.min(k) as f32 / k as f32)
-                    .sum::<f32>()
-                / ec.top_k as f32
-        };
-        let world_p: Vec<ParallelGrasp> = gt_pred
-            .parallel
-            .unwrap()
-            .iter()
-            .map(|g| g.transformed(&pose))
-            .collect();
-        let world_v: Vec<VacuumGrasp> = gt_pred
-            .vacuum
-            .unwrap()
-            .iter()
-            .map(|g| g.transformed(&pose))
-            .collect();
+        let ceiling = |n: usize| 100.0 * (1..=ec.top_k).map(|k| n.min(k) as f32 / k as f32).sum::<f32>() / ec.top_k as f32;
+        let world_p: Vec<ParallelGrasp> = gt_pred.parallel.unwrap().iter().map(|g| g.transformed(&pose)).collect();
+        let world_v: Vec<VacuumGrasp> = gt_pred.vacuum.unwrap().iter().map(|g| g.transformed(&pose)).collect();
         let cp = ceiling(select_parallel(&points, &world_p, &ec).len());
         let cv = ceiling(select_vacuum(&points, &world_v, &ec).len());
-        assert!(
-            cp > 20.0 && par.ap_04 > 0.85 * cp,
-            "parallel AP0.4 {} vs ceiling {cp}",
-            par.ap_04
-        );
-        assert!(
-            cv > 20.0 && vac.ap_04 > 0.85 * cv,
-            "vacuum AP0.4 {} vs ceiling {cv}",
-            vac.ap_04
-        );
+        assert!(cp > 20.0 && par.ap_04 > 0.85 * cp, "parallel AP0.4 {} vs ceiling {cp}", par.ap_04);
+        assert!(cv > 20.0 && vac.ap_04 > 0.85 * cv, "vacuum AP0.4 {} vs ceiling {cv}", vac.ap_04);
         // Grasps in mid-air 30 cm above the table fail everywhere.
         let pred_dir = dir.path().join("pred");
         let meta = ds.read_frame(1000, cfg.cameras[0], 0).unwrap().meta;
@@ -847,23 +674,11 @@ mod tests {
                     })
                     .collect(),
             ),
-            vacuum: Some(vec![VacuumGrasp {
-                point: Point3::new(0.0, 0.0, 0.2),
-                normal: -Vector3::z(),
-                score: 1.0,
-            }]),
+            vacuum: Some(vec![VacuumGrasp { point: Point3::new(0.0, 0.0, 0.2), normal: -Vector3::z(), score: 1.0 }]),
         };
         write_predictions(&pred_dir, 1000, cfg.cameras[0], 0, &air).unwrap();
         let _ = meta;
-        let bad = evaluate_dataset(
-            &ds,
-            &[SceneSplit::TestSeen],
-            cfg.cameras[0],
-            Some(&pred_dir),
-            "air",
-            &ec,
-        )
-        .unwrap();
+        let bad = evaluate_dataset(&ds, &[SceneSplit::TestSeen], cfg.cameras[0], Some(&pred_dir), "air", &ec).unwrap();
         assert_eq!(bad.splits[0].parallel.unwrap().ap, 0.0);
         assert!(bad.table().contains("Parallel"));
     }

@@ -65,13 +65,7 @@ impl ParallelGrasp {
         }
         let r = Matrix3::from_row_slice(&row[4..13]);
         Some((
-            ParallelGrasp {
-                center: Point3::new(row[13], row[14], row[15]),
-                rotation: r,
-                width: row[1],
-                depth: row[3],
-                score: row[0],
-            },
+            ParallelGrasp { center: Point3::new(row[13], row[14], row[15]), rotation: r, width: row[1], depth: row[3], score: row[0] },
             row[16] as i32,
         ))
     }
@@ -93,11 +87,7 @@ impl ParallelGrasp {
     }
 
     pub fn transformed(&self, iso: &nalgebra::Isometry3<f32>) -> Self {
-        ParallelGrasp {
-            center: iso * self.center,
-            rotation: iso.rotation.to_rotation_matrix().matrix() * self.rotation,
-            ..*self
-        }
+        ParallelGrasp { center: iso * self.center, rotation: iso.rotation.to_rotation_matrix().matrix() * self.rotation, ..*self }
     }
 }
 
@@ -117,52 +107,26 @@ impl VacuumGrasp {
         }
         let n = Vector3::new(row[1], row[2], row[3]);
         let n = n.try_normalize(1e-9)?;
-        Some(VacuumGrasp {
-            point: Point3::new(row[4], row[5], row[6]),
-            normal: n,
-            score: row[0],
-        })
+        Some(VacuumGrasp { point: Point3::new(row[4], row[5], row[6]), normal: n, score: row[0] })
     }
     pub fn to_suction_row(&self) -> [f32; 7] {
-        [
-            self.score,
-            self.normal.x,
-            self.normal.y,
-            self.normal.z,
-            self.point.x,
-            self.point.y,
-            self.point.z,
-        ]
+        [self.score, self.normal.x, self.normal.y, self.normal.z, self.point.x, self.point.y, self.point.z]
     }
     pub fn transformed(&self, iso: &nalgebra::Isometry3<f32>) -> Self {
-        VacuumGrasp {
-            point: iso * self.point,
-            normal: iso.rotation * self.normal,
-            score: self.score,
-        }
+        VacuumGrasp { point: iso * self.point, normal: iso.rotation * self.normal, score: self.score }
     }
 }
 
 /// From the shared grasp type (`multigrasp_geometry::grasp`), e.g. a planner's output.
 impl From<&multigrasp_geometry::grasp::ParallelGrasp> for ParallelGrasp {
     fn from(g: &multigrasp_geometry::grasp::ParallelGrasp) -> Self {
-        ParallelGrasp {
-            center: g.center,
-            rotation: *g.rotation().matrix(),
-            width: g.width,
-            depth: g.depth,
-            score: g.score,
-        }
+        ParallelGrasp { center: g.center, rotation: *g.rotation().matrix(), width: g.width, depth: g.depth, score: g.score }
     }
 }
 
 impl From<&multigrasp_geometry::grasp::VacuumGrasp> for VacuumGrasp {
     fn from(g: &multigrasp_geometry::grasp::VacuumGrasp) -> Self {
-        VacuumGrasp {
-            point: g.contact,
-            normal: g.normal,
-            score: g.score,
-        }
+        VacuumGrasp { point: g.contact, normal: g.normal, score: g.score }
     }
 }
 
@@ -170,14 +134,7 @@ impl ParallelGrasp {
     /// To the shared grasp type (approach and in-plane angle recovered from the rotation).
     pub fn to_shared(&self, object_id: Option<u32>) -> multigrasp_geometry::grasp::ParallelGrasp {
         let r = nalgebra::Rotation3::from_matrix(&self.rotation);
-        multigrasp_geometry::grasp::ParallelGrasp::from_rotation(
-            self.center,
-            &r,
-            self.width,
-            self.depth,
-            self.score,
-            object_id,
-        )
+        multigrasp_geometry::grasp::ParallelGrasp::from_rotation(self.center, &r, self.width, self.depth, self.score, object_id)
     }
 }
 
@@ -210,12 +167,7 @@ mod tests {
         assert!((h.rotation - g.rotation).norm() < 1e-7 && h.center == g.center);
         let shared = g.to_shared(Some(3));
         let back = ParallelGrasp::from(&shared);
-        assert!(
-            (back.rotation - g.rotation).norm() < 1e-5,
-            "{} vs {}",
-            back.rotation,
-            g.rotation
-        );
+        assert!((back.rotation - g.rotation).norm() < 1e-5, "{} vs {}", back.rotation, g.rotation);
         let views = grasp_views(300);
         assert_eq!(views.len(), 300);
         assert!(views.iter().all(|v| (v.norm() - 1.0).abs() < 1e-5));

@@ -9,19 +9,11 @@ fn create(path: &Path) -> Result<BufWriter<File>> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| SimError::io(dir, e))?;
     }
-    File::create(path)
-        .map(BufWriter::new)
-        .map_err(|e| SimError::io(path, e))
+    File::create(path).map(BufWriter::new).map_err(|e| SimError::io(path, e))
 }
 
 /// Writes a grey PNG: 16-bit big-endian when `data16` is given, else 8-bit.
-fn write_png(
-    path: &Path,
-    width: u32,
-    height: u32,
-    bytes: &[u8],
-    depth: png::BitDepth,
-) -> Result<()> {
+fn write_png(path: &Path, width: u32, height: u32, bytes: &[u8], depth: png::BitDepth) -> Result<()> {
     let w = create(path)?;
     let mut enc = png::Encoder::new(w, width, height);
     enc.set_color(png::ColorType::Grayscale);
@@ -46,61 +38,33 @@ pub fn write_png_u8(path: &Path, width: u32, height: u32, data: &[u8]) -> Result
 pub fn read_png_grey(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
     let f = File::open(path).map_err(|e| SimError::io(path, e))?;
     let fmt = |e: png::DecodingError| SimError::format(path, e.to_string());
-    let mut reader = png::Decoder::new(BufReader::new(f))
-        .read_info()
-        .map_err(fmt)?;
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| SimError::format(path, "image too large"))?;
+    let mut reader = png::Decoder::new(BufReader::new(f)).read_info().map_err(fmt)?;
+    let size = reader.output_buffer_size().ok_or_else(|| SimError::format(path, "image too large"))?;
     let mut buf = vec![0u8; size];
     let info = reader.next_frame(&mut buf).map_err(fmt)?;
     if info.color_type != png::ColorType::Grayscale {
-        return Err(SimError::format(
-            path,
-            format!("expected a grey image, found {:?}", info.color_type),
-        ));
+        return Err(SimError::format(path, format!("expected a grey image, found {:?}", info.color_type)));
     }
     let data = match info.bit_depth {
-        png::BitDepth::Sixteen => buf[..info.buffer_size()]
-            .chunks_exact(2)
-            .map(|c| u16::from_be_bytes([c[0], c[1]]))
-            .collect(),
-        png::BitDepth::Eight => buf[..info.buffer_size()]
-            .iter()
-            .map(|&b| u16::from(b))
-            .collect(),
+        png::BitDepth::Sixteen => buf[..info.buffer_size()].chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect(),
+        png::BitDepth::Eight => buf[..info.buffer_size()].iter().map(|&b| u16::from(b)).collect(),
         d => {
-            return Err(SimError::format(
-                path,
-                format!("unsupported bit depth {d:?}"),
-            ));
+            return Err(SimError::format(path, format!("unsupported bit depth {d:?}")));
         }
     };
     Ok((info.width, info.height, data))
 }
 
 /// Writes a C-order .npy array.
-pub fn write_npy<T: npyz::AutoSerialize + Copy>(
-    path: &Path,
-    shape: &[u64],
-    data: &[T],
-) -> Result<()> {
+pub fn write_npy<T: npyz::AutoSerialize + Copy>(path: &Path, shape: &[u64], data: &[T]) -> Result<()> {
     let expected: u64 = shape.iter().product();
     if expected != data.len() as u64 {
-        return Err(SimError::format(
-            path,
-            format!("shape {shape:?} does not match {} values", data.len()),
-        ));
+        return Err(SimError::format(path, format!("shape {shape:?} does not match {} values", data.len())));
     }
     let mut w = create(path)?;
     let io = |e| SimError::io(path, e);
     use npyz::WriterBuilder;
-    let mut writer = npyz::WriteOptions::<T>::new()
-        .default_dtype()
-        .shape(shape)
-        .writer(&mut w)
-        .begin_nd()
-        .map_err(io)?;
+    let mut writer = npyz::WriteOptions::<T>::new().default_dtype().shape(shape).writer(&mut w).begin_nd().map_err(io)?;
     writer.extend(data.iter().copied()).map_err(io)?;
     writer.finish().map_err(io)?;
     w.flush().map_err(io)
@@ -111,16 +75,13 @@ pub fn read_npy<T: npyz::Deserialize>(path: &Path) -> Result<(Vec<u64>, Vec<T>)>
     let bytes = std::fs::read(path).map_err(|e| SimError::io(path, e))?;
     let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| SimError::io(path, e))?;
     let shape = npy.shape().to_vec();
-    let data = npy
-        .into_vec::<T>()
-        .map_err(|e| SimError::format(path, e.to_string()))?;
+    let data = npy.into_vec::<T>().map_err(|e| SimError::format(path, e.to_string()))?;
     Ok((shape, data))
 }
 
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
     let mut w = create(path)?;
-    serde_json::to_writer_pretty(&mut w, value)
-        .map_err(|e| SimError::format(path, e.to_string()))?;
+    serde_json::to_writer_pretty(&mut w, value).map_err(|e| SimError::format(path, e.to_string()))?;
     w.flush().map_err(|e| SimError::io(path, e))
 }
 
@@ -141,13 +102,9 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
     let mut w = create(path)?;
     let io = |e| SimError::io(path, e);
-    writeln!(w, "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z", mesh.vertices.len()).map_err(io)?;
-    writeln!(
-        w,
-        "element face {}\nproperty list uchar int vertex_indices\nend_header",
-        mesh.triangles.len()
-    )
-    .map_err(io)?;
+    writeln!(w, "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z", mesh.vertices.len())
+        .map_err(io)?;
+    writeln!(w, "element face {}\nproperty list uchar int vertex_indices\nend_header", mesh.triangles.len()).map_err(io)?;
     for v in &mesh.vertices {
         writeln!(w, "{} {} {}", v.x, v.y, v.z).map_err(io)?;
     }
@@ -173,8 +130,5 @@ pub fn packbits(bits: &[bool], n: usize) -> Vec<u8> {
 
 pub fn unpackbits(bytes: &[u8], n: usize) -> Vec<bool> {
     let bytes_per_row = n.div_ceil(8);
-    bytes
-        .chunks(bytes_per_row.max(1))
-        .flat_map(|row| (0..n).map(move |k| row[k / 8] & (0x80 >> (k % 8)) != 0))
-        .collect()
+    bytes.chunks(bytes_per_row.max(1)).flat_map(|row| (0..n).map(move |k| row[k / 8] & (0x80 >> (k % 8)) != 0)).collect()
 }

@@ -32,12 +32,7 @@ pub const GRIPPER_VACUUM: u8 = 2;
 
 /// The objects (ids ≥ 0) with a positive vacuum graspness target at one of their points.
 pub fn sealing_objects(object_id: &[i32], vacuum_graspness: &[f32]) -> std::collections::HashSet<i32> {
-    object_id
-        .iter()
-        .zip(vacuum_graspness)
-        .filter(|&(&o, &v)| o >= 0 && v > 0.0)
-        .map(|(&o, _)| o)
-        .collect()
+    object_id.iter().zip(vacuum_graspness).filter(|&(&o, &v)| o >= 0 && v > 0.0).map(|(&o, _)| o).collect()
 }
 
 /// Per point: vacuum on every point of an object with a positive vacuum graspness target
@@ -135,19 +130,13 @@ impl LabelConfig {
     }
     fn graspness_level(&self) -> u8 {
         // Smallest friction level at or above the graspness threshold, 1-based.
-        MU_LEVELS
-            .iter()
-            .position(|&m| m >= self.graspness_mu - 1e-6)
-            .map_or(MU_LEVELS.len() as u8, |i| i as u8 + 1)
+        MU_LEVELS.iter().position(|&m| m >= self.graspness_mu - 1e-6).map_or(MU_LEVELS.len() as u8, |i| i as u8 + 1)
     }
 }
 
 /// μ level (1-based index into `MU_LEVELS`) of a friction requirement, 0 when above all.
 pub fn mu_level(mu_min: f32) -> u8 {
-    MU_LEVELS
-        .iter()
-        .position(|&m| mu_min <= m + 1e-6)
-        .map_or(0, |i| i as u8 + 1)
+    MU_LEVELS.iter().position(|&m| mu_min <= m + 1e-6).map_or(0, |i| i as u8 + 1)
 }
 
 /// Object-frame labels of one library object.
@@ -176,16 +165,9 @@ fn count_for(area: f32, spacing: f32, lo: usize, hi: usize) -> usize {
 pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLabels {
     let area = model.mesh.area();
     let views = grasp_views(cfg.num_views);
-    let n_par = count_for(
-        area,
-        cfg.parallel_point_spacing,
-        cfg.min_parallel_points,
-        cfg.max_parallel_points,
-    );
-    let points: Vec<Point3<f32>> = farthest_points(&model.surface_points, n_par)
-        .into_iter()
-        .map(|i| model.surface_points[i as usize])
-        .collect();
+    let n_par = count_for(area, cfg.parallel_point_spacing, cfg.min_parallel_points, cfg.max_parallel_points);
+    let points: Vec<Point3<f32>> =
+        farthest_points(&model.surface_points, n_par).into_iter().map(|i| model.surface_points[i as usize]).collect();
     let cast = |o: &Point3<f32>, d: &Vector3<f32>, t: f32| model.ray.cast(o, d, t);
     let (na, nd) = (cfg.num_angles, cfg.depths.len());
     let g = &cfg.gripper;
@@ -212,34 +194,17 @@ pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLa
             (s, w)
         })
         .collect();
-    let (scores, widths) =
-        per_point
-            .into_iter()
-            .fold((Vec::new(), Vec::new()), |(mut s, mut w), (a, b)| {
-                s.extend(a);
-                w.extend(b);
-                (s, w)
-            });
-    let n_vac = count_for(
-        area,
-        cfg.vacuum_point_spacing,
-        cfg.min_vacuum_points,
-        cfg.max_vacuum_points,
-    );
+    let (scores, widths) = per_point.into_iter().fold((Vec::new(), Vec::new()), |(mut s, mut w), (a, b)| {
+        s.extend(a);
+        w.extend(b);
+        (s, w)
+    });
+    let n_vac = count_for(area, cfg.vacuum_point_spacing, cfg.min_vacuum_points, cfg.max_vacuum_points);
     let vidx = farthest_points(&model.surface_points, n_vac);
-    let vacuum_points: Vec<Point3<f32>> = vidx
-        .iter()
-        .map(|&i| model.surface_points[i as usize])
-        .collect();
-    let vacuum_normals: Vec<Vector3<f32>> = vidx
-        .iter()
-        .map(|&i| model.surface_normals[i as usize])
-        .collect();
-    let seal = vacuum_points
-        .par_iter()
-        .zip(&vacuum_normals)
-        .map(|(p, n)| seal_score(&cast, p, n, model.material.porosity, &cfg.cup))
-        .collect();
+    let vacuum_points: Vec<Point3<f32>> = vidx.iter().map(|&i| model.surface_points[i as usize]).collect();
+    let vacuum_normals: Vec<Vector3<f32>> = vidx.iter().map(|&i| model.surface_normals[i as usize]).collect();
+    let seal =
+        vacuum_points.par_iter().zip(&vacuum_normals).map(|(p, n)| seal_score(&cast, p, n, model.material.porosity, &cfg.cup)).collect();
     ObjectLabels {
         object_id: model.id,
         num_views: cfg.num_views,
@@ -281,10 +246,7 @@ pub fn compute_scene_labels<'a>(
 ) -> SceneLabels {
     let (dense, _) = scene.surface_points();
     let points: Vec<Point3<f32>> = if cfg.collision_voxel > 0.0 {
-        voxel_downsample(&dense, cfg.collision_voxel)
-            .into_iter()
-            .map(|i| dense[i as usize])
-            .collect()
+        voxel_downsample(&dense, cfg.collision_voxel).into_iter().map(|i| dense[i as usize]).collect()
     } else {
         dense
     };
@@ -310,11 +272,8 @@ pub fn compute_scene_labels<'a>(
                 .enumerate()
                 .map(|(pi, p)| {
                     let pw = obj.pose * p;
-                    let offsets: Vec<Vector3<f32>> = grid
-                        .within(&points, &pw, reach)
-                        .into_iter()
-                        .map(|i| points[i as usize] - pw)
-                        .collect();
+                    let offsets: Vec<Vector3<f32>> =
+                        grid.within(&points, &pw, reach).into_iter().map(|i| points[i as usize] - pw).collect();
                     let mut free = vec![false; cfg.num_views * na * nd];
                     let mut good = 0usize;
                     let mut local: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
@@ -335,20 +294,15 @@ pub fn compute_scene_labels<'a>(
                             let r = r0 * approach_to_matrix(&Vector3::x(), cfg.angle(a));
                             for (d, &depth) in cfg.depths.iter().enumerate() {
                                 let i = a * nd + d;
-                                table_ok[i] = s[i] > 0
-                                    && lowest_z(&pw, &r, labels.widths[base + i], depth, g)
-                                        >= -g.table_tolerance;
+                                table_ok[i] = s[i] > 0 && lowest_z(&pw, &r, labels.widths[base + i], depth, g) >= -g.table_tolerance;
                                 any |= table_ok[i];
                             }
                         }
                         if !any {
                             continue;
                         }
-                        let (ax, ay, az): (Vector3<f32>, Vector3<f32>, Vector3<f32>) = (
-                            r0.column(0).into(),
-                            r0.column(1).into(),
-                            r0.column(2).into(),
-                        );
+                        let (ax, ay, az): (Vector3<f32>, Vector3<f32>, Vector3<f32>) =
+                            (r0.column(0).into(), r0.column(1).into(), r0.column(2).into());
                         local.clear();
                         for o in &offsets {
                             let x = o.dot(&ax);
@@ -365,22 +319,13 @@ pub fn compute_scene_labels<'a>(
                                 continue;
                             }
                             rotated.clear();
-                            rotated.extend(
-                                local
-                                    .iter()
-                                    .map(|&[x, y, z]| [x, ca * y + sa * z, -sa * y + ca * z]),
-                            );
+                            rotated.extend(local.iter().map(|&[x, y, z]| [x, ca * y + sa * z, -sa * y + ca * z]));
                             for (d, &depth) in cfg.depths.iter().enumerate() {
                                 let i = a * nd + d;
                                 if !table_ok[i] {
                                     continue;
                                 }
-                                let vol = check_volume(
-                                    rotated.iter().copied(),
-                                    labels.widths[base + i],
-                                    depth,
-                                    g,
-                                );
+                                let vol = check_volume(rotated.iter().copied(), labels.widths[base + i], depth, g);
                                 if !vol.collision && vol.points_between >= g.min_points_between {
                                     free[base - pi * cfg.num_views * na * nd + i] = true;
                                     if s[i] <= good_level {
@@ -418,13 +363,7 @@ pub fn compute_scene_labels<'a>(
                     seal * wrench_score(&pw, &com, obj.model.mass, &cfg.cup)
                 })
                 .collect();
-            InstanceLabels {
-                object_index: k,
-                object_id: obj.model.id,
-                collision_free,
-                point_graspness,
-                vacuum_quality,
-            }
+            InstanceLabels { object_index: k, object_id: obj.model.id, collision_free, point_graspness, vacuum_quality }
         })
         .collect();
     SceneLabels { instances }
@@ -477,10 +416,7 @@ pub fn compute_frame_labels<'a>(
     frame: &Frame,
     cfg: &LabelConfig,
 ) -> FrameLabels {
-    let (w, h) = (
-        frame.intrinsics.width as usize,
-        frame.intrinsics.height as usize,
-    );
+    let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
     // Object id → instance label index.
     let mut by_id = std::collections::HashMap::new();
     for (li, inst) in scene_labels.instances.iter().enumerate() {
@@ -516,10 +452,7 @@ pub fn compute_frame_labels<'a>(
         .map(|inst| {
             let obj = &scene.objects[inst.object_index];
             object_labels(inst.object_id).map_or((Vec::new(), Vec::new()), |l| {
-                (
-                    l.points.iter().map(|p| obj.pose * p).collect(),
-                    l.vacuum_points.iter().map(|p| obj.pose * p).collect(),
-                )
+                (l.points.iter().map(|p| obj.pose * p).collect(), l.vacuum_points.iter().map(|p| obj.pose * p).collect())
             })
         })
         .collect();
@@ -542,16 +475,9 @@ pub fn compute_frame_labels<'a>(
                 (0.0, None)
             } else {
                 let (j, d) = nearest(par_pts, q);
-                (
-                    inst.point_graspness[j],
-                    (frame.depth_mm[i] > 0).then_some((*li as u32, j as u32, d)),
-                )
+                (inst.point_graspness[j], (frame.depth_mm[i] > 0).then_some((*li as u32, j as u32, d)))
             };
-            let vg = if vac_pts.is_empty() {
-                0.0
-            } else {
-                inst.vacuum_quality[nearest(vac_pts, q).0]
-            };
+            let vg = if vac_pts.is_empty() { 0.0 } else { inst.vacuum_quality[nearest(vac_pts, q).0] };
             (pg, vg, gripper, vis)
         })
         .collect();
@@ -566,13 +492,8 @@ pub fn compute_frame_labels<'a>(
             *v = 0.0;
         }
     }
-    let mut visible: Vec<(u32, u32)> = per_pixel
-        .iter()
-        .filter_map(|p| {
-            p.3.filter(|v| v.2 < cfg.visible_distance)
-                .map(|v| (v.0, v.1))
-        })
-        .collect();
+    let mut visible: Vec<(u32, u32)> =
+        per_pixel.iter().filter_map(|p| p.3.filter(|v| v.2 < cfg.visible_distance).map(|v| (v.0, v.1))).collect();
     visible.sort_unstable();
     visible.dedup();
 
@@ -622,9 +543,7 @@ pub fn compute_frame_labels<'a>(
                     / (na * nd) as f32
             })
             .collect();
-        let (lo, hi) = row
-            .iter()
-            .fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
+        let (lo, hi) = row.iter().fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
         view_graspness.extend(row.iter().map(|x| (x - lo) / (hi - lo + 1e-8)));
     }
     FrameLabels {
@@ -672,68 +591,30 @@ mod tests {
     fn labelled_scene_has_graspable_and_suckable_points() {
         let lib = ObjectLibrary::standard().unwrap();
         let cfg = LabelConfig::coarse();
-        let scene = Scene::generate(
-            &lib,
-            SceneSplit::Train,
-            &SceneConfig {
-                min_objects: 4,
-                max_objects: 5,
-                ..SceneConfig::default()
-            },
-            11,
-        )
-        .unwrap();
-        let obj: HashMap<u32, ObjectLabels> = scene
-            .objects
-            .iter()
-            .map(|o| (o.model.id, compute_object_labels(&o.model, &cfg)))
-            .collect();
+        let scene = Scene::generate(&lib, SceneSplit::Train, &SceneConfig { min_objects: 4, max_objects: 5, ..SceneConfig::default() }, 11)
+            .unwrap();
+        let obj: HashMap<u32, ObjectLabels> = scene.objects.iter().map(|o| (o.model.id, compute_object_labels(&o.model, &cfg))).collect();
         let get = |id: u32| obj.get(&id);
         let sl = compute_scene_labels(&scene, &get, &cfg);
         assert_eq!(sl.instances.len(), scene.objects.len());
-        assert!(
-            sl.instances
-                .iter()
-                .any(|i| i.point_graspness.iter().any(|&g| g > 0.0))
-        );
-        assert!(
-            sl.instances
-                .iter()
-                .any(|i| i.vacuum_quality.iter().any(|&q| q > 0.5))
-        );
+        assert!(sl.instances.iter().any(|i| i.point_graspness.iter().any(|&g| g > 0.0)));
+        assert!(sl.instances.iter().any(|i| i.vacuum_quality.iter().any(|&q| q > 0.5)));
         // Collision can only remove grasps.
         for i in &sl.instances {
             let l = &obj[&i.object_id];
-            assert!(
-                i.collision_free
-                    .iter()
-                    .zip(&l.scores)
-                    .all(|(&f, &s)| !f || s > 0)
-            );
+            assert!(i.collision_free.iter().zip(&l.scores).all(|(&f, &s)| !f || s > 0));
         }
         let pose = look_at(&Point3::new(0.0, 0.0, 0.6), &Point3::origin(), 0.0);
-        let frame = render(
-            &scene,
-            CameraKind::Realsense640x360,
-            &pose,
-            &CameraNoiseModel::default(),
-            2,
-        );
+        let frame = render(&scene, CameraKind::Realsense640x360, &pose, &CameraNoiseModel::default(), 2);
         let fl = compute_frame_labels(&scene, &sl, &get, &frame, &cfg);
         let max_pg = fl.parallel_graspness.iter().copied().fold(0.0, f32::max);
         assert!((max_pg - 1.0).abs() < 1e-5);
         for i in 0..fl.gripper.len() {
-            assert_eq!(
-                fl.gripper[i] == 0,
-                frame.label[i] == 0 || frame.clean_depth[i] <= 0.0
-            );
+            assert_eq!(fl.gripper[i] == 0, frame.label[i] == 0 || frame.clean_depth[i] <= 0.0);
             assert!(fl.vacuum_graspness[i] == 0.0 || fl.vacuum_graspness[i] >= cfg.vacuum_floor);
         }
         assert!(!fl.visible_points.is_empty());
-        assert_eq!(
-            fl.view_graspness.len(),
-            fl.visible_points.len() * cfg.num_views
-        );
+        assert_eq!(fl.view_graspness.len(), fl.visible_points.len() * cfg.num_views);
         assert_eq!(fl.view_index_map.len(), sl.instances.len() * cfg.num_views);
     }
 }

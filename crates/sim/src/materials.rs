@@ -16,12 +16,7 @@ pub struct Material {
 
 impl Material {
     fn new(name: &str, friction: f32, porosity: f32, density: f32) -> Self {
-        Material {
-            name: name.to_string(),
-            friction,
-            porosity,
-            density,
-        }
+        Material { name: name.to_string(), friction, porosity, density }
     }
     pub fn cardboard() -> Self {
         Self::new("cardboard", 0.5, 0.0, 180.0)

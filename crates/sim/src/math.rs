@@ -17,10 +17,7 @@ pub fn pt_from_glam(v: GVec) -> Point3<f32> {
 }
 pub fn iso_to_pose(iso: &Isometry3<f32>) -> Pose {
     let q = iso.rotation.quaternion();
-    Pose::from_parts(
-        to_glam(&iso.translation.vector),
-        Rotation::from_xyzw(q.i, q.j, q.k, q.w).normalize(),
-    )
+    Pose::from_parts(to_glam(&iso.translation.vector), Rotation::from_xyzw(q.i, q.j, q.k, q.w).normalize())
 }
 pub fn pose_to_iso(pose: &Pose) -> Isometry3<f32> {
     let r = pose.rotation;
@@ -32,11 +29,7 @@ pub fn pose_to_iso(pose: &Pose) -> Isometry3<f32> {
 
 /// A unit vector orthogonal to `n` (stable for any direction).
 pub fn any_orthogonal(n: &Vector3<f32>) -> Vector3<f32> {
-    let helper = if n.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
+    let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     n.cross(&helper).normalize()
 }
 

@@ -31,12 +31,7 @@ impl Mesh {
     pub fn append(&mut self, other: &Mesh) {
         let base = self.vertices.len() as u32;
         self.vertices.extend_from_slice(&other.vertices);
-        self.triangles.extend(
-            other
-                .triangles
-                .iter()
-                .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
-        );
+        self.triangles.extend(other.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
     }
 
     pub fn translated(mut self, t: Vector3<f32>) -> Mesh {
@@ -70,10 +65,7 @@ impl Mesh {
             [1, 3, 5],
             [3, 7, 5], // +x
         ];
-        Mesh {
-            vertices,
-            triangles,
-        }
+        Mesh { vertices, triangles }
     }
 
     /// Surface of revolution about the z axis of a profile of (radius, z) points. A closed
@@ -97,13 +89,7 @@ impl Mesh {
                 rings.push((start, false));
             }
         }
-        let idx = |ring: (u32, bool), s: usize| -> u32 {
-            if ring.1 {
-                ring.0
-            } else {
-                ring.0 + (s % segments) as u32
-            }
-        };
+        let idx = |ring: (u32, bool), s: usize| -> u32 { if ring.1 { ring.0 } else { ring.0 + (s % segments) as u32 } };
         let mut triangles = Vec::new();
         let n = profile.len();
         let pairs = if closed { n } else { n.saturating_sub(1) };
@@ -121,28 +107,18 @@ impl Mesh {
                 }
             }
         }
-        Mesh {
-            vertices,
-            triangles,
-        }
+        Mesh { vertices, triangles }
     }
 
     /// Convex hull of points (parry's quickhull).
     pub fn convex_hull(points: &[Point3<f32>]) -> Mesh {
         let pts: Vec<_> = points.iter().map(pt_to_glam).collect();
         let (v, t) = rapier3d::parry::transformation::convex_hull(&pts);
-        Mesh {
-            vertices: v.into_iter().map(pt_from_glam).collect(),
-            triangles: t,
-        }
+        Mesh { vertices: v.into_iter().map(pt_from_glam).collect(), triangles: t }
     }
 
     fn tri(&self, t: &[u32; 3]) -> [Point3<f32>; 3] {
-        [
-            self.vertices[t[0] as usize],
-            self.vertices[t[1] as usize],
-            self.vertices[t[2] as usize],
-        ]
+        [self.vertices[t[0] as usize], self.vertices[t[1] as usize], self.vertices[t[2] as usize]]
     }
 
     pub fn area(&self) -> f32 {
@@ -162,11 +138,7 @@ impl Mesh {
         let mut c = Vector3::<f64>::zeros();
         for t in &self.triangles {
             let [a, b, cc] = self.tri(t);
-            let (a, b, cc) = (
-                a.coords.cast::<f64>(),
-                b.coords.cast::<f64>(),
-                cc.coords.cast::<f64>(),
-            );
+            let (a, b, cc) = (a.coords.cast::<f64>(), b.coords.cast::<f64>(), cc.coords.cast::<f64>());
             let v = a.dot(&b.cross(&cc)) / 6.0;
             vol += v;
             c += (a + b + cc) * (v / 4.0);
@@ -188,11 +160,7 @@ impl Mesh {
     }
 
     /// Area-weighted uniform samples on the surface with their geometric normals.
-    pub fn sample_surface<R: Rng>(
-        &self,
-        n: usize,
-        rng: &mut R,
-    ) -> Vec<(Point3<f32>, Vector3<f32>)> {
+    pub fn sample_surface<R: Rng>(&self, n: usize, rng: &mut R) -> Vec<(Point3<f32>, Vector3<f32>)> {
         let mut cdf = Vec::with_capacity(self.triangles.len());
         let mut acc = 0.0f32;
         for t in &self.triangles {
@@ -234,9 +202,7 @@ pub struct RayMesh {
 
 impl std::fmt::Debug for RayMesh {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("RayMesh")
-            .field("triangles", &self.shape.indices().len())
-            .finish()
+        f.debug_struct("RayMesh").field("triangles", &self.shape.indices().len()).finish()
     }
 }
 
@@ -247,10 +213,7 @@ impl RayMesh {
             .iter()
             .map(|t| {
                 let [a, b, c] = mesh.tri(t);
-                (b - a)
-                    .cross(&(c - a))
-                    .try_normalize(1e-20)
-                    .unwrap_or_else(Vector3::z)
+                (b - a).cross(&(c - a)).try_normalize(1e-20).unwrap_or_else(Vector3::z)
             })
             .collect();
         mesh.to_parry().map(|shape| RayMesh { shape, outward })
@@ -260,23 +223,13 @@ impl RayMesh {
     /// normal.
     pub fn cast(&self, origin: &Point3<f32>, dir: &Vector3<f32>, max_toi: f32) -> Option<MeshHit> {
         let ray = Ray::new(pt_to_glam(origin), to_glam(dir));
-        self.shape
-            .cast_local_ray_and_get_normal(&ray, max_toi, false)
-            .map(|hit| {
-                let n = self
-                    .outward
-                    .get(hit.subshape as usize)
-                    .copied()
-                    .unwrap_or_else(|| {
-                        let n = from_glam(hit.normal);
-                        if n.dot(dir) > 0.0 { -n } else { n }
-                    });
-                MeshHit {
-                    toi: hit.time_of_impact,
-                    normal: n,
-                    front_facing: n.dot(dir) < 0.0,
-                }
-            })
+        self.shape.cast_local_ray_and_get_normal(&ray, max_toi, false).map(|hit| {
+            let n = self.outward.get(hit.subshape as usize).copied().unwrap_or_else(|| {
+                let n = from_glam(hit.normal);
+                if n.dot(dir) > 0.0 { -n } else { n }
+            });
+            MeshHit { toi: hit.time_of_impact, normal: n, front_facing: n.dot(dir) < 0.0 }
+        })
     }
 }
 
@@ -298,25 +251,16 @@ mod tests {
     fn revolved_cylinder_volume_is_outward() {
         let r = 0.03;
         let h = 0.1;
-        let m = Mesh::revolve(
-            &[(0.0, -h / 2.0), (r, -h / 2.0), (r, h / 2.0), (0.0, h / 2.0)],
-            64,
-            false,
-        );
+        let m = Mesh::revolve(&[(0.0, -h / 2.0), (r, -h / 2.0), (r, h / 2.0), (0.0, h / 2.0)], 64, false);
         let (v, _) = m.volume_and_centroid();
         let exact = std::f32::consts::PI * r * r * h;
-        assert!(
-            v > 0.0 && (v - exact).abs() / exact < 0.01,
-            "{v} vs {exact}"
-        );
+        assert!(v > 0.0 && (v - exact).abs() / exact < 0.01, "{v} vs {exact}");
     }
 
     #[test]
     fn ray_hits_box_face() {
         let m = RayMesh::new(&Mesh::cuboid(Vector3::new(0.05, 0.05, 0.05))).unwrap();
-        let hit = m
-            .cast(&Point3::new(0.0, 0.0, 1.0), &-Vector3::z(), 2.0)
-            .unwrap();
+        let hit = m.cast(&Point3::new(0.0, 0.0, 1.0), &-Vector3::z(), 2.0).unwrap();
         assert!((hit.toi - 0.95).abs() < 1e-5);
         assert!((hit.normal - Vector3::z()).norm() < 1e-5);
         assert!(hit.front_facing);

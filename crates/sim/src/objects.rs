@@ -175,37 +175,20 @@ fn range<R: Rng>(rng: &mut R, lo: f32, hi: f32) -> f32 {
 }
 
 fn cylinder(r: f32, h: f32, seg: usize) -> Mesh {
-    Mesh::revolve(
-        &[(0.0, -h / 2.0), (r, -h / 2.0), (r, h / 2.0), (0.0, h / 2.0)],
-        seg,
-        false,
-    )
+    Mesh::revolve(&[(0.0, -h / 2.0), (r, -h / 2.0), (r, h / 2.0), (0.0, h / 2.0)], seg, false)
 }
 
 fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R) -> Shape {
     use Material as M;
-    let single = |kind: &str, mesh: Mesh, material: Material| Shape {
-        kind: kind.to_string(),
-        parts: vec![mesh],
-        shell: None,
-        material,
-    };
+    let single = |kind: &str, mesh: Mesh, material: Material| Shape { kind: kind.to_string(), parts: vec![mesh], shell: None, material };
     match family {
         Family::Box => {
-            let h = Vector3::new(
-                range(rng, 0.02, 0.08),
-                range(rng, 0.02, 0.06),
-                range(rng, 0.015, 0.05),
-            );
+            let h = Vector3::new(range(rng, 0.02, 0.08), range(rng, 0.02, 0.06), range(rng, 0.015, 0.05));
             let mat = pick(rng, &[M::cardboard, M::cardboard, M::plastic, M::foam]);
             single("box", Mesh::cuboid(h), mat)
         }
         Family::FlatPack => {
-            let h = Vector3::new(
-                range(rng, 0.04, 0.10),
-                range(rng, 0.03, 0.08),
-                range(rng, 0.004, 0.0125),
-            );
+            let h = Vector3::new(range(rng, 0.04, 0.10), range(rng, 0.03, 0.08), range(rng, 0.004, 0.0125));
             let mat = pick(rng, &[M::cardboard, M::plastic, M::fabric]);
             single("flat_pack", Mesh::cuboid(h), mat)
         }
@@ -213,24 +196,13 @@ fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R)
             let r = range(rng, 0.022, 0.042);
             let h = range(rng, 0.06, 0.16);
             if index.is_multiple_of(2) {
-                single(
-                    "can",
-                    cylinder(r, h, seg),
-                    pick(rng, &[M::metal, M::plastic]),
-                )
+                single("can", cylinder(r, h, seg), pick(rng, &[M::metal, M::plastic]))
             } else {
                 // Bottle: body, shoulder and neck.
                 let neck = r * range(rng, 0.3, 0.45);
                 let body = h * 0.6;
                 let z0 = -h / 2.0;
-                let profile = [
-                    (0.0, z0),
-                    (r, z0),
-                    (r, z0 + body),
-                    (neck, z0 + body + 0.25 * h),
-                    (neck, h / 2.0),
-                    (0.0, h / 2.0),
-                ];
+                let profile = [(0.0, z0), (r, z0), (r, z0 + body), (neck, z0 + body + 0.25 * h), (neck, h / 2.0), (0.0, h / 2.0)];
                 single("bottle", Mesh::revolve(&profile, seg, false), M::plastic())
             }
         }
@@ -252,17 +224,7 @@ fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R)
                 0 => {
                     let (r, h, t) = (range(rng, 0.03, 0.045), range(rng, 0.07, 0.11), 0.005);
                     let z0 = -h / 2.0;
-                    (
-                        "mug",
-                        vec![
-                            (0.0, z0),
-                            (r, z0),
-                            (r, -z0),
-                            (r - t, -z0),
-                            (r - t, z0 + t),
-                            (0.0, z0 + t),
-                        ],
-                    )
+                    ("mug", vec![(0.0, z0), (r, z0), (r, -z0), (r - t, -z0), (r - t, z0 + t), (0.0, z0 + t)])
                 }
                 1 => {
                     let (r, h, t) = (range(rng, 0.05, 0.08), range(rng, 0.035, 0.06), 0.005);
@@ -277,10 +239,7 @@ fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R)
                     }
                     for i in (0..=steps).rev() {
                         let a = (PI / 2.0) * i as f32 / steps as f32;
-                        p.push((
-                            (foot - t) + (r - t - foot + t) * a.sin(),
-                            z0 + t + (h - t) * (1.0 - a.cos()),
-                        ));
+                        p.push(((foot - t) + (r - t - foot + t) * a.sin(), z0 + t + (h - t) * (1.0 - a.cos())));
                     }
                     p.push((0.0, z0 + t));
                     ("bowl", p)
@@ -303,33 +262,22 @@ fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R)
             if kind == "vase" {
                 single(kind, mesh, mat)
             } else {
-                Shape {
-                    kind: kind.to_string(),
-                    parts: vec![],
-                    shell: Some(mesh),
-                    material: mat,
-                }
+                Shape { kind: kind.to_string(), parts: vec![], shell: Some(mesh), material: mat }
             }
         }
         Family::LBracket => {
             let (l1, l2) = (range(rng, 0.05, 0.10), range(rng, 0.03, 0.07));
             let (w, t) = (range(rng, 0.02, 0.05), range(rng, 0.006, 0.015));
             let base = Mesh::cuboid(Vector3::new(l1 / 2.0, w / 2.0, t / 2.0));
-            let leg = Mesh::cuboid(Vector3::new(t / 2.0, w / 2.0, l2 / 2.0))
-                .translated(Vector3::new(l1 / 2.0 - t / 2.0, 0.0, t / 2.0 + l2 / 2.0));
-            Shape {
-                kind: "l_bracket".into(),
-                parts: vec![base, leg],
-                shell: None,
-                material: pick(rng, &[M::wood, M::metal, M::plastic]),
-            }
+            let leg = Mesh::cuboid(Vector3::new(t / 2.0, w / 2.0, l2 / 2.0)).translated(Vector3::new(
+                l1 / 2.0 - t / 2.0,
+                0.0,
+                t / 2.0 + l2 / 2.0,
+            ));
+            Shape { kind: "l_bracket".into(), parts: vec![base, leg], shell: None, material: pick(rng, &[M::wood, M::metal, M::plastic]) }
         }
         Family::IrregularHull => {
-            let axes = Vector3::new(
-                range(rng, 0.02, 0.05),
-                range(rng, 0.02, 0.04),
-                range(rng, 0.015, 0.035),
-            );
+            let axes = Vector3::new(range(rng, 0.02, 0.05), range(rng, 0.02, 0.04), range(rng, 0.015, 0.035));
             let n = rng.random_range(14..28);
             let pts: Vec<Point3<f32>> = (0..n)
                 .map(|_| {
@@ -337,18 +285,10 @@ fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R)
                     let a = range(rng, 0.0, TAU);
                     let s = (1.0 - z * z).sqrt();
                     let k = range(rng, 0.8, 1.0);
-                    Point3::new(
-                        axes.x * s * a.cos() * k,
-                        axes.y * s * a.sin() * k,
-                        axes.z * z * k,
-                    )
+                    Point3::new(axes.x * s * a.cos() * k, axes.y * s * a.sin() * k, axes.z * z * k)
                 })
                 .collect();
-            single(
-                "rock",
-                Mesh::convex_hull(&pts),
-                pick(rng, &[M::plastic, M::wood, M::rubber]),
-            )
+            single("rock", Mesh::convex_hull(&pts), pick(rng, &[M::plastic, M::wood, M::rubber]))
         }
         Family::Torus => {
             let big = range(rng, 0.028, 0.045);
@@ -361,12 +301,7 @@ fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R)
                 })
                 .collect();
             let mesh = Mesh::revolve(&profile, seg, true);
-            Shape {
-                kind: "ring".into(),
-                parts: vec![],
-                shell: Some(mesh),
-                material: pick(rng, &[M::rubber, M::plastic, M::metal]),
-            }
+            Shape { kind: "ring".into(), parts: vec![], shell: Some(mesh), material: pick(rng, &[M::rubber, M::plastic, M::metal]) }
         }
         Family::ThinTool => {
             let hr = range(rng, 0.007, 0.012);
@@ -374,30 +309,13 @@ fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R)
             // Handle along x, head box at the +x end.
             let handle = cylinder(hr, hl, seg / 2);
             let handle = Mesh {
-                vertices: handle
-                    .vertices
-                    .iter()
-                    .map(|p| Point3::new(p.z - hl / 2.0, p.y, p.x))
-                    .collect(),
+                vertices: handle.vertices.iter().map(|p| Point3::new(p.z - hl / 2.0, p.y, p.x)).collect(),
                 // The axis swap (x,y,z) -> (z,y,x) mirrors: flip winding to keep faces outward.
-                triangles: handle
-                    .triangles
-                    .iter()
-                    .map(|t| [t[0], t[2], t[1]])
-                    .collect(),
+                triangles: handle.triangles.iter().map(|t| [t[0], t[2], t[1]]).collect(),
             };
-            let head_h = Vector3::new(
-                range(rng, 0.015, 0.04),
-                range(rng, 0.012, 0.035),
-                range(rng, 0.003, 0.012),
-            );
+            let head_h = Vector3::new(range(rng, 0.015, 0.04), range(rng, 0.012, 0.035), range(rng, 0.003, 0.012));
             let head = Mesh::cuboid(head_h).translated(Vector3::new(head_h.x, 0.0, 0.0));
-            Shape {
-                kind: "tool".into(),
-                parts: vec![handle, head],
-                shell: None,
-                material: pick(rng, &[M::wood, M::metal, M::plastic]),
-            }
+            Shape { kind: "tool".into(), parts: vec![handle, head], shell: None, material: pick(rng, &[M::wood, M::metal, M::plastic]) }
         }
     }
 }
@@ -425,10 +343,7 @@ fn flatness(mesh: &Mesh, min_area: f32) -> f32 {
     let total: f32 = tris.iter().map(|t| t.0).sum();
     let mut clusters: Vec<(Vector3<f32>, f32, f32)> = Vec::new();
     for (area, n, d) in tris {
-        match clusters
-            .iter_mut()
-            .find(|c| c.0.dot(&n) > NORMAL_COS && (c.1 - d).abs() < PLANE_TOL)
-        {
+        match clusters.iter_mut().find(|c| c.0.dot(&n) > NORMAL_COS && (c.1 - d).abs() < PLANE_TOL) {
             Some(c) => c.2 += area,
             None => clusters.push((n, d, area)),
         }
@@ -436,29 +351,15 @@ fn flatness(mesh: &Mesh, min_area: f32) -> f32 {
     if total <= 0.0 {
         return 0.0;
     }
-    clusters
-        .iter()
-        .filter(|c| c.2 >= min_area)
-        .map(|c| c.2)
-        .sum::<f32>()
-        / total
+    clusters.iter().filter(|c| c.2 >= min_area).map(|c| c.2).sum::<f32>() / total
 }
 
-fn build_model(
-    id: u32,
-    family: Family,
-    split: ObjectSplit,
-    index: usize,
-    cfg: &LibraryConfig,
-) -> Result<ObjectModel> {
+fn build_model(id: u32, family: Family, split: ObjectSplit, index: usize, cfg: &LibraryConfig) -> Result<ObjectModel> {
     let seed = cfg.seed ^ (u64::from(id) + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let shape = generate_shape(family, index, cfg.revolve_segments, &mut rng);
     let name = format!("{:03}_{}", id, shape.kind);
-    let degenerate = |reason: &str| SimError::DegenerateMesh {
-        name: name.clone(),
-        reason: reason.into(),
-    };
+    let degenerate = |reason: &str| SimError::DegenerateMesh { name: name.clone(), reason: reason.into() };
 
     let mut mesh = Mesh::default();
     let mut convex_parts = Vec::new();
@@ -497,10 +398,7 @@ fn build_model(
     let mut surface_normals = Vec::with_capacity(raw.len());
     for (p, n) in raw {
         let gp = crate::math::pt_to_glam(&p);
-        let inside_count = part_shapes
-            .iter()
-            .filter(|s| s.distance_to_local_point(gp, true) < 1e-4)
-            .count();
+        let inside_count = part_shapes.iter().filter(|s| s.distance_to_local_point(gp, true) < 1e-4).count();
         // A sample on one part's surface is at distance 0 from that part; a second part at
         // distance ~0 means the sample lies on an internal shared face.
         if part_shapes.len() > 1 && inside_count > 1 {
@@ -510,18 +408,12 @@ fn build_model(
         surface_normals.push(n);
     }
     let flatness = flatness(&mesh, cfg.flat_face_min_area);
-    let gripper = if shape.material.porosity < cfg.vacuum_max_porosity
-        && flatness >= cfg.vacuum_min_flat_fraction
-    {
+    let gripper = if shape.material.porosity < cfg.vacuum_max_porosity && flatness >= cfg.vacuum_min_flat_fraction {
         GripperClass::Vacuum
     } else {
         GripperClass::Parallel
     };
-    let radius = mesh
-        .vertices
-        .iter()
-        .map(|v| v.coords.norm())
-        .fold(0.0, f32::max);
+    let radius = mesh.vertices.iter().map(|v| v.coords.norm()).fold(0.0, f32::max);
     Ok(ObjectModel {
         id,
         name,
@@ -575,9 +467,7 @@ impl ObjectLibrary {
         let objects = plan
             .par_iter()
             .enumerate()
-            .map(|(id, &(family, split, index))| {
-                build_model(id as u32, family, split, index, &config).map(Arc::new)
-            })
+            .map(|(id, &(family, split, index))| build_model(id as u32, family, split, index, &config).map(Arc::new))
             .collect::<Result<Vec<_>>>()?;
         Ok(ObjectLibrary { config, objects })
     }
@@ -587,17 +477,11 @@ impl ObjectLibrary {
     }
 
     pub fn get(&self, id: u32) -> Result<&Arc<ObjectModel>> {
-        self.objects
-            .get(id as usize)
-            .ok_or(SimError::UnknownObject(id))
+        self.objects.get(id as usize).ok_or(SimError::UnknownObject(id))
     }
 
     pub fn ids_in(&self, split: ObjectSplit) -> Vec<u32> {
-        self.objects
-            .iter()
-            .filter(|o| o.split == split)
-            .map(|o| o.id)
-            .collect()
+        self.objects.iter().filter(|o| o.split == split).map(|o| o.id).collect()
     }
 }
 
@@ -619,23 +503,10 @@ mod tests {
         }
         assert!(!lib.ids_in(ObjectSplit::Similar).is_empty());
         // The flatness rule sends boxes to vacuum and balls to parallel.
-        let class_of = |f: Family| {
-            lib.objects
-                .iter()
-                .filter(|o| o.family == f && o.material.porosity < 0.5)
-                .map(|o| o.gripper)
-                .collect::<Vec<_>>()
-        };
-        assert!(
-            class_of(Family::Box)
-                .iter()
-                .all(|&g| g == GripperClass::Vacuum)
-        );
-        assert!(
-            class_of(Family::Sphere)
-                .iter()
-                .all(|&g| g == GripperClass::Parallel)
-        );
+        let class_of =
+            |f: Family| lib.objects.iter().filter(|o| o.family == f && o.material.porosity < 0.5).map(|o| o.gripper).collect::<Vec<_>>();
+        assert!(class_of(Family::Box).iter().all(|&g| g == GripperClass::Vacuum));
+        assert!(class_of(Family::Sphere).iter().all(|&g| g == GripperClass::Parallel));
     }
 
     #[test]

@@ -47,11 +47,7 @@ impl Default for PhysicsConfig {
 
 /// Collider of an object: one convex hull per part, masses matching the model.
 fn object_colliders(model: &ObjectModel, cfg: &PhysicsConfig) -> Vec<Collider> {
-    let hull_volumes: Vec<f32> = model
-        .convex_parts
-        .iter()
-        .map(|p| Mesh::convex_hull(p).volume_and_centroid().0.max(1e-9))
-        .collect();
+    let hull_volumes: Vec<f32> = model.convex_parts.iter().map(|p| Mesh::convex_hull(p).volume_and_centroid().0.max(1e-9)).collect();
     let total: f32 = hull_volumes.iter().sum();
     model
         .convex_parts
@@ -59,12 +55,8 @@ fn object_colliders(model: &ObjectModel, cfg: &PhysicsConfig) -> Vec<Collider> {
         .zip(&hull_volumes)
         .filter_map(|(part, vol)| {
             let pts: Vec<_> = part.iter().map(pt_to_glam).collect();
-            ColliderBuilder::convex_hull(&pts).map(|b| {
-                b.mass(model.mass * vol / total)
-                    .friction(model.material.friction)
-                    .restitution(cfg.restitution)
-                    .build()
-            })
+            ColliderBuilder::convex_hull(&pts)
+                .map(|b| b.mass(model.mass * vol / total).friction(model.material.friction).restitution(cfg.restitution).build())
         })
         .collect()
 }
@@ -85,28 +77,14 @@ pub struct SettleSetup {
 }
 
 /// Runs the settling and returns the final poses, in the order of `bodies`.
-pub fn settle(
-    bodies: &[Body<'_>],
-    setup: &SettleSetup,
-    cfg: &PhysicsConfig,
-) -> Vec<Isometry3<f32>> {
+pub fn settle(bodies: &[Body<'_>], setup: &SettleSetup, cfg: &PhysicsConfig) -> Vec<Isometry3<f32>> {
     let mut world = PhysicsWorld::new();
     world.gravity = Vector::new(0.0, 0.0, -9.81);
     world.integration_parameters.dt = cfg.dt;
     const TABLE_THICKNESS: f32 = 0.05;
-    let table = world.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(
-        0.0,
-        0.0,
-        -TABLE_THICKNESS,
-    )));
+    let table = world.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -TABLE_THICKNESS)));
     world.insert_collider(
-        ColliderBuilder::cuboid(
-            setup.table_half_extent,
-            setup.table_half_extent,
-            TABLE_THICKNESS,
-        )
-        .friction(cfg.table_friction)
-        .build(),
+        ColliderBuilder::cuboid(setup.table_half_extent, setup.table_half_extent, TABLE_THICKNESS).friction(cfg.table_friction).build(),
         Some(table),
     );
     let mut fence = Vec::new();
@@ -120,10 +98,7 @@ pub fn settle(
             (0.0, -f - WALL, f + 2.0 * WALL, WALL),
         ] {
             let b = world.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(x, y, h)));
-            world.insert_collider(
-                ColliderBuilder::cuboid(hx, hy, h).friction(0.2).build(),
-                Some(b),
-            );
+            world.insert_collider(ColliderBuilder::cuboid(hx, hy, h).friction(0.2).build(), Some(b));
             fence.push(b);
         }
     }
@@ -145,9 +120,7 @@ pub fn settle(
     let at_rest = |world: &PhysicsWorld, handles: &[RigidBodyHandle]| {
         handles.iter().all(|h| {
             world.bodies.get(*h).is_none_or(|b| {
-                b.is_sleeping()
-                    || (b.linvel().length() < cfg.rest_linear_speed
-                        && b.angvel().length() < cfg.rest_angular_speed)
+                b.is_sleeping() || (b.linvel().length() < cfg.rest_linear_speed && b.angvel().length() < cfg.rest_angular_speed)
             })
         })
     };
@@ -180,30 +153,14 @@ pub fn settle(
         world.wake_up_all(true);
         rest(&mut world, &handles);
     }
-    handles
-        .iter()
-        .zip(bodies)
-        .map(|(h, b)| {
-            world
-                .bodies
-                .get(*h)
-                .map_or(b.pose, |rb| pose_to_iso(rb.position()))
-        })
-        .collect()
+    handles.iter().zip(bodies).map(|(h, b)| world.bodies.get(*h).map_or(b.pose, |rb| pose_to_iso(rb.position()))).collect()
 }
 
 /// Deepest interpenetration (m, ≥ 0) between any two bodies' convex parts at the given poses.
 pub fn max_penetration(models: &[&ObjectModel], poses: &[Isometry3<f32>]) -> f32 {
     let shapes: Vec<Vec<SharedShape>> = models
         .iter()
-        .map(|m| {
-            m.convex_parts
-                .iter()
-                .filter_map(|p| {
-                    SharedShape::convex_hull(&p.iter().map(pt_to_glam).collect::<Vec<_>>())
-                })
-                .collect()
-        })
+        .map(|m| m.convex_parts.iter().filter_map(|p| SharedShape::convex_hull(&p.iter().map(pt_to_glam).collect::<Vec<_>>())).collect())
         .collect();
     let mut worst = 0.0f32;
     for i in 0..models.len() {
@@ -211,9 +168,7 @@ pub fn max_penetration(models: &[&ObjectModel], poses: &[Isometry3<f32>]) -> f32
             let (pi, pj) = (iso_to_pose(&poses[i]), iso_to_pose(&poses[j]));
             for a in &shapes[i] {
                 for b in &shapes[j] {
-                    if let Ok(Some(c)) =
-                        rapier3d::parry::query::contact(&pi, a.as_ref(), &pj, b.as_ref(), 0.0)
-                    {
+                    if let Ok(Some(c)) = rapier3d::parry::query::contact(&pi, a.as_ref(), &pj, b.as_ref(), 0.0) {
                         worst = worst.max(-c.dist);
                     }
                 }

@@ -29,31 +29,12 @@ pub struct SceneRaycaster<'a> {
 
 impl<'a> SceneRaycaster<'a> {
     pub fn new(scene: &'a Scene) -> Self {
-        let spheres = scene
-            .objects
-            .iter()
-            .map(|o| {
-                (
-                    Point3::from(o.pose.translation.vector),
-                    o.model.radius * 1.001 + 1e-4,
-                )
-            })
-            .collect();
-        SceneRaycaster {
-            scene,
-            spheres,
-            table_half_extent: scene.config.table_half_extent,
-        }
+        let spheres = scene.objects.iter().map(|o| (Point3::from(o.pose.translation.vector), o.model.radius * 1.001 + 1e-4)).collect();
+        SceneRaycaster { scene, spheres, table_half_extent: scene.config.table_half_extent }
     }
 
     /// Ray against one object (index into `Scene::objects`), world frame.
-    pub fn cast_object(
-        &self,
-        k: usize,
-        origin: &Point3<f32>,
-        dir: &Vector3<f32>,
-        max_toi: f32,
-    ) -> Option<MeshHit> {
+    pub fn cast_object(&self, k: usize, origin: &Point3<f32>, dir: &Vector3<f32>, max_toi: f32) -> Option<MeshHit> {
         let o = &self.scene.objects[k];
         let (c, r) = self.spheres[k];
         // Ray–sphere rejection before the BVH query.
@@ -66,10 +47,7 @@ impl<'a> SceneRaycaster<'a> {
         let inv = o.pose.inverse();
         let lo = inv * origin;
         let ld = inv.rotation * dir;
-        o.model.ray.cast(&lo, &ld, max_toi).map(|h| MeshHit {
-            normal: o.pose.rotation * h.normal,
-            ..h
-        })
+        o.model.ray.cast(&lo, &ld, max_toi).map(|h| MeshHit { normal: o.pose.rotation * h.normal, ..h })
     }
 
     /// Nearest hit among the table and all objects.
@@ -80,32 +58,15 @@ impl<'a> SceneRaycaster<'a> {
             if t >= 0.0 && t <= max_toi {
                 let p = origin + dir * t;
                 if p.x.abs() <= self.table_half_extent && p.y.abs() <= self.table_half_extent {
-                    let n = if dir.z < 0.0 {
-                        Vector3::z()
-                    } else {
-                        -Vector3::z()
-                    };
-                    best = Some(SceneHit {
-                        toi: t,
-                        point: p,
-                        normal: n,
-                        target: HitTarget::Table,
-                    });
+                    let n = if dir.z < 0.0 { Vector3::z() } else { -Vector3::z() };
+                    best = Some(SceneHit { toi: t, point: p, normal: n, target: HitTarget::Table });
                 }
             }
         }
         for k in 0..self.scene.objects.len() {
             let limit = best.map_or(max_toi, |b| b.toi);
-            if let Some(h) = self
-                .cast_object(k, origin, dir, limit)
-                .filter(|h| best.is_none_or(|b| h.toi < b.toi))
-            {
-                best = Some(SceneHit {
-                    toi: h.toi,
-                    point: origin + dir * h.toi,
-                    normal: h.normal,
-                    target: HitTarget::Object(k),
-                });
+            if let Some(h) = self.cast_object(k, origin, dir, limit).filter(|h| best.is_none_or(|b| h.toi < b.toi)) {
+                best = Some(SceneHit { toi: h.toi, point: origin + dir * h.toi, normal: h.normal, target: HitTarget::Object(k) });
             }
         }
         best

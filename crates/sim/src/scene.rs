@@ -22,12 +22,7 @@ pub enum SceneSplit {
 }
 
 impl SceneSplit {
-    pub const ALL: [SceneSplit; 4] = [
-        SceneSplit::Train,
-        SceneSplit::TestSeen,
-        SceneSplit::TestSimilar,
-        SceneSplit::TestNovel,
-    ];
+    pub const ALL: [SceneSplit; 4] = [SceneSplit::Train, SceneSplit::TestSeen, SceneSplit::TestSimilar, SceneSplit::TestNovel];
     pub fn object_split(self) -> ObjectSplit {
         match self {
             SceneSplit::Train | SceneSplit::TestSeen => ObjectSplit::Seen,
@@ -74,12 +69,7 @@ impl Default for SceneConfig {
 
 impl SceneConfig {
     pub fn validate(&self) -> Result<()> {
-        let bad = |field, reason: &str| {
-            Err(SimError::InvalidConfig {
-                field,
-                reason: reason.into(),
-            })
-        };
+        let bad = |field, reason: &str| Err(SimError::InvalidConfig { field, reason: reason.into() });
         if self.min_objects == 0 || self.min_objects > self.max_objects {
             return bad("min_objects", "must be in 1..=max_objects");
         }
@@ -115,35 +105,20 @@ pub struct Scene {
 impl Scene {
     /// Drops `min..=max` objects from `split`'s pool one after another into a fenced area and
     /// settles them. Deterministic in `seed`.
-    pub fn generate(
-        library: &ObjectLibrary,
-        split: SceneSplit,
-        config: &SceneConfig,
-        seed: u64,
-    ) -> Result<Scene> {
+    pub fn generate(library: &ObjectLibrary, split: SceneSplit, config: &SceneConfig, seed: u64) -> Result<Scene> {
         let mut pool = library.ids_in(split.object_split());
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         pool.shuffle(&mut rng);
-        let n = rng
-            .random_range(config.min_objects..=config.max_objects)
-            .min(pool.len());
+        let n = rng.random_range(config.min_objects..=config.max_objects).min(pool.len());
         let ids: Vec<u32> = pool.into_iter().take(n).collect();
         Self::generate_with(library, &ids, config, seed)
     }
 
     /// Like `generate`, with the objects given.
-    pub fn generate_with(
-        library: &ObjectLibrary,
-        ids: &[u32],
-        config: &SceneConfig,
-        seed: u64,
-    ) -> Result<Scene> {
+    pub fn generate_with(library: &ObjectLibrary, ids: &[u32], config: &SceneConfig, seed: u64) -> Result<Scene> {
         config.validate()?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5CE4E);
-        let models = ids
-            .iter()
-            .map(|&id| library.get(id).cloned())
-            .collect::<Result<Vec<_>>>()?;
+        let models = ids.iter().map(|&id| library.get(id).cloned()).collect::<Result<Vec<_>>>()?;
         // Release heights stack bounding spheres so no two objects start interpenetrating.
         let mut z = 0.0f32;
         let mut poses = Vec::with_capacity(models.len());
@@ -156,11 +131,7 @@ impl Scene {
             poses.push(Isometry3::from_parts(Translation3::new(x, y, z), q));
             z += m.radius;
         }
-        let bodies: Vec<Body<'_>> = models
-            .iter()
-            .zip(&poses)
-            .map(|(m, p)| Body { model: m, pose: *p })
-            .collect();
+        let bodies: Vec<Body<'_>> = models.iter().zip(&poses).map(|(m, p)| Body { model: m, pose: *p }).collect();
         let setup = SettleSetup {
             table_half_extent: config.table_half_extent,
             fence_half_extent: Some(config.drop_half_extent + 0.03),
@@ -173,11 +144,7 @@ impl Scene {
                 .into_iter()
                 .zip(settled)
                 .enumerate()
-                .map(|(instance, (model, pose))| SceneObject {
-                    instance,
-                    model,
-                    pose,
-                })
+                .map(|(instance, (model, pose))| SceneObject { instance, model, pose })
                 .collect(),
             config: config.clone(),
         };
@@ -195,37 +162,19 @@ impl Scene {
     }
 
     pub fn object(&self, instance: usize) -> Result<&SceneObject> {
-        self.objects
-            .iter()
-            .find(|o| o.instance == instance)
-            .ok_or(SimError::UnknownInstance(instance))
+        self.objects.iter().find(|o| o.instance == instance).ok_or(SimError::UnknownInstance(instance))
     }
 
     /// Removes a picked object (the arm lifted it away). Call `settle` afterwards.
     pub fn remove_object(&mut self, instance: usize) -> Result<SceneObject> {
-        let pos = self
-            .objects
-            .iter()
-            .position(|o| o.instance == instance)
-            .ok_or(SimError::UnknownInstance(instance))?;
+        let pos = self.objects.iter().position(|o| o.instance == instance).ok_or(SimError::UnknownInstance(instance))?;
         Ok(self.objects.remove(pos))
     }
 
     /// Lets the remaining objects come to rest again from their current poses.
     pub fn settle(&mut self) {
-        let bodies: Vec<Body<'_>> = self
-            .objects
-            .iter()
-            .map(|o| Body {
-                model: &o.model,
-                pose: o.pose,
-            })
-            .collect();
-        let setup = SettleSetup {
-            table_half_extent: self.config.table_half_extent,
-            fence_half_extent: None,
-            sequential: false,
-        };
+        let bodies: Vec<Body<'_>> = self.objects.iter().map(|o| Body { model: &o.model, pose: o.pose }).collect();
+        let setup = SettleSetup { table_half_extent: self.config.table_half_extent, fence_half_extent: None, sequential: false };
         let poses = physics::settle(&bodies, &setup, &self.config.physics);
         for (o, p) in self.objects.iter_mut().zip(poses) {
             o.pose = p;
@@ -285,13 +234,7 @@ mod tests {
         assert!(pen < 0.004, "penetration {pen}");
         for o in &a.objects {
             // Every object rests on the table or on other objects: its lowest point is near or above z=0.
-            let low = o
-                .model
-                .mesh
-                .vertices
-                .iter()
-                .map(|v| (o.pose * v).z)
-                .fold(f32::MAX, f32::min);
+            let low = o.model.mesh.vertices.iter().map(|v| (o.pose * v).z).fold(f32::MAX, f32::min);
             assert!(low > -0.004 && low < 0.25, "{} low {low}", o.model.name);
         }
         // Resting poses are stable: settling again moves nothing much.

@@ -18,11 +18,7 @@ impl PointGrid {
     }
 
     fn key(p: &Point3<f32>, cell: f32) -> [i32; 3] {
-        [
-            (p.x / cell).floor() as i32,
-            (p.y / cell).floor() as i32,
-            (p.z / cell).floor() as i32,
-        ]
+        [(p.x / cell).floor() as i32, (p.y / cell).floor() as i32, (p.z / cell).floor() as i32]
     }
 
     /// Indices of points within `radius` of `q`, in ascending index order.
@@ -35,11 +31,7 @@ impl PointGrid {
             for dy in -r..=r {
                 for dz in -r..=r {
                     if let Some(v) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        out.extend(
-                            v.iter()
-                                .copied()
-                                .filter(|&i| (points[i as usize] - q).norm_squared() <= r2),
-                        );
+                        out.extend(v.iter().copied().filter(|&i| (points[i as usize] - q).norm_squared() <= r2));
                     }
                 }
             }
@@ -53,9 +45,7 @@ impl PointGrid {
 pub fn voxel_downsample(points: &[Point3<f32>], voxel: f32) -> Vec<u32> {
     let voxel = voxel.max(1e-5);
     let mut seen = std::collections::HashSet::new();
-    (0..points.len() as u32)
-        .filter(|&i| seen.insert(PointGrid::key(&points[i as usize], voxel)))
-        .collect()
+    (0..points.len() as u32).filter(|&i| seen.insert(PointGrid::key(&points[i as usize], voxel))).collect()
 }
 
 /// Greedy farthest point sampling of `m` points starting from index 0.
@@ -94,18 +84,12 @@ mod tests {
         let pts: Vec<Point3<f32>> = (0..500)
             .map(|i| {
                 let f = i as f32;
-                Point3::new(
-                    (f * 0.37).sin() * 0.1,
-                    (f * 0.91).cos() * 0.1,
-                    (f * 0.13).sin() * 0.05,
-                )
+                Point3::new((f * 0.37).sin() * 0.1, (f * 0.91).cos() * 0.1, (f * 0.13).sin() * 0.05)
             })
             .collect();
         let g = PointGrid::new(&pts, 0.01);
         for q in pts.iter().step_by(37) {
-            let brute: Vec<u32> = (0..pts.len() as u32)
-                .filter(|&i| (pts[i as usize] - q).norm() <= 0.03)
-                .collect();
+            let brute: Vec<u32> = (0..pts.len() as u32).filter(|&i| (pts[i as usize] - q).norm() <= 0.03).collect();
             assert_eq!(g.within(&pts, q, 0.03), brute);
         }
         let f = farthest_points(&pts, 10);

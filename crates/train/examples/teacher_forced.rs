@@ -19,8 +19,8 @@ use multigrasp_model::config::MultiGraspNetConfig;
 use multigrasp_model::decode::decode_parallel;
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::model::group_input;
-use multigrasp_model::sparse::to_vec;
 use multigrasp_model::pipeline::{first_argmax, group_seeds};
+use multigrasp_model::sparse::to_vec;
 use multigrasp_model::views::fibonacci_views;
 use multigrasp_model::{MultiGraspNet, checkpoint};
 use multigrasp_sim::eval::{FramePredictions, write_predictions};
@@ -77,15 +77,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let pc = &cfg.parallel;
     let bins = pc.num_angles * pc.num_depths;
     let views = fibonacci_views(pc.num_views);
-    let seeds = SeedConfig {
-        num_seeds: cli.num_seeds,
-        max_label_distance_m: cli.max_label_distance,
-        ..SeedConfig::default()
-    };
-    let no_aug = AugmentConfig {
-        flip_probability: 0.0,
-        max_rotation_deg: 0.0,
-    };
+    let seeds = SeedConfig { num_seeds: cli.num_seeds, max_label_distance_m: cli.max_label_distance, ..SeedConfig::default() };
+    let no_aug = AugmentConfig { flip_probability: 0.0, max_rotation_deg: 0.0 };
     let device = Device::flex();
     for (i, key) in set.frames().iter().enumerate() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
@@ -121,27 +114,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .collect();
                 let g = group_seeds(&seed_pts, &views, &top, &pc.cylinder)?;
                 let xyz: Vec<f32> = g.local_xyz.iter().flatten().copied().collect();
-                let grouped = group_input(
-                    sf + residual,
-                    matrix(xyz, g.indices.len(), 3, &device),
-                    &g.indices,
-                    &device,
-                );
+                let grouped = group_input(sf + residual, matrix(xyz, g.indices.len(), 3, &device), &g.indices, &device);
                 let swad = to_vec(m.refiner.swad.forward(m.refiner.crop.forward(grouped)))?;
-                top.iter()
-                    .enumerate()
-                    .map(|(j, &v)| (v, swad[j * 2 * bins..(j + 1) * 2 * bins].to_vec()))
-                    .collect()
+                top.iter().enumerate().map(|(j, &v)| (v, swad[j * 2 * bins..(j + 1) * 2 * bins].to_vec())).collect()
             }
             (None, _) => unreachable!("checked above"),
         };
         // How good the chosen views are by the labels (1 = the seed's best view).
-        let view_quality = rows
-            .iter()
-            .enumerate()
-            .map(|(j, (v, _))| t.view_graspness[j * pc.num_views + v])
-            .sum::<f32>()
-            / t.len().max(1) as f32;
+        let view_quality =
+            rows.iter().enumerate().map(|(j, (v, _))| t.view_graspness[j * pc.num_views + v]).sum::<f32>() / t.len().max(1) as f32;
         let mean_view = t.view_graspness.iter().sum::<f32>() / t.view_graspness.len().max(1) as f32;
         let mut parallel = Vec::new();
         for (j, (v, swad)) in rows.iter().enumerate() {
@@ -171,10 +152,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             key.scene_id,
             key.camera,
             key.view,
-            &FramePredictions {
-                parallel: Some(parallel),
-                vacuum: Some(Vec::new()),
-            },
+            &FramePredictions { parallel: Some(parallel), vacuum: Some(Vec::new()) },
         )?;
     }
     Ok(())

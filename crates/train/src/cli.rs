@@ -110,21 +110,8 @@ impl TrainArgs {
 /// Runs `multigrasp train`.
 pub fn run_train(args: &TrainArgs) -> Result<()> {
     let cfg = args.config()?;
-    let command = format!(
-        "config {}",
-        args.config
-            .as_ref()
-            .map_or_else(|| "(defaults)".to_string(), |p| p.display().to_string())
-    );
-    let report = train(
-        &cfg,
-        &RunOptions {
-            resume: args.resume,
-            progress: !args.quiet,
-            command,
-            stop_after: args.stop_after,
-        },
-    )?;
+    let command = format!("config {}", args.config.as_ref().map_or_else(|| "(defaults)".to_string(), |p| p.display().to_string()));
+    let report = train(&cfg, &RunOptions { resume: args.resume, progress: !args.quiet, command, stop_after: args.stop_after })?;
     let first = report.first.map_or(f32::NAN, |l| l.total);
     println!(
         "trained {} steps on {} frames in {:.0} s; loss {:.4} → {:.4}; weights {}",

@@ -123,10 +123,7 @@ pub struct AugmentConfig {
 
 impl Default for AugmentConfig {
     fn default() -> Self {
-        Self {
-            flip_probability: 0.5,
-            max_rotation_deg: 30.0,
-        }
+        Self { flip_probability: 0.5, max_rotation_deg: 30.0 }
     }
 }
 
@@ -167,12 +164,7 @@ pub enum SeedView {
 
 impl Default for SeedConfig {
     fn default() -> Self {
-        Self {
-            num_seeds: 256,
-            graspness_threshold: 0.1,
-            max_label_distance_m: 0.005,
-            view: SeedView::Label,
-        }
+        Self { num_seeds: 256, graspness_threshold: 0.1, max_label_distance_m: 0.005, view: SeedView::Label }
     }
 }
 
@@ -286,25 +278,19 @@ impl Default for TrainConfig {
 }
 
 fn invalid(field: &'static str, reason: impl Into<String>) -> TrainError {
-    TrainError::Config {
-        field,
-        reason: reason.into(),
-    }
+    TrainError::Config { field, reason: reason.into() }
 }
 
 impl TrainConfig {
     pub fn frame_cache_capacity(&self) -> Result<std::num::NonZeroUsize> {
-        std::num::NonZeroUsize::new(self.frame_cache)
-            .ok_or_else(|| invalid("frame_cache", "keep at least one frame"))
+        std::num::NonZeroUsize::new(self.frame_cache).ok_or_else(|| invalid("frame_cache", "keep at least one frame"))
     }
 
     /// Reads a TOML file; missing keys take the defaults.
     pub fn from_toml_file(path: &std::path::Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
-        let cfg: Self = toml::from_str(&text).map_err(|e| TrainError::Config {
-            field: "config",
-            reason: format!("{}: {e}", path.display()),
-        })?;
+        let cfg: Self =
+            toml::from_str(&text).map_err(|e| TrainError::Config { field: "config", reason: format!("{}: {e}", path.display()) })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -331,10 +317,7 @@ impl TrainConfig {
             return Err(invalid("learning_rate", "must be finite and positive"));
         }
         if !(self.min_learning_rate >= 0.0 && self.min_learning_rate <= self.learning_rate) {
-            return Err(invalid(
-                "min_learning_rate",
-                "must be in [0, learning_rate]",
-            ));
+            return Err(invalid("min_learning_rate", "must be in [0, learning_rate]"));
         }
         if !(0.0..=1.0).contains(&self.augment.flip_probability) {
             return Err(invalid("augment.flip_probability", "must be in [0, 1]"));
@@ -347,23 +330,14 @@ impl TrainConfig {
                 return Err(invalid("source", "graspnet needs scenes and views"));
             }
             if self.task != Task::Parallel {
-                return Err(invalid(
-                    "task",
-                    "GraspNet-1Billion has no vacuum labels: use task = \"parallel\"",
-                ));
+                return Err(invalid("task", "GraspNet-1Billion has no vacuum labels: use task = \"parallel\""));
             }
             if self.selector_target == SelectorTarget::VisibleSeal {
-                return Err(invalid(
-                    "selector_target",
-                    "visible_seal reads vacuum labels, which GraspNet-1Billion has none of",
-                ));
+                return Err(invalid("selector_target", "visible_seal reads vacuum labels, which GraspNet-1Billion has none of"));
             }
         }
         if self.task == Task::Selector && self.init.is_none() {
-            return Err(invalid(
-                "init",
-                "task = \"selector\" trains on a pretrained backbone: name its checkpoint",
-            ));
+            return Err(invalid("init", "task = \"selector\" trains on a pretrained backbone: name its checkpoint"));
         }
         if self.max_scenes == Some(0) {
             return Err(invalid("max_scenes", "must be at least 1 when set"));
@@ -374,8 +348,7 @@ impl TrainConfig {
     /// Learning rate at `step` (cosine decay, SPEC §4).
     pub fn learning_rate_at(&self, step: usize) -> f64 {
         let t = (step as f64 / self.steps as f64).clamp(0.0, 1.0);
-        self.min_learning_rate
-            + 0.5 * (self.learning_rate - self.min_learning_rate) * (1.0 + (std::f64::consts::PI * t).cos())
+        self.min_learning_rate + 0.5 * (self.learning_rate - self.min_learning_rate) * (1.0 + (std::f64::consts::PI * t).cos())
     }
 }
 
@@ -385,12 +358,7 @@ mod tests {
 
     #[test]
     fn cosine_schedule_ends() {
-        let c = TrainConfig {
-            steps: 100,
-            learning_rate: 1e-3,
-            min_learning_rate: 1e-5,
-            ..TrainConfig::default()
-        };
+        let c = TrainConfig { steps: 100, learning_rate: 1e-3, min_learning_rate: 1e-5, ..TrainConfig::default() };
         assert!((c.learning_rate_at(0) - 1e-3).abs() < 1e-12);
         assert!((c.learning_rate_at(50) - (1e-5 + 0.5 * (1e-3 - 1e-5))).abs() < 1e-12);
         assert!((c.learning_rate_at(100) - 1e-5).abs() < 1e-12);
@@ -419,31 +387,16 @@ mod tests {
         let text = toml::to_string(&c).unwrap();
         let back: TrainConfig = toml::from_str(&text).unwrap();
         assert_eq!(back, c);
-        let bad = TrainConfig {
-            steps: 0,
-            ..TrainConfig::default()
-        };
-        assert!(matches!(
-            bad.validate(),
-            Err(TrainError::Config { field: "steps", .. })
-        ));
-        let bad = TrainConfig {
-            seeds: SeedConfig { max_label_distance_m: 0.0, ..SeedConfig::default() },
-            ..TrainConfig::default()
-        };
-        assert!(matches!(
-            bad.validate(),
-            Err(TrainError::Config { field: "seeds.max_label_distance_m", .. })
-        ));
+        let bad = TrainConfig { steps: 0, ..TrainConfig::default() };
+        assert!(matches!(bad.validate(), Err(TrainError::Config { field: "steps", .. })));
+        let bad = TrainConfig { seeds: SeedConfig { max_label_distance_m: 0.0, ..SeedConfig::default() }, ..TrainConfig::default() };
+        assert!(matches!(bad.validate(), Err(TrainError::Config { field: "seeds.max_label_distance_m", .. })));
         let bad = TrainConfig {
             source: DataSource::Graspnet { camera: "realsense".into(), scenes: vec![0], views: 1 },
             task: Task::Parallel,
             selector_target: SelectorTarget::VisibleSeal,
             ..TrainConfig::default()
         };
-        assert!(matches!(
-            bad.validate(),
-            Err(TrainError::Config { field: "selector_target", .. })
-        ));
+        assert!(matches!(bad.validate(), Err(TrainError::Config { field: "selector_target", .. })));
     }
 }

@@ -16,8 +16,8 @@ use lru::LruCache;
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::fps::farthest_point_sampling;
-use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_geometry::grasp::viewpoint_to_matrix;
+use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_model::views::fibonacci_views;
 use multigrasp_sim::camera::CameraKind;
 use multigrasp_sim::dataset::{Dataset, FrameMeta};
@@ -126,10 +126,7 @@ impl SeedTargets {
             for d in 0..nd {
                 let idx = b + a * nd + d;
                 let level = src.labels.scores[idx];
-                if level == 0
-                    || level > score_level
-                    || !src.collision_free.get(idx)
-                {
+                if level == 0 || level > score_level || !src.collision_free.get(idx) {
                     continue;
                 }
                 let score = SCORE_OFFSET - MU_LEVELS[level as usize - 1];
@@ -204,10 +201,7 @@ struct LoadedFrame {
 pub(crate) fn mat_to_iso(m: &[[f32; 4]; 4]) -> Isometry3<f32> {
     let mat = Matrix4::from_fn(|i, j| m[i][j]);
     let r = Rotation3::from_matrix(&mat.fixed_view::<3, 3>(0, 0).into_owned());
-    Isometry3::from_parts(
-        nalgebra::Translation3::new(m[0][3], m[1][3], m[2][3]),
-        UnitQuaternion::from_rotation_matrix(&r),
-    )
+    Isometry3::from_parts(nalgebra::Translation3::new(m[0][3], m[1][3], m[2][3]), UnitQuaternion::from_rotation_matrix(&r))
 }
 
 /// μ level (1-based into `MU_LEVELS`) at or below a friction coefficient.
@@ -230,12 +224,7 @@ pub struct SimTrainingSet {
 impl SimTrainingSet {
     /// Opens `root` and lists the frames of the scenes of `split` (the first `max_scenes`),
     /// keeping up to `cache_frames` decoded frames in memory.
-    pub fn open(
-        root: &std::path::Path,
-        split: SceneSplit,
-        max_scenes: Option<usize>,
-        cache_frames: NonZeroUsize,
-    ) -> Result<Self> {
+    pub fn open(root: &std::path::Path, split: SceneSplit, max_scenes: Option<usize>, cache_frames: NonZeroUsize) -> Result<Self> {
         let dataset = Dataset::open(root)?;
         let mut scenes = dataset.scene_ids(split)?;
         if let Some(m) = max_scenes {
@@ -246,11 +235,7 @@ impl SimTrainingSet {
             let rec = dataset.read_scene_record(scene_id)?;
             for &camera in &rec.cameras {
                 for view in 0..rec.views {
-                    frames.push(FrameKey {
-                        scene_id,
-                        camera,
-                        view,
-                    });
+                    frames.push(FrameKey { scene_id, camera, view });
                 }
             }
         }
@@ -261,11 +246,7 @@ impl SimTrainingSet {
             )));
         }
         let lc = &dataset.config.labels;
-        let shape = RefinerShape {
-            num_views: lc.num_views,
-            num_angles: lc.num_angles,
-            num_depths: lc.depths.len(),
-        };
+        let shape = RefinerShape { num_views: lc.num_views, num_angles: lc.num_angles, num_depths: lc.depths.len() };
         Ok(Self {
             templates: Arc::new(fibonacci_views(shape.num_views)),
             dataset,
@@ -297,10 +278,7 @@ impl SimTrainingSet {
     }
 
     fn labels_of(&self, object_id: u32) -> Result<Arc<ObjectLabels>> {
-        let mut map = self
-            .object_labels
-            .lock()
-            .map_err(|_| TrainError::NoData("label cache poisoned".into()))?;
+        let mut map = self.object_labels.lock().map_err(|_| TrainError::NoData("label cache poisoned".into()))?;
         if let Some(l) = map.get(&object_id) {
             return Ok(l.clone());
         }
@@ -310,22 +288,12 @@ impl SimTrainingSet {
     }
 
     fn load(&self, key: FrameKey) -> Result<Arc<LoadedFrame>> {
-        if let Some(f) = self
-            .loaded
-            .lock()
-            .map_err(|_| TrainError::NoData("frame cache poisoned".into()))?
-            .get(&key)
-        {
+        if let Some(f) = self.loaded.lock().map_err(|_| TrainError::NoData("frame cache poisoned".into()))?.get(&key) {
             return Ok(f.clone());
         }
-        let tf = self
-            .dataset
-            .training_frame(key.scene_id, key.camera, key.view)?;
+        let tf = self.dataset.training_frame(key.scene_id, key.camera, key.view)?;
         let instances = frame_instances(&tf.meta, |id| {
-            Ok((
-                self.labels_of(id)?,
-                Arc::new(BitMask::from_bools(&self.dataset.collision_free(key.scene_id, id)?)),
-            ))
+            Ok((self.labels_of(id)?, Arc::new(BitMask::from_bools(&self.dataset.collision_free(key.scene_id, id)?))))
         })?;
         let gripper = match self.selector_target {
             SelectorTarget::ObjectClass => tf.gripper,
@@ -339,10 +307,7 @@ impl SimTrainingSet {
             vacuum_graspness: tf.vacuum_graspness,
             instances,
         });
-        self.loaded
-            .lock()
-            .map_err(|_| TrainError::NoData("frame cache poisoned".into()))?
-            .put(key, frame.clone());
+        self.loaded.lock().map_err(|_| TrainError::NoData("frame cache poisoned".into()))?.put(key, frame.clone());
         Ok(frame)
     }
 
@@ -355,10 +320,7 @@ impl SimTrainingSet {
         seeds: &SeedConfig,
         rng: &mut impl Rng,
     ) -> Result<TrainSample> {
-        let key = *self
-            .frames
-            .get(index)
-            .ok_or_else(|| TrainError::NoData(format!("frame {index} out of range")))?;
+        let key = *self.frames.get(index).ok_or_else(|| TrainError::NoData(format!("frame {index} out of range")))?;
         let frame = self.load(key)?;
         let n = frame.points.len();
         if n == 0 {
@@ -373,22 +335,10 @@ impl SimTrainingSet {
             out.objectness.push(u8::from(frame.object_id[i] >= 0));
             out.parallel_graspness.push(frame.parallel_graspness[i]);
             out.vacuum_graspness.push(frame.vacuum_graspness[i]);
-            out.gripper.push(if frame.object_id[i] >= 0 {
-                frame.gripper[i]
-            } else {
-                GRIPPER_BACKGROUND
-            });
+            out.gripper.push(if frame.object_id[i] >= 0 { frame.gripper[i] } else { GRIPPER_BACKGROUND });
         }
         let object_of: Vec<i32> = picked.iter().map(|&i| frame.object_id[i]).collect();
-        out.seeds = seed_targets(
-            &out,
-            &object_of,
-            &frame.instances,
-            &aug,
-            &self.templates,
-            self.shape,
-            seeds,
-        )?;
+        out.seeds = seed_targets(&out, &object_of, &frame.instances, &aug, &self.templates, self.shape, seeds)?;
         Ok(out)
     }
 }
@@ -402,12 +352,7 @@ fn frame_instances(
         .zip(&meta.object_poses)
         .map(|(&object_id, pose)| {
             let (labels, collision_free) = fetch(object_id)?;
-            Ok(FrameInstance {
-                object_id,
-                pose: mat_to_iso(pose),
-                labels,
-                collision_free,
-            })
+            Ok(FrameInstance { object_id, pose: mat_to_iso(pose), labels, collision_free })
         })
         .collect()
 }
@@ -415,22 +360,14 @@ fn frame_instances(
 /// The points a sample keeps: all of them when there are at most `num_points`, else
 /// `num_points` drawn without replacement.
 pub(crate) fn pick_points(n: usize, num_points: usize, rng: &mut impl Rng) -> Vec<usize> {
-    if n <= num_points {
-        (0..n).collect()
-    } else {
-        sample_index(rng, n, num_points).into_vec()
-    }
+    if n <= num_points { (0..n).collect() } else { sample_index(rng, n, num_points).into_vec() }
 }
 
 /// A random rotation about the optical axis, optionally mirrored in x.
 pub fn augmentation(cfg: &AugmentConfig, rng: &mut impl Rng) -> Matrix3<f32> {
     let flip = cfg.flip_probability > 0.0 && rng.random::<f32>() < cfg.flip_probability;
     let max = cfg.max_rotation_deg.to_radians();
-    let angle = if max > 0.0 {
-        rng.random_range(-max..=max)
-    } else {
-        0.0
-    };
+    let angle = if max > 0.0 { rng.random_range(-max..=max) } else { 0.0 };
     let rot = *Rotation3::from_axis_angle(&Vector3::z_axis(), angle).matrix();
     let mirror = Matrix3::from_diagonal(&Vector3::new(if flip { -1.0 } else { 1.0 }, 1.0, 1.0));
     rot * mirror
@@ -459,11 +396,7 @@ pub(crate) fn seed_targets(
     shape: RefinerShape,
     cfg: &SeedConfig,
 ) -> Result<SeedTargets> {
-    let by_id: HashMap<u32, usize> = instances
-        .iter()
-        .enumerate()
-        .map(|(k, inst)| (inst.object_id, k))
-        .collect();
+    let by_id: HashMap<u32, usize> = instances.iter().enumerate().map(|(k, inst)| (inst.object_id, k)).collect();
     let aug_t = aug.transpose();
     // Each label-graspable object point with its nearest label point, kept when that point
     // is close enough for the label's grasps to hold at the seed.
@@ -472,10 +405,7 @@ pub(crate) fn seed_targets(
     // Each instance's label points in a kd-tree, built when a point of it first asks.
     let mut label_trees: HashMap<usize, Option<KdTree>> = HashMap::new();
     for i in 0..sample.points.len() {
-        if sample.objectness[i] != 1
-            || sample.parallel_graspness[i] <= cfg.graspness_threshold
-            || object_of[i] < 0
-        {
+        if sample.objectness[i] != 1 || sample.parallel_graspness[i] <= cfg.graspness_threshold || object_of[i] < 0 {
             continue;
         }
         let Some(&k) = by_id.get(&(object_of[i] as u32)) else {
@@ -499,18 +429,11 @@ pub(crate) fn seed_targets(
             candidates.push((i as u32, n.index as usize));
         }
     }
-    let mut out = SeedTargets {
-        templates: templates.clone(),
-        shape,
-        ..SeedTargets::default()
-    };
+    let mut out = SeedTargets { templates: templates.clone(), shape, ..SeedTargets::default() };
     if candidates.is_empty() {
         return Ok(out);
     }
-    let cand_points: Vec<Point> = candidates
-        .iter()
-        .map(|&(i, _)| sample.points[i as usize])
-        .collect();
+    let cand_points: Vec<Point> = candidates.iter().map(|&(i, _)| sample.points[i as usize]).collect();
     let picked = farthest_point_sampling(&cand_points, cfg.num_seeds.min(candidates.len()))?;
     let (nv, na, nd) = (shape.num_views, shape.num_angles, shape.num_depths);
     let bins = shape.bins();
@@ -524,11 +447,7 @@ pub(crate) fn seed_targets(
         let inst = &instances[k];
         let labels = &inst.labels;
         let grasps = labels.points.len() * nv * bins;
-        if labels.points.is_empty()
-            || labels.num_views != nv
-            || labels.num_angles != na
-            || labels.num_depths != nd
-        {
+        if labels.points.is_empty() || labels.num_views != nv || labels.num_angles != na || labels.num_depths != nd {
             continue;
         }
         if labels.scores.len() != grasps || labels.widths.len() != grasps {
@@ -542,12 +461,7 @@ pub(crate) fn seed_targets(
         let r_co = inst.pose.rotation.to_rotation_matrix().into_inner();
         let map = view_maps.entry(k).or_insert_with(|| {
             let m = r_co.transpose() * aug_t;
-            Arc::new(
-                templates
-                    .iter()
-                    .map(|t| nearest_template(templates, &(m * t)))
-                    .collect(),
-            )
+            Arc::new(templates.iter().map(|t| nearest_template(templates, &(m * t))).collect())
         });
         let grasp_base = |v: usize| (pi * nv + v) * bins;
         let good = |idx: usize, max_level: u8| {
@@ -560,9 +474,7 @@ pub(crate) fn seed_targets(
                 (0..bins).filter(|&x| good(b + x, view_level)).count() as f32 / bins as f32
             })
             .collect();
-        let (lo, hi) = row
-            .iter()
-            .fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
+        let (lo, hi) = row.iter().fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
         for x in &mut row {
             *x = (*x - lo) / (hi - lo + 1e-8);
         }
@@ -641,10 +553,7 @@ mod tests {
             // Rotation about z keeps z.
             assert!((a * Vector3::z() - Vector3::z()).norm() < 1e-6);
         }
-        let none = AugmentConfig {
-            flip_probability: 0.0,
-            max_rotation_deg: 0.0,
-        };
+        let none = AugmentConfig { flip_probability: 0.0, max_rotation_deg: 0.0 };
         assert_eq!(augmentation(&none, &mut rng), Matrix3::identity());
     }
 
@@ -652,11 +561,7 @@ mod tests {
     /// posed with the identity: the seed's targets must name exactly that grasp.
     #[test]
     fn seed_targets_pick_the_labelled_grasp() {
-        let shape = RefinerShape {
-            num_views: 12,
-            num_angles: 6,
-            num_depths: 2,
-        };
+        let shape = RefinerShape { num_views: 12, num_angles: 6, num_depths: 2 };
         let templates = Arc::new(fibonacci_views(shape.num_views));
         let bins = shape.bins();
         let target_view = 5;
@@ -671,16 +576,7 @@ mod tests {
             gripper: vec![1, 0],
             seeds: SeedTargets::default(),
         };
-        let t = seed_targets(
-            &sample,
-            &[7, -1],
-            &instances,
-            &Matrix3::identity(),
-            &templates,
-            shape,
-            &SeedConfig::default(),
-        )
-        .unwrap();
+        let t = seed_targets(&sample, &[7, -1], &instances, &Matrix3::identity(), &templates, shape, &SeedConfig::default()).unwrap();
         assert_eq!(t.indices, vec![0]);
         assert_eq!(t.top_view, vec![target_view]);
         assert!((t.view_graspness[target_view] - 1.0).abs() < 1e-6);
@@ -695,10 +591,7 @@ mod tests {
         assert!(other.iter().all(|&x| x == 0.0));
 
         // A seed farther from the label point than `max_label_distance_m` gets no targets.
-        let far = TrainSample {
-            points: vec![[0.006, 0.0, 0.5]],
-            ..sample.clone()
-        };
+        let far = TrainSample { points: vec![[0.006, 0.0, 0.5]], ..sample.clone() };
         let cfg = SeedConfig::default();
         assert!(cfg.max_label_distance_m < 0.006);
         let t_far = seed_targets(&far, &[7], &instances, &Matrix3::identity(), &templates, shape, &cfg).unwrap();
@@ -707,16 +600,7 @@ mod tests {
         // A colliding grasp gives no targets at all.
         let mut blocked = instances;
         blocked[0].collision_free = Arc::new(BitMask::from_bools(&vec![false; shape.num_views * bins]));
-        let t = seed_targets(
-            &sample,
-            &[7, -1],
-            &blocked,
-            &Matrix3::identity(),
-            &templates,
-            shape,
-            &SeedConfig::default(),
-        )
-        .unwrap();
+        let t = seed_targets(&sample, &[7, -1], &blocked, &Matrix3::identity(), &templates, shape, &SeedConfig::default()).unwrap();
         assert!(t.grasp_targets(0, t.top_view[0]).0.iter().all(|&x| x == 0.0));
     }
 
@@ -729,20 +613,12 @@ mod tests {
         use multigrasp_model::config::ParallelRefinerConfig;
         use multigrasp_model::decode::decode_parallel;
         let cfg = ParallelRefinerConfig::default();
-        let shape = RefinerShape {
-            num_views: cfg.num_views,
-            num_angles: cfg.num_angles,
-            num_depths: cfg.num_depths,
-        };
+        let shape = RefinerShape { num_views: cfg.num_views, num_angles: cfg.num_angles, num_depths: cfg.num_depths };
         let templates = Arc::new(fibonacci_views(shape.num_views));
         let bins = shape.bins();
         let angle_step = std::f32::consts::PI / shape.num_angles as f32;
-        let pose = Isometry3::from_parts(
-            nalgebra::Translation3::new(0.05, -0.02, 0.6),
-            UnitQuaternion::from_euler_angles(0.7, -0.4, 1.9),
-        );
-        let aug = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.35).into_inner()
-            * Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0));
+        let pose = Isometry3::from_parts(nalgebra::Translation3::new(0.05, -0.02, 0.6), UnitQuaternion::from_euler_angles(0.7, -0.4, 1.9));
+        let aug = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.35).into_inner() * Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0));
         let r_co = pose.rotation.to_rotation_matrix().into_inner();
         let mut checked = 0;
         for (v, a, d) in [(17usize, 3usize, 1usize), (140, 0, 2), (251, 9, 0), (77, 6, 3)] {
@@ -764,8 +640,7 @@ mod tests {
                 gripper: vec![1],
                 seeds: SeedTargets::default(),
             };
-            let t = seed_targets(&sample, &[3], &instances, &aug, &templates, shape, &SeedConfig::default())
-                .unwrap();
+            let t = seed_targets(&sample, &[3], &instances, &aug, &templates, shape, &SeedConfig::default()).unwrap();
             assert_eq!(t.indices, vec![0]);
             let (mut swad, widths) = t.grasp_targets(0, t.top_view[0]);
             swad.extend(widths.iter().map(|w| w * cfg.width_label_scale));

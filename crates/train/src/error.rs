@@ -6,10 +6,7 @@ pub enum TrainError {
     #[error("config field `{field}`: {reason}")]
     Config { field: &'static str, reason: String },
     #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     #[error("{path}: {reason}")]
     Format { path: PathBuf, reason: String },
     #[error("dataset: {0}")]
@@ -26,16 +23,10 @@ pub enum TrainError {
 
 impl TrainError {
     pub fn io(path: &Path, source: std::io::Error) -> Self {
-        TrainError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
+        TrainError::Io { path: path.to_path_buf(), source }
     }
     pub fn format(path: &Path, reason: impl Into<String>) -> Self {
-        TrainError::Format {
-            path: path.to_path_buf(),
-            reason: reason.into(),
-        }
+        TrainError::Format { path: path.to_path_buf(), reason: reason.into() }
     }
 }
 

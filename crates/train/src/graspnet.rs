@@ -49,10 +49,7 @@ use nalgebra::{Isometry3, Matrix4, Vector3};
 use rand::Rng;
 
 use crate::config::{AugmentConfig, SeedConfig};
-use crate::data::{
-    BitMask, FrameInstance, RefinerShape, TrainSample, augmentation, level_at_most, mat_to_iso,
-    pick_points, seed_targets,
-};
+use crate::data::{BitMask, FrameInstance, RefinerShape, TrainSample, augmentation, level_at_most, mat_to_iso, pick_points, seed_targets};
 use crate::error::{Result, TrainError};
 
 /// Pinhole intrinsics, depth scale and object poses of a frame's `meta/VVVV.mat`.
@@ -92,9 +89,7 @@ pub struct GraspNetFrame {
 }
 
 fn numeric(path: &Path, mat: &matfile::MatFile, name: &str) -> Result<Vec<f64>> {
-    let array = mat
-        .find_by_name(name)
-        .ok_or_else(|| TrainError::format(path, format!("no variable `{name}`")))?;
+    let array = mat.find_by_name(name).ok_or_else(|| TrainError::format(path, format!("no variable `{name}`")))?;
     fn wide<T: Copy>(v: &[T], f: impl Fn(T) -> f64) -> Vec<f64> {
         v.iter().map(|&x| f(x)).collect()
     }
@@ -126,9 +121,7 @@ pub fn read_meta(path: &Path) -> Result<GraspNetMeta> {
         return Err(TrainError::format(path, "`intrinsic_matrix` is not 3×3"));
     }
     let f = numeric(path, &mat, "factor_depth")?;
-    let factor = *f
-        .first()
-        .ok_or_else(|| TrainError::format(path, "`factor_depth` is empty"))?;
+    let factor = *f.first().ok_or_else(|| TrainError::format(path, "`factor_depth` is empty"))?;
     // Column-major: K[r][c] = k[c * 3 + r].
     let meta = GraspNetMeta {
         fx: k[0] as f32,
@@ -139,25 +132,16 @@ pub fn read_meta(path: &Path) -> Result<GraspNetMeta> {
         objects: Vec::new(),
     };
     if !(meta.fx > 0.0 && meta.fy > 0.0 && meta.factor_depth > 0.0)
-        || [meta.fx, meta.fy, meta.cx, meta.cy, meta.factor_depth]
-            .iter()
-            .any(|v| !v.is_finite())
+        || [meta.fx, meta.fy, meta.cx, meta.cy, meta.factor_depth].iter().any(|v| !v.is_finite())
     {
-        return Err(TrainError::format(
-            path,
-            format!("degenerate intrinsics {meta:?}"),
-        ));
+        return Err(TrainError::format(path, format!("degenerate intrinsics {meta:?}")));
     }
     let classes = numeric(path, &mat, "cls_indexes")?;
     let poses = numeric(path, &mat, "poses")?;
     if poses.len() != 12 * classes.len() {
         return Err(TrainError::format(
             path,
-            format!(
-                "`poses` holds {} values for {} objects (expected 3×4 each)",
-                poses.len(),
-                classes.len()
-            ),
+            format!("`poses` holds {} values for {} objects (expected 3×4 each)", poses.len(), classes.len()),
         ));
     }
     let objects = classes
@@ -165,10 +149,7 @@ pub fn read_meta(path: &Path) -> Result<GraspNetMeta> {
         .enumerate()
         .map(|(k, &c)| {
             if !(c >= 1.0 && c.fract() == 0.0 && c <= f64::from(u32::MAX)) {
-                return Err(TrainError::format(
-                    path,
-                    format!("`cls_indexes` entry {k} is {c}, not an index ≥ 1"),
-                ));
+                return Err(TrainError::format(path, format!("`cls_indexes` entry {k} is {c}, not an index ≥ 1")));
             }
             // Column-major 3×4×K: P[r][c] of object k at r + 3c + 12k.
             let p = &poses[12 * k..12 * (k + 1)];
@@ -182,10 +163,7 @@ pub fn read_meta(path: &Path) -> Result<GraspNetMeta> {
             if m.iter().flatten().any(|v| !v.is_finite()) {
                 return Err(TrainError::format(path, format!("pose {k} is not finite")));
             }
-            Ok(GraspNetObject {
-                object: c as u32 - 1,
-                pose: mat_to_iso(&m),
-            })
+            Ok(GraspNetObject { object: c as u32 - 1, pose: mat_to_iso(&m) })
         })
         .collect::<Result<Vec<_>>>()?;
     Ok(GraspNetMeta { objects, ..meta })
@@ -205,10 +183,7 @@ impl NpzArchive {
         let file = std::fs::File::open(path).map_err(|e| TrainError::io(path, e))?;
         let zip = zip::ZipArchive::new(std::io::BufReader::new(file))
             .map_err(|e| TrainError::format(path, format!("not an .npz archive: {e}")))?;
-        Ok(Self {
-            path: path.to_path_buf(),
-            zip,
-        })
+        Ok(Self { path: path.to_path_buf(), zip })
     }
 
     pub fn contains(&self, name: &str) -> bool {
@@ -218,10 +193,7 @@ impl NpzArchive {
 
     fn member(&mut self, name: &str) -> Result<npyz::NpyFile<std::io::BufReader<zip::read::ZipFile<'_>>>> {
         let path = &self.path;
-        let member = self
-            .zip
-            .by_name(&format!("{name}.npy"))
-            .map_err(|e| TrainError::format(path, format!("array `{name}`: {e}")))?;
+        let member = self.zip.by_name(&format!("{name}.npy")).map_err(|e| TrainError::format(path, format!("array `{name}`: {e}")))?;
         npyz::NpyFile::new(std::io::BufReader::new(member)).map_err(|e| TrainError::io(path, e))
     }
 
@@ -251,13 +223,7 @@ pub fn read_npy_f32(path: &Path) -> Result<Array<f32>> {
     read_floats(npy, path, "array", 1, 0)
 }
 
-fn read_floats<R: std::io::Read>(
-    npy: npyz::NpyFile<R>,
-    path: &Path,
-    name: &str,
-    stride: usize,
-    phase: usize,
-) -> Result<Array<f32>> {
+fn read_floats<R: std::io::Read>(npy: npyz::NpyFile<R>, path: &Path, name: &str, stride: usize, phase: usize) -> Result<Array<f32>> {
     let wide = matches!(npy.dtype(), npyz::DType::Plain(t)
         if t.type_char() == npyz::TypeChar::Float && t.num_bytes() == Some(8));
     if wide {
@@ -293,10 +259,7 @@ fn read_elements<R: std::io::Read, T: npyz::Deserialize, U>(
 
 fn expect_shape(path: &Path, name: &str, shape: &[u64], want: &[u64]) -> Result<()> {
     if shape != want {
-        return Err(TrainError::format(
-            path,
-            format!("`{name}` has shape {shape:?}, expected {want:?}"),
-        ));
+        return Err(TrainError::format(path, format!("`{name}` has shape {shape:?}, expected {want:?}")));
     }
     Ok(())
 }
@@ -308,10 +271,7 @@ pub fn mu_level(friction: f32) -> u8 {
     if friction.is_nan() || friction <= 0.0 {
         return 0;
     }
-    MU_LEVELS
-        .iter()
-        .position(|&m| m >= friction - 1e-4)
-        .map_or(0, |i| i as u8 + 1)
+    MU_LEVELS.iter().position(|&m| m >= friction - 1e-4).map_or(0, |i| i as u8 + 1)
 }
 
 /// Reads the grasp labels of GraspNet object `object` (`grasp_label/OOO_labels.npz`, or GSNet's
@@ -321,25 +281,15 @@ pub fn read_object_labels(root: &Path, object: u32, max_width_m: f32) -> Result<
     let name = format!("{object:03}_labels.npz");
     let full = root.join("grasp_label").join(&name);
     let simplified = root.join("grasp_label_simplified").join(&name);
-    let path = if !full.exists() && simplified.exists() {
-        simplified
-    } else {
-        full
-    };
+    let path = if !full.exists() && simplified.exists() { simplified } else { full };
     let mut npz = NpzArchive::open(&path)?;
     let (pshape, flat) = npz.read_f32("points")?;
     if pshape.len() != 2 || pshape[1] != 3 {
-        return Err(TrainError::format(
-            &path,
-            format!("`points` has shape {pshape:?}, expected [P, 3]"),
-        ));
+        return Err(TrainError::format(&path, format!("`points` has shape {pshape:?}, expected [P, 3]")));
     }
     let (sshape, friction) = npz.read_f32("scores")?;
     let [p, v, a, d] = sshape[..] else {
-        return Err(TrainError::format(
-            &path,
-            format!("`scores` has shape {sshape:?}, expected [P, views, angles, depths]"),
-        ));
+        return Err(TrainError::format(&path, format!("`scores` has shape {sshape:?}, expected [P, views, angles, depths]")));
     };
     expect_shape(&path, "scores", &sshape, &[pshape[0], v, a, d])?;
     let widths: Vec<f32> = if npz.contains("width") {
@@ -375,10 +325,7 @@ pub fn read_object_labels(root: &Path, object: u32, max_width_m: f32) -> Result<
         num_views: v as usize,
         num_angles: a as usize,
         num_depths: d as usize,
-        points: flat
-            .chunks_exact(3)
-            .map(|c| nalgebra::Point3::new(c[0], c[1], c[2]))
-            .collect(),
+        points: flat.chunks_exact(3).map(|c| nalgebra::Point3::new(c[0], c[1], c[2])).collect(),
         scores,
         widths,
         vacuum_points: Vec::new(),
@@ -390,10 +337,7 @@ pub fn read_object_labels(root: &Path, object: u32, max_width_m: f32) -> Result<
 /// Reads a scene's collision labels: per object of `cls_indexes` (in that order), a flag per
 /// grasp, true where the grasp is free of collision with the scene, with the array's shape.
 pub fn read_collision_labels(root: &Path, scene: u32) -> Result<Vec<Array<bool>>> {
-    let path = root
-        .join("collision_label")
-        .join(format!("scene_{scene:04}"))
-        .join("collision_labels.npz");
+    let path = root.join("collision_label").join(format!("scene_{scene:04}")).join("collision_labels.npz");
     let mut npz = NpzArchive::open(&path)?;
     let mut out = Vec::new();
     while npz.contains(&format!("arr_{}", out.len())) {
@@ -412,10 +356,7 @@ pub struct GraspNetLayout {
 
 impl GraspNetLayout {
     fn scene(&self, scene: u32) -> PathBuf {
-        self.root
-            .join("scenes")
-            .join(format!("scene_{scene:04}"))
-            .join(&self.camera)
+        self.root.join("scenes").join(format!("scene_{scene:04}")).join(&self.camera)
     }
 
     /// Reads frame `view` of `scene`.
@@ -428,22 +369,10 @@ impl GraspNetLayout {
         let (w, h, depth) = read_png_grey(&depth_path)?;
         let (lw, lh, label) = read_png_grey(&label_path)?;
         if (lw, lh) != (w, h) {
-            return Err(TrainError::format(
-                &label_path,
-                format!("{lw}×{lh}, the depth image is {w}×{h}"),
-            ));
+            return Err(TrainError::format(&label_path, format!("{lw}×{lh}, the depth image is {w}×{h}")));
         }
-        let g_path = self
-            .root
-            .join("graspness")
-            .join(format!("scene_{scene:04}"))
-            .join(&self.camera)
-            .join(format!("{stem}.npy"));
-        let graspness = if g_path.exists() {
-            Some(read_npy_f32(&g_path)?.1)
-        } else {
-            None
-        };
+        let g_path = self.root.join("graspness").join(format!("scene_{scene:04}")).join(&self.camera).join(format!("{stem}.npy"));
+        let graspness = if g_path.exists() { Some(read_npy_f32(&g_path)?.1) } else { None };
         let mut out = GraspNetFrame::default();
         for (i, &d) in depth.iter().enumerate() {
             if d == 0 {
@@ -451,11 +380,7 @@ impl GraspNetLayout {
             }
             let z = f32::from(d) / meta.factor_depth;
             let (u, v) = ((i % w as usize) as f32, (i / w as usize) as f32);
-            out.points.push([
-                (u - meta.cx) * z / meta.fx,
-                (v - meta.cy) * z / meta.fy,
-                z,
-            ]);
+            out.points.push([(u - meta.cx) * z / meta.fx, (v - meta.cy) * z / meta.fy, z]);
             out.object.push(i32::from(label[i]) - 1);
         }
         let keep = match self.camera_to_table(scene, view)? {
@@ -500,15 +425,10 @@ impl GraspNetLayout {
         let (pshape, poses) = read_npy_f32(&poses_path)?;
         let v = u64::from(view);
         if pshape.len() != 3 || pshape[1..] != [4, 4] || v >= pshape[0] {
-            return Err(TrainError::format(
-                &poses_path,
-                format!("shape {pshape:?} has no 4×4 pose for view {view}"),
-            ));
+            return Err(TrainError::format(&poses_path, format!("shape {pshape:?} has no 4×4 pose for view {view}")));
         }
         let at = 16 * view as usize;
-        Ok(Some(
-            Matrix4::from_row_slice(&align) * Matrix4::from_row_slice(&poses[at..at + 16]),
-        ))
+        Ok(Some(Matrix4::from_row_slice(&align) * Matrix4::from_row_slice(&poses[at..at + 16])))
     }
 }
 
@@ -519,10 +439,7 @@ pub const WORKSPACE_MARGIN_M: f32 = 0.02;
 /// Points inside the axis-aligned box of the object points in the table frame, grown by
 /// [`WORKSPACE_MARGIN_M`] (strict bounds, as GSNet's); all of them when no point is on an object.
 fn workspace_mask(points: &[[f32; 3]], object: &[i32], camera_to_table: &Matrix4<f32>) -> Vec<bool> {
-    let table: Vec<nalgebra::Point3<f32>> = points
-        .iter()
-        .map(|p| camera_to_table.transform_point(&nalgebra::Point3::from(*p)))
-        .collect();
+    let table: Vec<nalgebra::Point3<f32>> = points.iter().map(|p| camera_to_table.transform_point(&nalgebra::Point3::from(*p))).collect();
     let (mut lo, mut hi) = (Vector3::repeat(f32::MAX), Vector3::repeat(f32::MIN));
     for (p, _) in table.iter().zip(object).filter(|(_, o)| **o >= 0) {
         lo = lo.inf(&p.coords);
@@ -532,10 +449,7 @@ fn workspace_mask(points: &[[f32; 3]], object: &[i32], camera_to_table: &Matrix4
         return vec![true; points.len()];
     }
     let (lo, hi) = (lo.add_scalar(-WORKSPACE_MARGIN_M), hi.add_scalar(WORKSPACE_MARGIN_M));
-    table
-        .iter()
-        .map(|p| (0..3).all(|a| p[a] > lo[a] && p[a] < hi[a]))
-        .collect()
+    table.iter().map(|p| (0..3).all(|a| p[a] > lo[a] && p[a] < hi[a])).collect()
 }
 
 fn select<T: Copy>(values: &[T], keep: &[bool]) -> Vec<T> {
@@ -593,17 +507,9 @@ pub struct GraspNetTrainingSet {
 impl GraspNetTrainingSet {
     /// `frames` are (scene, view) pairs; `shape` and `max_width_m` are the model's parallel
     /// refiner's, which every label file must match.
-    pub fn new(
-        layout: GraspNetLayout,
-        frames: Vec<(u32, u32)>,
-        shape: RefinerShape,
-        max_width_m: f32,
-    ) -> Result<Self> {
+    pub fn new(layout: GraspNetLayout, frames: Vec<(u32, u32)>, shape: RefinerShape, max_width_m: f32) -> Result<Self> {
         if frames.is_empty() {
-            return Err(TrainError::NoData(format!(
-                "no GraspNet frames selected under {}",
-                layout.root.display()
-            )));
+            return Err(TrainError::NoData(format!("no GraspNet frames selected under {}", layout.root.display())));
         }
         let cache = NonZeroUsize::new(COLLISION_CACHE_SCENES).unwrap_or(NonZeroUsize::MIN);
         Ok(Self {
@@ -647,18 +553,10 @@ impl GraspNetTrainingSet {
         if let Some(c) = self.scenes.lock().map_err(|_| poisoned())?.get(&scene) {
             return Ok(c.clone());
         }
-        let path = self
-            .layout
-            .root
-            .join("collision_label")
-            .join(format!("scene_{scene:04}"))
-            .join("collision_labels.npz");
+        let path = self.layout.root.join("collision_label").join(format!("scene_{scene:04}")).join("collision_labels.npz");
         let arrays = read_collision_labels(&self.layout.root, scene)?;
         if arrays.len() != objects.len() {
-            return Err(TrainError::format(
-                &path,
-                format!("{} arrays for the meta file's {} objects", arrays.len(), objects.len()),
-            ));
+            return Err(TrainError::format(&path, format!("{} arrays for the meta file's {} objects", arrays.len(), objects.len())));
         }
         let mut collision_free = Vec::with_capacity(arrays.len());
         for (o, (_, free)) in objects.iter().zip(&arrays) {
@@ -666,19 +564,12 @@ impl GraspNetTrainingSet {
             if free.len() != grasps {
                 return Err(TrainError::format(
                     &path,
-                    format!(
-                        "object {:03}: {} collision flags for its {grasps} label grasps",
-                        o.object,
-                        free.len()
-                    ),
+                    format!("object {:03}: {} collision flags for its {grasps} label grasps", o.object, free.len()),
                 ));
             }
             collision_free.push(Arc::new(BitMask::from_bools(free)));
         }
-        let c = Arc::new(SceneLabels {
-            collision_free,
-            point_graspness: OnceLock::new(),
-        });
+        let c = Arc::new(SceneLabels { collision_free, point_graspness: OnceLock::new() });
         self.scenes.lock().map_err(|_| poisoned())?.put(scene, c.clone());
         Ok(c)
     }
@@ -689,31 +580,18 @@ impl GraspNetTrainingSet {
             .iter()
             .zip(&scene.collision_free)
             .map(|(o, free)| {
-                Ok(FrameInstance {
-                    object_id: o.object,
-                    pose: o.pose,
-                    labels: self.labels_of(o.object)?,
-                    collision_free: free.clone(),
-                })
+                Ok(FrameInstance { object_id: o.object, pose: o.pose, labels: self.labels_of(o.object)?, collision_free: free.clone() })
             })
             .collect()
     }
 
     /// Point graspness of every point of `frame` from the labels: its object's nearest label
     /// point's, min-max normalised over the object points; 0 on the background.
-    fn graspness_from_labels(
-        &self,
-        frame: &GraspNetFrame,
-        scene: &SceneLabels,
-        instances: &[FrameInstance],
-    ) -> Result<Vec<f32>> {
+    fn graspness_from_labels(&self, frame: &GraspNetFrame, scene: &SceneLabels, instances: &[FrameInstance]) -> Result<Vec<f32>> {
         let per_point = match scene.point_graspness.get() {
             Some(g) => g,
             None => {
-                let g = instances
-                    .iter()
-                    .map(|inst| point_graspness(&inst.labels, &inst.collision_free))
-                    .collect();
+                let g = instances.iter().map(|inst| point_graspness(&inst.labels, &inst.collision_free)).collect();
                 scene.point_graspness.get_or_init(|| g)
             }
         };
@@ -735,11 +613,7 @@ impl GraspNetTrainingSet {
             }
         }
         let on_object: Vec<bool> = frame.object.iter().map(|&o| o >= 0).collect();
-        let (lo, hi) = out
-            .iter()
-            .zip(&on_object)
-            .filter(|(_, m)| **m)
-            .fold((f32::MAX, f32::MIN), |(l, h), (&v, _)| (l.min(v), h.max(v)));
+        let (lo, hi) = out.iter().zip(&on_object).filter(|(_, m)| **m).fold((f32::MAX, f32::MIN), |(l, h), (&v, _)| (l.min(v), h.max(v)));
         if lo <= hi {
             let span = (hi - lo).max(1e-8);
             for (v, &m) in out.iter_mut().zip(&on_object) {
@@ -759,16 +633,11 @@ impl GraspNetTrainingSet {
         seeds: &SeedConfig,
         rng: &mut impl Rng,
     ) -> Result<TrainSample> {
-        let &(scene, view) = self
-            .frames
-            .get(index)
-            .ok_or_else(|| TrainError::NoData(format!("frame {index} out of range")))?;
+        let &(scene, view) = self.frames.get(index).ok_or_else(|| TrainError::NoData(format!("frame {index} out of range")))?;
         let frame = self.layout.read_frame(scene, view)?;
         let n = frame.points.len();
         if n == 0 {
-            return Err(TrainError::NoData(format!(
-                "scene {scene} view {view} has no valid depth"
-            )));
+            return Err(TrainError::NoData(format!("scene {scene} view {view} has no valid depth")));
         }
         let scene_labels = self.scene_labels(scene, &frame.objects)?;
         let instances = self.instances(&scene_labels, &frame.objects)?;
@@ -786,11 +655,7 @@ impl GraspNetTrainingSet {
             s.objectness.push(u8::from(object));
             s.parallel_graspness.push(graspness[i]);
             s.vacuum_graspness.push(0.0);
-            s.gripper.push(if object {
-                GRIPPER_PARALLEL
-            } else {
-                GRIPPER_BACKGROUND
-            });
+            s.gripper.push(if object { GRIPPER_PARALLEL } else { GRIPPER_BACKGROUND });
         }
         let object_of: Vec<i32> = picked.iter().map(|&i| frame.object[i]).collect();
         s.seeds = seed_targets(&s, &object_of, &instances, &aug, &self.templates, self.shape, seeds)?;

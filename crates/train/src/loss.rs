@@ -19,11 +19,7 @@ pub fn smooth_l1<const D: usize>(pred: Tensor<D>, target: Tensor<D>) -> Tensor<1
 }
 
 /// Mean Smooth L1 over the elements where `mask` is 1 (0 when none is).
-pub fn masked_smooth_l1<const D: usize>(
-    pred: Tensor<D>,
-    target: Tensor<D>,
-    mask: Tensor<D>,
-) -> Tensor<1> {
+pub fn masked_smooth_l1<const D: usize>(pred: Tensor<D>, target: Tensor<D>, mask: Tensor<D>) -> Tensor<1> {
     let count = mask.clone().sum();
     let total = (smooth_l1_elements(pred, target) * mask).sum();
     total / count.clamp_min(1.0)
@@ -37,12 +33,7 @@ fn softplus(x: Tensor<2>) -> Tensor<2> {
 /// Weighted binary cross-entropy on logits with soft targets, averaged over the rows with
 /// `mask` 1: `−[λ·y·log σ(z) + (1 − y)·log(1 − σ(z))]` (SPEC §4: λ = 10 parallel, 1 vacuum).
 /// `logits`, `target`, `mask`: `[N, 1]`.
-pub fn weighted_bce_with_logits(
-    logits: Tensor<2>,
-    target: Tensor<2>,
-    mask: Tensor<2>,
-    positive_weight: f32,
-) -> Tensor<1> {
+pub fn weighted_bce_with_logits(logits: Tensor<2>, target: Tensor<2>, mask: Tensor<2>, positive_weight: f32) -> Tensor<1> {
     let pos = softplus(logits.clone().neg()) * target.clone() * positive_weight;
     let neg = softplus(logits) * (target.neg() + 1.0);
     let count = mask.clone().sum();
@@ -79,12 +70,7 @@ pub fn soft_cross_entropy(logits: Tensor<2>, weights: &[f32], device: &Device) -
 
 /// Cross-entropy of `[N, K]` logits with a weight per class: `Σ w_{c_i}·(−log p_i) / Σ w_{c_i}`
 /// (0 for an empty batch).
-pub fn weighted_cross_entropy(
-    logits: Tensor<2>,
-    classes: &[u8],
-    class_weights: &[f32],
-    device: &Device,
-) -> Tensor<1> {
+pub fn weighted_cross_entropy(logits: Tensor<2>, classes: &[u8], class_weights: &[f32], device: &Device) -> Tensor<1> {
     let [n, k] = logits.dims();
     let weight = |c: u8| class_weights.get(c as usize).copied().unwrap_or(0.0);
     let row_weights: Vec<f32> = classes.iter().map(|&c| weight(c)).collect();
@@ -103,10 +89,7 @@ pub fn balanced_class_weights(classes: &[u8], k: usize) -> Vec<f32> {
             *n += 1;
         }
     }
-    counts
-        .iter()
-        .map(|&n| if n > 0 { 1.0 / n as f32 } else { 0.0 })
-        .collect()
+    counts.iter().map(|&n| if n > 0 { 1.0 / n as f32 } else { 0.0 }).collect()
 }
 
 /// `[N, K]` one-hot float matrix.
@@ -140,11 +123,7 @@ pub fn index(idx: &[u32], device: &Device) -> Tensor<1, Int> {
 
 /// The value of a scalar tensor.
 pub fn scalar(t: Tensor<1>) -> f32 {
-    t.into_data()
-        .try_into_vec::<f32>()
-        .ok()
-        .and_then(|v| v.first().copied())
-        .unwrap_or(f32::NAN)
+    t.into_data().try_into_vec::<f32>().ok().and_then(|v| v.first().copied()).unwrap_or(f32::NAN)
 }
 
 #[cfg(test)]

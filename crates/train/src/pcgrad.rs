@@ -30,23 +30,11 @@ pub fn combine(a: Tensor<2>, b: Tensor<2>) -> (Tensor<2>, Surgery) {
     let denom = (na * nb).sqrt();
     let cosine = if denom > 0.0 { dot / denom } else { 0.0 };
     if dot >= 0.0 || na == 0.0 || nb == 0.0 {
-        return (
-            a + b,
-            Surgery {
-                cosine,
-                projected: false,
-            },
-        );
+        return (a + b, Surgery { cosine, projected: false });
     }
     let a_proj = a.clone() - b.clone() * (dot / nb);
     let b_proj = b - a * (dot / na);
-    (
-        a_proj + b_proj,
-        Surgery {
-            cosine,
-            projected: true,
-        },
-    )
+    (a_proj + b_proj, Surgery { cosine, projected: true })
 }
 
 #[cfg(test)]

@@ -9,12 +9,10 @@ use burn::tensor::{Device, Tensor};
 use multigrasp_geometry::Point;
 use multigrasp_model::MultiGraspNet;
 use multigrasp_model::geometry::PreparedBatch;
-use multigrasp_model::heads::{
-    ROW_OBJECTNESS_BG, ROW_PARALLEL_GRASPNESS, ROW_VACUUM_GRASPNESS,
-};
+use multigrasp_model::heads::{ROW_OBJECTNESS_BG, ROW_PARALLEL_GRASPNESS, ROW_VACUUM_GRASPNESS};
 use multigrasp_model::model::group_input;
-use multigrasp_model::sparse::to_vec;
 use multigrasp_model::pipeline::group_seeds;
+use multigrasp_model::sparse::to_vec;
 use rand::Rng;
 use serde::Serialize;
 
@@ -23,8 +21,8 @@ use crate::config::{SeedView, TrainConfig, ViewLoss};
 use crate::data::TrainSample;
 use crate::error::{Result, TrainError};
 use crate::loss::{
-    balanced_class_weights, column, cross_entropy, index, masked_smooth_l1, matrix, scalar,
-    smooth_l1, soft_cross_entropy, weighted_bce_with_logits, weighted_cross_entropy,
+    balanced_class_weights, column, cross_entropy, index, masked_smooth_l1, matrix, scalar, smooth_l1, soft_cross_entropy,
+    weighted_bce_with_logits, weighted_cross_entropy,
 };
 use crate::pcgrad::{Surgery, combine};
 
@@ -106,39 +104,20 @@ pub fn compute_gradients(
     let features = model.backbone_forward(&batch, device);
     let [num_voxels, channels] = features.dims();
     let w = &cfg.losses;
-    let cat = |f: fn(&TrainSample) -> &[f32]| -> Vec<f32> {
-        samples.iter().flat_map(|s| f(s).iter().copied()).collect()
-    };
-    let objectness: Vec<u8> = samples
-        .iter()
-        .flat_map(|s| s.objectness.iter().copied())
-        .collect();
-    let object_mask = column(
-        &objectness.iter().map(|&o| f32::from(o)).collect::<Vec<_>>(),
-        device,
-    );
-    let mut losses = StepLosses {
-        voxels: num_voxels,
-        ..StepLosses::default()
-    };
+    let cat = |f: fn(&TrainSample) -> &[f32]| -> Vec<f32> { samples.iter().flat_map(|s| f(s).iter().copied()).collect() };
+    let objectness: Vec<u8> = samples.iter().flat_map(|s| s.objectness.iter().copied()).collect();
+    let object_mask = column(&objectness.iter().map(|&o| f32::from(o)).collect::<Vec<_>>(), device);
+    let mut losses = StepLosses { voxels: num_voxels, ..StepLosses::default() };
     let mut sources = Vec::new();
     let zero_grad = || Tensor::<2>::zeros([num_voxels, channels], device);
 
     // Parallel task: graspness map and refiner.
     let grad_parallel = if cfg.task.trains_parallel() {
         let leaf = features.clone().detach().require_grad();
-        let logits = model
-            .heads
-            .graspable
-            .forward(leaf.clone())
-            .select(0, point_rows.clone());
+        let logits = model.heads.graspable.forward(leaf.clone()).select(0, point_rows.clone());
         let z = logits.narrow(1, ROW_PARALLEL_GRASPNESS, 1);
-        let graspness = weighted_bce_with_logits(
-            z,
-            column(&cat(|s| &s.parallel_graspness), device),
-            object_mask.clone(),
-            w.parallel_positive_weight,
-        );
+        let graspness =
+            weighted_bce_with_logits(z, column(&cat(|s| &s.parallel_graspness), device), object_mask.clone(), w.parallel_positive_weight);
         losses.parallel_graspness = scalar(graspness.clone());
         let mut task = graspness * w.parallel_graspness;
         if let Some(r) = refiner_losses(model, &batch, &p2v, samples, &leaf, cfg, rng, device)? {
@@ -159,18 +138,9 @@ pub fn compute_gradients(
     // Vacuum task: graspness map (the refiner is the geometric normal estimate).
     let grad_vacuum = if cfg.task.trains_vacuum() {
         let leaf = features.clone().detach().require_grad();
-        let z = model
-            .heads
-            .graspable
-            .forward(leaf.clone())
-            .select(0, point_rows.clone())
-            .narrow(1, ROW_VACUUM_GRASPNESS, 1);
-        let graspness = weighted_bce_with_logits(
-            z,
-            column(&cat(|s| &s.vacuum_graspness), device),
-            object_mask.clone(),
-            w.vacuum_positive_weight,
-        );
+        let z = model.heads.graspable.forward(leaf.clone()).select(0, point_rows.clone()).narrow(1, ROW_VACUUM_GRASPNESS, 1);
+        let graspness =
+            weighted_bce_with_logits(z, column(&cat(|s| &s.vacuum_graspness), device), object_mask.clone(), w.vacuum_positive_weight);
         losses.vacuum_graspness = scalar(graspness.clone());
         let grads = (graspness * w.vacuum_graspness).backward();
         let g = leaf.grad(&grads).map_or_else(zero_grad, |g| plain(g, device));
@@ -184,18 +154,9 @@ pub fn compute_gradients(
     // (SPEC §4 trains it on the backbone's features without changing them) unless
     // `selector_trains_backbone`.
     let leaf = features.clone().detach().require_grad();
-    let obj_logits = model
-        .heads
-        .graspable
-        .forward(leaf.clone())
-        .select(0, point_rows.clone())
-        .narrow(1, ROW_OBJECTNESS_BG, 2);
+    let obj_logits = model.heads.graspable.forward(leaf.clone()).select(0, point_rows.clone()).narrow(1, ROW_OBJECTNESS_BG, 2);
     let obj = cross_entropy(obj_logits, &objectness, device);
-    let selector_input = if cfg.selector_trains_backbone {
-        leaf.clone()
-    } else {
-        features.clone().detach()
-    };
+    let selector_input = if cfg.selector_trains_backbone { leaf.clone() } else { features.clone().detach() };
     let switch = switch_loss(model, selector_input, point_rows, samples, cfg, device);
     losses.objectness = scalar(obj.clone());
     losses.switch = scalar(switch.clone());
@@ -203,11 +164,7 @@ pub fn compute_gradients(
     let grad_shared = leaf.grad(&grads).map_or_else(zero_grad, |g| plain(g, device));
     sources.push(GradientsParams::from_grads(grads, model));
 
-    let grad_norms = [
-        grad_parallel.as_ref().map_or(0.0, norm),
-        grad_vacuum.as_ref().map_or(0.0, norm),
-        norm(&grad_shared),
-    ];
+    let grad_norms = [grad_parallel.as_ref().map_or(0.0, norm), grad_vacuum.as_ref().map_or(0.0, norm), norm(&grad_shared)];
     losses.feature_grad_norms = grad_norms;
     let [k_parallel, k_vacuum, k_shared] = scales(cfg.gradient_balance, &grad_norms);
     let grad_parallel = grad_parallel.map(|g| g * k_parallel);
@@ -237,25 +194,13 @@ pub fn compute_gradients(
         } else {
             0.0
         }
-        + if cfg.task.trains_vacuum() {
-            w.vacuum_graspness * losses.vacuum_graspness
-        } else {
-            0.0
-        };
+        + if cfg.task.trains_vacuum() { w.vacuum_graspness * losses.vacuum_graspness } else { 0.0 };
     if !losses.total.is_finite() {
-        return Err(TrainError::NoData(format!(
-            "loss is not finite: {losses:?}"
-        )));
+        return Err(TrainError::NoData(format!("loss is not finite: {losses:?}")));
     }
-    let mut merge = MergeGrads {
-        sources,
-        out: GradientsParams::new(),
-    };
+    let mut merge = MergeGrads { sources, out: GradientsParams::new() };
     model.visit(&mut merge);
-    Ok(StepGradients {
-        grads: merge.out,
-        losses,
-    })
+    Ok(StepGradients { grads: merge.out, losses })
 }
 
 /// The selector's cross-entropy on `features` (detached or not, as the caller decides),
@@ -268,10 +213,7 @@ fn switch_loss(
     cfg: &TrainConfig,
     device: &Device,
 ) -> Tensor<1> {
-    let gripper: Vec<u8> = samples
-        .iter()
-        .flat_map(|s| s.gripper.iter().copied())
-        .collect();
+    let gripper: Vec<u8> = samples.iter().flat_map(|s| s.gripper.iter().copied()).collect();
     let logits = model.heads.selector.forward(features).select(0, point_rows);
     if cfg.losses.balance_switch_classes {
         let weights = balanced_class_weights(&gripper, logits.dims()[1]);
@@ -304,12 +246,7 @@ pub fn selector_gradients(
     let grads = (switch * cfg.losses.switch).backward();
     Ok(StepGradients {
         grads: GradientsParams::from_grads(grads, model),
-        losses: StepLosses {
-            total: cfg.losses.switch * value,
-            switch: value,
-            voxels: num_voxels,
-            ..StepLosses::default()
-        },
+        losses: StepLosses { total: cfg.losses.switch * value, switch: value, voxels: num_voxels, ..StepLosses::default() },
     })
 }
 
@@ -323,9 +260,7 @@ struct RefinerLosses {
 /// Draws a view index with probability proportional to the min-max normalised `scores`
 /// (GSNet's `torch.multinomial` over them); uniform when they are all equal.
 fn sample_view(scores: &[f32], rng: &mut impl Rng) -> usize {
-    let (lo, hi) = scores
-        .iter()
-        .fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
+    let (lo, hi) = scores.iter().fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
     let span = hi - lo;
     if !(span > 0.0 && span.is_finite()) {
         return rng.random_range(0..scores.len());
@@ -365,11 +300,8 @@ fn refiner_losses(
             continue;
         }
         let shape = t.shape();
-        if shape.num_views != nv || shape.bins() != bins || t.view_graspness.len() != t.len() * nv
-        {
-            return Err(TrainError::NoData(format!(
-                "seed targets of frame {b} do not match the model's {nv} views × {bins} bins"
-            )));
+        if shape.num_views != nv || shape.bins() != bins || t.view_graspness.len() != t.len() * nv {
+            return Err(TrainError::NoData(format!("seed targets of frame {b} do not match the model's {nv} views × {bins} bins")));
         }
         let base = batch.frame_offsets[b];
         rows.extend(t.indices.iter().map(|&i| p2v[base + i as usize]));
@@ -421,31 +353,14 @@ fn refiner_losses(
         local_xyz.extend(g.local_xyz.iter().flatten());
         start += t.len();
     }
-    let grouped = group_input(
-        seed_features + residual,
-        matrix(local_xyz, members.len(), 3, device),
-        &members,
-        device,
-    );
+    let grouped = group_input(seed_features + residual, matrix(local_xyz, members.len(), 3, device), &members, device);
     let swad = r.swad.forward(r.crop.forward(grouped));
     let score_pred = swad.clone().narrow(1, 0, bins);
     let width_pred = swad.narrow(1, bins, bins);
-    let width_mask: Vec<f32> = score_labels
-        .iter()
-        .map(|&x| if x > 0.0 { 1.0 } else { 0.0 })
-        .collect();
+    let width_mask: Vec<f32> = score_labels.iter().map(|&x| if x > 0.0 { 1.0 } else { 0.0 }).collect();
     let score = smooth_l1(score_pred, matrix(score_labels, s, bins, device));
-    let width = masked_smooth_l1(
-        width_pred,
-        matrix(width_labels, s, bins, device),
-        matrix(width_mask, s, bins, device),
-    );
-    Ok(Some(RefinerLosses {
-        view,
-        score,
-        width,
-        seeds: s,
-    }))
+    let width = masked_smooth_l1(width_pred, matrix(width_labels, s, bins, device), matrix(width_mask, s, bins, device));
+    Ok(Some(RefinerLosses { view, score, width, seeds: s }))
 }
 
 #[cfg(test)]

@@ -19,8 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{DataSource, Task, TrainConfig};
 use crate::data::{RefinerShape, SimTrainingSet, TrainSample};
-use crate::graspnet::{GraspNetLayout, GraspNetTrainingSet};
 use crate::error::{Result, TrainError};
+use crate::graspnet::{GraspNetLayout, GraspNetTrainingSet};
 use crate::step::{StepLosses, compute_gradients, selector_gradients};
 
 /// File names inside the output directory.
@@ -119,10 +119,7 @@ impl ModuleMapper for AssignIds {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let (id, tensor, _) = param.consume();
         let mut p = Param::from_tensor(tensor);
-        p.id = self
-            .ids
-            .get(self.next)
-            .map_or(id, |&v| ParamId::from(v));
+        p.id = self.ids.get(self.next).map_or(id, |&v| ParamId::from(v));
         self.next += 1;
         p
     }
@@ -155,8 +152,7 @@ fn batch_frames(n: usize, batch: usize, seed: u64, step: usize) -> Vec<usize> {
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
-    let text = serde_json::to_string_pretty(value)
-        .map_err(|e| TrainError::format(path, e.to_string()))?;
+    let text = serde_json::to_string_pretty(value).map_err(|e| TrainError::format(path, e.to_string()))?;
     let tmp = path.with_extension("json.tmp");
     std::fs::write(&tmp, text).map_err(|e| TrainError::io(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
@@ -171,35 +167,21 @@ fn initial_weights(cfg: &TrainConfig) -> Result<Option<multigrasp_model::StateDi
     if manifest.config != cfg.model {
         return Err(TrainError::Config {
             field: "init",
-            reason: format!(
-                "{} holds a different network than `model` (use the config it was trained with)",
-                path.display()
-            ),
+            reason: format!("{} holds a different network than `model` (use the config it was trained with)", path.display()),
         });
     }
     Ok(Some(dict))
 }
 
 fn provenance(cfg: &TrainConfig, step: usize, wall_s: f64, opts: &RunOptions) -> String {
-    let init = cfg
-        .init
-        .as_ref()
-        .map(|p| format!(", init {}", p.display()))
-        .unwrap_or_default();
+    let init = cfg.init.as_ref().map(|p| format!(", init {}", p.display())).unwrap_or_default();
     // Only the settings the task reads: PCGrad needs two tasks, and the selector-only task
     // touches neither the balance nor the backbone.
-    let pcgrad = if cfg.task == Task::Multitask {
-        format!(", pcgrad {}", cfg.pcgrad)
-    } else {
-        String::new()
-    };
+    let pcgrad = if cfg.task == Task::Multitask { format!(", pcgrad {}", cfg.pcgrad) } else { String::new() };
     let shared = if cfg.task == Task::Selector {
         String::new()
     } else {
-        format!(
-            ", balance {:?}, selector trains backbone {}",
-            cfg.gradient_balance, cfg.selector_trains_backbone
-        )
+        format!(", balance {:?}, selector trains backbone {}", cfg.gradient_balance, cfg.selector_trains_backbone)
     };
     format!(
         "multigrasp train: task {:?}{init}{pcgrad}{shared}, selector target {:?}, \
@@ -244,28 +226,13 @@ impl Frames {
                 }
                 Ok(Frames::Sim(data))
             }
-            DataSource::Graspnet {
-                camera,
-                scenes,
-                views,
-            } => {
+            DataSource::Graspnet { camera, scenes, views } => {
                 let take = cfg.max_scenes.unwrap_or(scenes.len());
                 let p = &cfg.model.parallel;
                 Ok(Frames::Graspnet(GraspNetTrainingSet::new(
-                    GraspNetLayout {
-                        root: cfg.data.clone(),
-                        camera: camera.clone(),
-                    },
-                    scenes
-                        .iter()
-                        .take(take)
-                        .flat_map(|&s| (0..*views).map(move |v| (s, v)))
-                        .collect(),
-                    RefinerShape {
-                        num_views: p.num_views,
-                        num_angles: p.num_angles,
-                        num_depths: p.num_depths,
-                    },
+                    GraspNetLayout { root: cfg.data.clone(), camera: camera.clone() },
+                    scenes.iter().take(take).flat_map(|&s| (0..*views).map(move |v| (s, v))).collect(),
+                    RefinerShape { num_views: p.num_views, num_angles: p.num_angles, num_depths: p.num_depths },
                     p.max_width_m,
                 )?))
             }
@@ -315,54 +282,35 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
         std::fs::rename(&old_state, &resume_dir).map_err(|e| TrainError::io(&old_state, e))?;
     }
     if opts.resume && state_path.exists() {
-        let text =
-            std::fs::read_to_string(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
-        let state: ResumeState = serde_json::from_str(&text)
-            .map_err(|e| TrainError::format(&state_path, e.to_string()))?;
+        let text = std::fs::read_to_string(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
+        let state: ResumeState = serde_json::from_str(&text).map_err(|e| TrainError::format(&state_path, e.to_string()))?;
         // The cache size does not change the run, so it may differ on resume.
-        let saved = TrainConfig {
-            frame_cache: cfg.frame_cache,
-            ..state.config.clone()
-        };
+        let saved = TrainConfig { frame_cache: cfg.frame_cache, ..state.config.clone() };
         if saved != *cfg {
             return Err(TrainError::Config {
                 field: "resume",
-                reason: format!(
-                    "{} was written by a different configuration; use a new output directory",
-                    state_path.display()
-                ),
+                reason: format!("{} was written by a different configuration; use a new output directory", state_path.display()),
             });
         }
         let (dict, _) = checkpoint::load(&resume_dir.join(RESUME_WEIGHTS))?;
-        model = MultiGraspNet::from_state(&cfg.model, &dict, &device)?.map(&mut AssignIds {
-            ids: state.param_ids,
-            next: 0,
-        });
+        model = MultiGraspNet::from_state(&cfg.model, &dict, &device)?.map(&mut AssignIds { ids: state.param_ids, next: 0 });
         let opt_path = resume_dir.join(RESUME_OPTIMIZER);
-        optim = optim
-            .load(&opt_path)
-            .map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
+        optim = optim.load(&opt_path).map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
         start = state.step;
         elapsed_before = state.elapsed_s;
     }
 
     let log_path = cfg.output.join(LOG_FILE);
     trim_log(&log_path, start)?;
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_path)
-        .map_err(|e| TrainError::io(&log_path, e))?;
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(|e| TrainError::io(&log_path, e))?;
     let bar = if opts.progress {
         ProgressBar::new(cfg.steps as u64)
     } else {
         ProgressBar::with_draw_target(Some(cfg.steps as u64), ProgressDrawTarget::hidden())
     };
     bar.set_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} steps, ETA {eta_precise} {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps, ETA {eta_precise} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_position(start as u64);
 
@@ -377,11 +325,7 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
     // (or a full disk) mid-save leaves the previous consistent state.
     let partial_dir = cfg.output.join(format!("{RESUME_DIR}.partial"));
     let old_dir = cfg.output.join(format!("{RESUME_DIR}.old"));
-    let save_resume = |model: &MultiGraspNet,
-                       optim: &burn::optim::ModuleOptimizer,
-                       step: usize,
-                       elapsed: f64|
-     -> Result<()> {
+    let save_resume = |model: &MultiGraspNet, optim: &burn::optim::ModuleOptimizer, step: usize, elapsed: f64| -> Result<()> {
         if partial_dir.exists() {
             std::fs::remove_dir_all(&partial_dir).map_err(|e| TrainError::io(&partial_dir, e))?;
         }
@@ -396,17 +340,10 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
             &provenance(cfg, step, elapsed, opts),
         )?;
         let opt_path = partial_dir.join(RESUME_OPTIMIZER);
-        optim
-            .save(&opt_path)
-            .map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
+        optim.save(&opt_path).map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
         write_json(
             &partial_dir.join(RESUME_STATE),
-            &ResumeState {
-                step,
-                param_ids: param_ids(model),
-                elapsed_s: elapsed,
-                config: cfg.clone(),
-            },
+            &ResumeState { step, param_ids: param_ids(model), elapsed_s: elapsed, config: cfg.clone() },
         )?;
         if resume_dir.exists() {
             std::fs::rename(&resume_dir, &old_dir).map_err(|e| TrainError::io(&resume_dir, e))?;
@@ -417,16 +354,12 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
         }
         Ok(())
     };
-    let end = opts
-        .stop_after
-        .map_or(cfg.steps, |k| (start + k).min(cfg.steps));
+    let end = opts.stop_after.map_or(cfg.steps, |k| (start + k).min(cfg.steps));
     for step in start..end {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_da7a);
         rng.set_stream(step as u64);
-        let samples: Vec<TrainSample> = batch_frames(n, cfg.batch_size, cfg.seed, step)
-            .into_iter()
-            .map(|f| data.sample(f, cfg, &mut rng))
-            .collect::<Result<_>>()?;
+        let samples: Vec<TrainSample> =
+            batch_frames(n, cfg.batch_size, cfg.seed, step).into_iter().map(|f| data.sample(f, cfg, &mut rng)).collect::<Result<_>>()?;
         let g = match &frozen {
             Some(frozen) => selector_gradients(&model, frozen, &samples, cfg, &device)?,
             None => compute_gradients(&model, &samples, cfg, &mut rng, &device)?,
@@ -437,14 +370,8 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
         if first.is_none() {
             first = Some(g.losses);
         }
-        let line = LogLine {
-            step,
-            learning_rate: lr,
-            seconds: elapsed_before + t0.elapsed().as_secs_f64(),
-            losses: g.losses,
-        };
-        let json =
-            serde_json::to_string(&line).map_err(|e| TrainError::format(&log_path, e.to_string()))?;
+        let line = LogLine { step, learning_rate: lr, seconds: elapsed_before + t0.elapsed().as_secs_f64(), losses: g.losses };
+        let json = serde_json::to_string(&line).map_err(|e| TrainError::format(&log_path, e.to_string()))?;
         writeln!(log, "{json}").map_err(|e| TrainError::io(&log_path, e))?;
         bar.set_message(format!("loss {:.3}", g.losses.total));
         bar.inc(1);
@@ -457,33 +384,12 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
     let wall_s = elapsed_before + t0.elapsed().as_secs_f64();
     if end < cfg.steps {
         save_resume(&model, &optim, end, wall_s)?;
-        return Ok(TrainReport {
-            weights: resume_dir.join(RESUME_WEIGHTS),
-            steps: end,
-            wall_s,
-            frames: n,
-            last,
-            first,
-        });
+        return Ok(TrainReport { weights: resume_dir.join(RESUME_WEIGHTS), steps: end, wall_s, frames: n, last, first });
     }
     let weights = cfg.output.join(FINAL_WEIGHTS);
-    checkpoint::save(
-        &weights,
-        &model.state_dict()?,
-        &cfg.model,
-        StorageDtype::F16,
-        true,
-        &provenance(cfg, cfg.steps, wall_s, opts),
-    )?;
+    checkpoint::save(&weights, &model.state_dict()?, &cfg.model, StorageDtype::F16, true, &provenance(cfg, cfg.steps, wall_s, opts))?;
     save_resume(&model, &optim, cfg.steps, wall_s)?;
-    Ok(TrainReport {
-        weights,
-        steps: cfg.steps,
-        wall_s,
-        frames: n,
-        last,
-        first,
-    })
+    Ok(TrainReport { weights, steps: cfg.steps, wall_s, frames: n, last, first })
 }
 
 #[cfg(test)]

@@ -10,20 +10,13 @@ use multigrasp_sim::io::write_npy;
 use multigrasp_sim::labels::MU_LEVELS;
 use multigrasp_train::config::{AugmentConfig, DataSource, SeedConfig};
 use multigrasp_train::data::RefinerShape;
-use multigrasp_train::graspnet::{
-    GraspNetLayout, GraspNetTrainingSet, mu_level, read_collision_labels, read_meta,
-    read_object_labels,
-};
+use multigrasp_train::graspnet::{GraspNetLayout, GraspNetTrainingSet, mu_level, read_collision_labels, read_meta, read_object_labels};
 use multigrasp_train::{RunOptions, Task, TrainConfig, train};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 
 /// The fixture's label grid: GSNet's.
-const SHAPE: RefinerShape = RefinerShape {
-    num_views: 300,
-    num_angles: 12,
-    num_depths: 4,
-};
+const SHAPE: RefinerShape = RefinerShape { num_views: 300, num_angles: 12, num_depths: 4 };
 
 /// Flat index of (point, view, angle, depth).
 fn grasp(p: usize, v: usize, a: usize, d: usize) -> usize {
@@ -57,10 +50,7 @@ fn reads_meta_depth_label_and_graspness() {
     assert_eq!(f.object.iter().filter(|&&o| o == -1).count(), 41);
 
     // Missing files and mismatched graspness are errors naming the file.
-    let missing = GraspNetLayout {
-        root: root.clone(),
-        camera: "kinect".into(),
-    };
+    let missing = GraspNetLayout { root: root.clone(), camera: "kinect".into() };
     let e = missing.read_frame(0, 0).unwrap_err().to_string();
     assert!(e.contains("kinect"), "{e}");
 }
@@ -176,11 +166,7 @@ fn trains_parallel_only_on_the_layout() {
     let cfg = TrainConfig {
         data: fixture(),
         output: out.path().to_path_buf(),
-        source: DataSource::Graspnet {
-            camera: "realsense".into(),
-            scenes: vec![0],
-            views: 1,
-        },
+        source: DataSource::Graspnet { camera: "realsense".into(), scenes: vec![0], views: 1 },
         task: Task::Parallel,
         model,
         augment: no_augment(),
@@ -194,10 +180,7 @@ fn trains_parallel_only_on_the_layout() {
     assert_eq!(report.last.seeds, 2);
     assert!(report.last.view > 0.0, "{:?}", report.last);
     // Multitask on GraspNet is refused: it has no vacuum labels.
-    let bad = TrainConfig {
-        task: Task::Multitask,
-        ..cfg
-    };
+    let bad = TrainConfig { task: Task::Multitask, ..cfg };
     assert!(bad.validate().is_err());
 }
 
@@ -261,17 +244,11 @@ fn camera_poses_crop_the_frame_to_the_workspace_box() {
 }
 
 fn realsense(root: PathBuf) -> GraspNetLayout {
-    GraspNetLayout {
-        root,
-        camera: "realsense".into(),
-    }
+    GraspNetLayout { root, camera: "realsense".into() }
 }
 
 fn no_augment() -> AugmentConfig {
-    AugmentConfig {
-        flip_probability: 0.0,
-        max_rotation_deg: 0.0,
-    }
+    AugmentConfig { flip_probability: 0.0, max_rotation_deg: 0.0 }
 }
 
 /// Copies `from` into `to`, leaving out what `skip` names.

@@ -33,19 +33,10 @@ fn tiny_config(data: &std::path::Path, out: &std::path::Path, labels: &LabelConf
         model,
         task: Task::Multitask,
         pcgrad: true,
-        augment: AugmentConfig {
-            flip_probability: 0.0,
-            max_rotation_deg: 0.0,
-        },
-        seeds: SeedConfig {
-            num_seeds: 32,
-            ..SeedConfig::default()
-        },
+        augment: AugmentConfig { flip_probability: 0.0, max_rotation_deg: 0.0 },
+        seeds: SeedConfig { num_seeds: 32, ..SeedConfig::default() },
         // The default model's view loss.
-        losses: LossWeights {
-            view_loss: ViewLoss::SoftCrossEntropy,
-            ..LossWeights::default()
-        },
+        losses: LossWeights { view_loss: ViewLoss::SoftCrossEntropy, ..LossWeights::default() },
         steps: 24,
         learning_rate: 2e-3,
         checkpoint_every: 12,
@@ -59,18 +50,11 @@ fn mean(v: &[f32]) -> f32 {
 
 /// Every line of a training log.
 fn log_lines(path: &std::path::Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
+    std::fs::read_to_string(path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
 fn log_totals(path: &std::path::Path) -> Vec<(usize, f32)> {
-    log_lines(path)
-        .iter()
-        .map(|v| (v["step"].as_u64().unwrap() as usize, v["total"].as_f64().unwrap() as f32))
-        .collect()
+    log_lines(path).iter().map(|v| (v["step"].as_u64().unwrap() as usize, v["total"].as_f64().unwrap() as f32)).collect()
 }
 
 #[test]
@@ -80,10 +64,7 @@ fn tiny_run_lowers_the_loss_and_resumes() {
     let out = tempfile::tempdir().unwrap();
     let cfg = tiny_config(data.path(), out.path(), &labels);
     let report = train(&cfg, &RunOptions::default()).unwrap();
-    let totals: Vec<f32> = log_totals(&out.path().join("train_log.jsonl"))
-        .iter()
-        .map(|x| x.1)
-        .collect();
+    let totals: Vec<f32> = log_totals(&out.path().join("train_log.jsonl")).iter().map(|x| x.1).collect();
     assert_eq!(totals.len(), cfg.steps);
     let (early, late) = (mean(&totals[..4]), mean(&totals[totals.len() - 4..]));
     assert!(late < 0.8 * early, "loss {early} → {late}: {totals:?}");
@@ -96,44 +77,24 @@ fn tiny_run_lowers_the_loss_and_resumes() {
 
     // The checkpoint serves: the inference engine loads it and plans a frame.
     let engine = InferenceEngine::from_checkpoint(&report.weights, ComputePath::Fast).unwrap();
-    assert!(matches!(
-        engine.provenance().origin,
-        WeightsOrigin::Checkpoint { trained: true, .. }
-    ));
-    let pts: Vec<nalgebra::Point3<f32>> = (0..500)
-        .map(|i| nalgebra::Point3::new((i % 25) as f32 * 0.004, (i / 25) as f32 * 0.004, 0.6))
-        .collect();
+    assert!(matches!(engine.provenance().origin, WeightsOrigin::Checkpoint { trained: true, .. }));
+    let pts: Vec<nalgebra::Point3<f32>> =
+        (0..500).map(|i| nalgebra::Point3::new((i % 25) as f32 * 0.004, (i / 25) as f32 * 0.004, 0.6)).collect();
     let out_frames = engine.infer_batch(&[ModelInput { points: &pts }]).unwrap();
     assert_eq!(out_frames[0].objectness.len(), pts.len());
 
     // Resume: a run stopped after 12 steps and resumed gives the same steps 12..24 as the
     // uninterrupted run (same batches, same optimiser moments).
     let out2 = tempfile::tempdir().unwrap();
-    let cfg2 = TrainConfig {
-        output: out2.path().to_path_buf(),
-        ..cfg.clone()
-    };
-    let stopped = train(
-        &cfg2,
-        &RunOptions {
-            stop_after: Some(12),
-            ..RunOptions::default()
-        },
-    )
-    .unwrap();
+    let cfg2 = TrainConfig { output: out2.path().to_path_buf(), ..cfg.clone() };
+    let stopped = train(&cfg2, &RunOptions { stop_after: Some(12), ..RunOptions::default() }).unwrap();
     assert_eq!(stopped.steps, 12);
     // Another configuration may not resume this state.
-    let other = TrainConfig {
-        seed: 99,
-        ..cfg2.clone()
-    };
+    let other = TrainConfig { seed: 99, ..cfg2.clone() };
     assert!(train(&other, &RunOptions { resume: true, ..RunOptions::default() }).is_err());
     train(&cfg2, &RunOptions { resume: true, ..RunOptions::default() }).unwrap();
     let resumed = log_totals(&out2.path().join("train_log.jsonl"));
-    assert_eq!(
-        resumed.iter().map(|x| x.0).collect::<Vec<_>>(),
-        (0..cfg.steps).collect::<Vec<_>>()
-    );
+    assert_eq!(resumed.iter().map(|x| x.0).collect::<Vec<_>>(), (0..cfg.steps).collect::<Vec<_>>());
     for (a, b) in totals.iter().zip(&resumed).skip(12) {
         assert!((a - b.1).abs() <= 1e-3 * a.abs().max(1.0), "{a} vs {}", b.1);
     }
@@ -159,18 +120,9 @@ fn selector_task_moves_only_the_selector_and_equal_norm_trains() {
 
     // Without `init` the selector task is refused.
     let out2 = tempfile::tempdir().unwrap();
-    let selector = TrainConfig {
-        task: Task::Selector,
-        output: out2.path().to_path_buf(),
-        steps: 8,
-        checkpoint_every: 8,
-        ..base.clone()
-    };
+    let selector = TrainConfig { task: Task::Selector, output: out2.path().to_path_buf(), steps: 8, checkpoint_every: 8, ..base.clone() };
     assert!(train(&selector, &RunOptions::default()).is_err());
-    let selector = TrainConfig {
-        init: Some(pretrained.weights.clone()),
-        ..selector
-    };
+    let selector = TrainConfig { init: Some(pretrained.weights.clone()), ..selector };
     let tuned = train(&selector, &RunOptions::default()).unwrap();
     let (before, _) = checkpoint::load(&pretrained.weights).unwrap();
     let (after, _) = checkpoint::load(&tuned.weights).unwrap();
@@ -182,14 +134,8 @@ fn selector_task_moves_only_the_selector_and_equal_norm_trains() {
         }
     }
     assert!(!moved.is_empty(), "the selector did not train");
-    assert!(
-        moved.iter().all(|n| n.starts_with("selector.")),
-        "only the selector may move, batch-norm statistics included: {moved:?}"
-    );
-    let totals: Vec<f32> = log_totals(&out2.path().join("train_log.jsonl"))
-        .iter()
-        .map(|x| x.1)
-        .collect();
+    assert!(moved.iter().all(|n| n.starts_with("selector.")), "only the selector may move, batch-norm statistics included: {moved:?}");
+    let totals: Vec<f32> = log_totals(&out2.path().join("train_log.jsonl")).iter().map(|x| x.1).collect();
     assert!(totals[totals.len() - 1] < totals[0], "{totals:?}");
 }
 
@@ -200,12 +146,7 @@ fn sampled_crop_views_train_the_refiner() {
     for view in [SeedView::Predicted, SeedView::LabelSampled] {
         let out = tempfile::tempdir().unwrap();
         let base = tiny_config(data.path(), out.path(), &labels);
-        let cfg = TrainConfig {
-            steps: 4,
-            checkpoint_every: 4,
-            seeds: SeedConfig { view, ..base.seeds.clone() },
-            ..base
-        };
+        let cfg = TrainConfig { steps: 4, checkpoint_every: 4, seeds: SeedConfig { view, ..base.seeds.clone() }, ..base };
         train(&cfg, &RunOptions::default()).unwrap();
         let lines = log_lines(&out.path().join("train_log.jsonl"));
         assert_eq!(lines.len(), cfg.steps);

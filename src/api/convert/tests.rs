@@ -151,15 +151,32 @@ fn approach_limits_are_validated_and_normalised() {
         req
     };
     let down = Some(pb::Vec3 { x: 0.0, y: 0.0, z: 2.0 });
-    let frame = frame_from_request(with(pb::ApproachLimit { reference: down, parallel_max_angle: 0.5, vacuum_max_angle: 0.0 }), &limits(), &info(false)).unwrap();
+    let frame = frame_from_request(
+        with(pb::ApproachLimit { reference: down, parallel_max_angle: 0.5, vacuum_max_angle: 0.0 }),
+        &limits(),
+        &info(false),
+    )
+    .unwrap();
     let l = frame.options.approach_limit.unwrap();
     assert_eq!(l.reference, Vector3::z());
     assert_eq!((l.parallel_max_rad, l.vacuum_max_rad), (Some(0.5), None));
     let bad = |l: pb::ApproachLimit| err(with(l)).field().map(str::to_string);
-    assert_eq!(bad(pb::ApproachLimit { reference: None, parallel_max_angle: 0.5, vacuum_max_angle: 0.0 }), Some("options.approach_limit.reference".to_string()));
-    assert_eq!(bad(pb::ApproachLimit { reference: Some(pb::Vec3::default()), parallel_max_angle: 0.5, vacuum_max_angle: 0.0 }), Some("options.approach_limit.reference".to_string()));
-    assert_eq!(bad(pb::ApproachLimit { reference: down, parallel_max_angle: 4.0, vacuum_max_angle: 0.0 }), Some("options.approach_limit.parallel_max_angle".to_string()));
-    assert_eq!(bad(pb::ApproachLimit { reference: down, parallel_max_angle: 0.0, vacuum_max_angle: f32::NAN }), Some("options.approach_limit.vacuum_max_angle".to_string()));
+    assert_eq!(
+        bad(pb::ApproachLimit { reference: None, parallel_max_angle: 0.5, vacuum_max_angle: 0.0 }),
+        Some("options.approach_limit.reference".to_string())
+    );
+    assert_eq!(
+        bad(pb::ApproachLimit { reference: Some(pb::Vec3::default()), parallel_max_angle: 0.5, vacuum_max_angle: 0.0 }),
+        Some("options.approach_limit.reference".to_string())
+    );
+    assert_eq!(
+        bad(pb::ApproachLimit { reference: down, parallel_max_angle: 4.0, vacuum_max_angle: 0.0 }),
+        Some("options.approach_limit.parallel_max_angle".to_string())
+    );
+    assert_eq!(
+        bad(pb::ApproachLimit { reference: down, parallel_max_angle: 0.0, vacuum_max_angle: f32::NAN }),
+        Some("options.approach_limit.vacuum_max_angle".to_string())
+    );
 }
 
 #[test]

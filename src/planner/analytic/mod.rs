@@ -78,14 +78,11 @@ impl AnalyticPlanner {
     pub fn plan_frame(&self, frame: &Frame, events: &EventSink) -> Result<PlanOutcome, PlanError> {
         let cfg = &self.config;
         let mut timings = StageTimings::default();
-        let points = timings.time("prepare", || {
-            crop_and_sample(frame, cfg.sample_points, self.min_points, cfg.sample_seed)
-        })?;
+        let points = timings.time("prepare", || crop_and_sample(frame, cfg.sample_points, self.min_points, cfg.sample_seed))?;
         let n = points.len();
         let support_config = SupportConfig { enabled: true, ..cfg.postprocess.support };
         let segmentation = timings.time("support", || Supports::of_frame(&points, &frame.known_supports, &support_config));
-        let object_idx: Vec<u32> =
-            (0..n as u32).filter(|&i| segmentation.height(&points[i as usize]) > cfg.object_clearance_m).collect();
+        let object_idx: Vec<u32> = (0..n as u32).filter(|&i| segmentation.height(&points[i as usize]) > cfg.object_clearance_m).collect();
         let supports = if cfg.postprocess.support.enabled { segmentation } else { Supports::none() };
         let object_points: Vec<Point> = object_idx.iter().map(|&i| points[i as usize]).collect();
         let mut candidates = FrameCandidates {
@@ -100,7 +97,8 @@ impl AnalyticPlanner {
             points,
         };
         if !object_points.is_empty() {
-            let labels = timings.time("instances", || euclidean_clusters(&object_points, &cfg.instances))
+            let labels = timings
+                .time("instances", || euclidean_clusters(&object_points, &cfg.instances))
                 .map_err(|e| PlanError::Internal(format!("instances: {e}")))?
                 .labels;
             let tree = KdTree::new(&object_points).map_err(|e| PlanError::Internal(format!("kd-tree: {e}")))?;
@@ -109,10 +107,7 @@ impl AnalyticPlanner {
                     estimate_normals(
                         &object_points,
                         &tree,
-                        &NormalConfig {
-                            search: NeighbourhoodSearch::Radius { radius_m: cfg.normal_radius_m },
-                            ..NormalConfig::default()
-                        },
+                        &NormalConfig { search: NeighbourhoodSearch::Radius { radius_m: cfg.normal_radius_m }, ..NormalConfig::default() },
                     )
                 })
                 .map_err(|e| PlanError::Internal(format!("normals: {e}")))?;

@@ -3,9 +3,9 @@
 //! (force closure of a two-finger grasp). Normals of a single view are sign-ambiguous at
 //! silhouettes, so the cone test uses normal lines (|cos|), as contact normals are meant.
 
+use multigrasp_geometry::fps::farthest_point_sampling;
 use multigrasp_geometry::grasp::{PARALLEL_MAX_WIDTH, ParallelGrasp};
 use multigrasp_geometry::nalgebra::{Matrix3, Point3, Rotation3, Vector3};
-use multigrasp_geometry::fps::farthest_point_sampling;
 use multigrasp_geometry::normals::NormalQuality;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};

@@ -54,12 +54,7 @@ pub fn score(p: &Point, n: &NormalEstimate, config: &VacuumConfig) -> f32 {
 
 /// Candidates at every object point with a positive score, and the per-point scores.
 pub fn plan(scene: &ObjectScene<'_>, config: &VacuumConfig) -> (Vec<VacuumGrasp>, Vec<f32>) {
-    let scores: Vec<f32> = scene
-        .points
-        .iter()
-        .zip(scene.normals)
-        .map(|(p, n)| score(p, n, config))
-        .collect();
+    let scores: Vec<f32> = scene.points.iter().zip(scene.normals).map(|(p, n)| score(p, n, config)).collect();
     let grasps = scores
         .iter()
         .enumerate()

@@ -34,43 +34,21 @@ impl PointCloudData {
         let keep: Vec<bool> = points.iter().map(finite).collect();
         let dropped = keep.iter().filter(|&&k| !k).count();
         if dropped == 0 {
-            return Self {
-                points,
-                normals,
-                dropped_non_finite: 0,
-            };
+            return Self { points, normals, dropped_non_finite: 0 };
         }
-        let filter = |v: Vec<Point>| {
-            v.into_iter()
-                .zip(&keep)
-                .filter(|(_, k)| **k)
-                .map(|(p, _)| p)
-                .collect()
-        };
-        Self {
-            points: filter(points),
-            normals: normals.map(filter),
-            dropped_non_finite: dropped,
-        }
+        let filter = |v: Vec<Point>| v.into_iter().zip(&keep).filter(|(_, k)| **k).map(|(p, _)| p).collect();
+        Self { points: filter(points), normals: normals.map(filter), dropped_non_finite: dropped }
     }
 }
 
 /// Reads a cloud, choosing the format by extension (`.ply`, `.pcd`, `.npy`).
 pub fn read_point_cloud(path: &Path) -> Result<PointCloudData> {
     let bytes = std::fs::read(path).map_err(|e| io_error(path, e))?;
-    match path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase)
-        .as_deref()
-    {
+    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
         Some("ply") => read_ply(&bytes),
         Some("pcd") => read_pcd(&bytes),
         Some("npy") => read_npy(&bytes),
-        _ => Err(GeometryError::Parse {
-            format: "point cloud",
-            reason: format!("unknown extension of {}", path.display()),
-        }),
+        _ => Err(GeometryError::Parse { format: "point cloud", reason: format!("unknown extension of {}", path.display()) }),
     }
 }
 
@@ -81,10 +59,7 @@ pub fn write_ply_file(path: &Path, points: &[Point], normals: Option<&[Point]>) 
 }
 
 fn io_error(path: &Path, e: std::io::Error) -> GeometryError {
-    GeometryError::Io {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    }
+    GeometryError::Io { path: path.display().to_string(), message: e.to_string() }
 }
 
 /// Scalar types shared by PLY and PCD.
@@ -118,11 +93,7 @@ impl Scalar {
             ($t:ty) => {{
                 let mut a = [0u8; std::mem::size_of::<$t>()];
                 a.copy_from_slice(&b[..std::mem::size_of::<$t>()]);
-                (if little {
-                    <$t>::from_le_bytes(a)
-                } else {
-                    <$t>::from_be_bytes(a)
-                }) as f64
+                (if little { <$t>::from_le_bytes(a) } else { <$t>::from_be_bytes(a) }) as f64
             }};
         }
         match self {
@@ -149,18 +120,11 @@ pub(crate) struct Cursor<'a> {
 
 impl<'a> Cursor<'a> {
     pub(crate) fn new(bytes: &'a [u8], format: &'static str) -> Self {
-        Self {
-            bytes,
-            pos: 0,
-            format,
-        }
+        Self { bytes, pos: 0, format }
     }
 
     pub(crate) fn error(&self, reason: impl Into<String>) -> GeometryError {
-        GeometryError::Parse {
-            format: self.format,
-            reason: reason.into(),
-        }
+        GeometryError::Parse { format: self.format, reason: reason.into() }
     }
 
     /// The next `\n`-terminated line (without `\r\n`), as UTF-8.
@@ -171,17 +135,12 @@ impl<'a> Cursor<'a> {
         }
         let end = rest.iter().position(|&b| b == b'\n').unwrap_or(rest.len());
         self.pos += (end + 1).min(rest.len());
-        let line =
-            std::str::from_utf8(&rest[..end]).map_err(|_| self.error("header is not UTF-8"))?;
+        let line = std::str::from_utf8(&rest[..end]).map_err(|_| self.error("header is not UTF-8"))?;
         Ok(line.trim_end_matches('\r'))
     }
 
     pub(crate) fn take(&mut self, n: usize) -> Result<&'a [u8]> {
-        let end = self
-            .pos
-            .checked_add(n)
-            .filter(|&e| e <= self.bytes.len())
-            .ok_or_else(|| self.error("unexpected end of data"))?;
+        let end = self.pos.checked_add(n).filter(|&e| e <= self.bytes.len()).ok_or_else(|| self.error("unexpected end of data"))?;
         let out = &self.bytes[self.pos..end];
         self.pos = end;
         Ok(out)

@@ -25,8 +25,7 @@ pub fn read_npy(bytes: &[u8]) -> Result<PointCloudData> {
         }
         v => return Err(cur.error(format!("unsupported version {v}"))),
     };
-    let header =
-        std::str::from_utf8(cur.take(header_len)?).map_err(|_| cur.error("header is not UTF-8"))?;
+    let header = std::str::from_utf8(cur.take(header_len)?).map_err(|_| cur.error("header is not UTF-8"))?;
     let descr = dict_value(header, "descr").ok_or_else(|| cur.error("no descr"))?;
     let descr = descr.trim_matches(|c| c == '\'' || c == '"');
     let (little, size) = match descr {
@@ -47,45 +46,24 @@ pub fn read_npy(bytes: &[u8]) -> Result<PointCloudData> {
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
-        .map(|s| {
-            s.parse::<usize>()
-                .map_err(|_| cur.error(format!("bad shape {shape_text}")))
-        })
+        .map(|s| s.parse::<usize>().map_err(|_| cur.error(format!("bad shape {shape_text}"))))
         .collect::<Result<_>>()?;
     if shape.last() != Some(&3) || (fortran && shape.len() != 2) {
-        return Err(cur.error(format!(
-            "shape {shape_text} is not (…, 3) (Fortran order: (N, 3) only)"
-        )));
+        return Err(cur.error(format!("shape {shape_text} is not (…, 3) (Fortran order: (N, 3) only)")));
     }
-    let n = shape[..shape.len() - 1]
-        .iter()
-        .try_fold(1usize, |a, &d| a.checked_mul(d))
-        .ok_or_else(|| cur.error("shape overflows"))?;
-    let body = cur.take(
-        n.checked_mul(3 * size)
-            .ok_or_else(|| cur.error("shape overflows"))?,
-    )?;
+    let n = shape[..shape.len() - 1].iter().try_fold(1usize, |a, &d| a.checked_mul(d)).ok_or_else(|| cur.error("shape overflows"))?;
+    let body = cur.take(n.checked_mul(3 * size).ok_or_else(|| cur.error("shape overflows"))?)?;
     let value = |i: usize| {
         let b = &body[i * size..(i + 1) * size];
         match (size, little) {
             (4, true) => f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
             (4, false) => f32::from_be_bytes([b[0], b[1], b[2], b[3]]),
-            (_, true) => {
-                f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32
-            }
-            (_, false) => {
-                f64::from_be_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32
-            }
+            (_, true) => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32,
+            (_, false) => f64::from_be_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32,
         }
     };
     let points = (0..n)
-        .map(|i| {
-            if fortran {
-                [value(i), value(n + i), value(2 * n + i)]
-            } else {
-                [value(3 * i), value(3 * i + 1), value(3 * i + 2)]
-            }
-        })
+        .map(|i| if fortran { [value(i), value(n + i), value(2 * n + i)] } else { [value(3 * i), value(3 * i + 1), value(3 * i + 2)] })
         .collect();
     Ok(PointCloudData::from_raw(points, None))
 }
@@ -94,11 +72,7 @@ pub fn read_npy(bytes: &[u8]) -> Result<PointCloudData> {
 fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
     let start = header.find(&format!("'{key}'"))? + key.len() + 2;
     let rest = header[start..].trim_start().strip_prefix(':')?.trim_start();
-    let end = if rest.starts_with('(') {
-        rest.find(')')? + 1
-    } else {
-        rest.find([',', '}'])?
-    };
+    let end = if rest.starts_with('(') { rest.find(')')? + 1 } else { rest.find([',', '}'])? };
     Some(rest[..end].trim())
 }
 
@@ -108,10 +82,7 @@ mod tests {
     use crate::GeometryError;
 
     fn npy(descr: &str, fortran: bool, shape: &str, body: &[u8]) -> Vec<u8> {
-        let mut header = format!(
-            "{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}",
-            if fortran { "True" } else { "False" }
-        );
+        let mut header = format!("{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}", if fortran { "True" } else { "False" });
         while (10 + header.len() + 1) % 64 != 0 {
             header.push(' ');
         }
@@ -126,27 +97,15 @@ mod tests {
 
     #[test]
     fn float32_c_order_and_float64_fortran() {
-        let body: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0]
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect();
+        let body: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0].iter().flat_map(|v| v.to_le_bytes()).collect();
         let c = read_npy(&npy("<f4", false, "(2, 3)", &body)).unwrap();
         assert_eq!(c.points, vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
-        let body: Vec<u8> = [1.0f64, 4.0, 2.0, 5.0, 3.0, 6.0]
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect();
+        let body: Vec<u8> = [1.0f64, 4.0, 2.0, 5.0, 3.0, 6.0].iter().flat_map(|v| v.to_le_bytes()).collect();
         let f = read_npy(&npy("<f8", true, "(2, 3)", &body)).unwrap();
         assert_eq!(f.points, c.points);
         // Organised (H, W, 3) arrays flatten row-major.
         let body: Vec<u8> = [0.0f32; 12].iter().flat_map(|v| v.to_le_bytes()).collect();
-        assert_eq!(
-            read_npy(&npy("<f4", false, "(2, 2, 3)", &body))
-                .unwrap()
-                .points
-                .len(),
-            4
-        );
+        assert_eq!(read_npy(&npy("<f4", false, "(2, 2, 3)", &body)).unwrap().points.len(), 4);
     }
 
     #[test]

@@ -30,13 +30,9 @@ fn scalar(ty: &str, size: usize) -> Option<Scalar> {
 /// Reads `x y z` (and `normal_x normal_y normal_z` when present) from a PCD file.
 pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
     let mut cur = Cursor::new(bytes, FORMAT);
-    let (mut names, mut sizes, mut types, mut counts) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut names, mut sizes, mut types, mut counts) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut width, mut height, mut points_n) = (None, None, None);
-    let parse = |cur: &Cursor, v: &str| {
-        v.parse::<usize>()
-            .map_err(|_| cur.error(format!("bad number `{v}`")))
-    };
+    let parse = |cur: &Cursor, v: &str| v.parse::<usize>().map_err(|_| cur.error(format!("bad number `{v}`")));
     let data = loop {
         let line = cur.line()?;
         let mut words = line.split_whitespace();
@@ -59,27 +55,19 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
     if counts.is_empty() {
         counts = vec![1; names.len()];
     }
-    if names.is_empty()
-        || sizes.len() != names.len()
-        || types.len() != names.len()
-        || counts.len() != names.len()
-    {
+    if names.is_empty() || sizes.len() != names.len() || types.len() != names.len() || counts.len() != names.len() {
         return Err(cur.error("FIELDS, SIZE, TYPE and COUNT disagree in length"));
     }
     let fields: Vec<Field> = names
         .into_iter()
         .zip(sizes.iter().zip(types.iter()).zip(counts.iter()))
         .map(|(name, ((&size, ty), &count))| {
-            scalar(ty, size)
-                .map(|ty| Field { name, ty, count })
-                .ok_or_else(|| cur.error(format!("unsupported TYPE {ty} SIZE {size}")))
+            scalar(ty, size).map(|ty| Field { name, ty, count }).ok_or_else(|| cur.error(format!("unsupported TYPE {ty} SIZE {size}")))
         })
         .collect::<Result<_>>()?;
     let n = match (points_n, width, height) {
         (Some(n), _, _) => n,
-        (None, Some(w), Some(h)) => w
-            .checked_mul(h)
-            .ok_or_else(|| cur.error("WIDTH × HEIGHT overflows"))?,
+        (None, Some(w), Some(h)) => w.checked_mul(h).ok_or_else(|| cur.error("WIDTH × HEIGHT overflows"))?,
         _ => return Err(cur.error("missing POINTS")),
     };
     // Column of the first value of each field in a row of values.
@@ -101,21 +89,14 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
 
     let rest = cur.rest();
     let row_bytes: usize = fields.iter().map(|f| f.ty.size() * f.count).sum();
-    let mut rows: Vec<f64> =
-        Vec::with_capacity(bounded_capacity(n, row_bytes.max(1), rest.len()) * values_per_row);
+    let mut rows: Vec<f64> = Vec::with_capacity(bounded_capacity(n, row_bytes.max(1), rest.len()) * values_per_row);
     match data.as_str() {
         "ascii" => {
-            let text =
-                std::str::from_utf8(rest).map_err(|_| cur.error("ascii body is not UTF-8"))?;
+            let text = std::str::from_utf8(rest).map_err(|_| cur.error("ascii body is not UTF-8"))?;
             let mut tokens = text.split_ascii_whitespace();
             for _ in 0..n * values_per_row {
-                let t = tokens
-                    .next()
-                    .ok_or_else(|| cur.error("unexpected end of ascii data"))?;
-                rows.push(
-                    t.parse::<f64>()
-                        .map_err(|_| cur.error(format!("bad number `{t}`")))?,
-                );
+                let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
+                rows.push(t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))?);
             }
         }
         "binary" => {
@@ -142,8 +123,7 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
             if n.checked_mul(row_bytes) != Some(raw_len) {
                 return Err(cur.error("uncompressed size disagrees with POINTS × row size"));
             }
-            let raw = lzf_decompress(c.take(compressed)?, raw_len)
-                .ok_or_else(|| cur.error("corrupt LZF data"))?;
+            let raw = lzf_decompress(c.take(compressed)?, raw_len).ok_or_else(|| cur.error("corrupt LZF data"))?;
             // Compressed PCD stores each field's values contiguously (column-major).
             rows.resize(n * values_per_row, 0.0);
             let mut offset = 0;
@@ -151,8 +131,7 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
                 for i in 0..n {
                     for k in 0..f.count {
                         let at = offset + (i * f.count + k) * f.ty.size();
-                        rows[i * values_per_row + column[fi] + k] =
-                            f.ty.decode(&raw[at..at + f.ty.size()], true);
+                        rows[i * values_per_row + column[fi] + k] = f.ty.decode(&raw[at..at + f.ty.size()], true);
                     }
                 }
                 offset += n * f.count * f.ty.size();
@@ -161,14 +140,8 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
         other => return Err(cur.error(format!("unknown DATA `{other}`"))),
     }
     let pick = |i: usize, fi: usize| rows[i * values_per_row + column[fi]] as f32;
-    let points = (0..n)
-        .map(|i| [pick(i, ix), pick(i, iy), pick(i, iz)])
-        .collect();
-    let normals = normal_fields.map(|[a, b, c]| {
-        (0..n)
-            .map(|i| [pick(i, a), pick(i, b), pick(i, c)])
-            .collect()
-    });
+    let points = (0..n).map(|i| [pick(i, ix), pick(i, iy), pick(i, iz)]).collect();
+    let normals = normal_fields.map(|[a, b, c]| (0..n).map(|i| [pick(i, a), pick(i, b), pick(i, c)]).collect());
     Ok(PointCloudData::from_raw(points, normals))
 }
 
@@ -228,10 +201,7 @@ mod tests {
             }
             bin.extend_from_slice(&rgb.to_le_bytes());
         }
-        assert_eq!(
-            read_pcd(&bin).unwrap().points,
-            vec![[0.5, 1.0, -1.0], [2.0, 3.0, 4.0]]
-        );
+        assert_eq!(read_pcd(&bin).unwrap().points, vec![[0.5, 1.0, -1.0], [2.0, 3.0, 4.0]]);
     }
 
     #[test]
@@ -254,10 +224,7 @@ mod tests {
         file.extend_from_slice(&(lzf.len() as u32).to_le_bytes());
         file.extend_from_slice(&(full_raw.len() as u32).to_le_bytes());
         file.extend_from_slice(&lzf);
-        assert_eq!(
-            read_pcd(&file).unwrap().points,
-            vec![[1.0, 3.0, 5.0], [2.0, 4.0, 6.0]]
-        );
+        assert_eq!(read_pcd(&file).unwrap().points, vec![[1.0, 3.0, 5.0], [2.0, 4.0, 6.0]]);
     }
 
     #[test]
@@ -269,10 +236,7 @@ mod tests {
             "FIELDS x y\nSIZE 4 4\nTYPE F F\nPOINTS 0\nDATA ascii\n".to_string(),
             "FIELDS x y z\nSIZE 4 4\nTYPE F F F\nPOINTS 0\nDATA ascii\n".to_string(),
         ] {
-            assert!(
-                matches!(read_pcd(bad.as_bytes()), Err(GeometryError::Parse { .. })),
-                "{bad}"
-            );
+            assert!(matches!(read_pcd(bad.as_bytes()), Err(GeometryError::Parse { .. })), "{bad}");
         }
         assert!(lzf_decompress(&[0xE0, 0xFF, 0x00], 10).is_none());
     }

@@ -63,48 +63,30 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
             ["comment", ..] | ["obj_info", ..] | [] => {}
             ["element", name, count] => elements.push(Element {
                 name: name.to_string(),
-                count: count
-                    .parse()
-                    .map_err(|_| cur.error(format!("bad element count `{count}`")))?,
+                count: count.parse().map_err(|_| cur.error(format!("bad element count `{count}`")))?,
                 properties: Vec::new(),
             }),
             ["property", "list", c, i, _name] => {
                 let (Some(count), Some(item)) = (scalar(c), scalar(i)) else {
                     return Err(cur.error(format!("bad list property `{line}`")));
                 };
-                elements
-                    .last_mut()
-                    .ok_or_else(|| cur.error("property before element"))?
-                    .properties
-                    .push(Property::List { count, item });
+                elements.last_mut().ok_or_else(|| cur.error("property before element"))?.properties.push(Property::List { count, item });
             }
             ["property", t, name] => {
-                let ty =
-                    scalar(t).ok_or_else(|| cur.error(format!("unknown property type `{t}`")))?;
+                let ty = scalar(t).ok_or_else(|| cur.error(format!("unknown property type `{t}`")))?;
                 elements
                     .last_mut()
                     .ok_or_else(|| cur.error("property before element"))?
                     .properties
-                    .push(Property::Scalar {
-                        name: name.to_string(),
-                        ty,
-                    });
+                    .push(Property::Scalar { name: name.to_string(), ty });
             }
             _ => return Err(cur.error(format!("unexpected header line `{line}`"))),
         }
     }
     let encoding = encoding.ok_or_else(|| cur.error("missing format line"))?;
-    let vertex_pos = elements
-        .iter()
-        .position(|e| e.name == "vertex")
-        .ok_or_else(|| cur.error("no vertex element"))?;
+    let vertex_pos = elements.iter().position(|e| e.name == "vertex").ok_or_else(|| cur.error("no vertex element"))?;
     let vertex = &elements[vertex_pos];
-    let find = |n: &str| {
-        vertex
-            .properties
-            .iter()
-            .position(|p| matches!(p, Property::Scalar { name, .. } if name == n))
-    };
+    let find = |n: &str| vertex.properties.iter().position(|p| matches!(p, Property::Scalar { name, .. } if name == n));
     let (Some(ix), Some(iy), Some(iz)) = (find("x"), find("y"), find("z")) else {
         return Err(cur.error("vertex element lacks x, y or z"));
     };
@@ -114,21 +96,16 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
     };
 
     let mut ascii_tokens = match encoding {
-        Encoding::Ascii => Some(
-            std::str::from_utf8(cur.rest())
-                .map_err(|_| cur.error("ascii body is not UTF-8"))?
-                .split_ascii_whitespace(),
-        ),
+        Encoding::Ascii => {
+            Some(std::str::from_utf8(cur.rest()).map_err(|_| cur.error("ascii body is not UTF-8"))?.split_ascii_whitespace())
+        }
         Encoding::Binary { .. } => None,
     };
     let mut next_value = |ty: Scalar, cur: &mut Cursor| -> Result<f64> {
         match (&mut ascii_tokens, encoding) {
             (Some(tokens), _) => {
-                let t = tokens
-                    .next()
-                    .ok_or_else(|| cur.error("unexpected end of ascii data"))?;
-                t.parse::<f64>()
-                    .map_err(|_| cur.error(format!("bad number `{t}`")))
+                let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
+                t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))
             }
             (None, Encoding::Binary { little }) => Ok(ty.decode(cur.take(ty.size())?, little)),
             (None, Encoding::Ascii) => Err(cur.error("internal: ascii without tokens")),
@@ -171,10 +148,7 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
             }
         }
     }
-    Ok(PointCloudData::from_raw(
-        points,
-        normal_idx.map(|_| normals),
-    ))
+    Ok(PointCloudData::from_raw(points, normal_idx.map(|_| normals)))
 }
 
 /// Encodes a binary little-endian PLY with float `x y z` (and `nx ny nz`).
@@ -182,11 +156,7 @@ pub fn write_ply(points: &[Point], normals: Option<&[Point]>) -> Result<Vec<u8>>
     if let Some(n) = normals
         && n.len() != points.len()
     {
-        return Err(GeometryError::LengthMismatch {
-            what: "normals",
-            expected: points.len(),
-            actual: n.len(),
-        });
+        return Err(GeometryError::LengthMismatch { what: "normals", expected: points.len(), actual: n.len() });
     }
     let mut header = format!(
         "ply\nformat binary_little_endian 1.0\ncomment written by multigrasp-geometry\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
@@ -234,7 +204,9 @@ mod tests {
         assert_eq!(c.points, pts);
         assert_eq!(c.normals.unwrap(), ns);
 
-        let mut be = b"ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty double x\nproperty double y\nproperty double z\nend_header\n".to_vec();
+        let mut be =
+            b"ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty double x\nproperty double y\nproperty double z\nend_header\n"
+                .to_vec();
         for v in [1.5f64, -2.0, 0.25] {
             be.extend_from_slice(&v.to_be_bytes());
         }

@@ -11,12 +11,7 @@ use nalgebra::Point3;
 /// Index into `Scene::objects` of the object whose surface sample is nearest to `p`, if any
 /// lies within `max_distance` (graspnetAPI / suctionnetAPI assign each grasp to its nearest
 /// object).
-pub fn nearest_object(
-    scene_points: &[Point3<f32>],
-    owners: &[u32],
-    p: &Point3<f32>,
-    max_distance: f32,
-) -> Option<usize> {
+pub fn nearest_object(scene_points: &[Point3<f32>], owners: &[u32], p: &Point3<f32>, max_distance: f32) -> Option<usize> {
     let mut best = (max_distance * max_distance, None);
     for (q, &o) in scene_points.iter().zip(owners) {
         let d = (q - p).norm_squared();
@@ -31,20 +26,12 @@ impl Scene {
     /// Executes a parallel grasp (world frame) against this scene's current poses; the
     /// simulated arm's entry point. Use `execute_parallel` with a cached `ScenePoints` when
     /// scoring many grasps in one scene.
-    pub fn execute_parallel(
-        &self,
-        grasp: &crate::grasp::ParallelGrasp,
-        gripper: &GripperModel,
-    ) -> ParallelOutcome {
+    pub fn execute_parallel(&self, grasp: &crate::grasp::ParallelGrasp, gripper: &GripperModel) -> ParallelOutcome {
         execute_parallel(self, &ScenePoints::new(self), grasp, gripper)
     }
 
     /// Executes a vacuum grasp (world frame) against this scene's current poses.
-    pub fn execute_vacuum(
-        &self,
-        grasp: &crate::grasp::VacuumGrasp,
-        cup: &SuctionCupModel,
-    ) -> VacuumOutcome {
+    pub fn execute_vacuum(&self, grasp: &crate::grasp::VacuumGrasp, cup: &SuctionCupModel) -> VacuumOutcome {
         execute_vacuum(self, &ScenePoints::new(self), grasp, cup)
     }
 }
@@ -73,39 +60,18 @@ mod tests {
     #[test]
     fn arm_picks_a_box_and_the_rest_resettles() {
         let lib = ObjectLibrary::standard().unwrap();
-        let boxes: Vec<u32> = lib
-            .objects
-            .iter()
-            .filter(|o| o.family == Family::Box && o.material.porosity == 0.0)
-            .map(|o| o.id)
-            .collect();
-        let scene = Scene::generate_with(
-            &lib,
-            &boxes[..1],
-            &SceneConfig {
-                min_objects: 1,
-                max_objects: 1,
-                ..SceneConfig::default()
-            },
-            4,
-        )
-        .unwrap();
+        let boxes: Vec<u32> = lib.objects.iter().filter(|o| o.family == Family::Box && o.material.porosity == 0.0).map(|o| o.id).collect();
+        let scene =
+            Scene::generate_with(&lib, &boxes[..1], &SceneConfig { min_objects: 1, max_objects: 1, ..SceneConfig::default() }, 4).unwrap();
         let obj = &scene.objects[0];
         // Straight down onto the highest point of the box: the top face of a resting box.
-        let top = obj.model.surface_points.iter().map(|p| obj.pose * p).fold(
-            Point3::new(0.0, 0.0, f32::MIN),
-            |a, b| {
-                if b.z > a.z { b } else { a }
-            },
-        );
-        let v = scene.execute_vacuum(
-            &VacuumGrasp {
-                point: top,
-                normal: Vector3::z(),
-                score: 1.0,
-            },
-            &SuctionCupModel::default(),
-        );
+        let top = obj
+            .model
+            .surface_points
+            .iter()
+            .map(|p| obj.pose * p)
+            .fold(Point3::new(0.0, 0.0, f32::MIN), |a, b| if b.z > a.z { b } else { a });
+        let v = scene.execute_vacuum(&VacuumGrasp { point: top, normal: Vector3::z(), score: 1.0 }, &SuctionCupModel::default());
         assert_eq!(v.instance, Some(obj.instance));
         assert!(!v.collision);
         // A parallel grasp in mid-air finds no object.
@@ -116,12 +82,7 @@ mod tests {
             depth: 0.02,
             score: 1.0,
         };
-        assert!(
-            scene
-                .execute_parallel(&g, &GripperModel::default())
-                .failure
-                .is_some()
-        );
+        assert!(scene.execute_parallel(&g, &GripperModel::default()).failure.is_some());
         let mut s = scene.clone();
         s.remove_object(obj.instance).unwrap();
         s.settle();

@@ -82,11 +82,7 @@ impl GripperModel {
     /// grasps are built from mesh contacts, so the object is between the fingers by
     /// construction and the emptiness test (which needs dense points) is off.
     pub fn for_labels() -> Self {
-        GripperModel {
-            approach_clearance: 0.05,
-            min_points_between: 0,
-            ..Self::default()
-        }
+        GripperModel { approach_clearance: 0.05, min_points_between: 0, ..Self::default() }
     }
 
     /// Radius of a sphere about the grasp centre that contains the gripper at `width`/`depth`.
@@ -154,8 +150,7 @@ pub fn find_contacts(
     for (k, dir) in [y, -y].into_iter().enumerate() {
         let start = origin - dir * half;
         // Cast past the opening so a jaw that starts inside the object sees the exit face.
-        let hit =
-            cast(&start, &dir, opening + JAW_INSIDE_PROBE).ok_or(ParallelFailure::NoContact)?;
+        let hit = cast(&start, &dir, opening + JAW_INSIDE_PROBE).ok_or(ParallelFailure::NoContact)?;
         if !hit.front_facing {
             return Err(ParallelFailure::ObjectWiderThanOpening);
         }
@@ -176,12 +171,7 @@ pub fn find_contacts(
     }
     let cos = cos_worst.min(1.0);
     let mu_min = (1.0 - cos * cos).max(0.0).sqrt() / cos;
-    Ok(Contacts {
-        points,
-        normals,
-        contact_width,
-        mu_min,
-    })
+    Ok(Contacts { points, normals, contact_width, mu_min })
 }
 
 /// Closing lines along the finger in `find_pad_contacts`: 2.4 mm apart on the simulated
@@ -222,9 +212,9 @@ pub fn find_pad_contacts(
         // With depth 0, `find_contacts` closes on the line through the point it is given.
         match find_contacts(cast, &(center + x * along), rotation, opening, 0.0) {
             Ok(c) => {
-                let better = widest.as_ref().is_none_or(|(w, o, _)| {
-                    c.contact_width > w + PAD_WIDTH_TIE || (c.contact_width > w - PAD_WIDTH_TIE && off < *o)
-                });
+                let better = widest
+                    .as_ref()
+                    .is_none_or(|(w, o, _)| c.contact_width > w + PAD_WIDTH_TIE || (c.contact_width > w - PAD_WIDTH_TIE && off < *o));
                 if better {
                     widest = Some((c.contact_width, off, c));
                 }
@@ -247,12 +237,7 @@ pub struct VolumeCheck {
 
 /// graspnetAPI's collision masks for points already in the gripper frame (x approach,
 /// y closing, z height, origin at the grasp centre).
-pub fn check_volume<I: IntoIterator<Item = [f32; 3]>>(
-    local: I,
-    width: f32,
-    depth: f32,
-    g: &GripperModel,
-) -> VolumeCheck {
+pub fn check_volume<I: IntoIterator<Item = [f32; 3]>>(local: I, width: f32, depth: f32, g: &GripperModel) -> VolumeCheck {
     let (hh, w2, fw, db) = (g.height / 2.0, width / 2.0, g.finger_width, g.depth_base);
     let mut points_between = 0;
     for [x, y, z] in local {
@@ -266,38 +251,20 @@ pub fn check_volume<I: IntoIterator<Item = [f32; 3]>>(
         let in_palm = outer && x <= -db && x > -(db + fw);
         let in_corridor = outer && x <= -(db + fw) && x > -(db + fw + g.approach_clearance);
         if in_left || in_right || in_palm || in_corridor {
-            return VolumeCheck {
-                collision: true,
-                points_between,
-            };
+            return VolumeCheck { collision: true, points_between };
         }
         if along_fingers && y >= -w2 && y <= w2 {
             points_between += 1;
         }
     }
-    VolumeCheck {
-        collision: false,
-        points_between,
-    }
+    VolumeCheck { collision: false, points_between }
 }
 
 /// Lowest world z of the gripper's bounding box (every corner of it is a finger-tip or palm
 /// corner, so this is the gripper's lowest point).
-pub fn lowest_z(
-    center: &Point3<f32>,
-    rotation: &Matrix3<f32>,
-    width: f32,
-    depth: f32,
-    g: &GripperModel,
-) -> f32 {
-    let xs = [
-        -(g.depth_base + g.finger_width + g.approach_clearance),
-        depth,
-    ];
-    let ys = [
-        -(width / 2.0 + g.finger_width),
-        width / 2.0 + g.finger_width,
-    ];
+pub fn lowest_z(center: &Point3<f32>, rotation: &Matrix3<f32>, width: f32, depth: f32, g: &GripperModel) -> f32 {
+    let xs = [-(g.depth_base + g.finger_width + g.approach_clearance), depth];
+    let ys = [-(width / 2.0 + g.finger_width), width / 2.0 + g.finger_width];
     let zs = [-g.height / 2.0, g.height / 2.0];
     let mut low = f32::MAX;
     for x in xs {
@@ -331,25 +298,10 @@ impl ParallelOutcome {
 
 /// Executes `grasp` (world frame) in `scene`: object assignment, collision, contacts,
 /// force closure against the object's hidden friction coefficient.
-pub fn execute_parallel(
-    scene: &Scene,
-    points: &ScenePoints,
-    grasp: &ParallelGrasp,
-    g: &GripperModel,
-) -> ParallelOutcome {
+pub fn execute_parallel(scene: &Scene, points: &ScenePoints, grasp: &ParallelGrasp, g: &GripperModel) -> ParallelOutcome {
     let width = grasp.width.clamp(0.0, g.max_width);
-    let fail = |instance, failure| ParallelOutcome {
-        instance,
-        mu_min: None,
-        failure: Some(failure),
-        success: false,
-    };
-    let Some(k) = nearest_object(
-        &points.points,
-        &points.owners,
-        &grasp.center,
-        g.reach(width, grasp.depth) + g.outlier,
-    ) else {
+    let fail = |instance, failure| ParallelOutcome { instance, mu_min: None, failure: Some(failure), success: false };
+    let Some(k) = nearest_object(&points.points, &points.owners, &grasp.center, g.reach(width, grasp.depth) + g.outlier) else {
         return fail(None, ParallelFailure::NoObject);
     };
     let instance = Some(scene.objects[k].instance);
@@ -358,14 +310,10 @@ pub fn execute_parallel(
     }
     let reach2 = (g.reach(width, grasp.depth) + g.outlier).powi(2);
     let rt = grasp.rotation.transpose();
-    let local = points
-        .points
-        .iter()
-        .filter(|p| (*p - grasp.center).norm_squared() < reach2)
-        .map(|p| {
-            let q = rt * (p - grasp.center);
-            [q.x, q.y, q.z]
-        });
+    let local = points.points.iter().filter(|p| (*p - grasp.center).norm_squared() < reach2).map(|p| {
+        let q = rt * (p - grasp.center);
+        [q.x, q.y, q.z]
+    });
     let vol = check_volume(local, width, grasp.depth, g);
     if vol.collision {
         return fail(instance, ParallelFailure::Collision);
@@ -430,8 +378,7 @@ mod tests {
         let rings = 256;
         let profile: Vec<(f32, f32)> = (0..=rings)
             .map(|i| {
-                let a =
-                    -std::f32::consts::FRAC_PI_2 + std::f32::consts::PI * i as f32 / rings as f32;
+                let a = -std::f32::consts::FRAC_PI_2 + std::f32::consts::PI * i as f32 / rings as f32;
                 (r_s * a.cos(), r_s * a.sin())
             })
             .collect();
@@ -450,16 +397,7 @@ mod tests {
     #[test]
     fn cylinder_side_tilted_line_needs_tan_alpha() {
         let (radius, h, seg) = (0.03, 0.12, 40);
-        let cast = caster(Mesh::revolve(
-            &[
-                (0.0, -h / 2.0),
-                (radius, -h / 2.0),
-                (radius, h / 2.0),
-                (0.0, h / 2.0),
-            ],
-            seg,
-            false,
-        ));
+        let cast = caster(Mesh::revolve(&[(0.0, -h / 2.0), (radius, -h / 2.0), (radius, h / 2.0), (0.0, h / 2.0)], seg, false));
         // Azimuth of a facet centre, so the facet normal is exactly radial along it.
         let az = std::f32::consts::TAU * 0.5 / seg as f32;
         let radial = Vector3::new(az.cos(), az.sin(), 0.0);
@@ -468,14 +406,8 @@ mod tests {
         let approach = radial.cross(&Vector3::z());
         let r = frame(approach, closing);
         let c = find_contacts(&cast, &Point3::origin(), &r, 0.1, 0.0).unwrap();
-        assert!(
-            (c.mu_min - alpha.tan()).abs() < 1e-3,
-            "{} vs {}",
-            c.mu_min,
-            alpha.tan()
-        );
-        let straight =
-            find_contacts(&cast, &Point3::origin(), &frame(approach, radial), 0.1, 0.0).unwrap();
+        assert!((c.mu_min - alpha.tan()).abs() < 1e-3, "{} vs {}", c.mu_min, alpha.tan());
+        let straight = find_contacts(&cast, &Point3::origin(), &frame(approach, radial), 0.1, 0.0).unwrap();
         assert!(straight.mu_min < 1e-4);
     }
 
@@ -489,10 +421,7 @@ mod tests {
         let centre = Point3::new(0.03 - 0.01, 0.0, 0.03 - 0.01);
         let c = find_contacts(&cast, &centre, &r, 0.1, 0.0).unwrap();
         assert!((c.mu_min - 1.0).abs() < 1e-4, "{}", c.mu_min);
-        assert!(
-            (c.normals[0] - Vector3::z()).norm() < 1e-5
-                || (c.normals[0] - Vector3::x()).norm() < 1e-5
-        );
+        assert!((c.normals[0] - Vector3::z()).norm() < 1e-5 || (c.normals[0] - Vector3::x()).norm() < 1e-5);
     }
 
     fn sphere(r_s: f32) -> Mesh {
@@ -545,27 +474,12 @@ mod tests {
         let g = GripperModel::default();
         // A point inside the left finger collides; one between the fingers counts.
         assert!(check_volume([[0.0, -0.03 - 0.005, 0.0]], 0.06, 0.02, &g).collision);
-        assert_eq!(
-            check_volume([[0.0, 0.0, 0.0]; 12], 0.06, 0.02, &g),
-            VolumeCheck {
-                collision: false,
-                points_between: 12
-            }
-        );
+        assert_eq!(check_volume([[0.0, 0.0, 0.0]; 12], 0.06, 0.02, &g), VolumeCheck { collision: false, points_between: 12 });
         // Beyond the fingertips or above the fingers: ignored.
-        assert_eq!(
-            check_volume([[0.03, 0.0, 0.0], [0.0, 0.0, 0.02]], 0.06, 0.02, &g).points_between,
-            0
-        );
+        assert_eq!(check_volume([[0.03, 0.0, 0.0], [0.0, 0.0, 0.02]], 0.06, 0.02, &g).points_between, 0);
         // Palm.
         assert!(check_volume([[-0.025, 0.0, 0.0]], 0.06, 0.02, &g).collision);
-        let low = lowest_z(
-            &Point3::new(0.0, 0.0, 0.05),
-            &approach_to_matrix(&-Vector3::z(), 0.0),
-            0.06,
-            0.03,
-            &g,
-        );
+        let low = lowest_z(&Point3::new(0.0, 0.0, 0.05), &approach_to_matrix(&-Vector3::z(), 0.0), 0.06, 0.03, &g);
         assert!((low - 0.02).abs() < 1e-6, "{low}");
     }
 }

@@ -75,22 +75,14 @@ impl SuctionCupModel {
 /// Seal quality of a cup pressed at `point` against the surface along `−normal`.
 /// `cast` ray-casts the target object in the same frame. Returns 0 when the ring leaves the
 /// object, when the surface pokes into the cup, and scales by `1 − porosity`.
-pub fn seal_score(
-    cast: &RayCastFn<'_>,
-    point: &Point3<f32>,
-    normal: &Vector3<f32>,
-    porosity: f32,
-    cup: &SuctionCupModel,
-) -> f32 {
+pub fn seal_score(cast: &RayCastFn<'_>, point: &Point3<f32>, normal: &Vector3<f32>, porosity: f32, cup: &SuctionCupModel) -> f32 {
     let n = normal.normalize();
     let u = any_orthogonal(&n);
     let v = n.cross(&u);
     let probe = cup.probe_height;
     let height_at = |a: f32, b: f32| -> Option<f32> {
         let start = point + u * a + v * b + n * probe;
-        cast(&start, &-n, 2.0 * probe)
-            .filter(|h| h.front_facing)
-            .map(|h| probe - h.toi)
+        cast(&start, &-n, 2.0 * probe).filter(|h| h.front_facing).map(|h| probe - h.toi)
     };
     let bins = cup.ring_bins.max(8);
     let mut ring = Vec::with_capacity(bins);
@@ -114,11 +106,7 @@ pub fn seal_score(
         return 0.0;
     };
     let plane = |a: f32, b: f32| (c[0] + c[1] * a as f64 + c[2] * b as f64) as f32;
-    let var = ring
-        .iter()
-        .map(|&(a, b, h)| ((h - plane(a, b)) as f64).powi(2))
-        .sum::<f64>()
-        / bins as f64;
+    let var = ring.iter().map(|&(a, b, h)| ((h - plane(a, b)) as f64).powi(2)).sum::<f64>() / bins as f64;
     // Surface inside the cup above the ring's plane by more than `max_poke` breaks the seal.
     for frac in [0.0f32, 1.0 / 3.0, 2.0 / 3.0] {
         let steps = if frac == 0.0 { 1 } else { 12 };
@@ -144,12 +132,7 @@ pub fn seal_score(
 
 /// suctionnetAPI wrench score: 1 − min(|τ_gravity| / τ_max, 1) for a cup at `point` holding
 /// an object of `mass` whose centre of mass is `com` (world frame, z up).
-pub fn wrench_score(
-    point: &Point3<f32>,
-    com: &Point3<f32>,
-    mass: f32,
-    cup: &SuctionCupModel,
-) -> f32 {
+pub fn wrench_score(point: &Point3<f32>, com: &Point3<f32>, mass: f32, cup: &SuctionCupModel) -> f32 {
     let force = Vector3::new(0.0, 0.0, -mass * cup.gravity);
     let torque = (com - point).cross(&force).norm();
     1.0 - (torque / cup.max_torque()).min(1.0)
@@ -166,10 +149,7 @@ pub fn cup_collides(
     let n = normal.normalize();
     // Lowest point of the cylinder: an end centre minus the rim's vertical reach.
     let rim_drop = cup.body_radius * (1.0 - n.z * n.z).max(0.0).sqrt();
-    let low = (point + n * cup.body_start)
-        .z
-        .min((point + n * cup.body_end).z)
-        - rim_drop;
+    let low = (point + n * cup.body_start).z.min((point + n * cup.body_end).z) - rim_drop;
     if low < -cup.table_tolerance {
         return true;
     }
@@ -194,11 +174,7 @@ pub struct VacuumOutcome {
 
 impl VacuumOutcome {
     pub fn quality(&self) -> f32 {
-        if self.collision || self.instance.is_none() {
-            0.0
-        } else {
-            self.seal * self.wrench
-        }
+        if self.collision || self.instance.is_none() { 0.0 } else { self.seal * self.wrench }
     }
     /// Success in the evaluator's sense at threshold `t`.
     pub fn success_at(&self, t: f32) -> bool {
@@ -207,60 +183,23 @@ impl VacuumOutcome {
 }
 
 /// Executes a suction grasp (world frame) in `scene`.
-pub fn execute_vacuum(
-    scene: &Scene,
-    points: &ScenePoints,
-    grasp: &VacuumGrasp,
-    cup: &SuctionCupModel,
-) -> VacuumOutcome {
-    let Some(k) = nearest_object(
-        &points.points,
-        &points.owners,
-        &grasp.point,
-        cup.assign_distance,
-    ) else {
-        return VacuumOutcome {
-            instance: None,
-            seal: 0.0,
-            wrench: 0.0,
-            collision: false,
-            success: false,
-        };
+pub fn execute_vacuum(scene: &Scene, points: &ScenePoints, grasp: &VacuumGrasp, cup: &SuctionCupModel) -> VacuumOutcome {
+    let Some(k) = nearest_object(&points.points, &points.owners, &grasp.point, cup.assign_distance) else {
+        return VacuumOutcome { instance: None, seal: 0.0, wrench: 0.0, collision: false, success: false };
     };
     let obj = &scene.objects[k];
     let caster = SceneRaycaster::new(scene);
     let cast = |o: &Point3<f32>, d: &Vector3<f32>, t: f32| caster.cast_object(k, o, d, t);
-    let seal = seal_score(
-        &cast,
-        &grasp.point,
-        &grasp.normal,
-        obj.model.material.porosity,
-        cup,
-    );
-    let wrench = wrench_score(
-        &grasp.point,
-        &(obj.pose * obj.model.center_of_mass),
-        obj.model.mass,
-        cup,
-    );
+    let seal = seal_score(&cast, &grasp.point, &grasp.normal, obj.model.material.porosity, cup);
+    let wrench = wrench_score(&grasp.point, &(obj.pose * obj.model.center_of_mass), obj.model.mass, cup);
     let reach2 = (cup.body_end + cup.body_radius).powi(2);
     let collision = cup_collides(
-        points
-            .points
-            .iter()
-            .filter(|q| (*q - grasp.point).norm_squared() < reach2)
-            .copied(),
+        points.points.iter().filter(|q| (*q - grasp.point).norm_squared() < reach2).copied(),
         &grasp.point,
         &grasp.normal,
         cup,
     );
-    let mut out = VacuumOutcome {
-        instance: Some(obj.instance),
-        seal,
-        wrench,
-        collision,
-        success: false,
-    };
+    let mut out = VacuumOutcome { instance: Some(obj.instance), seal, wrench, collision, success: false };
     out.success = out.quality() >= cup.success_threshold;
     out
 }
@@ -279,29 +218,11 @@ mod tests {
     fn box_face_seals_perfectly_and_porous_box_not_at_all() {
         let cast = caster(Mesh::cuboid(Vector3::new(0.05, 0.04, 0.03)));
         let cup = SuctionCupModel::default();
-        let s = seal_score(
-            &cast,
-            &Point3::new(0.0, 0.0, 0.03),
-            &Vector3::z(),
-            0.0,
-            &cup,
-        );
+        let s = seal_score(&cast, &Point3::new(0.0, 0.0, 0.03), &Vector3::z(), 0.0, &cup);
         assert!((s - 1.0).abs() < 1e-5, "{s}");
-        let porous = seal_score(
-            &cast,
-            &Point3::new(0.0, 0.0, 0.03),
-            &Vector3::z(),
-            1.0,
-            &cup,
-        );
+        let porous = seal_score(&cast, &Point3::new(0.0, 0.0, 0.03), &Vector3::z(), 1.0, &cup);
         assert_eq!(porous, 0.0);
-        let half = seal_score(
-            &cast,
-            &Point3::new(0.0, 0.0, 0.03),
-            &Vector3::z(),
-            0.85,
-            &cup,
-        );
+        let half = seal_score(&cast, &Point3::new(0.0, 0.0, 0.03), &Vector3::z(), 0.85, &cup);
         assert!((half - 0.15).abs() < 1e-4);
     }
 
@@ -310,39 +231,15 @@ mod tests {
         let cast = caster(Mesh::cuboid(Vector3::new(0.05, 0.04, 0.03)));
         let cup = SuctionCupModel::default();
         // Cup centred 4 mm from the +x edge of the top face: part of the ring hangs off.
-        assert_eq!(
-            seal_score(
-                &cast,
-                &Point3::new(0.046, 0.0, 0.03),
-                &Vector3::z(),
-                0.0,
-                &cup
-            ),
-            0.0
-        );
+        assert_eq!(seal_score(&cast, &Point3::new(0.046, 0.0, 0.03), &Vector3::z(), 0.0, &cup), 0.0);
     }
 
     #[test]
     fn cylinder_side_matches_analytic_ring_variance() {
         let (big_r, h, seg) = (0.03f32, 0.12, 720);
-        let cast = caster(Mesh::revolve(
-            &[
-                (0.0, -h / 2.0),
-                (big_r, -h / 2.0),
-                (big_r, h / 2.0),
-                (0.0, h / 2.0),
-            ],
-            seg,
-            false,
-        ));
+        let cast = caster(Mesh::revolve(&[(0.0, -h / 2.0), (big_r, -h / 2.0), (big_r, h / 2.0), (0.0, h / 2.0)], seg, false));
         let cup = SuctionCupModel::default();
-        let s = seal_score(
-            &cast,
-            &Point3::new(big_r, 0.0, 0.0),
-            &Vector3::x(),
-            0.0,
-            &cup,
-        );
+        let s = seal_score(&cast, &Point3::new(big_r, 0.0, 0.0), &Vector3::x(), 0.0, &cup);
         // Ring point at angle t with tangential offset r·sin(t)·(±) lies at height
         // sqrt(R² − r² sin² t) − R; the plane fit removes its mean (the sin² term is
         // orthogonal to the plane's cos t, sin t terms on a uniform ring).
@@ -380,23 +277,10 @@ mod tests {
         let expect = 1.0 - 0.1 * 9.81 * 0.05 / (15.6 * 0.01 * PI);
         assert!((w - expect).abs() < 1e-5);
         // Directly above the contact the centre of mass makes no torque.
-        assert_eq!(
-            wrench_score(&Point3::origin(), &Point3::new(0.0, 0.0, -0.05), 1.0, &cup),
-            1.0
-        );
+        assert_eq!(wrench_score(&Point3::origin(), &Point3::new(0.0, 0.0, -0.05), 1.0, &cup), 1.0);
         let p = Point3::new(0.0, 0.0, 0.05);
-        assert!(cup_collides(
-            [Point3::new(0.0, 0.005, 0.1)],
-            &p,
-            &Vector3::z(),
-            &cup
-        ));
-        assert!(!cup_collides(
-            [Point3::new(0.0, 0.02, 0.1)],
-            &p,
-            &Vector3::z(),
-            &cup
-        ));
+        assert!(cup_collides([Point3::new(0.0, 0.005, 0.1)], &p, &Vector3::z(), &cup));
+        assert!(!cup_collides([Point3::new(0.0, 0.02, 0.1)], &p, &Vector3::z(), &cup));
         // Pointing down into the table.
         assert!(cup_collides([], &p, &-Vector3::z(), &cup));
     }
