@@ -27,8 +27,10 @@ RUN --mount=type=cache,target=/usr/local/cargo/registry,sharing=locked \
 # package manager; `nonroot` is uid 65532.
 FROM gcr.io/distroless/cc-debian12:nonroot AS runtime
 COPY --from=build /out/bin/multigrasp /usr/local/bin/multigrasp
-# The default planner (analytic) is compiled in; trained checkpoints from models/, if the
-# repository has any, come along for `planner.kind = "multigraspnet"`.
+# The default planner is the learned one (`planner.kind = "multigraspnet"`), serving the
+# default model embedded in the binary (models/multigraspnet-default.safetensors). The
+# checkpoints of models/ come along for `planner.multigraspnet.weights`; the analytic
+# planner (`kind = "analytic"`) is compiled in too.
 COPY --from=build /out/models /opt/multigrasp/models
 COPY deploy/config/multigrasp.toml /etc/multigrasp/multigrasp.toml
 ENV MULTIGRASP_CONFIG=/etc/multigrasp/multigrasp.toml \

@@ -33,4 +33,6 @@ data:
     queue_capacity = 64
 
     [planner]
-    kind = "analytic"
+    # The learned planner with the embedded default model (the server's default);
+    # "analytic" for the geometric planner without learning.
+    kind = "multigraspnet"

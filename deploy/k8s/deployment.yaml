@@ -1,9 +1,12 @@
-# The planner replicas. Sizing (BENCHMARKS.md, 2-core VM, analytic planner): one frame
-# takes ≈ 45 ms and already uses both cores (4 closed-loop clients reach ≈ 1.4× the
-# throughput of one, then flat), so a replica is given 2 CPUs and scaled out, not up.
-# Memory: `multigrasp plan` peaks at 9.1 MiB RSS on a 20 000-point frame and 49.7 MiB on a
-# 921 600-point (1280×720) one (BENCHMARKS.md, "Memory of one frame"); the queue holds at most
-# 64 frames of at most 16 MiB, so 512 MiB covers ordinary traffic and 2 GiB the worst case.
+# The planner replicas, serving the learned planner (configmap.yaml). CPU (BENCHMARKS.md's
+# serving table, analytic planner, 2-core VM): one frame already uses both cores (4
+# closed-loop clients reach ≈ 1.4× the throughput of one, then flat), and a learned frame is
+# heavier, so a replica is given 2 CPUs and scaled out, not up. Memory: BENCHMARKS.md
+# ("Memory of one frame") measures only the analytic planner (peak RSS 9.1 MiB on a
+# 20 000-point frame, 49.7 MiB on a 921 600-point one); the learned planner's resident
+# memory (its weights, activations and batches of up to 4 frames) is not measured, so the
+# request (1 GiB) and limit (2 GiB) are an estimate pending that measurement. The queue
+# holds at most 64 frames of at most 16 MiB.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -70,7 +73,7 @@ spec:
           resources:
             requests:
               cpu: "2"
-              memory: 512Mi
+              memory: 1Gi
             limits:
               memory: 2Gi
           # Native gRPC probes (Kubernetes ≥ 1.27) on the plaintext health port. The
