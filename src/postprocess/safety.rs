@@ -120,10 +120,9 @@ impl<'a> SafetyCheck<'a> {
         let start = Instant::now();
         let image = config.enabled.then(|| match frame.camera {
             Some(camera) => Some(RangeImage::from_points(&frame.points, camera)),
-            None => RangeImage::fitted(
-                &frame.points,
-                &FittedGrid { pitch_factor: config.fitted_grid_pitch_factor, ..FittedGrid::default() },
-            ),
+            None => {
+                RangeImage::fitted(&frame.points, &FittedGrid { pitch_factor: config.fitted_grid_pitch_factor, ..FittedGrid::default() })
+            }
         });
         let objects = (!supports.is_empty()).then(|| {
             let pts: Vec<Point> = points.iter().filter(|p| !supports.holds_point(p)).copied().collect();
@@ -177,19 +176,29 @@ impl<'a> SafetyCheck<'a> {
     }
 
     /// The fingers, the palm and the approach corridor against supports and unseen space.
+    /// A box reaches below a plane at a corner, and lies behind a surface at a point of a face
+    /// its camera rays leave through: corners for the supports, exit faces for the z-buffer.
     fn judge_parallel_parts(&self, g: &ParallelGrasp) -> Option<Rejection> {
         let jaw = &self.gripper.jaw;
         let r = g.rotation();
-        let spacing = self.config.sample_spacing_m;
-        let mut local = Vec::with_capacity(2048);
-        for part in jaw.fingers(g.width, g.depth) {
-            part.sample(spacing, &mut local);
+        let [left, right] = jaw.fingers(g.width, g.depth);
+        // The palm and the corridor it sweeps coming in: one box.
+        let mut back = jaw.palm(g.width, g.depth);
+        back.lo.x -= self.config.approach_standoff_m;
+        let parts = [left, right, back];
+        let t = g.center.coords;
+        if !(finite(&t) && r.matrix().iter().all(|v| v.is_finite()) && g.width.is_finite() && g.depth.is_finite()) {
+            return Some(Rejection::BehindSurface);
         }
-        jaw.palm(g.width, g.depth).sample(spacing, &mut local);
-        if self.config.approach_standoff_m > 0.0 {
-            jaw.approach_corridor(g.width, g.depth, self.config.approach_standoff_m).sample(spacing, &mut local);
+        if !self.supports.is_empty()
+            && parts.iter().any(|b| b.placed_corners(&t, &r).iter().any(|c| self.supports.blocks_gripper(&[c.x, c.y, c.z])))
+        {
+            return Some(Rejection::BelowSupport);
         }
-        self.judge_body(local.iter().map(|l| g.center.coords + r * l))
+        let image = self.image.as_ref()?;
+        let tolerance = self.config.tolerance_m;
+        let behind = |w: &Vector3<f32>| image.depth_behind(&[w.x, w.y, w.z]).is_some_and(|d| d > tolerance);
+        parts.iter().any(|b| b.any_exit_face_point(&t, &r, self.config.sample_spacing_m, behind)).then_some(Rejection::BehindSurface)
     }
 
     pub fn judge_vacuum(&self, g: &VacuumGrasp) -> Option<Rejection> {
@@ -201,7 +210,8 @@ impl<'a> SafetyCheck<'a> {
         if !n.iter().all(|v| v.is_finite()) {
             return Some(Rejection::BehindSurface);
         }
-        let r = Rotation3::rotation_between(&Vector3::z(), &n).unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI));
+        let r = Rotation3::rotation_between(&Vector3::z(), &n)
+            .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI));
         let mut local = Vec::with_capacity(512);
         self.gripper.cup.sample(self.config.lip_clearance_m, self.config.approach_standoff_m, self.config.sample_spacing_m, &mut local);
         self.judge_body(local.iter().map(|l| g.contact.coords + r * l))
@@ -212,7 +222,7 @@ impl<'a> SafetyCheck<'a> {
     fn judge_body(&self, points: impl Iterator<Item = Vector3<f32>>) -> Option<Rejection> {
         for w in points {
             let p = [w.x, w.y, w.z];
-            if !p.iter().all(|v| v.is_finite()) {
+            if !finite(&w) {
                 return Some(Rejection::BehindSurface);
             }
             if self.supports.blocks_gripper(&p) {
@@ -247,6 +257,10 @@ impl<'a> SafetyCheck<'a> {
         });
         visited.is_ok() && found
     }
+}
+
+fn finite(v: &Vector3<f32>) -> bool {
+    v.iter().all(|c| c.is_finite())
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@
 //! fingertips at `depth`, y across the jaws, z along the finger height. Cup frame: the
 //! contact at 0, the cup and its stem along the surface normal (towards the camera).
 
-use nalgebra::Vector3;
+use nalgebra::{Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::grasp::{PARALLEL_GRASP_HEIGHT, PARALLEL_MAX_WIDTH};
@@ -125,6 +125,63 @@ impl BodyBox {
     }
 }
 
+impl BodyBox {
+    /// The eight corners of the box placed at `origin + rotation * local`.
+    pub fn placed_corners(&self, origin: &Vector3<f32>, rotation: &Rotation3<f32>) -> [Vector3<f32>; 8] {
+        std::array::from_fn(|i| {
+            let local = Vector3::new(
+                if i & 1 == 0 { self.lo.x } else { self.hi.x },
+                if i & 2 == 0 { self.lo.y } else { self.hi.y },
+                if i & 4 == 0 { self.lo.z } else { self.hi.z },
+            );
+            origin + rotation * local
+        })
+    }
+
+    /// Grid points, at most `spacing` apart, on the faces of the box placed at
+    /// `origin + rotation * local` through which rays from the camera (at the zero of the
+    /// placed frame) leave it, until `stop` returns `true`; whether it did. A box point behind
+    /// an observed surface has its ray's exit point behind it too, so these faces carry the
+    /// free-space test with about half the samples of all faces (all six with the camera inside).
+    pub fn any_exit_face_point(
+        &self,
+        origin: &Vector3<f32>,
+        rotation: &Rotation3<f32>,
+        spacing: f32,
+        mut stop: impl FnMut(&Vector3<f32>) -> bool,
+    ) -> bool {
+        let size = self.hi - self.lo;
+        let steps = |a: usize| ((size[a] / spacing).ceil() as usize).max(1);
+        for a in 0..3 {
+            let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+            let axis = |k: usize| rotation * Vector3::ith(k, 1.0);
+            let (nb, nc) = (steps(b), steps(c));
+            let (db, dc) = (axis(b) * (size[b] / nb as f32), axis(c) * (size[c] / nc as f32));
+            for high in [false, true] {
+                let mut corner = self.lo;
+                if high {
+                    corner[a] = self.hi[a];
+                }
+                let start = origin + rotation * corner;
+                let outward = if high { axis(a) } else { -axis(a) };
+                // A ray from the camera leaves through this face when the face looks away from it.
+                if outward.dot(&start) <= 0.0 {
+                    continue;
+                }
+                for i in 0..=nb {
+                    let row = start + db * i as f32;
+                    for j in 0..=nc {
+                        if stop(&(row + dc * j as f32)) {
+                            return true;
+                        }
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
 impl JawGeometry {
     /// The two fingers of a grasp of opening `width` and depth `depth`, jaw frame.
     pub fn fingers(&self, width: f32, depth: f32) -> [BodyBox; 2] {
@@ -148,10 +205,7 @@ impl JawGeometry {
     /// The space between the open fingers, where the object must be.
     pub fn closing_region(&self, width: f32, depth: f32) -> BodyBox {
         let half_h = 0.5 * self.finger_height_m;
-        BodyBox {
-            lo: Vector3::new(depth - self.finger_length_m, -0.5 * width, -half_h),
-            hi: Vector3::new(depth, 0.5 * width, half_h),
-        }
+        BodyBox { lo: Vector3::new(depth - self.finger_length_m, -0.5 * width, -half_h), hi: Vector3::new(depth, 0.5 * width, half_h) }
     }
 
     /// The corridor the palm and fingers sweep while the arm comes in from `standoff` back
@@ -195,6 +249,66 @@ mod tests {
         assert_eq!(pts.len(), 13 * 3 * 5 - 11 * 3);
         assert!(pts.contains(&b.lo) && pts.iter().any(|p| (p - b.hi).norm() < 1e-7));
         assert!(pts.iter().all(|p| (0..3).all(|a| p[a] >= b.lo[a] - 1e-7 && p[a] <= b.hi[a] + 1e-7)));
+    }
+
+    #[test]
+    fn exit_faces_hold_the_farthest_point_of_every_ray_through_the_box() {
+        // Brute force: for rays through the placed box, the farthest box point along each ray
+        // (found by marching) lies within one sample spacing of an exit-face sample.
+        let b = BodyBox { lo: Vector3::new(-0.03, -0.02, -0.01), hi: Vector3::new(0.03, 0.05, 0.01) };
+        let spacing = 0.004;
+        for (t, r) in [
+            (Vector3::new(0.02, -0.01, 0.6), Rotation3::from_euler_angles(0.3, -0.5, 1.1)),
+            (Vector3::new(-0.2, 0.1, 0.4), Rotation3::from_euler_angles(-1.2, 0.2, 0.4)),
+            (Vector3::new(0.0, 0.0, 0.0), Rotation3::identity()),
+        ] {
+            let mut exits = Vec::new();
+            b.any_exit_face_point(&t, &r, spacing, |p| {
+                exits.push(*p);
+                false
+            });
+            let mut all = Vec::new();
+            b.sample(spacing, &mut all);
+            if t.norm() == 0.0 {
+                // The camera inside the box: every face is an exit face.
+                assert!(exits.len() >= all.len());
+            } else {
+                assert!(exits.len() < all.len() * 3 / 4, "{} of {}", exits.len(), all.len());
+            }
+            let rt = r.inverse();
+            let inside = |w: &Vector3<f32>| {
+                let l = rt * (w - t);
+                (0..3).all(|a| l[a] >= b.lo[a] - 1e-6 && l[a] <= b.hi[a] + 1e-6)
+            };
+            for local in &all {
+                let w = t + r * local;
+                let d = w.normalize();
+                let mut s = w.norm();
+                while inside(&(d * (s + 1e-4))) {
+                    s += 1e-4;
+                }
+                let far = d * s;
+                let nearest = exits.iter().map(|e| (e - far).norm()).fold(f32::INFINITY, f32::min);
+                assert!(nearest <= spacing * 0.75 + 1e-4, "ray exit {far:?} is {nearest} from the samples");
+            }
+        }
+    }
+
+    #[test]
+    fn placed_corners_bound_the_box() {
+        let b = BodyBox { lo: Vector3::new(-0.01, -0.02, -0.03), hi: Vector3::new(0.01, 0.02, 0.03) };
+        let (t, r) = (Vector3::new(0.1, 0.2, 0.3), Rotation3::from_euler_angles(0.4, 0.5, 0.6));
+        let corners = b.placed_corners(&t, &r);
+        let mut pts = Vec::new();
+        b.sample(0.005, &mut pts);
+        for p in pts {
+            let w = t + r * p;
+            // Every box point is a convex combination of the corners: its height above any
+            // plane is at least the lowest corner's.
+            for n in [Vector3::x(), Vector3::new(0.3, -0.4, 0.866).normalize()] {
+                assert!(w.dot(&n) >= corners.iter().map(|c| c.dot(&n)).fold(f32::INFINITY, f32::min) - 1e-6);
+            }
+        }
     }
 
     #[test]

@@ -15,6 +15,11 @@ use crate::camera::CameraIntrinsics;
 pub struct RangeImage {
     pub camera: CameraIntrinsics,
     depth: Vec<f32>,
+    /// A fitted grid's pitch is finer than the cloud's spacing, so some cells inside a seen
+    /// surface hold no point: such a gap reads as the farthest surface seen in the cells
+    /// around it (the background between two surfaces rather than the nearer one, so
+    /// silhouettes do not grow). A depth image's unobserved pixel is a real dropout.
+    fill_gaps: bool,
 }
 
 /// How a grid is fitted to a cloud without intrinsics.
@@ -44,7 +49,7 @@ impl RangeImage {
     /// camera are left out.
     pub fn from_points(points: &[Point], camera: CameraIntrinsics) -> RangeImage {
         let mut depth = vec![f32::INFINITY; camera.width as usize * camera.height as usize];
-        let mut image = RangeImage { camera, depth: Vec::new() };
+        let mut image = RangeImage { camera, depth: Vec::new(), fill_gaps: false };
         for p in points {
             if let Some(i) = image.pixel(p) {
                 depth[i] = depth[i].min(p[2]);
@@ -89,7 +94,7 @@ impl RangeImage {
             cx: -lo[0] / pitch,
             cy: -lo[1] / pitch,
         };
-        Some(RangeImage::from_points(points, camera))
+        Some(RangeImage { fill_gaps: true, ..RangeImage::from_points(points, camera) })
     }
 
     /// Row-major index of the pixel `p` projects onto (nearest pixel centre).
@@ -109,8 +114,29 @@ impl RangeImage {
     /// How far `p` lies behind the surface seen along its ray, metres (negative in front of
     /// it); `None` where the camera saw nothing on that ray or `p` is outside the view.
     pub fn depth_behind(&self, p: &Point) -> Option<f32> {
-        let d = self.depth[self.pixel(p)?];
+        let i = self.pixel(p)?;
+        let d = match self.depth[i] {
+            d if d.is_finite() || !self.fill_gaps => d,
+            _ => self.gap_depth(i),
+        };
         d.is_finite().then(|| p[2] - d)
+    }
+
+    /// The farthest observed depth among the 8 pixels around `i`; +∞ when none is observed.
+    fn gap_depth(&self, i: usize) -> f32 {
+        let w = self.camera.width as usize;
+        let h = self.camera.height as usize;
+        let (u, v) = (i % w, i / w);
+        let mut far = f32::NEG_INFINITY;
+        for y in v.saturating_sub(1)..(v + 2).min(h) {
+            for x in u.saturating_sub(1)..(u + 2).min(w) {
+                let d = self.depth[y * w + x];
+                if d.is_finite() {
+                    far = far.max(d);
+                }
+            }
+        }
+        if far.is_finite() { far } else { f32::INFINITY }
     }
 
     /// Pixels with an observation.
@@ -206,6 +232,17 @@ mod tests {
             }
         }
         assert!(compared > 3000);
+        // A gap cell inside a surface reads as the surface around it, on the table and on
+        // the block; beside the block it reads as the table behind.
+        let gaps = fitted.depth.iter().filter(|d| d.is_infinite()).count();
+        assert!(gaps > 0, "a grid finer than the cloud has gaps");
+        for (i, d) in fitted.depth.iter().enumerate() {
+            if d.is_finite() {
+                continue;
+            }
+            let around = fitted.gap_depth(i);
+            assert!(around == f32::INFINITY || (around - 0.6).abs() < 1e-3 || (around - 0.7).abs() < 1e-3, "{around}");
+        }
         assert!(RangeImage::fitted(&[[0.0, 0.0, -1.0]], &FittedGrid::default()).is_none());
     }
 }

@@ -79,15 +79,7 @@ fn frame(points: Vec<Point>, camera: Option<CameraIntrinsics>) -> Frame {
 /// A jaw grasp at `center` approaching along `approach`, closing along x when the approach
 /// is vertical (angle 0) or as `angle` turns it.
 fn jaw(center: [f32; 3], approach: Vector3<f32>, angle: f32, width: f32, depth: f32) -> ParallelGrasp {
-    ParallelGrasp {
-        center: Point3::from(center),
-        approach: approach.normalize(),
-        angle,
-        width,
-        depth,
-        score: 1.0,
-        object_id: None,
-    }
+    ParallelGrasp { center: Point3::from(center), approach: approach.normalize(), angle, width, depth, score: 1.0, object_id: None }
 }
 
 fn cup(contact: [f32; 3], normal: Vector3<f32>) -> VacuumGrasp {
@@ -123,11 +115,7 @@ impl Scene {
 /// A 4 cm box on the optical axis (8 cm tall), one off-axis at x = 0.25 m, one beside the
 /// first that a side approach would pass through.
 fn boxes() -> Vec<Block> {
-    vec![
-        block((-0.02, 0.02), (-0.02, 0.02), 0.52),
-        block((0.23, 0.27), (-0.02, 0.02), 0.52),
-        block((-0.10, -0.07), (-0.03, 0.03), 0.50),
-    ]
+    vec![block((-0.02, 0.02), (-0.02, 0.02), 0.52), block((0.23, 0.27), (-0.02, 0.02), 0.52), block((-0.10, -0.07), (-0.03, 0.03), 0.50)]
 }
 
 #[test]
@@ -223,4 +211,52 @@ fn rejections_are_counted_and_a_check_without_supports_or_image_accepts_all() {
     let mut open = SafetyCheck::new(&scene.frame, &scene.frame.points, &none, off, GripperGeometry::default());
     assert!(open.accept_vacuum(&cup([0.1, 0.1, TABLE_Z], -Vector3::z())));
     assert!(open.accept_parallel(&jaw_closing([0.25, 0.0, 0.54], Vector3::z(), Vector3::x(), 0.06, 0.03)));
+}
+
+/// Reference: every face sample of every part (fingers, palm, corridor) against the supports
+/// and the z-buffer, point by point.
+fn judge_all_face_samples(check: &SafetyCheck<'_>, g: &ParallelGrasp) -> Option<Rejection> {
+    let jaw = &check.gripper.jaw;
+    let spacing = check.config.sample_spacing_m;
+    let mut local = Vec::new();
+    for part in jaw.fingers(g.width, g.depth) {
+        part.sample(spacing, &mut local);
+    }
+    jaw.palm(g.width, g.depth).sample(spacing, &mut local);
+    jaw.approach_corridor(g.width, g.depth, check.config.approach_standoff_m).sample(spacing, &mut local);
+    let r = g.rotation();
+    let support = local.iter().map(|l| g.center.coords + r * l).any(|w| check.supports.blocks_gripper(&[w.x, w.y, w.z]));
+    if support {
+        return Some(Rejection::BelowSupport);
+    }
+    check.judge_body(local.iter().map(|l| g.center.coords + r * l))
+}
+
+#[test]
+fn corners_and_exit_faces_agree_with_every_face_sample() {
+    use rand::{Rng, SeedableRng};
+    let scene = Scene::new(&boxes(), Some(camera()));
+    let check = scene.check();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let (mut compared, mut rejected, mut missed) = (0, 0, 0);
+    for _ in 0..600 {
+        let center = [rng.random_range(-0.15..0.3), rng.random_range(-0.1..0.1), rng.random_range(0.45..0.62)];
+        let approach = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-0.2..1.0));
+        let g = jaw(center, approach, rng.random_range(0.0..3.1), rng.random_range(0.01..0.08), rng.random_range(0.01..0.04));
+        let fast = check.judge_parallel_parts(&g);
+        let full = judge_all_face_samples(&check, &g);
+        // The support verdict is exact (a box is lowest at a corner); the exit faces' samples
+        // are a subset of all faces', so a rejection by them is one by all samples.
+        assert_eq!(fast == Some(Rejection::BelowSupport), full == Some(Rejection::BelowSupport), "{g:?}");
+        if fast.is_some() {
+            assert!(full.is_some(), "{g:?}");
+        }
+        missed += usize::from(fast.is_none() && full.is_some());
+        rejected += usize::from(full.is_some());
+        compared += 1;
+    }
+    // A front-face sample behind a surface that no exit-face sample sees is a sampling
+    // artefact at a silhouette: rare.
+    assert!(rejected > 100 && compared - rejected > 100, "{rejected} of {compared} rejected");
+    assert!(missed * 50 <= rejected, "{missed} of {rejected} rejections missed");
 }
