@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use tracing_subscriber::EnvFilter;
 
+use multigrasp_geometry::gripper::GripperGeometry;
 use multigrasp_geometry::io::read_point_cloud;
 
 use crate::config::{Config, PlannerKind};
@@ -284,6 +285,17 @@ pub struct PlanArgs {
     /// Write vacuum grasps as a suctionnetAPI (N, 7) float32 .npy.
     #[arg(long)]
     pub suction_npy: Option<PathBuf>,
+    /// Draw the plan as a PNG: the cloud from the camera, the grasps as grippers and cups
+    /// coloured by score (red low, green high), object points by the switching mask (blue:
+    /// parallel jaw, orange: cup; slate: support).
+    #[arg(long)]
+    pub render: Option<PathBuf>,
+    /// Width of the --render picture, pixels.
+    #[arg(long, default_value_t = 960)]
+    pub render_width: u32,
+    /// Write the cloud and the grippers' bodies as a coloured PLY mesh (MeshLab, Open3D).
+    #[arg(long)]
+    pub export_ply: Option<PathBuf>,
 }
 
 /// Colour codes only for a person at a terminal: a file, a pipe or a log collector gets
@@ -462,6 +474,8 @@ struct PlannedFile {
     planner: PlannerInfo,
     frame: Frame,
     outcome: PlanOutcome,
+    /// The served planner's gripper dimensions, for the pictures.
+    gripper: GripperGeometry,
 }
 
 /// Plans `args.input` with the planner `serve` would serve (`--planner` overrides
@@ -493,7 +507,8 @@ fn plan_file(mut config: Config, args: &PlanArgs) -> Result<PlannedFile> {
             switching: args.switching.map(SwitchingPolicy::from),
             min_score: 0.0,
             collision_check: !args.no_collision_check,
-            return_maps: false,
+            // The pictures colour the planner's points by the switching mask.
+            return_maps: args.render.is_some() || args.export_ply.is_some(),
             approach_limit: None,
         },
     };
@@ -507,11 +522,11 @@ fn plan_file(mut config: Config, args: &PlanArgs) -> Result<PlannedFile> {
         .pop()
         .ok_or_else(|| PlanCommandError::NoResult(info.name.clone()))?
         .with_context(|| format!("planning {}", frame.frame_id))?;
-    Ok(PlannedFile { planner: info, frame, outcome })
+    Ok(PlannedFile { planner: info, frame, outcome, gripper: config.gripper_geometry() })
 }
 
 fn plan(config: Config, args: PlanArgs) -> Result<()> {
-    let PlannedFile { planner, frame, outcome } = plan_file(config, &args)?;
+    let PlannedFile { planner, frame, outcome, gripper } = plan_file(config, &args)?;
     println!(
         "{}: {} points, planner {}, {:.1} ms",
         frame.frame_id,
@@ -546,6 +561,28 @@ fn plan(config: Config, args: PlanArgs) -> Result<()> {
     if let Some(path) = &args.suction_npy {
         export::write(path, &export::suction_array(&outcome.vacuum)).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} vacuum grasps to {}", outcome.vacuum.len(), path.display());
+    }
+    if args.render.is_some() || args.export_ply.is_some() {
+        write_pictures(&frame, &outcome, gripper, &args)?;
+    }
+    Ok(())
+}
+
+/// `--render` and `--export-ply`.
+fn write_pictures(frame: &Frame, outcome: &PlanOutcome, gripper: GripperGeometry, args: &PlanArgs) -> Result<()> {
+    use multigrasp_geometry::render::{PlanScene, picture_camera, plan_ply, render};
+    let classified = outcome.maps.as_ref().map(crate::plan::GraspMaps::classified_points).unwrap_or_default();
+    let scene = PlanScene { cloud: &frame.points, classified: &classified, parallel: &outcome.parallel, vacuum: &outcome.vacuum, gripper };
+    if let Some(path) = &args.render {
+        let camera = picture_camera(&frame.points, frame.camera, args.render_width)
+            .with_context(|| format!("{}: no point in front of the camera to draw", frame.frame_id))?;
+        let png = render(&scene, camera).to_png()?;
+        std::fs::write(path, png).with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote a {}x{} picture of the plan to {}", camera.width, camera.height, path.display());
+    }
+    if let Some(path) = &args.export_ply {
+        std::fs::write(path, plan_ply(&scene)).with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote the cloud and {} grippers to {}", outcome.parallel.len() + outcome.vacuum.len(), path.display());
     }
     Ok(())
 }

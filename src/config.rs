@@ -214,6 +214,14 @@ pub enum ConfigError {
 }
 
 impl Config {
+    /// The gripper dimensions of the planner `planner.kind` names.
+    pub fn gripper_geometry(&self) -> multigrasp_geometry::gripper::GripperGeometry {
+        match self.planner.kind {
+            PlannerKind::Analytic => self.planner.analytic.postprocess.gripper,
+            PlannerKind::Multigraspnet => self.planner.multigraspnet.postprocess.gripper,
+        }
+    }
+
     /// Defaults, then `file` if given, then `MULTIGRASP_*` environment variables.
     pub fn load(file: Option<&Path>) -> Result<Config, ConfigError> {
         let mut fig = Figment::from(Serialized::defaults(Config::default()));

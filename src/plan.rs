@@ -4,6 +4,7 @@ use std::time::{Duration, Instant};
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
+use multigrasp_geometry::render::PointClass;
 use tokio::sync::mpsc::UnboundedSender;
 
 use crate::frame::SwitchingPolicy;
@@ -22,6 +23,25 @@ pub struct GraspMaps {
     pub instance: Vec<Option<u32>>,
     /// The support each point belongs to (index into `SafetyReport::supports`), if any.
     pub support: Vec<Option<u8>>,
+}
+
+impl GraspMaps {
+    /// Each point with what a picture draws it as: a support, an object by the gripper the
+    /// switching mask gives it, or neither.
+    pub fn classified_points(&self) -> Vec<(Point, PointClass)> {
+        self.points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let class = match (self.support.get(i).copied().flatten(), self.gripper.get(i).copied().flatten()) {
+                    (Some(_), _) => PointClass::Support,
+                    (None, Some(g)) => PointClass::Object(g),
+                    (None, None) => PointClass::Other,
+                };
+                (*p, class)
+            })
+            .collect()
+    }
 }
 
 /// The gripper chosen for one object instance.

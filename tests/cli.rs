@@ -1,5 +1,5 @@
-//! The binary's logs as a log collector sees them: stdout piped, so no colour codes, and
-//! with `--log-format json` one JSON object per line.
+//! The binary as a user runs it: its logs as a log collector sees them (stdout piped, so no
+//! colour codes; with `--log-format json` one JSON object per line), and `plan`'s pictures.
 
 use std::net::TcpListener;
 
@@ -40,4 +40,54 @@ fn json_logs_are_one_object_per_line() {
     // The event's fields sit at the top level, where collectors index them.
     assert!(metrics["addr"].as_str().is_some_and(|a| a.starts_with("127.0.0.1:")), "{metrics}");
     assert!(metrics["timestamp"].is_string(), "{metrics}");
+}
+
+fn multigrasp(args: &[&str]) -> String {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_multigrasp"))
+        .args(args)
+        .env_remove("MULTIGRASP_CONFIG")
+        .output()
+        .expect("run multigrasp");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(out.status.success(), "multigrasp {args:?}: {stdout}{}", String::from_utf8_lossy(&out.stderr));
+    stdout
+}
+
+#[test]
+fn plan_draws_a_picture_and_a_mesh_of_its_grasps() {
+    let dir = std::env::temp_dir().join(format!("mg-plan-render-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let cloud = dir.join("scene.ply");
+    let (png, ply) = (dir.join("plan.png"), dir.join("plan.ply"));
+    let s = |p: &std::path::Path| p.to_str().expect("utf-8 path").to_owned();
+    multigrasp(&["synthetic-cloud", "--output", &s(&cloud), "--points", "20000"]);
+    let out = multigrasp(&[
+        "plan",
+        "--planner",
+        "analytic",
+        "--input",
+        &s(&cloud),
+        "--render",
+        &s(&png),
+        "--render-width",
+        "400",
+        "--export-ply",
+        &s(&ply),
+    ]);
+    assert!(out.contains("picture of the plan"), "{out}");
+    // PNG: the IHDR chunk's width and height, big-endian, at bytes 16..24.
+    let bytes = std::fs::read(&png).expect("the picture");
+    assert_eq!(&bytes[1..4], b"PNG");
+    let width = u32::from_be_bytes(bytes[16..20].try_into().expect("4 bytes"));
+    let height = u32::from_be_bytes(bytes[20..24].try_into().expect("4 bytes"));
+    assert_eq!(width, 400);
+    assert!(height > 50 && height < 1600, "{height}");
+    // The mesh: the cloud's points and at least one gripper body (faces).
+    let text = std::fs::read_to_string(&ply).expect("the mesh");
+    let header = |key: &str| -> usize {
+        text.lines().find_map(|l| l.strip_prefix(key)).and_then(|n| n.trim().parse().ok()).unwrap_or_else(|| panic!("no {key}"))
+    };
+    assert!(header("element vertex ") >= 20_000);
+    assert!(header("element face ") >= 12, "no gripper in the mesh");
+    std::fs::remove_dir_all(&dir).ok();
 }

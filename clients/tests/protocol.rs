@@ -175,6 +175,24 @@ async fn three_consecutive_failures_stop_the_trial() {
 }
 
 #[tokio::test]
+async fn a_picture_is_written_for_every_plan() {
+    let dir = std::env::temp_dir().join(format!("mg-cell-pictures-{}", std::process::id()));
+    let mut arm = ScriptedArm::new(&[true, true]);
+    let mut planner = CountingPlanner { frames_with_picks: 2, calls: 0 };
+    let cfg = RunnerConfig { avoid_failed: None, pictures: Some(dir.clone()), ..RunnerConfig::default() };
+    let log =
+        clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {})
+            .await
+            .unwrap();
+    for capture in 1..=log.captures {
+        let png = std::fs::read(dir.join(format!("capture-{capture:03}.png"))).unwrap_or_else(|e| panic!("capture {capture}: {e}"));
+        assert_eq!(&png[1..4], b"PNG");
+    }
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), log.captures as usize);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[tokio::test]
 async fn nothing_to_pick_ends_the_trial() {
     let log = trial(&[true, true], 2).await;
     assert_eq!(log.stop, Some(StopReason::NothingToPick));

@@ -68,6 +68,10 @@ pub struct CellArgs {
     /// failed (`RunnerConfig::switch_after_failures`).
     #[arg(long, default_value_t = 1)]
     pub switch_after_failures: u32,
+    /// Write a picture of every plan (the cloud, the grasps coloured by score, the switching
+    /// mask) into DIR/<policy>-<ordering>-<set>-<seed>/capture-NNN.png.
+    #[arg(long, value_name = "DIR")]
+    pub render: Option<PathBuf>,
     /// Grasps asked of the planner per object and gripper (`RunnerConfig::
     /// max_grasps_per_object`; 0: no cap).
     #[arg(long, default_value_t = 0)]
@@ -95,6 +99,7 @@ impl CellArgs {
                 defer_leaking_parts: self.defer_leaking_parts.then_some(RunnerConfig::DEFER_RADIUS_M),
                 switch_after_failures: self.switch_after_failures,
                 max_grasps_per_object: self.max_grasps_per_object,
+                pictures: self.render.clone(),
                 ..RunnerConfig::default()
             },
             progress: !self.quiet,

@@ -215,7 +215,15 @@ pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConf
                     let seed = cfg.seed + k as u64;
                     bar.set_message(format!("{} / {} / {} scene {k}", policy.name(), ordering.name(), set.name));
                     let scene = make_scene(&library, set, seed)?;
-                    let (c, log, failures) = run_scene(planner, scene, cfg, policy, ordering, seed).await?;
+                    // Each trial's pictures in a directory of their own.
+                    let trial = cfg.runner.pictures.as_ref().map(|dir| ExperimentConfig {
+                        runner: RunnerConfig {
+                            pictures: Some(dir.join(format!("{}-{}-{}-{seed}", policy.name(), ordering.name(), set.name))),
+                            ..cfg.runner.clone()
+                        },
+                        ..cfg.clone()
+                    });
+                    let (c, log, failures) = run_scene(planner, scene, trial.as_ref().unwrap_or(cfg), policy, ordering, seed).await?;
                     row.scenes.push(SceneResult {
                         set: set.name.clone(),
                         seed,

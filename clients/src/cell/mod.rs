@@ -5,6 +5,7 @@ pub mod cli;
 pub mod experiment;
 pub mod layout;
 pub mod metrics;
+pub mod picture;
 pub mod policy;
 pub mod runner;
 
@@ -27,6 +28,8 @@ pub enum CellError {
     Layout(String),
     #[error("simulated world: {0}")]
     Sim(#[from] multigrasp_sim::SimError),
+    #[error("picture {path}: {reason}")]
+    Picture { path: String, reason: String },
 }
 
 /// Where the cell gets its plans: the planner service (or a fake in tests).

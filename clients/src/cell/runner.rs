@@ -4,6 +4,7 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
+use multigrasp_geometry::gripper::GripperGeometry;
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -78,6 +79,10 @@ pub struct RunnerConfig {
     /// failed, then follows the planner's top pick (1: after any miss).
     #[serde(default = "one")]
     pub switch_after_failures: u32,
+    /// Write a picture of every plan into this directory (`capture-NNN.png`, `picture.rs`);
+    /// the plans then carry their maps for the switching mask.
+    #[serde(default)]
+    pub pictures: Option<std::path::PathBuf>,
 }
 
 fn one() -> u32 {
@@ -120,6 +125,7 @@ impl Default for RunnerConfig {
             defer_failed_parts: None,
             defer_leaking_parts: None,
             switch_after_failures: 1,
+            pictures: None,
         }
     }
 }
@@ -335,10 +341,17 @@ where
                 .filter_map(|(radius, misses)| radius.filter(|_| !misses.is_empty()).map(|r| (r, misses)))
                 .collect();
         // The deferrals tell parts apart by the planner's per-point instance labels.
-        options.return_maps = !to_place.is_empty();
+        options.return_maps = !to_place.is_empty() || cfg.pictures.is_some();
         let asked = Instant::now();
         let plan = planner.plan(&format!("capture-{}", log.captures), log.captures as u64, &points, options.clone()).await?;
         log.planning_time += asked.elapsed();
+        if let Some(dir) = &cfg.pictures {
+            let path = dir.join(format!("capture-{:03}.png", log.captures));
+            // A picture is for people: failing to write one does not stop the cell.
+            if let Err(e) = super::picture::write_plan_picture(&path, &points, &plan, GripperGeometry::default()) {
+                tracing::warn!(error = %e, "no picture of the plan");
+            }
+        }
         let planned: Vec<PickCandidate> = match &plan.switching {
             Some(s) if !s.ranked_picks.is_empty() => {
                 s.ranked_picks.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?

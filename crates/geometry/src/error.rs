@@ -47,6 +47,10 @@ pub enum GeometryError {
     #[error("{format} parse error: {reason}")]
     Parse { format: &'static str, reason: String },
 
+    /// A picture or file could not be encoded.
+    #[error("{format} encode error: {reason}")]
+    Encode { format: &'static str, reason: String },
+
     /// An I/O error while reading or writing a file.
     #[error("I/O error on {path}: {message}")]
     Io { path: String, message: String },

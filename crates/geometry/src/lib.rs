@@ -19,6 +19,7 @@ pub mod neighbors;
 pub mod normals;
 pub mod plane;
 pub mod range_image;
+pub mod render;
 pub mod synthetic;
 pub mod voxel;
 
