@@ -212,29 +212,20 @@ impl<'a> SafetyCheck<'a> {
         }
         let r = Rotation3::rotation_between(&Vector3::z(), &n)
             .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI));
-        let mut local = Vec::with_capacity(512);
-        self.gripper.cup.sample(self.config.lip_clearance_m, self.config.approach_standoff_m, self.config.sample_spacing_m, &mut local);
-        self.judge_body(local.iter().map(|l| g.contact.coords + r * l))
-    }
-
-    /// The first violation among `points`: per point, the supports (cheaper), then the
-    /// z-buffer.
-    fn judge_body(&self, points: impl Iterator<Item = Vector3<f32>>) -> Option<Rejection> {
-        for w in points {
-            let p = [w.x, w.y, w.z];
-            if !finite(&w) {
-                return Some(Rejection::BehindSurface);
-            }
-            if self.supports.blocks_gripper(&p) {
-                return Some(Rejection::BelowSupport);
-            }
-            if let Some(image) = &self.image
-                && image.depth_behind(&p).is_some_and(|d| d > self.config.tolerance_m)
-            {
-                return Some(Rejection::BehindSurface);
-            }
+        let (cup, c) = (&self.gripper.cup, g.contact.coords);
+        let (lip, standoff) = (self.config.lip_clearance_m, self.config.approach_standoff_m);
+        if !finite(&c) {
+            return Some(Rejection::BehindSurface);
         }
-        None
+        // The cup and stem reach lowest on an end disc's rim; behind a surface, at a point
+        // where a camera ray leaves the body.
+        if !self.supports.is_empty() && cup.placed_end_discs(&c, &r, lip, standoff).iter().any(|d| self.supports.blocks_disc(d)) {
+            return Some(Rejection::BelowSupport);
+        }
+        let image = self.image.as_ref()?;
+        let tolerance = self.config.tolerance_m;
+        let behind = |w: &Vector3<f32>| image.depth_behind(&[w.x, w.y, w.z]).is_some_and(|d| d > tolerance);
+        cup.any_exit_point(&c, &r, lip, standoff, self.config.sample_spacing_m, behind).then_some(Rejection::BehindSurface)
     }
 
     /// Whether any non-support point of the frame lies in `region` (a box of `g`'s frame).
@@ -246,15 +237,23 @@ impl<'a> SafetyCheck<'a> {
         let half = (region.hi - region.lo) * 0.5;
         let centre = g.center.coords + r * mid;
         let rt = r.inverse();
-        let mut found = false;
-        let visited = tree.radius_visit(&[centre.x, centre.y, centre.z], half.norm(), |i, _| {
-            if found {
-                return;
-            }
+        let inside = |i: u32| {
             let p = points[i as usize];
             let l = rt * (Vector3::new(p[0], p[1], p[2]) - g.center.coords) - mid;
-            found = (0..3).all(|a| l[a].abs() <= half[a]);
-        });
+            (0..3).all(|a| l[a].abs() <= half[a])
+        };
+        let query = [centre.x, centre.y, centre.z];
+        // The point nearest the region's middle settles most grasps in one query: inside the
+        // region (a grasp on an object), or farther than the region's corners (none there).
+        let Ok(nearest) = tree.knn(&query, 1) else { return false };
+        match nearest.first() {
+            None => return false,
+            Some(n) if inside(n.index) => return true,
+            Some(n) if n.dist_sq > half.norm_squared() => return false,
+            Some(_) => {}
+        }
+        let mut found = false;
+        let visited = tree.radius_visit(&query, half.norm(), |i, _| found = found || inside(i));
         visited.is_ok() && found
     }
 }

@@ -4,6 +4,7 @@
 //! only thing between the jaws; no gripper part may go below a support.
 
 use multigrasp_geometry::Point;
+use multigrasp_geometry::gripper::Disc;
 use multigrasp_geometry::plane::{FoundPlane, Plane, PlaneFitConfig, support_planes};
 use serde::{Deserialize, Serialize};
 
@@ -194,6 +195,15 @@ impl Supports {
     /// Whether a gripper point at `p` would be inside a support.
     pub fn blocks_gripper(&self, p: &Point) -> bool {
         self.height(p) < -self.gripper_tolerance_m
+    }
+
+    /// Whether any part of `disc` (its rim reaches lowest) would be inside a support.
+    pub fn blocks_disc(&self, disc: &Disc) -> bool {
+        self.planes.iter().any(|s| {
+            let n = &s.plane.normal;
+            let drop = disc.radius * (1.0 - disc.axis.dot(n).powi(2)).max(0.0).sqrt();
+            s.plane.distance(&[disc.centre.x, disc.centre.y, disc.centre.z]) - drop < -self.gripper_tolerance_m
+        })
     }
 
     /// Index of the support each point belongs to (the nearest one it is within the

@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use multigrasp_geometry::Point;
+use multigrasp_geometry::camera::CameraIntrinsics;
 use multigrasp_geometry::cylinder::{CylinderQuery, cylinder_query};
 use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud, sample_indices};
 use multigrasp_geometry::fps::farthest_point_sampling;
@@ -17,6 +18,7 @@ use multigrasp_geometry::nalgebra::Matrix3;
 use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_geometry::normals::{NeighbourhoodSearch, NormalConfig, estimate_normals, estimate_normals_at};
 use multigrasp_geometry::synthetic::tabletop_scene;
+use multigrasp_geometry::range_image::{FittedGrid, RangeImage};
 use multigrasp_geometry::voxel::Voxelization;
 
 const N: usize = 20_000;
@@ -81,6 +83,15 @@ fn benches(c: &mut Criterion) {
     let depth: Vec<u16> = (0..k.num_pixels()).map(|i| 500 + (i % 997) as u16).collect();
     c.bench_function("depth_to_cloud_1280x720", |b| b.iter(|| depth_to_cloud(black_box(&depth), &k, &DepthConfig::default())));
     c.bench_function("sample_20k_of_900k", |b| b.iter(|| sample_indices(black_box(921_600), N, 7)));
+
+    // The free-space check's z-buffer of a 1280×720 frame strided to 300 000 points: with the
+    // camera's intrinsics, and fitted to the bare cloud.
+    let camera = CameraIntrinsics { width: 1280, height: 720, fx: 927.17, fy: 927.37, cx: 651.32, cy: 349.62 };
+    let (frame, _) = depth_to_cloud(&depth, &k, &DepthConfig::default()).unwrap_or_else(|e| panic!("{e}")).valid_points();
+    let stride = frame.len() as f64 / 300_000.0;
+    let frame: Vec<Point> = (0..300_000.min(frame.len())).map(|i| frame[(i as f64 * stride) as usize]).collect();
+    c.bench_function("range_image_intrinsics_300k", |b| b.iter(|| RangeImage::from_points(black_box(&frame), camera)));
+    c.bench_function("range_image_fitted_300k", |b| b.iter(|| RangeImage::fitted(black_box(&frame), &FittedGrid::default())));
 }
 
 criterion_group! {

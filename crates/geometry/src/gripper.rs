@@ -236,6 +236,60 @@ impl CupGeometry {
     }
 }
 
+/// A disc of a cup's body: its centre, axis (unit) and radius, in the placed frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Disc {
+    pub centre: Vector3<f32>,
+    pub axis: Vector3<f32>,
+    pub radius: f32,
+}
+
+impl CupGeometry {
+    /// The end discs of the cup's and the stem's cylinders from `lip_clearance` above the
+    /// contact to `standoff` past the stem's end, placed at `contact + rotation * local`. A
+    /// cylinder reaches lowest below a plane on the rim of an end disc, so these four carry
+    /// the support test exactly.
+    pub fn placed_end_discs(&self, contact: &Vector3<f32>, rotation: &Rotation3<f32>, lip_clearance: f32, standoff: f32) -> [Disc; 4] {
+        let axis = rotation * Vector3::z();
+        let disc = |h: f32, radius: f32| Disc { centre: contact + axis * h, axis, radius };
+        let cup_top = self.cup_height_m.max(lip_clearance);
+        [
+            disc(lip_clearance, self.cup_radius_m),
+            disc(cup_top, self.cup_radius_m),
+            disc(cup_top, self.stem_radius_m),
+            disc(self.stem_end_m + standoff, self.stem_radius_m),
+        ]
+    }
+
+    /// The points of [`CupGeometry::sample`], placed at `contact + rotation * local`, that lie
+    /// where camera rays (from the zero of the placed frame) leave the body: the far side of
+    /// each ring, and both end caps whole; until `stop` returns `true`; whether it did. A body
+    /// point behind an observed surface has its ray's exit behind it too.
+    pub fn any_exit_point(
+        &self,
+        contact: &Vector3<f32>,
+        rotation: &Rotation3<f32>,
+        lip_clearance: f32,
+        standoff: f32,
+        spacing: f32,
+        mut stop: impl FnMut(&Vector3<f32>) -> bool,
+    ) -> bool {
+        let mut local = Vec::with_capacity(512);
+        self.sample(lip_clearance, standoff, spacing, &mut local);
+        let (bottom, top) = (lip_clearance, self.stem_end_m + standoff);
+        for l in &local {
+            let w = contact + rotation * l;
+            let radial = rotation * Vector3::new(l.x, l.y, 0.0);
+            let end_cap = (l.z - bottom).abs() < 1e-6 || (l.z - top).abs() < 1e-6;
+            // A ring point whose outward normal faces the camera is where a ray enters.
+            if (end_cap || radial.dot(&w) > 0.0) && stop(&w) {
+                return true;
+            }
+        }
+        false
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -328,6 +382,36 @@ mod tests {
         let mut bad = GripperGeometry::default();
         bad.cup.stem_end_m = 0.005;
         assert_eq!(bad.validate().unwrap_err().0, "gripper.cup.stem_end_m");
+    }
+
+    #[test]
+    fn end_discs_find_the_lowest_point_of_the_cup_and_exit_points_are_a_far_subset() {
+        let c = CupGeometry::default();
+        for (t, r) in [
+            (Vector3::new(0.02, -0.01, 0.6), Rotation3::from_euler_angles(0.3, -0.5, 1.1)),
+            (Vector3::new(-0.2, 0.1, 0.4), Rotation3::from_euler_angles(2.6, 0.2, 0.4)),
+        ] {
+            let mut all = Vec::new();
+            c.sample(0.003, 0.05, 0.005, &mut all);
+            let placed: Vec<Vector3<f32>> = all.iter().map(|l| t + r * l).collect();
+            // The lowest sample along any direction is no lower than the discs' lowest rim point.
+            for n in [Vector3::z(), Vector3::new(0.3, -0.8, 0.5).normalize(), -Vector3::x()] {
+                let lowest_disc = c
+                    .placed_end_discs(&t, &r, 0.003, 0.05)
+                    .iter()
+                    .map(|d| d.centre.dot(&n) - d.radius * (1.0 - d.axis.dot(&n).powi(2)).max(0.0).sqrt())
+                    .fold(f32::INFINITY, f32::min);
+                let lowest_sample = placed.iter().map(|p| p.dot(&n)).fold(f32::INFINITY, f32::min);
+                assert!(lowest_disc <= lowest_sample + 1e-6 && lowest_sample - lowest_disc < 0.003, "{lowest_disc} vs {lowest_sample}");
+            }
+            let mut exits = Vec::new();
+            c.any_exit_point(&t, &r, 0.003, 0.05, 0.005, |p| {
+                exits.push(*p);
+                false
+            });
+            assert!(exits.len() < placed.len() * 3 / 4 && exits.len() > placed.len() / 3, "{} of {}", exits.len(), placed.len());
+            assert!(exits.iter().all(|e| placed.iter().any(|p| (p - e).norm() < 1e-6)));
+        }
     }
 
     #[test]

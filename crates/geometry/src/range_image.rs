@@ -62,10 +62,13 @@ impl RangeImage {
     /// The z-buffer of a cloud without intrinsics, on a grid fitted to it; `None` when no
     /// point lies in front of the camera.
     pub fn fitted(points: &[Point], grid: &FittedGrid) -> Option<RangeImage> {
+        // One division per point: the directions are kept for the binning pass (measured
+        // faster than dividing again there, or than bounding x/z by cross-multiplication).
         let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
-        let mut count = 0usize;
+        let mut rays: Vec<[f32; 3]> = Vec::with_capacity(points.len());
         for p in points.iter().filter(|p| p[2] > MIN_DEPTH_M) {
-            let t = [p[0] / p[2], p[1] / p[2]];
+            let inv_z = 1.0 / p[2];
+            let t = [p[0] * inv_z, p[1] * inv_z];
             if !(t[0].is_finite() && t[1].is_finite()) {
                 continue;
             }
@@ -73,13 +76,13 @@ impl RangeImage {
                 lo[a] = lo[a].min(t[a]);
                 hi[a] = hi[a].max(t[a]);
             }
-            count += 1;
+            rays.push([t[0], t[1], p[2]]);
         }
-        if count == 0 {
+        if rays.is_empty() {
             return None;
         }
         let (span_u, span_v) = ((hi[0] - lo[0]).max(1e-6), (hi[1] - lo[1]).max(1e-6));
-        let spacing = (span_u * span_v / count as f32).sqrt();
+        let spacing = (span_u * span_v / rays.len() as f32).sqrt();
         let mut pitch = (grid.pitch_factor * spacing).clamp(grid.min_pitch, grid.max_pitch);
         let cells = |pitch: f32| ((span_u / pitch).ceil() as usize + 1) * ((span_v / pitch).ceil() as usize + 1);
         while cells(pitch) > grid.max_cells {
@@ -94,17 +97,31 @@ impl RangeImage {
             cx: -lo[0] / pitch,
             cy: -lo[1] / pitch,
         };
-        Some(RangeImage { fill_gaps: true, ..RangeImage::from_points(points, camera) })
+        // Every direction lies within the grid by construction; `+ 0.5` then truncation
+        // rounds to the nearest centre, as `pixel` does.
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let mut depth = vec![f32::INFINITY; w * h];
+        for [tu, tv, z] in rays {
+            let u = ((tu * camera.fx + camera.cx + 0.5) as usize).min(w - 1);
+            let v = ((tv * camera.fy + camera.cy + 0.5) as usize).min(h - 1);
+            let d = &mut depth[v * w + u];
+            *d = d.min(z);
+        }
+        Some(RangeImage { camera, depth, fill_gaps: true })
     }
 
-    /// Row-major index of the pixel `p` projects onto (nearest pixel centre).
+    /// Row-major index of the pixel `p` projects onto (nearest pixel centre). Rounds by
+    /// truncating `+ 0.5` (the coordinate is known to be >= 0 there): `f32::round` is a libm
+    /// call on baseline x86-64, and this runs per point of every frame.
+    #[inline]
     fn pixel(&self, p: &Point) -> Option<usize> {
         if !(p[2] > MIN_DEPTH_M) {
             return None;
         }
         let c = &self.camera;
-        let u = (c.fx * p[0] / p[2] + c.cx).round();
-        let v = (c.fy * p[1] / p[2] + c.cy).round();
+        let inv_z = 1.0 / p[2];
+        let u = c.fx * p[0] * inv_z + c.cx + 0.5;
+        let v = c.fy * p[1] * inv_z + c.cy + 0.5;
         if !(u >= 0.0 && v >= 0.0 && u < c.width as f32 && v < c.height as f32) {
             return None;
         }

@@ -213,6 +213,26 @@ fn rejections_are_counted_and_a_check_without_supports_or_image_accepts_all() {
     assert!(open.accept_parallel(&jaw_closing([0.25, 0.0, 0.54], Vector3::z(), Vector3::x(), 0.06, 0.03)));
 }
 
+/// The first violation among `points`: per point, the supports (cheaper), then the
+/// z-buffer.
+fn judge_body(check: &SafetyCheck<'_>, points: impl Iterator<Item = Vector3<f32>>) -> Option<Rejection> {
+    for w in points {
+        let p = [w.x, w.y, w.z];
+        if !finite(&w) {
+            return Some(Rejection::BehindSurface);
+        }
+        if check.supports.blocks_gripper(&p) {
+            return Some(Rejection::BelowSupport);
+        }
+        if let Some(image) = &check.image
+            && image.depth_behind(&p).is_some_and(|d| d > check.config.tolerance_m)
+        {
+            return Some(Rejection::BehindSurface);
+        }
+    }
+    None
+}
+
 /// Reference: every face sample of every part (fingers, palm, corridor) against the supports
 /// and the z-buffer, point by point.
 fn judge_all_face_samples(check: &SafetyCheck<'_>, g: &ParallelGrasp) -> Option<Rejection> {
@@ -229,7 +249,7 @@ fn judge_all_face_samples(check: &SafetyCheck<'_>, g: &ParallelGrasp) -> Option<
     if support {
         return Some(Rejection::BelowSupport);
     }
-    check.judge_body(local.iter().map(|l| g.center.coords + r * l))
+    judge_body(check, local.iter().map(|l| g.center.coords + r * l))
 }
 
 #[test]
@@ -258,5 +278,80 @@ fn corners_and_exit_faces_agree_with_every_face_sample() {
     // A front-face sample behind a surface that no exit-face sample sees is a sampling
     // artefact at a silhouette: rare.
     assert!(rejected > 100 && compared - rejected > 100, "{rejected} of {compared} rejected");
+    assert!(missed * 50 <= rejected, "{missed} of {rejected} rejections missed");
+}
+
+#[test]
+fn the_between_the_jaws_query_agrees_with_a_scan_of_every_point() {
+    use rand::{Rng, SeedableRng};
+    let scene = Scene::new(&boxes(), Some(camera()));
+    let check = scene.check();
+    let (_, points) = check.objects.as_ref().expect("non-support points");
+    let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+    let (mut with, mut without) = (0, 0);
+    for k in 0..400 {
+        // Half about an object point (near or off its surface), half anywhere.
+        let center = if k % 2 == 0 {
+            let p = points[rng.random_range(0..points.len())];
+            [p[0] + rng.random_range(-0.03..0.03), p[1] + rng.random_range(-0.03..0.03), p[2] + rng.random_range(-0.03..0.03)]
+        } else {
+            [rng.random_range(-0.15..0.3), rng.random_range(-0.1..0.1), rng.random_range(0.45..0.62)]
+        };
+        let approach = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-0.2..1.0));
+        let g = jaw(center, approach, rng.random_range(0.0..3.1), rng.random_range(0.01..0.08), rng.random_range(0.01..0.04));
+        let region = check.gripper.jaw.closing_region(g.width, g.depth);
+        let r = g.rotation();
+        let scan = points.iter().any(|p| {
+            let l = r.inverse() * (Vector3::new(p[0], p[1], p[2]) - g.center.coords);
+            (0..3).all(|a| l[a] >= region.lo[a] - 1e-6 && l[a] <= region.hi[a] + 1e-6)
+        });
+        assert_eq!(check.objects_within(&region, &g, &r), scan, "{g:?}");
+        if scan {
+            with += 1;
+        } else {
+            without += 1;
+        }
+    }
+    assert!(with > 50 && without > 50, "{with} with points, {without} without");
+}
+
+#[test]
+fn end_discs_and_exit_points_agree_with_every_cup_sample() {
+    use rand::{Rng, SeedableRng};
+    let scene = Scene::new(&boxes(), Some(camera()));
+    let check = scene.check();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let (mut rejected, mut missed) = (0, 0);
+    for _ in 0..600 {
+        let contact = [rng.random_range(-0.15..0.3), rng.random_range(-0.1..0.1), rng.random_range(0.48..0.61)];
+        let normal = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..0.2));
+        let g = cup(contact, normal);
+        let fast = check.judge_vacuum(&g);
+        // Reference: every sample of the cup against the supports and the z-buffer.
+        let n = g.normal.normalize();
+        let r = Rotation3::rotation_between(&Vector3::z(), &n).unwrap();
+        let mut local = Vec::new();
+        check.gripper.cup.sample(check.config.lip_clearance_m, check.config.approach_standoff_m, check.config.sample_spacing_m, &mut local);
+        let full = if check.supports.holds_point(&contact) {
+            Some(Rejection::OnSupport)
+        } else if local.iter().any(|l| {
+            let w = g.contact.coords + r * l;
+            check.supports.blocks_gripper(&[w.x, w.y, w.z])
+        }) {
+            Some(Rejection::BelowSupport)
+        } else {
+            judge_body(&check, local.iter().map(|l| g.contact.coords + r * l))
+        };
+        if full == Some(Rejection::BelowSupport) {
+            // The discs are exact where the ring's 12 samples are not: never more lenient.
+            assert_eq!(fast, Some(Rejection::BelowSupport), "{g:?}");
+        }
+        if fast == Some(Rejection::BehindSurface) {
+            assert!(full.is_some(), "{g:?}");
+        }
+        missed += usize::from(fast.is_none() && full.is_some());
+        rejected += usize::from(full.is_some());
+    }
+    assert!(rejected > 100, "{rejected} rejected");
     assert!(missed * 50 <= rejected, "{missed} of {rejected} rejections missed");
 }
