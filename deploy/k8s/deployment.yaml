@@ -2,11 +2,10 @@
 # serving table, analytic planner, 2-core VM): one frame already uses both cores (4
 # closed-loop clients reach ≈ 1.4× the throughput of one, then flat), and a learned frame is
 # heavier, so a replica is given 2 CPUs and scaled out, not up. Memory: BENCHMARKS.md
-# ("Memory of one frame") measures only the analytic planner (peak RSS 9.1 MiB on a
-# 20 000-point frame, 49.7 MiB on a 921 600-point one); the learned planner's resident
-# memory (its weights, activations and batches of up to 4 frames) is not measured, so the
-# request (1 GiB) and limit (2 GiB) are an estimate pending that measurement. The queue
-# holds at most 64 frames of at most 16 MiB.
+# ("Memory of one frame"): the learned planner's peak RSS is 78 MiB for a 20 000-point
+# frame and 108 MiB for a 921 600-point (1280×720) one; the queue holds at most 64 frames of
+# at most 16 MiB, and a batch holds up to 4 frames' activations, so 1 GiB is requested and
+# 2 GiB is the limit. A server's resident memory under sustained load is not yet measured.
 apiVersion: apps/v1
 kind: Deployment
 metadata:

@@ -17,8 +17,8 @@ use multigrasp_geometry::kernel_map::CoordinatePyramid;
 use multigrasp_geometry::nalgebra::Matrix3;
 use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_geometry::normals::{NeighbourhoodSearch, NormalConfig, estimate_normals, estimate_normals_at};
-use multigrasp_geometry::synthetic::tabletop_scene;
 use multigrasp_geometry::range_image::{FittedGrid, RangeImage};
+use multigrasp_geometry::synthetic::tabletop_scene;
 use multigrasp_geometry::voxel::Voxelization;
 
 const N: usize = 20_000;
