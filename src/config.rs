@@ -276,6 +276,8 @@ fn invalid(field: String, reason: String) -> ConfigError {
 }
 
 #[cfg(test)]
+// figment::Jail's closures return figment's own (large) error type.
+#[allow(clippy::result_large_err)]
 mod tests {
     use super::*;
 

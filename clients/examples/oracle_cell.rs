@@ -81,16 +81,16 @@ struct Oracle {
     learned_rule: LearnedRule,
 }
 
+/// The ground truth's parallel and vacuum candidates, and each object's gripper class.
+type OracleCandidates = (Vec<Candidate>, Vec<Candidate>, HashMap<usize, GripperClass>);
+
 impl Oracle {
-    fn candidates(
-        &mut self,
-        options: &pb::PlanOptions,
-    ) -> Result<(Vec<Candidate>, Vec<Candidate>, HashMap<usize, GripperClass>), ClientError> {
+    fn candidates(&mut self, options: &pb::PlanOptions) -> Result<OracleCandidates, ClientError> {
         let cell = self.cell.as_ref().ok_or_else(|| oracle_error("no simulated cell attached"))?;
-        let (scene, camera_world) = cell.ground_truth_now().map_err(|e| oracle_error(e))?;
+        let (scene, camera_world) = cell.ground_truth_now().map_err(oracle_error)?;
         for obj in &scene.objects {
             if !self.labels.contains_key(&obj.model.id) {
-                let l = self.dataset.object_labels(obj.model.id).map_err(|e| oracle_error(e))?;
+                let l = self.dataset.object_labels(obj.model.id).map_err(oracle_error)?;
                 self.labels.insert(obj.model.id, l);
             }
         }
@@ -213,12 +213,12 @@ impl PlanSource for Oracle {
         let mut picks: Vec<(f32, f32, pb::Grasp)> = Vec::new();
         for c in &parallel {
             if !switching || chooses_parallel(c.instance) {
-                picks.push((key(c, true), c.height, c.grasp.clone()));
+                picks.push((key(c, true), c.height, c.grasp));
             }
         }
         for c in &vacuum {
             if !switching || !chooses_parallel(c.instance) {
-                picks.push((key(c, false), c.height, c.grasp.clone()));
+                picks.push((key(c, false), c.height, c.grasp));
             }
         }
         picks.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.total_cmp(&a.1)));

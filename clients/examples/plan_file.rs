@@ -34,7 +34,7 @@ async fn main() -> anyhow::Result<()> {
     println!("{} parallel, {} vacuum grasps", plan.parallel_grasps.len(), plan.vacuum_grasps.len());
     match &plan.recommended_pick {
         Some(g) => {
-            let p = g.position.clone().unwrap_or_default();
+            let p = g.position.unwrap_or_default();
             let gripper = pb::GripperType::try_from(g.gripper).map_or("unknown", |t| t.as_str_name());
             println!("next pick: {gripper} score {:.3} at ({:+.3}, {:+.3}, {:+.3}) m, object {}", g.score, p.x, p.y, p.z, g.object_id);
         }

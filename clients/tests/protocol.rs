@@ -261,13 +261,9 @@ impl PlanSource for TwoToolPlanner {
         Ok(pb::FramePlan {
             frame_id: frame_id.into(),
             sequence,
-            parallel_grasps: vec![pick.clone()],
+            parallel_grasps: vec![pick],
             vacuum_grasps: vec![grasp(pb::GripperType::Vacuum, 0.9, 0.8), grasp(pb::GripperType::Vacuum, 0.3, 0.51)],
-            switching: Some(pb::SwitchingResult {
-                ranked_picks: vec![pick.clone()],
-                recommended_pick: Some(pick.clone()),
-                ..Default::default()
-            }),
+            switching: Some(pb::SwitchingResult { ranked_picks: vec![pick], recommended_pick: Some(pick), ..Default::default() }),
             recommended_pick: Some(pick),
             ..Default::default()
         })

@@ -145,7 +145,7 @@ fn cloud_points(bytes: &[u8], limits: &Limits) -> Result<(Vec<Point>, usize), Pl
     if bytes.is_empty() {
         return Err(PlanError::invalid(FIELD, "empty cloud: no points"));
     }
-    if bytes.len() % XYZ_BYTES != 0 {
+    if !bytes.len().is_multiple_of(XYZ_BYTES) {
         return Err(PlanError::invalid(
             FIELD,
             format!("byte length {} is not a multiple of 12 (three little-endian f32 per point)", bytes.len()),
@@ -475,7 +475,7 @@ pub fn frame_plan(frame: &Frame, outcome: &PlanOutcome, facts: &SummaryFacts<'_>
         error: None,
         parallel_grasps: outcome.parallel.iter().map(|g| parallel_to_wire(g, t)).collect(),
         vacuum_grasps: outcome.vacuum.iter().map(|g| vacuum_to_wire(g, t)).collect(),
-        recommended_pick: switching.recommended_pick.clone(),
+        recommended_pick: switching.recommended_pick,
         switching: Some(switching),
         maps: outcome.maps.as_ref().map(maps),
         summary: Some(summary(frame, outcome, facts)),

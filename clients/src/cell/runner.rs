@@ -295,6 +295,9 @@ pub async fn execute_pick_sensed<R: RobotController>(
 
 /// Runs the protocol once. `on_plan` sees every frame's candidates (the harness uses it to
 /// count detected objects).
+// The cell's parts (robot, camera, planner, layout) and the trial's choices (policy,
+// ordering, config, observer) are each what a caller varies; a struct would only rename them.
+#[allow(clippy::too_many_arguments)]
 pub async fn clear_table<R, C, P, F>(
     robot: &mut R,
     camera: &mut C,

@@ -34,7 +34,7 @@ pub fn pack_xyz(points: &[Point]) -> Vec<u8> {
 /// The points of packed little-endian f32 triples; `None` when the length is not a
 /// multiple of 12 bytes.
 pub fn unpack_xyz(bytes: &[u8]) -> Option<Vec<Point>> {
-    if bytes.len() % 12 != 0 {
+    if !bytes.len().is_multiple_of(12) {
         return None;
     }
     let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);

@@ -121,10 +121,12 @@ impl Driver {
             if self.input_done && self.pending.is_empty() {
                 return;
             }
-            if self.answers.is_none() && !self.pending.is_empty() && Instant::now() >= self.reconnect_at {
-                if let Flow::Stop = self.open().await {
-                    return;
-                }
+            if self.answers.is_none()
+                && !self.pending.is_empty()
+                && Instant::now() >= self.reconnect_at
+                && let Flow::Stop = self.open().await
+            {
+                return;
             }
             let front_deadline = self.pending.iter().find(|p| !p.expired).map(|p| p.deadline_at);
             let want_input = !self.input_done && self.pending.len() < self.settings.window;
@@ -229,12 +231,12 @@ impl Driver {
                     let msg = format!("answer for {}#{} where {}#{} was due", plan.frame_id, plan.sequence, p.req.frame_id, p.req.sequence);
                     return self.fail_everything(ClientError::Status(Status::internal(msg))).await;
                 }
-                if let Some(e) = &plan.error {
-                    if Code::from(e.code) == Code::Unavailable {
-                        // A draining replica: this frame and those after it go elsewhere.
-                        self.pending.push_front(p);
-                        return self.fail_session(&Status::unavailable(e.message.clone())).await;
-                    }
+                if let Some(e) = &plan.error
+                    && Code::from(e.code) == Code::Unavailable
+                {
+                    // A draining replica: this frame and those after it go elsewhere.
+                    self.pending.push_front(p);
+                    return self.fail_session(&Status::unavailable(e.message.clone())).await;
                 }
                 self.failures = 0;
                 if let Some(r) = &self.replica {

@@ -224,7 +224,7 @@ fn parallel_refine(
         }
         let pts = &batch.points[batch.frame_range(b)];
         let seed_pts: Vec<Point> = s.indices.iter().map(|&i| pts[i as usize]).collect();
-        let g = group_seeds(&seed_pts, &views, &top_views[starts[b]..starts[b + 1]], cyl)?;
+        let g = group_seeds(&seed_pts, views, &top_views[starts[b]..starts[b + 1]], cyl)?;
         let first = starts[b] * cyl.num_samples;
         for (slot, (&m, xyz)) in g.indices.iter().zip(&g.local_xyz).enumerate() {
             members[first + slot] = (starts[b] + m as usize) as u32;

@@ -404,6 +404,8 @@ pub(crate) fn seed_targets(
     let mut candidates: Vec<(u32, usize)> = Vec::new();
     // Each instance's label points in a kd-tree, built when a point of it first asks.
     let mut label_trees: HashMap<usize, Option<KdTree>> = HashMap::new();
+    // `i` indexes five per-point arrays of the sample at once.
+    #[allow(clippy::needless_range_loop)]
     for i in 0..sample.points.len() {
         if sample.objectness[i] != 1 || sample.parallel_graspness[i] <= cfg.graspness_threshold || object_of[i] < 0 {
             continue;

@@ -61,7 +61,7 @@ mod tests {
         // (0.5, 0.5)·(−1, 1) = 0 and (0, 1)·(1, 0) = 0, so the sum has a non-negative dot with
         // both originals.
         assert!(v[0] * 1.0 + v[1] * 0.0 >= 0.0);
-        assert!(v[0] * -1.0 + v[1] * 1.0 >= 0.0);
+        assert!(-v[0] + v[1] * 1.0 >= 0.0);
     }
 
     #[test]

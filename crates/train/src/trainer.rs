@@ -199,7 +199,8 @@ fn provenance(cfg: &TrainConfig, step: usize, wall_s: f64, opts: &RunOptions) ->
     )
 }
 
-/// The frames a run draws from.
+/// The frames a run draws from (one value per run: the variants' sizes do not matter).
+#[allow(clippy::large_enum_variant)]
 enum Frames {
     Sim(SimTrainingSet),
     Graspnet(GraspNetTrainingSet),

@@ -10,6 +10,7 @@
 //!   the points of its instance within the maximum finger opening whose normal lines both
 //!   lie inside the friction cone of the closing line; scored `1.1 − μ_min` (GSNet's score
 //!   convention, μ_min = tan of the larger cone angle).
+//!
 //! Candidates then go through the shared post-processing (collision, NMS, switching).
 
 pub mod parallel;
@@ -124,7 +125,7 @@ impl AnalyticPlanner {
                 candidates.vacuum = grasps;
             }
             if frame.options.grippers.parallel {
-                let (grasps, seed_scores) = timings.time("parallel", || parallel::plan(&scene, &cfg.parallel))?;
+                let parallel::AntipodalPlan { grasps, seed_scores } = timings.time("parallel", || parallel::plan(&scene, &cfg.parallel))?;
                 for (k, s) in seed_scores {
                     candidates.parallel_graspness[object_idx[k as usize] as usize] = s;
                 }

@@ -94,8 +94,15 @@ pub fn pair_grasp(p: &Vector3<f32>, q: &Vector3<f32>, mu: f32, config: &Antipoda
     Some(ParallelGrasp::from_rotation(Point3::from(center), &rotation, width, config.depth_m, score, object_id))
 }
 
-/// Antipodal candidates and the best score found at each seed (index into the object points).
-pub fn plan(scene: &ObjectScene<'_>, config: &AntipodalConfig) -> Result<(Vec<ParallelGrasp>, Vec<(u32, f32)>), PlanError> {
+/// What the antipodal search found in one frame.
+pub struct AntipodalPlan {
+    pub grasps: Vec<ParallelGrasp>,
+    /// The best score found at each seed: (index into the object points, score).
+    pub seed_scores: Vec<(u32, f32)>,
+}
+
+/// Antipodal candidates and the best score found at each seed.
+pub fn plan(scene: &ObjectScene<'_>, config: &AntipodalConfig) -> Result<AntipodalPlan, PlanError> {
     let seeds = farthest_point_sampling(scene.points, config.seeds.min(scene.points.len()))
         .map_err(|e| PlanError::Internal(format!("farthest point sampling: {e}")))?;
     let vec = |i: usize| Vector3::new(scene.points[i][0], scene.points[i][1], scene.points[i][2]);
@@ -142,7 +149,7 @@ pub fn plan(scene: &ObjectScene<'_>, config: &AntipodalConfig) -> Result<(Vec<Pa
             }
         }
     }
-    Ok((grasps, seed_scores))
+    Ok(AntipodalPlan { grasps, seed_scores })
 }
 
 #[cfg(test)]
