@@ -1,7 +1,7 @@
-# The planner replicas, serving the learned planner (configmap.yaml). CPU (BENCHMARKS.md's
-# serving table, analytic planner, 2-core VM): one frame already uses both cores (4
-# closed-loop clients reach ≈ 1.4× the throughput of one, then flat), and a learned frame is
-# heavier, so a replica is given 2 CPUs and scaled out, not up. Memory: BENCHMARKS.md
+# The planner replicas, serving the learned planner (configmap.yaml). CPU (BENCHMARKS.md,
+# the load generator's tables, 2-core VM): one frame already uses both cores (more streams
+# or more replicas on the same two cores add little throughput), so a replica is given
+# 2 CPUs and scaled out, not up. Memory: BENCHMARKS.md
 # ("Memory of one frame"): the learned planner's peak RSS is 78 MiB for a 20 000-point
 # frame and 108 MiB for a 921 600-point (1280×720) one; the queue holds at most 64 frames of
 # at most 16 MiB, and a batch holds up to 4 frames' activations, so 1 GiB is requested and

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 /// gripper volume, which were tuned on GraspNet-1Billion's noisy real clouds: with GSNet's
 /// values 69 % of the default model's scored test_seen grasps hit something in the
 /// simulated evaluator, whose physics collides on any surface point, and its parallel AP
-/// is 9.4 / 14.2 / 6.4 against 15.2 / 20.3 / 8.2 with these (RESULTS.md).
+/// was about two thirds of what it is with these.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CollisionConfig {
@@ -37,8 +37,8 @@ pub struct CollisionConfig {
 #[serde(rename_all = "snake_case")]
 pub enum CollisionCloud {
     /// Every point of the frame (validated and cropped), as GSNet's detector reads the whole
-    /// scene cloud. The default: on the simulated cell it doubles the model's parallel picks
-    /// against `Sampled` (RESULTS.md).
+    /// scene cloud. The default: on the simulated cell it doubled the model's parallel picks
+    /// against `Sampled`.
     #[default]
     Input,
     /// Only the points the planner sampled (the model's 10 000): cheaper, but a finger that

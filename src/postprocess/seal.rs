@@ -142,9 +142,8 @@ pub struct SealCheck {
 const MAX_GRID_CELLS: usize = 1 << 22;
 
 impl SealCheck {
-    /// Indexes the points of `points` that a cup at any of `grasps` can reach (indexing a
-    /// whole 228 000-point frame made the fit 13.5 ms a frame, its grasps' neighbourhoods 3.7:
-    /// BENCHMARKS.md).
+    /// Indexes the points of `points` that a cup at any of `grasps` can reach: indexing a
+    /// whole 228 000-point frame cost several times the grasps' neighbourhoods.
     pub fn new(points: &[Point], grasps: &[VacuumGrasp], config: SealCheckConfig, cup: &CupGeometry) -> Self {
         let cup_radius_m = cup.cup_radius_m;
         let points = near(points, grasps, config.reach(cup_radius_m));
