@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
-# Regenerates RESULTS.md's Table I rows: each method predicts the test splits of a simulated
-# dataset, the evaluator scores the predictions, and a Markdown table is printed.
+# Regenerates RESULTS.md's tables under a machine line (CPU, cores, AVX-512, commit, date):
+#   table1   each method predicts the test splits of a simulated dataset, the evaluator
+#            scores the predictions, and a Markdown table is printed (the default section);
+#   selector the gripper selector per object on the same splits (`multigrasp model selector`);
+#   table3   clear-the-table on the simulated cell, learned and analytic planners (`demo`).
 #
-#   scripts/results.sh                       # analytic planner + the embedded default model
+#   scripts/results.sh                       # table1: analytic planner + the embedded default model
+#   scripts/results.sh table1 selector table3   # every section
 #   MODELS="multitask-nopcgrad=runs/nopcgrad/model.safetensors" scripts/results.sh
 #   MODELS="single-task-parallel=runs/parallel/model.safetensors@parallel" scripts/results.sh
 #
@@ -21,13 +25,17 @@ if [[ ! -x "$BIN" ]]; then
   cargo build --release --bin multigrasp
 fi
 mkdir -p "$OUT"
+machine() {
+  echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $(nproc) cores, AVX-512 $(grep -q avx512f /proc/cpuinfo && echo yes || echo no); commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown); $(date -u +%Y-%m-%d)"
+}
 if [[ "${SAFETY:-on}" == off ]]; then
   for p in ANALYTIC MULTIGRASPNET; do
     export MULTIGRASP_PLANNER__${p}__POSTPROCESS__SUPPORT__ENABLED=false
     export MULTIGRASP_PLANNER__${p}__POSTPROCESS__FREE_SPACE__ENABLED=false
   done
 fi
-echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $(nproc) cores, AVX-512 $(grep -q avx512f /proc/cpuinfo && echo yes || echo no); commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown); $(date -u +%Y-%m-%d); data $DATA; safety checks ${SAFETY:-on}"
+table1() {
+echo "$(machine); data $DATA; safety checks ${SAFETY:-on}"
 echo
 run() { # name planner [weights]
   local name=$1 planner=$2 weights=${3:-}
@@ -78,3 +86,30 @@ for arg in sys.argv[1:]:
     share = lambda t, n: "%d / %d (%.1f %%)" % (t, n, 100.0 * t / n) if n else "–"
     print("| %s | %s | %s |" % (r["method"], share(c["parallel_touching"], c["parallel_total"]), share(c["vacuum_touching"], c["vacuum_total"])))
 PY
+}
+
+selector() {
+  echo "$(machine); data $DATA"
+  echo
+  "$BIN" model selector --data "$DATA"
+}
+
+table3() {
+  echo "$(machine); safety checks ${SAFETY:-on}"
+  echo
+  echo "learned planner (the default model):"
+  "$BIN" demo --quiet --json "$OUT/cell-learned.json"
+  echo
+  echo "analytic planner:"
+  "$BIN" demo --planner analytic --quiet --json "$OUT/cell-analytic.json"
+}
+
+sections=("$@")
+[[ ${#sections[@]} -eq 0 ]] && sections=(table1)
+for section in "${sections[@]}"; do
+  case "$section" in
+    table1 | selector | table3) "$section" ;;
+    *) echo "unknown section '$section' (table1, selector, table3)" >&2; exit 2 ;;
+  esac
+  echo
+done

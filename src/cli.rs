@@ -92,6 +92,9 @@ pub enum ModelCommand {
     /// Gripper-selector accuracy per object on a simulated dataset's frames (the serving
     /// vote, grouped by the true objects).
     Selector(SelectorArgs),
+    /// The forward's time per stage and GFLOP/s (against this machine's GEMM) on a cloud
+    /// file, and the served pipeline's stages on the same cloud.
+    Bench(crate::model_bench::ModelBenchArgs),
 }
 
 #[derive(Args, Debug)]
@@ -345,6 +348,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Dataset(cmd) => multigrasp_sim::cli::run_dataset(cmd),
         Command::Model(ModelCommand::Info(args)) => model_info(args),
         Command::Model(ModelCommand::Selector(args)) => model_selector(args),
+        Command::Model(ModelCommand::Bench(args)) => crate::model_bench::run(args),
         Command::Evaluate(args) => multigrasp_sim::cli::run_evaluate(args),
         Command::Train(args) => multigrasp_train::cli::run_train(&args).context("training"),
         Command::Predict(args) if !args.servers.is_empty() => predict_via_server(args),

@@ -15,6 +15,7 @@ pub mod error;
 pub mod export;
 pub mod frame;
 pub mod metrics;
+pub mod model_bench;
 pub mod plan;
 pub mod planner;
 pub mod postprocess;

@@ -47,6 +47,8 @@ async fn bad_inputs_get_the_right_status_and_the_server_keeps_serving() {
     let mut config = test_config();
     config.limits.max_points = 50_000;
     config.limits.max_message_bytes = 1 << 20;
+    // A 64 × 36 depth image is the largest the server takes; 64 × 37 is over the limit.
+    config.limits.max_depth_pixels = 64 * 36;
     let server = start_server(&config).await;
     let mut c = client(server.addr).await;
     let good = scene_points(2_000, 5);
@@ -73,6 +75,51 @@ async fn bad_inputs_get_the_right_status_and_the_server_keeps_serving() {
     let too_many = cloud_request("many", 0, &vec![[0.0, 0.0, 0.5]; 60_000]);
     // 100 000 points (1.2 MB) exceed the 1 MiB message limit.
     let too_big = cloud_request("big", 0, &vec![[0.0, 0.0, 0.5]; 100_000]);
+    let long_id = cloud_request(&"x".repeat(config.limits.max_frame_id_bytes + 1), 0, &good);
+    // A depth image over the pixel limit: the size is refused before its bytes are read.
+    let too_many_pixels = depth_request(64, 37, 64 * 37 * 2, 600.0);
+    let no_intrinsics = {
+        let mut r = depth_request(64, 36, 64 * 36 * 2, 600.0);
+        if let Some(pb::plan_request::Input::Depth(d)) = &mut r.input {
+            d.intrinsics = None;
+        }
+        r
+    };
+    let nan_cx = {
+        let mut r = depth_request(64, 36, 64 * 36 * 2, 600.0);
+        if let Some(pb::plan_request::Input::Depth(d)) = &mut r.input
+            && let Some(k) = &mut d.intrinsics
+        {
+            k.cx = f32::NAN;
+        }
+        r
+    };
+    let inf_cy = {
+        let mut r = depth_request(64, 36, 64 * 36 * 2, 600.0);
+        if let Some(pb::plan_request::Input::Depth(d)) = &mut r.input
+            && let Some(k) = &mut d.intrinsics
+        {
+            k.cy = f32::INFINITY;
+        }
+        r
+    };
+    let mut nan_pose = cloud_request("pose", 0, &good);
+    nan_pose.camera_to_base = Some(pb::Pose {
+        translation: Some(pb::Vec3 { x: f32::NAN, y: 0.0, z: 0.0 }),
+        rotation: Some(pb::Quaternion { w: 1.0, x: 0.0, y: 0.0, z: 0.0 }),
+    });
+    let mut empty_ws = cloud_request("ws", 0, &good);
+    empty_ws.workspace = Some(pb::WorkspaceBox {
+        min: Some(pb::Vec3 { x: 0.1, y: -1.0, z: 0.0 }),
+        max: Some(pb::Vec3 { x: 0.1, y: 1.0, z: 2.0 }),
+        frame: pb::Frame::Camera as i32,
+    });
+    let mut unspecified = cloud_request("unspecified", 0, &good);
+    unspecified.options = Some(pb::PlanOptions { grippers: vec![pb::GripperType::Unspecified as i32], ..Default::default() });
+    let mut negative_score = cloud_request("score", 0, &good);
+    negative_score.options = Some(pb::PlanOptions { min_score: -0.5, ..Default::default() });
+    let mut nan_score = cloud_request("score", 0, &good);
+    nan_score.options = Some(pb::PlanOptions { min_score: f32::NAN, ..Default::default() });
 
     let cases: Vec<(&str, pb::PlanRequest, Code, &str)> = vec![
         ("empty cloud", cloud_request("empty", 0, &[]), Code::InvalidArgument, "cloud.xyz_le_f32"),
@@ -88,6 +135,16 @@ async fn bad_inputs_get_the_right_status_and_the_server_keeps_serving() {
         ("unknown gripper enum", bad_gripper, Code::InvalidArgument, "options.grippers[0]"),
         ("unknown frame enum", bad_frame, Code::InvalidArgument, "workspace.frame"),
         ("learned without selector", learned, Code::FailedPrecondition, "options.switching"),
+        ("frame_id too long", long_id, Code::InvalidArgument, "frame_id"),
+        ("depth over the pixel limit", too_many_pixels, Code::ResourceExhausted, "pixels exceed the limit"),
+        ("depth without intrinsics", no_intrinsics, Code::InvalidArgument, "depth.intrinsics"),
+        ("non-finite cx", nan_cx, Code::InvalidArgument, "depth.intrinsics.cx"),
+        ("non-finite cy", inf_cy, Code::InvalidArgument, "depth.intrinsics.cy"),
+        ("non-finite camera_to_base translation", nan_pose, Code::InvalidArgument, "camera_to_base.translation"),
+        ("empty workspace", empty_ws, Code::InvalidArgument, "workspace"),
+        ("unspecified gripper", unspecified, Code::InvalidArgument, "options.grippers[0]"),
+        ("negative min_score", negative_score, Code::InvalidArgument, "options.min_score"),
+        ("NaN min_score", nan_score, Code::InvalidArgument, "options.min_score"),
     ];
     for (name, req, code, needle) in cases {
         let status = plan_status(&mut c, tonic::Request::new(req)).await;
@@ -102,10 +159,9 @@ async fn bad_inputs_get_the_right_status_and_the_server_keeps_serving() {
     let mut req = tonic::Request::new(cloud_request("late", 0, &good));
     req.set_timeout(Duration::from_nanos(1));
     let status = plan_status(&mut c, req).await;
-    // The server answers DEADLINE_EXCEEDED; tonic's client may give up first on its own
-    // (CANCELLED "Timeout expired", raised locally), which is the same outcome for the cell.
-    let local_expiry = status.code() == Code::Cancelled && status.message().contains("Timeout expired");
-    assert!(status.code() == Code::DeadlineExceeded || local_expiry, "{status:?}");
+    // The server answers DEADLINE_EXCEEDED: its transport's timeout layer at once (tonic's
+    // CANCELLED "Timeout expired", rewritten), or the batcher for a frame already late.
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
 
     // And a good frame still plans.
     let mut s = c.plan(cloud_request("good", 0, &good)).await.unwrap().into_inner();
@@ -133,4 +189,95 @@ async fn a_bad_frame_in_a_stream_gets_its_own_error_and_the_stream_goes_on() {
     assert_eq!(e.field, "cloud.xyz_le_f32");
     assert!(answers[2].summary.is_some());
     server.shutdown().await.unwrap();
+}
+
+/// The analytic planner behind a test double: each batch takes `delay` longer, and only the
+/// `grippers` listed are advertised.
+struct Throttled {
+    inner: Box<dyn multigrasp::planner::Planner>,
+    delay: Duration,
+    grippers: Vec<multigrasp_geometry::grasp::GripperKind>,
+}
+
+impl multigrasp::planner::Planner for Throttled {
+    fn info(&self) -> multigrasp::planner::PlannerInfo {
+        multigrasp::planner::PlannerInfo { grippers: self.grippers.clone(), ..self.inner.info() }
+    }
+
+    fn plan_batch(
+        &mut self,
+        batch: &[multigrasp::planner::BatchItem<'_>],
+    ) -> Vec<Result<multigrasp::plan::PlanOutcome, multigrasp::error::PlanError>> {
+        std::thread::sleep(self.delay);
+        self.inner.plan_batch(batch)
+    }
+}
+
+async fn throttled_server(delay: Duration, grippers: Vec<multigrasp_geometry::grasp::GripperKind>) -> multigrasp::server::ServerHandle {
+    let mut config = test_config();
+    config.batcher.max_batch_size = 1;
+    let inner = multigrasp::planner::build_planner(&config).expect("planner");
+    multigrasp::server::start(&config, Box::new(Throttled { inner, delay, grippers })).await.expect("server starts")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gripper_the_planner_does_not_serve_is_a_failed_precondition() {
+    use multigrasp_geometry::grasp::GripperKind;
+    let server = throttled_server(Duration::ZERO, vec![GripperKind::Parallel]).await;
+    let mut c = client(server.addr).await;
+    let mut req = cloud_request("cup", 0, &scene_points(2_000, 5));
+    req.options = Some(pb::PlanOptions { grippers: vec![pb::GripperType::Vacuum as i32], ..Default::default() });
+    let status = plan_status(&mut c, tonic::Request::new(req)).await;
+    assert_eq!(status.code(), Code::FailedPrecondition, "{status:?}");
+    assert!(status.message().contains("options.grippers[0]") && status.message().contains("does not serve"), "{status:?}");
+    server.shutdown().await.unwrap();
+}
+
+/// The server's own deadline handling, over gRPC: the client sends a deadline in
+/// `grpc-timeout` but keeps no timer of its own (tonic's client only forwards the header), so
+/// whatever answers DEADLINE_EXCEEDED is the server. A frame queued behind a slow one cannot
+/// be computed in time and is refused by the batcher before its deadline passes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_server_answers_deadline_exceeded_for_a_frame_that_cannot_make_its_deadline() {
+    use multigrasp_geometry::grasp::GripperKind;
+    let delay = Duration::from_millis(1000);
+    let server = throttled_server(delay, GripperKind::ALL.to_vec()).await;
+    let points = scene_points(2_000, 5);
+    // One frame without a deadline teaches the batcher the compute time (≈ 1 s).
+    let mut c = client(server.addr).await;
+    let warm = plan_status_or_ok(&mut c, tonic::Request::new(cloud_request("warm", 0, &points))).await;
+    assert!(warm.is_none(), "{warm:?}");
+    // A slow frame occupies the worker; the next, with 1.5 s to go, would wait ≈ 0.9 s and
+    // then need ≈ 1 s more.
+    let mut busy = client(server.addr).await;
+    let blocker = {
+        let req = cloud_request("busy", 1, &points);
+        tokio::spawn(async move { plan_status_or_ok(&mut busy, tonic::Request::new(req)).await })
+    };
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let mut req = tonic::Request::new(cloud_request("late", 2, &points));
+    req.set_timeout(Duration::from_millis(1500));
+    let status = plan_status_or_ok(&mut c, req).await.expect("the late frame is refused");
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    // The batcher's own answer, before the deadline (it names the queue), not the transport's
+    // timeout layer at the deadline.
+    assert!(status.message().contains("in the queue"), "{status:?}");
+    assert!(blocker.await.unwrap().is_none(), "the slow frame is planned");
+    server.shutdown().await.unwrap();
+}
+
+/// `None` when the `Plan` call streams to its end, else its first error.
+async fn plan_status_or_ok(c: &mut GraspPlannerClient<Channel>, req: tonic::Request<pb::PlanRequest>) -> Option<tonic::Status> {
+    match c.plan(req).await {
+        Err(s) => Some(s),
+        Ok(resp) => {
+            let mut s = resp.into_inner();
+            while let Some(item) = s.next().await {
+                if let Err(st) = item {
+                    return Some(st);
+                }
+            }
+            None
+        }
+    }
 }

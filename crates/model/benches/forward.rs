@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use burn::tensor::Device;
 use criterion::{BenchmarkId, Criterion, Throughput};
-use multigrasp_model::fast::{ConvStrategy, FoldedConv, gemm_into};
+use multigrasp_model::fast::{ConvStrategy, FoldedConv, REFERENCE_GEMM, reference_gemm_gflops};
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::mat::Mat;
 use multigrasp_model::scene::table_top_scene;
@@ -21,10 +21,9 @@ use multigrasp_model::{BatchSchedule, ComputePath, InferenceEngine, ModelInput, 
 /// Points per frame of the full configuration (the 20 000-point frame).
 const FULL_POINTS: usize = 20_000;
 const BATCHES: [usize; 3] = [1, 2, 4];
-/// GEMM of the reference rate: the shape of a wide decoder layer on ~6 400 voxels.
-const GEMM_M: usize = 6400;
-const GEMM_K: usize = 512;
-const GEMM_N: usize = 256;
+const GEMM_M: usize = REFERENCE_GEMM.0;
+const GEMM_K: usize = REFERENCE_GEMM.1;
+const GEMM_N: usize = REFERENCE_GEMM.2;
 const STAGE_RUNS: usize = 5;
 
 fn width() -> f32 {
@@ -50,20 +49,6 @@ fn frames(n: usize) -> Vec<Vec<nalgebra::Point3<f32>>> {
     (0..n).map(|i| table_top_scene(points(), 100 + i as u64)).collect()
 }
 
-fn gemm_gflops() -> f64 {
-    let a = vec![0.5f32; GEMM_M * GEMM_K];
-    let b = vec![0.25f32; GEMM_K * GEMM_N];
-    let mut c = vec![0.0f32; GEMM_M * GEMM_N];
-    gemm_into(&mut c, &a, &b, GEMM_M, GEMM_K, GEMM_N, false);
-    let mut best = f64::MAX;
-    for _ in 0..10 {
-        let t = Instant::now();
-        gemm_into(&mut c, &a, &b, GEMM_M, GEMM_K, GEMM_N, false);
-        best = best.min(t.elapsed().as_secs_f64());
-    }
-    2.0 * (GEMM_M * GEMM_K * GEMM_N) as f64 / best / 1e9
-}
-
 /// CPU time (user + system) of this process so far, seconds, from `/proc/self/stat`
 /// (Linux; `None` elsewhere). On a shared machine, CPU time per frame is the contention-free
 /// cost: wall time also counts the time other processes hold the cores.
@@ -85,7 +70,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Per-stage medians, printed as a table for BENCHMARKS.md.
 fn stage_report(engine: &mut InferenceEngine) {
-    let peak = gemm_gflops();
+    let peak = reference_gemm_gflops();
     let frame = table_top_scene(points(), 100);
     let (voxels, flops) = engine.flops_report(&frame).expect("flops");
     let backbone_flops: u64 = flops.iter().filter(|(n, _)| n.starts_with("backbone")).map(|(_, f)| f).sum();
@@ -211,7 +196,7 @@ fn backbone_stages(engine: &InferenceEngine, batch: &PreparedBatch, flops: &[(St
     };
     let one = single.install(stage_medians);
     let all = stage_medians();
-    let gemm_one = single.install(gemm_gflops);
+    let gemm_one = single.install(reference_gemm_gflops);
     println!("Backbone stages, batch 1 (medians of {STAGE_RUNS}; GEMM {GEMM_M}x{GEMM_K}x{GEMM_N} on 1 thread: {gemm_one:.1} GFLOP/s):");
     println!("| stage | GFLOP | 1 thread ms | 1 thread GFLOP/s (% GEMM) | {} threads ms | speed-up |", rayon::current_num_threads());
     println!("|---|---|---|---|---|---|");

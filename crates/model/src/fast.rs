@@ -36,6 +36,27 @@ fn parallelism() -> Parallelism {
     Parallelism::Rayon(rayon::current_num_threads().max(1))
 }
 
+/// The dense GEMM the sparse stages' rates are read against: the shape of a wide decoder
+/// layer on ~6 400 voxels (m × k · k × n).
+pub const REFERENCE_GEMM: (usize, usize, usize) = (6400, 512, 256);
+
+/// This machine's rate on [`REFERENCE_GEMM`] on the current rayon pool, GFLOP/s (best of 10
+/// after a warm-up).
+pub fn reference_gemm_gflops() -> f64 {
+    let (m, k, n) = REFERENCE_GEMM;
+    let a = vec![0.5f32; m * k];
+    let b = vec![0.25f32; k * n];
+    let mut c = vec![0.0f32; m * n];
+    gemm_into(&mut c, &a, &b, m, k, n, false);
+    let mut best = f64::MAX;
+    for _ in 0..10 {
+        let t = std::time::Instant::now();
+        gemm_into(&mut c, &a, &b, m, k, n, false);
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    2.0 * (m * k * n) as f64 / best / 1e9
+}
+
 /// `dst (m×n) (+)= lhs (m×k) · rhs (k×n)`, all row-major and contiguous, on all rayon threads.
 pub fn gemm_into(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool) {
     gemm_with(dst, lhs, rhs, m, k, n, accumulate, parallelism())

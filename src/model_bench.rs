@@ -1,0 +1,211 @@
+//! `multigrasp model bench`: the network's forward on any cloud file, stage by stage with its
+//! GFLOP/s against this machine's dense GEMM measured in the same run, and the served
+//! pipeline's stages on the same cloud beside it, so that the server's `model` stage can be
+//! reconciled with the forward and the network compared with other stacks on one cloud.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use multigrasp_geometry::io::read_point_cloud;
+use multigrasp_geometry::nalgebra::Point3;
+use multigrasp_model::fast::{REFERENCE_GEMM, reference_gemm_gflops};
+use multigrasp_model::geometry::PreparedBatch;
+use multigrasp_model::pipeline::StageTimes;
+use multigrasp_model::{InferenceEngine, ModelInput};
+
+use crate::config::Config;
+use crate::frame::{Frame, PlanOptions};
+use crate::plan::EventSink;
+use crate::planner::multigraspnet::{MultiGraspNetPlanner, MultiGraspNetPlannerConfig, load_engine};
+use crate::planner::prepare::crop_and_sample;
+use crate::planner::{BatchItem, Planner};
+
+#[derive(Args, Debug)]
+pub struct ModelBenchArgs {
+    #[command(flatten)]
+    pub config: crate::cli::ServiceConfigArg,
+    /// Cloud in the camera frame, metres: .ply, .pcd or .npy (N×3 float).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Checkpoint (default: planner.multigraspnet.weights, else the embedded default model).
+    #[arg(long, conflicts_with = "width")]
+    pub weights: Option<PathBuf>,
+    /// An untrained network of this width multiplier instead (1.0 = the paper's layer plan).
+    #[arg(long)]
+    pub width: Option<f32>,
+    /// Frames per forward (copies of the cloud's sample).
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Timed runs of each measurement; medians are printed.
+    #[arg(long, default_value_t = 10)]
+    pub iters: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() { f64::NAN } else { v[v.len() / 2] }
+}
+
+/// The CPU this runs on, as the reports' machine lines name it.
+fn machine() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let model = info.lines().find_map(|l| l.strip_prefix("model name")).and_then(|l| l.split(':').nth(1)).map_or("unknown CPU", str::trim);
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let avx512 = if info.split_whitespace().any(|f| f == "avx512f") { "yes" } else { "no" };
+    format!("machine: {model}, {cores} cores, AVX-512 {avx512}")
+}
+
+/// The planner configuration the bench's network and the served pipeline share.
+fn planner_config(config: &Config, args: &ModelBenchArgs) -> MultiGraspNetPlannerConfig {
+    let mut c = config.planner.multigraspnet.clone();
+    if let Some(w) = &args.weights {
+        c.weights = Some(w.clone());
+        c.random_init = false;
+    }
+    if let Some(width) = args.width {
+        c.random_init = true;
+        c.width_multiplier = width;
+    }
+    c
+}
+
+pub fn run(args: ModelBenchArgs) -> Result<()> {
+    let config = args.config.load()?;
+    let iters = args.iters.max(1);
+    let batch = args.batch.max(1);
+    let planner_cfg = planner_config(&config, &args);
+    let engine: InferenceEngine = load_engine(&planner_cfg).context("loading the model")?;
+    let cloud = read_point_cloud(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
+    let frame = Frame {
+        frame_id: args.input.display().to_string(),
+        sequence: 0,
+        input_points: cloud.points.len() + cloud.dropped_non_finite,
+        dropped_points: cloud.dropped_non_finite,
+        points: cloud.points,
+        camera_to_base: None,
+        camera: None,
+        known_supports: Vec::new(),
+        workspace: None,
+        options: PlanOptions::with_defaults(10),
+    };
+    // The points the server would give the network for this cloud.
+    let sampled =
+        crop_and_sample(&frame, engine.config().num_points, config.limits.min_points as usize, planner_cfg.sample_seed)
+            .context("sampling the cloud as the server does")?;
+    let points: Vec<Point3<f32>> = sampled.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
+    let gemm = reference_gemm_gflops();
+    let (voxels, flops) = engine.flops_report(&points)?;
+    let gflop = |prefix: &str| flops.iter().filter(|(n, _)| n.starts_with(prefix)).map(|(_, f)| *f as f64 / 1e9).sum::<f64>();
+    println!("{}", machine());
+    println!(
+        "model: width {} · {} parameters · weights {} · cloud {} ({} points, {} sampled, {voxels} voxels) · batch {batch} · {iters} runs · {} rayon threads",
+        engine.config().backbone.width_multiplier,
+        engine.parameter_count(),
+        &engine.weights_sha256()[..12],
+        frame.frame_id,
+        frame.points.len(),
+        points.len(),
+        rayon::current_num_threads()
+    );
+    let (m, k, n) = REFERENCE_GEMM;
+    println!("dense GEMM {m}x{k}x{n}, same run: {gemm:.1} GFLOP/s");
+    println!();
+
+    // The forward, stage by stage (medians; stage times summed over a batch's frames).
+    let inputs: Vec<ModelInput<'_>> = (0..batch).map(|_| ModelInput { points: &points }).collect();
+    engine.infer_batch_timed(&inputs)?; // warm-up: allocations, page faults
+    let mut runs: Vec<StageTimes> = Vec::new();
+    let mut walls = Vec::new();
+    for _ in 0..iters {
+        let t = Instant::now();
+        runs.push(engine.infer_batch_timed(&inputs)?.1);
+        walls.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let med = |f: fn(&StageTimes) -> f64| median(runs.iter().map(f).collect());
+    let rate = |gf: f64, ms: f64| if ms > 0.0 { batch as f64 * gf / (ms / 1e3) } else { f64::NAN };
+    println!("Forward (`InferenceEngine::infer_batch`, what the server's `model` stage times):");
+    println!("| stage | median ms | GFLOP per frame | GFLOP/s (% GEMM) |");
+    println!("|---|---|---|---|");
+    let backbone_gflop = gflop("backbone");
+    let refiner_gflop = gflop("parallel_refiner");
+    let rows: [(&str, f64, Option<f64>); 8] = [
+        ("prepare (voxels, kernel maps)", med(|t| t.prepare_ms), None),
+        ("backbone", med(|t| t.backbone_ms), Some(backbone_gflop)),
+        ("heads", med(|t| t.heads_ms), None),
+        ("sampling", med(|t| t.sampling_ms), None),
+        ("approach", med(|t| t.approach_ms), None),
+        ("grouping", med(|t| t.grouping_ms), None),
+        ("crop + swad", med(|t| t.crop_swad_ms), Some(refiner_gflop)),
+        ("vacuum", med(|t| t.vacuum_ms), None),
+    ];
+    for (name, ms, gf) in rows {
+        match gf {
+            Some(gf) => {
+                let r = rate(gf, ms);
+                println!("| {name} | {ms:.1} | {gf:.3} | {r:.1} ({:.0} %) |", 100.0 * r / gemm);
+            }
+            None => println!("| {name} | {ms:.1} | | |"),
+        }
+    }
+    let forward_ms = median(walls);
+    println!("| **whole forward (wall)** | **{forward_ms:.1}** | {:.3} | |", gflop(""));
+    println!();
+
+    // The backbone's stages at batch 1.
+    let pts: Vec<[f32; 3]> = sampled.clone();
+    let prepared = PreparedBatch::new(&[&pts], engine.config().voxel_size_m)?;
+    let net = engine.fast_net();
+    let profiles: Vec<Vec<(String, f64)>> = (0..iters).map(|_| net.backbone_forward_profiled(&prepared.geometry).1).collect();
+    println!("Backbone stages, batch 1:");
+    println!("| stage | median ms | GFLOP | GFLOP/s (% GEMM) |");
+    println!("|---|---|---|---|");
+    if let Some(first) = profiles.first() {
+        for (i, (name, _)) in first.iter().enumerate() {
+            let ms = median(profiles.iter().filter_map(|p| p.get(i).map(|s| s.1)).collect());
+            let gf = gflop(&format!("backbone.{name}"));
+            let r = if ms > 0.0 { gf / (ms / 1e3) } else { f64::NAN };
+            println!("| {name} | {ms:.2} | {gf:.3} | {r:.1} ({:.0} %) |", 100.0 * r / gemm);
+        }
+    }
+    println!();
+
+    // The served pipeline on the same cloud: one frame per plan, as one stream sends them.
+    let mut planner = MultiGraspNetPlanner::new(planner_cfg, config.limits.min_points as usize).context("loading the planner")?;
+    let events = EventSink::disabled();
+    let mut stage_runs: Vec<Vec<(&'static str, f64)>> = Vec::new();
+    for i in 0..=iters {
+        let outcome = planner
+            .plan_batch(&[BatchItem { frame: &frame, events: &events }])
+            .pop()
+            .context("the planner answered no frame")?
+            .with_context(|| format!("planning {}", frame.frame_id))?;
+        if i > 0 {
+            let mut stages: Vec<(&'static str, f64)> = outcome.timings.stages.iter().map(|(s, d)| (*s, d.as_secs_f64() * 1e3)).collect();
+            stages.push(("total", outcome.timings.total().as_secs_f64() * 1e3));
+            stage_runs.push(stages);
+        }
+    }
+    println!("Served pipeline (`multigrasp serve`'s planner, one frame per plan; stages as PlanSummary reports them):");
+    println!("| stage | median ms |");
+    println!("|---|---|");
+    let mut served_model = f64::NAN;
+    if let Some(first) = stage_runs.first() {
+        for (name, _) in first {
+            let ms = median(stage_runs.iter().filter_map(|r| r.iter().find(|(s, _)| s == name).map(|(_, v)| *v)).collect());
+            if *name == "model" {
+                served_model = ms;
+            }
+            println!("| {name} | {ms:.1} |");
+        }
+    }
+    if batch == 1 {
+        println!();
+        println!(
+            "served `model` stage / forward: {:.2}× ({served_model:.1} ms against {forward_ms:.1} ms on the same sample)",
+            served_model / forward_ms
+        );
+    }
+    Ok(())
+}
