@@ -91,9 +91,8 @@ pub fn run(args: ModelBenchArgs) -> Result<()> {
         options: PlanOptions::with_defaults(10),
     };
     // The points the server would give the network for this cloud.
-    let sampled =
-        crop_and_sample(&frame, engine.config().num_points, config.limits.min_points as usize, planner_cfg.sample_seed)
-            .context("sampling the cloud as the server does")?;
+    let sampled = crop_and_sample(&frame, engine.config().num_points, config.limits.min_points as usize, planner_cfg.sample_seed)
+        .context("sampling the cloud as the server does")?;
     let points: Vec<Point3<f32>> = sampled.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
     let gemm = reference_gemm_gflops();
     let (voxels, flops) = engine.flops_report(&points)?;
