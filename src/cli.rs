@@ -494,17 +494,10 @@ fn plan_file(mut config: Config, args: &PlanArgs) -> Result<PlannedFile> {
         GripperChoice::Parallel => GripperSet { parallel: true, vacuum: false },
         GripperChoice::Vacuum => GripperSet { parallel: false, vacuum: true },
     };
-    let frame = Frame {
-        frame_id: args.input.display().to_string(),
-        sequence: 0,
-        input_points: cloud.points.len() + cloud.dropped_non_finite,
-        dropped_points: cloud.dropped_non_finite,
-        points: cloud.points,
-        camera_to_base: None,
-        camera: None,
-        known_supports: Vec::new(),
-        workspace: None,
-        options: PlanOptions {
+    let frame = Frame::from_file_cloud(
+        args.input.display().to_string(),
+        cloud,
+        PlanOptions {
             grippers,
             max_grasps_per_gripper: args.max_grasps,
             max_grasps_per_object: None,
@@ -515,7 +508,7 @@ fn plan_file(mut config: Config, args: &PlanArgs) -> Result<PlannedFile> {
             return_maps: args.render.is_some() || args.export_ply.is_some(),
             approach_limit: None,
         },
-    };
+    );
     let mut planner = build_planner(&config).context("loading the planner")?;
     let info = planner.info();
     if frame.options.switching == Some(SwitchingPolicy::Learned) && !info.has_selector {

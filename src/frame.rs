@@ -5,6 +5,7 @@ use multigrasp_geometry::Point;
 use multigrasp_geometry::camera::CameraIntrinsics;
 use multigrasp_geometry::depth::{Aabb, CropFrame};
 use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
+use multigrasp_geometry::io::PointCloudData;
 use multigrasp_geometry::nalgebra::{Isometry3, Vector3};
 use multigrasp_geometry::plane::Plane;
 
@@ -27,6 +28,25 @@ pub struct Frame {
     pub known_supports: Vec<Plane>,
     pub workspace: Option<Workspace>,
     pub options: PlanOptions,
+}
+
+impl Frame {
+    /// A cloud read from a file (camera frame, no pose, intrinsics or workspace), as `plan`
+    /// and `model bench` plan it.
+    pub fn from_file_cloud(frame_id: String, cloud: PointCloudData, options: PlanOptions) -> Frame {
+        Frame {
+            frame_id,
+            sequence: 0,
+            input_points: cloud.points.len() + cloud.dropped_non_finite,
+            dropped_points: cloud.dropped_non_finite,
+            points: cloud.points,
+            camera_to_base: None,
+            camera: None,
+            known_supports: Vec::new(),
+            workspace: None,
+            options,
+        }
+    }
 }
 
 /// The crop box and the frame it is axis-aligned in.

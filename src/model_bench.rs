@@ -78,18 +78,7 @@ pub fn run(args: ModelBenchArgs) -> Result<()> {
     let planner_cfg = planner_config(&config, &args);
     let engine: InferenceEngine = load_engine(&planner_cfg).context("loading the model")?;
     let cloud = read_point_cloud(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
-    let frame = Frame {
-        frame_id: args.input.display().to_string(),
-        sequence: 0,
-        input_points: cloud.points.len() + cloud.dropped_non_finite,
-        dropped_points: cloud.dropped_non_finite,
-        points: cloud.points,
-        camera_to_base: None,
-        camera: None,
-        known_supports: Vec::new(),
-        workspace: None,
-        options: PlanOptions::with_defaults(10),
-    };
+    let frame = Frame::from_file_cloud(args.input.display().to_string(), cloud, PlanOptions::with_defaults(10));
     // The points the server would give the network for this cloud.
     let sampled = crop_and_sample(&frame, engine.config().num_points, config.limits.min_points as usize, planner_cfg.sample_seed)
         .context("sampling the cloud as the server does")?;
