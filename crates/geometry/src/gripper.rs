@@ -221,20 +221,40 @@ impl CupGeometry {
     /// up to `standoff` past the stem's end (the way the cup comes in), at most `spacing`
     /// apart along the axis. Cup frame: z along the normal.
     pub fn sample(&self, lip_clearance: f32, standoff: f32, spacing: f32, out: &mut Vec<Vector3<f32>>) {
-        const RING: usize = 12;
-        let top = self.stem_end_m + standoff;
-        let steps = (((top - lip_clearance) / spacing).ceil() as usize).max(1);
-        for s in 0..=steps {
-            let h = lip_clearance + (top - lip_clearance) * s as f32 / steps as f32;
-            let r = if h < self.cup_height_m { self.cup_radius_m } else { self.stem_radius_m };
+        for (h, r) in self.levels(lip_clearance, standoff, spacing) {
             out.push(Vector3::new(0.0, 0.0, h));
-            for k in 0..RING {
-                let a = std::f32::consts::TAU * k as f32 / RING as f32;
-                out.push(Vector3::new(r * a.cos(), r * a.sin(), h));
-            }
+            out.extend(RING.iter().map(|(c, s)| Vector3::new(r * c, r * s, h)));
         }
     }
+
+    /// The sampled levels along the axis: (height above the contact, radius there).
+    fn levels(&self, lip_clearance: f32, standoff: f32, spacing: f32) -> impl ExactSizeIterator<Item = (f32, f32)> + use<'_> {
+        let top = self.stem_end_m + standoff;
+        let steps = (((top - lip_clearance) / spacing).ceil() as usize).max(1);
+        (0..steps + 1).map(move |s| {
+            let h = lip_clearance + (top - lip_clearance) * s as f32 / steps as f32;
+            (h, if h < self.cup_height_m { self.cup_radius_m } else { self.stem_radius_m })
+        })
+    }
 }
+
+/// √3 / 2.
+const HALF_SQRT_3: f32 = 0.866_025_4;
+/// The directions of a ring's 12 samples, 30° apart (cos, sin): no trigonometry per grasp.
+const RING: [(f32, f32); 12] = [
+    (1.0, 0.0),
+    (HALF_SQRT_3, 0.5),
+    (0.5, HALF_SQRT_3),
+    (0.0, 1.0),
+    (-0.5, HALF_SQRT_3),
+    (-HALF_SQRT_3, 0.5),
+    (-1.0, 0.0),
+    (-HALF_SQRT_3, -0.5),
+    (-0.5, -HALF_SQRT_3),
+    (0.0, -1.0),
+    (0.5, -HALF_SQRT_3),
+    (HALF_SQRT_3, -0.5),
+];
 
 /// A disc of a cup's body: its centre, axis (unit) and radius, in the placed frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -274,16 +294,22 @@ impl CupGeometry {
         spacing: f32,
         mut stop: impl FnMut(&Vector3<f32>) -> bool,
     ) -> bool {
-        let mut local = Vec::with_capacity(512);
-        self.sample(lip_clearance, standoff, spacing, &mut local);
-        let (bottom, top) = (lip_clearance, self.stem_end_m + standoff);
-        for l in &local {
-            let w = contact + rotation * l;
-            let radial = rotation * Vector3::new(l.x, l.y, 0.0);
-            let end_cap = (l.z - bottom).abs() < 1e-6 || (l.z - top).abs() < 1e-6;
-            // A ring point whose outward normal faces the camera is where a ray enters.
-            if (end_cap || radial.dot(&w) > 0.0) && stop(&w) {
+        let (ex, ey, ez) = (rotation * Vector3::x(), rotation * Vector3::y(), rotation * Vector3::z());
+        let levels = self.levels(lip_clearance, standoff, spacing);
+        let last = levels.len() - 1;
+        for (k, (h, r)) in levels.enumerate() {
+            let centre = contact + ez * h;
+            let end_cap = k == 0 || k == last;
+            if end_cap && stop(&centre) {
                 return true;
+            }
+            for (c, s) in RING {
+                let radial = ex * c + ey * s;
+                let w = centre + radial * r;
+                // A ring point whose outward normal faces the camera is where a ray enters.
+                if (end_cap || radial.dot(&w) > 0.0) && stop(&w) {
+                    return true;
+                }
             }
         }
         false

@@ -43,6 +43,27 @@ impl Default for FittedGrid {
 
 /// Points closer to the camera plane than this are not projected (they would blow up x/z).
 const MIN_DEPTH_M: f32 = 1e-3;
+/// A fitted grid's bounds come from every this-many-th point, widened by this share of the
+/// larger span on each side.
+const BOUNDS_STRIDE: usize = 16;
+const BOUNDS_MARGIN: f32 = 0.02;
+
+/// The bounds of x/z and y/z over the points in front of the camera; `None` without any.
+fn tangent_bounds<'a>(points: impl Iterator<Item = &'a Point>) -> Option<([f32; 2], [f32; 2])> {
+    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    for p in points.filter(|p| p[2] > MIN_DEPTH_M) {
+        let inv_z = 1.0 / p[2];
+        let t = [p[0] * inv_z, p[1] * inv_z];
+        if !(t[0].is_finite() && t[1].is_finite()) {
+            continue;
+        }
+        for a in 0..2 {
+            lo[a] = lo[a].min(t[a]);
+            hi[a] = hi[a].max(t[a]);
+        }
+    }
+    (lo[0] <= hi[0]).then_some((lo, hi))
+}
 
 impl RangeImage {
     /// The z-buffer of `points` seen through `camera`: points outside the image or behind the
@@ -62,27 +83,28 @@ impl RangeImage {
     /// The z-buffer of a cloud without intrinsics, on a grid fitted to it; `None` when no
     /// point lies in front of the camera.
     pub fn fitted(points: &[Point], grid: &FittedGrid) -> Option<RangeImage> {
-        // One division per point: the directions are kept for the binning pass (measured
-        // faster than dividing again there, or than bounding x/z by cross-multiplication).
-        let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
-        let mut rays: Vec<[f32; 3]> = Vec::with_capacity(points.len());
-        for p in points.iter().filter(|p| p[2] > MIN_DEPTH_M) {
-            let inv_z = 1.0 / p[2];
-            let t = [p[0] * inv_z, p[1] * inv_z];
-            if !(t[0].is_finite() && t[1].is_finite()) {
-                continue;
-            }
-            for a in 0..2 {
-                lo[a] = lo[a].min(t[a]);
-                hi[a] = hi[a].max(t[a]);
-            }
-            rays.push([t[0], t[1], p[2]]);
-        }
-        if rays.is_empty() {
+        // The grid's bounds from every `BOUNDS_STRIDE`-th point, widened by a margin: one
+        // division per point in all, in the binning pass. A point outside those bounds (an
+        // extreme direction the stride skipped) sends the fit round again on exact bounds.
+        let count = points.iter().filter(|p| p[2] > MIN_DEPTH_M && p[0].is_finite() && p[1].is_finite()).count();
+        if count == 0 {
             return None;
         }
+        let (lo, hi) = tangent_bounds(points.iter().step_by(BOUNDS_STRIDE)).or_else(|| tangent_bounds(points.iter()))?;
+        let margin = BOUNDS_MARGIN * (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-6);
+        let widened = ([lo[0] - margin, lo[1] - margin], [hi[0] + margin, hi[1] + margin]);
+        if let Some(image) = Self::binned(points, count, widened, grid) {
+            return Some(image);
+        }
+        let exact = tangent_bounds(points.iter())?;
+        Self::binned(points, count, exact, grid)
+    }
+
+    /// The z-buffer on a grid over the directions `lo..hi` with the pitch `grid` gives
+    /// `count` points; `None` when a point falls outside.
+    fn binned(points: &[Point], count: usize, (lo, hi): ([f32; 2], [f32; 2]), grid: &FittedGrid) -> Option<RangeImage> {
         let (span_u, span_v) = ((hi[0] - lo[0]).max(1e-6), (hi[1] - lo[1]).max(1e-6));
-        let spacing = (span_u * span_v / rays.len() as f32).sqrt();
+        let spacing = (span_u * span_v / count as f32).sqrt();
         let mut pitch = (grid.pitch_factor * spacing).clamp(grid.min_pitch, grid.max_pitch);
         let cells = |pitch: f32| ((span_u / pitch).ceil() as usize + 1) * ((span_v / pitch).ceil() as usize + 1);
         while cells(pitch) > grid.max_cells {
@@ -97,17 +119,12 @@ impl RangeImage {
             cx: -lo[0] / pitch,
             cy: -lo[1] / pitch,
         };
-        // Every direction lies within the grid by construction; `+ 0.5` then truncation
-        // rounds to the nearest centre, as `pixel` does.
-        let (w, h) = (camera.width as usize, camera.height as usize);
-        let mut depth = vec![f32::INFINITY; w * h];
-        for [tu, tv, z] in rays {
-            let u = ((tu * camera.fx + camera.cx + 0.5) as usize).min(w - 1);
-            let v = ((tv * camera.fy + camera.cy + 0.5) as usize).min(h - 1);
-            let d = &mut depth[v * w + u];
-            *d = d.min(z);
+        let mut image = RangeImage { camera, depth: vec![f32::INFINITY; camera.width as usize * camera.height as usize], fill_gaps: true };
+        for p in points.iter().filter(|p| p[2] > MIN_DEPTH_M && p[0].is_finite() && p[1].is_finite()) {
+            let i = image.pixel(p)?;
+            image.depth[i] = image.depth[i].min(p[2]);
         }
-        Some(RangeImage { camera, depth, fill_gaps: true })
+        Some(image)
     }
 
     /// Row-major index of the pixel `p` projects onto (nearest pixel centre). Rounds by
@@ -125,7 +142,8 @@ impl RangeImage {
         if !(u >= 0.0 && v >= 0.0 && u < c.width as f32 && v < c.height as f32) {
             return None;
         }
-        Some(v as usize * c.width as usize + u as usize)
+        // Through i32: one instruction on x86-64, where f32 -> u64 is a branchy sequence.
+        Some(v as i32 as usize * c.width as usize + u as i32 as usize)
     }
 
     /// How far `p` lies behind the surface seen along its ray, metres (negative in front of
