@@ -235,6 +235,17 @@ mod tests {
     }
 
     #[test]
+    fn a_direction_the_bounds_stride_skipped_is_still_in_the_grid() {
+        // A dense patch, and one far-off point that is not on the stride: the fit goes round
+        // again on exact bounds and the point is seen.
+        let mut points: Vec<Point> = (0..4000).map(|i| [(i % 64) as f32 * 1e-3, (i / 64) as f32 * 1e-3, 0.5]).collect();
+        points[5] = [0.4, 0.3, 0.5];
+        let image = RangeImage::fitted(&points, &FittedGrid::default()).unwrap();
+        assert!(image.depth_behind(&[0.4, 0.3, 0.5]).is_some_and(|d| d.abs() < 1e-6));
+        assert!(image.depth_behind(&[0.0, 0.0, 0.6]).is_some_and(|d| (d - 0.1).abs() < 1e-5));
+    }
+
+    #[test]
     fn a_fitted_grid_agrees_with_the_camera_it_came_from() {
         // A dense table at 0.7 m with a block at 0.6 m, seen by a 160 × 120 camera.
         let k = CameraIntrinsics { width: 160, height: 120, fx: 150.0, fy: 150.0, cx: 79.5, cy: 59.5 };
