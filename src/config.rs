@@ -144,6 +144,10 @@ pub struct Limits {
     /// Default and largest `max_grasps_per_gripper`.
     pub default_max_grasps: u32,
     pub max_grasps: u32,
+    /// Largest |coordinate| of a point, metres, camera frame: a corrupt frame (a flipped
+    /// exponent bit) is refused by name instead of failing inside a planner. The network's
+    /// voxel grid holds ±32 767 voxels (±163 m at its 5 mm voxel).
+    pub max_coordinate_m: f32,
 }
 
 impl Default for Limits {
@@ -156,6 +160,7 @@ impl Default for Limits {
             max_frame_id_bytes: 128,
             default_max_grasps: 20,
             max_grasps: 1024,
+            max_coordinate_m: 100.0,
         }
     }
 }
@@ -257,6 +262,9 @@ impl Config {
         }
         if l.max_message_bytes == 0 {
             return Err(invalid("limits.max_message_bytes".into(), "must be positive".into()));
+        }
+        if !(l.max_coordinate_m.is_finite() && l.max_coordinate_m > 0.0) {
+            return Err(invalid("limits.max_coordinate_m".into(), format!("{} must be finite and positive", l.max_coordinate_m)));
         }
         self.planner
             .analytic

@@ -118,6 +118,10 @@ async fn bad_inputs_get_the_right_status_and_the_server_keeps_serving() {
     unspecified.options = Some(pb::PlanOptions { grippers: vec![pb::GripperType::Unspecified as i32], ..Default::default() });
     let mut negative_score = cloud_request("score", 0, &good);
     negative_score.options = Some(pb::PlanOptions { min_score: -0.5, ..Default::default() });
+    // One coordinate with a flipped exponent bit: finite, and far outside any voxel grid.
+    let mut flipped = good.clone();
+    flipped[628][2] = f32::from_bits(flipped[628][2].to_bits() ^ (1 << 30));
+    let flipped = cloud_request("flipped", 0, &flipped);
     let mut nan_score = cloud_request("score", 0, &good);
     nan_score.options = Some(pb::PlanOptions { min_score: f32::NAN, ..Default::default() });
 
@@ -145,6 +149,7 @@ async fn bad_inputs_get_the_right_status_and_the_server_keeps_serving() {
         ("unspecified gripper", unspecified, Code::InvalidArgument, "options.grippers[0]"),
         ("negative min_score", negative_score, Code::InvalidArgument, "options.min_score"),
         ("NaN min_score", nan_score, Code::InvalidArgument, "options.min_score"),
+        ("a flipped exponent bit", flipped, Code::InvalidArgument, "finite point 628"),
     ];
     for (name, req, code, needle) in cases {
         let status = plan_status(&mut c, tonic::Request::new(req)).await;

@@ -40,6 +40,18 @@ pub fn frame_from_request(req: pb::PlanRequest, limits: &Limits, planner: &Plann
             (points, "depth.depth_le_u16", Some(camera))
         }
     };
+    // A finite but absurd coordinate (a flipped exponent bit) is a corrupt frame: refused by
+    // name here, for every planner, rather than failing inside one.
+    if let Some((i, p)) = points.iter().enumerate().find(|(_, p)| p.iter().any(|v| v.abs() > limits.max_coordinate_m)) {
+        let what = if field == "cloud.xyz_le_f32" { "finite point" } else { "point from a valid pixel" };
+        return Err(PlanError::invalid(
+            field,
+            format!(
+                "{what} {i} is ({}, {}, {}) m: every coordinate must be within ±{} m (limits.max_coordinate_m)",
+                p[0], p[1], p[2], limits.max_coordinate_m
+            ),
+        ));
+    }
     let dropped_points = input_points - points.len();
     if points.len() < limits.min_points as usize {
         return Err(PlanError::invalid(

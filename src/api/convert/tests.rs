@@ -241,3 +241,19 @@ fn known_supports_are_checked_and_moved_into_the_camera_frame() {
     req.camera_to_base = None;
     assert_eq!(err(req).field(), Some("known_supports"));
 }
+
+#[test]
+fn a_finite_but_absurd_coordinate_is_refused_by_name() {
+    // A flipped exponent bit: finite, 1e30 m away.
+    let e = err(cloud(&[[0.0, 0.0, 0.5], [0.1, 0.1, 0.5], [1e30, 0.0, 0.5]]));
+    assert_eq!(e.field(), Some("cloud.xyz_le_f32"));
+    assert!(e.to_string().contains("finite point 2") && e.to_string().contains("limits.max_coordinate_m"), "{e}");
+    assert!(matches!(e, PlanError::InvalidArgument { .. }), "{e:?}");
+    // The limit itself is accepted.
+    let edge = limits().max_coordinate_m;
+    assert!(frame_from_request(cloud(&[[0.0, 0.0, 0.5], [edge, -edge, edge]]), &limits(), &info(false)).is_ok());
+    // A focal length that puts a pixel beside the principal point 1000 km off the axis.
+    let e = err(depth(2, 2, 8, 1e-6, 1000.0));
+    assert_eq!(e.field(), Some("depth.depth_le_u16"));
+    assert!(e.to_string().contains("point from a valid pixel 0"), "{e}");
+}
