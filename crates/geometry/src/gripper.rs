@@ -95,6 +95,10 @@ impl GripperGeometry {
     }
 }
 
+/// Most samples along one axis of a body: a body many times the gripper's size (a corrupt
+/// grasp width) is sampled coarser rather than for ever.
+const MAX_SAMPLE_STEPS: usize = 256;
+
 /// A box in a gripper frame, `lo` < `hi` on every axis.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BodyBox {
@@ -108,7 +112,7 @@ impl BodyBox {
     /// box point behind an observed surface has a face point behind it too (the exit of its
     /// camera ray from the box).
     pub fn sample(&self, spacing: f32, out: &mut Vec<Vector3<f32>>) {
-        let steps = |a: usize| (((self.hi[a] - self.lo[a]) / spacing).ceil() as usize).max(1);
+        let steps = |a: usize| (((self.hi[a] - self.lo[a]) / spacing).ceil() as usize).clamp(1, MAX_SAMPLE_STEPS);
         let (nx, ny, nz) = (steps(0), steps(1), steps(2));
         for i in 0..=nx {
             for j in 0..=ny {
@@ -151,7 +155,7 @@ impl BodyBox {
         mut stop: impl FnMut(&Vector3<f32>) -> bool,
     ) -> bool {
         let size = self.hi - self.lo;
-        let steps = |a: usize| ((size[a] / spacing).ceil() as usize).max(1);
+        let steps = |a: usize| ((size[a] / spacing).ceil() as usize).clamp(1, MAX_SAMPLE_STEPS);
         for a in 0..3 {
             let (b, c) = ((a + 1) % 3, (a + 2) % 3);
             let axis = |k: usize| rotation * Vector3::ith(k, 1.0);
@@ -230,7 +234,7 @@ impl CupGeometry {
     /// The sampled levels along the axis: (height above the contact, radius there).
     fn levels(&self, lip_clearance: f32, standoff: f32, spacing: f32) -> impl ExactSizeIterator<Item = (f32, f32)> + use<'_> {
         let top = self.stem_end_m + standoff;
-        let steps = (((top - lip_clearance) / spacing).ceil() as usize).max(1);
+        let steps = (((top - lip_clearance) / spacing).ceil() as usize).clamp(1, MAX_SAMPLE_STEPS);
         (0..steps + 1).map(move |s| {
             let h = lip_clearance + (top - lip_clearance) * s as f32 / steps as f32;
             (h, if h < self.cup_height_m { self.cup_radius_m } else { self.stem_radius_m })
