@@ -12,21 +12,9 @@ use multigrasp_proto::v1::grasp_planner_client::GraspPlannerClient;
 use tonic::Code;
 use tonic::transport::Channel;
 
-/// First status of a `Plan` call: the call itself or the first stream item.
+/// First status of a `Plan` call that must fail: the call itself or the first stream item.
 async fn plan_status(c: &mut GraspPlannerClient<Channel>, req: tonic::Request<pb::PlanRequest>) -> tonic::Status {
-    match c.plan(req).await {
-        Err(s) => s,
-        Ok(resp) => {
-            let mut s = resp.into_inner();
-            loop {
-                match s.next().await {
-                    Some(Ok(_)) => continue,
-                    Some(Err(st)) => return st,
-                    None => panic!("the request succeeded"),
-                }
-            }
-        }
-    }
+    plan_status_or_ok(c, req).await.expect("the request succeeded")
 }
 
 fn depth_request(width: u32, height: u32, bytes: usize, fx: f32) -> pb::PlanRequest {

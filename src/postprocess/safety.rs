@@ -168,19 +168,19 @@ impl<'a> SafetyCheck<'a> {
     }
 
     pub fn judge_parallel(&self, g: &ParallelGrasp) -> Option<Rejection> {
+        let r = g.rotation();
         let region = self.gripper.jaw.closing_region(g.width, g.depth);
-        if !self.supports.is_empty() && !self.objects_within(&region, g, &g.rotation()) {
+        if !self.supports.is_empty() && !self.objects_within(&region, g, &r) {
             return Some(Rejection::EmptyJaws);
         }
-        self.judge_parallel_parts(g)
+        self.judge_parallel_parts(g, &r)
     }
 
     /// The fingers, the palm and the approach corridor against supports and unseen space.
     /// A box reaches below a plane at a corner, and lies behind a surface at a point of a face
     /// its camera rays leave through: corners for the supports, exit faces for the z-buffer.
-    fn judge_parallel_parts(&self, g: &ParallelGrasp) -> Option<Rejection> {
+    fn judge_parallel_parts(&self, g: &ParallelGrasp, r: &Rotation3<f32>) -> Option<Rejection> {
         let jaw = &self.gripper.jaw;
-        let r = g.rotation();
         let [left, right] = jaw.fingers(g.width, g.depth);
         // The palm and the corridor it sweeps coming in: one box.
         let mut back = jaw.palm(g.width, g.depth);
@@ -191,14 +191,14 @@ impl<'a> SafetyCheck<'a> {
             return Some(Rejection::BehindSurface);
         }
         if !self.supports.is_empty()
-            && parts.iter().any(|b| b.placed_corners(&t, &r).iter().any(|c| self.supports.blocks_gripper(&[c.x, c.y, c.z])))
+            && parts.iter().any(|b| b.placed_corners(&t, r).iter().any(|c| self.supports.blocks_gripper(&[c.x, c.y, c.z])))
         {
             return Some(Rejection::BelowSupport);
         }
         let image = self.image.as_ref()?;
         let tolerance = self.config.tolerance_m;
         let behind = |w: &Vector3<f32>| image.depth_behind(&[w.x, w.y, w.z]).is_some_and(|d| d > tolerance);
-        parts.iter().any(|b| b.any_exit_face_point(&t, &r, self.config.sample_spacing_m, behind)).then_some(Rejection::BehindSurface)
+        parts.iter().any(|b| b.any_exit_face_point(&t, r, self.config.sample_spacing_m, behind)).then_some(Rejection::BehindSurface)
     }
 
     pub fn judge_vacuum(&self, g: &VacuumGrasp) -> Option<Rejection> {
@@ -206,12 +206,9 @@ impl<'a> SafetyCheck<'a> {
         if !self.supports.is_empty() && self.supports.holds_point(&contact) {
             return Some(Rejection::OnSupport);
         }
-        let n = g.normal.normalize();
-        if !n.iter().all(|v| v.is_finite()) {
+        let Some(r) = g.cup_rotation() else {
             return Some(Rejection::BehindSurface);
-        }
-        let r = Rotation3::rotation_between(&Vector3::z(), &n)
-            .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI));
+        };
         let (cup, c) = (&self.gripper.cup, g.contact.coords);
         let (lip, standoff) = (self.config.lip_clearance_m, self.config.approach_standoff_m);
         if !finite(&c) {

@@ -30,18 +30,18 @@ fn classified(maps: Option<&pb::GraspMaps>) -> Result<Vec<(Point, PointClass)>, 
             m.support_u8.len()
         )));
     }
-    Ok(m.points_xyz_le_f32
-        .chunks_exact(12)
+    let points = crate::planner::unpack_xyz(&m.points_xyz_le_f32).ok_or_else(|| bad("point bytes not a multiple of 12".into()))?;
+    Ok(points
+        .into_iter()
         .enumerate()
-        .map(|(i, b)| {
-            let f = |k: usize| f32::from_le_bytes([b[4 * k], b[4 * k + 1], b[4 * k + 2], b[4 * k + 3]]);
+        .map(|(i, p)| {
             let class = match (m.support_u8.get(i).copied().unwrap_or(0), m.gripper_u8[i]) {
                 (s, _) if s > 0 => PointClass::Support,
                 (_, 1) => PointClass::Object(GripperKind::Parallel),
                 (_, 2) => PointClass::Object(GripperKind::Vacuum),
                 _ => PointClass::Other,
             };
-            ([f(0), f(1), f(2)], class)
+            (p, class)
         })
         .collect())
 }

@@ -182,6 +182,20 @@ impl VacuumGrasp {
         viewpoint_to_matrix(&self.approach(), 0.0)
     }
 
+    /// The cup frame of `gripper::CupGeometry` (z along the normal, towards the camera),
+    /// the cup being symmetric about it; `None` for a normal that is zero or not finite.
+    pub fn cup_rotation(&self) -> Option<Rotation3<f32>> {
+        let n = self.normal.normalize();
+        if !n.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        // rotation_between has no answer only for the opposite direction: a half turn.
+        Some(
+            Rotation3::rotation_between(&Vector3::z(), &n)
+                .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI)),
+        )
+    }
+
     pub fn quaternion(&self) -> UnitQuaternion<f32> {
         UnitQuaternion::from_rotation_matrix(&self.rotation())
     }

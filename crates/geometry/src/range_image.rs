@@ -48,8 +48,9 @@ const MIN_DEPTH_M: f32 = 1e-3;
 const BOUNDS_STRIDE: usize = 16;
 const BOUNDS_MARGIN: f32 = 0.02;
 
-/// The bounds of x/z and y/z over the points in front of the camera; `None` without any.
-fn tangent_bounds<'a>(points: impl Iterator<Item = &'a Point>) -> Option<([f32; 2], [f32; 2])> {
+/// The bounds of x/z and y/z over the points in front of the camera (the camera at the
+/// origin looking along +z); `None` without any.
+pub fn tangent_bounds<'a>(points: impl Iterator<Item = &'a Point>) -> Option<([f32; 2], [f32; 2])> {
     let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
     for p in points.filter(|p| p[2] > MIN_DEPTH_M) {
         let inv_z = 1.0 / p[2];

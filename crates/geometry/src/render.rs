@@ -14,6 +14,7 @@ use crate::camera::CameraIntrinsics;
 use crate::error::{GeometryError, Result};
 use crate::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
 use crate::gripper::{BodyBox, GripperGeometry};
+use crate::range_image::tangent_bounds;
 
 /// An RGB colour.
 pub type Rgb = [u8; 3];
@@ -140,19 +141,7 @@ pub fn picture_camera(cloud: &[Point], camera: Option<CameraIntrinsics>, width: 
             cy: (k.cy + 0.5) * s - 0.5,
         });
     }
-    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
-    for p in cloud.iter().filter(|p| p[2] > MIN_DEPTH_M) {
-        let t = [p[0] / p[2], p[1] / p[2]];
-        if t.iter().all(|v| v.is_finite()) {
-            for a in 0..2 {
-                lo[a] = lo[a].min(t[a]);
-                hi[a] = hi[a].max(t[a]);
-            }
-        }
-    }
-    if !(lo[0] <= hi[0]) {
-        return None;
-    }
+    let (lo, hi) = tangent_bounds(cloud.iter())?;
     let span = [(hi[0] - lo[0]).max(1e-3), (hi[1] - lo[1]).max(1e-3)];
     let margin = FIT_MARGIN * span[0].max(span[1]);
     let f = width as f32 / (span[0] + 2.0 * margin);
@@ -188,9 +177,7 @@ const BOX_TRIANGLES: [[usize; 3]; 12] =
 /// A cup's rim and stem: rings of `RIM_SEGMENTS` points at the contact, where the cup meets
 /// the stem, and at the stem's end.
 fn cup_rings(g: &VacuumGrasp, gripper: &GripperGeometry) -> [Vec<Vector3<f32>>; 3] {
-    let n = g.normal.normalize();
-    let r = Rotation3::rotation_between(&Vector3::z(), &n)
-        .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI));
+    let r = g.cup_rotation().unwrap_or_else(Rotation3::identity);
     let c = &gripper.cup;
     let ring = |h: f32, radius: f32| {
         (0..RIM_SEGMENTS)

@@ -145,7 +145,7 @@ fn jaws_straddling_the_table_are_rejected() {
     // Without the emptiness test the finger under the table still rejects it.
     let mut fingers_only = scene.check();
     fingers_only.objects = None;
-    assert_eq!(fingers_only.judge_parallel_parts(&g), Some(Rejection::BelowSupport));
+    assert_eq!(fingers_only.judge_parallel_parts(&g, &g.rotation()), Some(Rejection::BelowSupport));
     // A cup on bare table.
     assert_eq!(scene.check().judge_vacuum(&cup([0.1, 0.1, TABLE_Z], -Vector3::z())), Some(Rejection::OnSupport));
 }
@@ -263,7 +263,7 @@ fn corners_and_exit_faces_agree_with_every_face_sample() {
         let center = [rng.random_range(-0.15..0.3), rng.random_range(-0.1..0.1), rng.random_range(0.45..0.62)];
         let approach = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-0.2..1.0));
         let g = jaw(center, approach, rng.random_range(0.0..3.1), rng.random_range(0.01..0.08), rng.random_range(0.01..0.04));
-        let fast = check.judge_parallel_parts(&g);
+        let fast = check.judge_parallel_parts(&g, &g.rotation());
         let full = judge_all_face_samples(&check, &g);
         // The support verdict is exact (a box is lowest at a corner); the exit faces' samples
         // are a subset of all faces', so a rejection by them is one by all samples.
@@ -328,8 +328,7 @@ fn end_discs_and_exit_points_agree_with_every_cup_sample() {
         let g = cup(contact, normal);
         let fast = check.judge_vacuum(&g);
         // Reference: every sample of the cup against the supports and the z-buffer.
-        let n = g.normal.normalize();
-        let r = Rotation3::rotation_between(&Vector3::z(), &n).unwrap();
+        let r = g.cup_rotation().unwrap();
         let mut local = Vec::new();
         check.gripper.cup.sample(check.config.lip_clearance_m, check.config.approach_standoff_m, check.config.sample_spacing_m, &mut local);
         let full = if check.supports.holds_point(&contact) {
