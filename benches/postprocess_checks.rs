@@ -2,7 +2,8 @@
 //! cell frames (the cell's camera over 6-object test_seen / 5-object test_novel scenes) with
 //! the default configuration and with one check changed, alternating, in the same run.
 //! Prints the median post-processing stage of that check's gripper and the median whole
-//! plan of each, and their ratio.
+//! plan of each, and their ratio; and the check's cost with per frame the fastest round,
+//! the figure least moved by other work on a shared machine.
 //!
 //! `--check seal` (default): the cup seal fit (`postprocess::seal`) on against off.
 //! `--check collision`: the parallel collision check against the whole input cloud (the
@@ -92,6 +93,14 @@ fn median(v: &mut [Duration]) -> f64 {
     v[v.len() / 2].as_secs_f64() * 1e3
 }
 
+/// `v` holds `frames` times per round, round after round: per frame the fastest round (the
+/// one a shared machine disturbed least), then the median over frames, ms.
+fn median_of_fastest(v: &[Duration], frames: usize) -> f64 {
+    let mut fastest: Vec<Duration> =
+        (0..frames).map(|f| v.iter().skip(f).step_by(frames).copied().min().unwrap_or_default()).collect();
+    median(&mut fastest)
+}
+
 fn main() {
     let n = arg("--frames", 8);
     let repeats = arg("--repeats", 3);
@@ -158,8 +167,14 @@ fn main() {
         println!("| {name} | {s:.2} | {:.1} | {} |", wholes[i], kept[i]);
     }
     println!("whole plan, default / changed: {:.3}×", wholes[0] / wholes[1]);
+    let fastest = median_of_fastest(&stage[0], n);
     if stage_name.len() > 1 {
         let each: Vec<String> = stage_name.iter().zip(parts.iter_mut()).map(|(n, v)| format!("{n} {:.2} ms", median(v))).collect();
         println!("default configuration, median per stage: {}", each.join(", "));
+        let each: Vec<String> =
+            stage_name.iter().zip(parts.iter()).map(|(name, v)| format!("{name} {:.2} ms", median_of_fastest(v, n))).collect();
+        println!("default configuration, per frame the fastest of {repeats} rounds, median over frames: {} (together {fastest:.2} ms)", each.join(", "));
+    } else {
+        println!("default configuration, per frame the fastest of {repeats} rounds, median over frames: {fastest:.2} ms");
     }
 }

@@ -48,6 +48,15 @@ const MIN_DEPTH_M: f32 = 1e-3;
 const BOUNDS_STRIDE: usize = 16;
 const BOUNDS_MARGIN: f32 = 0.02;
 
+/// Keeps the nearer depth in `cell`; `z` is finite and positive here, so a plain comparison
+/// does what `f32::min` does without its NaN handling, in the loop over every point.
+#[inline(always)]
+fn nearer(cell: &mut f32, z: f32) {
+    if z < *cell {
+        *cell = z;
+    }
+}
+
 /// The bounds of x/z and y/z over the points in front of the camera (the camera at the
 /// origin looking along +z); `None` without any.
 pub fn tangent_bounds<'a>(points: impl Iterator<Item = &'a Point>) -> Option<([f32; 2], [f32; 2])> {
@@ -74,7 +83,7 @@ impl RangeImage {
         let mut image = RangeImage { camera, depth: Vec::new(), fill_gaps: false };
         for p in points {
             if let Some(i) = image.pixel(p) {
-                depth[i] = depth[i].min(p[2]);
+                nearer(&mut depth[i], p[2]);
             }
         }
         image.depth = depth;
@@ -123,16 +132,22 @@ impl RangeImage {
         let mut image = RangeImage { camera, depth: vec![f32::INFINITY; camera.width as usize * camera.height as usize], fill_gaps: true };
         for p in points.iter().filter(|p| p[2] > MIN_DEPTH_M && p[0].is_finite() && p[1].is_finite()) {
             let i = image.pixel(p)?;
-            image.depth[i] = image.depth[i].min(p[2]);
+            nearer(&mut image.depth[i], p[2]);
         }
         Some(image)
     }
 
-    /// Row-major index of the pixel `p` projects onto (nearest pixel centre). Rounds by
-    /// truncating `+ 0.5` (the coordinate is known to be >= 0 there): `f32::round` is a libm
-    /// call on baseline x86-64, and this runs per point of every frame.
+    /// Row-major index of the pixel `p` projects onto (nearest pixel centre).
     #[inline]
     fn pixel(&self, p: &Point) -> Option<usize> {
+        self.pixel_uv(p).map(|(u, v)| v * self.camera.width as usize + u)
+    }
+
+    /// The column and row of the pixel `p` projects onto. Rounds by truncating `+ 0.5` (the
+    /// coordinate is known to be >= 0 there): `f32::round` is a libm call on baseline x86-64,
+    /// and this runs per point of every frame.
+    #[inline]
+    fn pixel_uv(&self, p: &Point) -> Option<(usize, usize)> {
         if !(p[2] > MIN_DEPTH_M) {
             return None;
         }
@@ -144,31 +159,32 @@ impl RangeImage {
             return None;
         }
         // Through i32: one instruction on x86-64, where f32 -> u64 is a branchy sequence.
-        Some(v as i32 as usize * c.width as usize + u as i32 as usize)
+        Some((u as i32 as usize, v as i32 as usize))
     }
 
     /// How far `p` lies behind the surface seen along its ray, metres (negative in front of
     /// it); `None` where the camera saw nothing on that ray or `p` is outside the view.
+    /// Inline: the free-space check asks it per gripper sample, from another crate.
+    #[inline]
     pub fn depth_behind(&self, p: &Point) -> Option<f32> {
-        let i = self.pixel(p)?;
-        let d = match self.depth[i] {
+        let (u, v) = self.pixel_uv(p)?;
+        let d = match self.depth[v * self.camera.width as usize + u] {
             d if d.is_finite() || !self.fill_gaps => d,
-            _ => self.gap_depth(i),
+            _ => self.gap_depth(u, v),
         };
         d.is_finite().then(|| p[2] - d)
     }
 
-    /// The farthest observed depth among the 8 pixels around `i`; +∞ when none is observed.
-    fn gap_depth(&self, i: usize) -> f32 {
+    /// The farthest observed depth among the 8 pixels around `(u, v)`; +∞ when none is
+    /// observed.
+    fn gap_depth(&self, u: usize, v: usize) -> f32 {
         let w = self.camera.width as usize;
         let h = self.camera.height as usize;
-        let (u, v) = (i % w, i / w);
         let mut far = f32::NEG_INFINITY;
         for y in v.saturating_sub(1)..(v + 2).min(h) {
-            for x in u.saturating_sub(1)..(u + 2).min(w) {
-                let d = self.depth[y * w + x];
+            for d in &self.depth[y * w + u.saturating_sub(1)..y * w + (u + 2).min(w)] {
                 if d.is_finite() {
-                    far = far.max(d);
+                    far = far.max(*d);
                 }
             }
         }
@@ -287,7 +303,8 @@ mod tests {
             if d.is_finite() {
                 continue;
             }
-            let around = fitted.gap_depth(i);
+            let w = fitted.camera.width as usize;
+            let around = fitted.gap_depth(i % w, i / w);
             assert!(around == f32::INFINITY || (around - 0.6).abs() < 1e-3 || (around - 0.7).abs() < 1e-3, "{around}");
         }
         assert!(RangeImage::fitted(&[[0.0, 0.0, -1.0]], &FittedGrid::default()).is_none());
