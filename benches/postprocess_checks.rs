@@ -96,8 +96,7 @@ fn median(v: &mut [Duration]) -> f64 {
 /// `v` holds `frames` times per round, round after round: per frame the fastest round (the
 /// one a shared machine disturbed least), then the median over frames, ms.
 fn median_of_fastest(v: &[Duration], frames: usize) -> f64 {
-    let mut fastest: Vec<Duration> =
-        (0..frames).map(|f| v.iter().skip(f).step_by(frames).copied().min().unwrap_or_default()).collect();
+    let mut fastest: Vec<Duration> = (0..frames).map(|f| v.iter().skip(f).step_by(frames).copied().min().unwrap_or_default()).collect();
     median(&mut fastest)
 }
 
@@ -173,7 +172,10 @@ fn main() {
         println!("default configuration, median per stage: {}", each.join(", "));
         let each: Vec<String> =
             stage_name.iter().zip(parts.iter()).map(|(name, v)| format!("{name} {:.2} ms", median_of_fastest(v, n))).collect();
-        println!("default configuration, per frame the fastest of {repeats} rounds, median over frames: {} (together {fastest:.2} ms)", each.join(", "));
+        println!(
+            "default configuration, per frame the fastest of {repeats} rounds, median over frames: {} (together {fastest:.2} ms)",
+            each.join(", ")
+        );
     } else {
         println!("default configuration, per frame the fastest of {repeats} rounds, median over frames: {fastest:.2} ms");
     }

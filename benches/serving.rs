@@ -16,9 +16,9 @@ use multigrasp::error::PlanError;
 use multigrasp::frame::{Frame, PlanOptions, SwitchingPolicy};
 use multigrasp::plan::{EventSink, PlanOutcome, StageTimings, Switching};
 use multigrasp::planner::{BatchItem, Planner, PlannerInfo, build_planner};
+use multigrasp_api::v1 as pb;
+use multigrasp_api::v1::grasp_planner_client::GraspPlannerClient;
 use multigrasp_geometry::grasp::GripperKind;
-use multigrasp_proto::v1 as pb;
-use multigrasp_proto::v1::grasp_planner_client::GraspPlannerClient;
 
 /// A planner that does no work, so that only the batcher's cost is measured.
 struct NoopPlanner;

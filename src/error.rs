@@ -28,6 +28,17 @@ pub enum PlanError {
     Internal(String),
 }
 
+impl From<multigrasp_api::RequestError> for PlanError {
+    fn from(e: multigrasp_api::RequestError) -> Self {
+        use multigrasp_api::RequestError as R;
+        match e {
+            R::InvalidArgument { field, reason } => PlanError::InvalidArgument { field, reason },
+            R::FailedPrecondition { field, reason } => PlanError::FailedPrecondition { field, reason },
+            R::TooLarge { field, reason } => PlanError::TooLarge { field, reason },
+        }
+    }
+}
+
 impl PlanError {
     pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
         PlanError::InvalidArgument { field: field.into(), reason: reason.into() }

@@ -1,7 +1,8 @@
 //! multigrasp: a gRPC grasp-planning service for one robot arm carrying a parallel-jaw
 //! gripper and a vacuum gripper on a tool changer.
 //!
-//! A frame's path: `api::convert` validates a `PlanRequest` into a [`frame::Frame`]; the
+//! A frame's path: `multigrasp_api::request` validates a `PlanRequest` into a
+//! [`frame::Frame`]; the
 //! [`batcher`] queues it for the planner worker; a [`planner::Planner`] turns frames into
 //! candidates; [`postprocess`] and [`switching`] make the [`plan::PlanOutcome`]; `api`
 //! encodes it back into proto answers.
@@ -13,14 +14,15 @@ pub mod cli;
 pub mod config;
 pub mod error;
 pub mod export;
-pub mod frame;
 pub mod metrics;
 pub mod model_bench;
 pub mod plan;
 pub mod planner;
 pub mod postprocess;
+#[cfg(feature = "tools")]
 pub mod predict;
 pub mod probe;
+#[cfg(feature = "tools")]
 pub mod selector_eval;
 pub mod server;
 pub mod switching;
@@ -28,3 +30,5 @@ pub mod tls;
 
 pub use config::Config;
 pub use error::PlanError;
+/// The validated frame and its options: the API crate's, which the planners take.
+pub use multigrasp_api::frame;

@@ -7,11 +7,11 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use futures::StreamExt;
+use multigrasp_api::v1 as pb;
 use multigrasp_clients::planner::{ClientError, PlannerClient, cloud_request, grasps};
 use multigrasp_geometry::Point;
 use multigrasp_geometry::camera::CameraIntrinsics;
 use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
-use multigrasp_proto::v1 as pb;
 use multigrasp_sim::camera::CameraKind;
 use multigrasp_sim::dataset::Dataset;
 use multigrasp_sim::eval::{FramePredictions, write_predictions};

@@ -14,7 +14,7 @@ use tokio::task::JoinHandle;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::transport::Server;
 
-use multigrasp_proto::v1::grasp_planner_server::GraspPlannerServer;
+use multigrasp_api::v1::grasp_planner_server::GraspPlannerServer;
 
 use crate::api::PlannerService;
 use crate::auth::{AuthLayer, TokenLoadError, TokenTable};
@@ -96,7 +96,7 @@ fn remap_transport_status<B>(mut resp: http::Response<B>) -> http::Response<B> {
 /// `multigrasp.v1.RobotController`, whose proto shares the descriptor set but which the
 /// robot-cell side serves).
 pub const SERVED_SERVICES: [&str; 4] = [
-    multigrasp_proto::v1::grasp_planner_server::SERVICE_NAME,
+    multigrasp_api::v1::grasp_planner_server::SERVICE_NAME,
     tonic_health::pb::health_server::SERVICE_NAME,
     tonic_reflection::pb::v1::server_reflection_server::SERVICE_NAME,
     tonic_reflection::pb::v1alpha::server_reflection_server::SERVICE_NAME,
@@ -141,7 +141,7 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<GraspPlannerServer<PlannerService>>().await;
     // Both reflection versions: grpcurl and grpcio's reflection client still speak v1alpha.
-    let planner_files = descriptors_of_services(multigrasp_proto::FILE_DESCRIPTOR_SET, &SERVED_SERVICES)?;
+    let planner_files = descriptors_of_services(multigrasp_api::FILE_DESCRIPTOR_SET, &SERVED_SERVICES)?;
     let reflection_builder = || {
         SERVED_SERVICES.iter().fold(
             tonic_reflection::server::Builder::configure()

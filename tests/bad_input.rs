@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use common::*;
 use futures::StreamExt;
-use multigrasp_proto::v1 as pb;
-use multigrasp_proto::v1::grasp_planner_client::GraspPlannerClient;
+use multigrasp_api::v1 as pb;
+use multigrasp_api::v1::grasp_planner_client::GraspPlannerClient;
 use tonic::Code;
 use tonic::transport::Channel;
 

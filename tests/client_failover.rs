@@ -10,10 +10,10 @@ use std::time::{Duration, Instant};
 
 use common::*;
 use futures::StreamExt;
+use multigrasp_api::v1 as pb;
 use multigrasp_clients::planner::pose::{BaseGrasp, from_pb, to_pb};
 use multigrasp_clients::planner::{ClientConfig, PlannerClient, RetryPolicy};
 use multigrasp_geometry::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use multigrasp_proto::v1 as pb;
 use tonic::Code;
 
 /// A loopback port nobody listens on right now.

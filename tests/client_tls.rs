@@ -13,8 +13,8 @@ use common::*;
 use multigrasp::api::PlannerService;
 use multigrasp::batcher::Batcher;
 use multigrasp::planner::build_planner;
+use multigrasp_api::v1::grasp_planner_server::GraspPlannerServer;
 use multigrasp_clients::planner::{BearerToken, ClientConfig, PlannerClient, RetryPolicy, TlsOptions};
-use multigrasp_proto::v1::grasp_planner_server::GraspPlannerServer;
 use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, IsCa, KeyPair};
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use tonic::{Code, Status};
@@ -111,7 +111,7 @@ async fn mtls_and_token_are_accepted_and_each_missing_piece_is_refused() {
     let plan = good.plan(cloud_request("tls", 1, &scene_points(1_000, 8))).await.unwrap();
     assert_eq!(plan.sequence, 1);
 
-    let code = |r: Result<multigrasp_proto::v1::ModelInfo, multigrasp_clients::planner::ClientError>| r.unwrap_err().code();
+    let code = |r: Result<multigrasp_api::v1::ModelInfo, multigrasp_clients::planner::ClientError>| r.unwrap_err().code();
     // A server certificate from another CA: the handshake fails, nothing reaches the planner.
     assert_eq!(code(client(&other_ca, true, Some(token.clone())).await.unwrap().model_info().await), Some(Code::Unavailable));
     // No client certificate: the server refuses the handshake.

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use common::*;
 use futures::StreamExt;
-use multigrasp_proto::v1 as pb;
+use multigrasp_api::v1 as pb;
 use tonic::Code;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -6,7 +6,7 @@ mod common;
 use common::*;
 use futures::StreamExt;
 use multigrasp::config::PlannerKind;
-use multigrasp_proto::v1 as pb;
+use multigrasp_api::v1 as pb;
 
 fn config() -> multigrasp::Config {
     let mut c = test_config();

@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 
 use common::*;
 use multigrasp::config::Config;
-use multigrasp_proto::v1 as pb;
-use multigrasp_proto::v1::grasp_planner_client::GraspPlannerClient;
+use multigrasp_api::v1 as pb;
+use multigrasp_api::v1::grasp_planner_client::GraspPlannerClient;
 use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, DnType, IsCa, KeyPair};
 use tonic::Code;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};

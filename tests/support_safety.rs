@@ -3,17 +3,17 @@
 //! both planners (the learned one with the embedded default model), requests converted by
 //! the API layer exactly as the server converts them.
 
-use multigrasp::api::convert::frame_from_request;
 use multigrasp::config::Limits;
 use multigrasp::frame::Frame;
 use multigrasp::plan::{EventSink, PlanOutcome};
 use multigrasp::planner::analytic::{AnalyticConfig, AnalyticPlanner};
 use multigrasp::planner::multigraspnet::{MultiGraspNetPlanner, MultiGraspNetPlannerConfig};
 use multigrasp::planner::{BatchItem, Planner};
+use multigrasp_api::frame_from_request;
+use multigrasp_api::v1 as pb;
 use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_geometry::gripper::GripperGeometry;
 use multigrasp_geometry::nalgebra::{Isometry3, Point3, Vector3};
-use multigrasp_proto::v1 as pb;
 use multigrasp_sim::camera::{CameraKind, CameraNoiseModel, look_at, render};
 use multigrasp_sim::objects::{Family, ObjectLibrary};
 use multigrasp_sim::scene::{Scene, SceneConfig};
@@ -69,7 +69,7 @@ fn as_cloud(req: &pb::PlanRequest, with_intrinsics: bool) -> pb::PlanRequest {
 }
 
 fn plan(planner: &mut dyn Planner, req: pb::PlanRequest) -> (Frame, PlanOutcome) {
-    let frame = frame_from_request(req, &Limits::default(), &planner.info()).expect("a valid request");
+    let frame = frame_from_request(req, &Limits::default(), &planner.info().served()).expect("a valid request");
     let sink = EventSink::disabled();
     let outcome = planner.plan_batch(&[BatchItem { frame: &frame, events: &sink }]).pop().expect("one result").expect("planned");
     (frame, outcome)
@@ -225,9 +225,9 @@ fn known_supports_from_the_request_replace_the_fit() {
     assert!(outcome.parallel.is_empty() && outcome.vacuum.is_empty());
     // A support whose normal points away from the camera is refused, naming the field.
     req.known_supports[0].normal = Some(pb::Vec3 { x: 0.0, y: 0.0, z: -1.0 });
-    let err = frame_from_request(req.clone(), &Limits::default(), &planner.info()).expect_err("flipped normal");
+    let err = frame_from_request(req.clone(), &Limits::default(), &planner.info().served()).expect_err("flipped normal");
     assert!(err.to_string().contains("known_supports[0]"), "{err}");
     req.camera_to_base = None;
-    let err = frame_from_request(req, &Limits::default(), &planner.info()).expect_err("no camera_to_base");
+    let err = frame_from_request(req, &Limits::default(), &planner.info().served()).expect_err("no camera_to_base");
     assert!(err.to_string().contains("known_supports"), "{err}");
 }

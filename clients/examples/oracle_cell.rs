@@ -22,13 +22,13 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use clap::Parser;
+use multigrasp_api::v1 as pb;
 use multigrasp_clients::cell::PlanSource;
 use multigrasp_clients::cell::cli::{CellArgs, run_with};
 use multigrasp_clients::planner::ClientError;
 use multigrasp_clients::planner::grasps::{parallel_to_wire, vacuum_to_wire};
 use multigrasp_clients::sim_arm::SimCell;
 use multigrasp_geometry::grasp::VacuumGrasp as SharedVacuum;
-use multigrasp_proto::v1 as pb;
 use multigrasp_sim::dataset::Dataset;
 use multigrasp_sim::eval::{ObjectGroundTruth, object_ground_truth};
 use multigrasp_sim::labels::{MU_LEVELS, ObjectLabels, compute_scene_labels};

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Parser;
+use multigrasp_api::v1 as pb;
 use multigrasp_clients::planner::PlannerClient;
 use multigrasp_geometry::io::read_point_cloud;
-use multigrasp_proto::v1 as pb;
 
 #[derive(Parser)]
 struct Args {

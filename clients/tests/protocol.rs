@@ -3,13 +3,13 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
+use multigrasp_api::v1 as pb;
 use multigrasp_clients::cell::PlanSource;
 use multigrasp_clients::cell::layout::CellLayout;
 use multigrasp_clients::cell::policy::{Ordering, Policy};
 use multigrasp_clients::cell::runner::{AttemptOutcome, RunnerConfig, StopReason, clear_table};
 use multigrasp_clients::planner::ClientError;
 use multigrasp_clients::robot::*;
-use multigrasp_proto::v1 as pb;
 use nalgebra::Isometry3;
 
 /// A controller that executes everything and reports a held part per the script.

@@ -12,11 +12,12 @@ WORKDIR /src
 # the registry and target/ persist between builds, so a source edit recompiles only the
 # workspace crates, and no manifest list has to be kept in step with the workspace.
 # protobuf is compiled by protox (pure Rust) and TLS uses ring: gcc from the base image
-# is the only native tool needed.
+# is the only native tool needed. The server is built without the developer tools (cargo
+# feature `tools`: the simulator, the trainer, the client crate).
 COPY . .
 RUN --mount=type=cache,target=/usr/local/cargo/registry,sharing=locked \
     --mount=type=cache,target=/src/target,sharing=locked \
-    cargo build --release --locked -p multigrasp --bin multigrasp \
+    cargo build --release --locked -p multigrasp --bin multigrasp --no-default-features \
  && cargo build --release --locked -p multigrasp-clients --bin multigrasp-loadgen \
  && mkdir -p /out/bin /out/models \
  && cp target/release/multigrasp target/release/multigrasp-loadgen /out/bin/ \

@@ -10,8 +10,8 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Response, Status, Streaming};
 use tracing::Instrument;
 
-use multigrasp_proto::v1 as pb;
-use multigrasp_proto::v1::grasp_planner_server::GraspPlanner;
+use multigrasp_api::v1 as pb;
+use multigrasp_api::v1::grasp_planner_server::GraspPlanner;
 
 use super::convert::{self, SummaryFacts};
 use super::status::{code_name, frame_error, to_status};
@@ -41,7 +41,7 @@ impl PlannerService {
     }
 
     fn validate(&self, req: pb::PlanRequest) -> Result<Frame, PlanError> {
-        convert::frame_from_request(req, &self.limits, self.batcher.info())
+        Ok(multigrasp_api::frame_from_request(req, &self.limits, &self.batcher.info().served())?)
     }
 
     fn facts(&self, planned: &Planned, started: Instant) -> SummaryFacts<'_> {

@@ -4,7 +4,7 @@ use tonic::{Code, Status};
 
 use crate::auth::AuthError;
 use crate::error::PlanError;
-use multigrasp_proto::v1 as pb;
+use multigrasp_api::v1 as pb;
 
 pub fn code(e: &PlanError) -> Code {
     match e {
@@ -39,4 +39,4 @@ pub fn frame_error(e: &PlanError) -> pb::FrameError {
     pb::FrameError { code: code(e) as i32, message: e.to_string(), field: e.field().unwrap_or_default().to_string() }
 }
 
-pub use multigrasp_proto::code_name;
+pub use multigrasp_api::code_name;

@@ -9,7 +9,7 @@ use std::task::{Context, Poll};
 use futures::future::{Either, Ready, ready};
 use tower::{Layer, Service};
 
-use multigrasp_proto::v1::grasp_planner_server::SERVICE_NAME as PLANNER_SERVICE;
+use multigrasp_api::v1::grasp_planner_server::SERVICE_NAME as PLANNER_SERVICE;
 
 use super::{AuthError, Role, TokenTable};
 use crate::api::status::{auth_status, code_name};

@@ -28,6 +28,13 @@ pub struct PlannerInfo {
     pub provenance: String,
 }
 
+impl PlannerInfo {
+    /// What request validation needs to know of this planner.
+    pub fn served(&self) -> multigrasp_api::Served<'_> {
+        multigrasp_api::Served { planner: &self.name, grippers: &self.grippers, has_selector: self.has_selector }
+    }
+}
+
 /// One frame of a batch, with the sink for its partial results.
 pub struct BatchItem<'a> {
     pub frame: &'a Frame,

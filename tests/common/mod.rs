@@ -6,9 +6,9 @@ use std::net::SocketAddr;
 use multigrasp::config::Config;
 use multigrasp::planner::build_planner;
 use multigrasp::server::{ServerHandle, start};
+use multigrasp_api::v1 as pb;
+use multigrasp_api::v1::grasp_planner_client::GraspPlannerClient;
 use multigrasp_geometry::synthetic::tabletop_scene;
-use multigrasp_proto::v1 as pb;
-use multigrasp_proto::v1::grasp_planner_client::GraspPlannerClient;
 use tonic::transport::Channel;
 
 /// A config for tests: ephemeral port, no metrics listener.

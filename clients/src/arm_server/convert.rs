@@ -1,7 +1,7 @@
 //! Robot types ⇄ `multigrasp.v1` robot messages, and typed errors ⇄ gRPC status.
 use std::time::Duration;
 
-use multigrasp_proto::v1 as pb;
+use multigrasp_api::v1 as pb;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use tonic::{Code, Status};
 

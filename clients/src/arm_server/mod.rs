@@ -7,9 +7,9 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
-use multigrasp_proto::v1 as pb;
-use multigrasp_proto::v1::robot_controller_client::RobotControllerClient;
-use multigrasp_proto::v1::robot_controller_server::{RobotController as RobotService, RobotControllerServer};
+use multigrasp_api::v1 as pb;
+use multigrasp_api::v1::robot_controller_client::RobotControllerClient;
+use multigrasp_api::v1::robot_controller_server::{RobotController as RobotService, RobotControllerServer};
 use nalgebra::Isometry3;
 use tokio::net::TcpListener;
 use tokio::sync::{Mutex, oneshot};

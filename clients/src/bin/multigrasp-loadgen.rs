@@ -9,11 +9,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use multigrasp_api::v1 as pb;
 use multigrasp_clients::loadgen::{self, LoadSpec, Mode};
 use multigrasp_clients::planner::{BearerToken, ClientConfig, PlannerClient, RetryPolicy, TlsOptions, cloud_request};
 use multigrasp_geometry::io::read_point_cloud;
 use multigrasp_geometry::synthetic::tabletop_scene;
-use multigrasp_proto::v1 as pb;
 
 /// Depth noise of the synthetic frame, m (a RealSense-like 0.5 mm).
 const SYNTHETIC_NOISE_M: f64 = 0.0005;

@@ -1,6 +1,6 @@
 //! Planner answers turned into robot targets: each grasp becomes the TCP pose of its tool in
 //! the robot base frame.
-use multigrasp_proto::v1 as pb;
+use multigrasp_api::v1 as pb;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 
 use super::CellError;

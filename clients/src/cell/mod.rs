@@ -11,7 +11,7 @@ pub mod runner;
 
 use std::future::Future;
 
-use multigrasp_proto::v1 as pb;
+use multigrasp_api::v1 as pb;
 
 use crate::planner::{ClientError, PlannerClient};
 use crate::robot::RobotError;

@@ -4,12 +4,12 @@
 
 use std::path::Path;
 
+use multigrasp_api::v1 as pb;
 use multigrasp_geometry::Point;
 use multigrasp_geometry::camera::CameraIntrinsics;
 use multigrasp_geometry::grasp::GripperKind;
 use multigrasp_geometry::gripper::GripperGeometry;
 use multigrasp_geometry::render::{PlanScene, PointClass, picture_camera, render};
-use multigrasp_proto::v1 as pb;
 
 use super::CellError;
 use crate::planner::grasps;

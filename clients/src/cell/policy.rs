@@ -1,6 +1,6 @@
 //! Which gripper the cell may use (switching policies) and in which order it picks
 //! (greedy or switch-aware).
-use multigrasp_proto::v1 as pb;
+use multigrasp_api::v1 as pb;
 use serde::{Deserialize, Serialize};
 
 use super::candidates::PickCandidate;

@@ -331,8 +331,8 @@ where
         let points = crop_to_workspace(&frame.points, &frame.camera_to_base, &layout.workspace);
         if cfg.parallel_max_tilt.is_some() || cfg.vacuum_max_tilt.is_some() {
             let down = frame.camera_to_base.inverse_transform_vector(&-Vector3::z());
-            options.approach_limit = Some(multigrasp_proto::v1::ApproachLimit {
-                reference: Some(multigrasp_proto::v1::Vec3 { x: down.x as f32, y: down.y as f32, z: down.z as f32 }),
+            options.approach_limit = Some(multigrasp_api::v1::ApproachLimit {
+                reference: Some(multigrasp_api::v1::Vec3 { x: down.x as f32, y: down.y as f32, z: down.z as f32 }),
                 parallel_max_angle: cfg.parallel_max_tilt.unwrap_or(0.0) as f32,
                 vacuum_max_angle: cfg.vacuum_max_tilt.unwrap_or(0.0) as f32,
             });
@@ -433,7 +433,7 @@ pub enum PartIndex {
 
 impl PartIndex {
     /// From the plan's maps when it has them, else from its grasps.
-    pub fn from_plan(plan: &multigrasp_proto::v1::FramePlan, camera_to_base: &Isometry3<f64>) -> Result<Self, CellError> {
+    pub fn from_plan(plan: &multigrasp_api::v1::FramePlan, camera_to_base: &Isometry3<f64>) -> Result<Self, CellError> {
         if let Some(m) = &plan.maps {
             let bad = |reason: String| CellError::BadGrasp { field: "maps", reason };
             let n = m.num_points as usize;
@@ -499,7 +499,7 @@ pub fn least_failed_parts(ranked: Vec<PickCandidate>, parts: &PartIndex, failed:
 /// point, from all of the frame's grasps (the switching policy's pick list holds only the
 /// tool it chose per object).
 fn other_tool_pick(
-    plan: &multigrasp_proto::v1::FramePlan,
+    plan: &multigrasp_api::v1::FramePlan,
     miss: &PickCandidate,
     radius: f64,
     camera_to_base: &nalgebra::Isometry3<f64>,
@@ -522,7 +522,7 @@ fn other_tool_pick(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use multigrasp_proto::v1 as pb;
+    use multigrasp_api::v1 as pb;
 
     fn cand(object_id: i32, x: f64, score: f32) -> PickCandidate {
         let point = Point3::new(x, 0.0, 0.0);

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use futures::StreamExt;
-use multigrasp_proto::v1 as pb;
+use multigrasp_api::v1 as pb;
 use tokio::sync::{Mutex, Semaphore, mpsc};
 use tokio::time::Instant;
 

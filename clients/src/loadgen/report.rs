@@ -12,7 +12,7 @@ pub const MAX_TRACKED_LATENCY_US: u64 = 600_000_000;
 /// Significant decimal digits kept by the histogram (0.1 % resolution).
 pub const HISTOGRAM_SIGFIGS: u8 = 3;
 
-pub use multigrasp_proto::code_name;
+pub use multigrasp_api::code_name;
 
 /// Latencies and outcomes as they come in.
 pub struct Recorder {

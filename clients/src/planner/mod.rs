@@ -5,9 +5,7 @@
 mod backoff;
 pub mod config;
 pub mod error;
-pub mod grasps;
 mod pool;
-pub mod pose;
 mod stream;
 pub mod target;
 
@@ -15,12 +13,15 @@ use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
 
+use multigrasp_api::v1 as pb;
 use multigrasp_geometry::Point;
-use multigrasp_proto::v1 as pb;
 use tokio::time::Instant;
 
 pub use config::{BalancerConfig, BearerToken, ClientConfig, MAX_RESPONSE_BYTES, RetryPolicy, TlsOptions};
 pub use error::ClientError;
+/// Grasps and poses between the wire and the geometry types: the API crate's, which the
+/// server writes its plans with.
+pub use multigrasp_api::{grasps, pose};
 pub use stream::PlanStream;
 
 use pool::{Pool, Replica};

@@ -2,8 +2,8 @@
 //! grasp pose is in the camera frame (x axis = approach, graspnetAPI convention); the
 //! camera-to-base extrinsic comes from the cell's hand-eye calibration.
 
+use crate::v1 as pb;
 use multigrasp_geometry::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
-use multigrasp_proto::v1 as pb;
 
 /// Shortest quaternion accepted before normalisation (a zero quaternion is no rotation).
 const MIN_QUATERNION_NORM: f32 = 1e-6;

@@ -4,11 +4,11 @@
 //! them back into the form the evaluator's export and the simulated arm take. Lossless: the
 //! wire carries the same f32s.
 
+use crate::v1 as pb;
 use multigrasp_geometry::grasp::{PARALLEL_GRASP_HEIGHT, ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
-use multigrasp_proto::v1 as pb;
 
-use super::pose::PoseError;
+use crate::pose::PoseError;
 
 fn vector(field: &'static str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, PoseError> {
     let v = v.ok_or(PoseError::Missing { field })?;
@@ -143,5 +143,23 @@ mod tests {
         let base = w.pose_in_base.and_then(|p| p.translation).unwrap();
         assert_eq!((base.x, base.y, base.z), (1.0, 2.1, 3.5));
         assert_eq!(vacuum(&w), Ok(v));
+    }
+
+    #[test]
+    fn grasps_in_base_frame_follow_the_transform() {
+        let g = ParallelGrasp {
+            center: multigrasp_geometry::nalgebra::Point3::new(0.0, 0.0, 0.5),
+            approach: Vector3::z(),
+            angle: 0.0,
+            width: 0.05,
+            depth: 0.02,
+            score: 1.0,
+            object_id: Some(2),
+        };
+        let t = Isometry3::translation(0.1, 0.2, 0.3);
+        let pb = parallel_to_wire(&g, Some(&t));
+        let base = pb.pose_in_base.unwrap().translation.unwrap();
+        assert!((base.x - 0.1).abs() < 1e-6 && (base.z - 0.8).abs() < 1e-6);
+        assert_eq!(pb.object_id, 2);
     }
 }

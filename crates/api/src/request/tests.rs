@@ -1,18 +1,8 @@
 use super::*;
-use multigrasp_proto::v1::plan_request::Input;
+use crate::v1::plan_request::Input;
 
-fn info(has_selector: bool) -> PlannerInfo {
-    PlannerInfo {
-        name: "test".into(),
-        version: "0".into(),
-        parameter_count: 0,
-        grippers: GripperKind::ALL.to_vec(),
-        weights_sha256: None,
-        has_selector,
-        default_switching: SwitchingPolicy::ZScore,
-        sample_points: 100,
-        provenance: String::new(),
-    }
+fn info(has_selector: bool) -> Served<'static> {
+    Served { planner: "test", grippers: &GripperKind::ALL, has_selector }
 }
 
 fn limits() -> Limits {
@@ -30,7 +20,7 @@ fn cloud(points: &[[f32; 3]]) -> pb::PlanRequest {
     }
 }
 
-fn err(req: pb::PlanRequest) -> PlanError {
+fn err(req: pb::PlanRequest) -> RequestError {
     frame_from_request(req, &limits(), &info(false)).unwrap_err()
 }
 
@@ -49,7 +39,7 @@ fn non_finite_points_are_dropped_and_counted() {
 #[test]
 fn too_few_finite_points_name_the_field() {
     let e = err(cloud(&[[0.0, 0.0, 0.5], [f32::NAN, 0.0, 0.5]]));
-    assert_eq!(e.field(), Some("cloud.xyz_le_f32"));
+    assert_eq!(e.field(), "cloud.xyz_le_f32");
     assert!(e.to_string().contains("1 dropped"), "{e}");
 }
 
@@ -60,7 +50,7 @@ fn byte_length_must_be_a_multiple_of_12() {
         c.xyz_le_f32.pop();
     }
     let e = err(req);
-    assert!(matches!(e, PlanError::InvalidArgument { .. }));
+    assert!(matches!(e, RequestError::InvalidArgument { .. }));
     assert!(e.to_string().contains("multiple of 12"), "{e}");
 }
 
@@ -68,7 +58,7 @@ fn byte_length_must_be_a_multiple_of_12() {
 fn empty_and_oversized_clouds() {
     assert!(err(cloud(&[])).to_string().contains("empty"));
     let big = vec![[0.0f32, 0.0, 0.5]; 11];
-    assert!(matches!(err(cloud(&big)), PlanError::TooLarge { .. }));
+    assert!(matches!(err(cloud(&big)), RequestError::TooLarge { .. }));
 }
 
 fn depth(width: u32, height: u32, bytes: usize, fx: f32, scale: f32) -> pb::PlanRequest {
@@ -89,22 +79,22 @@ fn depth_image_validation() {
     let ok = frame_from_request(depth(2, 2, 8, 100.0, 1000.0), &limits(), &info(false)).unwrap();
     assert_eq!(ok.points.len(), 4);
     assert!((ok.points[0][2] - 1.0).abs() < 1e-6);
-    assert_eq!(err(depth(2, 2, 6, 100.0, 1000.0)).field(), Some("depth.depth_le_u16"));
-    assert_eq!(err(depth(2, 2, 8, 0.0, 1000.0)).field(), Some("depth.intrinsics.fx"));
-    assert_eq!(err(depth(2, 2, 8, -5.0, 1000.0)).field(), Some("depth.intrinsics.fx"));
-    assert_eq!(err(depth(2, 2, 8, 100.0, 0.0)).field(), Some("depth.depth_scale"));
-    assert_eq!(err(depth(0, 2, 0, 100.0, 1000.0)).field(), Some("depth.width"));
+    assert_eq!(err(depth(2, 2, 6, 100.0, 1000.0)).field(), "depth.depth_le_u16");
+    assert_eq!(err(depth(2, 2, 8, 0.0, 1000.0)).field(), "depth.intrinsics.fx");
+    assert_eq!(err(depth(2, 2, 8, -5.0, 1000.0)).field(), "depth.intrinsics.fx");
+    assert_eq!(err(depth(2, 2, 8, 100.0, 0.0)).field(), "depth.depth_scale");
+    assert_eq!(err(depth(0, 2, 0, 100.0, 1000.0)).field(), "depth.width");
 }
 
 #[test]
 fn unknown_enums_and_missing_selector() {
     let mut req = cloud(&[[0.0, 0.0, 0.5]; 3]);
     req.options = Some(pb::PlanOptions { switching: 42, ..Default::default() });
-    assert_eq!(err(req.clone()).field(), Some("options.switching"));
+    assert_eq!(err(req.clone()).field(), "options.switching");
     req.options = Some(pb::PlanOptions { grippers: vec![7], ..Default::default() });
-    assert_eq!(err(req.clone()).field(), Some("options.grippers[0]"));
+    assert_eq!(err(req.clone()).field(), "options.grippers[0]");
     req.options = Some(pb::PlanOptions { switching: pb::SwitchingPolicy::Learned as i32, ..Default::default() });
-    assert!(matches!(err(req.clone()), PlanError::FailedPrecondition { .. }));
+    assert!(matches!(err(req.clone()), RequestError::FailedPrecondition { .. }));
     assert!(frame_from_request(req, &limits(), &info(true)).is_ok());
 }
 
@@ -116,30 +106,12 @@ fn workspace_in_base_frame_needs_the_transform() {
         max: Some(pb::Vec3 { x: 1.0, y: 1.0, z: 1.0 }),
         frame: pb::Frame::Base as i32,
     });
-    assert_eq!(err(req.clone()).field(), Some("workspace.frame"));
+    assert_eq!(err(req.clone()).field(), "workspace.frame");
     req.camera_to_base = Some(pb::Pose {
         translation: Some(pb::Vec3 { x: 0.0, y: 0.0, z: 0.0 }),
         rotation: Some(pb::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 0.0 }),
     });
-    assert_eq!(err(req).field(), Some("camera_to_base.rotation"));
-}
-
-#[test]
-fn grasps_in_base_frame_follow_the_transform() {
-    let g = ParallelGrasp {
-        center: multigrasp_geometry::nalgebra::Point3::new(0.0, 0.0, 0.5),
-        approach: Vector3::z(),
-        angle: 0.0,
-        width: 0.05,
-        depth: 0.02,
-        score: 1.0,
-        object_id: Some(2),
-    };
-    let t = Isometry3::translation(0.1, 0.2, 0.3);
-    let pb = parallel_to_wire(&g, Some(&t));
-    let base = pb.pose_in_base.unwrap().translation.unwrap();
-    assert!((base.x - 0.1).abs() < 1e-6 && (base.z - 0.8).abs() < 1e-6);
-    assert_eq!(pb.object_id, 2);
+    assert_eq!(err(req).field(), "camera_to_base.rotation");
 }
 
 #[test]
@@ -160,22 +132,22 @@ fn approach_limits_are_validated_and_normalised() {
     let l = frame.options.approach_limit.unwrap();
     assert_eq!(l.reference, Vector3::z());
     assert_eq!((l.parallel_max_rad, l.vacuum_max_rad), (Some(0.5), None));
-    let bad = |l: pb::ApproachLimit| err(with(l)).field().map(str::to_string);
+    let bad = |l: pb::ApproachLimit| err(with(l)).field().to_string();
     assert_eq!(
         bad(pb::ApproachLimit { reference: None, parallel_max_angle: 0.5, vacuum_max_angle: 0.0 }),
-        Some("options.approach_limit.reference".to_string())
+        "options.approach_limit.reference".to_string()
     );
     assert_eq!(
         bad(pb::ApproachLimit { reference: Some(pb::Vec3::default()), parallel_max_angle: 0.5, vacuum_max_angle: 0.0 }),
-        Some("options.approach_limit.reference".to_string())
+        "options.approach_limit.reference".to_string()
     );
     assert_eq!(
         bad(pb::ApproachLimit { reference: down, parallel_max_angle: 4.0, vacuum_max_angle: 0.0 }),
-        Some("options.approach_limit.parallel_max_angle".to_string())
+        "options.approach_limit.parallel_max_angle".to_string()
     );
     assert_eq!(
         bad(pb::ApproachLimit { reference: down, parallel_max_angle: 0.0, vacuum_max_angle: f32::NAN }),
-        Some("options.approach_limit.vacuum_max_angle".to_string())
+        "options.approach_limit.vacuum_max_angle".to_string()
     );
 }
 
@@ -184,9 +156,9 @@ fn grasp_counts_are_capped_by_the_limit() {
     let mut req = cloud(&[[0.0, 0.0, 0.5]; 3]);
     let too_many = limits().max_grasps + 1;
     req.options = Some(pb::PlanOptions { max_grasps_per_gripper: too_many, ..Default::default() });
-    assert_eq!(err(req.clone()).field(), Some("options.max_grasps_per_gripper"));
+    assert_eq!(err(req.clone()).field(), "options.max_grasps_per_gripper");
     req.options = Some(pb::PlanOptions { max_grasps_per_object: too_many, ..Default::default() });
-    assert_eq!(err(req.clone()).field(), Some("options.max_grasps_per_object"));
+    assert_eq!(err(req.clone()).field(), "options.max_grasps_per_object");
     req.options = Some(pb::PlanOptions { max_grasps_per_object: 3, ..Default::default() });
     assert_eq!(frame_from_request(req.clone(), &limits(), &info(false)).unwrap().options.max_grasps_per_object, Some(3));
     req.options = Some(pb::PlanOptions::default());
@@ -206,11 +178,11 @@ fn cloud_intrinsics_need_an_image_size_and_valid_focal_lengths() {
     let f = frame_from_request(with(Some(k), 320, 240), &limits(), &info(false)).unwrap();
     assert_eq!(f.camera.map(|c| (c.width, c.height, c.fx)), Some((320, 240, 300.0)));
     assert!(frame_from_request(with(None, 0, 0), &limits(), &info(false)).unwrap().camera.is_none());
-    assert_eq!(err(with(Some(k), 0, 240)).field(), Some("cloud.image_width"));
-    assert_eq!(err(with(Some(k), 320, 0)).field(), Some("cloud.image_height"));
-    assert_eq!(err(with(None, 320, 240)).field(), Some("cloud.intrinsics"));
-    assert_eq!(err(with(Some(pb::CameraIntrinsics { fx: 0.0, ..k }), 320, 240)).field(), Some("cloud.intrinsics.fx"));
-    assert_eq!(err(with(Some(pb::CameraIntrinsics { cy: f32::NAN, ..k }), 320, 240)).field(), Some("cloud.intrinsics.cy"));
+    assert_eq!(err(with(Some(k), 0, 240)).field(), "cloud.image_width");
+    assert_eq!(err(with(Some(k), 320, 0)).field(), "cloud.image_height");
+    assert_eq!(err(with(None, 320, 240)).field(), "cloud.intrinsics");
+    assert_eq!(err(with(Some(pb::CameraIntrinsics { fx: 0.0, ..k }), 320, 240)).field(), "cloud.intrinsics.fx");
+    assert_eq!(err(with(Some(pb::CameraIntrinsics { cy: f32::NAN, ..k }), 320, 240)).field(), "cloud.intrinsics.cy");
 }
 
 #[test]
@@ -230,30 +202,30 @@ fn known_supports_are_checked_and_moved_into_the_camera_frame() {
     assert!((p.normal - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-6 && (p.offset - 0.65).abs() < 1e-6, "{p:?}");
     assert!(p.distance(&[0.0, 0.0, 0.65]).abs() < 1e-6);
     req.known_supports = vec![support(0.0, 0.0, 0.0, 0.0)];
-    assert_eq!(err(req.clone()).field(), Some("known_supports[0].normal"));
+    assert_eq!(err(req.clone()).field(), "known_supports[0].normal");
     req.known_supports = vec![support(0.0, 0.0, 1.0, f32::NAN)];
-    assert_eq!(err(req.clone()).field(), Some("known_supports[0].normal"));
+    assert_eq!(err(req.clone()).field(), "known_supports[0].normal");
     req.known_supports = vec![support(0.0, 0.0, 1.0, -0.9)];
-    assert_eq!(err(req.clone()).field(), Some("known_supports[0]"), "the camera is below a table at 0.9 m");
+    assert_eq!(err(req.clone()).field(), "known_supports[0]", "the camera is below a table at 0.9 m");
     req.known_supports = vec![support(0.0, 0.0, 1.0, 0.0); 9];
-    assert_eq!(err(req.clone()).field(), Some("known_supports"));
+    assert_eq!(err(req.clone()).field(), "known_supports");
     req.known_supports = vec![support(0.0, 0.0, 1.0, 0.0)];
     req.camera_to_base = None;
-    assert_eq!(err(req).field(), Some("known_supports"));
+    assert_eq!(err(req).field(), "known_supports");
 }
 
 #[test]
 fn a_finite_but_absurd_coordinate_is_refused_by_name() {
     // A flipped exponent bit: finite, 1e30 m away.
     let e = err(cloud(&[[0.0, 0.0, 0.5], [0.1, 0.1, 0.5], [1e30, 0.0, 0.5]]));
-    assert_eq!(e.field(), Some("cloud.xyz_le_f32"));
+    assert_eq!(e.field(), "cloud.xyz_le_f32");
     assert!(e.to_string().contains("finite point 2") && e.to_string().contains("limits.max_coordinate_m"), "{e}");
-    assert!(matches!(e, PlanError::InvalidArgument { .. }), "{e:?}");
+    assert!(matches!(e, RequestError::InvalidArgument { .. }), "{e:?}");
     // The limit itself is accepted.
     let edge = limits().max_coordinate_m;
     assert!(frame_from_request(cloud(&[[0.0, 0.0, 0.5], [edge, -edge, edge]]), &limits(), &info(false)).is_ok());
     // A focal length that puts a pixel beside the principal point 1000 km off the axis.
     let e = err(depth(2, 2, 8, 1e-6, 1000.0));
-    assert_eq!(e.field(), Some("depth.depth_le_u16"));
+    assert_eq!(e.field(), "depth.depth_le_u16");
     assert!(e.to_string().contains("point from a valid pixel 0"), "{e}");
 }

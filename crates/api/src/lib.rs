@@ -1,12 +1,25 @@
-//! Generated code for the `multigrasp.v1` protobuf package. The only hand-written item is
-//! [`code_name`], the wire name of a gRPC status code, shared by the server's metrics and
-//! the clients' reports; the conversions that validate messages live with their users (the
-//! server's `api` module, the client crate).
+//! The `multigrasp.v1` API that the server and its clients share: the generated code
+//! ([`v1`]), requests validated into domain frames ([`request`], refusals as
+//! [`RequestError`] with their status codes), grasps and poses between the wire and the
+//! geometry types ([`grasps`], [`pose`]), and [`code_name`], the wire name of a status code
+//! for metrics and reports. The server encodes its own plan outcomes (its `api` module).
 
 pub mod v1 {
     #![allow(clippy::all, missing_docs)]
     tonic::include_proto!("multigrasp.v1");
 }
+
+pub mod error;
+pub mod frame;
+pub mod grasps;
+pub mod limits;
+pub mod pose;
+pub mod request;
+
+pub use error::RequestError;
+pub use frame::Frame;
+pub use limits::Limits;
+pub use request::{Served, frame_from_request};
 
 /// Encoded `FileDescriptorSet` of every multigrasp proto, for gRPC server reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("multigrasp_descriptor");
