@@ -70,8 +70,8 @@ for s in "${SECTIONS[@]}"; do
       section "The parallel collision check on the whole cloud" cargo bench -p multigrasp --bench postprocess_checks -- --check collision --frames 12 --repeats 5
       cargo bench -q -p multigrasp --bench postprocess_checks -- --check collision --frames 12 --repeats 5 ;;
     safety)
-      section "The support and free-space checks at 300 000 points" cargo bench --workspace --bench postprocess_checks -- --check safety --frames 6 --repeats 3 --points 300000
-      cargo bench -q --workspace --bench postprocess_checks -- --check safety --frames 6 --repeats 3 --points 300000 ;;
+      section "The support and free-space checks at 300 000 points" cargo bench --workspace --bench postprocess_checks -- --check safety --frames 6 --repeats 5 --points 300000
+      cargo bench -q --workspace --bench postprocess_checks -- --check safety --frames 6 --repeats 5 --points 300000 ;;
     zbuffer)
       section "z-buffers of 300 000 points" cargo bench -p multigrasp-geometry --bench kernels -- range_image
       cargo bench -q -p multigrasp-geometry --bench kernels -- range_image 2>&1 | grep -E -B1 'time:' | grep -v -E '^(--|Benchmarking)' ;;
