@@ -106,13 +106,71 @@ pub fn pointwise_sparse(conv: &SparseConv3d, x: Tensor<2>) -> Tensor<2> {
 }
 
 /// Names of the down-sampling convolutions and their BNs, by level.
-pub const DOWN_NAMES: [(&str, &str); 4] = [("conv1p1s2", "bn1"), ("conv2p2s2", "bn2"), ("conv3p4s2", "bn3"), ("conv4p8s2", "bn4")];
+const DOWN_NAMES: [(&str, &str); 4] = [("conv1p1s2", "bn1"), ("conv2p2s2", "bn2"), ("conv3p4s2", "bn3"), ("conv4p8s2", "bn4")];
 /// Names of the transposed convolutions and their BNs, coarsest first.
-pub const UP_NAMES: [(&str, &str); 4] =
+const UP_NAMES: [(&str, &str); 4] =
     [("convtr4p16s2", "bntr4"), ("convtr5p8s2", "bntr5"), ("convtr6p4s2", "bntr6"), ("convtr7p2s2", "bntr7")];
 
-/// Per-stage layer plan: `(input channels, output channels)` of each conv, derived from the
-/// config; shared by the burn module, the fast path and the FLOP counter.
+/// The kernel map a stage's convolution runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StageMap {
+    /// The stem's kernel-5 map at level 0.
+    Stem,
+    /// Down-sampling from level `i` to `i + 1`.
+    Down(usize),
+    /// Transposed convolution from level `l + 1` to `l`.
+    Up(usize),
+    /// A 1×1 convolution: the identity map, a plain matmul.
+    Pointwise,
+}
+
+/// A stage's convolution: its state-dict name (under the backbone's prefix), kernel size,
+/// widths, and the BN that follows it (then a ReLU), if any.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConvSpec {
+    pub name: String,
+    pub norm: Option<String>,
+    pub kernel: u32,
+    pub cin: usize,
+    pub cout: usize,
+    pub bias: bool,
+    pub map: StageMap,
+}
+
+impl ConvSpec {
+    /// Kernel offsets.
+    pub fn volume(&self) -> usize {
+        (self.kernel as usize).pow(3)
+    }
+}
+
+/// A stage's BasicBlock: its state-dict name and widths.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlockSpec {
+    pub name: String,
+    pub cin: usize,
+    pub cout: usize,
+}
+
+/// One stage of the U-Net, in forward order: the convolution (BN and ReLU after it when
+/// `conv.norm` is set), the skip of level `concat_skip` appended to its columns, then the
+/// block on the kernel-3 map of `level`; the result is kept as `level`'s skip when
+/// `keeps_skip`. The burn modules, the fast path's forward, profile and MAC count, and the
+/// checkpoint names all come from this list.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stage {
+    /// Name in profiles and FLOP tables: `stem`, `block1` … `block8`, `final`.
+    pub name: String,
+    /// Level of the stage's output (0 = the input voxels, 4 = the coarsest).
+    pub level: usize,
+    pub conv: ConvSpec,
+    pub concat_skip: Option<usize>,
+    pub block: Option<BlockSpec>,
+    pub keeps_skip: bool,
+}
+
+/// Per-stage layer plan derived from the config: the widths of every convolution and the
+/// [`Stage`] list.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BackbonePlan {
     pub init_dim: usize,
@@ -126,23 +184,12 @@ impl BackbonePlan {
     }
 
     /// Channels entering down-sampling conv `i` (0..4): the previous stage's width.
-    pub fn down_channels(&self, i: usize) -> usize {
+    fn down_channels(&self, i: usize) -> usize {
         if i == 0 { self.init_dim } else { self.planes[i - 1] }
     }
 
-    /// `(input, output)` of encoder block `i` (0..4).
-    pub fn encoder_block(&self, i: usize) -> (usize, usize) {
-        (self.down_channels(i), self.planes[i])
-    }
-
-    /// `(input, output)` of transposed conv `j` (0..4, coarsest first).
-    pub fn up_conv(&self, j: usize) -> (usize, usize) {
-        let cin = if j == 0 { self.planes[3] } else { self.planes[3 + j] };
-        (cin, self.planes[4 + j])
-    }
-
-    /// Width of the skip connection concatenated after transposed conv `j`.
-    pub fn skip_channels(&self, j: usize) -> usize {
+    /// Width of the skip connection concatenated after transposed conv `j` (coarsest first).
+    fn skip_channels(&self, j: usize) -> usize {
         match j {
             0 => self.planes[2],
             1 => self.planes[1],
@@ -151,100 +198,191 @@ impl BackbonePlan {
         }
     }
 
-    /// `(input, output)` of decoder block `j` (0..4): up width + skip width → up width.
-    pub fn decoder_block(&self, j: usize) -> (usize, usize) {
-        (self.planes[4 + j] + self.skip_channels(j), self.planes[4 + j])
-    }
-
-    pub fn final_in(&self) -> usize {
-        self.planes[7]
+    /// The stages in forward order: the stem, four encoder stages (down-sampling conv, then
+    /// block1..block4), four decoder stages (transposed conv, skip, block5..block8), the final
+    /// 1×1 projection.
+    pub fn stages(&self) -> Vec<Stage> {
+        let levels = NUM_LEVELS - 1;
+        let mut out = vec![Stage {
+            name: "stem".into(),
+            level: 0,
+            conv: ConvSpec {
+                name: "conv0p1s1".into(),
+                norm: Some("bn0".into()),
+                kernel: STEM_KERNEL,
+                cin: INPUT_CHANNELS,
+                cout: self.init_dim,
+                bias: false,
+                map: StageMap::Stem,
+            },
+            concat_skip: None,
+            block: None,
+            keeps_skip: true,
+        }];
+        for (i, (conv, bn)) in DOWN_NAMES.iter().enumerate() {
+            let c = self.down_channels(i);
+            out.push(Stage {
+                name: format!("block{}", i + 1),
+                level: i + 1,
+                conv: ConvSpec {
+                    name: conv.to_string(),
+                    norm: Some(bn.to_string()),
+                    kernel: RESAMPLE_KERNEL,
+                    cin: c,
+                    cout: c,
+                    bias: false,
+                    map: StageMap::Down(i),
+                },
+                concat_skip: None,
+                block: Some(BlockSpec { name: format!("block{}.0", i + 1), cin: c, cout: self.planes[i] }),
+                // The coarsest level's output goes straight up.
+                keeps_skip: i + 1 < levels,
+            });
+        }
+        for (j, (conv, bn)) in UP_NAMES.iter().enumerate() {
+            let level = levels - 1 - j;
+            let cin = if j == 0 { self.planes[3] } else { self.planes[3 + j] };
+            let cout = self.planes[4 + j];
+            out.push(Stage {
+                name: format!("block{}", j + 5),
+                level,
+                conv: ConvSpec {
+                    name: conv.to_string(),
+                    norm: Some(bn.to_string()),
+                    kernel: RESAMPLE_KERNEL,
+                    cin,
+                    cout,
+                    bias: false,
+                    map: StageMap::Up(level),
+                },
+                concat_skip: Some(level),
+                block: Some(BlockSpec { name: format!("block{}.0", j + 5), cin: cout + self.skip_channels(j), cout }),
+                keeps_skip: false,
+            });
+        }
+        out.push(Stage {
+            name: "final".into(),
+            level: 0,
+            conv: ConvSpec {
+                name: "final".into(),
+                norm: None,
+                kernel: 1,
+                cin: self.planes[7],
+                cout: self.out_channels,
+                bias: true,
+                map: StageMap::Pointwise,
+            },
+            concat_skip: None,
+            block: None,
+            keeps_skip: false,
+        });
+        out
     }
 }
 
-/// MinkUNet14D.
+/// The modules of one [`Stage`].
+#[derive(Module, Debug)]
+pub struct BackboneStage {
+    pub conv: SparseConv3d,
+    pub norm: Option<SparseBatchNorm>,
+    pub block: Option<BasicBlock>,
+}
+
+/// MinkUNet14D: one [`BackboneStage`] per entry of [`BackbonePlan::stages`].
 #[derive(Module, Debug)]
 pub struct MinkUNet14D {
-    pub conv0p1s1: SparseConv3d,
-    pub bn0: SparseBatchNorm,
-    pub down: Vec<SparseConv3d>,
-    pub down_bn: Vec<SparseBatchNorm>,
-    /// block1..block4.
-    pub encoder: Vec<BasicBlock>,
-    pub up: Vec<SparseConv3d>,
-    pub up_bn: Vec<SparseBatchNorm>,
-    /// block5..block8.
-    pub decoder: Vec<BasicBlock>,
-    pub final_conv: SparseConv3d,
+    pub stages: Vec<BackboneStage>,
+    #[module(skip)]
+    plan: Vec<Stage>,
 }
 
 impl MinkUNet14D {
     /// Parameters under `{prefix}.` (GSNet: `backbone`).
     pub fn init(cfg: &BackboneConfig, prefix: &str, src: &mut ParamSource<'_>, device: &Device) -> Result<Self> {
-        let plan = BackbonePlan::new(cfg);
+        let plan = BackbonePlan::new(cfg).stages();
         let p = |n: &str| format!("{prefix}.{n}");
-        let conv0p1s1 = SparseConvConfig::new(INPUT_CHANNELS, plan.init_dim, STEM_KERNEL).init(&p("conv0p1s1"), src, device)?;
-        let bn0 = SparseBatchNorm::init(plan.init_dim, &p("bn0"), src, device)?;
-        let mut down = Vec::new();
-        let mut down_bn = Vec::new();
-        let mut encoder = Vec::new();
-        for (i, (conv, bn)) in DOWN_NAMES.iter().enumerate() {
-            let c = plan.down_channels(i);
-            down.push(SparseConvConfig::new(c, c, RESAMPLE_KERNEL).init(&p(conv), src, device)?);
-            down_bn.push(SparseBatchNorm::init(c, &p(bn), src, device)?);
-            let (bi, bo) = plan.encoder_block(i);
-            encoder.push(BasicBlock::init(bi, bo, &p(&format!("block{}.0", i + 1)), src, device)?);
+        let mut stages = Vec::with_capacity(plan.len());
+        for s in &plan {
+            let c = &s.conv;
+            let conv = SparseConvConfig::new(c.cin, c.cout, c.kernel).with_bias(c.bias).init(&p(&c.name), src, device)?;
+            let norm = c.norm.as_ref().map(|n| SparseBatchNorm::init(c.cout, &p(n), src, device)).transpose()?;
+            let block = s.block.as_ref().map(|b| BasicBlock::init(b.cin, b.cout, &p(&b.name), src, device)).transpose()?;
+            stages.push(BackboneStage { conv, norm, block });
         }
-        let mut up = Vec::new();
-        let mut up_bn = Vec::new();
-        let mut decoder = Vec::new();
-        for (j, (conv, bn)) in UP_NAMES.iter().enumerate() {
-            let (ci, co) = plan.up_conv(j);
-            up.push(SparseConvConfig::new(ci, co, RESAMPLE_KERNEL).init(&p(conv), src, device)?);
-            up_bn.push(SparseBatchNorm::init(co, &p(bn), src, device)?);
-            let (bi, bo) = plan.decoder_block(j);
-            decoder.push(BasicBlock::init(bi, bo, &p(&format!("block{}.0", j + 5)), src, device)?);
-        }
-        let final_conv = SparseConvConfig::new(plan.final_in(), plan.out_channels, 1).with_bias(true).init(&p("final"), src, device)?;
-        Ok(Self { conv0p1s1, bn0, down, down_bn, encoder, up, up_bn, decoder, final_conv })
+        Ok(Self { stages, plan })
     }
 
     /// All-ones input features `[V, 3]` → per-voxel features `[V, out_channels]`.
     pub fn forward(&self, x: Tensor<2>, g: &DeviceGeometry) -> Tensor<2> {
         debug_assert_eq!(g.level_sizes.len(), NUM_LEVELS);
-        let out_p1 = relu(self.bn0.forward(self.conv0p1s1.forward(x, &g.stem)));
-        let mut skips = vec![out_p1.clone()];
-        let mut h = out_p1;
-        for i in 0..4 {
-            h = relu(self.down_bn[i].forward(self.down[i].forward(h, &g.down[i])));
-            h = self.encoder[i].forward(h, &g.sub[i + 1]);
-            if i < 3 {
-                skips.push(h.clone());
+        let mut skips: Vec<Option<Tensor<2>>> = vec![None; NUM_LEVELS];
+        let mut h = x;
+        for (s, m) in self.plan.iter().zip(&self.stages) {
+            h = match s.conv.map {
+                StageMap::Stem => m.conv.forward(h, &g.stem),
+                StageMap::Down(i) => m.conv.forward(h, &g.down[i]),
+                StageMap::Up(l) => m.conv.forward(h, &g.up[l]),
+                StageMap::Pointwise => pointwise_sparse(&m.conv, h),
+            };
+            if let Some(n) = &m.norm {
+                h = relu(n.forward(h));
+            }
+            if let Some(skip) = s.concat_skip.and_then(|l| skips[l].clone()) {
+                h = Tensor::cat(vec![h, skip], 1);
+            }
+            if let Some(b) = &m.block {
+                h = b.forward(h, &g.sub[s.level]);
+            }
+            if s.keeps_skip {
+                skips[s.level] = Some(h.clone());
             }
         }
-        for j in 0..4 {
-            let level = 3 - j;
-            h = relu(self.up_bn[j].forward(self.up[j].forward(h, &g.up[level])));
-            let skip = skips[level].clone();
-            h = Tensor::cat(vec![h, skip], 1);
-            h = self.decoder[j].forward(h, &g.sub[level]);
-        }
-        pointwise_sparse(&self.final_conv, h)
+        h
     }
 
     pub fn export(&self, prefix: &str, out: &mut StateDict) -> Result<()> {
         let p = |n: &str| format!("{prefix}.{n}");
-        self.conv0p1s1.export(&p("conv0p1s1"), out)?;
-        self.bn0.export(&p("bn0"), out)?;
-        for (i, (conv, bn)) in DOWN_NAMES.iter().enumerate() {
-            self.down[i].export(&p(conv), out)?;
-            self.down_bn[i].export(&p(bn), out)?;
-            self.encoder[i].export(&p(&format!("block{}.0", i + 1)), out)?;
+        for (s, m) in self.plan.iter().zip(&self.stages) {
+            m.conv.export(&p(&s.conv.name), out)?;
+            if let (Some(name), Some(n)) = (&s.conv.norm, &m.norm) {
+                n.export(&p(name), out)?;
+            }
+            if let (Some(spec), Some(b)) = (&s.block, &m.block) {
+                b.export(&p(&spec.name), out)?;
+            }
         }
-        for (j, (conv, bn)) in UP_NAMES.iter().enumerate() {
-            self.up[j].export(&p(conv), out)?;
-            self.up_bn[j].export(&p(bn), out)?;
-            self.decoder[j].export(&p(&format!("block{}.0", j + 5)), out)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_stages_follow_the_layer_plan() {
+        // SPEC §3 at full width: init 32, planes 32 64 128 256 256 128 96 96, out 256.
+        let cfg = BackboneConfig::default();
+        let stages = BackbonePlan::new(&cfg).stages();
+        let names: Vec<&str> = stages.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["stem", "block1", "block2", "block3", "block4", "block5", "block6", "block7", "block8", "final"]);
+        // Each stage takes the width the one before it gave, plus its skip.
+        let mut width = INPUT_CHANNELS;
+        let mut skips = [0usize; NUM_LEVELS];
+        for s in &stages {
+            assert_eq!(s.conv.cin, width, "{}", s.name);
+            width = s.conv.cout + s.concat_skip.map_or(0, |l| skips[l]);
+            if let Some(b) = &s.block {
+                assert_eq!(b.cin, width, "{}", s.name);
+                width = b.cout;
+            }
+            if s.keeps_skip {
+                skips[s.level] = width;
+            }
         }
-        self.final_conv.export(&p("final"), out)
+        assert_eq!(width, cfg.out_channels);
+        // The decoder comes back down the levels the encoder went up.
+        let levels: Vec<usize> = stages.iter().map(|s| s.level).collect();
+        assert_eq!(levels, [0, 1, 2, 3, 4, 3, 2, 1, 0, 0]);
     }
 }

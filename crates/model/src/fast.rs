@@ -15,10 +15,8 @@ use gemm::Parallelism;
 use multigrasp_geometry::kernel_map::KernelMap;
 use rayon::prelude::*;
 
-use crate::backbone::{BackbonePlan, DOWN_NAMES, RESAMPLE_KERNEL, UP_NAMES};
-use crate::config::{
-    BLOCK_KERNEL, BN_EPSILON, CROP_MLP_WIDTH, GROUP_XYZ_CHANNELS, INPUT_CHANNELS, MultiGraspNetConfig, SELECTOR_CLASSES, STEM_KERNEL,
-};
+use crate::backbone::{BackbonePlan, Stage, StageMap};
+use crate::config::{BLOCK_KERNEL, BN_EPSILON, CROP_MLP_WIDTH, GROUP_XYZ_CHANNELS, INPUT_CHANNELS, MultiGraspNetConfig, SELECTOR_CLASSES};
 use crate::error::Result;
 use crate::geometry::{PreparedBatch, SparseGeometry};
 use crate::heads::{GRASPABLE_CONV, GRASPABLE_ROWS, SELECTOR_CONV};
@@ -409,15 +407,19 @@ impl FastBlock {
     }
 }
 
+/// The folded layers of one backbone [`Stage`].
+#[derive(Clone, Debug)]
+struct FastStage {
+    conv: FoldedConv,
+    block: Option<FastBlock>,
+}
+
 /// The whole network on plain buffers.
 #[derive(Clone, Debug)]
 pub struct FastNet {
-    stem: FoldedConv,
-    down: Vec<FoldedConv>,
-    encoder: Vec<FastBlock>,
-    up: Vec<FoldedConv>,
-    decoder: Vec<FastBlock>,
-    final_conv: FoldedConv,
+    /// The backbone's stages ([`BackbonePlan::stages`]) and their folded layers.
+    plan: Vec<Stage>,
+    stages: Vec<FastStage>,
     /// Map predictor and selector fused into one `[C, 4 + 3]` layer.
     heads: FoldedConv,
     rotation1: FoldedConv,
@@ -435,29 +437,17 @@ impl FastNet {
     /// Builds from a state dict in GSNet naming (BN statistics folded).
     pub fn from_state(cfg: &MultiGraspNetConfig, s: &StateDict) -> Result<Self> {
         cfg.validate()?;
-        let plan = BackbonePlan::new(&cfg.backbone);
+        let plan = BackbonePlan::new(&cfg.backbone).stages();
         let b = |n: &str| format!("backbone.{n}");
-        let stem =
-            FoldedConv::sparse(s, &b("conv0p1s1"), (STEM_KERNEL as usize).pow(3), INPUT_CHANNELS, plan.init_dim, false, Some(&b("bn0")))?;
-        let resample = (RESAMPLE_KERNEL as usize).pow(3);
-        let mut down = Vec::new();
-        let mut encoder = Vec::new();
-        for (i, (conv, bn)) in DOWN_NAMES.iter().enumerate() {
-            let c = plan.down_channels(i);
-            down.push(FoldedConv::sparse(s, &b(conv), resample, c, c, false, Some(&b(bn)))?);
-            let (bi, bo) = plan.encoder_block(i);
-            encoder.push(FastBlock::load(s, &b(&format!("block{}.0", i + 1)), bi, bo)?);
-        }
-        let mut up = Vec::new();
-        let mut decoder = Vec::new();
-        for (j, (conv, bn)) in UP_NAMES.iter().enumerate() {
-            let (ci, co) = plan.up_conv(j);
-            up.push(FoldedConv::sparse(s, &b(conv), resample, ci, co, false, Some(&b(bn)))?);
-            let (bi, bo) = plan.decoder_block(j);
-            decoder.push(FastBlock::load(s, &b(&format!("block{}.0", j + 5)), bi, bo)?);
+        let mut stages = Vec::with_capacity(plan.len());
+        for st in &plan {
+            let c = &st.conv;
+            let norm = c.norm.as_ref().map(|n| b(n));
+            let conv = FoldedConv::sparse(s, &b(&c.name), c.volume(), c.cin, c.cout, c.bias, norm.as_deref())?;
+            let block = st.block.as_ref().map(|k| FastBlock::load(s, &b(&k.name), k.cin, k.cout)).transpose()?;
+            stages.push(FastStage { conv, block });
         }
         let c = cfg.backbone.out_channels;
-        let final_conv = FoldedConv::sparse(s, &b("final"), 1, plan.final_in(), c, true, None)?;
 
         let g = FoldedConv::torch(s, GRASPABLE_CONV, c, GRASPABLE_ROWS, true, None)?;
         let sel = FoldedConv::torch(s, SELECTOR_CONV, c, SELECTOR_CLASSES, true, None)?;
@@ -470,12 +460,8 @@ impl FastNet {
         let crop0_feat =
             FoldedConv { volume: 1, cin: c, cout: CROP_MLP_WIDTH, weight: crop0.weight[split..].to_vec(), bias: crop0.bias.clone() };
         Ok(Self {
-            stem,
-            down,
-            encoder,
-            up,
-            decoder,
-            final_conv,
+            plan,
+            stages,
             heads,
             rotation1: FoldedConv::torch(s, "rotation.conv1", c, c, true, None)?,
             rotation2: FoldedConv::torch(s, "rotation.conv2", c, cfg.parallel.num_views, true, None)?,
@@ -503,49 +489,51 @@ impl FastNet {
             times.push((name, (now - clock).as_secs_f64() * 1e3));
             clock = now;
         };
-        let ones = Mat::from_vec(g.level_sizes[0], INPUT_CHANNELS, vec![1.0; g.level_sizes[0] * INPUT_CHANNELS]);
-        let mut h = self.stem.sparse_forward(&ones, &g.stem);
-        relu_inplace(&mut h);
-        let mut skips = vec![h.clone()];
-        lap("stem".into(), &mut times);
-        for i in 0..4 {
-            let mut d = self.down[i].sparse_forward(&h, &g.down[i]);
-            relu_inplace(&mut d);
-            h = self.encoder[i].forward(&d, &g.sub[i + 1]);
-            if i < 3 {
-                skips.push(h.clone());
+        let mut h = Mat::from_vec(g.level_sizes[0], INPUT_CHANNELS, vec![1.0; g.level_sizes[0] * INPUT_CHANNELS]);
+        let mut skips: Vec<Option<Mat>> = vec![None; g.level_sizes.len()];
+        for (st, f) in self.plan.iter().zip(&self.stages) {
+            h = match st.conv.map {
+                StageMap::Stem => f.conv.sparse_forward(&h, &g.stem),
+                StageMap::Down(i) => f.conv.sparse_forward(&h, &g.down[i]),
+                StageMap::Up(l) => f.conv.sparse_forward(&h, &g.up[l]),
+                StageMap::Pointwise => f.conv.dense_forward(&h),
+            };
+            // The BN is folded into the convolution; its ReLU stays.
+            if st.conv.norm.is_some() {
+                relu_inplace(&mut h);
             }
-            lap(format!("block{}", i + 1), &mut times);
+            if let Some(skip) = st.concat_skip.and_then(|l| skips[l].as_ref()) {
+                h = concat(&h, skip);
+            }
+            if let Some(block) = &f.block {
+                h = block.forward(&h, &g.sub[st.level]);
+            }
+            if st.keeps_skip {
+                skips[st.level] = Some(h.clone());
+            }
+            lap(st.name.clone(), &mut times);
         }
-        for j in 0..4 {
-            let level = 3 - j;
-            let mut u = self.up[j].sparse_forward(&h, &g.up[level]);
-            relu_inplace(&mut u);
-            let cat = concat(&u, &skips[level]);
-            h = self.decoder[j].forward(&cat, &g.sub[level]);
-            lap(format!("block{}", j + 5), &mut times);
-        }
-        let out = self.final_conv.dense_forward(&h);
-        lap("final".into(), &mut times);
-        (out, times)
+        (h, times)
     }
 
     /// Multiply-adds per backbone stage on a geometry:
     /// `(stage name, MACs)` — stem, encoder 1..4, decoder 5..8, final.
     pub fn backbone_macs(&self, g: &SparseGeometry) -> Vec<(String, u64)> {
-        let mut out = vec![("stem".to_string(), self.stem.macs(&g.stem))];
-        for i in 0..4 {
-            let m = self.down[i].macs(&g.down[i]) + self.encoder[i].macs(&g.sub[i + 1], g.level_sizes[i + 1]);
-            out.push((format!("block{}", i + 1), m));
-        }
-        for j in 0..4 {
-            let level = 3 - j;
-            let m = self.up[j].macs(&g.up[level]) + self.decoder[j].macs(&g.sub[level], g.level_sizes[level]);
-            out.push((format!("block{}", j + 5), m));
-        }
-        let f = &self.final_conv;
-        out.push(("final".to_string(), (g.level_sizes[0] * f.cin * f.cout) as u64));
-        out
+        let rows = |level: usize| g.level_sizes[level];
+        self.plan
+            .iter()
+            .zip(&self.stages)
+            .map(|(st, f)| {
+                let conv = match st.conv.map {
+                    StageMap::Stem => f.conv.macs(&g.stem),
+                    StageMap::Down(i) => f.conv.macs(&g.down[i]),
+                    StageMap::Up(l) => f.conv.macs(&g.up[l]),
+                    StageMap::Pointwise => (rows(st.level) * f.conv.cin * f.conv.cout) as u64,
+                };
+                let block = f.block.as_ref().map_or(0, |b| b.macs(&g.sub[st.level], rows(st.level)));
+                (st.name.clone(), conv + block)
+            })
+            .collect()
     }
 
     /// Multiply-adds of the refiner for `seeds` seeds.
