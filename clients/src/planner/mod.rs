@@ -27,20 +27,8 @@ pub use stream::PlanStream;
 use pool::{Pool, Replica};
 use stream::{StreamSettings, WireDeadline};
 
-/// Packs points as the wire's little-endian f32 triples.
-pub fn pack_xyz(points: &[Point]) -> Vec<u8> {
-    points.iter().flatten().flat_map(|v| v.to_le_bytes()).collect()
-}
-
-/// The points of packed little-endian f32 triples; `None` when the length is not a
-/// multiple of 12 bytes.
-pub fn unpack_xyz(bytes: &[u8]) -> Option<Vec<Point>> {
-    if !bytes.len().is_multiple_of(12) {
-        return None;
-    }
-    let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-    Some(bytes.chunks_exact(12).map(|c| [f(&c[0..4]), f(&c[4..8]), f(&c[8..12])]).collect())
-}
+/// Packed clouds on the wire: the API crate's, which the server decodes with.
+pub use multigrasp_api::cloud::{pack_xyz, unpack_xyz};
 
 /// A cloud request for `PlanRequest.input`.
 pub fn cloud_request(frame_id: &str, sequence: u64, points: &[Point], options: pb::PlanOptions) -> pb::PlanRequest {

@@ -9,6 +9,7 @@ pub mod v1 {
     tonic::include_proto!("multigrasp.v1");
 }
 
+pub mod cloud;
 pub mod error;
 pub mod frame;
 pub mod grasps;

@@ -9,6 +9,7 @@ use multigrasp_geometry::grasp::GripperKind;
 use multigrasp_geometry::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use multigrasp_geometry::plane::Plane;
 
+use crate::cloud::{XYZ_BYTES, xyz_points};
 use crate::error::RequestError;
 use crate::frame::{ApproachLimit, Frame, GripperSet, PlanOptions, SwitchingPolicy, Workspace};
 use crate::limits::Limits;
@@ -22,8 +23,6 @@ pub struct Served<'a> {
     /// Whether `SWITCHING_POLICY_LEARNED` is available (a gripper-selector head).
     pub has_selector: bool,
 }
-
-const XYZ_BYTES: usize = 12;
 
 /// Validates a request into a frame for the planner `served` describes, under `limits`.
 pub fn frame_from_request(req: pb::PlanRequest, limits: &Limits, served: &Served<'_>) -> Result<Frame, RequestError> {
@@ -175,12 +174,7 @@ fn cloud_points(bytes: &[u8], limits: &Limits) -> Result<(Vec<Point>, usize), Re
     if n > limits.max_points as usize {
         return Err(RequestError::too_large(FIELD, format!("{n} points exceed the limit of {}", limits.max_points)));
     }
-    let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-    let points = bytes
-        .chunks_exact(XYZ_BYTES)
-        .map(|c| [f(&c[0..4]), f(&c[4..8]), f(&c[8..12])])
-        .filter(|p| p.iter().all(|v| v.is_finite()))
-        .collect();
+    let points = xyz_points(bytes).filter(|p| p.iter().all(|v| v.is_finite())).collect();
     Ok((points, n))
 }
 
