@@ -4,14 +4,11 @@
 use std::collections::BTreeMap;
 
 use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
+// The selector's classes in the model's output order: the model crate's constants.
+use multigrasp_model::config::{SELECTOR_BACKGROUND, SELECTOR_CLASSES, SELECTOR_PARALLEL, SELECTOR_VACUUM};
 
 use crate::frame::{GripperSet, SwitchingPolicy};
 use crate::plan::{InstanceDecision, Pick, Switching};
-
-/// Selector classes, in the model's output order.
-pub const SELECTOR_BACKGROUND: usize = 0;
-pub const SELECTOR_PARALLEL: usize = 1;
-pub const SELECTOR_VACUUM: usize = 2;
 
 /// Everything the switching strategy looks at for one frame.
 pub struct SwitchingInput<'a> {
@@ -124,7 +121,7 @@ pub fn learned_votes(
         let entry = votes.entry(*id).or_default();
         entry.1[0] += probs[SELECTOR_PARALLEL];
         entry.1[1] += probs[SELECTOR_VACUUM];
-        let best = (0..3).max_by(|&a, &b| probs[a].total_cmp(&probs[b])).unwrap_or(SELECTOR_BACKGROUND);
+        let best = (0..SELECTOR_CLASSES).max_by(|&a, &b| probs[a].total_cmp(&probs[b])).unwrap_or(SELECTOR_BACKGROUND);
         match best {
             SELECTOR_PARALLEL => entry.0[0] += 1,
             SELECTOR_VACUUM => entry.0[1] += 1,

@@ -27,6 +27,8 @@ pub const BN_MOMENTUM: f64 = 0.1;
 pub const OBJECTNESS_CLASSES: usize = 2;
 /// Gripper-selector classes per point (background, parallel, vacuum).
 pub const SELECTOR_CLASSES: usize = 3;
+/// Index of the background class in the selector output.
+pub const SELECTOR_BACKGROUND: usize = 0;
 /// Index of the parallel class in the selector output.
 pub const SELECTOR_PARALLEL: usize = 1;
 /// Index of the vacuum class in the selector output.
