@@ -1,8 +1,9 @@
 //! The `multigrasp.v1` API that the server and its clients share: the generated code
-//! ([`v1`]), requests validated into domain frames ([`request`], refusals as
-//! [`RequestError`] with their status codes), grasps and poses between the wire and the
-//! geometry types ([`grasps`], [`pose`]), and [`code_name`], the wire name of a status code
-//! for metrics and reports. The server encodes its own plan outcomes (its `api` module).
+//! ([`v1`]), requests validated into domain [`frame`]s under the [`limits`] ([`request`],
+//! refusals as [`RequestError`] with their status codes), packed clouds ([`cloud`]), grasps
+//! and poses between the wire and the geometry types ([`grasps`], [`pose`]), and
+//! [`code_name`], the wire name of a status code for metrics and reports. The server encodes
+//! its own plan outcomes (its `api` module).
 
 pub mod v1 {
     #![allow(clippy::all, missing_docs)]
