@@ -3,17 +3,15 @@
 
 use std::time::Duration;
 
+use multigrasp_api::RequestError;
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
-    /// Malformed input: the field and why (INVALID_ARGUMENT).
-    #[error("{field}: {reason}")]
-    InvalidArgument { field: String, reason: String },
-    /// The request is well-formed but cannot be served in this state (FAILED_PRECONDITION).
-    #[error("{field}: {reason}")]
-    FailedPrecondition { field: String, reason: String },
-    /// Input over a configured size limit (RESOURCE_EXHAUSTED).
-    #[error("{field}: {reason}")]
-    TooLarge { field: String, reason: String },
+    /// A request the API refuses: malformed (INVALID_ARGUMENT), not servable here
+    /// (FAILED_PRECONDITION) or over a size limit (RESOURCE_EXHAUSTED); the field and why.
+    /// Planners refuse frames the same way (e.g. too few points left after the crop).
+    #[error(transparent)]
+    Request(#[from] RequestError),
     /// Load shedding (RESOURCE_EXHAUSTED).
     #[error("planner queue is full ({capacity} frames waiting); retry with backoff")]
     QueueFull { capacity: usize },
@@ -28,28 +26,17 @@ pub enum PlanError {
     Internal(String),
 }
 
-impl From<multigrasp_api::RequestError> for PlanError {
-    fn from(e: multigrasp_api::RequestError) -> Self {
-        use multigrasp_api::RequestError as R;
-        match e {
-            R::InvalidArgument { field, reason } => PlanError::InvalidArgument { field, reason },
-            R::FailedPrecondition { field, reason } => PlanError::FailedPrecondition { field, reason },
-            R::TooLarge { field, reason } => PlanError::TooLarge { field, reason },
-        }
-    }
-}
-
 impl PlanError {
     pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        PlanError::InvalidArgument { field: field.into(), reason: reason.into() }
+        PlanError::Request(RequestError::invalid(field, reason))
     }
 
     pub fn precondition(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        PlanError::FailedPrecondition { field: field.into(), reason: reason.into() }
+        PlanError::Request(RequestError::precondition(field, reason))
     }
 
     pub fn too_large(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        PlanError::TooLarge { field: field.into(), reason: reason.into() }
+        PlanError::Request(RequestError::too_large(field, reason))
     }
 
     pub fn deadline_in_queue(waited: Duration) -> Self {
@@ -62,9 +49,7 @@ impl PlanError {
     /// The request field at fault, when there is one.
     pub fn field(&self) -> Option<&str> {
         match self {
-            PlanError::InvalidArgument { field, .. } | PlanError::FailedPrecondition { field, .. } | PlanError::TooLarge { field, .. } => {
-                Some(field)
-            }
+            PlanError::Request(e) => Some(e.field()),
             _ => None,
         }
     }
@@ -72,9 +57,9 @@ impl PlanError {
     /// Label for metrics.
     pub fn kind(&self) -> &'static str {
         match self {
-            PlanError::InvalidArgument { .. } => "invalid_argument",
-            PlanError::FailedPrecondition { .. } => "failed_precondition",
-            PlanError::TooLarge { .. } | PlanError::QueueFull { .. } => "resource_exhausted",
+            PlanError::Request(RequestError::InvalidArgument { .. }) => "invalid_argument",
+            PlanError::Request(RequestError::FailedPrecondition { .. }) => "failed_precondition",
+            PlanError::Request(RequestError::TooLarge { .. }) | PlanError::QueueFull { .. } => "resource_exhausted",
             PlanError::DeadlineExceeded(_) => "deadline_exceeded",
             PlanError::ShuttingDown => "unavailable",
             PlanError::Internal(_) => "internal",

@@ -8,9 +8,8 @@ use multigrasp_api::v1 as pb;
 
 pub fn code(e: &PlanError) -> Code {
     match e {
-        PlanError::InvalidArgument { .. } => Code::InvalidArgument,
-        PlanError::FailedPrecondition { .. } => Code::FailedPrecondition,
-        PlanError::TooLarge { .. } | PlanError::QueueFull { .. } => Code::ResourceExhausted,
+        PlanError::Request(r) => r.code(),
+        PlanError::QueueFull { .. } => Code::ResourceExhausted,
         PlanError::DeadlineExceeded(_) => Code::DeadlineExceeded,
         PlanError::ShuttingDown => Code::Unavailable,
         PlanError::Internal(_) => Code::Internal,
