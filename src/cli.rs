@@ -418,11 +418,13 @@ fn plan(config: Config, args: PlanArgs) -> Result<()> {
         println!("object {:>3}: {:>8} ({} points, confidence {:.2})", d.object_id, d.gripper.name(), d.num_points, d.confidence);
     }
     if let Some(path) = &args.graspnet_npy {
-        export::write(path, &export::graspnet_array(&outcome.parallel)).with_context(|| format!("writing {}", path.display()))?;
+        let bytes = export::graspnet_array(&outcome.parallel)?;
+        export::write(path, &bytes).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} parallel grasps to {}", outcome.parallel.len(), path.display());
     }
     if let Some(path) = &args.suction_npy {
-        export::write(path, &export::suction_array(&outcome.vacuum)).with_context(|| format!("writing {}", path.display()))?;
+        let bytes = export::suction_array(&outcome.vacuum)?;
+        export::write(path, &bytes).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} vacuum grasps to {}", outcome.vacuum.len(), path.display());
     }
     if args.render.is_some() || args.export_ply.is_some() {

@@ -5,35 +5,18 @@ use std::io::Write;
 use std::path::Path;
 
 use multigrasp_geometry::grasp::{GRASPNET_ROW_LEN, ParallelGrasp, SUCTION_ROW_LEN, VacuumGrasp};
+use multigrasp_geometry::io::npy;
 
-/// Encodes a row-major `(rows, cols)` little-endian float32 array as `.npy` (format 1.0).
-pub fn npy_f32(rows: usize, cols: usize, data: &[f32]) -> Vec<u8> {
-    let dict = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
-    // Magic (6) + version (2) + header length (2) + dict, padded with spaces and a newline
-    // to a multiple of 64 bytes.
-    let unpadded = 10 + dict.len() + 1;
-    let pad = (64 - unpadded % 64) % 64;
-    let header_len = dict.len() + pad + 1;
-    let mut out = Vec::with_capacity(10 + header_len + data.len() * 4);
-    out.extend_from_slice(b"\x93NUMPY\x01\x00");
-    out.extend_from_slice(&(header_len as u16).to_le_bytes());
-    out.extend_from_slice(dict.as_bytes());
-    out.extend(std::iter::repeat_n(b' ', pad));
-    out.push(b'\n');
-    for v in data {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out
-}
-
-pub fn graspnet_array(grasps: &[ParallelGrasp]) -> Vec<u8> {
+/// The grasps as graspnetAPI's `(N, 17)` float32 array.
+pub fn graspnet_array(grasps: &[ParallelGrasp]) -> multigrasp_geometry::Result<Vec<u8>> {
     let data: Vec<f32> = grasps.iter().flat_map(|g| g.to_graspnet_row()).collect();
-    npy_f32(grasps.len(), GRASPNET_ROW_LEN, &data)
+    npy::encode(&[grasps.len() as u64, GRASPNET_ROW_LEN as u64], &data)
 }
 
-pub fn suction_array(grasps: &[VacuumGrasp]) -> Vec<u8> {
+/// The grasps as suctionnetAPI's `(N, 7)` float32 array.
+pub fn suction_array(grasps: &[VacuumGrasp]) -> multigrasp_geometry::Result<Vec<u8>> {
     let data: Vec<f32> = grasps.iter().flat_map(|g| g.to_suction_row()).collect();
-    npy_f32(grasps.len(), SUCTION_ROW_LEN, &data)
+    npy::encode(&[grasps.len() as u64, SUCTION_ROW_LEN as u64], &data)
 }
 
 pub fn write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
@@ -44,16 +27,24 @@ pub fn write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use multigrasp_geometry::io::read_npy;
+    use multigrasp_geometry::nalgebra::{Point3, Vector3};
 
     #[test]
-    fn npy_header_is_aligned_and_readable() {
-        let bytes = npy_f32(2, 3, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
-        let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
-        assert_eq!((10 + header_len) % 64, 0);
-        assert_eq!(bytes[10 + header_len - 1], b'\n');
-        // The geometry crate's reader (used for clouds) reads the same layout back.
-        let cloud = read_npy(&bytes).unwrap();
-        assert_eq!(cloud.points, vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+    fn arrays_have_the_evaluators_shapes_and_rows() {
+        let g = ParallelGrasp {
+            center: Point3::new(0.1, 0.2, 0.5),
+            approach: Vector3::new(0.0, 0.0, 1.0),
+            angle: 0.3,
+            width: 0.05,
+            depth: 0.02,
+            score: 0.9,
+            object_id: Some(4),
+        };
+        let (shape, rows) = npy::decode_f32(&graspnet_array(&[g, g]).unwrap()).unwrap();
+        assert_eq!(shape, vec![2, GRASPNET_ROW_LEN as u64]);
+        assert_eq!(rows[..GRASPNET_ROW_LEN], g.to_graspnet_row());
+        let v = VacuumGrasp { contact: Point3::new(0.0, 0.1, 0.4), normal: -Vector3::z(), score: 0.7, object_id: None };
+        let (shape, rows) = npy::decode_f32(&suction_array(&[v]).unwrap()).unwrap();
+        assert_eq!((shape, rows), (vec![1, SUCTION_ROW_LEN as u64], v.to_suction_row().to_vec()));
     }
 }

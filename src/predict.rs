@@ -15,7 +15,6 @@ use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_sim::camera::CameraKind;
 use multigrasp_sim::dataset::Dataset;
 use multigrasp_sim::eval::{FramePredictions, write_predictions};
-use multigrasp_sim::grasp::{ParallelGrasp as SimParallel, VacuumGrasp as SimVacuum};
 use multigrasp_sim::scene::SceneSplit;
 
 use crate::frame::{Frame, PlanOptions};
@@ -99,10 +98,7 @@ pub fn predict_dataset(
             let sink = EventSink::disabled();
             let result = planner.plan_batch(&[BatchItem { frame: &frame, events: &sink }]).pop().context("planner returned no result")?;
             let outcome = result.with_context(|| format!("planning {}", frame.frame_id))?;
-            FramePredictions {
-                parallel: Some(outcome.parallel.iter().map(SimParallel::from).collect()),
-                vacuum: Some(outcome.vacuum.iter().map(SimVacuum::from).collect()),
-            }
+            FramePredictions { parallel: Some(outcome.parallel), vacuum: Some(outcome.vacuum) }
         };
         write_predictions(out, v.scene, camera, v.view, &pred)?;
         written += 1;
@@ -120,8 +116,8 @@ fn wire_options() -> pb::PlanOptions {
 }
 
 fn predictions(plan: &pb::FramePlan) -> Result<FramePredictions> {
-    let parallel = plan.parallel_grasps.iter().map(|g| grasps::parallel(g).map(|g| SimParallel::from(&g)));
-    let vacuum = plan.vacuum_grasps.iter().map(|g| grasps::vacuum(g).map(|g| SimVacuum::from(&g)));
+    let parallel = plan.parallel_grasps.iter().map(|g| grasps::parallel(g));
+    let vacuum = plan.vacuum_grasps.iter().map(|g| grasps::vacuum(g));
     Ok(FramePredictions {
         parallel: Some(parallel.collect::<Result<_, _>>().with_context(|| format!("answer for {}", plan.frame_id))?),
         vacuum: Some(vacuum.collect::<Result<_, _>>().with_context(|| format!("answer for {}", plan.frame_id))?),

@@ -28,7 +28,7 @@ use multigrasp_clients::cell::cli::{CellArgs, run_with};
 use multigrasp_clients::planner::ClientError;
 use multigrasp_clients::planner::grasps::{parallel_to_wire, vacuum_to_wire};
 use multigrasp_clients::sim_arm::SimCell;
-use multigrasp_geometry::grasp::VacuumGrasp as SharedVacuum;
+use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
 use multigrasp_sim::dataset::Dataset;
 use multigrasp_sim::eval::{ObjectGroundTruth, object_ground_truth};
 use multigrasp_sim::labels::{MU_LEVELS, ObjectLabels, compute_scene_labels};
@@ -114,14 +114,13 @@ impl Oracle {
             let mut p = p;
             p.sort_by(|a, b| b.score.total_cmp(&a.score).then(b.center.z.total_cmp(&a.center.z)));
             let parallel_grasps = p.iter().map(|g| {
-                let shared = g.transformed(&to_camera).to_shared(Some(obj.instance as u32));
+                let shared = ParallelGrasp { object_id: Some(obj.instance as u32), ..g.transformed(&to_camera) };
                 Candidate { grasp: parallel_to_wire(&shared, None), pose: shared.pose(), instance: obj.instance, height: g.center.z }
             });
             parallel.extend(spread(parallel_grasps, |c| within(&(c.pose.rotation * Vector3::x()), limit.map_or(0.0, |l| l.1))));
             let vacuum_grasps = v.iter().map(|g| {
-                let c = g.transformed(&to_camera);
-                let shared = SharedVacuum { contact: c.point, normal: c.normal, score: c.score, object_id: Some(obj.instance as u32) };
-                Candidate { grasp: vacuum_to_wire(&shared, None), pose: shared.pose(), instance: obj.instance, height: g.point.z }
+                let shared = VacuumGrasp { object_id: Some(obj.instance as u32), ..g.transformed(&to_camera) };
+                Candidate { grasp: vacuum_to_wire(&shared, None), pose: shared.pose(), instance: obj.instance, height: g.contact.z }
             });
             vacuum.extend(spread(vacuum_grasps, |c| within(&(c.pose.rotation * Vector3::x()), limit.map_or(0.0, |l| l.2))));
         }

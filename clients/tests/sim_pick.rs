@@ -28,7 +28,7 @@ async fn vacuum_pick_of_a_box_lands_in_the_bin() {
     assert!(up.len() > 10, "the box rests on a face");
     let top = Point3::from(up.iter().map(|p| p.coords).sum::<nalgebra::Vector3<f32>>() / up.len() as f32);
     let direct = scene.execute_vacuum(
-        &multigrasp_sim::grasp::VacuumGrasp { point: top, normal: nalgebra::Vector3::z(), score: 1.0 },
+        &multigrasp_geometry::grasp::VacuumGrasp { contact: top, normal: nalgebra::Vector3::z(), score: 1.0, object_id: None },
         &Default::default(),
     );
     assert!(direct.success, "the physics accepts this grasp: {direct:?}");
@@ -68,8 +68,8 @@ async fn vacuum_pick_of_a_box_lands_in_the_bin() {
 /// fingers as short as the shallowest grasp's would put the palm into the box).
 #[tokio::test]
 async fn parallel_picks_of_a_box_hold_at_every_planned_depth() {
-    use multigrasp_sim::grasp::ParallelGrasp;
-    use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+    use multigrasp_geometry::grasp::ParallelGrasp;
+    use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
     let lib = ObjectLibrary::standard().unwrap();
     let config = SceneConfig { min_objects: 1, max_objects: 1, ..SceneConfig::default() };
     let layout = CellLayout::default();
@@ -98,7 +98,7 @@ async fn parallel_picks_of_a_box_hold_at_every_planned_depth() {
         for depth in [0.01f32, 0.02, 0.03, 0.04] {
             // graspnetAPI closes at centre + approach · depth / 2: keep that line fixed.
             let center = line - approach * (depth / 2.0);
-            let grasp = ParallelGrasp { center, rotation, width: span + 0.01, depth, score: 1.0 };
+            let grasp = ParallelGrasp::from_rotation(center, &Rotation3::from_matrix_unchecked(rotation), span + 0.01, depth, 1.0, None);
             let direct = scene.execute_parallel(&grasp, &Default::default());
             assert!(direct.success, "box {obj_id}, depth {depth}: the evaluator accepts this grasp: {direct:?}");
             let tip = center + approach * depth;

@@ -3,7 +3,6 @@
 //! the per-point switching mask.
 
 pub mod collision;
-pub mod nms;
 pub mod safety;
 pub mod seal;
 pub mod support;
@@ -11,6 +10,7 @@ pub mod support;
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::gripper::GripperGeometry;
+use multigrasp_geometry::nms;
 use serde::{Deserialize, Serialize};
 
 use crate::frame::{Frame, SwitchingPolicy};

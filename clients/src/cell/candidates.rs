@@ -31,7 +31,7 @@ impl PickCandidate {
 
 /// Converts a camera-frame grasp of the planner into a base-frame pick.
 pub fn from_grasp(g: &pb::Grasp, camera_to_base: &Isometry3<f64>) -> Result<PickCandidate, CellError> {
-    let pose = grasp_in_camera(g).map_err(|e| CellError::BadGrasp { field: e.field(), reason: e.to_string() })?.cast::<f64>();
+    let pose = grasp_in_camera(g)?.cast::<f64>();
     let (position, rot) = (pose.translation.vector, pose.rotation);
     let approach = rot * Vector3::x();
     let (tool, tip, width) = match &g.params {
@@ -111,6 +111,6 @@ mod tests {
         let near = nearest_equivalent(&c, &flipped);
         assert!(near.rotation.angle_to(&flipped) < 1e-6);
         let bad = pb::Grasp { rotation: Some(pb::Quaternion::default()), ..g };
-        assert!(matches!(from_grasp(&bad, &cam), Err(CellError::BadGrasp { field: "grasp.rotation", .. })));
+        assert!(matches!(from_grasp(&bad, &cam), Err(CellError::BadPose(e)) if e.field() == "grasp.rotation"));
     }
 }

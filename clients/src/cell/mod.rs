@@ -24,6 +24,8 @@ pub enum CellError {
     Planner(#[from] ClientError),
     #[error("planner returned a malformed plan: {field}: {reason}")]
     BadGrasp { field: &'static str, reason: String },
+    #[error("planner returned a malformed plan: {0}")]
+    BadPose(#[from] crate::planner::pose::PoseError),
     #[error("cell layout: {0}")]
     Layout(String),
     #[error("simulated world: {0}")]

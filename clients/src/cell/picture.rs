@@ -48,9 +48,8 @@ fn classified(maps: Option<&pb::GraspMaps>) -> Result<Vec<(Point, PointClass)>, 
 
 /// Draws `plan` over `points` (the cloud sent, camera frame) and writes it to `path` as PNG.
 pub fn write_plan_picture(path: &Path, points: &[Point], plan: &pb::FramePlan, gripper: GripperGeometry) -> Result<(), CellError> {
-    let bad = |e: crate::planner::pose::PoseError| CellError::BadGrasp { field: e.field(), reason: e.to_string() };
-    let parallel: Vec<_> = plan.parallel_grasps.iter().map(grasps::parallel).collect::<Result<_, _>>().map_err(bad)?;
-    let vacuum: Vec<_> = plan.vacuum_grasps.iter().map(grasps::vacuum).collect::<Result<_, _>>().map_err(bad)?;
+    let parallel: Vec<_> = plan.parallel_grasps.iter().map(grasps::parallel).collect::<Result<_, _>>()?;
+    let vacuum: Vec<_> = plan.vacuum_grasps.iter().map(grasps::vacuum).collect::<Result<_, _>>()?;
     let classified = classified(plan.maps.as_ref())?;
     let scene = PlanScene { cloud: points, classified: &classified, parallel: &parallel, vacuum: &vacuum, gripper };
     let io = |reason: String| CellError::Picture { path: path.display().to_string(), reason };

@@ -4,8 +4,8 @@
 use std::time::Duration;
 
 use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
+use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
 use multigrasp_sim::camera::{look_at, render};
-use multigrasp_sim::grasp::{ParallelGrasp, VacuumGrasp};
 use multigrasp_sim::grasp_physics::{ParallelFailure, ScenePoints, nearest_object};
 use multigrasp_sim::scene::{Scene, SceneObject};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
@@ -361,21 +361,16 @@ impl World {
             return Ok(self.gripper_status());
         }
         let tcp = cast_f32(&(self.layout.base_in_world * self.true_tcp()));
-        let rotation = *tcp.rotation.to_rotation_matrix().matrix();
-        let approach: Vector3<f32> = rotation.column(0).into();
-        let grasp = ParallelGrasp {
-            center: Point3::from(tcp.translation.vector - approach * self.config.finger_depth),
-            rotation,
-            width: self.width as f32,
-            depth: self.config.finger_depth,
-            score: 1.0,
+        // The jaw grasp whose fingertips reach the TCP, in the world frame.
+        let jaw_at = |tcp: &Isometry3<f32>| {
+            let rotation = tcp.rotation.to_rotation_matrix();
+            let approach: Vector3<f32> = rotation.matrix().column(0).into();
+            let center = Point3::from(tcp.translation.vector - approach * self.config.finger_depth);
+            ParallelGrasp::from_rotation(center, &rotation, self.width as f32, self.config.finger_depth, 1.0, None)
         };
+        let grasp = jaw_at(&tcp);
         let outcome = self.scene.execute_parallel(&grasp, &self.config.gripper);
-        let commanded = self.commanded_tcp_world();
-        let rotation = *commanded.rotation.to_rotation_matrix().matrix();
-        let approach: Vector3<f32> = rotation.column(0).into();
-        let as_commanded =
-            ParallelGrasp { center: Point3::from(commanded.translation.vector - approach * self.config.finger_depth), rotation, ..grasp };
+        let as_commanded = jaw_at(&self.commanded_tcp_world());
         let holds_as_commanded = self.scene.execute_parallel(&as_commanded, &self.config.gripper).success;
         self.audit.attempts.push(AttemptRecord {
             tool: ToolId::Parallel,
@@ -417,12 +412,15 @@ impl World {
             return Ok(self.vacuum_status());
         }
         let tcp = cast_f32(&(self.layout.base_in_world * self.true_tcp()));
-        let approach: Vector3<f32> = tcp.rotation * Vector3::x();
-        let grasp = VacuumGrasp { point: Point3::from(tcp.translation.vector), normal: -approach, score: 1.0 };
-        let outcome = self.scene.execute_vacuum(&grasp, &self.config.cup);
-        let commanded = self.commanded_tcp_world();
-        let as_commanded =
-            VacuumGrasp { point: Point3::from(commanded.translation.vector), normal: -(commanded.rotation * Vector3::x()), score: 1.0 };
+        // The cup grasp at the TCP, sealing against the approach (the TCP's x axis).
+        let cup_at = |tcp: &Isometry3<f32>| VacuumGrasp {
+            contact: Point3::from(tcp.translation.vector),
+            normal: -(tcp.rotation * Vector3::x()),
+            score: 1.0,
+            object_id: None,
+        };
+        let outcome = self.scene.execute_vacuum(&cup_at(&tcp), &self.config.cup);
+        let as_commanded = cup_at(&self.commanded_tcp_world());
         let holds_as_commanded = self.scene.execute_vacuum(&as_commanded, &self.config.cup).success;
         let failure = if outcome.success {
             None

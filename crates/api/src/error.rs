@@ -47,6 +47,13 @@ impl RequestError {
     }
 }
 
+/// A bad pose, vector or quaternion in a request is an invalid argument naming its field.
+impl From<crate::pose::PoseError> for RequestError {
+    fn from(e: crate::pose::PoseError) -> Self {
+        RequestError::invalid(e.field(), e.reason())
+    }
+}
+
 impl From<RequestError> for Status {
     fn from(e: RequestError) -> Status {
         Status::new(e.code(), e.to_string())

@@ -8,13 +8,7 @@ use crate::v1 as pb;
 use multigrasp_geometry::grasp::{PARALLEL_GRASP_HEIGHT, ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 
-use crate::pose::PoseError;
-
-fn vector(field: &'static str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, PoseError> {
-    let v = v.ok_or(PoseError::Missing { field })?;
-    let out = Vector3::new(v.x, v.y, v.z);
-    if out.iter().all(|c| c.is_finite()) { Ok(out) } else { Err(PoseError::NonFinite { field }) }
-}
+use crate::pose::{PoseError, vector};
 
 fn object_id(id: i32) -> Option<u32> {
     u32::try_from(id).ok()
@@ -23,7 +17,7 @@ fn object_id(id: i32) -> Option<u32> {
 /// A parallel grasp from its wire form (camera frame).
 pub fn parallel(g: &pb::Grasp) -> Result<ParallelGrasp, PoseError> {
     let Some(pb::grasp::Params::Parallel(p)) = &g.params else {
-        return Err(PoseError::Missing { field: "grasp.parallel" });
+        return Err(PoseError::Missing { field: "grasp.parallel".into() });
     };
     Ok(ParallelGrasp {
         center: Point3::from(vector("grasp.position", g.position.as_ref())?),
@@ -39,7 +33,7 @@ pub fn parallel(g: &pb::Grasp) -> Result<ParallelGrasp, PoseError> {
 /// A vacuum grasp from its wire form (camera frame).
 pub fn vacuum(g: &pb::Grasp) -> Result<VacuumGrasp, PoseError> {
     let Some(pb::grasp::Params::Vacuum(v)) = &g.params else {
-        return Err(PoseError::Missing { field: "grasp.vacuum" });
+        return Err(PoseError::Missing { field: "grasp.vacuum".into() });
     };
     Ok(VacuumGrasp {
         contact: Point3::from(vector("grasp.position", g.position.as_ref())?),
@@ -119,7 +113,7 @@ mod tests {
         };
         let p = parallel(&g).unwrap();
         assert_eq!((p.center, p.width, p.depth, p.angle, p.score, p.object_id), (Point3::new(0.1, 0.2, 0.3), 0.05, 0.02, 0.5, 0.7, None));
-        assert_eq!(vacuum(&g), Err(PoseError::Missing { field: "grasp.vacuum" }));
+        assert_eq!(vacuum(&g), Err(PoseError::Missing { field: "grasp.vacuum".into() }));
     }
 
     #[test]

@@ -8,49 +8,64 @@ use multigrasp_geometry::nalgebra::{Isometry3, Quaternion, Translation3, UnitQua
 /// Shortest quaternion accepted before normalisation (a zero quaternion is no rotation).
 const MIN_QUATERNION_NORM: f32 = 1e-6;
 
+/// A wire vector, quaternion or pose that cannot be used, with the field it came in.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PoseError {
-    #[error("{field}: missing")]
-    Missing { field: &'static str },
-    #[error("{field}: not finite")]
-    NonFinite { field: &'static str },
+    #[error("{field}: must be set")]
+    Missing { field: String },
+    #[error("{field}: components must be finite")]
+    NonFinite { field: String },
     #[error("{field}: quaternion of norm {norm} cannot be normalised")]
-    ZeroQuaternion { field: &'static str, norm: f32 },
+    ZeroQuaternion { field: String, norm: f32 },
 }
 
 impl PoseError {
     /// The wire field at fault.
-    pub fn field(&self) -> &'static str {
+    pub fn field(&self) -> &str {
         match self {
             PoseError::Missing { field } | PoseError::NonFinite { field } | PoseError::ZeroQuaternion { field, .. } => field,
         }
     }
+
+    /// What is wrong with the field, without its name.
+    pub fn reason(&self) -> String {
+        let message = self.to_string();
+        message.strip_prefix(&format!("{}: ", self.field())).map_or(message.clone(), str::to_string)
+    }
 }
 
-fn vector(field: &'static str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, PoseError> {
-    let v = v.ok_or(PoseError::Missing { field })?;
+/// A wire vector, finite.
+pub fn vector(field: &str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, PoseError> {
+    let v = v.ok_or_else(|| PoseError::Missing { field: field.into() })?;
     let out = Vector3::new(v.x, v.y, v.z);
-    if out.iter().all(|c| c.is_finite()) { Ok(out) } else { Err(PoseError::NonFinite { field }) }
+    if out.iter().all(|c| c.is_finite()) { Ok(out) } else { Err(PoseError::NonFinite { field: field.into() }) }
 }
 
-fn rotation(field: &'static str, q: Option<&pb::Quaternion>) -> Result<UnitQuaternion<f32>, PoseError> {
-    let q = q.ok_or(PoseError::Missing { field })?;
+/// A wire quaternion, finite and long enough to normalise (it need not be unit).
+pub fn rotation(field: &str, q: Option<&pb::Quaternion>) -> Result<UnitQuaternion<f32>, PoseError> {
+    let q = q.ok_or_else(|| PoseError::Missing { field: field.into() })?;
     let raw = Quaternion::new(q.w, q.x, q.y, q.z);
     if !raw.coords.iter().all(|c| c.is_finite()) {
-        return Err(PoseError::NonFinite { field });
+        return Err(PoseError::NonFinite { field: field.into() });
     }
     let norm = raw.norm();
     if norm < MIN_QUATERNION_NORM {
-        return Err(PoseError::ZeroQuaternion { field, norm });
+        return Err(PoseError::ZeroQuaternion { field: field.into(), norm });
     }
     Ok(UnitQuaternion::from_quaternion(raw))
 }
 
-/// A wire pose as an isometry (`p_target = R · p_source + t`).
-pub fn from_pb(p: &pb::Pose) -> Result<Isometry3<f32>, PoseError> {
-    let t = vector("pose.translation", p.translation.as_ref())?;
-    let r = rotation("pose.rotation", p.rotation.as_ref())?;
+/// Wire pose `field` as an isometry (`p_target = R · p_source + t`); errors name
+/// `field.translation` or `field.rotation`.
+pub fn parse(field: &str, p: &pb::Pose) -> Result<Isometry3<f32>, PoseError> {
+    let t = vector(&format!("{field}.translation"), p.translation.as_ref())?;
+    let r = rotation(&format!("{field}.rotation"), p.rotation.as_ref())?;
     Ok(Isometry3::from_parts(Translation3::from(t), r))
+}
+
+/// A wire pose as an isometry (errors name `pose.translation` / `pose.rotation`).
+pub fn from_pb(p: &pb::Pose) -> Result<Isometry3<f32>, PoseError> {
+    parse("pose", p)
 }
 
 /// An isometry on the wire, e.g. for `PlanRequest.camera_to_base`.
@@ -159,10 +174,12 @@ mod tests {
     fn bad_poses_name_the_field() {
         let mut g = grasp([0.0; 3], UnitQuaternion::identity());
         g.rotation = Some(pb::Quaternion::default());
-        assert_eq!(grasp_in_camera(&g), Err(PoseError::ZeroQuaternion { field: "grasp.rotation", norm: 0.0 }));
+        assert_eq!(grasp_in_camera(&g), Err(PoseError::ZeroQuaternion { field: "grasp.rotation".into(), norm: 0.0 }));
         g.rotation = None;
-        assert_eq!(grasp_in_camera(&g), Err(PoseError::Missing { field: "grasp.rotation" }));
+        let missing = grasp_in_camera(&g).unwrap_err();
+        assert_eq!(missing, PoseError::Missing { field: "grasp.rotation".into() });
+        assert_eq!((missing.field(), missing.reason().as_str()), ("grasp.rotation", "must be set"));
         g.position = Some(pb::Vec3 { x: f32::NAN, y: 0.0, z: 0.0 });
-        assert_eq!(grasp_in_camera(&g), Err(PoseError::NonFinite { field: "grasp.position" }));
+        assert_eq!(grasp_in_camera(&g), Err(PoseError::NonFinite { field: "grasp.position".into() }));
     }
 }

@@ -6,13 +6,14 @@ use multigrasp_geometry::Point;
 use multigrasp_geometry::camera::CameraIntrinsics;
 use multigrasp_geometry::depth::{Aabb, CropFrame, DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_geometry::grasp::GripperKind;
-use multigrasp_geometry::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use multigrasp_geometry::nalgebra::{Isometry3, Vector3};
 use multigrasp_geometry::plane::Plane;
 
 use crate::cloud::{XYZ_BYTES, xyz_points};
 use crate::error::RequestError;
 use crate::frame::{ApproachLimit, Frame, GripperSet, PlanOptions, SwitchingPolicy, Workspace};
 use crate::limits::Limits;
+use crate::pose;
 use crate::v1 as pb;
 
 /// What the planner behind the API serves, for the checks that depend on it.
@@ -32,7 +33,7 @@ pub fn frame_from_request(req: pb::PlanRequest, limits: &Limits, served: &Served
             format!("{} bytes; at most {} allowed", req.frame_id.len(), limits.max_frame_id_bytes),
         ));
     }
-    let camera_to_base = req.camera_to_base.as_ref().map(|p| pose("camera_to_base", p)).transpose()?;
+    let camera_to_base = req.camera_to_base.as_ref().map(|p| pose::parse("camera_to_base", p)).transpose()?;
     let workspace = req.workspace.as_ref().map(|w| workspace(w, camera_to_base.as_ref())).transpose()?;
     let options = options(req.options.as_ref(), limits, served)?;
     let known_supports = known_supports(&req.known_supports, camera_to_base.as_ref())?;
@@ -105,7 +106,7 @@ fn known_supports(planes: &[pb::SupportPlane], camera_to_base: Option<&Isometry3
         .enumerate()
         .map(|(i, p)| {
             let field = format!("known_supports[{i}]");
-            let normal = vec3(&format!("{field}.normal"), p.normal.as_ref())?;
+            let normal = pose::vector(&format!("{field}.normal"), p.normal.as_ref())?;
             let plane = Plane::new(normal, p.offset)
                 .ok_or_else(|| RequestError::invalid(format!("{field}.normal"), "must be non-zero, with a finite offset"))?;
             let in_camera = plane.transformed(&base_to_camera);
@@ -216,28 +217,9 @@ fn depth_points(d: &pb::DepthImage, limits: &Limits) -> Result<((Vec<Point>, usi
     Ok(((points, pixels as usize), camera))
 }
 
-fn vec3(field: &str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, RequestError> {
-    let v = v.ok_or_else(|| RequestError::invalid(field, "must be set"))?;
-    if !(v.x.is_finite() && v.y.is_finite() && v.z.is_finite()) {
-        return Err(RequestError::invalid(field, "components must be finite"));
-    }
-    Ok(Vector3::new(v.x, v.y, v.z))
-}
-
-fn pose(field: &str, p: &pb::Pose) -> Result<Isometry3<f32>, RequestError> {
-    let t = vec3(&format!("{field}.translation"), p.translation.as_ref())?;
-    let q = p.rotation.as_ref().ok_or_else(|| RequestError::invalid(format!("{field}.rotation"), "must be set"))?;
-    let quat = Quaternion::new(q.w, q.x, q.y, q.z);
-    let norm = quat.norm();
-    if !(norm.is_finite() && norm > 1e-6) {
-        return Err(RequestError::invalid(format!("{field}.rotation"), "quaternion must be finite and non-zero"));
-    }
-    Ok(Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_quaternion(quat)))
-}
-
 fn workspace(w: &pb::WorkspaceBox, camera_to_base: Option<&Isometry3<f32>>) -> Result<Workspace, RequestError> {
-    let min = vec3("workspace.min", w.min.as_ref())?;
-    let max = vec3("workspace.max", w.max.as_ref())?;
+    let min = pose::vector("workspace.min", w.min.as_ref())?;
+    let max = pose::vector("workspace.max", w.max.as_ref())?;
     if (0..3).any(|a| min[a] >= max[a]) {
         return Err(RequestError::invalid("workspace", "min must be below max on every axis"));
     }

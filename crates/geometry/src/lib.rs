@@ -16,6 +16,7 @@ pub mod instances;
 pub mod io;
 pub mod kernel_map;
 pub mod neighbors;
+pub mod nms;
 pub mod normals;
 pub mod plane;
 pub mod range_image;

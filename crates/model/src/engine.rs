@@ -18,7 +18,7 @@ use crate::model::{BurnStages, MultiGraspNet};
 use crate::output::{ModelInput, ModelOutput};
 use crate::pipeline::{self, StageTimes};
 use crate::state::StateDict;
-use crate::views::fibonacci_views;
+use multigrasp_geometry::grasp::fibonacci_views;
 
 /// Which implementation runs the learned stages.
 #[derive(Clone, Debug)]

@@ -25,7 +25,6 @@ pub mod sampling;
 pub mod scene;
 pub mod sparse;
 pub mod state;
-pub mod views;
 
 pub use config::MultiGraspNetConfig;
 pub use engine::{BatchSchedule, ComputePath, InferenceEngine, Provenance, WeightsOrigin};

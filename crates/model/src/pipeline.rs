@@ -19,7 +19,7 @@ use crate::heads::{PointMaps, decode_point};
 use crate::mat::Mat;
 use crate::output::ModelOutput;
 use crate::sampling::{Seeds, sample_seeds};
-use crate::views::view_rotation;
+use multigrasp_geometry::grasp::view_rotation;
 
 /// The learned stages of the network, on plain matrices.
 pub trait NetStages {

@@ -11,10 +11,10 @@
 
 use std::path::PathBuf;
 
+use multigrasp_geometry::grasp::ParallelGrasp;
 use multigrasp_sim::camera::CameraKind;
 use multigrasp_sim::dataset::{Dataset, FrameMeta, scene_dir};
 use multigrasp_sim::eval::{camera_pose, ground_truth_predictions};
-use multigrasp_sim::grasp::ParallelGrasp;
 use multigrasp_sim::grasp_physics::{ContactModel, GripperModel, ScenePoints, execute_parallel};
 use multigrasp_sim::scene::SceneSplit;
 use nalgebra::{Rotation3, Unit, Vector3};
@@ -53,18 +53,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     continue;
                 }
                 total += 1;
-                let approach: Vector3<f32> = g.rotation.column(0).into();
+                let approach = g.approach;
                 let tip = g.center + approach * g.depth;
                 let wide = ParallelGrasp { width: (g.width + margin).min(line.max_width), ..g };
                 let fixed = ParallelGrasp { center: tip - approach * finger_depth, depth: finger_depth, ..wide };
                 let dir = Vector3::from_fn(|_, _| rng.random::<f32>() - 0.5).normalize();
                 let axis = Vector3::from_fn(|_, _| rng.random::<f32>() - 0.5).normalize();
                 let r = Rotation3::from_axis_angle(&Unit::new_normalize(axis), rng.random_range(-1.0f32..1.0) * 2f32.to_radians());
-                let noisy = ParallelGrasp {
-                    center: tip + dir * 0.002 * rng.random::<f32>() - (r.matrix() * approach) * finger_depth,
-                    rotation: r.matrix() * g.rotation,
-                    ..fixed
-                };
+                let noisy = ParallelGrasp::from_rotation(
+                    tip + dir * 0.002 * rng.random::<f32>() - (r.matrix() * approach) * finger_depth,
+                    &(r * g.rotation()),
+                    fixed.width,
+                    fixed.depth,
+                    fixed.score,
+                    None,
+                );
                 let cases = [(&g, &line), (&g, &pads), (&wide, &line), (&fixed, &line), (&fixed, &pads), (&noisy, &line), (&noisy, &pads)];
                 for (k, (grasp, model)) in cases.iter().enumerate() {
                     let out = execute_parallel(&scene, &points, grasp, model);

@@ -8,6 +8,7 @@
 
 use std::path::PathBuf;
 
+use multigrasp_geometry::grasp::ParallelGrasp;
 use multigrasp_sim::camera::CameraKind;
 use multigrasp_sim::dataset::{Dataset, FrameMeta, scene_dir};
 use multigrasp_sim::eval::{FramePredictions, ground_truth_predictions, write_predictions};
@@ -36,11 +37,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             for g in pred.parallel.iter_mut().flatten() {
                 let dir = Vector3::from_fn(|_, _| rng.random::<f32>() - 0.5).normalize();
                 g.center += dir * shift;
-                let approach: Vector3<f32> = g.rotation.column(0).into();
+                let approach = g.approach;
                 let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
                 let r = Rotation3::from_axis_angle(&Unit::new_normalize(approach), sign * turn)
                     * Rotation3::from_axis_angle(&Unit::new_normalize(approach.cross(&dir)), tilt);
-                g.rotation = r.matrix() * g.rotation;
+                *g = ParallelGrasp::from_rotation(g.center, &(r * g.rotation()), g.width, g.depth, g.score, g.object_id);
             }
             let pred = FramePredictions { parallel: pred.parallel, vacuum: Some(Vec::new()) };
             write_predictions(&out, id, camera, view, &pred)?;

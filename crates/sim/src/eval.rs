@@ -3,12 +3,13 @@
 use crate::camera::CameraKind;
 use crate::dataset::{Dataset, FrameMeta};
 use crate::error::{Result, SimError};
-use crate::grasp::{ParallelGrasp, VacuumGrasp};
 use crate::grasp_physics::{GripperModel, ScenePoints, SuctionCupModel, execute_parallel, execute_vacuum, nearest_object};
 use crate::labels::MU_LEVELS;
 use crate::labels::{LabelConfig, ObjectLabels};
 use crate::scene::{Scene, SceneObject, SceneSplit};
+use multigrasp_geometry::grasp::{GRASPNET_ROW_LEN, ParallelGrasp, SUCTION_ROW_LEN, VacuumGrasp, fibonacci_views};
 use multigrasp_geometry::gripper::JawGeometry;
+use multigrasp_geometry::nms::{TopK, nms_parallel, nms_vacuum};
 use nalgebra::{Isometry3, Matrix4};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -99,36 +100,6 @@ impl PrecisionTable {
     }
 }
 
-/// graspnetAPI-style NMS: grasps sorted by score, a grasp is dropped when a kept one is
-/// within `dist` and `angle` (rotation geodesic).
-fn nms_parallel(grasps: &mut Vec<ParallelGrasp>, dist: f32, angle_deg: f32) {
-    grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
-    let cos_thresh = angle_deg.to_radians().cos();
-    let mut kept: Vec<ParallelGrasp> = Vec::new();
-    for g in grasps.iter() {
-        let close = kept.iter().any(|k| {
-            let trace = (k.rotation.transpose() * g.rotation).trace();
-            let cos = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0);
-            (k.center - g.center).norm() < dist && cos > cos_thresh
-        });
-        if !close {
-            kept.push(*g);
-        }
-    }
-    *grasps = kept;
-}
-
-fn nms_vacuum(grasps: &mut Vec<VacuumGrasp>, dist: f32) {
-    grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
-    let mut kept: Vec<VacuumGrasp> = Vec::new();
-    for g in grasps.iter() {
-        if !kept.iter().any(|k| (k.point - g.point).norm() < dist) {
-            kept.push(*g);
-        }
-    }
-    *grasps = kept;
-}
-
 /// Keeps the best `per_object` grasps of each nearest object, then the best `top_k` overall.
 fn top_per_object<T: Copy>(
     items: &[T],
@@ -155,9 +126,8 @@ fn top_per_object<T: Copy>(
 /// The grasps the parallel metric scores: NMS, nearest-object assignment, top per object,
 /// top k overall (sorted by descending score).
 pub fn select_parallel(points: &ScenePoints, grasps: &[ParallelGrasp], cfg: &EvalConfig) -> Vec<(ParallelGrasp, Option<usize>)> {
-    let mut gs: Vec<ParallelGrasp> =
-        grasps.iter().map(|g| ParallelGrasp { width: g.width.clamp(0.0, cfg.gripper.max_width), ..*g }).collect();
-    nms_parallel(&mut gs, cfg.nms_translation, cfg.nms_rotation_deg);
+    let gs: Vec<ParallelGrasp> = grasps.iter().map(|g| ParallelGrasp { width: g.width.clamp(0.0, cfg.gripper.max_width), ..*g }).collect();
+    let gs = nms_parallel(&gs, cfg.nms_translation, cfg.nms_rotation_deg.to_radians(), TopK::total(usize::MAX));
     let assigned: Vec<(ParallelGrasp, Option<usize>)> =
         gs.iter().map(|g| (*g, nearest_object(&points.points, &points.owners, &g.center, cfg.assign_distance))).collect();
     top_per_object(&assigned, |x| x.0.score, |x| x.1, cfg.per_object, cfg.top_k)
@@ -181,10 +151,9 @@ pub fn evaluate_parallel(scene: &Scene, points: &ScenePoints, grasps: &[Parallel
 
 /// The grasps the vacuum metric scores (as `select_parallel`).
 pub fn select_vacuum(points: &ScenePoints, grasps: &[VacuumGrasp], cfg: &EvalConfig) -> Vec<(VacuumGrasp, Option<usize>)> {
-    let mut gs = grasps.to_vec();
-    nms_vacuum(&mut gs, cfg.vacuum_nms_translation);
+    let gs = nms_vacuum(grasps, cfg.vacuum_nms_translation, TopK::total(usize::MAX));
     let assigned: Vec<(VacuumGrasp, Option<usize>)> =
-        gs.iter().map(|g| (*g, nearest_object(&points.points, &points.owners, &g.point, cfg.assign_distance))).collect();
+        gs.iter().map(|g| (*g, nearest_object(&points.points, &points.owners, &g.contact, cfg.assign_distance))).collect();
     top_per_object(&assigned, |x| x.0.score, |x| x.1, cfg.per_object, cfg.top_k)
 }
 
@@ -254,7 +223,8 @@ fn jaw_touches_table(g: &ParallelGrasp, jaw: &JawGeometry) -> bool {
         f.sample(0.003, &mut local);
     }
     jaw.palm(g.width, g.depth).sample(0.003, &mut local);
-    local.iter().any(|l| (g.center + g.rotation * l).z < -SUPPORT_CONTACT_M)
+    let rotation = g.rotation();
+    local.iter().any(|l| (g.center + rotation * l).z < -SUPPORT_CONTACT_M)
 }
 
 /// Camera → world pose of a frame.
@@ -282,7 +252,7 @@ pub fn evaluate_scene(scene: &Scene, scene_id: u32, frames: &[(FrameMeta, FrameP
         if let Some(v) = &pred.vacuum {
             let world: Vec<VacuumGrasp> = v.iter().map(|g| g.transformed(&pose)).collect();
             contacts.vacuum_total += world.len();
-            contacts.vacuum_touching += world.iter().filter(|g| g.point.z < SUPPORT_CONTACT_M).count();
+            contacts.vacuum_touching += world.iter().filter(|g| g.contact.z < SUPPORT_CONTACT_M).count();
             vac.push(evaluate_vacuum(scene, &points, &world, cfg));
         }
     }
@@ -392,27 +362,28 @@ pub fn read_predictions(dir: &Path, scene_id: u32, camera: CameraKind, view: usi
         }
         Ok(Some(data.chunks_exact(width).map(|c| c.to_vec()).collect()))
     };
-    let parallel = match read("parallel", 17)? {
+    let parallel = match read("parallel", GRASPNET_ROW_LEN)? {
         Some(rows) => Some(
             rows.iter()
                 .enumerate()
                 .map(|(i, r)| {
-                    ParallelGrasp::from_graspnet_row(r).map(|g| g.0).ok_or_else(|| SimError::Prediction {
-                        path: base.join("parallel"),
-                        row: i,
-                        reason: "non-finite value".into(),
-                    })
+                    let row: Option<&[f32; GRASPNET_ROW_LEN]> = r.as_slice().try_into().ok();
+                    row.filter(|r| r.iter().all(|v| v.is_finite()))
+                        .map(ParallelGrasp::from_graspnet_row)
+                        .ok_or_else(|| SimError::Prediction { path: base.join("parallel"), row: i, reason: "non-finite value".into() })
                 })
                 .collect::<Result<Vec<_>>>()?,
         ),
         None => None,
     };
-    let vacuum = match read("vacuum", 7)? {
+    let vacuum = match read("vacuum", SUCTION_ROW_LEN)? {
         Some(rows) => Some(
             rows.iter()
                 .enumerate()
                 .map(|(i, r)| {
-                    VacuumGrasp::from_suction_row(r).ok_or_else(|| SimError::Prediction {
+                    let row: Option<&[f32; SUCTION_ROW_LEN]> = r.as_slice().try_into().ok();
+                    let valid = |r: &&[f32; SUCTION_ROW_LEN]| r.iter().all(|v| v.is_finite()) && r[1..4].iter().any(|&v| v != 0.0);
+                    row.filter(valid).map(VacuumGrasp::from_suction_row).ok_or_else(|| SimError::Prediction {
                         path: base.join("vacuum"),
                         row: i,
                         reason: "non-finite value or zero normal".into(),
@@ -429,12 +400,12 @@ pub fn read_predictions(dir: &Path, scene_id: u32, camera: CameraKind, view: usi
 pub fn write_predictions(dir: &Path, scene_id: u32, camera: CameraKind, view: usize, pred: &FramePredictions) -> Result<()> {
     let base = dir.join(format!("scene_{scene_id:04}")).join(camera.name());
     if let Some(p) = &pred.parallel {
-        let rows: Vec<f32> = p.iter().flat_map(|g| g.to_graspnet_row(-1)).collect();
-        crate::io::write_npy(&base.join("parallel").join(format!("{view:04}.npy")), &[p.len() as u64, 17], &rows)?;
+        let rows: Vec<f32> = p.iter().flat_map(|g| g.to_graspnet_row()).collect();
+        crate::io::write_npy(&base.join("parallel").join(format!("{view:04}.npy")), &[p.len() as u64, GRASPNET_ROW_LEN as u64], &rows)?;
     }
     if let Some(v) = &pred.vacuum {
         let rows: Vec<f32> = v.iter().flat_map(|g| g.to_suction_row()).collect();
-        crate::io::write_npy(&base.join("vacuum").join(format!("{view:04}.npy")), &[v.len() as u64, 7], &rows)?;
+        crate::io::write_npy(&base.join("vacuum").join(format!("{view:04}.npy")), &[v.len() as u64, SUCTION_ROW_LEN as u64], &rows)?;
     }
     Ok(())
 }
@@ -461,7 +432,7 @@ pub fn object_ground_truth(
     max_level: u8,
 ) -> ObjectGroundTruth {
     let (na, nd) = (lc.num_angles, lc.depths.len());
-    let views = crate::grasp::grasp_views(lc.num_views);
+    let views = fibonacci_views(lc.num_views);
     let mut best: Vec<ParallelGrasp> = Vec::new();
     for (i, (&s, &f)) in labels.scores.iter().zip(collision_free).enumerate() {
         if s == 0 || s > max_level || !f {
@@ -473,10 +444,12 @@ pub fn object_ground_truth(
         let p = i / (nd * na * lc.num_views);
         let g = ParallelGrasp {
             center: labels.points[p],
-            rotation: crate::grasp::approach_to_matrix(&-views[v], lc.angle(a)),
+            approach: -views[v],
+            angle: lc.angle(a),
             width: labels.widths[i],
             depth: lc.depths[d],
             score: 1.0 - 0.1 * f32::from(s),
+            object_id: None,
         };
         best.push(g.transformed(&obj.pose));
     }
@@ -489,7 +462,7 @@ pub fn object_ground_truth(
         .zip(&labels.vacuum_normals)
         .zip(vacuum_quality)
         .filter(|(_, q)| **q > 0.0)
-        .map(|((p, n), &q)| VacuumGrasp { point: obj.pose * p, normal: obj.pose.rotation * n, score: q })
+        .map(|((p, n), &q)| VacuumGrasp { contact: obj.pose * p, normal: obj.pose.rotation * n, score: q, object_id: None })
         .collect();
     vacuum.sort_by(|a, b| b.score.total_cmp(&a.score));
     vacuum.truncate(GT_CANDIDATES_PER_OBJECT);
@@ -557,6 +530,7 @@ pub fn evaluate_dataset(
 mod tests {
     use super::*;
     use crate::dataset::{DatasetConfig, DatasetWriter};
+    use multigrasp_geometry::grasp::viewpoint_to_matrix;
     use nalgebra::{Point3, Vector3};
 
     #[test]
@@ -568,15 +542,6 @@ mod tests {
         assert_eq!(t.precision[1], vec![0.5, 1.0]);
         assert_eq!(t.precision[3], vec![0.25, 0.5]);
         assert!((t.ap_at(1) - 100.0 * (1.0 + 1.0 + 2.0 / 3.0 + 0.5) / 4.0).abs() < 1e-4);
-    }
-
-    #[test]
-    fn nms_keeps_best_of_close_grasps() {
-        let r = crate::grasp::approach_to_matrix(&-Vector3::z(), 0.0);
-        let g = |x: f32, s: f32| ParallelGrasp { center: Point3::new(x, 0.0, 0.0), rotation: r, width: 0.05, depth: 0.02, score: s };
-        let mut v = vec![g(0.0, 0.5), g(0.01, 0.9), g(0.1, 0.1)];
-        nms_parallel(&mut v, 0.03, 30.0);
-        assert_eq!(v.iter().map(|g| g.score).collect::<Vec<_>>(), vec![0.9, 0.1]);
     }
 
     #[test]
@@ -624,11 +589,11 @@ mod tests {
         assert!((a.score - 0.9).abs() < 1e-6 && (b.score - 0.8).abs() < 1e-6);
         assert_eq!((a.width, a.depth), (0.04, lc.depths[1]));
         assert_eq!((b.width, b.depth), (0.05, lc.depths[0]));
-        let views = crate::grasp::grasp_views(nv);
-        let expected = crate::grasp::approach_to_matrix(&-views[3], lc.angle(1));
-        assert!((a.rotation - expected).norm() < 1e-6);
+        let views = fibonacci_views(nv);
+        let expected = viewpoint_to_matrix(&-views[3], lc.angle(1)).into_inner();
+        assert!((a.rotation().matrix() - expected).norm() < 1e-6);
         // Cup points of positive quality, best first, in the world frame.
-        let v: Vec<(f32, f32)> = gt.vacuum.iter().map(|g| (g.score, g.point.x)).collect();
+        let v: Vec<(f32, f32)> = gt.vacuum.iter().map(|g| (g.score, g.contact.x)).collect();
         assert_eq!(v.len(), 2);
         assert_eq!(v[0].0, 0.9);
         assert!((v[0].1 - 0.12).abs() < 1e-6 && (v[1].1 - 0.1).abs() < 1e-6);
@@ -661,20 +626,21 @@ mod tests {
         // Grasps in mid-air 30 cm above the table fail everywhere.
         let pred_dir = dir.path().join("pred");
         let meta = ds.read_frame(1000, cfg.cameras[0], 0).unwrap().meta;
-        let r = crate::grasp::approach_to_matrix(&Vector3::z(), 0.0);
         let air = FramePredictions {
             parallel: Some(
                 (0..20)
                     .map(|i| ParallelGrasp {
                         center: Point3::new(0.0, 0.0, 0.1 + 0.001 * i as f32),
-                        rotation: r,
+                        approach: Vector3::z(),
+                        angle: 0.0,
                         width: 0.05,
                         depth: 0.02,
                         score: 1.0,
+                        object_id: None,
                     })
                     .collect(),
             ),
-            vacuum: Some(vec![VacuumGrasp { point: Point3::new(0.0, 0.0, 0.2), normal: -Vector3::z(), score: 1.0 }]),
+            vacuum: Some(vec![VacuumGrasp { contact: Point3::new(0.0, 0.0, 0.2), normal: -Vector3::z(), score: 1.0, object_id: None }]),
         };
         write_predictions(&pred_dir, 1000, cfg.cameras[0], 0, &air).unwrap();
         let _ = meta;

@@ -1,6 +1,7 @@
 //! File formats of the dataset: 8/16-bit grey PNG, .npy arrays, JSON, PLY meshes.
 use crate::error::{Result, SimError};
 use crate::mesh::Mesh;
+use multigrasp_geometry::io::npy::{self, NpyElement};
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Write};
 use std::path::Path;
@@ -55,28 +56,17 @@ pub fn read_png_grey(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
     Ok((info.width, info.height, data))
 }
 
-/// Writes a C-order .npy array.
-pub fn write_npy<T: npyz::AutoSerialize + Copy>(path: &Path, shape: &[u64], data: &[T]) -> Result<()> {
-    let expected: u64 = shape.iter().product();
-    if expected != data.len() as u64 {
-        return Err(SimError::format(path, format!("shape {shape:?} does not match {} values", data.len())));
-    }
+/// Writes a C-order .npy array (`multigrasp_geometry::io::npy`).
+pub fn write_npy<T: NpyElement>(path: &Path, shape: &[u64], data: &[T]) -> Result<()> {
+    let bytes = npy::encode(shape, data).map_err(|e| SimError::format(path, e.to_string()))?;
     let mut w = create(path)?;
-    let io = |e| SimError::io(path, e);
-    use npyz::WriterBuilder;
-    let mut writer = npyz::WriteOptions::<T>::new().default_dtype().shape(shape).writer(&mut w).begin_nd().map_err(io)?;
-    writer.extend(data.iter().copied()).map_err(io)?;
-    writer.finish().map_err(io)?;
-    w.flush().map_err(io)
+    w.write_all(&bytes).and_then(|()| w.flush()).map_err(|e| SimError::io(path, e))
 }
 
-/// Reads a .npy array with its shape.
-pub fn read_npy<T: npyz::Deserialize>(path: &Path) -> Result<(Vec<u64>, Vec<T>)> {
+/// Reads a .npy array of `T` with its shape.
+pub fn read_npy<T: NpyElement>(path: &Path) -> Result<(Vec<u64>, Vec<T>)> {
     let bytes = std::fs::read(path).map_err(|e| SimError::io(path, e))?;
-    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| SimError::io(path, e))?;
-    let shape = npy.shape().to_vec();
-    let data = npy.into_vec::<T>().map_err(|e| SimError::format(path, e.to_string()))?;
-    Ok((shape, data))
+    npy::decode(&bytes).map_err(|e| SimError::format(path, e.to_string()))
 }
 
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {

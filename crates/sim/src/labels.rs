@@ -9,12 +9,12 @@
 //! - per frame (camera image): pixel-aligned objectness, parallel and vacuum graspness, the
 //!   gripper label, and view graspness of the visible label points in camera-frame views.
 use crate::camera::Frame;
-use crate::grasp::{approach_to_matrix, grasp_views};
 use crate::grasp_physics::parallel::{GripperModel, check_volume, find_contacts, lowest_z};
 use crate::grasp_physics::vacuum::{SuctionCupModel, cup_collides, seal_score, wrench_score};
 use crate::objects::{GripperClass, ObjectModel};
 use crate::scene::Scene;
 use crate::spatial::{PointGrid, farthest_points, voxel_downsample};
+use multigrasp_geometry::grasp::{fibonacci_views, viewpoint_to_matrix};
 
 /// Cell of the scene-point grid, m (about half the gripper's reach keeps lookups few).
 const GRID_CELL: f32 = 0.05;
@@ -24,6 +24,9 @@ use serde::{Deserialize, Serialize};
 
 /// Friction levels of the label and evaluator sweep (graspnetAPI).
 pub const MU_LEVELS: [f32; 6] = [0.2, 0.4, 0.6, 0.8, 1.0, 1.2];
+/// A friction value this close above a level still counts at that level (the levels are
+/// decimal steps that files store with float noise).
+pub const MU_LEVEL_TOLERANCE: f32 = 1e-4;
 
 /// Gripper label values of the per-pixel switching target.
 pub const GRIPPER_BACKGROUND: u8 = 0;
@@ -130,13 +133,17 @@ impl LabelConfig {
     }
     fn graspness_level(&self) -> u8 {
         // Smallest friction level at or above the graspness threshold, 1-based.
-        MU_LEVELS.iter().position(|&m| m >= self.graspness_mu - 1e-6).map_or(MU_LEVELS.len() as u8, |i| i as u8 + 1)
+        match mu_level(self.graspness_mu) {
+            0 => MU_LEVELS.len() as u8,
+            level => level,
+        }
     }
 }
 
-/// μ level (1-based index into `MU_LEVELS`) of a friction requirement, 0 when above all.
+/// μ level (1-based index into `MU_LEVELS`) of a friction requirement: the lowest level at
+/// or above it (within `MU_LEVEL_TOLERANCE`); 0 when above all levels or NaN.
 pub fn mu_level(mu_min: f32) -> u8 {
-    MU_LEVELS.iter().position(|&m| mu_min <= m + 1e-6).map_or(0, |i| i as u8 + 1)
+    MU_LEVELS.iter().position(|&m| mu_min <= m + MU_LEVEL_TOLERANCE).map_or(0, |i| i as u8 + 1)
 }
 
 /// Object-frame labels of one library object.
@@ -164,7 +171,7 @@ fn count_for(area: f32, spacing: f32, lo: usize, hi: usize) -> usize {
 /// Computes the object-level labels (the expensive, scene-independent part).
 pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLabels {
     let area = model.mesh.area();
-    let views = grasp_views(cfg.num_views);
+    let views = fibonacci_views(cfg.num_views);
     let n_par = count_for(area, cfg.parallel_point_spacing, cfg.min_parallel_points, cfg.max_parallel_points);
     let points: Vec<Point3<f32>> =
         farthest_points(&model.surface_points, n_par).into_iter().map(|i| model.surface_points[i as usize]).collect();
@@ -178,7 +185,7 @@ pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLa
             let mut w = vec![0f32; cfg.num_views * na * nd];
             for (v, view) in views.iter().enumerate() {
                 for a in 0..na {
-                    let r = approach_to_matrix(&-view, cfg.angle(a));
+                    let r = viewpoint_to_matrix(&-view, cfg.angle(a)).into_inner();
                     for (d, &depth) in cfg.depths.iter().enumerate() {
                         if let Ok(c) = find_contacts(&cast, p, &r, g.max_width, depth) {
                             let width = c.contact_width + g.width_margin;
@@ -251,7 +258,7 @@ pub fn compute_scene_labels<'a>(
         dense
     };
     let grid = PointGrid::new(&points, GRID_CELL);
-    let views = grasp_views(cfg.num_views);
+    let views = fibonacci_views(cfg.num_views);
     let (na, nd) = (cfg.num_angles, cfg.depths.len());
     let g = &cfg.gripper;
     let max_depth = cfg.depths.iter().copied().fold(0.0, f32::max);
@@ -287,11 +294,11 @@ pub fn compute_scene_labels<'a>(
                         if s.iter().all(|&x| x == 0) {
                             continue;
                         }
-                        let r0 = r_obj * approach_to_matrix(&-view, 0.0);
+                        let r0 = r_obj * viewpoint_to_matrix(&-view, 0.0).into_inner();
                         // The table test needs no points: do it first and skip hopeless views.
                         let mut any = false;
                         for a in 0..na {
-                            let r = r0 * approach_to_matrix(&Vector3::x(), cfg.angle(a));
+                            let r = r0 * viewpoint_to_matrix(&Vector3::x(), cfg.angle(a)).into_inner();
                             for (d, &depth) in cfg.depths.iter().enumerate() {
                                 let i = a * nd + d;
                                 table_ok[i] = s[i] > 0 && lowest_z(&pw, &r, labels.widths[base + i], depth, g) >= -g.table_tolerance;
@@ -498,7 +505,7 @@ pub fn compute_frame_labels<'a>(
     visible.dedup();
 
     // Camera-frame template views → object-frame template views, per instance.
-    let views = grasp_views(cfg.num_views);
+    let views = fibonacci_views(cfg.num_views);
     let r_cam = frame.camera_pose.rotation;
     let view_index_map: Vec<u16> = scene_labels
         .instances
@@ -584,6 +591,10 @@ mod tests {
         assert_eq!(mu_level(0.5), 3);
         assert_eq!(mu_level(1.2), 6);
         assert_eq!(mu_level(1.3), 0);
+        assert_eq!(mu_level(f32::NAN), 0);
+        // Float noise above a level stays at that level; a real step above moves up.
+        assert_eq!(mu_level(0.4 + 0.5 * MU_LEVEL_TOLERANCE), 2);
+        assert_eq!(mu_level(0.4 + 2.0 * MU_LEVEL_TOLERANCE), 3);
         assert_eq!(LabelConfig::default().graspness_level(), 4);
     }
 

@@ -7,7 +7,6 @@ pub mod cli;
 pub mod dataset;
 pub mod error;
 pub mod eval;
-pub mod grasp;
 pub mod grasp_physics;
 pub mod io;
 pub mod labels;

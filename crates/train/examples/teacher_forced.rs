@@ -15,16 +15,15 @@ use std::path::PathBuf;
 use burn::tensor::Device;
 use clap::{Parser, ValueEnum};
 use multigrasp_geometry::Point;
+use multigrasp_geometry::grasp::fibonacci_views;
 use multigrasp_model::config::MultiGraspNetConfig;
 use multigrasp_model::decode::decode_parallel;
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::model::group_input;
 use multigrasp_model::pipeline::{first_argmax, group_seeds};
 use multigrasp_model::sparse::to_vec;
-use multigrasp_model::views::fibonacci_views;
 use multigrasp_model::{MultiGraspNet, checkpoint};
 use multigrasp_sim::eval::{FramePredictions, write_predictions};
-use multigrasp_sim::grasp::ParallelGrasp as SimParallel;
 use multigrasp_sim::scene::SceneSplit;
 use multigrasp_train::config::{AugmentConfig, SeedConfig};
 use multigrasp_train::data::SimTrainingSet;
@@ -131,13 +130,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             if g.score <= 0.0 {
                 continue;
             }
-            parallel.push(SimParallel {
-                center: g.center,
-                rotation: g.rotation().into_inner(),
-                width: g.width,
-                depth: g.depth,
-                score: g.score,
-            });
+            parallel.push(g);
         }
         println!(
             "scene {} {:?} view {}: {} seeds, {} grasps, label view graspness of the chosen views {view_quality:.2} (mean over all views {mean_view:.2})",

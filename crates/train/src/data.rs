@@ -16,9 +16,9 @@ use lru::LruCache;
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::fps::farthest_point_sampling;
+use multigrasp_geometry::grasp::fibonacci_views;
 use multigrasp_geometry::grasp::viewpoint_to_matrix;
 use multigrasp_geometry::neighbors::KdTree;
-use multigrasp_model::views::fibonacci_views;
 use multigrasp_sim::camera::CameraKind;
 use multigrasp_sim::dataset::{Dataset, FrameMeta};
 use multigrasp_sim::labels::{GRIPPER_BACKGROUND, MU_LEVELS, ObjectLabels, visible_seal_gripper};

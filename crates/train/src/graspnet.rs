@@ -41,10 +41,10 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use lru::LruCache;
 use multigrasp_geometry::Point;
+use multigrasp_geometry::grasp::fibonacci_views;
 use multigrasp_geometry::neighbors::KdTree;
-use multigrasp_model::views::fibonacci_views;
 use multigrasp_sim::io::read_png_grey;
-use multigrasp_sim::labels::{GRIPPER_BACKGROUND, GRIPPER_PARALLEL, MU_LEVELS, ObjectLabels};
+use multigrasp_sim::labels::{GRIPPER_BACKGROUND, GRIPPER_PARALLEL, ObjectLabels};
 use nalgebra::{Isometry3, Matrix4, Vector3};
 use rand::Rng;
 
@@ -264,14 +264,13 @@ fn expect_shape(path: &Path, name: &str, shape: &[u64], want: &[u64]) -> Result<
     Ok(())
 }
 
-/// The project's μ level (1-based into `MU_LEVELS`, 0 for no grasp) of a GraspNet friction
-/// coefficient: the lowest level at or above it; ≤ 0 (GraspNet's "no grasp") and values
-/// above the last level are no grasp.
+/// The project's μ level (`multigrasp_sim::labels::mu_level`, 0 for no grasp) of a GraspNet
+/// friction coefficient, where ≤ 0 is GraspNet's "no grasp".
 pub fn mu_level(friction: f32) -> u8 {
-    if friction.is_nan() || friction <= 0.0 {
+    if friction <= 0.0 {
         return 0;
     }
-    MU_LEVELS.iter().position(|&m| m >= friction - 1e-4).map_or(0, |i| i as u8 + 1)
+    multigrasp_sim::labels::mu_level(friction)
 }
 
 /// Reads the grasp labels of GraspNet object `object` (`grasp_label/OOO_labels.npz`, or GSNet's

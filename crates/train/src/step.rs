@@ -291,7 +291,7 @@ fn refiner_losses(
 ) -> Result<Option<RefinerLosses>> {
     let pc = &cfg.model.parallel;
     let (nv, bins) = (pc.num_views, pc.num_angles * pc.num_depths);
-    let views = multigrasp_model::views::fibonacci_views(nv);
+    let views = multigrasp_geometry::grasp::fibonacci_views(nv);
     let mut rows = Vec::new();
     let mut view_labels = Vec::new();
     for (b, s) in samples.iter().enumerate() {

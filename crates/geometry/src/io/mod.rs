@@ -4,7 +4,7 @@
 //! Readers keep only finite points (organised PCDs carry NaN for missing pixels) and say how
 //! many they dropped.
 
-mod npy;
+pub mod npy;
 mod pcd;
 mod ply;
 

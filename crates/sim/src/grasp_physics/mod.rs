@@ -6,6 +6,7 @@ pub use parallel::{ContactModel, GripperModel, ParallelFailure, ParallelOutcome,
 pub use vacuum::{SuctionCupModel, VacuumOutcome, execute_vacuum};
 
 use crate::scene::Scene;
+use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
 use nalgebra::Point3;
 
 /// Index into `Scene::objects` of the object whose surface sample is nearest to `p`, if any
@@ -26,12 +27,12 @@ impl Scene {
     /// Executes a parallel grasp (world frame) against this scene's current poses; the
     /// simulated arm's entry point. Use `execute_parallel` with a cached `ScenePoints` when
     /// scoring many grasps in one scene.
-    pub fn execute_parallel(&self, grasp: &crate::grasp::ParallelGrasp, gripper: &GripperModel) -> ParallelOutcome {
+    pub fn execute_parallel(&self, grasp: &ParallelGrasp, gripper: &GripperModel) -> ParallelOutcome {
         execute_parallel(self, &ScenePoints::new(self), grasp, gripper)
     }
 
     /// Executes a vacuum grasp (world frame) against this scene's current poses.
-    pub fn execute_vacuum(&self, grasp: &crate::grasp::VacuumGrasp, cup: &SuctionCupModel) -> VacuumOutcome {
+    pub fn execute_vacuum(&self, grasp: &VacuumGrasp, cup: &SuctionCupModel) -> VacuumOutcome {
         execute_vacuum(self, &ScenePoints::new(self), grasp, cup)
     }
 }
@@ -51,10 +52,10 @@ impl ScenePoints {
 
 #[cfg(test)]
 mod tests {
-    use crate::grasp::{ParallelGrasp, VacuumGrasp, approach_to_matrix};
     use crate::grasp_physics::{GripperModel, SuctionCupModel};
     use crate::objects::{Family, ObjectLibrary};
     use crate::scene::{Scene, SceneConfig};
+    use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
     use nalgebra::{Point3, Vector3};
 
     #[test]
@@ -71,16 +72,19 @@ mod tests {
             .iter()
             .map(|p| obj.pose * p)
             .fold(Point3::new(0.0, 0.0, f32::MIN), |a, b| if b.z > a.z { b } else { a });
-        let v = scene.execute_vacuum(&VacuumGrasp { point: top, normal: Vector3::z(), score: 1.0 }, &SuctionCupModel::default());
+        let v = scene
+            .execute_vacuum(&VacuumGrasp { contact: top, normal: Vector3::z(), score: 1.0, object_id: None }, &SuctionCupModel::default());
         assert_eq!(v.instance, Some(obj.instance));
         assert!(!v.collision);
         // A parallel grasp in mid-air finds no object.
         let g = ParallelGrasp {
             center: Point3::new(0.3, 0.3, 0.3),
-            rotation: approach_to_matrix(&-Vector3::z(), 0.0),
+            approach: -Vector3::z(),
+            angle: 0.0,
             width: 0.08,
             depth: 0.02,
             score: 1.0,
+            object_id: None,
         };
         assert!(scene.execute_parallel(&g, &GripperModel::default()).failure.is_some());
         let mut s = scene.clone();

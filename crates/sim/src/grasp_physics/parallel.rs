@@ -2,10 +2,10 @@
 //! force closure, finger/palm collision with the scene points and the table (graspnetAPI's
 //! gripper model), width limit.
 use super::{ScenePoints, nearest_object};
-use crate::grasp::ParallelGrasp;
 use crate::mesh::RayCastFn;
 use crate::raycast::SceneRaycaster;
 use crate::scene::Scene;
+use multigrasp_geometry::grasp::ParallelGrasp;
 use multigrasp_geometry::gripper::JawGeometry;
 use nalgebra::{Matrix3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -305,11 +305,12 @@ pub fn execute_parallel(scene: &Scene, points: &ScenePoints, grasp: &ParallelGra
         return fail(None, ParallelFailure::NoObject);
     };
     let instance = Some(scene.objects[k].instance);
-    if lowest_z(&grasp.center, &grasp.rotation, width, grasp.depth, g) < -g.table_tolerance {
+    let rotation = *grasp.rotation().matrix();
+    if lowest_z(&grasp.center, &rotation, width, grasp.depth, g) < -g.table_tolerance {
         return fail(instance, ParallelFailure::TableCollision);
     }
     let reach2 = (g.reach(width, grasp.depth) + g.outlier).powi(2);
-    let rt = grasp.rotation.transpose();
+    let rt = rotation.transpose();
     let local = points.points.iter().filter(|p| (*p - grasp.center).norm_squared() < reach2).map(|p| {
         let q = rt * (p - grasp.center);
         [q.x, q.y, q.z]
@@ -324,8 +325,8 @@ pub fn execute_parallel(scene: &Scene, points: &ScenePoints, grasp: &ParallelGra
     let caster = SceneRaycaster::new(scene);
     let cast = |o: &Point3<f32>, d: &Vector3<f32>, t: f32| caster.cast_object(k, o, d, t);
     let contacts = match g.contact {
-        ContactModel::ClosingLine => find_contacts(&cast, &grasp.center, &grasp.rotation, width, grasp.depth),
-        ContactModel::FlatPads => find_pad_contacts(&cast, &grasp.center, &grasp.rotation, width, grasp.depth, g),
+        ContactModel::ClosingLine => find_contacts(&cast, &grasp.center, &rotation, width, grasp.depth),
+        ContactModel::FlatPads => find_pad_contacts(&cast, &grasp.center, &rotation, width, grasp.depth, g),
     };
     match contacts {
         Ok(c) => ParallelOutcome {
@@ -341,8 +342,8 @@ pub fn execute_parallel(scene: &Scene, points: &ScenePoints, grasp: &ParallelGra
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grasp::approach_to_matrix;
     use crate::mesh::{Mesh, MeshHit, RayMesh};
+    use multigrasp_geometry::grasp::viewpoint_to_matrix;
 
     fn caster(mesh: Mesh) -> impl Fn(&Point3<f32>, &Vector3<f32>, f32) -> Option<MeshHit> {
         let ray = RayMesh::new(&mesh).unwrap();
@@ -479,7 +480,7 @@ mod tests {
         assert_eq!(check_volume([[0.03, 0.0, 0.0], [0.0, 0.0, 0.02]], 0.06, 0.02, &g).points_between, 0);
         // Palm.
         assert!(check_volume([[-0.025, 0.0, 0.0]], 0.06, 0.02, &g).collision);
-        let low = lowest_z(&Point3::new(0.0, 0.0, 0.05), &approach_to_matrix(&-Vector3::z(), 0.0), 0.06, 0.03, &g);
+        let low = lowest_z(&Point3::new(0.0, 0.0, 0.05), viewpoint_to_matrix(&-Vector3::z(), 0.0).matrix(), 0.06, 0.03, &g);
         assert!((low - 0.02).abs() < 1e-6, "{low}");
     }
 }

@@ -1,11 +1,11 @@
 //! Vacuum (suction) grasp physics after suctionnetAPI: seal on a ring of the cup's radius,
 //! gravity wrench, cup-cylinder collision, and the material's porosity.
 use super::{ScenePoints, nearest_object};
-use crate::grasp::VacuumGrasp;
 use crate::math::any_orthogonal;
 use crate::mesh::RayCastFn;
 use crate::raycast::SceneRaycaster;
 use crate::scene::Scene;
+use multigrasp_geometry::grasp::VacuumGrasp;
 use multigrasp_geometry::gripper::CupGeometry;
 use nalgebra::{Matrix3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -184,18 +184,18 @@ impl VacuumOutcome {
 
 /// Executes a suction grasp (world frame) in `scene`.
 pub fn execute_vacuum(scene: &Scene, points: &ScenePoints, grasp: &VacuumGrasp, cup: &SuctionCupModel) -> VacuumOutcome {
-    let Some(k) = nearest_object(&points.points, &points.owners, &grasp.point, cup.assign_distance) else {
+    let Some(k) = nearest_object(&points.points, &points.owners, &grasp.contact, cup.assign_distance) else {
         return VacuumOutcome { instance: None, seal: 0.0, wrench: 0.0, collision: false, success: false };
     };
     let obj = &scene.objects[k];
     let caster = SceneRaycaster::new(scene);
     let cast = |o: &Point3<f32>, d: &Vector3<f32>, t: f32| caster.cast_object(k, o, d, t);
-    let seal = seal_score(&cast, &grasp.point, &grasp.normal, obj.model.material.porosity, cup);
-    let wrench = wrench_score(&grasp.point, &(obj.pose * obj.model.center_of_mass), obj.model.mass, cup);
+    let seal = seal_score(&cast, &grasp.contact, &grasp.normal, obj.model.material.porosity, cup);
+    let wrench = wrench_score(&grasp.contact, &(obj.pose * obj.model.center_of_mass), obj.model.mass, cup);
     let reach2 = (cup.body_end + cup.body_radius).powi(2);
     let collision = cup_collides(
-        points.points.iter().filter(|q| (*q - grasp.point).norm_squared() < reach2).copied(),
-        &grasp.point,
+        points.points.iter().filter(|q| (*q - grasp.contact).norm_squared() < reach2).copied(),
+        &grasp.contact,
         &grasp.normal,
         cup,
     );

@@ -1,11 +1,12 @@
 //! Grasp non-maximum suppression, as graspnetAPI (`GraspGroup.nms`) and suctionnetAPI do:
 //! greedy in descending score; a grasp is suppressed by a kept one that is close in
-//! translation and (parallel only) in rotation.
+//! translation and (parallel only) in rotation. The planners' post-processing and the
+//! evaluator both use it.
 
 use std::collections::HashMap;
 
-use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
-use multigrasp_geometry::nalgebra::Matrix3;
+use crate::grasp::{ParallelGrasp, VacuumGrasp};
+use nalgebra::Matrix3;
 
 /// How many grasps NMS keeps: `total`, and at most `per_object` on any one instance
 /// (grasps without an instance are not capped; `None`: no cap). Without the cap one large
@@ -132,7 +133,7 @@ pub fn nms_vacuum_accepting(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use multigrasp_geometry::nalgebra::{Point3, Vector3};
+    use nalgebra::{Point3, Vector3};
 
     fn pg(x: f32, angle: f32, score: f32) -> ParallelGrasp {
         ParallelGrasp {
