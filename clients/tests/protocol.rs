@@ -7,7 +7,7 @@ use multigrasp_api::v1 as pb;
 use multigrasp_clients::cell::PlanSource;
 use multigrasp_clients::cell::layout::CellLayout;
 use multigrasp_clients::cell::policy::{Ordering, Policy};
-use multigrasp_clients::cell::runner::{AttemptOutcome, RunnerConfig, StopReason, clear_table};
+use multigrasp_clients::cell::runner::{AttemptOutcome, CellParts, RunnerConfig, StopReason, Trial, clear_table};
 use multigrasp_clients::planner::ClientError;
 use multigrasp_clients::robot::*;
 use nalgebra::Isometry3;
@@ -157,7 +157,13 @@ async fn trial(script: &[bool], frames_with_picks: usize) -> multigrasp_clients:
     let layout = CellLayout::default();
     // The paper's rule literally: the same grasp may be tried again.
     let cfg = RunnerConfig { avoid_failed: None, ..RunnerConfig::default() };
-    clear_table(&mut arm, &mut StillCamera, &mut planner, &layout, Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {}).await.unwrap()
+    clear_table(
+        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &layout },
+        Trial { policy: Policy::ParallelOnly, ordering: Ordering::Greedy, config: &cfg },
+        |_| {},
+    )
+    .await
+    .unwrap()
 }
 
 #[tokio::test]
@@ -180,10 +186,13 @@ async fn a_picture_is_written_for_every_plan() {
     let mut arm = ScriptedArm::new(&[true, true]);
     let mut planner = CountingPlanner { frames_with_picks: 2, calls: 0 };
     let cfg = RunnerConfig { avoid_failed: None, pictures: Some(dir.clone()), ..RunnerConfig::default() };
-    let log =
-        clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {})
-            .await
-            .unwrap();
+    let log = clear_table(
+        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
+        Trial { policy: Policy::ParallelOnly, ordering: Ordering::Greedy, config: &cfg },
+        |_| {},
+    )
+    .await
+    .unwrap();
     for capture in 1..=log.captures {
         let png = std::fs::read(dir.join(format!("capture-{capture:03}.png"))).unwrap_or_else(|e| panic!("capture {capture}: {e}"));
         assert_eq!(&png[1..4], b"PNG");
@@ -209,10 +218,13 @@ async fn the_attempt_limit_bounds_a_planner_that_never_runs_dry() {
     let mut arm = ScriptedArm::new(&script);
     let mut planner = CountingPlanner { frames_with_picks: usize::MAX, calls: 0 };
     let cfg = RunnerConfig { max_attempts: 7, avoid_failed: None, ..RunnerConfig::default() };
-    let log =
-        clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::ParallelOnly, Ordering::Greedy, &cfg, |_| {})
-            .await
-            .unwrap();
+    let log = clear_table(
+        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
+        Trial { policy: Policy::ParallelOnly, ordering: Ordering::Greedy, config: &cfg },
+        |_| {},
+    )
+    .await
+    .unwrap();
     assert_eq!((log.attempts.len(), log.stop), (7, Some(StopReason::AttemptLimit)));
 }
 
@@ -221,13 +233,8 @@ async fn a_grasp_that_failed_is_not_tried_again() {
     let mut arm = ScriptedArm::new(&[false, true]);
     let mut planner = CountingPlanner { frames_with_picks: usize::MAX, calls: 0 };
     let log = clear_table(
-        &mut arm,
-        &mut StillCamera,
-        &mut planner,
-        &CellLayout::default(),
-        Policy::ParallelOnly,
-        Ordering::Greedy,
-        &RunnerConfig::default(),
+        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
+        Trial { policy: Policy::ParallelOnly, ordering: Ordering::Greedy, config: &RunnerConfig::default() },
         |_| {},
     )
     .await
@@ -278,9 +285,13 @@ async fn tool_fallback_tries_the_other_tool_on_the_part_that_was_missed() {
     let cfg = RunnerConfig { tool_fallback: Some(RunnerConfig::FALLBACK_RADIUS_M), ..RunnerConfig::default() };
     let run = |cfg: RunnerConfig, policy: Policy| async move {
         let mut arm = ScriptedArm::new(&[false, false, false]);
-        clear_table(&mut arm, &mut StillCamera, &mut TwoToolPlanner, &CellLayout::default(), policy, Ordering::Greedy, &cfg, |_| {})
-            .await
-            .unwrap()
+        clear_table(
+            CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut TwoToolPlanner, layout: &CellLayout::default() },
+            Trial { policy: policy, ordering: Ordering::Greedy, config: &cfg },
+            |_| {},
+        )
+        .await
+        .unwrap()
     };
     // The parallel pick misses; the vacuum grasp on the same part goes next (not the better
     // one elsewhere); after the fallback misses too, nothing untried is left in the list.
@@ -320,9 +331,13 @@ async fn tilt_limits_ask_for_grasps_from_above_in_the_camera_frame() {
     let cfg = RunnerConfig { parallel_max_tilt: Some(0.5), ..RunnerConfig::default() };
     let mut planner = RecordingPlanner(Vec::new());
     let mut arm = ScriptedArm::new(&[]);
-    clear_table(&mut arm, &mut StillCamera, &mut planner, &CellLayout::default(), Policy::Zscore, Ordering::Greedy, &cfg, |_| {})
-        .await
-        .unwrap();
+    clear_table(
+        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
+        Trial { policy: Policy::Zscore, ordering: Ordering::Greedy, config: &cfg },
+        |_| {},
+    )
+    .await
+    .unwrap();
     // The still camera's frame is the base frame: straight down is −z.
     let limit = planner.0[0].approach_limit.unwrap();
     let r = limit.reference.unwrap();
@@ -331,13 +346,8 @@ async fn tilt_limits_ask_for_grasps_from_above_in_the_camera_frame() {
     // Off by default.
     let mut planner = RecordingPlanner(Vec::new());
     clear_table(
-        &mut arm,
-        &mut StillCamera,
-        &mut planner,
-        &CellLayout::default(),
-        Policy::Zscore,
-        Ordering::Greedy,
-        &RunnerConfig::default(),
+        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
+        Trial { policy: Policy::Zscore, ordering: Ordering::Greedy, config: &RunnerConfig::default() },
         |_| {},
     )
     .await

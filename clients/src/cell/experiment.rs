@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::layout::CellLayout;
 use super::metrics::{SceneCounts, Summary, summarize};
 use super::policy::{Ordering, Policy};
-use super::runner::{RunnerConfig, StopReason, clear_table};
+use super::runner::{CellParts, RunnerConfig, StopReason, Trial, clear_table};
 use super::{CellError, PlanSource};
 use crate::sim_arm::{AttemptRecord, SimArmConfig, SimCell, part_kind};
 
@@ -138,23 +138,27 @@ pub async fn run_scene<P: PlanSource>(
     let mut camera = cell.camera();
     let mut detected = BTreeSet::new();
     let oracle = cell.clone();
-    let log = clear_table(&mut arm, &mut camera, planner, &cfg.layout, policy, ordering, &cfg.runner, |cands| {
-        // Metrics only: which true objects the planned grasps lie on.
-        if let Ok(found) = oracle.instances_at_now(cands.iter().map(|c| c.point).collect()) {
-            if tracing::enabled!(tracing::Level::DEBUG) {
-                let mut by_part: std::collections::BTreeMap<String, u32> = std::collections::BTreeMap::new();
-                for (c, i) in cands.iter().zip(&found) {
-                    let part = match i.and_then(|i| kinds.get(&i).map(|k| (i, k))) {
-                        Some((i, k)) => format!("{k} #{i}"),
-                        None => "no part".to_string(),
-                    };
-                    *by_part.entry(format!("{} on {part} (planner's {})", c.tool.name(), c.object_id)).or_insert(0) += 1;
+    let log = clear_table(
+        CellParts { robot: &mut arm, camera: &mut camera, planner: planner, layout: &cfg.layout },
+        Trial { policy: policy, ordering: ordering, config: &cfg.runner },
+        |cands| {
+            // Metrics only: which true objects the planned grasps lie on.
+            if let Ok(found) = oracle.instances_at_now(cands.iter().map(|c| c.point).collect()) {
+                if tracing::enabled!(tracing::Level::DEBUG) {
+                    let mut by_part: std::collections::BTreeMap<String, u32> = std::collections::BTreeMap::new();
+                    for (c, i) in cands.iter().zip(&found) {
+                        let part = match i.and_then(|i| kinds.get(&i).map(|k| (i, k))) {
+                            Some((i, k)) => format!("{k} #{i}"),
+                            None => "no part".to_string(),
+                        };
+                        *by_part.entry(format!("{} on {part} (planner's {})", c.tool.name(), c.object_id)).or_insert(0) += 1;
+                    }
+                    tracing::debug!(?by_part, "planned picks");
                 }
-                tracing::debug!(?by_part, "planned picks");
+                detected.extend(found.into_iter().flatten());
             }
-            detected.extend(found.into_iter().flatten());
-        }
-    })
+        },
+    )
     .await?;
     let audit = cell.audit()?;
     let cleared: BTreeSet<usize> = audit.binned.iter().copied().collect();

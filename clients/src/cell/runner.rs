@@ -293,34 +293,164 @@ pub async fn execute_pick_sensed<R: RobotController>(
     Ok(PickReport { outcome, vacuum_kpa })
 }
 
-/// Runs the protocol once. `on_plan` sees every frame's candidates (the harness uses it to
-/// count detected objects).
-// The cell's parts (robot, camera, planner, layout) and the trial's choices (policy,
-// ordering, config, observer) are each what a caller varies; a struct would only rename them.
-#[allow(clippy::too_many_arguments)]
-pub async fn clear_table<R, C, P, F>(
-    robot: &mut R,
-    camera: &mut C,
+/// The cell a trial drives.
+pub struct CellParts<'a, R, C, P> {
+    pub robot: &'a mut R,
+    pub camera: &'a mut C,
+    pub planner: &'a mut P,
+    pub layout: &'a CellLayout,
+}
+
+/// What a trial chooses: the gripper policy, the pick ordering and the runner's settings.
+#[derive(Clone, Copy, Debug)]
+pub struct Trial<'a> {
+    pub policy: Policy,
+    pub ordering: Ordering,
+    pub config: &'a RunnerConfig,
+}
+
+/// The picks a trial has missed, for the avoidance, fallback and deferral rules.
+#[derive(Default)]
+struct Misses {
+    failed: Vec<PickCandidate>,
+    /// Misses with a partial vacuum at the cup (`RunnerConfig::defer_leaking_parts`).
+    leaked: Vec<PickCandidate>,
+    /// Misses since the last pick that held.
+    consecutive: u32,
+}
+
+/// What the frame offers to pick: the other tool at the last miss, or the ranked candidates.
+enum Choice {
+    Fallback(PickCandidate),
+    Ranked(Vec<PickCandidate>),
+}
+
+impl Misses {
+    /// Misses each deferral must place on the frame's parts (`defer_*`): none, no deferring.
+    fn to_place(&self, cfg: &RunnerConfig) -> Vec<(f64, &[PickCandidate])> {
+        [(cfg.defer_failed_parts, self.failed.as_slice()), (cfg.defer_leaking_parts, self.leaked.as_slice())]
+            .into_iter()
+            .filter_map(|(radius, misses)| radius.filter(|_| !misses.is_empty()).map(|r| (r, misses)))
+            .collect()
+    }
+
+    /// Whether `c` is far from every failed pick of its tool (`RunnerConfig::avoid_failed`).
+    fn untried(&self, c: &PickCandidate, cfg: &RunnerConfig) -> bool {
+        match cfg.avoid_failed {
+            None => true,
+            Some((radius, angle)) => !self
+                .failed
+                .iter()
+                .any(|f| f.tool == c.tool && (f.point - c.point).norm() < radius && f.approach().angle(&c.approach()) < angle),
+        }
+    }
+
+    /// The frame's choice: after a miss (and not right after a fallback), the other tool's
+    /// best grasp near it when the policy switches tools; else the untried candidates, parts
+    /// with fewer misses first.
+    fn choose(
+        &self,
+        plan: &multigrasp_api::v1::FramePlan,
+        planned: Vec<PickCandidate>,
+        camera_to_base: &Isometry3<f64>,
+        after_fallback: bool,
+        trial: Trial<'_>,
+    ) -> Result<Choice, CellError> {
+        let cfg = trial.config;
+        let untried = |c: &PickCandidate| self.untried(c, cfg);
+        if let (Some(radius), Some(miss)) = (cfg.tool_fallback, self.failed.last()) {
+            if self.consecutive > 0 && trial.policy.switches() && !after_fallback {
+                if let Some(f) = other_tool_pick(plan, miss, radius, camera_to_base, &untried)? {
+                    return Ok(Choice::Fallback(f));
+                }
+            }
+        }
+        let mut ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
+        let to_place = self.to_place(cfg);
+        if !to_place.is_empty() {
+            let parts = PartIndex::from_plan(plan, camera_to_base)?;
+            for (radius, misses) in &to_place {
+                ranked = least_failed_parts(ranked, &parts, misses, *radius);
+            }
+        }
+        Ok(Choice::Ranked(ranked))
+    }
+
+    /// Counts a pick's outcome.
+    fn record(&mut self, pick: &PickCandidate, outcome: AttemptOutcome, vacuum_kpa: Option<f64>) {
+        if outcome == AttemptOutcome::Picked {
+            self.consecutive = 0;
+            return;
+        }
+        self.failed.push(pick.clone());
+        if leaks(vacuum_kpa) {
+            self.leaked.push(pick.clone());
+        }
+        self.consecutive += 1;
+    }
+}
+
+/// The approach limit of `RunnerConfig::{parallel,vacuum}_max_tilt` in the camera frame:
+/// the tilt is measured from straight down in the base frame.
+fn approach_limit(camera_to_base: &Isometry3<f64>, cfg: &RunnerConfig) -> Option<multigrasp_api::v1::ApproachLimit> {
+    if cfg.parallel_max_tilt.is_none() && cfg.vacuum_max_tilt.is_none() {
+        return None;
+    }
+    let down = camera_to_base.inverse_transform_vector(&-Vector3::z());
+    Some(multigrasp_api::v1::ApproachLimit {
+        reference: Some(multigrasp_api::v1::Vec3 { x: down.x as f32, y: down.y as f32, z: down.z as f32 }),
+        parallel_max_angle: cfg.parallel_max_tilt.unwrap_or(0.0) as f32,
+        vacuum_max_angle: cfg.vacuum_max_tilt.unwrap_or(0.0) as f32,
+    })
+}
+
+/// The planner's ranked picks of a plan in the base frame (its recommended pick when the plan
+/// has no switching decision).
+fn planned_picks(plan: &multigrasp_api::v1::FramePlan, camera_to_base: &Isometry3<f64>) -> Result<Vec<PickCandidate>, CellError> {
+    match &plan.switching {
+        Some(s) if !s.ranked_picks.is_empty() => s.ranked_picks.iter().map(|g| from_grasp(g, camera_to_base)).collect(),
+        _ => plan.recommended_pick.iter().map(|g| from_grasp(g, camera_to_base)).collect(),
+    }
+}
+
+/// Asks the planner about one capture (timed into the log) and draws the plan when
+/// `RunnerConfig::pictures` asks for it.
+async fn plan_capture<P: PlanSource>(
     planner: &mut P,
-    layout: &CellLayout,
-    policy: Policy,
-    ordering: Ordering,
+    points: &[[f32; 3]],
+    options: &multigrasp_api::v1::PlanOptions,
+    log: &mut TrialLog,
     cfg: &RunnerConfig,
-    mut on_plan: F,
-) -> Result<TrialLog, CellError>
+) -> Result<multigrasp_api::v1::FramePlan, CellError> {
+    let asked = Instant::now();
+    let plan = planner.plan(&format!("capture-{}", log.captures), log.captures as u64, points, options.clone()).await?;
+    log.planning_time += asked.elapsed();
+    if let Some(dir) = &cfg.pictures {
+        let path = dir.join(format!("capture-{:03}.png", log.captures));
+        // A picture is for people: failing to write one does not stop the cell.
+        if let Err(e) = super::picture::write_plan_picture(&path, points, &plan, GripperGeometry::default()) {
+            tracing::warn!(error = %e, "no picture of the plan");
+        }
+    }
+    Ok(plan)
+}
+
+/// Runs the protocol once: capture, plan, pick, until the table is clear or a limit stops
+/// it. `on_plan` sees every frame's candidates (the harness uses it to count detected
+/// objects).
+pub async fn clear_table<R, C, P, F>(cell: CellParts<'_, R, C, P>, trial: Trial<'_>, mut on_plan: F) -> Result<TrialLog, CellError>
 where
     R: RobotController,
     C: DepthCamera,
     P: PlanSource,
     F: FnMut(&[PickCandidate]) + Send,
 {
+    let CellParts { robot, camera, planner, layout } = cell;
+    let cfg = trial.config;
     let start = robot.state().await?.controller_time;
     let mut log = TrialLog::default();
-    let mut failures = 0u32;
-    let mut failed: Vec<PickCandidate> = Vec::new();
-    // Misses with a partial vacuum at the cup (`RunnerConfig::defer_leaking_parts`).
-    let mut leaked: Vec<PickCandidate> = Vec::new();
-    let mut options = policy.plan_options(cfg.max_grasps_per_gripper);
+    let mut misses = Misses::default();
+    let mut options = trial.policy.plan_options(cfg.max_grasps_per_gripper);
     options.max_grasps_per_object = cfg.max_grasps_per_object;
     let stop = loop {
         if log.attempts.len() as u32 >= cfg.max_attempts {
@@ -329,83 +459,33 @@ where
         let frame = camera.capture().await?;
         log.captures += 1;
         let points = crop_to_workspace(&frame.points, &frame.camera_to_base, &layout.workspace);
-        if cfg.parallel_max_tilt.is_some() || cfg.vacuum_max_tilt.is_some() {
-            let down = frame.camera_to_base.inverse_transform_vector(&-Vector3::z());
-            options.approach_limit = Some(multigrasp_api::v1::ApproachLimit {
-                reference: Some(multigrasp_api::v1::Vec3 { x: down.x as f32, y: down.y as f32, z: down.z as f32 }),
-                parallel_max_angle: cfg.parallel_max_tilt.unwrap_or(0.0) as f32,
-                vacuum_max_angle: cfg.vacuum_max_tilt.unwrap_or(0.0) as f32,
-            });
+        if let Some(limit) = approach_limit(&frame.camera_to_base, cfg) {
+            options.approach_limit = Some(limit);
         }
-        // Misses each deferral must place on the frame's parts (`defer_*`): none, no deferring.
-        let to_place: Vec<(f64, &[PickCandidate])> =
-            [(cfg.defer_failed_parts, failed.as_slice()), (cfg.defer_leaking_parts, leaked.as_slice())]
-                .into_iter()
-                .filter_map(|(radius, misses)| radius.filter(|_| !misses.is_empty()).map(|r| (r, misses)))
-                .collect();
         // The deferrals tell parts apart by the planner's per-point instance labels.
-        options.return_maps = !to_place.is_empty() || cfg.pictures.is_some();
-        let asked = Instant::now();
-        let plan = planner.plan(&format!("capture-{}", log.captures), log.captures as u64, &points, options.clone()).await?;
-        log.planning_time += asked.elapsed();
-        if let Some(dir) = &cfg.pictures {
-            let path = dir.join(format!("capture-{:03}.png", log.captures));
-            // A picture is for people: failing to write one does not stop the cell.
-            if let Err(e) = super::picture::write_plan_picture(&path, &points, &plan, GripperGeometry::default()) {
-                tracing::warn!(error = %e, "no picture of the plan");
-            }
-        }
-        let planned: Vec<PickCandidate> = match &plan.switching {
-            Some(s) if !s.ranked_picks.is_empty() => {
-                s.ranked_picks.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?
-            }
-            _ => plan.recommended_pick.iter().map(|g| from_grasp(g, &frame.camera_to_base)).collect::<Result<_, _>>()?,
-        };
+        options.return_maps = !misses.to_place(cfg).is_empty() || cfg.pictures.is_some();
+        let plan = plan_capture(planner, &points, &options, &mut log, cfg).await?;
+        let planned = planned_picks(&plan, &frame.camera_to_base)?;
         on_plan(&planned);
-        let untried = |c: &PickCandidate| match cfg.avoid_failed {
-            None => true,
-            Some((radius, angle)) => !failed.iter().any(|f: &PickCandidate| {
-                f.tool == c.tool && (f.point - c.point).norm() < radius && f.approach().angle(&c.approach()) < angle
-            }),
-        };
-        let fallback = match (cfg.tool_fallback, failed.last()) {
-            (Some(radius), Some(miss)) if failures > 0 && policy.switches() && !log.attempts.last().is_some_and(|a| a.fallback) => {
-                other_tool_pick(&plan, miss, radius, &frame.camera_to_base, &untried)?
-            }
-            _ => None,
-        };
-        let mut ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
-        if !to_place.is_empty() {
-            let parts = PartIndex::from_plan(&plan, &frame.camera_to_base)?;
-            for (radius, misses) in &to_place {
-                ranked = least_failed_parts(ranked, &parts, misses, *radius);
-            }
-        }
-        let (pick, is_fallback) = match &fallback {
-            Some(f) => (f, true),
-            None if ranked.is_empty() => break StopReason::NothingToPick,
-            None => {
+        let after_fallback = log.attempts.last().is_some_and(|a| a.fallback);
+        let (pick, is_fallback) = match misses.choose(&plan, planned, &frame.camera_to_base, after_fallback, trial)? {
+            Choice::Fallback(f) => (f, true),
+            Choice::Ranked(ranked) if ranked.is_empty() => break StopReason::NothingToPick,
+            Choice::Ranked(mut ranked) => {
                 let mounted = robot.state().await?.tool;
-                (&ranked[ordering.choose(&ranked, mounted, failures, cfg.switch_after_failures)], false)
+                let i = trial.ordering.choose(&ranked, mounted, misses.consecutive, cfg.switch_after_failures);
+                (ranked.swap_remove(i), false)
             }
         };
         if ensure_tool(robot, layout, pick.tool).await? {
             log.tool_changes += 1;
         }
-        let PickReport { outcome, vacuum_kpa } = execute_pick_sensed(robot, layout, cfg, pick).await?;
+        let PickReport { outcome, vacuum_kpa } = execute_pick_sensed(robot, layout, cfg, &pick).await?;
         tracing::debug!(tool = pick.tool.name(), score = pick.score, ?outcome, "pick attempt");
         log.attempts.push(AttemptLog { tool: pick.tool, score: pick.score, outcome, fallback: is_fallback });
-        if outcome == AttemptOutcome::Picked {
-            failures = 0;
-        } else {
-            failed.push(pick.clone());
-            if leaks(vacuum_kpa) {
-                leaked.push(pick.clone());
-            }
-            failures += 1;
-            if failures >= cfg.max_consecutive_failures {
-                break StopReason::ConsecutiveFailures;
-            }
+        misses.record(&pick, outcome, vacuum_kpa);
+        if outcome != AttemptOutcome::Picked && misses.consecutive >= cfg.max_consecutive_failures {
+            break StopReason::ConsecutiveFailures;
         }
     };
     log.stop = Some(stop);

@@ -416,20 +416,38 @@ fn minmax_normalise(values: &mut [f32], mask: &[bool]) {
     }
 }
 
-pub fn compute_frame_labels<'a>(
-    scene: &Scene,
-    scene_labels: &SceneLabels,
-    object_labels: &(dyn Fn(u32) -> Option<&'a ObjectLabels> + Sync),
-    frame: &Frame,
-    cfg: &LabelConfig,
-) -> FrameLabels {
+/// Index and distance of the point of `pts` nearest to `q` (brute force: label point sets
+/// are small).
+fn nearest_point(pts: &[Point3<f32>], q: &Point3<f32>) -> (usize, f32) {
+    let mut best = (0usize, f32::MAX);
+    for (j, p) in pts.iter().enumerate() {
+        let d = (p - q).norm_squared();
+        if d < best.1 {
+            best = (j, d);
+        }
+    }
+    (best.0, best.1.sqrt())
+}
+
+/// Labels of one pixel: parallel graspness, vacuum quality, gripper class and, when the
+/// pixel has a measured depth, its nearest parallel label point (instance, point, distance).
+struct PixelLabel {
+    parallel: f32,
+    vacuum: f32,
+    gripper: u8,
+    nearest: Option<(u32, u32, f32)>,
+}
+
+/// Per pixel: the instance label index it shows and its world point (None on background or
+/// without clean depth).
+fn pixels_in_world(scene_labels: &SceneLabels, frame: &Frame) -> Vec<Option<(usize, Point3<f32>)>> {
     let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
     // Object id → instance label index.
     let mut by_id = std::collections::HashMap::new();
     for (li, inst) in scene_labels.instances.iter().enumerate() {
         by_id.insert(inst.object_id, li);
     }
-    let world: Vec<Option<(usize, Point3<f32>)>> = (0..w * h)
+    (0..w * h)
         .into_par_iter()
         .map(|i| {
             let l = frame.label[i];
@@ -440,17 +458,17 @@ pub fn compute_frame_labels<'a>(
             let li = *by_id.get(&(u32::from(l) - 1))?;
             Some((li, frame.camera_pose * frame.unproject(i % w, i / w, z)))
         })
-        .collect();
-    let nearest = |pts: &[Point3<f32>], q: &Point3<f32>| -> (usize, f32) {
-        let mut best = (0usize, f32::MAX);
-        for (j, p) in pts.iter().enumerate() {
-            let d = (p - q).norm_squared();
-            if d < best.1 {
-                best = (j, d);
-            }
-        }
-        (best.0, best.1.sqrt())
-    };
+        .collect()
+}
+
+/// Each pixel's labels from the nearest label points of the instance it shows.
+fn pixel_labels<'a>(
+    scene: &Scene,
+    scene_labels: &SceneLabels,
+    object_labels: &(dyn Fn(u32) -> Option<&'a ObjectLabels> + Sync),
+    frame: &Frame,
+    world: &[Option<(usize, Point3<f32>)>],
+) -> Vec<PixelLabel> {
     // Per instance: (parallel label points, vacuum label points) in the world frame.
     type WorldPoints = (Vec<Point3<f32>>, Vec<Point3<f32>>);
     let inst_world: Vec<WorldPoints> = scene_labels
@@ -463,14 +481,12 @@ pub fn compute_frame_labels<'a>(
             })
         })
         .collect();
-    // Per pixel: (parallel graspness, vacuum quality, gripper, nearest label point + distance).
-    type PixelLabel = (f32, f32, u8, Option<(u32, u32, f32)>);
-    let per_pixel: Vec<PixelLabel> = world
+    world
         .par_iter()
         .enumerate()
         .map(|(i, wp)| {
             let Some((li, q)) = wp else {
-                return (0.0, 0.0, GRIPPER_BACKGROUND, None);
+                return PixelLabel { parallel: 0.0, vacuum: 0.0, gripper: GRIPPER_BACKGROUND, nearest: None };
             };
             let inst = &scene_labels.instances[*li];
             let (par_pts, vac_pts) = &inst_world[*li];
@@ -478,36 +494,22 @@ pub fn compute_frame_labels<'a>(
                 GripperClass::Parallel => GRIPPER_PARALLEL,
                 GripperClass::Vacuum => GRIPPER_VACUUM,
             };
-            let (pg, vis) = if par_pts.is_empty() {
+            let (parallel, nearest) = if par_pts.is_empty() {
                 (0.0, None)
             } else {
-                let (j, d) = nearest(par_pts, q);
+                let (j, d) = nearest_point(par_pts, q);
                 (inst.point_graspness[j], (frame.depth_mm[i] > 0).then_some((*li as u32, j as u32, d)))
             };
-            let vg = if vac_pts.is_empty() { 0.0 } else { inst.vacuum_quality[nearest(vac_pts, q).0] };
-            (pg, vg, gripper, vis)
+            let vacuum = if vac_pts.is_empty() { 0.0 } else { inst.vacuum_quality[nearest_point(vac_pts, q).0] };
+            PixelLabel { parallel, vacuum, gripper, nearest }
         })
-        .collect();
-    let mask: Vec<bool> = world.iter().map(|x| x.is_some()).collect();
-    let mut parallel_graspness: Vec<f32> = per_pixel.iter().map(|p| p.0).collect();
-    let mut vacuum_graspness: Vec<f32> = per_pixel.iter().map(|p| p.1).collect();
-    let gripper: Vec<u8> = per_pixel.iter().map(|p| p.2).collect();
-    minmax_normalise(&mut parallel_graspness, &mask);
-    minmax_normalise(&mut vacuum_graspness, &mask);
-    for v in &mut vacuum_graspness {
-        if *v < cfg.vacuum_floor {
-            *v = 0.0;
-        }
-    }
-    let mut visible: Vec<(u32, u32)> =
-        per_pixel.iter().filter_map(|p| p.3.filter(|v| v.2 < cfg.visible_distance).map(|v| (v.0, v.1))).collect();
-    visible.sort_unstable();
-    visible.dedup();
+        .collect()
+}
 
-    // Camera-frame template views → object-frame template views, per instance.
-    let views = fibonacci_views(cfg.num_views);
+/// Per instance label and camera-frame template view: the nearest object-frame template view.
+fn view_index_map(scene: &Scene, scene_labels: &SceneLabels, frame: &Frame, views: &[Vector3<f32>]) -> Vec<u16> {
     let r_cam = frame.camera_pose.rotation;
-    let view_index_map: Vec<u16> = scene_labels
+    scene_labels
         .instances
         .iter()
         .flat_map(|inst| {
@@ -527,11 +529,22 @@ pub fn compute_frame_labels<'a>(
                 })
                 .collect::<Vec<_>>()
         })
-        .collect();
+        .collect()
+}
+
+/// GSNet view graspness of each visible label point: per camera-frame view, the fraction of
+/// its (angle × depth) grasps that are good, normalised per point to [0, 1].
+fn view_graspness<'a>(
+    scene_labels: &SceneLabels,
+    object_labels: &(dyn Fn(u32) -> Option<&'a ObjectLabels> + Sync),
+    visible: &[(u32, u32)],
+    view_index_map: &[u16],
+    cfg: &LabelConfig,
+) -> Vec<f32> {
     let (na, nd) = (cfg.num_angles, cfg.depths.len());
     let good_level = cfg.graspness_level();
     let mut view_graspness = Vec::with_capacity(visible.len() * cfg.num_views);
-    for &(li, pi) in &visible {
+    for &(li, pi) in visible {
         let inst = &scene_labels.instances[li as usize];
         let Some(labels) = object_labels(inst.object_id) else {
             view_graspness.extend(std::iter::repeat_n(0.0, cfg.num_views));
@@ -553,9 +566,41 @@ pub fn compute_frame_labels<'a>(
         let (lo, hi) = row.iter().fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
         view_graspness.extend(row.iter().map(|x| (x - lo) / (hi - lo + 1e-8)));
     }
+    view_graspness
+}
+
+/// The per-pixel and per-visible-point training targets of one rendered frame.
+pub fn compute_frame_labels<'a>(
+    scene: &Scene,
+    scene_labels: &SceneLabels,
+    object_labels: &(dyn Fn(u32) -> Option<&'a ObjectLabels> + Sync),
+    frame: &Frame,
+    cfg: &LabelConfig,
+) -> FrameLabels {
+    let world = pixels_in_world(scene_labels, frame);
+    let per_pixel = pixel_labels(scene, scene_labels, object_labels, frame, &world);
+    let mask: Vec<bool> = world.iter().map(|x| x.is_some()).collect();
+    let mut parallel_graspness: Vec<f32> = per_pixel.iter().map(|p| p.parallel).collect();
+    let mut vacuum_graspness: Vec<f32> = per_pixel.iter().map(|p| p.vacuum).collect();
+    let gripper: Vec<u8> = per_pixel.iter().map(|p| p.gripper).collect();
+    minmax_normalise(&mut parallel_graspness, &mask);
+    minmax_normalise(&mut vacuum_graspness, &mask);
+    for v in &mut vacuum_graspness {
+        if *v < cfg.vacuum_floor {
+            *v = 0.0;
+        }
+    }
+    let mut visible: Vec<(u32, u32)> =
+        per_pixel.iter().filter_map(|p| p.nearest.filter(|v| v.2 < cfg.visible_distance).map(|v| (v.0, v.1))).collect();
+    visible.sort_unstable();
+    visible.dedup();
+    // Camera-frame template views → object-frame template views, per instance.
+    let views = fibonacci_views(cfg.num_views);
+    let view_index_map = view_index_map(scene, scene_labels, frame, &views);
+    let view_graspness = view_graspness(scene_labels, object_labels, &visible, &view_index_map, cfg);
     FrameLabels {
-        width: w,
-        height: h,
+        width: frame.intrinsics.width as usize,
+        height: frame.intrinsics.height as usize,
         parallel_graspness,
         vacuum_graspness,
         gripper,

@@ -1,0 +1,222 @@
+//! Reading a dataset back: scenes, frames, labels and training targets.
+use crate::camera::CameraKind;
+use crate::error::{Result, SimError};
+use crate::io::{read_json, read_npy, read_png_grey, unpackbits};
+use crate::labels::ObjectLabels;
+use crate::objects::ObjectLibrary;
+use crate::scene::{Scene, SceneObject, SceneSplit};
+use nalgebra::{Point3, Vector3};
+use std::path::{Path, PathBuf};
+
+use super::*;
+
+pub(super) fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLabels> {
+    let pts = |name: &str| -> Result<Vec<Point3<f32>>> {
+        let path = dir.join(name);
+        let (shape, data) = read_npy::<f32>(&path)?;
+        if shape.len() != 2 || shape[1] != 3 {
+            return Err(SimError::format(path, format!("expected (N, 3), found {shape:?}")));
+        }
+        Ok(data.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect())
+    };
+    let points = pts("parallel_points.npy")?;
+    let scores_path = dir.join("parallel_scores.npy");
+    let (shape, scores) = read_npy::<u8>(&scores_path)?;
+    if shape.len() != 4 || shape[0] as usize != points.len() {
+        return Err(SimError::format(scores_path, format!("unexpected shape {shape:?}")));
+    }
+    let (_, widths) = read_npy::<f32>(&dir.join("parallel_widths.npy"))?;
+    let vacuum_points = pts("vacuum_points.npy")?;
+    let vacuum_normals = pts("vacuum_normals.npy")?.into_iter().map(|p| p.coords).collect::<Vec<Vector3<f32>>>();
+    let (_, seal) = read_npy::<f32>(&dir.join("vacuum_seal.npy"))?;
+    if widths.len() != scores.len() || seal.len() != vacuum_points.len() || vacuum_normals.len() != vacuum_points.len() {
+        return Err(SimError::format(dir, "label arrays disagree in length"));
+    }
+    Ok(ObjectLabels {
+        object_id,
+        num_views: shape[1] as usize,
+        num_angles: shape[2] as usize,
+        num_depths: shape[3] as usize,
+        points,
+        scores,
+        widths,
+        vacuum_points,
+        vacuum_normals,
+        seal,
+    })
+}
+
+/// One frame read back from disk.
+#[derive(Clone, Debug)]
+pub struct FrameData {
+    pub meta: FrameMeta,
+    pub depth_mm: Vec<u16>,
+    pub label: Vec<u8>,
+}
+
+/// Frame labels read back from disk.
+#[derive(Clone, Debug)]
+pub struct FrameLabelData {
+    pub parallel_graspness: Vec<f32>,
+    pub vacuum_graspness: Vec<f32>,
+    pub gripper: Vec<u8>,
+    /// (object id, label point index) per visible point.
+    pub visible_points: Vec<[u32; 2]>,
+    pub view_graspness: Vec<f32>,
+    pub view_index_map: Vec<u16>,
+}
+
+/// Per-point training targets of one frame: the valid pixels of the (noisy) depth image
+/// back-projected into the camera frame, with their labels.
+#[derive(Clone, Debug)]
+pub struct TrainingFrame {
+    pub meta: FrameMeta,
+    /// Camera-frame points of the valid depth pixels, metres.
+    pub points: Vec<Point3<f32>>,
+    /// Row-major pixel index (v · width + u) of each point.
+    pub pixels: Vec<u32>,
+    /// Library object id of each point's object, −1 for the table / background.
+    pub object_id: Vec<i32>,
+    pub parallel_graspness: Vec<f32>,
+    pub vacuum_graspness: Vec<f32>,
+    /// 0 background, 1 parallel, 2 vacuum.
+    pub gripper: Vec<u8>,
+}
+
+/// A dataset opened for reading.
+pub struct Dataset {
+    pub root: PathBuf,
+    pub config: DatasetConfig,
+    pub library: ObjectLibrary,
+}
+
+impl Dataset {
+    pub fn open(root: &Path) -> Result<Self> {
+        let config: DatasetConfig = read_json(&root.join("dataset.json"))?;
+        let library = ObjectLibrary::new(config.library.clone())?;
+        Ok(Dataset { root: root.to_path_buf(), config, library })
+    }
+
+    /// Finished scenes of a split, ascending.
+    pub fn scene_ids(&self, split: SceneSplit) -> Result<Vec<u32>> {
+        let dir = self.root.join("scenes");
+        let mut ids = Vec::new();
+        let entries = match std::fs::read_dir(&dir) {
+            Ok(e) => e,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(ids),
+            Err(e) => return Err(SimError::io(dir, e)),
+        };
+        for entry in entries {
+            let entry = entry.map_err(|e| SimError::io(&dir, e))?;
+            let name = entry.file_name();
+            let Some(id) = name.to_str().and_then(|n| n.strip_prefix("scene_")).and_then(|n| n.parse::<u32>().ok()) else {
+                continue;
+            };
+            if split_of(id) == Some(split) && entry.path().join("scene.json").exists() {
+                ids.push(id);
+            }
+        }
+        ids.sort_unstable();
+        Ok(ids)
+    }
+
+    pub fn read_scene_record(&self, id: u32) -> Result<SceneRecord> {
+        read_json(&scene_dir(&self.root, id).join("scene.json"))
+    }
+
+    /// The scene with its stored poses (bit-exact to the generated one up to f32 round trip).
+    pub fn scene(&self, id: u32) -> Result<Scene> {
+        let rec = self.read_scene_record(id)?;
+        let objects = rec
+            .objects
+            .iter()
+            .map(|o| Ok(SceneObject { instance: o.instance, model: self.library.get(o.object_id)?.clone(), pose: from_mat(&o.pose) }))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Scene { seed: rec.seed, objects, config: self.config.scene.clone() })
+    }
+
+    pub fn read_frame(&self, id: u32, camera: CameraKind, view: usize) -> Result<FrameData> {
+        let cd = scene_dir(&self.root, id).join(camera.name());
+        let stem = format!("{view:04}");
+        let meta: FrameMeta = read_json(&cd.join("meta").join(format!("{stem}.json")))?;
+        let (w, h, depth) = read_png_grey(&cd.join("depth").join(format!("{stem}.png")))?;
+        let label_path = cd.join("label").join(format!("{stem}.png"));
+        let (lw, lh, label) = read_png_grey(&label_path)?;
+        if (w, h) != (meta.intrinsics.width, meta.intrinsics.height) || (lw, lh) != (w, h) {
+            return Err(SimError::format(label_path, "image size disagrees with the intrinsics"));
+        }
+        Ok(FrameData { meta, depth_mm: depth, label: label.into_iter().map(|v| v.min(255) as u8).collect() })
+    }
+
+    pub fn read_frame_labels(&self, id: u32, camera: CameraKind, view: usize) -> Result<FrameLabelData> {
+        let fd = scene_dir(&self.root, id).join(camera.name()).join("labels");
+        let stem = format!("{view:04}");
+        let f = |name: &str| fd.join(format!("{stem}_{name}.npy"));
+        Ok(FrameLabelData {
+            parallel_graspness: read_npy::<f32>(&f("parallel_graspness"))?.1,
+            vacuum_graspness: read_npy::<f32>(&f("vacuum_graspness"))?.1,
+            gripper: read_npy::<u8>(&f("gripper"))?.1,
+            visible_points: read_npy::<u32>(&f("visible_points"))?.1.chunks_exact(2).map(|c| [c[0], c[1]]).collect(),
+            view_graspness: read_npy::<f32>(&f("view_graspness"))?.1,
+            view_index_map: read_npy::<u16>(&f("view_index_map"))?.1,
+        })
+    }
+
+    /// The frame as a labelled point cloud (what the trainer samples its N points from).
+    pub fn training_frame(&self, id: u32, camera: CameraKind, view: usize) -> Result<TrainingFrame> {
+        let frame = self.read_frame(id, camera, view)?;
+        let labels = self.read_frame_labels(id, camera, view)?;
+        let n = frame.depth_mm.len();
+        if labels.parallel_graspness.len() != n || labels.vacuum_graspness.len() != n || labels.gripper.len() != n {
+            return Err(SimError::format(
+                scene_dir(&self.root, id).join(camera.name()).join("labels"),
+                "label maps disagree with the image size",
+            ));
+        }
+        let k = frame.meta.intrinsics;
+        let w = k.width as usize;
+        let mut out = TrainingFrame {
+            meta: frame.meta.clone(),
+            points: Vec::new(),
+            pixels: Vec::new(),
+            object_id: Vec::new(),
+            parallel_graspness: Vec::new(),
+            vacuum_graspness: Vec::new(),
+            gripper: Vec::new(),
+        };
+        for (i, &d) in frame.depth_mm.iter().enumerate() {
+            if d == 0 {
+                continue;
+            }
+            let z = f32::from(d) / frame.meta.factor_depth;
+            let (u, v) = ((i % w) as f32, (i / w) as f32);
+            out.points.push(Point3::new((u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z));
+            out.pixels.push(i as u32);
+            out.object_id.push(i32::from(frame.label[i]) - 1);
+            out.parallel_graspness.push(labels.parallel_graspness[i]);
+            out.vacuum_graspness.push(labels.vacuum_graspness[i]);
+            out.gripper.push(labels.gripper[i]);
+        }
+        Ok(out)
+    }
+
+    /// Object-level labels from `models/`.
+    pub fn object_labels(&self, object_id: u32) -> Result<ObjectLabels> {
+        let model = self.library.get(object_id)?;
+        read_object_labels(&object_dir(&self.root, model), object_id)
+    }
+
+    /// Scene-level vacuum quality (seal × wrench, 0 in collision) of one object's vacuum points.
+    pub fn vacuum_quality(&self, id: u32, object_id: u32) -> Result<Vec<f32>> {
+        let path = scene_dir(&self.root, id).join("labels").join(format!("vacuum_quality_{object_id:03}.npy"));
+        Ok(read_npy::<f32>(&path)?.1)
+    }
+
+    /// Scene-level collision mask of one object (per label grasp).
+    pub fn collision_free(&self, id: u32, object_id: u32) -> Result<Vec<bool>> {
+        let path = scene_dir(&self.root, id).join("labels").join(format!("collision_free_{object_id:03}.npy"));
+        let (_, bytes) = read_npy::<u8>(&path)?;
+        let lc = &self.config.labels;
+        Ok(unpackbits(&bytes, lc.num_angles * lc.depths.len()))
+    }
+}

@@ -1,0 +1,71 @@
+//! Prediction files in graspnetAPI / suctionnetAPI rows, one `.npy` per frame and gripper.
+
+use super::FramePredictions;
+use crate::camera::CameraKind;
+use crate::error::{Result, SimError};
+use multigrasp_geometry::grasp::{GRASPNET_ROW_LEN, ParallelGrasp, SUCTION_ROW_LEN, VacuumGrasp};
+use std::path::Path;
+
+/// Reads prediction files of a frame: `<dir>/scene_XXXX/<camera>/parallel/VVVV.npy` (N×17
+/// graspnetAPI rows) and `.../vacuum/VVVV.npy` (N×7 suction rows), camera frame. A missing
+/// file means that gripper was not predicted.
+pub fn read_predictions(dir: &Path, scene_id: u32, camera: CameraKind, view: usize) -> Result<FramePredictions> {
+    let base = dir.join(format!("scene_{scene_id:04}")).join(camera.name());
+    let read = |sub: &str, width: usize| -> Result<Option<Vec<Vec<f32>>>> {
+        let path = base.join(sub).join(format!("{view:04}.npy"));
+        if !path.exists() {
+            return Ok(None);
+        }
+        let (shape, data) = crate::io::read_npy::<f32>(&path)?;
+        if !(shape.len() == 2 && shape[1] as usize == width || shape.len() == 1 && shape[0] == 0) {
+            return Err(SimError::format(&path, format!("expected (N, {width}), found {shape:?}")));
+        }
+        Ok(Some(data.chunks_exact(width).map(|c| c.to_vec()).collect()))
+    };
+    let parallel = match read("parallel", GRASPNET_ROW_LEN)? {
+        Some(rows) => Some(
+            rows.iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    let row: Option<&[f32; GRASPNET_ROW_LEN]> = r.as_slice().try_into().ok();
+                    row.filter(|r| r.iter().all(|v| v.is_finite()))
+                        .map(ParallelGrasp::from_graspnet_row)
+                        .ok_or_else(|| SimError::Prediction { path: base.join("parallel"), row: i, reason: "non-finite value".into() })
+                })
+                .collect::<Result<Vec<_>>>()?,
+        ),
+        None => None,
+    };
+    let vacuum = match read("vacuum", SUCTION_ROW_LEN)? {
+        Some(rows) => Some(
+            rows.iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    let row: Option<&[f32; SUCTION_ROW_LEN]> = r.as_slice().try_into().ok();
+                    let valid = |r: &&[f32; SUCTION_ROW_LEN]| r.iter().all(|v| v.is_finite()) && r[1..4].iter().any(|&v| v != 0.0);
+                    row.filter(valid).map(VacuumGrasp::from_suction_row).ok_or_else(|| SimError::Prediction {
+                        path: base.join("vacuum"),
+                        row: i,
+                        reason: "non-finite value or zero normal".into(),
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?,
+        ),
+        None => None,
+    };
+    Ok(FramePredictions { parallel, vacuum })
+}
+
+/// Writes predictions in the layout `read_predictions` reads.
+pub fn write_predictions(dir: &Path, scene_id: u32, camera: CameraKind, view: usize, pred: &FramePredictions) -> Result<()> {
+    let base = dir.join(format!("scene_{scene_id:04}")).join(camera.name());
+    if let Some(p) = &pred.parallel {
+        let rows: Vec<f32> = p.iter().flat_map(|g| g.to_graspnet_row()).collect();
+        crate::io::write_npy(&base.join("parallel").join(format!("{view:04}.npy")), &[p.len() as u64, GRASPNET_ROW_LEN as u64], &rows)?;
+    }
+    if let Some(v) = &pred.vacuum {
+        let rows: Vec<f32> = v.iter().flat_map(|g| g.to_suction_row()).collect();
+        crate::io::write_npy(&base.join("vacuum").join(format!("{view:04}.npy")), &[v.len() as u64, SUCTION_ROW_LEN as u64], &rows)?;
+    }
+    Ok(())
+}
