@@ -116,8 +116,8 @@ fn wire_options() -> pb::PlanOptions {
 }
 
 fn predictions(plan: &pb::FramePlan) -> Result<FramePredictions> {
-    let parallel = plan.parallel_grasps.iter().map(|g| grasps::parallel(g));
-    let vacuum = plan.vacuum_grasps.iter().map(|g| grasps::vacuum(g));
+    let parallel = plan.parallel_grasps.iter().map(grasps::parallel);
+    let vacuum = plan.vacuum_grasps.iter().map(grasps::vacuum);
     Ok(FramePredictions {
         parallel: Some(parallel.collect::<Result<_, _>>().with_context(|| format!("answer for {}", plan.frame_id))?),
         vacuum: Some(vacuum.collect::<Result<_, _>>().with_context(|| format!("answer for {}", plan.frame_id))?),

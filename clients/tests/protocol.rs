@@ -287,7 +287,7 @@ async fn tool_fallback_tries_the_other_tool_on_the_part_that_was_missed() {
         let mut arm = ScriptedArm::new(&[false, false, false]);
         clear_table(
             CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut TwoToolPlanner, layout: &CellLayout::default() },
-            Trial { policy: policy, ordering: Ordering::Greedy, config: &cfg },
+            Trial { policy, ordering: Ordering::Greedy, config: &cfg },
             |_| {},
         )
         .await

@@ -139,8 +139,8 @@ pub async fn run_scene<P: PlanSource>(
     let mut detected = BTreeSet::new();
     let oracle = cell.clone();
     let log = clear_table(
-        CellParts { robot: &mut arm, camera: &mut camera, planner: planner, layout: &cfg.layout },
-        Trial { policy: policy, ordering: ordering, config: &cfg.runner },
+        CellParts { robot: &mut arm, camera: &mut camera, planner, layout: &cfg.layout },
+        Trial { policy, ordering, config: &cfg.runner },
         |cands| {
             // Metrics only: which true objects the planned grasps lie on.
             if let Ok(found) = oracle.instances_at_now(cands.iter().map(|c| c.point).collect()) {

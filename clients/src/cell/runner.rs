@@ -358,12 +358,13 @@ impl Misses {
     ) -> Result<Choice, CellError> {
         let cfg = trial.config;
         let untried = |c: &PickCandidate| self.untried(c, cfg);
-        if let (Some(radius), Some(miss)) = (cfg.tool_fallback, self.failed.last()) {
-            if self.consecutive > 0 && trial.policy.switches() && !after_fallback {
-                if let Some(f) = other_tool_pick(plan, miss, radius, camera_to_base, &untried)? {
-                    return Ok(Choice::Fallback(f));
-                }
-            }
+        if let (Some(radius), Some(miss)) = (cfg.tool_fallback, self.failed.last())
+            && self.consecutive > 0
+            && trial.policy.switches()
+            && !after_fallback
+            && let Some(f) = other_tool_pick(plan, miss, radius, camera_to_base, &untried)?
+        {
+            return Ok(Choice::Fallback(f));
         }
         let mut ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
         let to_place = self.to_place(cfg);

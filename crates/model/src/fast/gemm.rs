@@ -1,0 +1,71 @@
+//! Dense GEMM kernels (the `gemm` crate) and their thread split on the rayon pool.
+
+use gemm::Parallelism;
+
+pub(super) fn parallelism() -> Parallelism {
+    Parallelism::Rayon(rayon::current_num_threads().max(1))
+}
+
+/// The dense GEMM the sparse stages' rates are read against: the shape of a wide decoder
+/// layer on ~6 400 voxels (m × k · k × n).
+pub const REFERENCE_GEMM: (usize, usize, usize) = (6400, 512, 256);
+
+/// This machine's rate on [`REFERENCE_GEMM`] on the current rayon pool, GFLOP/s (best of 10
+/// after a warm-up).
+pub fn reference_gemm_gflops() -> f64 {
+    let (m, k, n) = REFERENCE_GEMM;
+    let a = vec![0.5f32; m * k];
+    let b = vec![0.25f32; k * n];
+    let mut c = vec![0.0f32; m * n];
+    gemm_into(&mut c, &a, &b, m, k, n, false);
+    let mut best = f64::MAX;
+    for _ in 0..10 {
+        let t = std::time::Instant::now();
+        gemm_into(&mut c, &a, &b, m, k, n, false);
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    2.0 * (m * k * n) as f64 / best / 1e9
+}
+
+/// `dst (m×n) (+)= lhs (m×k) · rhs (k×n)`, all row-major and contiguous, on all rayon threads.
+pub fn gemm_into(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool) {
+    gemm_with(dst, lhs, rhs, m, k, n, accumulate, parallelism())
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gemm_with(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool, par: Parallelism) {
+    assert!(dst.len() >= m * n && lhs.len() >= m * k && rhs.len() >= k * n, "gemm operand sizes");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return;
+    }
+    // SAFETY: the asserts above bound every access of the row-major operands.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.as_ptr(),
+            1,
+            k as isize,
+            rhs.as_ptr(),
+            1,
+            n as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+}
