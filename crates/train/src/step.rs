@@ -5,7 +5,7 @@
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Int, Tensor};
 use multigrasp_geometry::Point;
 use multigrasp_model::MultiGraspNet;
 use multigrasp_model::geometry::PreparedBatch;
@@ -88,6 +88,62 @@ fn prepare(samples: &[TrainSample], cfg: &TrainConfig) -> Result<PreparedBatch> 
     Ok(PreparedBatch::new(&frames, cfg.model.voxel_size_m)?)
 }
 
+/// What every loss of a step reads: the batch, the backbone's features of it and the
+/// per-point objectness targets.
+struct StepInputs<'a> {
+    model: &'a MultiGraspNet,
+    samples: &'a [TrainSample],
+    cfg: &'a TrainConfig,
+    device: &'a Device,
+    batch: PreparedBatch,
+    /// Voxel of each point of the batch.
+    p2v: Vec<u32>,
+    /// `p2v` as an index tensor (voxel rows → point rows).
+    point_rows: Tensor<1, Int>,
+    /// The backbone's output, in the autodiff graph.
+    features: Tensor<2>,
+    objectness: Vec<u8>,
+    /// `objectness` as a column of 0.0 / 1.0.
+    object_mask: Tensor<2>,
+}
+
+impl<'a> StepInputs<'a> {
+    /// Voxelises the batch and runs the backbone once.
+    fn forward(model: &'a MultiGraspNet, samples: &'a [TrainSample], cfg: &'a TrainConfig, device: &'a Device) -> Result<Self> {
+        let batch = prepare(samples, cfg)?;
+        let p2v: Vec<u32> = batch.voxels.point_to_voxel().to_vec();
+        let point_rows = index(&p2v, device);
+        let features = model.backbone_forward(&batch, device);
+        let objectness: Vec<u8> = samples.iter().flat_map(|s| s.objectness.iter().copied()).collect();
+        let object_mask = column(&objectness.iter().map(|&o| f32::from(o)).collect::<Vec<_>>(), device);
+        Ok(Self { model, samples, cfg, device, batch, p2v, point_rows, features, objectness, object_mask })
+    }
+
+    /// A per-point target of every sample, concatenated.
+    fn cat(&self, f: fn(&TrainSample) -> &[f32]) -> Vec<f32> {
+        self.samples.iter().flat_map(|s| f(s).iter().copied()).collect()
+    }
+
+    /// A detached copy of the features that collects its own gradient.
+    fn leaf(&self) -> Tensor<2> {
+        self.features.clone().detach().require_grad()
+    }
+
+    /// A zero gradient at the features.
+    fn zero_grad(&self) -> Tensor<2> {
+        Tensor::<2>::zeros(self.features.dims(), self.device)
+    }
+
+    /// Backward of `loss`: its gradient at `leaf` (zero when it does not reach it), with the
+    /// parameter gradients pushed onto `sources`.
+    fn backward(&self, loss: Tensor<1>, leaf: &Tensor<2>, sources: &mut Vec<GradientsParams>) -> Tensor<2> {
+        let grads = loss.backward();
+        let g = leaf.grad(&grads).map_or_else(|| self.zero_grad(), |g| plain(g, self.device));
+        sources.push(GradientsParams::from_grads(grads, self.model));
+        g
+    }
+}
+
 /// Forward and backward of one batch on an autodiff `device`.
 /// `rng` draws the refiner's training views (`cfg.seeds.view`).
 pub fn compute_gradients(
@@ -97,73 +153,96 @@ pub fn compute_gradients(
     rng: &mut impl Rng,
     device: &Device,
 ) -> Result<StepGradients> {
-    let batch = prepare(samples, cfg)?;
-    let p2v: Vec<u32> = batch.voxels.point_to_voxel().to_vec();
-    let point_rows = index(&p2v, device);
-
-    let features = model.backbone_forward(&batch, device);
-    let [num_voxels, channels] = features.dims();
-    let w = &cfg.losses;
-    let cat = |f: fn(&TrainSample) -> &[f32]| -> Vec<f32> { samples.iter().flat_map(|s| f(s).iter().copied()).collect() };
-    let objectness: Vec<u8> = samples.iter().flat_map(|s| s.objectness.iter().copied()).collect();
-    let object_mask = column(&objectness.iter().map(|&o| f32::from(o)).collect::<Vec<_>>(), device);
-    let mut losses = StepLosses { voxels: num_voxels, ..StepLosses::default() };
+    let inputs = StepInputs::forward(model, samples, cfg, device)?;
+    let mut losses = StepLosses { voxels: inputs.features.dims()[0], ..StepLosses::default() };
     let mut sources = Vec::new();
-    let zero_grad = || Tensor::<2>::zeros([num_voxels, channels], device);
-
-    // Parallel task: graspness map and refiner.
-    let grad_parallel = if cfg.task.trains_parallel() {
-        let leaf = features.clone().detach().require_grad();
-        let logits = model.heads.graspable.forward(leaf.clone()).select(0, point_rows.clone());
-        let z = logits.narrow(1, ROW_PARALLEL_GRASPNESS, 1);
-        let graspness =
-            weighted_bce_with_logits(z, column(&cat(|s| &s.parallel_graspness), device), object_mask.clone(), w.parallel_positive_weight);
-        losses.parallel_graspness = scalar(graspness.clone());
-        let mut task = graspness * w.parallel_graspness;
-        if let Some(r) = refiner_losses(model, &batch, &p2v, samples, &leaf, cfg, rng, device)? {
-            losses.view = scalar(r.view.clone());
-            losses.score = scalar(r.score.clone());
-            losses.width = scalar(r.width.clone());
-            losses.seeds = r.seeds;
-            task = task + r.view * w.view_weight() + r.score * w.score + r.width * w.width;
-        }
-        let grads = task.backward();
-        let g = leaf.grad(&grads).map_or_else(zero_grad, |g| plain(g, device));
-        sources.push(GradientsParams::from_grads(grads, model));
-        Some(g)
-    } else {
-        None
-    };
-
-    // Vacuum task: graspness map (the refiner is the geometric normal estimate).
-    let grad_vacuum = if cfg.task.trains_vacuum() {
-        let leaf = features.clone().detach().require_grad();
-        let z = model.heads.graspable.forward(leaf.clone()).select(0, point_rows.clone()).narrow(1, ROW_VACUUM_GRASPNESS, 1);
-        let graspness =
-            weighted_bce_with_logits(z, column(&cat(|s| &s.vacuum_graspness), device), object_mask.clone(), w.vacuum_positive_weight);
-        losses.vacuum_graspness = scalar(graspness.clone());
-        let grads = (graspness * w.vacuum_graspness).backward();
-        let g = leaf.grad(&grads).map_or_else(zero_grad, |g| plain(g, device));
-        sources.push(GradientsParams::from_grads(grads, model));
-        Some(g)
-    } else {
-        None
-    };
-
-    // Shared terms: objectness through the backbone; the selector on detached features
-    // (SPEC §4 trains it on the backbone's features without changing them) unless
-    // `selector_trains_backbone`.
-    let leaf = features.clone().detach().require_grad();
-    let obj_logits = model.heads.graspable.forward(leaf.clone()).select(0, point_rows.clone()).narrow(1, ROW_OBJECTNESS_BG, 2);
-    let obj = cross_entropy(obj_logits, &objectness, device);
-    let selector_input = if cfg.selector_trains_backbone { leaf.clone() } else { features.clone().detach() };
-    let switch = switch_loss(model, selector_input, point_rows, samples, cfg, device);
-    losses.objectness = scalar(obj.clone());
-    losses.switch = scalar(switch.clone());
-    let grads = (obj * w.objectness + switch * w.switch).backward();
-    let grad_shared = leaf.grad(&grads).map_or_else(zero_grad, |g| plain(g, device));
+    let grad_parallel = if cfg.task.trains_parallel() { Some(parallel_task(&inputs, &mut losses, &mut sources, rng)?) } else { None };
+    let grad_vacuum = if cfg.task.trains_vacuum() { Some(vacuum_task(&inputs, &mut losses, &mut sources)) } else { None };
+    let grad_shared = shared_terms(&inputs, &mut losses, &mut sources);
+    let upstream = upstream_gradient(&inputs, &mut losses, grad_parallel, grad_vacuum, grad_shared);
+    let grads = (inputs.features * upstream).sum().backward();
     sources.push(GradientsParams::from_grads(grads, model));
 
+    losses.total = weighted_total(cfg, &losses);
+    if !losses.total.is_finite() {
+        return Err(TrainError::NoData(format!("loss is not finite: {losses:?}")));
+    }
+    let mut merge = MergeGrads { sources, out: GradientsParams::new() };
+    model.visit(&mut merge);
+    Ok(StepGradients { grads: merge.out, losses })
+}
+
+/// Parallel task: graspness map and refiner. Returns its gradient at the features.
+fn parallel_task(
+    inputs: &StepInputs,
+    losses: &mut StepLosses,
+    sources: &mut Vec<GradientsParams>,
+    rng: &mut impl Rng,
+) -> Result<Tensor<2>> {
+    let (w, device) = (&inputs.cfg.losses, inputs.device);
+    let leaf = inputs.leaf();
+    let logits = inputs.model.heads.graspable.forward(leaf.clone()).select(0, inputs.point_rows.clone());
+    let z = logits.narrow(1, ROW_PARALLEL_GRASPNESS, 1);
+    let graspness = weighted_bce_with_logits(
+        z,
+        column(&inputs.cat(|s| &s.parallel_graspness), device),
+        inputs.object_mask.clone(),
+        w.parallel_positive_weight,
+    );
+    losses.parallel_graspness = scalar(graspness.clone());
+    let mut task = graspness * w.parallel_graspness;
+    if let Some(r) = refiner_losses(inputs, &leaf, rng)? {
+        losses.view = scalar(r.view.clone());
+        losses.score = scalar(r.score.clone());
+        losses.width = scalar(r.width.clone());
+        losses.seeds = r.seeds;
+        task = task + r.view * w.view_weight() + r.score * w.score + r.width * w.width;
+    }
+    Ok(inputs.backward(task, &leaf, sources))
+}
+
+/// Vacuum task: graspness map (the refiner is the geometric normal estimate). Returns its
+/// gradient at the features.
+fn vacuum_task(inputs: &StepInputs, losses: &mut StepLosses, sources: &mut Vec<GradientsParams>) -> Tensor<2> {
+    let (w, device) = (&inputs.cfg.losses, inputs.device);
+    let leaf = inputs.leaf();
+    let z = inputs.model.heads.graspable.forward(leaf.clone()).select(0, inputs.point_rows.clone()).narrow(1, ROW_VACUUM_GRASPNESS, 1);
+    let graspness = weighted_bce_with_logits(
+        z,
+        column(&inputs.cat(|s| &s.vacuum_graspness), device),
+        inputs.object_mask.clone(),
+        w.vacuum_positive_weight,
+    );
+    losses.vacuum_graspness = scalar(graspness.clone());
+    inputs.backward(graspness * w.vacuum_graspness, &leaf, sources)
+}
+
+/// Shared terms: objectness through the backbone; the selector on detached features
+/// (SPEC §4 trains it on the backbone's features without changing them) unless
+/// `selector_trains_backbone`. Returns their gradient at the features.
+fn shared_terms(inputs: &StepInputs, losses: &mut StepLosses, sources: &mut Vec<GradientsParams>) -> Tensor<2> {
+    let (w, cfg, device) = (&inputs.cfg.losses, inputs.cfg, inputs.device);
+    let leaf = inputs.leaf();
+    let obj_logits =
+        inputs.model.heads.graspable.forward(leaf.clone()).select(0, inputs.point_rows.clone()).narrow(1, ROW_OBJECTNESS_BG, 2);
+    let obj = cross_entropy(obj_logits, &inputs.objectness, device);
+    let selector_input = if cfg.selector_trains_backbone { leaf.clone() } else { inputs.features.clone().detach() };
+    let switch = switch_loss(inputs.model, selector_input, inputs.point_rows.clone(), inputs.samples, cfg, device);
+    losses.objectness = scalar(obj.clone());
+    losses.switch = scalar(switch.clone());
+    inputs.backward(obj * w.objectness + switch * w.switch, &leaf, sources)
+}
+
+/// The gradient pushed through the backbone: the task gradients at the features, balanced
+/// (`cfg.gradient_balance`) and combined by PCGrad (or summed), plus the shared terms'.
+fn upstream_gradient(
+    inputs: &StepInputs,
+    losses: &mut StepLosses,
+    grad_parallel: Option<Tensor<2>>,
+    grad_vacuum: Option<Tensor<2>>,
+    grad_shared: Tensor<2>,
+) -> Tensor<2> {
+    let cfg = inputs.cfg;
     let grad_norms = [grad_parallel.as_ref().map_or(0.0, norm), grad_vacuum.as_ref().map_or(0.0, norm), norm(&grad_shared)];
     losses.feature_grad_norms = grad_norms;
     let [k_parallel, k_vacuum, k_shared] = scales(cfg.gradient_balance, &grad_norms);
@@ -178,13 +257,15 @@ pub fn compute_gradients(
         }
         (Some(p), Some(v)) => p + v,
         (Some(g), None) | (None, Some(g)) => g,
-        (None, None) => zero_grad(),
+        (None, None) => inputs.zero_grad(),
     };
-    let upstream = task_grad + grad_shared;
-    let grads = (features * upstream).sum().backward();
-    sources.push(GradientsParams::from_grads(grads, model));
+    task_grad + grad_shared
+}
 
-    losses.total = w.objectness * losses.objectness
+/// The weighted total of the terms of the tasks that train.
+fn weighted_total(cfg: &TrainConfig, losses: &StepLosses) -> f32 {
+    let w = &cfg.losses;
+    w.objectness * losses.objectness
         + w.switch * losses.switch
         + if cfg.task.trains_parallel() {
             w.parallel_graspness * losses.parallel_graspness
@@ -194,13 +275,7 @@ pub fn compute_gradients(
         } else {
             0.0
         }
-        + if cfg.task.trains_vacuum() { w.vacuum_graspness * losses.vacuum_graspness } else { 0.0 };
-    if !losses.total.is_finite() {
-        return Err(TrainError::NoData(format!("loss is not finite: {losses:?}")));
-    }
-    let mut merge = MergeGrads { sources, out: GradientsParams::new() };
-    model.visit(&mut merge);
-    Ok(StepGradients { grads: merge.out, losses })
+        + if cfg.task.trains_vacuum() { w.vacuum_graspness * losses.vacuum_graspness } else { 0.0 }
 }
 
 /// The selector's cross-entropy on `features` (detached or not, as the caller decides),
@@ -276,25 +351,14 @@ fn sample_view(scores: &[f32], rng: &mut impl Rng) -> usize {
     scores.len() - 1
 }
 
-/// View, score and width losses of the seeds of every frame, each grouped along the view
-/// `cfg.seeds.view` chooses.
-#[allow(clippy::too_many_arguments)]
-fn refiner_losses(
-    model: &MultiGraspNet,
-    batch: &PreparedBatch,
-    p2v: &[u32],
-    samples: &[TrainSample],
-    features: &Tensor<2>,
-    cfg: &TrainConfig,
-    rng: &mut impl Rng,
-    device: &Device,
-) -> Result<Option<RefinerLosses>> {
-    let pc = &cfg.model.parallel;
+/// The voxel row of every seed of the batch, frame by frame, with the seeds' view graspness
+/// labels (`num_views` per seed).
+fn seed_rows(inputs: &StepInputs) -> Result<(Vec<u32>, Vec<f32>)> {
+    let pc = &inputs.cfg.model.parallel;
     let (nv, bins) = (pc.num_views, pc.num_angles * pc.num_depths);
-    let views = multigrasp_geometry::grasp::fibonacci_views(nv);
     let mut rows = Vec::new();
     let mut view_labels = Vec::new();
-    for (b, s) in samples.iter().enumerate() {
+    for (b, s) in inputs.samples.iter().enumerate() {
         let t = &s.seeds;
         if t.is_empty() {
             continue;
@@ -303,16 +367,27 @@ fn refiner_losses(
         if shape.num_views != nv || shape.bins() != bins || t.view_graspness.len() != t.len() * nv {
             return Err(TrainError::NoData(format!("seed targets of frame {b} do not match the model's {nv} views × {bins} bins")));
         }
-        let base = batch.frame_offsets[b];
-        rows.extend(t.indices.iter().map(|&i| p2v[base + i as usize]));
+        let base = inputs.batch.frame_offsets[b];
+        rows.extend(t.indices.iter().map(|&i| inputs.p2v[base + i as usize]));
         view_labels.extend_from_slice(&t.view_graspness);
     }
+    Ok((rows, view_labels))
+}
+
+/// View, score and width losses of the seeds of every frame, each grouped along the view
+/// `cfg.seeds.view` chooses; `features` are the refiner's input features.
+fn refiner_losses(inputs: &StepInputs, features: &Tensor<2>, rng: &mut impl Rng) -> Result<Option<RefinerLosses>> {
+    let (cfg, device) = (inputs.cfg, inputs.device);
+    let pc = &cfg.model.parallel;
+    let (nv, bins) = (pc.num_views, pc.num_angles * pc.num_depths);
+    let views = multigrasp_geometry::grasp::fibonacci_views(nv);
+    let (rows, view_labels) = seed_rows(inputs)?;
     let s = rows.len();
     if s == 0 {
         return Ok(None);
     }
     let seed_features = features.clone().select(0, index(&rows, device));
-    let r = &model.refiner;
+    let r = &inputs.model.refiner;
     let (view_logits, residual) = r.rotation.forward(seed_features.clone());
     let predicted = match cfg.seeds.view {
         SeedView::Predicted => to_vec(view_logits.clone().detach())?,
@@ -327,7 +402,7 @@ fn refiner_losses(
     let mut members = Vec::new();
     let mut local_xyz: Vec<f32> = Vec::new();
     let mut start = 0usize;
-    for sample in samples {
+    for sample in inputs.samples {
         let t = &sample.seeds;
         if t.is_empty() {
             continue;

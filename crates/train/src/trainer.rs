@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
-use burn::optim::AdamConfig;
+use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use multigrasp_model::MultiGraspNet;
@@ -21,7 +21,7 @@ use crate::config::{DataSource, Task, TrainConfig};
 use crate::data::{RefinerShape, SimTrainingSet, TrainSample};
 use crate::error::{Result, TrainError};
 use crate::graspnet::{GraspNetLayout, GraspNetTrainingSet};
-use crate::step::{StepLosses, compute_gradients, selector_gradients};
+use crate::step::{StepGradients, StepLosses, compute_gradients, selector_gradients};
 
 /// File names inside the output directory.
 pub const FINAL_WEIGHTS: &str = "model.safetensors";
@@ -255,34 +255,57 @@ impl Frames {
     }
 }
 
-/// Trains as `cfg` says, writing into `cfg.output`.
-pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
-    cfg.validate()?;
-    let data = Frames::open(cfg)?;
-    std::fs::create_dir_all(&cfg.output).map_err(|e| TrainError::io(&cfg.output, e))?;
-    let resume_dir = cfg.output.join(RESUME_DIR);
-    let device = Device::flex().autodiff();
+/// A run's frames, network and optimiser, and where it starts: step 0, or the step of the
+/// resume state it continues from.
+struct Run {
+    data: Frames,
+    device: Device,
+    model: MultiGraspNet,
+    optim: ModuleOptimizer,
+    /// The selector task's inference-mode copy of the pretrained network.
+    frozen: Option<MultiGraspNet>,
+    start: usize,
+    /// Seconds of training before `start`.
+    elapsed_before: f64,
+}
 
-    let mut optim = AdamConfig::new().init();
-    let mut start = 0;
-    let mut elapsed_before = 0.0;
-    let init = initial_weights(cfg)?;
-    let mut model = match &init {
-        Some(dict) => MultiGraspNet::from_state(&cfg.model, dict, &device)?,
-        None => MultiGraspNet::random(&cfg.model, cfg.seed, &device)?,
-    };
-    // The selector task reads features from an inference-mode copy of the pretrained network.
-    let frozen = match (&init, cfg.task) {
-        (Some(dict), Task::Selector) => Some(MultiGraspNet::from_state(&cfg.model, dict, &Device::flex())?),
-        _ => None,
-    };
-    let state_path = resume_dir.join(RESUME_STATE);
-    // A crash between the two renames of a save leaves the last state in `resume.old`.
-    let old_state = cfg.output.join(format!("{RESUME_DIR}.old"));
-    if !resume_dir.exists() && old_state.exists() {
-        std::fs::rename(&old_state, &resume_dir).map_err(|e| TrainError::io(&old_state, e))?;
+impl Run {
+    /// Opens the data and the output directory and builds the network (random, or `init`'s),
+    /// continuing from `output/resume/` when `opts.resume` and it exists.
+    fn open(cfg: &TrainConfig, opts: &RunOptions) -> Result<Self> {
+        cfg.validate()?;
+        let data = Frames::open(cfg)?;
+        std::fs::create_dir_all(&cfg.output).map_err(|e| TrainError::io(&cfg.output, e))?;
+        let resume_dir = cfg.output.join(RESUME_DIR);
+        let device = Device::flex().autodiff();
+
+        let optim = AdamConfig::new().init();
+        let init = initial_weights(cfg)?;
+        let model = match &init {
+            Some(dict) => MultiGraspNet::from_state(&cfg.model, dict, &device)?,
+            None => MultiGraspNet::random(&cfg.model, cfg.seed, &device)?,
+        };
+        // The selector task reads features from an inference-mode copy of the pretrained network.
+        let frozen = match (&init, cfg.task) {
+            (Some(dict), Task::Selector) => Some(MultiGraspNet::from_state(&cfg.model, dict, &Device::flex())?),
+            _ => None,
+        };
+        let mut run = Run { data, device, model, optim, frozen, start: 0, elapsed_before: 0.0 };
+        // A crash between the two renames of a save leaves the last state in `resume.old`.
+        let old_state = cfg.output.join(format!("{RESUME_DIR}.old"));
+        if !resume_dir.exists() && old_state.exists() {
+            std::fs::rename(&old_state, &resume_dir).map_err(|e| TrainError::io(&old_state, e))?;
+        }
+        if opts.resume && resume_dir.join(RESUME_STATE).exists() {
+            run = run.resume(cfg, &resume_dir)?;
+        }
+        Ok(run)
     }
-    if opts.resume && state_path.exists() {
+
+    /// Continues from the resume state in `resume_dir`: its weights (with their parameter
+    /// ids), optimiser moments, step and elapsed time.
+    fn resume(mut self, cfg: &TrainConfig, resume_dir: &Path) -> Result<Self> {
+        let state_path = resume_dir.join(RESUME_STATE);
         let text = std::fs::read_to_string(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
         let state: ResumeState = serde_json::from_str(&text).map_err(|e| TrainError::format(&state_path, e.to_string()))?;
         // The cache size does not change the run, so it may differ on resume.
@@ -294,43 +317,102 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
             });
         }
         let (dict, _) = checkpoint::load(&resume_dir.join(RESUME_WEIGHTS))?;
-        model = MultiGraspNet::from_state(&cfg.model, &dict, &device)?.map(&mut AssignIds { ids: state.param_ids, next: 0 });
+        self.model = MultiGraspNet::from_state(&cfg.model, &dict, &self.device)?.map(&mut AssignIds { ids: state.param_ids, next: 0 });
         let opt_path = resume_dir.join(RESUME_OPTIMIZER);
-        optim = optim.load(&opt_path).map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
-        start = state.step;
-        elapsed_before = state.elapsed_s;
+        self.optim = self.optim.load(&opt_path).map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
+        self.start = state.step;
+        self.elapsed_before = state.elapsed_s;
+        Ok(self)
     }
 
-    let log_path = cfg.output.join(LOG_FILE);
-    trim_log(&log_path, start)?;
-    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(|e| TrainError::io(&log_path, e))?;
-    let bar = if opts.progress {
-        ProgressBar::new(cfg.steps as u64)
-    } else {
-        ProgressBar::with_draw_target(Some(cfg.steps as u64), ProgressDrawTarget::hidden())
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps, ETA {eta_precise} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar.set_position(start as u64);
-
-    let t0 = Instant::now();
-    let n = data.len();
-    if n == 0 {
-        return Err(TrainError::NoData(format!("{} holds no training frames", cfg.data.display())));
-    }
-    let mut first = None;
-    let mut last = StepLosses::default();
-    // The resume state is written as a set into a fresh directory and swapped in, so a crash
-    // (or a full disk) mid-save leaves the previous consistent state.
-    let partial_dir = cfg.output.join(format!("{RESUME_DIR}.partial"));
-    let old_dir = cfg.output.join(format!("{RESUME_DIR}.old"));
-    let save_resume = |model: &MultiGraspNet, optim: &burn::optim::ModuleOptimizer, step: usize, elapsed: f64| -> Result<()> {
-        if partial_dir.exists() {
-            std::fs::remove_dir_all(&partial_dir).map_err(|e| TrainError::io(&partial_dir, e))?;
+    /// The gradients of step `step` on `n` frames: its batch, drawn with the step's own RNG
+    /// stream (which the step's refiner views continue).
+    fn gradients(&self, cfg: &TrainConfig, n: usize, step: usize) -> Result<StepGradients> {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_da7a);
+        rng.set_stream(step as u64);
+        let samples: Vec<TrainSample> = batch_frames(n, cfg.batch_size, cfg.seed, step)
+            .into_iter()
+            .map(|f| self.data.sample(f, cfg, &mut rng))
+            .collect::<Result<_>>()?;
+        match &self.frozen {
+            Some(frozen) => selector_gradients(&self.model, frozen, &samples, cfg, &self.device),
+            None => compute_gradients(&self.model, &samples, cfg, &mut rng, &self.device),
         }
-        std::fs::create_dir_all(&partial_dir).map_err(|e| TrainError::io(&partial_dir, e))?;
+    }
+}
+
+/// The loss log and progress bar of a run's steps, and its clock.
+struct StepLog {
+    path: PathBuf,
+    file: std::fs::File,
+    bar: ProgressBar,
+    t0: Instant,
+    elapsed_before: f64,
+}
+
+impl StepLog {
+    /// Opens the log for appending after the lines of the steps before `start`, and the bar
+    /// at `start`; the clock starts.
+    fn open(cfg: &TrainConfig, opts: &RunOptions, start: usize, elapsed_before: f64) -> Result<Self> {
+        let path = cfg.output.join(LOG_FILE);
+        trim_log(&path, start)?;
+        let file = std::fs::OpenOptions::new().create(true).append(true).open(&path).map_err(|e| TrainError::io(&path, e))?;
+        let bar = if opts.progress {
+            ProgressBar::new(cfg.steps as u64)
+        } else {
+            ProgressBar::with_draw_target(Some(cfg.steps as u64), ProgressDrawTarget::hidden())
+        };
+        bar.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps, ETA {eta_precise} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_position(start as u64);
+        Ok(Self { path, file, bar, t0: Instant::now(), elapsed_before })
+    }
+
+    /// Seconds of training, earlier invocations included.
+    fn elapsed(&self) -> f64 {
+        self.elapsed_before + self.t0.elapsed().as_secs_f64()
+    }
+
+    /// Appends step `step`'s line and advances the bar.
+    fn record(&mut self, step: usize, learning_rate: f64, losses: StepLosses) -> Result<()> {
+        let line = LogLine { step, learning_rate, seconds: self.elapsed(), losses };
+        let json = serde_json::to_string(&line).map_err(|e| TrainError::format(&self.path, e.to_string()))?;
+        writeln!(self.file, "{json}").map_err(|e| TrainError::io(&self.path, e))?;
+        self.bar.set_message(format!("loss {:.3}", losses.total));
+        self.bar.inc(1);
+        Ok(())
+    }
+}
+
+/// Writes the resume state. It is written as a set into a fresh directory and swapped in, so
+/// a crash (or a full disk) mid-save leaves the previous consistent state.
+struct ResumeWriter<'a> {
+    cfg: &'a TrainConfig,
+    opts: &'a RunOptions,
+    resume_dir: PathBuf,
+    partial_dir: PathBuf,
+    old_dir: PathBuf,
+}
+
+impl<'a> ResumeWriter<'a> {
+    fn new(cfg: &'a TrainConfig, opts: &'a RunOptions) -> Self {
+        Self {
+            cfg,
+            opts,
+            resume_dir: cfg.output.join(RESUME_DIR),
+            partial_dir: cfg.output.join(format!("{RESUME_DIR}.partial")),
+            old_dir: cfg.output.join(format!("{RESUME_DIR}.old")),
+        }
+    }
+
+    fn save(&self, model: &MultiGraspNet, optim: &ModuleOptimizer, step: usize, elapsed: f64) -> Result<()> {
+        let (cfg, partial_dir, resume_dir, old_dir) = (self.cfg, &self.partial_dir, &self.resume_dir, &self.old_dir);
+        if partial_dir.exists() {
+            std::fs::remove_dir_all(partial_dir).map_err(|e| TrainError::io(partial_dir, e))?;
+        }
+        std::fs::create_dir_all(partial_dir).map_err(|e| TrainError::io(partial_dir, e))?;
         let dict = model.state_dict()?;
         checkpoint::save(
             &partial_dir.join(RESUME_WEIGHTS),
@@ -338,7 +420,7 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
             &cfg.model,
             StorageDtype::F32,
             true,
-            &provenance(cfg, step, elapsed, opts),
+            &provenance(cfg, step, elapsed, self.opts),
         )?;
         let opt_path = partial_dir.join(RESUME_OPTIMIZER);
         optim.save(&opt_path).map_err(|e| TrainError::Optimizer(format!("{}: {e:?}", opt_path.display())))?;
@@ -347,50 +429,82 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
             &ResumeState { step, param_ids: param_ids(model), elapsed_s: elapsed, config: cfg.clone() },
         )?;
         if resume_dir.exists() {
-            std::fs::rename(&resume_dir, &old_dir).map_err(|e| TrainError::io(&resume_dir, e))?;
+            std::fs::rename(resume_dir, old_dir).map_err(|e| TrainError::io(resume_dir, e))?;
         }
-        std::fs::rename(&partial_dir, &resume_dir).map_err(|e| TrainError::io(&resume_dir, e))?;
+        std::fs::rename(partial_dir, resume_dir).map_err(|e| TrainError::io(resume_dir, e))?;
         if old_dir.exists() {
-            std::fs::remove_dir_all(&old_dir).map_err(|e| TrainError::io(&old_dir, e))?;
+            std::fs::remove_dir_all(old_dir).map_err(|e| TrainError::io(old_dir, e))?;
         }
         Ok(())
-    };
-    let end = opts.stop_after.map_or(cfg.steps, |k| (start + k).min(cfg.steps));
-    for step in start..end {
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_da7a);
-        rng.set_stream(step as u64);
-        let samples: Vec<TrainSample> =
-            batch_frames(n, cfg.batch_size, cfg.seed, step).into_iter().map(|f| data.sample(f, cfg, &mut rng)).collect::<Result<_>>()?;
-        let g = match &frozen {
-            Some(frozen) => selector_gradients(&model, frozen, &samples, cfg, &device)?,
-            None => compute_gradients(&model, &samples, cfg, &mut rng, &device)?,
-        };
+    }
+}
+
+/// Trains as `cfg` says, writing into `cfg.output`.
+pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainReport> {
+    let run = Run::open(cfg, opts)?;
+    let mut log = StepLog::open(cfg, opts, run.start, run.elapsed_before)?;
+    let n = run.data.len();
+    if n == 0 {
+        return Err(TrainError::NoData(format!("{} holds no training frames", cfg.data.display())));
+    }
+    let resume = ResumeWriter::new(cfg, opts);
+    let end = opts.stop_after.map_or(cfg.steps, |k| (run.start + k).min(cfg.steps));
+    let (run, first, last) = run_steps(run, cfg, &mut log, &resume, n, end)?;
+    log.bar.finish();
+    finish(&run, cfg, opts, &resume, Summary { wall_s: log.elapsed(), end, frames: n, first, last })
+}
+
+/// Runs steps `run.start..end`, logging each and saving the resume state every
+/// `cfg.checkpoint_every` steps (but the last); returns the run with the first and last
+/// steps' losses.
+fn run_steps(
+    mut run: Run,
+    cfg: &TrainConfig,
+    log: &mut StepLog,
+    resume: &ResumeWriter,
+    n: usize,
+    end: usize,
+) -> Result<(Run, Option<StepLosses>, StepLosses)> {
+    let mut first = None;
+    let mut last = StepLosses::default();
+    for step in run.start..end {
+        let g = run.gradients(cfg, n, step)?;
         let lr = cfg.learning_rate_at(step);
-        model = optim.step(lr, model, g.grads);
+        run.model = run.optim.step(lr, run.model, g.grads);
         last = g.losses;
         if first.is_none() {
             first = Some(g.losses);
         }
-        let line = LogLine { step, learning_rate: lr, seconds: elapsed_before + t0.elapsed().as_secs_f64(), losses: g.losses };
-        let json = serde_json::to_string(&line).map_err(|e| TrainError::format(&log_path, e.to_string()))?;
-        writeln!(log, "{json}").map_err(|e| TrainError::io(&log_path, e))?;
-        bar.set_message(format!("loss {:.3}", g.losses.total));
-        bar.inc(1);
+        log.record(step, lr, g.losses)?;
         let done = step + 1;
         if done % cfg.checkpoint_every == 0 && done < cfg.steps {
-            save_resume(&model, &optim, done, elapsed_before + t0.elapsed().as_secs_f64())?;
+            resume.save(&run.model, &run.optim, done, log.elapsed())?;
         }
     }
-    bar.finish();
-    let wall_s = elapsed_before + t0.elapsed().as_secs_f64();
+    Ok((run, first, last))
+}
+
+/// How the steps of an invocation went.
+struct Summary {
+    wall_s: f64,
+    /// The step the invocation stopped before.
+    end: usize,
+    frames: usize,
+    first: Option<StepLosses>,
+    last: StepLosses,
+}
+
+/// Saves the resume state and, when the run is complete, the final (f16) weights.
+fn finish(run: &Run, cfg: &TrainConfig, opts: &RunOptions, resume: &ResumeWriter, s: Summary) -> Result<TrainReport> {
+    let Summary { wall_s, end, frames, first, last } = s;
     if end < cfg.steps {
-        save_resume(&model, &optim, end, wall_s)?;
-        return Ok(TrainReport { weights: resume_dir.join(RESUME_WEIGHTS), steps: end, wall_s, frames: n, last, first });
+        resume.save(&run.model, &run.optim, end, wall_s)?;
+        return Ok(TrainReport { weights: resume.resume_dir.join(RESUME_WEIGHTS), steps: end, wall_s, frames, last, first });
     }
     let weights = cfg.output.join(FINAL_WEIGHTS);
-    checkpoint::save(&weights, &model.state_dict()?, &cfg.model, StorageDtype::F16, true, &provenance(cfg, cfg.steps, wall_s, opts))?;
-    save_resume(&model, &optim, cfg.steps, wall_s)?;
-    Ok(TrainReport { weights, steps: cfg.steps, wall_s, frames: n, last, first })
+    checkpoint::save(&weights, &run.model.state_dict()?, &cfg.model, StorageDtype::F16, true, &provenance(cfg, cfg.steps, wall_s, opts))?;
+    resume.save(&run.model, &run.optim, cfg.steps, wall_s)?;
+    Ok(TrainReport { weights, steps: cfg.steps, wall_s, frames, last, first })
 }
 
 #[cfg(test)]
