@@ -71,101 +71,94 @@ fn planner_config(config: &Config, args: &ModelBenchArgs) -> MultiGraspNetPlanne
     c
 }
 
-pub fn run(args: ModelBenchArgs) -> Result<()> {
-    let config = args.config.load()?;
-    let iters = args.iters.max(1);
-    let batch = args.batch.max(1);
-    let planner_cfg = planner_config(&config, &args);
-    let engine: InferenceEngine = load_engine(&planner_cfg).context("loading the model")?;
-    let cloud = read_point_cloud(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
-    let frame = Frame::from_file_cloud(args.input.display().to_string(), cloud, PlanOptions::with_defaults(10));
-    // The points the server would give the network for this cloud.
-    let sampled = crop_and_sample(&frame, engine.config().num_points, config.limits.min_points as usize, planner_cfg.sample_seed)
-        .context("sampling the cloud as the server does")?;
-    let points: Vec<Point3<f32>> = sampled.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
-    let gemm = reference_gemm_gflops();
-    let (voxels, flops) = engine.flops_report(&points)?;
-    let gflop = |prefix: &str| flops.iter().filter(|(n, _)| n.starts_with(prefix)).map(|(_, f)| *f as f64 / 1e9).sum::<f64>();
-    println!("{}", machine());
-    println!(
-        "model: width {} · {} parameters · weights {} · cloud {} ({} points, {} sampled, {voxels} voxels) · batch {batch} · {iters} runs · {} rayon threads",
-        engine.config().backbone.width_multiplier,
-        engine.parameter_count(),
-        &engine.weights_sha256()[..12],
-        frame.frame_id,
-        frame.points.len(),
-        points.len(),
-        rayon::current_num_threads()
-    );
-    let (m, k, n) = REFERENCE_GEMM;
-    println!("dense GEMM {m}x{k}x{n}, same run: {gemm:.1} GFLOP/s");
-    println!();
+/// What the tables of one run share: the engine, the run's size, the FLOP count per layer and
+/// the dense GEMM rate measured in the same run.
+struct BenchRun<'a> {
+    engine: &'a InferenceEngine,
+    iters: usize,
+    batch: usize,
+    flops: Vec<(String, u64)>,
+    gemm_gflops: f64,
+}
 
-    // The forward, stage by stage (medians; stage times summed over a batch's frames).
-    let inputs: Vec<ModelInput<'_>> = (0..batch).map(|_| ModelInput { points: &points }).collect();
-    engine.infer_batch_timed(&inputs)?; // warm-up: allocations, page faults
-    let mut runs: Vec<StageTimes> = Vec::new();
-    let mut walls = Vec::new();
-    for _ in 0..iters {
-        let t = Instant::now();
-        runs.push(engine.infer_batch_timed(&inputs)?.1);
-        walls.push(t.elapsed().as_secs_f64() * 1e3);
+impl BenchRun<'_> {
+    /// GFLOP per frame of the layers whose names start with `prefix`.
+    fn gflop(&self, prefix: &str) -> f64 {
+        self.flops.iter().filter(|(n, _)| n.starts_with(prefix)).map(|(_, f)| *f as f64 / 1e9).sum::<f64>()
     }
-    let med = |f: fn(&StageTimes) -> f64| median(runs.iter().map(f).collect());
-    let rate = |gf: f64, ms: f64| if ms > 0.0 { batch as f64 * gf / (ms / 1e3) } else { f64::NAN };
-    println!("Forward (`InferenceEngine::infer_batch`, what the server's `model` stage times):");
-    println!("| stage | median ms | GFLOP per frame | GFLOP/s (% GEMM) |");
-    println!("|---|---|---|---|");
-    let backbone_gflop = gflop("backbone");
-    let refiner_gflop = gflop("parallel_refiner");
-    let rows: [(&str, f64, Option<f64>); 8] = [
-        ("prepare (voxels, kernel maps)", med(|t| t.prepare_ms), None),
-        ("backbone", med(|t| t.backbone_ms), Some(backbone_gflop)),
-        ("heads", med(|t| t.heads_ms), None),
-        ("sampling", med(|t| t.sampling_ms), None),
-        ("approach", med(|t| t.approach_ms), None),
-        ("grouping", med(|t| t.grouping_ms), None),
-        ("crop + swad", med(|t| t.crop_swad_ms), Some(refiner_gflop)),
-        ("vacuum", med(|t| t.vacuum_ms), None),
-    ];
-    for (name, ms, gf) in rows {
-        match gf {
-            Some(gf) => {
-                let r = rate(gf, ms);
-                println!("| {name} | {ms:.1} | {gf:.3} | {r:.1} ({:.0} %) |", 100.0 * r / gemm);
+
+    /// The forward, stage by stage (medians; stage times summed over a batch's frames);
+    /// returns the whole forward's median wall time, ms.
+    fn forward_table(&self, points: &[Point3<f32>]) -> Result<f64> {
+        let (batch, gemm) = (self.batch, self.gemm_gflops);
+        let inputs: Vec<ModelInput<'_>> = (0..batch).map(|_| ModelInput { points }).collect();
+        self.engine.infer_batch_timed(&inputs)?; // warm-up: allocations, page faults
+        let mut runs: Vec<StageTimes> = Vec::new();
+        let mut walls = Vec::new();
+        for _ in 0..self.iters {
+            let t = Instant::now();
+            runs.push(self.engine.infer_batch_timed(&inputs)?.1);
+            walls.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let med = |f: fn(&StageTimes) -> f64| median(runs.iter().map(f).collect());
+        let rate = |gf: f64, ms: f64| if ms > 0.0 { batch as f64 * gf / (ms / 1e3) } else { f64::NAN };
+        println!("Forward (`InferenceEngine::infer_batch`, what the server's `model` stage times):");
+        println!("| stage | median ms | GFLOP per frame | GFLOP/s (% GEMM) |");
+        println!("|---|---|---|---|");
+        let rows: [(&str, f64, Option<f64>); 8] = [
+            ("prepare (voxels, kernel maps)", med(|t| t.prepare_ms), None),
+            ("backbone", med(|t| t.backbone_ms), Some(self.gflop("backbone"))),
+            ("heads", med(|t| t.heads_ms), None),
+            ("sampling", med(|t| t.sampling_ms), None),
+            ("approach", med(|t| t.approach_ms), None),
+            ("grouping", med(|t| t.grouping_ms), None),
+            ("crop + swad", med(|t| t.crop_swad_ms), Some(self.gflop("parallel_refiner"))),
+            ("vacuum", med(|t| t.vacuum_ms), None),
+        ];
+        for (name, ms, gf) in rows {
+            match gf {
+                Some(gf) => {
+                    let r = rate(gf, ms);
+                    println!("| {name} | {ms:.1} | {gf:.3} | {r:.1} ({:.0} %) |", 100.0 * r / gemm);
+                }
+                None => println!("| {name} | {ms:.1} | | |"),
             }
-            None => println!("| {name} | {ms:.1} | | |"),
         }
+        let forward_ms = median(walls);
+        println!("| **whole forward (wall)** | **{forward_ms:.1}** | {:.3} | |", self.gflop(""));
+        println!();
+        Ok(forward_ms)
     }
-    let forward_ms = median(walls);
-    println!("| **whole forward (wall)** | **{forward_ms:.1}** | {:.3} | |", gflop(""));
-    println!();
 
-    // The backbone's stages at batch 1.
-    let pts: Vec<[f32; 3]> = sampled.clone();
-    let prepared = PreparedBatch::new(&[&pts], engine.config().voxel_size_m)?;
-    let net = engine.fast_net();
-    let profiles: Vec<Vec<(String, f64)>> = (0..iters).map(|_| net.backbone_forward_profiled(&prepared.geometry).1).collect();
-    println!("Backbone stages, batch 1:");
-    println!("| stage | median ms | GFLOP | GFLOP/s (% GEMM) |");
-    println!("|---|---|---|---|");
-    if let Some(first) = profiles.first() {
-        for (i, (name, _)) in first.iter().enumerate() {
-            let ms = median(profiles.iter().filter_map(|p| p.get(i).map(|s| s.1)).collect());
-            let gf = gflop(&format!("backbone.{name}"));
-            let r = if ms > 0.0 { gf / (ms / 1e3) } else { f64::NAN };
-            println!("| {name} | {ms:.2} | {gf:.3} | {r:.1} ({:.0} %) |", 100.0 * r / gemm);
+    /// The backbone's stages at batch 1.
+    fn backbone_table(&self, sampled: &[[f32; 3]]) -> Result<()> {
+        let prepared = PreparedBatch::new(&[sampled], self.engine.config().voxel_size_m)?;
+        let net = self.engine.fast_net();
+        let profiles: Vec<Vec<(String, f64)>> = (0..self.iters).map(|_| net.backbone_forward_profiled(&prepared.geometry).1).collect();
+        println!("Backbone stages, batch 1:");
+        println!("| stage | median ms | GFLOP | GFLOP/s (% GEMM) |");
+        println!("|---|---|---|---|");
+        if let Some(first) = profiles.first() {
+            for (i, (name, _)) in first.iter().enumerate() {
+                let ms = median(profiles.iter().filter_map(|p| p.get(i).map(|s| s.1)).collect());
+                let gf = self.gflop(&format!("backbone.{name}"));
+                let r = if ms > 0.0 { gf / (ms / 1e3) } else { f64::NAN };
+                println!("| {name} | {ms:.2} | {gf:.3} | {r:.1} ({:.0} %) |", 100.0 * r / self.gemm_gflops);
+            }
         }
+        println!();
+        Ok(())
     }
-    println!();
+}
 
-    // The served pipeline on the same cloud: one frame per plan, as one stream sends them.
-    let mut planner = MultiGraspNetPlanner::new(planner_cfg, config.limits.min_points as usize).context("loading the planner")?;
+/// The served pipeline on the same cloud: one frame per plan, as one stream sends them;
+/// returns the `model` stage's median, ms.
+fn served_table(planner: &mut MultiGraspNetPlanner, frame: &Frame, iters: usize) -> Result<f64> {
     let events = EventSink::disabled();
     let mut stage_runs: Vec<Vec<(&'static str, f64)>> = Vec::new();
     for i in 0..=iters {
         let outcome = planner
-            .plan_batch(&[BatchItem { frame: &frame, events: &events }])
+            .plan_batch(&[BatchItem { frame, events: &events }])
             .pop()
             .context("the planner answered no frame")?
             .with_context(|| format!("planning {}", frame.frame_id))?;
@@ -188,6 +181,42 @@ pub fn run(args: ModelBenchArgs) -> Result<()> {
             println!("| {name} | {ms:.1} |");
         }
     }
+    Ok(served_model)
+}
+
+pub fn run(args: ModelBenchArgs) -> Result<()> {
+    let config = args.config.load()?;
+    let iters = args.iters.max(1);
+    let batch = args.batch.max(1);
+    let planner_cfg = planner_config(&config, &args);
+    let engine: InferenceEngine = load_engine(&planner_cfg).context("loading the model")?;
+    let cloud = read_point_cloud(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
+    let frame = Frame::from_file_cloud(args.input.display().to_string(), cloud, PlanOptions::with_defaults(10));
+    // The points the server would give the network for this cloud.
+    let sampled = crop_and_sample(&frame, engine.config().num_points, config.limits.min_points as usize, planner_cfg.sample_seed)
+        .context("sampling the cloud as the server does")?;
+    let points: Vec<Point3<f32>> = sampled.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
+    let gemm_gflops = reference_gemm_gflops();
+    let (voxels, flops) = engine.flops_report(&points)?;
+    println!("{}", machine());
+    println!(
+        "model: width {} · {} parameters · weights {} · cloud {} ({} points, {} sampled, {voxels} voxels) · batch {batch} · {iters} runs · {} rayon threads",
+        engine.config().backbone.width_multiplier,
+        engine.parameter_count(),
+        &engine.weights_sha256()[..12],
+        frame.frame_id,
+        frame.points.len(),
+        points.len(),
+        rayon::current_num_threads()
+    );
+    let (m, k, n) = REFERENCE_GEMM;
+    println!("dense GEMM {m}x{k}x{n}, same run: {gemm_gflops:.1} GFLOP/s");
+    println!();
+    let bench = BenchRun { engine: &engine, iters, batch, flops, gemm_gflops };
+    let forward_ms = bench.forward_table(&points)?;
+    bench.backbone_table(&sampled)?;
+    let mut planner = MultiGraspNetPlanner::new(planner_cfg, config.limits.min_points as usize).context("loading the planner")?;
+    let served_model = served_table(&mut planner, &frame, iters)?;
     if batch == 1 {
         println!();
         println!(

@@ -175,18 +175,11 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
             let _ = drain_started_tx.send(());
         }
     };
-    let health_listener = match config.server.health_listen {
-        Some(addr) => Some(TcpListener::bind(addr).await.map_err(|source| ServeError::Bind { addr, source })?),
+    let health_only = match config.server.health_listen {
+        Some(addr) => Some(serve_health_only(addr, health_service.clone()).await?),
         None => None,
     };
-    let health_addr = match &health_listener {
-        Some(l) => Some(l.local_addr().map_err(|source| ServeError::Bind { addr, source })?),
-        None => None,
-    };
-    // Plaintext and health only: the kubelet's gRPC probe speaks neither TLS nor tokens.
-    // It reports what the main port's reporter says, so it turns NOT_SERVING on drain too.
-    let health_only = health_listener
-        .map(|l| tokio::spawn(Server::builder().add_service(health_service.clone()).serve_with_incoming(TcpListenerStream::new(l))));
+    let health_addr = health_only.as_ref().map(|(a, _)| *a);
 
     let security = format!(
         "tls={} mtls={} tokens={}",
@@ -208,34 +201,66 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
         .add_service(planner_service)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), on_shutdown);
     tracing::info!(%local, ?health_addr, planner = %info.name, %security, "serving multigrasp.v1.GraspPlanner");
-    let task = tokio::spawn(async move {
-        let serve = tokio::spawn(serve);
-        let abort = serve.abort_handle();
-        let grace_timer = async move {
-            if drain_started_rx.await.is_ok() {
-                tokio::time::sleep(grace).await;
-            } else {
-                std::future::pending::<()>().await;
-            }
-        };
-        let served = tokio::select! {
-            r = serve => r,
-            _ = grace_timer => {
-                tracing::warn!(grace_ms = grace.as_millis() as u64, "grace period over: closing remaining streams");
-                abort.abort();
-                Ok(Ok(()))
-            }
-        };
-        if let Some(h) = health_only {
-            h.abort();
-        }
-        served??;
-        // The last handle to the batcher joins its worker (finishing queued frames) when
-        // dropped: do that off the async runtime.
-        let _ = tokio::task::spawn_blocking(move || drop(batcher)).await;
-        Ok(())
-    });
+    let task = tokio::spawn(serve_until_drained(serve, drain_started_rx, grace, health_only.map(|(_, h)| h), batcher));
     Ok(ServerHandle { addr: local, health_addr, shutdown: Some(shutdown_tx), task })
+}
+
+/// Binds the plaintext health-only port and serves it: the kubelet's gRPC probe speaks
+/// neither TLS nor tokens. It reports what the main port's reporter says, so it turns
+/// NOT_SERVING on drain too.
+async fn serve_health_only<S>(
+    addr: SocketAddr,
+    health: S,
+) -> Result<(SocketAddr, JoinHandle<Result<(), tonic::transport::Error>>), ServeError>
+where
+    S: tower::Service<http::Request<tonic::body::Body>, Response = http::Response<tonic::body::Body>, Error = std::convert::Infallible>
+        + tonic::server::NamedService
+        + Clone
+        + Send
+        + Sync
+        + 'static,
+    S::Future: Send + 'static,
+{
+    let listener = TcpListener::bind(addr).await.map_err(|source| ServeError::Bind { addr, source })?;
+    let local = listener.local_addr().map_err(|source| ServeError::Bind { addr, source })?;
+    Ok((local, tokio::spawn(Server::builder().add_service(health).serve_with_incoming(TcpListenerStream::new(listener)))))
+}
+
+/// Serves until `serve` ends, or until the grace period after the drain began is over
+/// (then the remaining streams are closed); then stops the health port and joins the
+/// batcher's worker, which finishes the frames still queued.
+async fn serve_until_drained(
+    serve: impl std::future::Future<Output = Result<(), tonic::transport::Error>> + Send + 'static,
+    drain_started: oneshot::Receiver<()>,
+    grace: Duration,
+    health_only: Option<JoinHandle<Result<(), tonic::transport::Error>>>,
+    batcher: Arc<Batcher>,
+) -> Result<(), ServeError> {
+    let serve = tokio::spawn(serve);
+    let abort = serve.abort_handle();
+    let grace_timer = async move {
+        if drain_started.await.is_ok() {
+            tokio::time::sleep(grace).await;
+        } else {
+            std::future::pending::<()>().await;
+        }
+    };
+    let served = tokio::select! {
+        r = serve => r,
+        _ = grace_timer => {
+            tracing::warn!(grace_ms = grace.as_millis() as u64, "grace period over: closing remaining streams");
+            abort.abort();
+            Ok(Ok(()))
+        }
+    };
+    if let Some(h) = health_only {
+        h.abort();
+    }
+    served??;
+    // The last handle to the batcher joins its worker (finishing queued frames) when
+    // dropped: do that off the async runtime.
+    let _ = tokio::task::spawn_blocking(move || drop(batcher)).await;
+    Ok(())
 }
 
 /// Resolves on SIGINT or SIGTERM.

@@ -14,7 +14,7 @@ use multigrasp_geometry::nms;
 use serde::{Deserialize, Serialize};
 
 use crate::frame::{Frame, SwitchingPolicy};
-use crate::plan::{EventSink, GraspMaps, PlanOutcome, SafetyReport, StageEvent, StageTimings};
+use crate::plan::{EventSink, GraspMaps, PlanOutcome, SafetyReport, StageEvent, StageTimings, Switching};
 use crate::switching::{SwitchingInput, decide};
 use collision::{CollisionCloud, CollisionConfig, CollisionDetector};
 use safety::{FreeSpaceConfig, SafetyCheck};
@@ -112,51 +112,17 @@ pub fn finish(
 ) -> PlanOutcome {
     let opts = &frame.options;
     let limit = nms::TopK { total: opts.max_grasps_per_gripper, per_object: opts.max_grasps_per_object };
-    // Support points are never an object, whatever the planner made of them.
-    if !c.supports.is_empty() {
-        for (p, id) in c.points.iter().zip(c.instance.iter_mut()) {
-            if c.supports.holds_point(p) {
-                *id = None;
-            }
-        }
-    }
+    drop_support_instances(&mut c);
     let mut safety = timings.time("free_space", || SafetyCheck::new(frame, &c.points, &c.supports, config.free_space, config.gripper));
-    let mut checked = safety.elapsed;
     let vacuum = if opts.grippers.vacuum {
-        let start = std::time::Instant::now();
-        c.vacuum.retain(|g| g.score >= opts.min_score && opts.approach_limit.is_none_or(|l| l.allows_vacuum(g)));
-        let kept = if config.vacuum_seal.enabled && !c.vacuum.is_empty() {
-            let check = SealCheck::new(&frame.points, &c.vacuum, config.vacuum_seal, &config.gripper.cup);
-            nms::nms_vacuum_accepting(&c.vacuum, config.vacuum_nms_translation_m, limit, |g| safety.accept_vacuum(g) && check.fits(g))
-        } else {
-            nms::nms_vacuum_accepting(&c.vacuum, config.vacuum_nms_translation_m, limit, |g| safety.accept_vacuum(g))
-        };
-        timings.stages.push(("vacuum_postprocess", start.elapsed().saturating_sub(safety.elapsed - checked)));
-        checked = safety.elapsed;
-        kept
+        timed_besides_safety(timings, "vacuum_postprocess", &mut safety, |safety| keep_vacuum(frame, &mut c.vacuum, config, limit, safety))
     } else {
         Vec::new()
     };
     let parallel = if opts.grippers.parallel {
-        let start = std::time::Instant::now();
-        c.parallel.retain(|g| g.score >= opts.min_score && g.width.is_finite() && opts.approach_limit.is_none_or(|l| l.allows_parallel(g)));
-        if opts.collision_check {
-            let cloud = match config.collision.cloud {
-                CollisionCloud::Input => &frame.points,
-                CollisionCloud::Sampled => &c.points,
-            };
-            let detector = CollisionDetector::new(cloud, config.collision, config.gripper.jaw);
-            c.parallel.retain(|g| !detector.collides(g));
-        }
-        let kept = nms::nms_parallel_accepting(
-            &c.parallel,
-            config.parallel_nms_translation_m,
-            config.parallel_nms_rotation_deg.to_radians(),
-            limit,
-            |g| safety.accept_parallel(g),
-        );
-        timings.stages.push(("parallel_postprocess", start.elapsed().saturating_sub(safety.elapsed - checked)));
-        kept
+        timed_besides_safety(timings, "parallel_postprocess", &mut safety, |safety| {
+            keep_parallel(frame, &c.points, &mut c.parallel, config, limit, safety)
+        })
     } else {
         Vec::new()
     };
@@ -179,19 +145,7 @@ pub fn finish(
             max_picks: limit.total * opts.grippers.iter().count(),
         })
     });
-    let maps = opts.return_maps.then(|| {
-        let chosen: std::collections::BTreeMap<u32, _> = switching.instances.iter().map(|d| (d.object_id, d.gripper)).collect();
-        let gripper = c.instance.iter().map(|id| id.and_then(|id| chosen.get(&id).copied())).collect();
-        GraspMaps {
-            objectness: std::mem::take(&mut c.objectness),
-            parallel_graspness: std::mem::take(&mut c.parallel_graspness),
-            vacuum_graspness: std::mem::take(&mut c.vacuum_graspness),
-            gripper,
-            support: c.supports.labels(&c.points),
-            instance: std::mem::take(&mut c.instance),
-            points: std::mem::take(&mut c.points),
-        }
-    });
+    let maps = opts.return_maps.then(|| grasp_maps(&mut c, &switching));
     if let Some(m) = &maps {
         events.emit(|| StageEvent::Maps(m.clone()));
     }
@@ -210,5 +164,92 @@ pub fn finish(
         used_points,
         safety: SafetyReport { supports: c.supports, ..safety_report },
         timings: std::mem::take(timings),
+    }
+}
+
+/// Support points are never an object, whatever the planner made of them.
+fn drop_support_instances(c: &mut FrameCandidates) {
+    if c.supports.is_empty() {
+        return;
+    }
+    for (p, id) in c.points.iter().zip(c.instance.iter_mut()) {
+        if c.supports.holds_point(p) {
+            *id = None;
+        }
+    }
+}
+
+/// Runs a post-processing stage timed as `name`, less the time the free-space check spent
+/// judging its grasps (that time is the free-space stage's).
+fn timed_besides_safety<T>(
+    timings: &mut StageTimings,
+    name: &'static str,
+    safety: &mut SafetyCheck,
+    stage: impl FnOnce(&mut SafetyCheck) -> T,
+) -> T {
+    let start = std::time::Instant::now();
+    let judged_before = safety.elapsed;
+    let out = stage(safety);
+    timings.stages.push((name, start.elapsed().saturating_sub(safety.elapsed - judged_before)));
+    out
+}
+
+/// The vacuum grasps kept: score and approach limits, then NMS over those that pass the
+/// free-space check and (when on) the seal fit.
+fn keep_vacuum(
+    frame: &Frame,
+    candidates: &mut Vec<VacuumGrasp>,
+    config: &PostprocessConfig,
+    limit: nms::TopK,
+    safety: &mut SafetyCheck,
+) -> Vec<VacuumGrasp> {
+    let opts = &frame.options;
+    candidates.retain(|g| g.score >= opts.min_score && opts.approach_limit.is_none_or(|l| l.allows_vacuum(g)));
+    if config.vacuum_seal.enabled && !candidates.is_empty() {
+        let check = SealCheck::new(&frame.points, candidates, config.vacuum_seal, &config.gripper.cup);
+        nms::nms_vacuum_accepting(candidates, config.vacuum_nms_translation_m, limit, |g| safety.accept_vacuum(g) && check.fits(g))
+    } else {
+        nms::nms_vacuum_accepting(candidates, config.vacuum_nms_translation_m, limit, |g| safety.accept_vacuum(g))
+    }
+}
+
+/// The parallel grasps kept: score, width and approach limits, the model-free collision
+/// check (against the input or the sampled cloud), then NMS over those that pass the
+/// free-space check.
+fn keep_parallel(
+    frame: &Frame,
+    sampled: &[Point],
+    candidates: &mut Vec<ParallelGrasp>,
+    config: &PostprocessConfig,
+    limit: nms::TopK,
+    safety: &mut SafetyCheck,
+) -> Vec<ParallelGrasp> {
+    let opts = &frame.options;
+    candidates.retain(|g| g.score >= opts.min_score && g.width.is_finite() && opts.approach_limit.is_none_or(|l| l.allows_parallel(g)));
+    if opts.collision_check {
+        let cloud = match config.collision.cloud {
+            CollisionCloud::Input => &frame.points,
+            CollisionCloud::Sampled => sampled,
+        };
+        let detector = CollisionDetector::new(cloud, config.collision, config.gripper.jaw);
+        candidates.retain(|g| !detector.collides(g));
+    }
+    nms::nms_parallel_accepting(candidates, config.parallel_nms_translation_m, config.parallel_nms_rotation_deg.to_radians(), limit, |g| {
+        safety.accept_parallel(g)
+    })
+}
+
+/// The per-point maps of a plan, taking the candidates' per-point arrays.
+fn grasp_maps(c: &mut FrameCandidates, switching: &Switching) -> GraspMaps {
+    let chosen: std::collections::BTreeMap<u32, _> = switching.instances.iter().map(|d| (d.object_id, d.gripper)).collect();
+    let gripper = c.instance.iter().map(|id| id.and_then(|id| chosen.get(&id).copied())).collect();
+    GraspMaps {
+        objectness: std::mem::take(&mut c.objectness),
+        parallel_graspness: std::mem::take(&mut c.parallel_graspness),
+        vacuum_graspness: std::mem::take(&mut c.vacuum_graspness),
+        gripper,
+        support: c.supports.labels(&c.points),
+        instance: std::mem::take(&mut c.instance),
+        points: std::mem::take(&mut c.points),
     }
 }

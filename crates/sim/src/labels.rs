@@ -12,13 +12,13 @@ use crate::camera::Frame;
 use crate::grasp_physics::parallel::{GripperModel, check_volume, find_contacts, lowest_z};
 use crate::grasp_physics::vacuum::{SuctionCupModel, cup_collides, seal_score, wrench_score};
 use crate::objects::{GripperClass, ObjectModel};
-use crate::scene::Scene;
+use crate::scene::{Scene, SceneObject};
 use crate::spatial::{PointGrid, farthest_points, voxel_downsample};
 use multigrasp_geometry::grasp::{fibonacci_views, viewpoint_to_matrix};
 
 /// Cell of the scene-point grid, m (about half the gripper's reach keeps lookups few).
 const GRID_CELL: f32 = 0.05;
-use nalgebra::{Matrix3, Point3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -245,131 +245,170 @@ pub struct SceneLabels {
     pub instances: Vec<InstanceLabels>,
 }
 
+/// The scene's collision points and the swept gripper of the label grasps, shared by every
+/// label point of every object in the scene.
+struct GraspSweep<'c> {
+    cfg: &'c LabelConfig,
+    points: Vec<Point3<f32>>,
+    grid: PointGrid,
+    views: Vec<Vector3<f32>>,
+    /// (sin, cos) of each in-plane angle.
+    angles: Vec<(f32, f32)>,
+    max_depth: f32,
+    /// Radius around a label point that holds every point a grasp there can touch, m.
+    reach: f32,
+    /// Behind the palm and its clearance, along the approach, m: nothing there matters.
+    x_back: f32,
+    /// Squared radius around the approach axis that the fingers sweep.
+    lim2: f32,
+    good_level: u8,
+}
+
+impl<'c> GraspSweep<'c> {
+    fn new(scene: &Scene, cfg: &'c LabelConfig) -> Self {
+        let (dense, _) = scene.surface_points();
+        let points: Vec<Point3<f32>> = if cfg.collision_voxel > 0.0 {
+            voxel_downsample(&dense, cfg.collision_voxel).into_iter().map(|i| dense[i as usize]).collect()
+        } else {
+            dense
+        };
+        let grid = PointGrid::new(&points, GRID_CELL);
+        let g = &cfg.gripper;
+        let max_depth = cfg.depths.iter().copied().fold(0.0, f32::max);
+        let y_lim = g.max_width / 2.0 + g.finger_width;
+        GraspSweep {
+            cfg,
+            grid,
+            views: fibonacci_views(cfg.num_views),
+            angles: (0..cfg.num_angles).map(|a| cfg.angle(a).sin_cos()).collect(),
+            max_depth,
+            reach: g.reach(g.max_width, max_depth),
+            x_back: -(g.depth_base + g.finger_width + g.approach_clearance),
+            lim2: y_lim * y_lim + g.height * g.height / 4.0,
+            good_level: cfg.graspness_level(),
+            points,
+        }
+    }
+
+    /// Label point `pi` (object frame `p`) of an object at `pose`: which of its grasps are
+    /// free in the scene (per view, angle, depth), and its graspness (the fraction of its
+    /// grasps that are free and good).
+    fn point_labels(&self, pose: &Isometry3<f32>, labels: &ObjectLabels, pi: usize, p: &Point3<f32>) -> (Vec<bool>, f32) {
+        let cfg = self.cfg;
+        let g = &cfg.gripper;
+        let (na, nd) = (cfg.num_angles, cfg.depths.len());
+        let r_obj: Matrix3<f32> = *pose.rotation.to_rotation_matrix().matrix();
+        let pw = pose * p;
+        let offsets: Vec<Vector3<f32>> =
+            self.grid.within(&self.points, &pw, self.reach).into_iter().map(|i| self.points[i as usize] - pw).collect();
+        let mut free = vec![false; cfg.num_views * na * nd];
+        let mut good = 0usize;
+        let mut local: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
+        let mut rotated: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
+        let mut table_ok = vec![false; na * nd];
+        for (v, view) in self.views.iter().enumerate() {
+            let base = (pi * cfg.num_views + v) * na * nd;
+            let s = &labels.scores[base..base + na * nd];
+            if s.iter().all(|&x| x == 0) {
+                continue;
+            }
+            let r0 = r_obj * viewpoint_to_matrix(&-view, 0.0).into_inner();
+            // The table test needs no points: do it first and skip hopeless views.
+            let mut any = false;
+            for a in 0..na {
+                let r = r0 * viewpoint_to_matrix(&Vector3::x(), cfg.angle(a)).into_inner();
+                for (d, &depth) in cfg.depths.iter().enumerate() {
+                    let i = a * nd + d;
+                    table_ok[i] = s[i] > 0 && lowest_z(&pw, &r, labels.widths[base + i], depth, g) >= -g.table_tolerance;
+                    any |= table_ok[i];
+                }
+            }
+            if !any {
+                continue;
+            }
+            let (ax, ay, az): (Vector3<f32>, Vector3<f32>, Vector3<f32>) = (r0.column(0).into(), r0.column(1).into(), r0.column(2).into());
+            local.clear();
+            for o in &offsets {
+                let x = o.dot(&ax);
+                // Outside the swept volume of every angle and depth: irrelevant.
+                if x > self.x_back && x < self.max_depth {
+                    let (y, z) = (o.dot(&ay), o.dot(&az));
+                    if y * y + z * z < self.lim2 {
+                        local.push([x, y, z]);
+                    }
+                }
+            }
+            for (a, &(sa, ca)) in self.angles.iter().enumerate() {
+                if table_ok[a * nd..(a + 1) * nd].iter().all(|&x| !x) {
+                    continue;
+                }
+                rotated.clear();
+                rotated.extend(local.iter().map(|&[x, y, z]| [x, ca * y + sa * z, -sa * y + ca * z]));
+                for (d, &depth) in cfg.depths.iter().enumerate() {
+                    let i = a * nd + d;
+                    if !table_ok[i] {
+                        continue;
+                    }
+                    let vol = check_volume(rotated.iter().copied(), labels.widths[base + i], depth, g);
+                    if !vol.collision && vol.points_between >= g.min_points_between {
+                        free[base - pi * cfg.num_views * na * nd + i] = true;
+                        if s[i] <= self.good_level {
+                            good += 1;
+                        }
+                    }
+                }
+            }
+        }
+        (free, good as f32 / cfg.grasps_per_point() as f32)
+    }
+
+    /// Seal × wrench of each vacuum label point of `obj` in the scene, 0 where the cup collides.
+    fn vacuum_quality(&self, obj: &SceneObject, labels: &ObjectLabels) -> Vec<f32> {
+        let cup = &self.cfg.cup;
+        let com = obj.pose * obj.model.center_of_mass;
+        labels
+            .vacuum_points
+            .par_iter()
+            .zip(&labels.vacuum_normals)
+            .zip(&labels.seal)
+            .map(|((p, n), &seal)| {
+                if seal <= 0.0 {
+                    return 0.0;
+                }
+                let pw = obj.pose * p;
+                let nw = obj.pose.rotation * n;
+                let near = self.grid.within(&self.points, &pw, cup.body_end + cup.body_radius);
+                if cup_collides(near.iter().map(|&i| self.points[i as usize]), &pw, &nw, cup) {
+                    return 0.0;
+                }
+                seal * wrench_score(&pw, &com, obj.model.mass, cup)
+            })
+            .collect()
+    }
+}
+
 /// Per-scene collision and quality labels. `object_labels(id)` returns the object-level labels.
 pub fn compute_scene_labels<'a>(
     scene: &Scene,
     object_labels: &(dyn Fn(u32) -> Option<&'a ObjectLabels> + Sync),
     cfg: &LabelConfig,
 ) -> SceneLabels {
-    let (dense, _) = scene.surface_points();
-    let points: Vec<Point3<f32>> = if cfg.collision_voxel > 0.0 {
-        voxel_downsample(&dense, cfg.collision_voxel).into_iter().map(|i| dense[i as usize]).collect()
-    } else {
-        dense
-    };
-    let grid = PointGrid::new(&points, GRID_CELL);
-    let views = fibonacci_views(cfg.num_views);
-    let (na, nd) = (cfg.num_angles, cfg.depths.len());
-    let g = &cfg.gripper;
-    let max_depth = cfg.depths.iter().copied().fold(0.0, f32::max);
-    let reach = g.reach(g.max_width, max_depth);
-    let x_back = -(g.depth_base + g.finger_width + g.approach_clearance);
-    let good_level = cfg.graspness_level();
-    let angles: Vec<(f32, f32)> = (0..na).map(|a| cfg.angle(a).sin_cos()).collect();
+    let sweep = GraspSweep::new(scene, cfg);
     let instances = scene
         .objects
         .iter()
         .enumerate()
         .filter_map(|(k, obj)| object_labels(obj.model.id).map(|l| (k, obj, l)))
         .map(|(k, obj, labels)| {
-            let r_obj: Matrix3<f32> = *obj.pose.rotation.to_rotation_matrix().matrix();
-            let per_point: Vec<(Vec<bool>, f32)> = labels
-                .points
-                .par_iter()
-                .enumerate()
-                .map(|(pi, p)| {
-                    let pw = obj.pose * p;
-                    let offsets: Vec<Vector3<f32>> =
-                        grid.within(&points, &pw, reach).into_iter().map(|i| points[i as usize] - pw).collect();
-                    let mut free = vec![false; cfg.num_views * na * nd];
-                    let mut good = 0usize;
-                    let mut local: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
-                    let mut rotated: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
-                    let mut table_ok = vec![false; na * nd];
-                    let y_lim = g.max_width / 2.0 + g.finger_width;
-                    let lim2 = y_lim * y_lim + g.height * g.height / 4.0;
-                    for (v, view) in views.iter().enumerate() {
-                        let base = (pi * cfg.num_views + v) * na * nd;
-                        let s = &labels.scores[base..base + na * nd];
-                        if s.iter().all(|&x| x == 0) {
-                            continue;
-                        }
-                        let r0 = r_obj * viewpoint_to_matrix(&-view, 0.0).into_inner();
-                        // The table test needs no points: do it first and skip hopeless views.
-                        let mut any = false;
-                        for a in 0..na {
-                            let r = r0 * viewpoint_to_matrix(&Vector3::x(), cfg.angle(a)).into_inner();
-                            for (d, &depth) in cfg.depths.iter().enumerate() {
-                                let i = a * nd + d;
-                                table_ok[i] = s[i] > 0 && lowest_z(&pw, &r, labels.widths[base + i], depth, g) >= -g.table_tolerance;
-                                any |= table_ok[i];
-                            }
-                        }
-                        if !any {
-                            continue;
-                        }
-                        let (ax, ay, az): (Vector3<f32>, Vector3<f32>, Vector3<f32>) =
-                            (r0.column(0).into(), r0.column(1).into(), r0.column(2).into());
-                        local.clear();
-                        for o in &offsets {
-                            let x = o.dot(&ax);
-                            // Outside the swept volume of every angle and depth: irrelevant.
-                            if x > x_back && x < max_depth {
-                                let (y, z) = (o.dot(&ay), o.dot(&az));
-                                if y * y + z * z < lim2 {
-                                    local.push([x, y, z]);
-                                }
-                            }
-                        }
-                        for (a, &(sa, ca)) in angles.iter().enumerate() {
-                            if table_ok[a * nd..(a + 1) * nd].iter().all(|&x| !x) {
-                                continue;
-                            }
-                            rotated.clear();
-                            rotated.extend(local.iter().map(|&[x, y, z]| [x, ca * y + sa * z, -sa * y + ca * z]));
-                            for (d, &depth) in cfg.depths.iter().enumerate() {
-                                let i = a * nd + d;
-                                if !table_ok[i] {
-                                    continue;
-                                }
-                                let vol = check_volume(rotated.iter().copied(), labels.widths[base + i], depth, g);
-                                if !vol.collision && vol.points_between >= g.min_points_between {
-                                    free[base - pi * cfg.num_views * na * nd + i] = true;
-                                    if s[i] <= good_level {
-                                        good += 1;
-                                    }
-                                }
-                            }
-                        }
-                    }
-                    (free, good as f32 / cfg.grasps_per_point() as f32)
-                })
-                .collect();
+            let per_point: Vec<(Vec<bool>, f32)> =
+                labels.points.par_iter().enumerate().map(|(pi, p)| sweep.point_labels(&obj.pose, labels, pi, p)).collect();
             let mut collision_free = Vec::with_capacity(labels.scores.len());
             let mut point_graspness = Vec::with_capacity(labels.points.len());
             for (f, gr) in per_point {
                 collision_free.extend(f);
                 point_graspness.push(gr);
             }
-            let com = obj.pose * obj.model.center_of_mass;
-            let vacuum_quality = labels
-                .vacuum_points
-                .par_iter()
-                .zip(&labels.vacuum_normals)
-                .zip(&labels.seal)
-                .map(|((p, n), &seal)| {
-                    if seal <= 0.0 {
-                        return 0.0;
-                    }
-                    let pw = obj.pose * p;
-                    let nw = obj.pose.rotation * n;
-                    let near = grid.within(&points, &pw, cfg.cup.body_end + cfg.cup.body_radius);
-                    if cup_collides(near.iter().map(|&i| points[i as usize]), &pw, &nw, &cfg.cup) {
-                        return 0.0;
-                    }
-                    seal * wrench_score(&pw, &com, obj.model.mass, &cfg.cup)
-                })
-                .collect();
+            let vacuum_quality = sweep.vacuum_quality(obj, labels);
             InstanceLabels { object_index: k, object_id: obj.model.id, collision_free, point_graspness, vacuum_quality }
         })
         .collect();

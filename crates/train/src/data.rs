@@ -384,22 +384,17 @@ fn nearest_template(templates: &[Vector3<f32>], d: &Vector3<f32>) -> usize {
     best.0
 }
 
-/// Builds the refiner targets of the seeds of a sample (teacher forcing: seeds are label-
-/// graspable object points near a label point, reduced by farthest point sampling; each is
-/// grouped along its label's best camera view).
-pub(crate) fn seed_targets(
+/// Each label-graspable object point of the sample with its nearest label point (indices into
+/// the sample and the instance's label points), kept when that point is close enough for the
+/// label's grasps to hold at the seed.
+fn seed_candidates(
     sample: &TrainSample,
     object_of: &[i32],
     instances: &[FrameInstance],
-    aug: &Matrix3<f32>,
-    templates: &Arc<Vec<Vector3<f32>>>,
-    shape: RefinerShape,
+    by_id: &HashMap<u32, usize>,
+    aug_t: &Matrix3<f32>,
     cfg: &SeedConfig,
-) -> Result<SeedTargets> {
-    let by_id: HashMap<u32, usize> = instances.iter().enumerate().map(|(k, inst)| (inst.object_id, k)).collect();
-    let aug_t = aug.transpose();
-    // Each label-graspable object point with its nearest label point, kept when that point
-    // is close enough for the label's grasps to hold at the seed.
+) -> Result<Vec<(u32, usize)>> {
     let max_d2 = cfg.max_label_distance_m * cfg.max_label_distance_m;
     let mut candidates: Vec<(u32, usize)> = Vec::new();
     // Each instance's label points in a kd-tree, built when a point of it first asks.
@@ -431,6 +426,24 @@ pub(crate) fn seed_targets(
             candidates.push((i as u32, n.index as usize));
         }
     }
+    Ok(candidates)
+}
+
+/// Builds the refiner targets of the seeds of a sample (teacher forcing: seeds are label-
+/// graspable object points near a label point, reduced by farthest point sampling; each is
+/// grouped along its label's best camera view).
+pub(crate) fn seed_targets(
+    sample: &TrainSample,
+    object_of: &[i32],
+    instances: &[FrameInstance],
+    aug: &Matrix3<f32>,
+    templates: &Arc<Vec<Vector3<f32>>>,
+    shape: RefinerShape,
+    cfg: &SeedConfig,
+) -> Result<SeedTargets> {
+    let by_id: HashMap<u32, usize> = instances.iter().enumerate().map(|(k, inst)| (inst.object_id, k)).collect();
+    let aug_t = aug.transpose();
+    let candidates = seed_candidates(sample, object_of, instances, &by_id, &aug_t, cfg)?;
     let mut out = SeedTargets { templates: templates.clone(), shape, ..SeedTargets::default() };
     if candidates.is_empty() {
         return Ok(out);

@@ -27,119 +27,160 @@ fn scalar(ty: &str, size: usize) -> Option<Scalar> {
     })
 }
 
+/// What a PCD header says: the fields of a row, where each starts in a row of values, the
+/// number of points and the body's encoding.
+struct PcdHeader {
+    fields: Vec<Field>,
+    /// Column of the first value of each field in a row of values.
+    column: Vec<usize>,
+    values_per_row: usize,
+    /// Bytes of one row in the binary encodings.
+    row_bytes: usize,
+    points: usize,
+    data: String,
+}
+
+impl PcdHeader {
+    fn parse(cur: &mut Cursor) -> Result<Self> {
+        let (mut names, mut sizes, mut types, mut counts) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut width, mut height, mut points_n) = (None, None, None);
+        let parse = |cur: &Cursor, v: &str| v.parse::<usize>().map_err(|_| cur.error(format!("bad number `{v}`")));
+        let data = loop {
+            let line = cur.line()?;
+            let mut words = line.split_whitespace();
+            let Some(key) = words.next() else { continue };
+            let rest: Vec<&str> = words.collect();
+            match key {
+                k if k.starts_with('#') => {}
+                "VERSION" | "VIEWPOINT" => {}
+                "FIELDS" => names = rest.iter().map(|s| s.to_string()).collect(),
+                "SIZE" => sizes = rest.iter().map(|v| parse(cur, v)).collect::<Result<_>>()?,
+                "TYPE" => types = rest.iter().map(|s| s.to_string()).collect(),
+                "COUNT" => counts = rest.iter().map(|v| parse(cur, v)).collect::<Result<_>>()?,
+                "WIDTH" => width = rest.first().map(|v| parse(cur, v)).transpose()?,
+                "HEIGHT" => height = rest.first().map(|v| parse(cur, v)).transpose()?,
+                "POINTS" => points_n = rest.first().map(|v| parse(cur, v)).transpose()?,
+                "DATA" => break rest.first().map(|s| s.to_string()).unwrap_or_default(),
+                other => return Err(cur.error(format!("unknown header key `{other}`"))),
+            }
+        };
+        if counts.is_empty() {
+            counts = vec![1; names.len()];
+        }
+        if names.is_empty() || sizes.len() != names.len() || types.len() != names.len() || counts.len() != names.len() {
+            return Err(cur.error("FIELDS, SIZE, TYPE and COUNT disagree in length"));
+        }
+        let fields: Vec<Field> = names
+            .into_iter()
+            .zip(sizes.iter().zip(types.iter()).zip(counts.iter()))
+            .map(|(name, ((&size, ty), &count))| {
+                scalar(ty, size).map(|ty| Field { name, ty, count }).ok_or_else(|| cur.error(format!("unsupported TYPE {ty} SIZE {size}")))
+            })
+            .collect::<Result<_>>()?;
+        let points = match (points_n, width, height) {
+            (Some(n), _, _) => n,
+            (None, Some(w), Some(h)) => w.checked_mul(h).ok_or_else(|| cur.error("WIDTH × HEIGHT overflows"))?,
+            _ => return Err(cur.error("missing POINTS")),
+        };
+        let mut column = Vec::with_capacity(fields.len());
+        let mut acc = 0usize;
+        for f in &fields {
+            column.push(acc);
+            acc = acc.checked_add(f.count).ok_or_else(|| cur.error("COUNT overflows"))?;
+        }
+        let row_bytes = fields
+            .iter()
+            .try_fold(0usize, |a, f| f.count.checked_mul(f.ty.size()).and_then(|b| a.checked_add(b)))
+            .ok_or_else(|| cur.error("row size overflows"))?;
+        if points.checked_mul(acc).is_none() {
+            return Err(cur.error("POINTS × values per row overflows"));
+        }
+        Ok(PcdHeader { fields, column, values_per_row: acc, row_bytes, points, data })
+    }
+
+    fn find(&self, name: &str) -> Option<usize> {
+        self.fields.iter().position(|f| f.name == name)
+    }
+
+    /// Row-major values of an `ascii` body.
+    fn ascii_rows(&self, cur: &Cursor, rest: &[u8], rows: &mut Vec<f64>) -> Result<()> {
+        let text = std::str::from_utf8(rest).map_err(|_| cur.error("ascii body is not UTF-8"))?;
+        let mut tokens = text.split_ascii_whitespace();
+        for _ in 0..self.points * self.values_per_row {
+            let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
+            rows.push(t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))?);
+        }
+        Ok(())
+    }
+
+    /// Row-major values of a `binary` body (rows of little-endian fields).
+    fn binary_rows(&self, cur: &Cursor, rest: &[u8], rows: &mut Vec<f64>) -> Result<()> {
+        let body = self
+            .points
+            .checked_mul(self.row_bytes)
+            .filter(|&b| b <= rest.len())
+            .ok_or_else(|| cur.error("binary body shorter than POINTS × row size"))?;
+        let mut c = Cursor::new(&rest[..body], FORMAT);
+        for _ in 0..self.points {
+            for f in &self.fields {
+                for _ in 0..f.count {
+                    rows.push(f.ty.decode(c.take(f.ty.size())?, true));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Row-major values of a `binary_compressed` body: LZF over each field's values stored
+    /// contiguously (column-major).
+    fn compressed_rows(&self, cur: &Cursor, rest: &[u8], rows: &mut Vec<f64>) -> Result<()> {
+        let n = self.points;
+        let mut c = Cursor::new(rest, FORMAT);
+        let word = |c: &mut Cursor| -> Result<usize> {
+            let b = c.take(4)?;
+            Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+        };
+        let (compressed, raw_len) = (word(&mut c)?, word(&mut c)?);
+        if n.checked_mul(self.row_bytes) != Some(raw_len) {
+            return Err(cur.error("uncompressed size disagrees with POINTS × row size"));
+        }
+        let raw = lzf_decompress(c.take(compressed)?, raw_len).ok_or_else(|| cur.error("corrupt LZF data"))?;
+        rows.resize(n * self.values_per_row, 0.0);
+        let mut offset = 0;
+        for (fi, f) in self.fields.iter().enumerate() {
+            for i in 0..n {
+                for k in 0..f.count {
+                    let at = offset + (i * f.count + k) * f.ty.size();
+                    rows[i * self.values_per_row + self.column[fi] + k] = f.ty.decode(&raw[at..at + f.ty.size()], true);
+                }
+            }
+            offset += n * f.count * f.ty.size();
+        }
+        Ok(())
+    }
+}
+
 /// Reads `x y z` (and `normal_x normal_y normal_z` when present) from a PCD file.
 pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
     let mut cur = Cursor::new(bytes, FORMAT);
-    let (mut names, mut sizes, mut types, mut counts) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut width, mut height, mut points_n) = (None, None, None);
-    let parse = |cur: &Cursor, v: &str| v.parse::<usize>().map_err(|_| cur.error(format!("bad number `{v}`")));
-    let data = loop {
-        let line = cur.line()?;
-        let mut words = line.split_whitespace();
-        let Some(key) = words.next() else { continue };
-        let rest: Vec<&str> = words.collect();
-        match key {
-            k if k.starts_with('#') => {}
-            "VERSION" | "VIEWPOINT" => {}
-            "FIELDS" => names = rest.iter().map(|s| s.to_string()).collect(),
-            "SIZE" => sizes = rest.iter().map(|v| parse(&cur, v)).collect::<Result<_>>()?,
-            "TYPE" => types = rest.iter().map(|s| s.to_string()).collect(),
-            "COUNT" => counts = rest.iter().map(|v| parse(&cur, v)).collect::<Result<_>>()?,
-            "WIDTH" => width = rest.first().map(|v| parse(&cur, v)).transpose()?,
-            "HEIGHT" => height = rest.first().map(|v| parse(&cur, v)).transpose()?,
-            "POINTS" => points_n = rest.first().map(|v| parse(&cur, v)).transpose()?,
-            "DATA" => break rest.first().map(|s| s.to_string()).unwrap_or_default(),
-            other => return Err(cur.error(format!("unknown header key `{other}`"))),
-        }
-    };
-    if counts.is_empty() {
-        counts = vec![1; names.len()];
-    }
-    if names.is_empty() || sizes.len() != names.len() || types.len() != names.len() || counts.len() != names.len() {
-        return Err(cur.error("FIELDS, SIZE, TYPE and COUNT disagree in length"));
-    }
-    let fields: Vec<Field> = names
-        .into_iter()
-        .zip(sizes.iter().zip(types.iter()).zip(counts.iter()))
-        .map(|(name, ((&size, ty), &count))| {
-            scalar(ty, size).map(|ty| Field { name, ty, count }).ok_or_else(|| cur.error(format!("unsupported TYPE {ty} SIZE {size}")))
-        })
-        .collect::<Result<_>>()?;
-    let n = match (points_n, width, height) {
-        (Some(n), _, _) => n,
-        (None, Some(w), Some(h)) => w.checked_mul(h).ok_or_else(|| cur.error("WIDTH × HEIGHT overflows"))?,
-        _ => return Err(cur.error("missing POINTS")),
-    };
-    // Column of the first value of each field in a row of values.
-    let mut column = Vec::with_capacity(fields.len());
-    let mut acc = 0;
-    for f in &fields {
-        column.push(acc);
-        acc += f.count;
-    }
-    let values_per_row = acc;
-    let find = |name: &str| fields.iter().position(|f| f.name == name);
-    let (Some(ix), Some(iy), Some(iz)) = (find("x"), find("y"), find("z")) else {
+    let header = PcdHeader::parse(&mut cur)?;
+    let (Some(ix), Some(iy), Some(iz)) = (header.find("x"), header.find("y"), header.find("z")) else {
         return Err(cur.error("no x, y, z fields"));
     };
-    let normal_fields = match (find("normal_x"), find("normal_y"), find("normal_z")) {
+    let normal_fields = match (header.find("normal_x"), header.find("normal_y"), header.find("normal_z")) {
         (Some(a), Some(b), Some(c)) => Some([a, b, c]),
         _ => None,
     };
-
     let rest = cur.rest();
-    let row_bytes: usize = fields.iter().map(|f| f.ty.size() * f.count).sum();
-    let mut rows: Vec<f64> = Vec::with_capacity(bounded_capacity(n, row_bytes.max(1), rest.len()) * values_per_row);
-    match data.as_str() {
-        "ascii" => {
-            let text = std::str::from_utf8(rest).map_err(|_| cur.error("ascii body is not UTF-8"))?;
-            let mut tokens = text.split_ascii_whitespace();
-            for _ in 0..n * values_per_row {
-                let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
-                rows.push(t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))?);
-            }
-        }
-        "binary" => {
-            let body = n
-                .checked_mul(row_bytes)
-                .filter(|&b| b <= rest.len())
-                .ok_or_else(|| cur.error("binary body shorter than POINTS × row size"))?;
-            let mut c = Cursor::new(&rest[..body], FORMAT);
-            for _ in 0..n {
-                for f in &fields {
-                    for _ in 0..f.count {
-                        rows.push(f.ty.decode(c.take(f.ty.size())?, true));
-                    }
-                }
-            }
-        }
-        "binary_compressed" => {
-            let mut c = Cursor::new(rest, FORMAT);
-            let word = |c: &mut Cursor| -> Result<usize> {
-                let b = c.take(4)?;
-                Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
-            };
-            let (compressed, raw_len) = (word(&mut c)?, word(&mut c)?);
-            if n.checked_mul(row_bytes) != Some(raw_len) {
-                return Err(cur.error("uncompressed size disagrees with POINTS × row size"));
-            }
-            let raw = lzf_decompress(c.take(compressed)?, raw_len).ok_or_else(|| cur.error("corrupt LZF data"))?;
-            // Compressed PCD stores each field's values contiguously (column-major).
-            rows.resize(n * values_per_row, 0.0);
-            let mut offset = 0;
-            for (fi, f) in fields.iter().enumerate() {
-                for i in 0..n {
-                    for k in 0..f.count {
-                        let at = offset + (i * f.count + k) * f.ty.size();
-                        rows[i * values_per_row + column[fi] + k] = f.ty.decode(&raw[at..at + f.ty.size()], true);
-                    }
-                }
-                offset += n * f.count * f.ty.size();
-            }
-        }
+    let n = header.points;
+    let mut rows: Vec<f64> = Vec::with_capacity(bounded_capacity(n, header.row_bytes.max(1), rest.len()) * header.values_per_row);
+    match header.data.as_str() {
+        "ascii" => header.ascii_rows(&cur, rest, &mut rows)?,
+        "binary" => header.binary_rows(&cur, rest, &mut rows)?,
+        "binary_compressed" => header.compressed_rows(&cur, rest, &mut rows)?,
         other => return Err(cur.error(format!("unknown DATA `{other}`"))),
     }
-    let pick = |i: usize, fi: usize| rows[i * values_per_row + column[fi]] as f32;
+    let pick = |i: usize, fi: usize| rows[i * header.values_per_row + header.column[fi]] as f32;
     let points = (0..n).map(|i| [pick(i, ix), pick(i, iy), pick(i, iz)]).collect();
     let normals = normal_fields.map(|[a, b, c]| (0..n).map(|i| [pick(i, a), pick(i, b), pick(i, c)]).collect());
     Ok(PointCloudData::from_raw(points, normals))
@@ -235,6 +276,9 @@ mod tests {
             format!("{HEADER}DATA zip\n"),
             "FIELDS x y\nSIZE 4 4\nTYPE F F\nPOINTS 0\nDATA ascii\n".to_string(),
             "FIELDS x y z\nSIZE 4 4\nTYPE F F F\nPOINTS 0\nDATA ascii\n".to_string(),
+            // Counts whose products overflow are errors, not panics.
+            "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 9223372036854775807\nDATA ascii\n1 2 3\n".to_string(),
+            "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 18446744073709551615\nPOINTS 1\nDATA binary\n".to_string(),
         ] {
             assert!(matches!(read_pcd(bad.as_bytes()), Err(GeometryError::Parse { .. })), "{bad}");
         }

@@ -39,12 +39,8 @@ fn scalar(name: &str) -> Option<Scalar> {
     })
 }
 
-/// Reads the `vertex` element's `x y z` (and `nx ny nz` when present) from a PLY file.
-pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
-    let mut cur = Cursor::new(bytes, FORMAT);
-    if cur.line()?.trim() != "ply" {
-        return Err(cur.error("missing `ply` magic"));
-    }
+/// The header after the `ply` magic: the body's encoding and its elements.
+fn parse_header(cur: &mut Cursor) -> Result<(Encoding, Vec<Element>)> {
     let mut encoding = None;
     let mut elements: Vec<Element> = Vec::new();
     loop {
@@ -84,6 +80,46 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
         }
     }
     let encoding = encoding.ok_or_else(|| cur.error("missing format line"))?;
+    Ok((encoding, elements))
+}
+
+/// The body's values one at a time, in either encoding.
+struct Values<'a> {
+    /// The ascii body's tokens; `None` for a binary body.
+    tokens: Option<std::str::SplitAsciiWhitespace<'a>>,
+    encoding: Encoding,
+}
+
+impl<'a> Values<'a> {
+    fn new(cur: &Cursor<'a>, encoding: Encoding) -> Result<Self> {
+        let tokens = match encoding {
+            Encoding::Ascii => {
+                Some(std::str::from_utf8(cur.rest()).map_err(|_| cur.error("ascii body is not UTF-8"))?.split_ascii_whitespace())
+            }
+            Encoding::Binary { .. } => None,
+        };
+        Ok(Values { tokens, encoding })
+    }
+
+    fn next(&mut self, ty: Scalar, cur: &mut Cursor<'a>) -> Result<f64> {
+        match (&mut self.tokens, self.encoding) {
+            (Some(tokens), _) => {
+                let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
+                t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))
+            }
+            (None, Encoding::Binary { little }) => Ok(ty.decode(cur.take(ty.size())?, little)),
+            (None, Encoding::Ascii) => Err(cur.error("internal: ascii without tokens")),
+        }
+    }
+}
+
+/// Reads the `vertex` element's `x y z` (and `nx ny nz` when present) from a PLY file.
+pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
+    let mut cur = Cursor::new(bytes, FORMAT);
+    if cur.line()?.trim() != "ply" {
+        return Err(cur.error("missing `ply` magic"));
+    }
+    let (encoding, elements) = parse_header(&mut cur)?;
     let vertex_pos = elements.iter().position(|e| e.name == "vertex").ok_or_else(|| cur.error("no vertex element"))?;
     let vertex = &elements[vertex_pos];
     let find = |n: &str| vertex.properties.iter().position(|p| matches!(p, Property::Scalar { name, .. } if name == n));
@@ -94,32 +130,12 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
         (Some(a), Some(b), Some(c)) => Some([a, b, c]),
         _ => None,
     };
-
-    let mut ascii_tokens = match encoding {
-        Encoding::Ascii => {
-            Some(std::str::from_utf8(cur.rest()).map_err(|_| cur.error("ascii body is not UTF-8"))?.split_ascii_whitespace())
-        }
-        Encoding::Binary { .. } => None,
-    };
-    let mut next_value = |ty: Scalar, cur: &mut Cursor| -> Result<f64> {
-        match (&mut ascii_tokens, encoding) {
-            (Some(tokens), _) => {
-                let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
-                t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))
-            }
-            (None, Encoding::Binary { little }) => Ok(ty.decode(cur.take(ty.size())?, little)),
-            (None, Encoding::Ascii) => Err(cur.error("internal: ascii without tokens")),
-        }
-    };
-
+    let mut values = Values::new(&cur, encoding)?;
     let available = bytes.len();
     let mut points = Vec::new();
     let mut normals = Vec::new();
-    for (e_idx, element) in elements.iter().enumerate() {
-        if e_idx > vertex_pos {
-            // Faces and the like after the vertices are not needed.
-            break;
-        }
+    // Faces and the like after the vertices are not needed.
+    for (e_idx, element) in elements.iter().enumerate().take(vertex_pos + 1) {
         let is_vertex = e_idx == vertex_pos;
         if is_vertex {
             points.reserve(bounded_capacity(element.count, 3, available));
@@ -128,14 +144,14 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
         for _ in 0..element.count {
             for (p_idx, prop) in element.properties.iter().enumerate() {
                 match prop {
-                    Property::Scalar { ty, .. } => row[p_idx] = next_value(*ty, &mut cur)?,
+                    Property::Scalar { ty, .. } => row[p_idx] = values.next(*ty, &mut cur)?,
                     Property::List { count, item } => {
-                        let n = next_value(*count, &mut cur)?;
+                        let n = values.next(*count, &mut cur)?;
                         if !(n >= 0.0 && n <= available as f64) {
                             return Err(cur.error(format!("bad list length {n}")));
                         }
                         for _ in 0..n as usize {
-                            next_value(*item, &mut cur)?;
+                            values.next(*item, &mut cur)?;
                         }
                     }
                 }
