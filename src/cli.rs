@@ -462,8 +462,6 @@ fn model_info(args: ModelInfoArgs) -> Result<()> {
         Some(path) => read_point_cloud(path)?.points,
         None => multigrasp_geometry::synthetic::tabletop_scene(args.points, 0.0005, 0)?.points,
     };
-    let points: Vec<multigrasp_geometry::nalgebra::Point3<f32>> =
-        points.iter().map(|p| multigrasp_geometry::nalgebra::Point3::new(p[0], p[1], p[2])).collect();
     println!("MultiGraspNet: {} parameters, weights sha256 {}", engine.parameter_count(), engine.weights_sha256());
     println!("{:<40} {:>12}", "module", "parameters");
     for (name, n) in engine.parameter_count_by_module() {

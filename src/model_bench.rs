@@ -8,8 +8,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use multigrasp_geometry::Point;
 use multigrasp_geometry::io::read_point_cloud;
-use multigrasp_geometry::nalgebra::Point3;
 use multigrasp_model::fast::{REFERENCE_GEMM, reference_gemm_gflops};
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::pipeline::StageTimes;
@@ -89,7 +89,7 @@ impl BenchRun<'_> {
 
     /// The forward, stage by stage (medians; stage times summed over a batch's frames);
     /// returns the whole forward's median wall time, ms.
-    fn forward_table(&self, points: &[Point3<f32>]) -> Result<f64> {
+    fn forward_table(&self, points: &[Point]) -> Result<f64> {
         let (batch, gemm) = (self.batch, self.gemm_gflops);
         let inputs: Vec<ModelInput<'_>> = (0..batch).map(|_| ModelInput { points }).collect();
         self.engine.infer_batch_timed(&inputs)?; // warm-up: allocations, page faults
@@ -195,9 +195,8 @@ pub fn run(args: ModelBenchArgs) -> Result<()> {
     // The points the server would give the network for this cloud.
     let sampled = crop_and_sample(&frame, engine.config().num_points, config.limits.min_points as usize, planner_cfg.sample_seed)
         .context("sampling the cloud as the server does")?;
-    let points: Vec<Point3<f32>> = sampled.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
     let gemm_gflops = reference_gemm_gflops();
-    let (voxels, flops) = engine.flops_report(&points)?;
+    let (voxels, flops) = engine.flops_report(&sampled)?;
     println!("{}", machine());
     println!(
         "model: width {} · {} parameters · weights {} · cloud {} ({} points, {} sampled, {voxels} voxels) · batch {batch} · {iters} runs · {} rayon threads",
@@ -206,14 +205,14 @@ pub fn run(args: ModelBenchArgs) -> Result<()> {
         &engine.weights_sha256()[..12],
         frame.frame_id,
         frame.points.len(),
-        points.len(),
+        sampled.len(),
         rayon::current_num_threads()
     );
     let (m, k, n) = REFERENCE_GEMM;
     println!("dense GEMM {m}x{k}x{n}, same run: {gemm_gflops:.1} GFLOP/s");
     println!();
     let bench = BenchRun { engine: &engine, iters, batch, flops, gemm_gflops };
-    let forward_ms = bench.forward_table(&points)?;
+    let forward_ms = bench.forward_table(&sampled)?;
     bench.backbone_table(&sampled)?;
     let mut planner = MultiGraspNetPlanner::new(planner_cfg, config.limits.min_points as usize).context("loading the planner")?;
     let served_model = served_table(&mut planner, &frame, iters)?;

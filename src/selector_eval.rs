@@ -11,9 +11,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use multigrasp_geometry::Point;
 use multigrasp_geometry::depth::sample_indices;
 use multigrasp_geometry::grasp::GripperKind;
-use multigrasp_geometry::nalgebra::Point3;
 use multigrasp_model::{InferenceEngine, ModelInput};
 use multigrasp_sim::camera::CameraKind;
 use multigrasp_sim::dataset::Dataset;
@@ -112,13 +112,7 @@ pub fn evaluate_selector(
                 continue;
             }
             let idx = sample_indices(v.points.len(), budget, sample_seed)?;
-            let points: Vec<Point3<f32>> = idx
-                .iter()
-                .map(|&i| {
-                    let [x, y, z] = v.points[i as usize];
-                    Point3::new(x, y, z)
-                })
-                .collect();
+            let points: Vec<Point> = idx.iter().map(|&i| v.points[i as usize]).collect();
             // Label value = library object id + 1.
             let instance: Vec<Option<u32>> = idx.iter().map(|&i| u32::from(v.labels[i as usize]).checked_sub(1)).collect();
             let out =

@@ -8,7 +8,6 @@ use std::path::PathBuf;
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::GripperKind;
 use multigrasp_geometry::instances::{ClusterConfig, euclidean_clusters};
-use multigrasp_geometry::nalgebra::Point3;
 use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNetConfig, WeightsOrigin};
 use serde::{Deserialize, Serialize};
 
@@ -118,12 +117,12 @@ impl Planner for MultiGraspNetPlanner {
         let mut results: Vec<Option<Result<PlanOutcome, PlanError>>> = (0..batch.len()).map(|_| None).collect();
         let mut timings: Vec<StageTimings> = vec![StageTimings::default(); batch.len()];
         // Prepare every frame; the ones that fail answer alone.
-        let mut prepared: Vec<(usize, Vec<Point3<f32>>)> = Vec::new();
+        let mut prepared: Vec<(usize, Vec<Point>)> = Vec::new();
         for (i, item) in batch.iter().enumerate() {
             let sampled =
                 timings[i].time("prepare", || crop_and_sample(item.frame, self.sample_points(), self.min_points, self.config.sample_seed));
             match sampled {
-                Ok(points) => prepared.push((i, points.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect())),
+                Ok(points) => prepared.push((i, points)),
                 Err(e) => results[i] = Some(Err(e)),
             }
         }
@@ -139,17 +138,16 @@ impl Planner for MultiGraspNetPlanner {
                     }
                 }
                 Ok(outputs) => {
-                    for ((i, pts), out) in prepared.iter().zip(outputs) {
-                        let t = &mut timings[*i];
+                    for ((i, points), out) in prepared.into_iter().zip(outputs) {
+                        let t = &mut timings[i];
                         t.stages.push(("model", inference));
-                        let points: Vec<Point> = pts.iter().map(|p| [p.x, p.y, p.z]).collect();
-                        let frame = batch[*i].frame;
+                        let frame = batch[i].frame;
                         let supports =
                             t.time("support", || Supports::of_frame(&points, &frame.known_supports, &self.config.postprocess.support));
                         let instance = match t.time("instances", || self.instances(&points, &out.objectness, &supports)) {
                             Ok(v) => v,
                             Err(e) => {
-                                results[*i] = Some(Err(e));
+                                results[i] = Some(Err(e));
                                 continue;
                             }
                         };
@@ -186,8 +184,8 @@ impl Planner for MultiGraspNetPlanner {
                             parallel_graspness: out.parallel_graspness,
                             vacuum_graspness: out.vacuum_graspness,
                         };
-                        let item = &batch[*i];
-                        results[*i] =
+                        let item = &batch[i];
+                        results[i] =
                             Some(Ok(finish(item.frame, candidates, SwitchingPolicy::Learned, &self.config.postprocess, item.events, t)));
                     }
                 }

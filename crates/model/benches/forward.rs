@@ -45,7 +45,7 @@ fn points() -> usize {
     *POINTS.get().unwrap_or(&FULL_POINTS)
 }
 
-fn frames(n: usize) -> Vec<Vec<nalgebra::Point3<f32>>> {
+fn frames(n: usize) -> Vec<Vec<[f32; 3]>> {
     (0..n).map(|i| table_top_scene(points(), 100 + i as u64)).collect()
 }
 
@@ -164,8 +164,7 @@ fn stage_report(engine: &mut InferenceEngine) {
         median(single.iter().map(|t| t.crop_swad_ms).collect()),
         median(single.iter().map(|t| t.total_ms()).collect())
     );
-    let pts: Vec<[f32; 3]> = frame.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let batch = PreparedBatch::new(&[&pts], engine.config().voxel_size_m).expect("prepare");
+    let batch = PreparedBatch::new(&[&frame], engine.config().voxel_size_m).expect("prepare");
     backbone_stages(engine, &batch, &flops, &pool);
     // The burn module's backbone on burn's CPU backends, same frame (the trainable path);
     // `--features ndarray` adds the ndarray backend.
@@ -210,7 +209,7 @@ fn backbone_stages(engine: &InferenceEngine, batch: &PreparedBatch, flops: &[(St
 /// One block8-shaped convolution (224 → 192, kernel 3, level 0 of the frame) under both
 /// thread strategies, throughput in FLOP.
 fn conv_strategies(c: &mut Criterion) {
-    let frame: Vec<[f32; 3]> = table_top_scene(points(), 100).iter().map(|p| [p.x, p.y, p.z]).collect();
+    let frame: Vec<[f32; 3]> = table_top_scene(points(), 100);
     let batch = PreparedBatch::new(&[&frame], 0.005).expect("prepare");
     let map = &batch.geometry.sub[0];
     let (cin, cout) = (224, 192);

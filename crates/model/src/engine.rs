@@ -157,13 +157,12 @@ impl InferenceEngine {
 
     /// [`Self::infer_batch`] with the wall time of each stage.
     pub fn infer_batch_timed(&self, inputs: &[ModelInput<'_>]) -> Result<(Vec<ModelOutput>, StageTimes)> {
-        let frames: Vec<Vec<Point>> = inputs.iter().map(|i| i.points.iter().map(|p| [p.x, p.y, p.z]).collect()).collect();
-        for (frame, f) in frames.iter().enumerate() {
+        let refs: Vec<&[Point]> = inputs.iter().map(|i| i.points).collect();
+        for (frame, f) in refs.iter().enumerate() {
             if f.is_empty() {
                 return Err(ModelError::InvalidInput { frame, reason: "no points".into() });
             }
         }
-        let refs: Vec<&[Point]> = frames.iter().map(Vec::as_slice).collect();
         let mut times = StageTimes::default();
         let out = match &self.burn {
             None if self.schedule == BatchSchedule::FrameParallel && refs.len() > 1 && self.workers.len() > 1 => {
@@ -264,9 +263,8 @@ impl InferenceEngine {
     /// the backbone stages (stem, block1..block8 with their resampling convs, final), the
     /// point heads and the parallel refiner at the configured seed count. Also returns the
     /// voxel count of the frame.
-    pub fn flops_report(&self, points: &[nalgebra::Point3<f32>]) -> Result<(usize, Vec<(String, u64)>)> {
-        let pts: Vec<Point> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
-        let batch = crate::geometry::PreparedBatch::new(&[&pts], self.config.voxel_size_m)?;
+    pub fn flops_report(&self, points: &[Point]) -> Result<(usize, Vec<(String, u64)>)> {
+        let batch = crate::geometry::PreparedBatch::new(&[points], self.config.voxel_size_m)?;
         let g = &batch.geometry;
         let mut out: Vec<(String, u64)> = self.fast.backbone_macs(g).into_iter().map(|(n, m)| (format!("backbone.{n}"), 2 * m)).collect();
         let heads = g.level_sizes[0] * self.config.backbone.out_channels * (crate::heads::GRASPABLE_ROWS + crate::config::SELECTOR_CLASSES);

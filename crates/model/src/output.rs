@@ -1,13 +1,13 @@
 //! What the model returns per frame: raw maps and decoded candidates, before any
 //! post-processing (NMS, collision checks and switching live in the server).
 
+use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
-use nalgebra::Point3;
 
 /// One frame to plan on: camera-frame points, already cropped and sampled by the caller.
 #[derive(Clone, Copy, Debug)]
 pub struct ModelInput<'a> {
-    pub points: &'a [Point3<f32>],
+    pub points: &'a [Point],
 }
 
 /// Per-frame model output.

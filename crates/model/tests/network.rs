@@ -2,6 +2,7 @@
 //! checkpoints and the numpy reference import.
 
 use burn::tensor::Device;
+use multigrasp_geometry::Point;
 use multigrasp_model::checkpoint::{self, StorageDtype};
 use multigrasp_model::engine::parameter_count_by_module;
 use multigrasp_model::fast::FastNet;
@@ -10,20 +11,19 @@ use multigrasp_model::mat::Mat;
 use multigrasp_model::pipeline::NetStages;
 use multigrasp_model::state::{ParamTensor, StateDict};
 use multigrasp_model::{ComputePath, InferenceEngine, ModelError, ModelInput, MultiGraspNet, MultiGraspNetConfig};
-use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// A table plane 0.6 m below the camera with two boxes on it, `n` points.
-fn scene(n: usize, seed: u64) -> Vec<Point3<f32>> {
+fn scene(n: usize, seed: u64) -> Vec<Point> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
         .map(|i| {
             let (x, y): (f32, f32) = (rng.random_range(-0.15..0.15), rng.random_range(-0.15..0.15));
             match i % 3 {
-                0 => Point3::new(x, y, 0.6),
-                1 => Point3::new(0.03 + x * 0.2, -0.02 + y * 0.2, 0.55),
-                _ => Point3::new(-0.08 + x * 0.15, 0.05 + y * 0.1, 0.57),
+                0 => [x, y, 0.6],
+                1 => [0.03 + x * 0.2, -0.02 + y * 0.2, 0.55],
+                _ => [-0.08 + x * 0.15, 0.05 + y * 0.1, 0.57],
             }
         })
         .collect()
@@ -93,7 +93,7 @@ fn burn_module_and_fast_path_agree_stage_by_stage() {
     let model = MultiGraspNet::from_state(&cfg, &state, &device).unwrap();
     let fast = FastNet::from_state(&cfg, &state).unwrap();
     let burn = multigrasp_model::model::BurnStages { model: &model, device };
-    let pts: Vec<[f32; 3]> = scene(3000, 5).iter().map(|p| [p.x, p.y, p.z]).collect();
+    let pts: Vec<[f32; 3]> = scene(3000, 5);
     let batch = PreparedBatch::new(&[&pts], cfg.voxel_size_m).unwrap();
     let fb = fast.backbone(&batch).unwrap();
     let bb = burn.backbone(&batch).unwrap();
@@ -183,7 +183,7 @@ fn engine_outputs_are_consistent_and_batching_matches_single_frames() {
         assert!((x - y).abs() < 1e-4);
     }
     assert!(matches!(engine.infer_batch(&[ModelInput { points: &[] }]), Err(ModelError::InvalidInput { frame: 0, .. })));
-    let nan = [Point3::new(f32::NAN, 0.0, 0.5)];
+    let nan = [[f32::NAN, 0.0, 0.5]];
     assert!(engine.infer_batch(&[ModelInput { points: &a }, ModelInput { points: &nan }]).is_err());
     fn send_sync<T: Send + Sync>() {}
     send_sync::<InferenceEngine>();
@@ -316,10 +316,10 @@ impl<T: NetStages> NetStagesDyn for T {
 fn degenerate_frames_do_not_fail() {
     let cfg = small_config();
     let engine = InferenceEngine::random(cfg, 2, ComputePath::Fast).unwrap();
-    let one = [Point3::new(0.0, 0.0, 0.5)];
-    let same: Vec<Point3<f32>> = (0..50).map(|_| Point3::new(0.01, 0.02, 0.6)).collect();
-    let line: Vec<Point3<f32>> = (0..40).map(|i| Point3::new(i as f32 * 0.004, 0.0, 0.6)).collect();
-    let far = [Point3::new(40.0, -30.0, 90.0), Point3::new(-40.0, 30.0, 0.1)];
+    let one = [[0.0, 0.0, 0.5]];
+    let same: Vec<Point> = (0..50).map(|_| [0.01, 0.02, 0.6]).collect();
+    let line: Vec<Point> = (0..40).map(|i| [i as f32 * 0.004, 0.0, 0.6]).collect();
+    let far = [[40.0, -30.0, 90.0], [-40.0, 30.0, 0.1]];
     let outs = engine
         .infer_batch(&[
             ModelInput { points: &one },
@@ -334,7 +334,7 @@ fn degenerate_frames_do_not_fail() {
         assert!(o.objectness.iter().all(|v| v.is_finite()));
     }
     // Coordinates beyond the voxel grid's range are rejected, not wrapped.
-    let huge = [Point3::new(1.0e6, 0.0, 0.0)];
+    let huge = [[1.0e6, 0.0, 0.0]];
     assert!(matches!(engine.infer_batch(&[ModelInput { points: &huge }]), Err(ModelError::Geometry(_))));
 }
 

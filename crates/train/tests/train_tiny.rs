@@ -78,8 +78,7 @@ fn tiny_run_lowers_the_loss_and_resumes() {
     // The checkpoint serves: the inference engine loads it and plans a frame.
     let engine = InferenceEngine::from_checkpoint(&report.weights, ComputePath::Fast).unwrap();
     assert!(matches!(engine.provenance().origin, WeightsOrigin::Checkpoint { trained: true, .. }));
-    let pts: Vec<nalgebra::Point3<f32>> =
-        (0..500).map(|i| nalgebra::Point3::new((i % 25) as f32 * 0.004, (i / 25) as f32 * 0.004, 0.6)).collect();
+    let pts: Vec<[f32; 3]> = (0..500).map(|i| [(i % 25) as f32 * 0.004, (i / 25) as f32 * 0.004, 0.6]).collect();
     let out_frames = engine.infer_batch(&[ModelInput { points: &pts }]).unwrap();
     assert_eq!(out_frames[0].objectness.len(), pts.len());
 
