@@ -190,7 +190,7 @@ impl BitMask {
 
 /// A labelled frame kept in memory between epochs.
 struct LoadedFrame {
-    points: Vec<Point3<f32>>,
+    points: Vec<Point>,
     object_id: Vec<i32>,
     parallel_graspness: Vec<f32>,
     vacuum_graspness: Vec<f32>,
@@ -330,7 +330,7 @@ impl SimTrainingSet {
         let aug = augmentation(augment, rng);
         let mut out = TrainSample::default();
         for &i in &picked {
-            let p = aug * frame.points[i].coords;
+            let p = aug * Vector3::from(frame.points[i]);
             out.points.push([p.x, p.y, p.z]);
             out.objectness.push(u8::from(frame.object_id[i] >= 0));
             out.parallel_graspness.push(frame.parallel_graspness[i]);

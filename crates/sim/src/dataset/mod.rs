@@ -189,7 +189,7 @@ mod tests {
         assert_eq!(tf.points.len(), frame.depth_mm.iter().filter(|&&d| d > 0).count());
         // Camera-frame points land on the table (z ≈ 0 in the world) or on objects above it.
         for (p, &o) in tf.points.iter().zip(&tf.object_id).step_by(97) {
-            let zw = (pose * p).z;
+            let zw = (pose * nalgebra::Point3::from(*p)).z;
             if o < 0 { assert!(zw.abs() < 0.01, "table point at {zw}") } else { assert!(zw > -0.01) }
         }
         assert_eq!(labels.parallel_graspness.len(), frame.depth_mm.len());

@@ -5,6 +5,7 @@ use crate::io::{read_json, read_npy, read_png_grey, unpackbits};
 use crate::labels::ObjectLabels;
 use crate::objects::ObjectLibrary;
 use crate::scene::{Scene, SceneObject, SceneSplit};
+use multigrasp_geometry::Point;
 use nalgebra::{Point3, Vector3};
 use std::path::{Path, PathBuf};
 
@@ -72,7 +73,7 @@ pub struct FrameLabelData {
 pub struct TrainingFrame {
     pub meta: FrameMeta,
     /// Camera-frame points of the valid depth pixels, metres.
-    pub points: Vec<Point3<f32>>,
+    pub points: Vec<Point>,
     /// Row-major pixel index (v · width + u) of each point.
     pub pixels: Vec<u32>,
     /// Library object id of each point's object, −1 for the table / background.
@@ -190,7 +191,7 @@ impl Dataset {
             }
             let z = f32::from(d) / frame.meta.factor_depth;
             let (u, v) = ((i % w) as f32, (i / w) as f32);
-            out.points.push(Point3::new((u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z));
+            out.points.push([(u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z]);
             out.pixels.push(i as u32);
             out.object_id.push(i32::from(frame.label[i]) - 1);
             out.parallel_graspness.push(labels.parallel_graspness[i]);
