@@ -26,5 +26,7 @@ pub mod voxel;
 
 pub use error::{GeometryError, Result};
 
-/// A 3D point in metres.
+/// A 3D point of a cloud, metres: the type every cloud has where it crosses a crate boundary
+/// (planner input, model input, training frames, file readers). A single location that
+/// geometry is done on (a grasp centre, a contact) is a `nalgebra::Point3<f32>`.
 pub type Point = [f32; 3];
