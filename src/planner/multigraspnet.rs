@@ -6,9 +6,9 @@
 use std::path::PathBuf;
 
 use multigrasp_geometry::Point;
-use multigrasp_geometry::grasp::GripperKind;
+use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::instances::{ClusterConfig, euclidean_clusters};
-use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNetConfig, WeightsOrigin};
+use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, ModelOutput, MultiGraspNetConfig, WeightsOrigin};
 use serde::{Deserialize, Serialize};
 
 use crate::error::PlanError;
@@ -141,52 +141,7 @@ impl Planner for MultiGraspNetPlanner {
                     for ((i, points), out) in prepared.into_iter().zip(outputs) {
                         let t = &mut timings[i];
                         t.stages.push(("model", inference));
-                        let frame = batch[i].frame;
-                        let supports =
-                            t.time("support", || Supports::of_frame(&points, &frame.known_supports, &self.config.postprocess.support));
-                        let instance = match t.time("instances", || self.instances(&points, &out.objectness, &supports)) {
-                            Ok(v) => v,
-                            Err(e) => {
-                                results[i] = Some(Err(e));
-                                continue;
-                            }
-                        };
-                        // Grasps seeded on a support are the model planning on the table.
-                        let on_support = |s: u32| points.get(s as usize).is_some_and(|p| supports.holds_point(p));
-                        let parallel: Vec<_> = out
-                            .parallel
-                            .into_iter()
-                            .zip(&out.parallel_seeds)
-                            .filter(|(_, s)| !on_support(**s))
-                            .map(|(mut g, &s)| {
-                                g.object_id = instance.get(s as usize).copied().flatten();
-                                g
-                            })
-                            .collect();
-                        let vacuum: Vec<_> = out
-                            .vacuum
-                            .into_iter()
-                            .zip(&out.vacuum_seeds)
-                            .filter(|(_, s)| !on_support(**s))
-                            .map(|(mut g, &s)| {
-                                g.object_id = instance.get(s as usize).copied().flatten();
-                                g
-                            })
-                            .collect();
-                        let candidates = FrameCandidates {
-                            points,
-                            instance,
-                            selector: Some(out.selector),
-                            supports,
-                            parallel,
-                            vacuum,
-                            objectness: out.objectness,
-                            parallel_graspness: out.parallel_graspness,
-                            vacuum_graspness: out.vacuum_graspness,
-                        };
-                        let item = &batch[i];
-                        results[i] =
-                            Some(Ok(finish(item.frame, candidates, SwitchingPolicy::Learned, &self.config.postprocess, item.events, t)));
+                        results[i] = Some(self.finish_frame(&batch[i], points, out, t));
                     }
                 }
             }
@@ -196,6 +151,47 @@ impl Planner for MultiGraspNetPlanner {
 }
 
 impl MultiGraspNetPlanner {
+    /// One frame after the model: supports, instances, the grasps that are not seeded on a
+    /// support (each on its seed's instance), then the shared post-processing.
+    fn finish_frame(
+        &self,
+        item: &BatchItem<'_>,
+        points: Vec<Point>,
+        out: ModelOutput,
+        t: &mut StageTimings,
+    ) -> Result<PlanOutcome, PlanError> {
+        let frame = item.frame;
+        let supports = t.time("support", || Supports::of_frame(&points, &frame.known_supports, &self.config.postprocess.support));
+        let instance = t.time("instances", || self.instances(&points, &out.objectness, &supports))?;
+        // Grasps seeded on a support are the model planning on the table.
+        let on_support = |s: u32| points.get(s as usize).is_some_and(|p| supports.holds_point(p));
+        let keep = |s: u32| (!on_support(s)).then(|| instance.get(s as usize).copied().flatten());
+        let parallel: Vec<_> = out
+            .parallel
+            .into_iter()
+            .zip(&out.parallel_seeds)
+            .filter_map(|(g, &s)| keep(s).map(|object_id| ParallelGrasp { object_id, ..g }))
+            .collect();
+        let vacuum: Vec<_> = out
+            .vacuum
+            .into_iter()
+            .zip(&out.vacuum_seeds)
+            .filter_map(|(g, &s)| keep(s).map(|object_id| VacuumGrasp { object_id, ..g }))
+            .collect();
+        let candidates = FrameCandidates {
+            points,
+            instance,
+            selector: Some(out.selector),
+            supports,
+            parallel,
+            vacuum,
+            objectness: out.objectness,
+            parallel_graspness: out.parallel_graspness,
+            vacuum_graspness: out.vacuum_graspness,
+        };
+        Ok(finish(frame, candidates, SwitchingPolicy::Learned, &self.config.postprocess, item.events, t))
+    }
+
     /// Instance of each point: Euclidean clusters of the objectness-positive points that
     /// belong to no support (a model-free mask after objectness: a model that misreads the
     /// table as an object cannot plan on it).
