@@ -4,7 +4,11 @@ use super::FramePredictions;
 use crate::camera::CameraKind;
 use crate::error::{Result, SimError};
 use multigrasp_geometry::grasp::{GRASPNET_ROW_LEN, ParallelGrasp, SUCTION_ROW_LEN, VacuumGrasp};
+use nalgebra::Vector3;
 use std::path::Path;
+
+/// Shortest suction normal a prediction row may carry (the evaluator normalises it).
+const MIN_NORMAL_NORM: f32 = 1e-9;
 
 /// Reads prediction files of a frame: `<dir>/scene_XXXX/<camera>/parallel/VVVV.npy` (N×17
 /// graspnetAPI rows) and `.../vacuum/VVVV.npy` (N×7 suction rows), camera frame. A missing
@@ -42,7 +46,10 @@ pub fn read_predictions(dir: &Path, scene_id: u32, camera: CameraKind, view: usi
                 .enumerate()
                 .map(|(i, r)| {
                     let row: Option<&[f32; SUCTION_ROW_LEN]> = r.as_slice().try_into().ok();
-                    let valid = |r: &&[f32; SUCTION_ROW_LEN]| r.iter().all(|v| v.is_finite()) && r[1..4].iter().any(|&v| v != 0.0);
+                    // A normal too short to give a direction is as unusable as a non-finite value.
+                    let valid = |r: &&[f32; SUCTION_ROW_LEN]| {
+                        r.iter().all(|v| v.is_finite()) && Vector3::new(r[1], r[2], r[3]).norm() > MIN_NORMAL_NORM
+                    };
                     row.filter(valid).map(VacuumGrasp::from_suction_row).ok_or_else(|| SimError::Prediction {
                         path: base.join("vacuum"),
                         row: i,
