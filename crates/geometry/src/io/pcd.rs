@@ -144,7 +144,12 @@ impl PcdHeader {
         if n.checked_mul(self.row_bytes) != Some(raw_len) {
             return Err(cur.error("uncompressed size disagrees with POINTS × row size"));
         }
-        let raw = lzf_decompress(c.take(compressed)?, raw_len).ok_or_else(|| cur.error("corrupt LZF data"))?;
+        let body = c.take(compressed)?;
+        // Checked before anything of that size is allocated: the header's sizes are untrusted.
+        if raw_len > body.len().saturating_mul(LZF_MAX_EXPANSION) {
+            return Err(cur.error(format!("uncompressed size {raw_len} is more than LZF expands {} bytes to", body.len())));
+        }
+        let raw = lzf_decompress(body, raw_len).ok_or_else(|| cur.error("corrupt LZF data"))?;
         rows.resize(n * self.values_per_row, 0.0);
         let mut offset = 0;
         for (fi, f) in self.fields.iter().enumerate() {
@@ -185,6 +190,9 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
     let normals = normal_fields.map(|[a, b, c]| (0..n).map(|i| [pick(i, a), pick(i, b), pick(i, c)]).collect());
     Ok(PointCloudData::from_raw(points, normals))
 }
+
+/// Most output bytes one input byte of LZF yields: a 3-byte back reference copies 264 bytes.
+const LZF_MAX_EXPANSION: usize = 88;
 
 /// LZF decompression (liblzf format, as PCL writes it); `None` on corrupt input.
 fn lzf_decompress(input: &[u8], out_len: usize) -> Option<Vec<u8>> {
@@ -282,6 +290,13 @@ mod tests {
         ] {
             assert!(matches!(read_pcd(bad.as_bytes()), Err(GeometryError::Parse { .. })), "{bad}");
         }
+        // A compressed body that claims 1.6 GB from one byte is refused before allocating it.
+        let mut huge = b"FIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nPOINTS 100000000\nDATA binary_compressed\n".to_vec();
+        huge.extend_from_slice(&1u32.to_le_bytes());
+        huge.extend_from_slice(&1_600_000_000u32.to_le_bytes());
+        huge.push(0);
+        let err = read_pcd(&huge).unwrap_err().to_string();
+        assert!(err.contains("more than LZF expands"), "{err}");
         assert!(lzf_decompress(&[0xE0, 0xFF, 0x00], 10).is_none());
     }
 }
