@@ -7,7 +7,7 @@ use multigrasp_api::v1 as pb;
 use multigrasp_clients::cell::PlanSource;
 use multigrasp_clients::cell::layout::CellLayout;
 use multigrasp_clients::cell::policy::{Ordering, Policy};
-use multigrasp_clients::cell::runner::{AttemptOutcome, CellParts, RunnerConfig, StopReason, Trial, clear_table};
+use multigrasp_clients::cell::runner::{AttemptOutcome, CellParts, RunnerConfig, StopReason, Trial, TrialLog, clear_table};
 use multigrasp_clients::planner::ClientError;
 use multigrasp_clients::robot::*;
 use nalgebra::Isometry3;
@@ -151,19 +151,19 @@ impl PlanSource for CountingPlanner {
     }
 }
 
-async fn trial(script: &[bool], frames_with_picks: usize) -> multigrasp_clients::cell::runner::TrialLog {
+/// One trial on the still camera and the default layout, in greedy order.
+async fn run<P: PlanSource>(arm: &mut ScriptedArm, planner: &mut P, policy: Policy, cfg: &RunnerConfig) -> TrialLog {
+    let layout = CellLayout::default();
+    let cell = CellParts { robot: arm, camera: &mut StillCamera, planner, layout: &layout };
+    clear_table(cell, Trial { policy, ordering: Ordering::Greedy, config: cfg }, |_| {}).await.unwrap()
+}
+
+async fn trial(script: &[bool], frames_with_picks: usize) -> TrialLog {
     let mut arm = ScriptedArm::new(script);
     let mut planner = CountingPlanner { frames_with_picks, calls: 0 };
-    let layout = CellLayout::default();
     // The paper's rule literally: the same grasp may be tried again.
     let cfg = RunnerConfig { avoid_failed: None, ..RunnerConfig::default() };
-    clear_table(
-        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &layout },
-        Trial { policy: Policy::ParallelOnly, ordering: Ordering::Greedy, config: &cfg },
-        |_| {},
-    )
-    .await
-    .unwrap()
+    run(&mut arm, &mut planner, Policy::ParallelOnly, &cfg).await
 }
 
 #[tokio::test]
@@ -186,13 +186,7 @@ async fn a_picture_is_written_for_every_plan() {
     let mut arm = ScriptedArm::new(&[true, true]);
     let mut planner = CountingPlanner { frames_with_picks: 2, calls: 0 };
     let cfg = RunnerConfig { avoid_failed: None, pictures: Some(dir.clone()), ..RunnerConfig::default() };
-    let log = clear_table(
-        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
-        Trial { policy: Policy::ParallelOnly, ordering: Ordering::Greedy, config: &cfg },
-        |_| {},
-    )
-    .await
-    .unwrap();
+    let log = run(&mut arm, &mut planner, Policy::ParallelOnly, &cfg).await;
     for capture in 1..=log.captures {
         let png = std::fs::read(dir.join(format!("capture-{capture:03}.png"))).unwrap_or_else(|e| panic!("capture {capture}: {e}"));
         assert_eq!(&png[1..4], b"PNG");
@@ -218,13 +212,7 @@ async fn the_attempt_limit_bounds_a_planner_that_never_runs_dry() {
     let mut arm = ScriptedArm::new(&script);
     let mut planner = CountingPlanner { frames_with_picks: usize::MAX, calls: 0 };
     let cfg = RunnerConfig { max_attempts: 7, avoid_failed: None, ..RunnerConfig::default() };
-    let log = clear_table(
-        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
-        Trial { policy: Policy::ParallelOnly, ordering: Ordering::Greedy, config: &cfg },
-        |_| {},
-    )
-    .await
-    .unwrap();
+    let log = run(&mut arm, &mut planner, Policy::ParallelOnly, &cfg).await;
     assert_eq!((log.attempts.len(), log.stop), (7, Some(StopReason::AttemptLimit)));
 }
 
@@ -232,13 +220,7 @@ async fn the_attempt_limit_bounds_a_planner_that_never_runs_dry() {
 async fn a_grasp_that_failed_is_not_tried_again() {
     let mut arm = ScriptedArm::new(&[false, true]);
     let mut planner = CountingPlanner { frames_with_picks: usize::MAX, calls: 0 };
-    let log = clear_table(
-        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
-        Trial { policy: Policy::ParallelOnly, ordering: Ordering::Greedy, config: &RunnerConfig::default() },
-        |_| {},
-    )
-    .await
-    .unwrap();
+    let log = run(&mut arm, &mut planner, Policy::ParallelOnly, &RunnerConfig::default()).await;
     // The planner proposes only the grasp that just failed: nothing is left to pick.
     assert_eq!((log.attempts.len(), log.stop), (1, Some(StopReason::NothingToPick)));
 }
@@ -285,13 +267,7 @@ async fn tool_fallback_tries_the_other_tool_on_the_part_that_was_missed() {
     let cfg = RunnerConfig { tool_fallback: Some(RunnerConfig::FALLBACK_RADIUS_M), ..RunnerConfig::default() };
     let run = |cfg: RunnerConfig, policy: Policy| async move {
         let mut arm = ScriptedArm::new(&[false, false, false]);
-        clear_table(
-            CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut TwoToolPlanner, layout: &CellLayout::default() },
-            Trial { policy, ordering: Ordering::Greedy, config: &cfg },
-            |_| {},
-        )
-        .await
-        .unwrap()
+        run(&mut arm, &mut TwoToolPlanner, policy, &cfg).await
     };
     // The parallel pick misses; the vacuum grasp on the same part goes next (not the better
     // one elsewhere); after the fallback misses too, nothing untried is left in the list.
@@ -331,13 +307,7 @@ async fn tilt_limits_ask_for_grasps_from_above_in_the_camera_frame() {
     let cfg = RunnerConfig { parallel_max_tilt: Some(0.5), ..RunnerConfig::default() };
     let mut planner = RecordingPlanner(Vec::new());
     let mut arm = ScriptedArm::new(&[]);
-    clear_table(
-        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
-        Trial { policy: Policy::Zscore, ordering: Ordering::Greedy, config: &cfg },
-        |_| {},
-    )
-    .await
-    .unwrap();
+    run(&mut arm, &mut planner, Policy::Zscore, &cfg).await;
     // The still camera's frame is the base frame: straight down is −z.
     let limit = planner.0[0].approach_limit.unwrap();
     let r = limit.reference.unwrap();
@@ -345,12 +315,6 @@ async fn tilt_limits_ask_for_grasps_from_above_in_the_camera_frame() {
     assert_eq!((limit.parallel_max_angle, limit.vacuum_max_angle), (0.5, 0.0));
     // Off by default.
     let mut planner = RecordingPlanner(Vec::new());
-    clear_table(
-        CellParts { robot: &mut arm, camera: &mut StillCamera, planner: &mut planner, layout: &CellLayout::default() },
-        Trial { policy: Policy::Zscore, ordering: Ordering::Greedy, config: &RunnerConfig::default() },
-        |_| {},
-    )
-    .await
-    .unwrap();
+    run(&mut arm, &mut planner, Policy::Zscore, &RunnerConfig::default()).await;
     assert!(planner.0[0].approach_limit.is_none());
 }

@@ -353,6 +353,7 @@ impl Misses {
         plan: &multigrasp_api::v1::FramePlan,
         planned: Vec<PickCandidate>,
         camera_to_base: &Isometry3<f64>,
+        to_place: &[(f64, &[PickCandidate])],
         after_fallback: bool,
         trial: Trial<'_>,
     ) -> Result<Choice, CellError> {
@@ -367,10 +368,9 @@ impl Misses {
             return Ok(Choice::Fallback(f));
         }
         let mut ranked: Vec<PickCandidate> = planned.into_iter().filter(|c| untried(c)).collect();
-        let to_place = self.to_place(cfg);
         if !to_place.is_empty() {
             let parts = PartIndex::from_plan(plan, camera_to_base)?;
-            for (radius, misses) in &to_place {
+            for (radius, misses) in to_place {
                 ranked = least_failed_parts(ranked, &parts, misses, *radius);
             }
         }
@@ -464,12 +464,13 @@ where
             options.approach_limit = Some(limit);
         }
         // The deferrals tell parts apart by the planner's per-point instance labels.
-        options.return_maps = !misses.to_place(cfg).is_empty() || cfg.pictures.is_some();
+        let to_place = misses.to_place(cfg);
+        options.return_maps = !to_place.is_empty() || cfg.pictures.is_some();
         let plan = plan_capture(planner, &points, &options, &mut log, cfg).await?;
         let planned = planned_picks(&plan, &frame.camera_to_base)?;
         on_plan(&planned);
         let after_fallback = log.attempts.last().is_some_and(|a| a.fallback);
-        let (pick, is_fallback) = match misses.choose(&plan, planned, &frame.camera_to_base, after_fallback, trial)? {
+        let (pick, is_fallback) = match misses.choose(&plan, planned, &frame.camera_to_base, &to_place, after_fallback, trial)? {
             Choice::Fallback(f) => (f, true),
             Choice::Ranked(ranked) if ranked.is_empty() => break StopReason::NothingToPick,
             Choice::Ranked(mut ranked) => {

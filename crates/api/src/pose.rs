@@ -9,13 +9,10 @@ use multigrasp_geometry::nalgebra::{Isometry3, Quaternion, Translation3, UnitQua
 const MIN_QUATERNION_NORM: f32 = 1e-6;
 
 /// A wire vector, quaternion or pose that cannot be used, with the field it came in.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, PartialEq)]
 pub enum PoseError {
-    #[error("{field}: must be set")]
     Missing { field: String },
-    #[error("{field}: components must be finite")]
     NonFinite { field: String },
-    #[error("{field}: quaternion of norm {norm} cannot be normalised")]
     ZeroQuaternion { field: String, norm: f32 },
 }
 
@@ -29,10 +26,21 @@ impl PoseError {
 
     /// What is wrong with the field, without its name.
     pub fn reason(&self) -> String {
-        let message = self.to_string();
-        message.strip_prefix(&format!("{}: ", self.field())).map_or(message.clone(), str::to_string)
+        match self {
+            PoseError::Missing { .. } => "must be set".into(),
+            PoseError::NonFinite { .. } => "components must be finite".into(),
+            PoseError::ZeroQuaternion { norm, .. } => format!("quaternion of norm {norm} cannot be normalised"),
+        }
     }
 }
+
+impl std::fmt::Display for PoseError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.field(), self.reason())
+    }
+}
+
+impl std::error::Error for PoseError {}
 
 /// A wire vector, finite.
 pub fn vector(field: &str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, PoseError> {

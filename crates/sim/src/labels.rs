@@ -290,14 +290,20 @@ impl<'c> GraspSweep<'c> {
         }
     }
 
-    /// Label point `pi` (object frame `p`) of an object at `pose`: which of its grasps are
-    /// free in the scene (per view, angle, depth), and its graspness (the fraction of its
-    /// grasps that are free and good).
-    fn point_labels(&self, pose: &Isometry3<f32>, labels: &ObjectLabels, pi: usize, p: &Point3<f32>) -> (Vec<bool>, f32) {
+    /// Label point `pi` (object frame `p`) of an object at `pose` (`r_obj` its rotation
+    /// matrix): which of its grasps are free in the scene (per view, angle, depth), and its
+    /// graspness (the fraction of its grasps that are free and good).
+    fn point_labels(
+        &self,
+        pose: &Isometry3<f32>,
+        r_obj: &Matrix3<f32>,
+        labels: &ObjectLabels,
+        pi: usize,
+        p: &Point3<f32>,
+    ) -> (Vec<bool>, f32) {
         let cfg = self.cfg;
         let g = &cfg.gripper;
         let (na, nd) = (cfg.num_angles, cfg.depths.len());
-        let r_obj: Matrix3<f32> = *pose.rotation.to_rotation_matrix().matrix();
         let pw = pose * p;
         let offsets: Vec<Vector3<f32>> =
             self.grid.within(&self.points, &pw, self.reach).into_iter().map(|i| self.points[i as usize] - pw).collect();
@@ -400,8 +406,9 @@ pub fn compute_scene_labels<'a>(
         .enumerate()
         .filter_map(|(k, obj)| object_labels(obj.model.id).map(|l| (k, obj, l)))
         .map(|(k, obj, labels)| {
+            let r_obj: Matrix3<f32> = *obj.pose.rotation.to_rotation_matrix().matrix();
             let per_point: Vec<(Vec<bool>, f32)> =
-                labels.points.par_iter().enumerate().map(|(pi, p)| sweep.point_labels(&obj.pose, labels, pi, p)).collect();
+                labels.points.par_iter().enumerate().map(|(pi, p)| sweep.point_labels(&obj.pose, &r_obj, labels, pi, p)).collect();
             let mut collision_free = Vec::with_capacity(labels.scores.len());
             let mut point_graspness = Vec::with_capacity(labels.points.len());
             for (f, gr) in per_point {

@@ -182,15 +182,15 @@ fn cylinder(r: f32, h: f32, seg: usize) -> Mesh {
 /// with `seg` segments around revolved parts; draws its dimensions and material from `rng`.
 fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R) -> Shape {
     match family {
-        Family::Box => box_shape(index, seg, rng),
-        Family::FlatPack => flat_pack(index, seg, rng),
+        Family::Box => box_shape(rng),
+        Family::FlatPack => flat_pack(rng),
         Family::Cylinder => can_or_bottle(index, seg, rng),
-        Family::Sphere => ball(index, seg, rng),
+        Family::Sphere => ball(seg, rng),
         Family::Revolved => revolved(index, seg, rng),
-        Family::LBracket => l_bracket(index, seg, rng),
-        Family::IrregularHull => rock(index, seg, rng),
-        Family::Torus => ring(index, seg, rng),
-        Family::ThinTool => thin_tool(index, seg, rng),
+        Family::LBracket => l_bracket(rng),
+        Family::IrregularHull => rock(rng),
+        Family::Torus => ring(seg, rng),
+        Family::ThinTool => thin_tool(seg, rng),
     }
 }
 
@@ -199,14 +199,14 @@ fn single(kind: &str, mesh: Mesh, material: Material) -> Shape {
     Shape { kind: kind.to_string(), parts: vec![mesh], shell: None, material }
 }
 
-fn box_shape<R: Rng>(_index: usize, _seg: usize, rng: &mut R) -> Shape {
+fn box_shape<R: Rng>(rng: &mut R) -> Shape {
     use Material as M;
     let h = Vector3::new(range(rng, 0.02, 0.08), range(rng, 0.02, 0.06), range(rng, 0.015, 0.05));
     let mat = pick(rng, &[M::cardboard, M::cardboard, M::plastic, M::foam]);
     single("box", Mesh::cuboid(h), mat)
 }
 
-fn flat_pack<R: Rng>(_index: usize, _seg: usize, rng: &mut R) -> Shape {
+fn flat_pack<R: Rng>(rng: &mut R) -> Shape {
     use Material as M;
     let h = Vector3::new(range(rng, 0.04, 0.10), range(rng, 0.03, 0.08), range(rng, 0.004, 0.0125));
     let mat = pick(rng, &[M::cardboard, M::plastic, M::fabric]);
@@ -229,7 +229,7 @@ fn can_or_bottle<R: Rng>(index: usize, seg: usize, rng: &mut R) -> Shape {
     }
 }
 
-fn ball<R: Rng>(_index: usize, seg: usize, rng: &mut R) -> Shape {
+fn ball<R: Rng>(seg: usize, rng: &mut R) -> Shape {
     use Material as M;
     let r = range(rng, 0.02, 0.045);
     let rings = 16;
@@ -288,7 +288,7 @@ fn revolved<R: Rng>(index: usize, seg: usize, rng: &mut R) -> Shape {
     if kind == "vase" { single(kind, mesh, mat) } else { Shape { kind: kind.to_string(), parts: vec![], shell: Some(mesh), material: mat } }
 }
 
-fn l_bracket<R: Rng>(_index: usize, _seg: usize, rng: &mut R) -> Shape {
+fn l_bracket<R: Rng>(rng: &mut R) -> Shape {
     use Material as M;
     let (l1, l2) = (range(rng, 0.05, 0.10), range(rng, 0.03, 0.07));
     let (w, t) = (range(rng, 0.02, 0.05), range(rng, 0.006, 0.015));
@@ -297,7 +297,7 @@ fn l_bracket<R: Rng>(_index: usize, _seg: usize, rng: &mut R) -> Shape {
     Shape { kind: "l_bracket".into(), parts: vec![base, leg], shell: None, material: pick(rng, &[M::wood, M::metal, M::plastic]) }
 }
 
-fn rock<R: Rng>(_index: usize, _seg: usize, rng: &mut R) -> Shape {
+fn rock<R: Rng>(rng: &mut R) -> Shape {
     use Material as M;
     let axes = Vector3::new(range(rng, 0.02, 0.05), range(rng, 0.02, 0.04), range(rng, 0.015, 0.035));
     let n = rng.random_range(14..28);
@@ -313,7 +313,7 @@ fn rock<R: Rng>(_index: usize, _seg: usize, rng: &mut R) -> Shape {
     single("rock", Mesh::convex_hull(&pts), pick(rng, &[M::plastic, M::wood, M::rubber]))
 }
 
-fn ring<R: Rng>(_index: usize, seg: usize, rng: &mut R) -> Shape {
+fn ring<R: Rng>(seg: usize, rng: &mut R) -> Shape {
     use Material as M;
     let big = range(rng, 0.028, 0.045);
     let small = range(rng, 0.007, 0.014);
@@ -328,7 +328,7 @@ fn ring<R: Rng>(_index: usize, seg: usize, rng: &mut R) -> Shape {
     Shape { kind: "ring".into(), parts: vec![], shell: Some(mesh), material: pick(rng, &[M::rubber, M::plastic, M::metal]) }
 }
 
-fn thin_tool<R: Rng>(_index: usize, seg: usize, rng: &mut R) -> Shape {
+fn thin_tool<R: Rng>(seg: usize, rng: &mut R) -> Shape {
     use Material as M;
     let hr = range(rng, 0.007, 0.012);
     let hl = range(rng, 0.09, 0.15);

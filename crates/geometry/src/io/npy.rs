@@ -55,13 +55,13 @@ npy_element!(i64, 'i');
 
 /// What a header says about the array that follows it.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct NpyHeader {
-    pub shape: Vec<u64>,
+struct NpyHeader {
+    shape: Vec<u64>,
     /// Kind character and element size, e.g. `('f', 4)` for float32.
-    pub kind: char,
-    pub size: usize,
-    pub little_endian: bool,
-    pub fortran_order: bool,
+    kind: char,
+    size: usize,
+    little_endian: bool,
+    fortran_order: bool,
 }
 
 impl NpyHeader {
@@ -86,7 +86,7 @@ fn parse_error(reason: impl Into<String>) -> GeometryError {
 }
 
 /// Parses the header and returns it with the array's bytes (exactly the shape's worth).
-pub fn parse(bytes: &[u8]) -> Result<(NpyHeader, &[u8])> {
+fn parse(bytes: &[u8]) -> Result<(NpyHeader, &[u8])> {
     let mut cur = Cursor::new(bytes, FORMAT);
     if cur.take(MAGIC.len())? != MAGIC {
         return Err(cur.error("missing \\x93NUMPY magic"));

@@ -84,31 +84,28 @@ fn parse_header(cur: &mut Cursor) -> Result<(Encoding, Vec<Element>)> {
 }
 
 /// The body's values one at a time, in either encoding.
-struct Values<'a> {
-    /// The ascii body's tokens; `None` for a binary body.
-    tokens: Option<std::str::SplitAsciiWhitespace<'a>>,
-    encoding: Encoding,
+enum Values<'a> {
+    Ascii(std::str::SplitAsciiWhitespace<'a>),
+    Binary { little: bool },
 }
 
 impl<'a> Values<'a> {
     fn new(cur: &Cursor<'a>, encoding: Encoding) -> Result<Self> {
-        let tokens = match encoding {
+        Ok(match encoding {
             Encoding::Ascii => {
-                Some(std::str::from_utf8(cur.rest()).map_err(|_| cur.error("ascii body is not UTF-8"))?.split_ascii_whitespace())
+                Values::Ascii(std::str::from_utf8(cur.rest()).map_err(|_| cur.error("ascii body is not UTF-8"))?.split_ascii_whitespace())
             }
-            Encoding::Binary { .. } => None,
-        };
-        Ok(Values { tokens, encoding })
+            Encoding::Binary { little } => Values::Binary { little },
+        })
     }
 
     fn next(&mut self, ty: Scalar, cur: &mut Cursor<'a>) -> Result<f64> {
-        match (&mut self.tokens, self.encoding) {
-            (Some(tokens), _) => {
+        match self {
+            Values::Ascii(tokens) => {
                 let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
                 t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))
             }
-            (None, Encoding::Binary { little }) => Ok(ty.decode(cur.take(ty.size())?, little)),
-            (None, Encoding::Ascii) => Err(cur.error("internal: ascii without tokens")),
+            Values::Binary { little } => Ok(ty.decode(cur.take(ty.size())?, *little)),
         }
     }
 }

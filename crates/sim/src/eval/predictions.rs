@@ -15,52 +15,34 @@ const MIN_NORMAL_NORM: f32 = 1e-9;
 /// file means that gripper was not predicted.
 pub fn read_predictions(dir: &Path, scene_id: u32, camera: CameraKind, view: usize) -> Result<FramePredictions> {
     let base = dir.join(format!("scene_{scene_id:04}")).join(camera.name());
-    let read = |sub: &str, width: usize| -> Result<Option<Vec<Vec<f32>>>> {
-        let path = base.join(sub).join(format!("{view:04}.npy"));
-        if !path.exists() {
-            return Ok(None);
-        }
-        let (shape, data) = crate::io::read_npy::<f32>(&path)?;
-        if !(shape.len() == 2 && shape[1] as usize == width || shape.len() == 1 && shape[0] == 0) {
-            return Err(SimError::format(&path, format!("expected (N, {width}), found {shape:?}")));
-        }
-        Ok(Some(data.chunks_exact(width).map(|c| c.to_vec()).collect()))
-    };
-    let parallel = match read("parallel", GRASPNET_ROW_LEN)? {
-        Some(rows) => Some(
-            rows.iter()
-                .enumerate()
-                .map(|(i, r)| {
-                    let row: Option<&[f32; GRASPNET_ROW_LEN]> = r.as_slice().try_into().ok();
-                    row.filter(|r| r.iter().all(|v| v.is_finite()))
-                        .map(ParallelGrasp::from_graspnet_row)
-                        .ok_or_else(|| SimError::Prediction { path: base.join("parallel"), row: i, reason: "non-finite value".into() })
-                })
-                .collect::<Result<Vec<_>>>()?,
-        ),
-        None => None,
-    };
-    let vacuum = match read("vacuum", SUCTION_ROW_LEN)? {
-        Some(rows) => Some(
-            rows.iter()
-                .enumerate()
-                .map(|(i, r)| {
-                    let row: Option<&[f32; SUCTION_ROW_LEN]> = r.as_slice().try_into().ok();
-                    // A normal too short to give a direction is as unusable as a non-finite value.
-                    let valid = |r: &&[f32; SUCTION_ROW_LEN]| {
-                        r.iter().all(|v| v.is_finite()) && Vector3::new(r[1], r[2], r[3]).norm() > MIN_NORMAL_NORM
-                    };
-                    row.filter(valid).map(VacuumGrasp::from_suction_row).ok_or_else(|| SimError::Prediction {
-                        path: base.join("vacuum"),
-                        row: i,
-                        reason: "non-finite value or zero normal".into(),
-                    })
-                })
-                .collect::<Result<Vec<_>>>()?,
-        ),
-        None => None,
-    };
+    let parallel = read_rows(&base.join("parallel"), view, "non-finite value", |r: &[f32; GRASPNET_ROW_LEN]| {
+        r.iter().all(|v| v.is_finite()).then(|| ParallelGrasp::from_graspnet_row(r))
+    })?;
+    // A normal too short to give a direction is as unusable as a non-finite value.
+    let vacuum = read_rows(&base.join("vacuum"), view, "non-finite value or zero normal", |r: &[f32; SUCTION_ROW_LEN]| {
+        let usable = r.iter().all(|v| v.is_finite()) && Vector3::new(r[1], r[2], r[3]).norm() > MIN_NORMAL_NORM;
+        usable.then(|| VacuumGrasp::from_suction_row(r))
+    })?;
     Ok(FramePredictions { parallel, vacuum })
+}
+
+/// The `(N, W)` rows of `dir/VVVV.npy` through `parse` (`None` for a row that cannot be used,
+/// an error naming it); `None` when the file is missing.
+fn read_rows<const W: usize, G>(dir: &Path, view: usize, reason: &str, parse: impl Fn(&[f32; W]) -> Option<G>) -> Result<Option<Vec<G>>> {
+    let path = dir.join(format!("{view:04}.npy"));
+    if !path.exists() {
+        return Ok(None);
+    }
+    let (shape, data) = crate::io::read_npy::<f32>(&path)?;
+    if !(shape.len() == 2 && shape[1] as usize == W || shape.len() == 1 && shape[0] == 0) {
+        return Err(SimError::format(&path, format!("expected (N, {W}), found {shape:?}")));
+    }
+    let (rows, _) = data.as_chunks::<W>();
+    let grasps = rows
+        .iter()
+        .enumerate()
+        .map(|(i, r)| parse(r).ok_or_else(|| SimError::Prediction { path: dir.to_path_buf(), row: i, reason: reason.into() }));
+    grasps.collect::<Result<Vec<_>>>().map(Some)
 }
 
 /// Writes predictions in the layout `read_predictions` reads.
