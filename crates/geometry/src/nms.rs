@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 
 use crate::grasp::{ParallelGrasp, VacuumGrasp};
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Point3};
 
 /// How many grasps NMS keeps: `total`, and at most `per_object` on any one instance
 /// (grasps without an instance are not capped; `None`: no cap). Without the cap one large
@@ -74,27 +74,14 @@ pub fn nms_parallel_accepting(
     translation_m: f32,
     rotation_rad: f32,
     limit: TopK,
-    mut accept: impl FnMut(&ParallelGrasp) -> bool,
+    accept: impl FnMut(&ParallelGrasp) -> bool,
 ) -> Vec<ParallelGrasp> {
     let t2 = translation_m * translation_m;
-    let mut kept: Vec<(ParallelGrasp, Matrix3<f32>)> = Vec::new();
-    let mut per_object = PerObject::new(limit.per_object);
-    for i in by_score_desc(grasps.iter().map(|g| g.score)) {
-        if kept.len() >= limit.total {
-            break;
-        }
-        let g = grasps[i];
-        if per_object.full(g.object_id) {
-            continue;
-        }
-        let r = *g.rotation().matrix();
-        let suppressed = kept.iter().any(|(k, kr)| (k.center - g.center).norm_squared() < t2 && rotation_angle(kr, &r) < rotation_rad);
-        if !suppressed && accept(&g) {
-            per_object.keep(g.object_id);
-            kept.push((g, r));
-        }
-    }
-    kept.into_iter().map(|(g, _)| g).collect()
+    let key = |g: &ParallelGrasp| (g.center, *g.rotation().matrix());
+    let close = |(kc, kr): &(Point3<f32>, Matrix3<f32>), (c, r): &(Point3<f32>, Matrix3<f32>)| {
+        (kc - c).norm_squared() < t2 && rotation_angle(kr, r) < rotation_rad
+    };
+    greedy(grasps, limit, key, close, accept)
 }
 
 /// Keeps at most `limit` vacuum grasps at least `translation_m` apart, best first.
@@ -109,25 +96,63 @@ pub fn nms_vacuum_accepting(
     grasps: &[VacuumGrasp],
     translation_m: f32,
     limit: TopK,
-    mut accept: impl FnMut(&VacuumGrasp) -> bool,
+    accept: impl FnMut(&VacuumGrasp) -> bool,
 ) -> Vec<VacuumGrasp> {
     let t2 = translation_m * translation_m;
-    let mut kept: Vec<VacuumGrasp> = Vec::new();
+    greedy(grasps, limit, |g: &VacuumGrasp| g.contact, |k, c| (k - c).norm_squared() < t2, accept)
+}
+
+/// A grasp NMS ranks: its score and the instance it is capped on.
+trait Ranked: Copy {
+    fn score(&self) -> f32;
+    fn object_id(&self) -> Option<u32>;
+}
+
+impl Ranked for ParallelGrasp {
+    fn score(&self) -> f32 {
+        self.score
+    }
+    fn object_id(&self) -> Option<u32> {
+        self.object_id
+    }
+}
+
+impl Ranked for VacuumGrasp {
+    fn score(&self) -> f32 {
+        self.score
+    }
+    fn object_id(&self) -> Option<u32> {
+        self.object_id
+    }
+}
+
+/// Greedy suppression in descending score: a candidate is dropped when `close(kept, its)`
+/// holds for the `key` of a kept grasp (keys computed once per candidate), or when its
+/// instance is full; `accept` is asked only about the survivors.
+fn greedy<G: Ranked, K>(
+    grasps: &[G],
+    limit: TopK,
+    key: impl Fn(&G) -> K,
+    close: impl Fn(&K, &K) -> bool,
+    mut accept: impl FnMut(&G) -> bool,
+) -> Vec<G> {
+    let mut kept: Vec<(G, K)> = Vec::new();
     let mut per_object = PerObject::new(limit.per_object);
-    for i in by_score_desc(grasps.iter().map(|g| g.score)) {
+    for i in by_score_desc(grasps.iter().map(Ranked::score)) {
         if kept.len() >= limit.total {
             break;
         }
         let g = grasps[i];
-        if per_object.full(g.object_id) {
+        if per_object.full(g.object_id()) {
             continue;
         }
-        if !kept.iter().any(|k| (k.contact - g.contact).norm_squared() < t2) && accept(&g) {
-            per_object.keep(g.object_id);
-            kept.push(g);
+        let k = key(&g);
+        if !kept.iter().any(|(_, kk)| close(kk, &k)) && accept(&g) {
+            per_object.keep(g.object_id());
+            kept.push((g, k));
         }
     }
-    kept
+    kept.into_iter().map(|(g, _)| g).collect()
 }
 
 #[cfg(test)]
