@@ -1,7 +1,7 @@
 //! File formats of the dataset: 8/16-bit grey PNG, .npy arrays, JSON, PLY meshes.
 use crate::error::{Result, SimError};
 use crate::mesh::Mesh;
-use multigrasp_geometry::io::npy::{self, NpyElement};
+use multigrasp_geometry::io::{NpyElement, decode_npy, encode_npy};
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Write};
 use std::path::Path;
@@ -56,9 +56,9 @@ pub fn read_png_grey(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
     Ok((info.width, info.height, data))
 }
 
-/// Writes a C-order .npy array (`multigrasp_geometry::io::npy`).
+/// Writes a C-order .npy array (`multigrasp_geometry::io::encode_npy`).
 pub fn write_npy<T: NpyElement>(path: &Path, shape: &[u64], data: &[T]) -> Result<()> {
-    let bytes = npy::encode(shape, data).map_err(|e| SimError::format(path, e.to_string()))?;
+    let bytes = encode_npy(shape, data).map_err(|e| SimError::format(path, e.to_string()))?;
     let mut w = create(path)?;
     w.write_all(&bytes).and_then(|()| w.flush()).map_err(|e| SimError::io(path, e))
 }
@@ -66,7 +66,7 @@ pub fn write_npy<T: NpyElement>(path: &Path, shape: &[u64], data: &[T]) -> Resul
 /// Reads a .npy array of `T` with its shape.
 pub fn read_npy<T: NpyElement>(path: &Path) -> Result<(Vec<u64>, Vec<T>)> {
     let bytes = std::fs::read(path).map_err(|e| SimError::io(path, e))?;
-    npy::decode(&bytes).map_err(|e| SimError::format(path, e.to_string()))
+    decode_npy(&bytes).map_err(|e| SimError::format(path, e.to_string()))
 }
 
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {

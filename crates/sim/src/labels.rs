@@ -9,8 +9,7 @@
 //! - per frame (camera image): pixel-aligned objectness, parallel and vacuum graspness, the
 //!   gripper label, and view graspness of the visible label points in camera-frame views.
 use crate::camera::Frame;
-use crate::grasp_physics::parallel::{GripperModel, check_volume, find_contacts, lowest_z};
-use crate::grasp_physics::vacuum::{SuctionCupModel, cup_collides, seal_score, wrench_score};
+use crate::grasp_physics::{GripperModel, SuctionCupModel, check_volume, cup_collides, find_contacts, lowest_z, seal_score, wrench_score};
 use crate::objects::{GripperClass, ObjectModel};
 use crate::scene::{Scene, SceneObject};
 use crate::spatial::{PointGrid, farthest_points, voxel_downsample};

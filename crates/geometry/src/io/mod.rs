@@ -4,7 +4,7 @@
 //! Readers keep only finite points (organised PCDs carry NaN for missing pixels) and say how
 //! many they dropped.
 
-pub mod npy;
+mod npy;
 mod pcd;
 mod ply;
 
@@ -13,7 +13,7 @@ use std::path::Path;
 use crate::Point;
 use crate::error::{GeometryError, Result};
 
-pub use npy::read_npy;
+pub use npy::{NpyElement, decode_npy, decode_npy_f32, encode_npy, read_npy};
 pub use pcd::read_pcd;
 pub use ply::{read_ply, write_ply};
 

@@ -140,7 +140,7 @@ fn parse(bytes: &[u8]) -> Result<(NpyHeader, &[u8])> {
 }
 
 /// The array's elements in C order, as `T` (the file's dtype must be `T`'s kind and size).
-pub fn decode<T: NpyElement>(bytes: &[u8]) -> Result<(Vec<u64>, Vec<T>)> {
+pub fn decode_npy<T: NpyElement>(bytes: &[u8]) -> Result<(Vec<u64>, Vec<T>)> {
     let (header, body) = parse(bytes)?;
     if header.kind != T::KIND || header.size != T::SIZE {
         return Err(parse_error(format!("dtype {} where {}{} was expected", header.descr(), T::KIND, T::SIZE)));
@@ -149,7 +149,7 @@ pub fn decode<T: NpyElement>(bytes: &[u8]) -> Result<(Vec<u64>, Vec<T>)> {
 }
 
 /// A float array (float32 or float64 in the file) as f32, in C order.
-pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<u64>, Vec<f32>)> {
+pub fn decode_npy_f32(bytes: &[u8]) -> Result<(Vec<u64>, Vec<f32>)> {
     let (header, body) = parse(bytes)?;
     let values = match (header.kind, header.size) {
         ('f', 4) => elements::<f32>(&header, body),
@@ -172,7 +172,7 @@ fn elements<T: NpyElement>(header: &NpyHeader, body: &[u8]) -> Vec<T> {
 }
 
 /// Encodes a C-order array of `shape` (format 1.0, little endian).
-pub fn encode<T: NpyElement>(shape: &[u64], data: &[T]) -> Result<Vec<u8>> {
+pub fn encode_npy<T: NpyElement>(shape: &[u64], data: &[T]) -> Result<Vec<u8>> {
     let count = shape.iter().try_fold(1u64, |a, &d| a.checked_mul(d)).and_then(|n| usize::try_from(n).ok());
     let Some(count) = count else {
         return Err(GeometryError::InvalidCount { name: "npy shape", value: shape.len(), reason: "element count overflows" });
@@ -204,7 +204,7 @@ pub fn encode<T: NpyElement>(shape: &[u64], data: &[T]) -> Result<Vec<u8>> {
 
 /// Reads an `.npy` point array: float32 or float64, shape `(…, 3)` (Fortran order: `(N, 3)`).
 pub fn read_npy(bytes: &[u8]) -> Result<PointCloudData> {
-    let (shape, values) = decode_f32(bytes)?;
+    let (shape, values) = decode_npy_f32(bytes)?;
     if shape.last() != Some(&3) {
         return Err(parse_error(format!("shape {shape:?} is not (…, 3)")));
     }
@@ -275,22 +275,22 @@ mod tests {
     #[test]
     fn encode_round_trips_and_matches_numpy_layout() {
         let data: Vec<u16> = (0..12).collect();
-        let bytes = encode(&[3, 4], &data).unwrap();
+        let bytes = encode_npy(&[3, 4], &data).unwrap();
         // NumPy's alignment: the data starts on a 64-byte boundary, the header ends in '\n'.
         let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
         assert_eq!((PREAMBLE_V1 + header_len) % 64, 0);
         assert_eq!(bytes[PREAMBLE_V1 + header_len - 1], b'\n');
         let text = std::str::from_utf8(&bytes[PREAMBLE_V1..PREAMBLE_V1 + header_len]).unwrap();
         assert!(text.starts_with("{'descr': '<u2', 'fortran_order': False, 'shape': (3, 4, ), }"), "{text}");
-        assert_eq!(decode::<u16>(&bytes).unwrap(), (vec![3, 4], data));
-        let bytes = encode(&[5], &[1u8, 2, 3, 4, 5]).unwrap();
-        assert_eq!(decode::<u8>(&bytes).unwrap(), (vec![5], vec![1, 2, 3, 4, 5]));
+        assert_eq!(decode_npy::<u16>(&bytes).unwrap(), (vec![3, 4], data));
+        let bytes = encode_npy(&[5], &[1u8, 2, 3, 4, 5]).unwrap();
+        assert_eq!(decode_npy::<u8>(&bytes).unwrap(), (vec![5], vec![1, 2, 3, 4, 5]));
         // The wrong element type is an error, not a reinterpretation.
-        assert!(matches!(decode::<u32>(&bytes), Err(GeometryError::Parse { .. })));
-        let floats = encode(&[2, 3], &[1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
+        assert!(matches!(decode_npy::<u32>(&bytes), Err(GeometryError::Parse { .. })));
+        let floats = encode_npy(&[2, 3], &[1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
         assert_eq!(read_npy(&floats).unwrap().points, vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
-        assert!(encode(&[2, 2], &[1.0f32]).is_err());
-        let empty = encode::<f32>(&[0, 17], &[]).unwrap();
-        assert_eq!(decode_f32(&empty).unwrap(), (vec![0, 17], vec![]));
+        assert!(encode_npy(&[2, 2], &[1.0f32]).is_err());
+        let empty = encode_npy::<f32>(&[0, 17], &[]).unwrap();
+        assert_eq!(decode_npy_f32(&empty).unwrap(), (vec![0, 17], vec![]));
     }
 }

@@ -1,9 +1,11 @@
 //! Ground-truth grasp physics shared by labels, evaluator and the simulated arm.
-pub mod parallel;
-pub mod vacuum;
+mod parallel;
+mod vacuum;
 
 pub use parallel::{ContactModel, GripperModel, ParallelFailure, ParallelOutcome, execute_parallel};
+pub(crate) use parallel::{check_volume, find_contacts, lowest_z};
 pub use vacuum::{SuctionCupModel, VacuumOutcome, execute_vacuum};
+pub(crate) use vacuum::{cup_collides, seal_score, wrench_score};
 
 use crate::scene::Scene;
 use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};

@@ -118,7 +118,11 @@ pub enum ParallelFailure {
 /// The two contacts of an antipodal grasp and the friction it needs.
 #[derive(Clone, Copy, Debug)]
 pub struct Contacts {
+    /// The contact points and their surface normals: the labels read only the width and the
+    /// friction below, the tests check these.
+    #[cfg_attr(not(test), allow(dead_code))]
     pub points: [Point3<f32>; 2],
+    #[cfg_attr(not(test), allow(dead_code))]
     pub normals: [Vector3<f32>; 2],
     /// Distance between the contacts along the closing axis, m.
     pub contact_width: f32,
