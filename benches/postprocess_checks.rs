@@ -20,7 +20,7 @@ use multigrasp::config::Config;
 use multigrasp::frame::{Frame, PlanOptions, SwitchingPolicy};
 use multigrasp::plan::EventSink;
 use multigrasp::planner::{BatchItem, build_planner};
-use multigrasp::postprocess::collision::CollisionCloud;
+use multigrasp::postprocess::CollisionCloud;
 use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_geometry::nalgebra::Point3;
 use multigrasp_sim::camera::{CameraKind, CameraNoiseModel, look_at, render};

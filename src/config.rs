@@ -12,8 +12,7 @@ use figment::Figment;
 use figment::providers::{Env, Format, Serialized, Toml};
 use serde::{Deserialize, Serialize};
 
-use crate::planner::analytic::AnalyticConfig;
-use crate::planner::multigraspnet::MultiGraspNetPlannerConfig;
+use crate::planner::{AnalyticConfig, MultiGraspNetPlannerConfig};
 
 /// Environment variable prefix for overrides.
 pub const ENV_PREFIX: &str = "MULTIGRASP_";

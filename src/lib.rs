@@ -4,28 +4,28 @@
 //! A frame's path: `multigrasp_api::request` validates a `PlanRequest` into a
 //! [`frame::Frame`]; the
 //! [`batcher`] queues it for the planner worker; a [`planner::Planner`] turns frames into
-//! candidates; [`postprocess`] and [`switching`] make the [`plan::PlanOutcome`]; `api`
+//! candidates; [`postprocess`] and `switching` make the [`plan::PlanOutcome`]; `api`
 //! encodes it back into proto answers.
 
 pub mod api;
-pub mod auth;
+mod auth;
 pub mod batcher;
 pub mod cli;
 pub mod config;
 pub mod error;
-pub mod export;
-pub mod metrics;
-pub mod model_bench;
+mod export;
+mod metrics;
+mod model_bench;
 pub mod plan;
 pub mod planner;
 pub mod postprocess;
 #[cfg(feature = "tools")]
 pub mod predict;
-pub mod probe;
+mod probe;
 #[cfg(feature = "tools")]
-pub mod selector_eval;
+mod selector_eval;
 pub mod server;
-pub mod switching;
+mod switching;
 pub mod tls;
 
 pub use config::Config;

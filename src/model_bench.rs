@@ -18,9 +18,7 @@ use multigrasp_model::{InferenceEngine, ModelInput};
 use crate::config::Config;
 use crate::frame::{Frame, PlanOptions};
 use crate::plan::EventSink;
-use crate::planner::multigraspnet::{MultiGraspNetPlanner, MultiGraspNetPlannerConfig, load_engine};
-use crate::planner::prepare::crop_and_sample;
-use crate::planner::{BatchItem, Planner};
+use crate::planner::{BatchItem, MultiGraspNetPlanner, MultiGraspNetPlannerConfig, Planner, crop_and_sample, load_engine};
 
 #[derive(Args, Debug)]
 pub struct ModelBenchArgs {

@@ -8,8 +8,7 @@ use multigrasp_geometry::render::PointClass;
 use tokio::sync::mpsc::UnboundedSender;
 
 use crate::frame::SwitchingPolicy;
-use crate::postprocess::safety::Rejections;
-use crate::postprocess::support::Supports;
+use crate::postprocess::{Rejections, Supports};
 
 /// Per-point maps over the points the planner used.
 #[derive(Clone, Debug, Default, PartialEq)]

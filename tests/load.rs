@@ -16,7 +16,7 @@ const FRAMES: u64 = 100;
 async fn sixteen_streams_of_a_hundred_frames_each_answered_once_in_order() {
     let mut config = test_config();
     // Every frame of every stream in flight fits the queue: nothing may be refused here.
-    config.batcher.queue_capacity = CLIENTS * multigrasp::api::service::STREAM_PIPELINE_DEPTH;
+    config.batcher.queue_capacity = CLIENTS * multigrasp::api::STREAM_PIPELINE_DEPTH;
     let server = start_server(&config).await;
     let points = scene_points(1_000, 11);
     let mut tasks = Vec::new();

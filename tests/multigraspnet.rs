@@ -84,7 +84,7 @@ async fn default_config_serves_the_embedded_trained_model() {
     assert!(!info.provenance.contains("UNTRAINED"), "{}", info.provenance);
     assert!(info.provenance.contains("multigrasp train"), "{}", info.provenance);
     assert!(info.provenance.contains("embedded:models/multigraspnet-default"), "{}", info.provenance);
-    let manifest: serde_json::Value = serde_json::from_str(multigrasp::planner::multigraspnet::DEFAULT_MANIFEST).unwrap();
+    let manifest: serde_json::Value = serde_json::from_str(multigrasp::planner::DEFAULT_MANIFEST).unwrap();
     assert_eq!(info.weights_sha256, manifest["weights_sha256"].as_str().unwrap());
 
     let req = cloud_request("default", 1, &scene_points(8_000, 3));

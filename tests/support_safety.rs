@@ -6,9 +6,7 @@
 use multigrasp::config::Limits;
 use multigrasp::frame::Frame;
 use multigrasp::plan::{EventSink, PlanOutcome};
-use multigrasp::planner::analytic::{AnalyticConfig, AnalyticPlanner};
-use multigrasp::planner::multigraspnet::{MultiGraspNetPlanner, MultiGraspNetPlannerConfig};
-use multigrasp::planner::{BatchItem, Planner};
+use multigrasp::planner::{AnalyticConfig, AnalyticPlanner, BatchItem, MultiGraspNetPlanner, MultiGraspNetPlannerConfig, Planner};
 use multigrasp_api::frame_from_request;
 use multigrasp_api::v1 as pb;
 use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
@@ -218,7 +216,7 @@ fn known_supports_from_the_request_replace_the_fit() {
     let (frame, outcome) = plan(&mut planner, req.clone());
     assert_eq!(frame.known_supports.len(), 1);
     let given = &outcome.safety.supports;
-    assert_eq!(given.source, multigrasp::postprocess::support::SupportSource::Given);
+    assert_eq!(given.source, multigrasp::postprocess::SupportSource::Given);
     // The camera is `distance` above the table along its normal... at 30 deg tilt, 0.7 m
     // from the origin: 0.7 cos 30 high.
     assert!((given.planes[0].plane.offset - 0.7 * 30f32.to_radians().cos()).abs() < 1e-3, "{given:?}");

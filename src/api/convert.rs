@@ -10,8 +10,7 @@ use crate::config::Limits;
 use crate::frame::{Frame, SwitchingPolicy};
 use crate::plan::{GraspMaps, InstanceDecision, Pick, PlanOutcome, Switching};
 use crate::planner::PlannerInfo;
-use crate::postprocess::safety::Rejections;
-use crate::postprocess::support::{SupportSource, Supports};
+use crate::postprocess::{Rejections, SupportSource, Supports};
 
 pub fn gripper_type(g: GripperKind) -> pb::GripperType {
     match g {

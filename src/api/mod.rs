@@ -1,7 +1,8 @@
 //! The gRPC API: proto ↔ domain conversions, the service, and the error → status mapping.
 
-pub mod convert;
-pub mod service;
-pub mod status;
+mod convert;
+mod service;
+mod status;
 
-pub use service::PlannerService;
+pub use service::{PlannerService, STREAM_PIPELINE_DEPTH};
+pub(crate) use status::{auth_status, code_name};

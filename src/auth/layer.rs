@@ -12,7 +12,7 @@ use tower::{Layer, Service};
 use multigrasp_api::v1::grasp_planner_server::SERVICE_NAME as PLANNER_SERVICE;
 
 use super::{AuthError, Role, TokenTable};
-use crate::api::status::{auth_status, code_name};
+use crate::api::{auth_status, code_name};
 use crate::metrics;
 
 /// What a request path requires.

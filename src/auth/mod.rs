@@ -1,14 +1,14 @@
 //! Bearer-token authentication of the planner RPCs: a token table with roles
-//! ([`tokens`]) and the tower layer that checks every request against it ([`layer`]).
+//! (`tokens.rs`) and the tower layer that checks every request against it (`layer.rs`).
 //! Health and reflection stay open so that probes and `grpcurl list` need no secret.
 
-pub mod layer;
-pub mod tokens;
+mod layer;
+mod tokens;
 
-pub use layer::{Access, AuthLayer, access_of};
+pub use layer::AuthLayer;
 pub use tokens::{TokenLoadError, TokenTable};
 
-/// What a token may do. A request needs the role of its method (`layer::access_of`).
+/// What a token may do. A request needs the role of its method (`access_of` in `layer.rs`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Role {
     /// `Plan` and `PlanStream`.

@@ -142,10 +142,6 @@ impl TokenTable {
         self.entries.len()
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.entries.is_empty()
-    }
-
     /// The entry whose token is `presented`. Every entry is compared, in constant time,
     /// so the answer's timing does not depend on which (or whether one) matched.
     pub fn find(&self, presented: &[u8]) -> Option<&TokenEntry> {

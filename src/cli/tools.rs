@@ -171,7 +171,7 @@ pub fn model_selector(args: SelectorArgs) -> Result<()> {
     if args.weights.is_some() {
         config.weights = args.weights.clone();
     }
-    let engine = crate::planner::multigraspnet::load_engine(&config).context("loading the model")?;
+    let engine = crate::planner::load_engine(&config).context("loading the model")?;
     let reports =
         crate::selector_eval::evaluate_selector(&engine, &args.data, &args.split.splits(), args.camera, config.sample_seed, args.target)?;
     print!("{}", crate::selector_eval::table(&reports));

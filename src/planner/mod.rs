@@ -1,8 +1,14 @@
 //! The `Planner` trait the batcher drives, and the planners that implement it.
 
-pub mod analytic;
-pub mod multigraspnet;
-pub mod prepare;
+mod analytic;
+mod multigraspnet;
+mod prepare;
+
+pub use analytic::{AnalyticConfig, AnalyticPlanner, AntipodalConfig, VacuumConfig};
+pub use multigraspnet::{
+    DEFAULT_MANIFEST, DEFAULT_WEIGHTS, DEFAULT_WEIGHTS_LABEL, MultiGraspNetPlanner, MultiGraspNetPlannerConfig, load_engine,
+};
+pub(crate) use prepare::crop_and_sample;
 
 use multigrasp_geometry::grasp::GripperKind;
 
@@ -53,7 +59,7 @@ pub trait Planner: Send + 'static {
 pub fn build_planner(config: &Config) -> Result<Box<dyn Planner>, multigrasp_model::ModelError> {
     let min_points = config.limits.min_points as usize;
     Ok(match config.planner.kind {
-        PlannerKind::Analytic => Box::new(analytic::AnalyticPlanner::new(config.planner.analytic.clone(), min_points)),
-        PlannerKind::Multigraspnet => Box::new(multigraspnet::MultiGraspNetPlanner::new(config.planner.multigraspnet.clone(), min_points)?),
+        PlannerKind::Analytic => Box::new(AnalyticPlanner::new(config.planner.analytic.clone(), min_points)),
+        PlannerKind::Multigraspnet => Box::new(MultiGraspNetPlanner::new(config.planner.multigraspnet.clone(), min_points)?),
     })
 }

@@ -14,10 +14,8 @@ use serde::{Deserialize, Serialize};
 use crate::error::PlanError;
 use crate::frame::SwitchingPolicy;
 use crate::plan::{PlanOutcome, StageTimings};
-use crate::planner::prepare::crop_and_sample;
-use crate::planner::{BatchItem, Planner, PlannerInfo};
-use crate::postprocess::support::Supports;
-use crate::postprocess::{FrameCandidates, PostprocessConfig, finish};
+use crate::planner::{BatchItem, Planner, PlannerInfo, crop_and_sample};
+use crate::postprocess::{FrameCandidates, PostprocessConfig, Supports, finish};
 
 /// The default model, trained by `multigrasp train --config configs/train/default.toml` and
 /// its selector retrained by `configs/train/selector-visible-seal.toml` (commands, seeds and

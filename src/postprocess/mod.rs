@@ -2,10 +2,10 @@
 //! support and free-space safety, NMS, top-k, object assignment, the switching strategy and
 //! the per-point switching mask.
 
-pub mod collision;
-pub mod safety;
-pub mod seal;
-pub mod support;
+mod collision;
+mod safety;
+mod seal;
+mod support;
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
@@ -16,10 +16,13 @@ use serde::{Deserialize, Serialize};
 use crate::frame::{Frame, SwitchingPolicy};
 use crate::plan::{EventSink, GraspMaps, PlanOutcome, SafetyReport, StageEvent, StageTimings, Switching};
 use crate::switching::{SwitchingInput, decide};
-use collision::{CollisionCloud, CollisionConfig, CollisionDetector};
-use safety::{FreeSpaceConfig, SafetyCheck};
-use seal::{SealCheck, SealCheckConfig};
-use support::{SupportConfig, Supports};
+use collision::CollisionDetector;
+pub use collision::{CollisionCloud, CollisionConfig};
+use safety::SafetyCheck;
+pub use safety::{FreeSpaceConfig, Rejection, Rejections};
+use seal::SealCheck;
+pub use seal::SealCheckConfig;
+pub use support::{SupportConfig, SupportSource, Supports};
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

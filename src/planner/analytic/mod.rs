@@ -13,8 +13,8 @@
 //!
 //! Candidates then go through the shared post-processing (collision, NMS, switching).
 
-pub mod parallel;
-pub mod vacuum;
+mod parallel;
+mod vacuum;
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::GripperKind;
@@ -26,12 +26,10 @@ use serde::{Deserialize, Serialize};
 use crate::error::PlanError;
 use crate::frame::{Frame, SwitchingPolicy};
 use crate::plan::{EventSink, PlanOutcome, StageTimings};
-use crate::planner::prepare::crop_and_sample;
-use crate::planner::{BatchItem, Planner, PlannerInfo};
-use crate::postprocess::support::{SupportConfig, Supports};
-use crate::postprocess::{FrameCandidates, PostprocessConfig, finish};
-use parallel::AntipodalConfig;
-use vacuum::VacuumConfig;
+use crate::planner::{BatchItem, Planner, PlannerInfo, crop_and_sample};
+use crate::postprocess::{FrameCandidates, PostprocessConfig, SupportConfig, Supports, finish};
+pub use parallel::AntipodalConfig;
+pub use vacuum::VacuumConfig;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

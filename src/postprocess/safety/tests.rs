@@ -9,7 +9,7 @@ use multigrasp_geometry::nalgebra::{Point3, Vector3};
 
 use super::*;
 use crate::frame::{Frame, PlanOptions};
-use crate::postprocess::support::{SupportConfig, Supports};
+use crate::postprocess::{SupportConfig, Supports};
 
 const TABLE_Z: f32 = 0.6;
 
