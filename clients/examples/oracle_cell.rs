@@ -23,8 +23,7 @@ use std::path::PathBuf;
 
 use clap::Parser;
 use multigrasp_api::v1 as pb;
-use multigrasp_clients::cell::PlanSource;
-use multigrasp_clients::cell::cli::{CellArgs, run_with};
+use multigrasp_clients::cell::{CellArgs, PlanSource, run_with};
 use multigrasp_clients::planner::ClientError;
 use multigrasp_clients::planner::grasps::{parallel_to_wire, vacuum_to_wire};
 use multigrasp_clients::sim_arm::SimCell;

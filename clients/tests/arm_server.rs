@@ -3,7 +3,7 @@
 use std::time::Duration;
 
 use multigrasp_clients::arm_server::{RemoteArm, serve};
-use multigrasp_clients::cell::layout::CellLayout;
+use multigrasp_clients::cell::CellLayout;
 use multigrasp_clients::robot::*;
 use multigrasp_clients::sim_arm::{SimArmConfig, SimCell};
 use multigrasp_sim::scene::{Scene, SceneConfig};

@@ -1,7 +1,7 @@
 //! Tool-changer and gripper interlocks of the simulated arm: no sequence of commands loses a
 //! tool, unlocks it outside its stand, runs the vacuum without the vacuum tool, or leaves a
 //! tool on an unlocked coupler in mid-air.
-use multigrasp_clients::cell::layout::CellLayout;
+use multigrasp_clients::cell::CellLayout;
 use multigrasp_clients::robot::*;
 use multigrasp_clients::sim_arm::{SimArmConfig, SimCell, World};
 use multigrasp_sim::scene::{Scene, SceneConfig};
@@ -46,10 +46,7 @@ fn apply(w: &mut World, layout: &CellLayout, op: Op) -> RobotResult<()> {
         Op::Approach(i) => w.move_to(MoveTarget::Pose(layout.stations[i].approach() * to_tcp), false).map(|_| ()),
         Op::Dock(i) => w.move_to(MoveTarget::Pose(layout.stations[i].dock * to_tcp), true).map(|_| ()),
         Op::Table => {
-            let p = nalgebra::Isometry3::from_parts(
-                nalgebra::Translation3::new(0.55, 0.0, 0.2),
-                multigrasp_clients::cell::layout::pointing_down(),
-            );
+            let p = nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(0.55, 0.0, 0.2), multigrasp_clients::cell::pointing_down());
             w.move_to(MoveTarget::Pose(p), false).map(|_| ())
         }
         Op::Lock => w.lock().map(|_| ()),

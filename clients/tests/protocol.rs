@@ -4,10 +4,9 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use multigrasp_api::v1 as pb;
-use multigrasp_clients::cell::PlanSource;
-use multigrasp_clients::cell::layout::CellLayout;
-use multigrasp_clients::cell::policy::{Ordering, Policy};
-use multigrasp_clients::cell::runner::{AttemptOutcome, CellParts, RunnerConfig, StopReason, Trial, TrialLog, clear_table};
+use multigrasp_clients::cell::{
+    AttemptOutcome, CellLayout, CellParts, Ordering, PlanSource, Policy, RunnerConfig, StopReason, Trial, TrialLog, clear_table,
+};
 use multigrasp_clients::planner::ClientError;
 use multigrasp_clients::robot::*;
 use nalgebra::Isometry3;

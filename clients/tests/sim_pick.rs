@@ -1,8 +1,6 @@
 //! A pick on the simulated cell end to end: tool change, approach, suction decided by the
 //! world's grasp physics, lift, drop in the bin, the table re-settled.
-use multigrasp_clients::cell::candidates::PickCandidate;
-use multigrasp_clients::cell::layout::{CellLayout, pointing_down};
-use multigrasp_clients::cell::runner::{AttemptOutcome, RunnerConfig, ensure_tool, execute_pick};
+use multigrasp_clients::cell::{AttemptOutcome, CellLayout, PickCandidate, RunnerConfig, ensure_tool, execute_pick, pointing_down};
 use multigrasp_clients::robot::*;
 use multigrasp_clients::sim_arm::{SimArmConfig, SimCell};
 use multigrasp_sim::objects::{Family, ObjectLibrary};
@@ -141,7 +139,7 @@ fn layout_jaws_are_the_simulated_grippers() {
 /// into the table: beyond the largest raise, left as planned; well above: unchanged.
 #[test]
 fn table_clearance_raises_grazing_grasps_only() {
-    use multigrasp_clients::cell::runner::clear_of_table;
+    use multigrasp_clients::cell::clear_of_table;
     let layout = CellLayout::default();
     let jaws = layout.parallel_jaws;
     let table = layout.table_top_z();

@@ -35,7 +35,7 @@ pub struct DemoArgs {
     #[arg(long, value_enum)]
     pub planner: Option<PlannerKind>,
     #[command(flatten)]
-    pub cell: multigrasp_clients::cell::cli::CellArgs,
+    pub cell: multigrasp_clients::cell::CellArgs,
 }
 
 #[derive(Args, Debug)]
@@ -160,7 +160,7 @@ fn demo(mut config: crate::config::Config, args: DemoArgs) -> Result<()> {
         let planner = build_planner(&config).context("loading the planner")?;
         let handle = server::start(&config, planner).await?;
         let endpoint = format!("http://{}", handle.addr);
-        let result = multigrasp_clients::cell::cli::run(&endpoint, &args.cell).await;
+        let result = multigrasp_clients::cell::run(&endpoint, &args.cell).await;
         handle.shutdown().await?;
         result.map(|_| ())
     })

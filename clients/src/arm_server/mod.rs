@@ -1,7 +1,7 @@
 //! The arm on the network: a tonic server for `multigrasp.v1.RobotController` over any
 //! `RobotController` + `DepthCamera` (the simulated arm in practice), and `RemoteArm`, the
 //! client a PLC-style program drives it with, itself a `RobotController`.
-pub mod convert;
+mod convert;
 
 use std::net::SocketAddr;
 use std::sync::Arc;

@@ -7,8 +7,7 @@ use std::net::SocketAddr;
 
 use clap::Parser;
 use multigrasp_clients::arm_server::serve;
-use multigrasp_clients::cell::experiment::{SceneSet, make_scene};
-use multigrasp_clients::cell::layout::CellLayout;
+use multigrasp_clients::cell::{CellLayout, SceneSet, make_scene};
 use multigrasp_clients::sim_arm::{SimArmConfig, SimCell};
 use multigrasp_sim::objects::ObjectLibrary;
 use multigrasp_sim::scene::SceneSplit;

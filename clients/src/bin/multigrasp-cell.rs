@@ -5,7 +5,7 @@
 //! cargo run --release -p multigrasp-clients --bin multigrasp-cell -- --endpoint http://127.0.0.1:50051
 
 use clap::Parser;
-use multigrasp_clients::cell::cli::{CellArgs, run};
+use multigrasp_clients::cell::{CellArgs, run};
 
 #[derive(Parser)]
 #[command(name = "multigrasp-cell", about = "Clear-the-table runs of the simulated dual-gripper cell against a planner")]

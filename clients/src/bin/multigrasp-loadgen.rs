@@ -58,7 +58,7 @@ struct Args {
     #[arg(long, default_value_t = 10_000)]
     deadline_ms: u64,
     /// Tries per frame on UNAVAILABLE (1 = no retries).
-    #[arg(long, default_value_t = multigrasp_clients::planner::config::DEFAULT_MAX_ATTEMPTS)]
+    #[arg(long, default_value_t = multigrasp_clients::planner::DEFAULT_MAX_ATTEMPTS)]
     max_attempts: u32,
     /// PEM CA for TLS (also turns TLS on for dns:/// targets).
     #[arg(long)]

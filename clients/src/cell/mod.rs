@@ -1,13 +1,24 @@
 //! The robot cell: layout, planner answers as robot targets, switching policies and picking
 //! order, the clear-the-table runner, its metrics and the Table III experiment.
-pub mod candidates;
-pub mod cli;
-pub mod experiment;
-pub mod layout;
-pub mod metrics;
-pub mod picture;
-pub mod policy;
-pub mod runner;
+mod candidates;
+mod cli;
+mod experiment;
+mod layout;
+mod metrics;
+mod picture;
+mod policy;
+mod runner;
+
+pub use candidates::PickCandidate;
+pub use cli::{CellArgs, run, run_with};
+pub use experiment::{ExperimentConfig, ExperimentReport, RowResult, SceneResult, SceneSet, make_scene};
+pub use layout::{BaseBox, CellLayout, ParallelJaws, pointing_down};
+pub use metrics::{SceneCounts, Summary};
+pub use policy::{Ordering, Policy};
+pub use runner::{
+    AttemptLog, AttemptOutcome, CellParts, RunnerConfig, StopReason, Trial, TrialLog, clear_of_table, clear_table, ensure_tool,
+    execute_pick,
+};
 
 use std::future::Future;
 

@@ -3,7 +3,7 @@
 //! intended send time so a stalled server cannot hide its queueing: no coordinated
 //! omission). Runs end after a number of frames or a duration, whichever comes first.
 
-pub mod report;
+mod report;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -15,7 +15,7 @@ use tokio::sync::{Mutex, Semaphore, mpsc};
 use tokio::time::Instant;
 
 use crate::planner::{ClientError, PlannerClient};
-pub use report::{Recorder, Report, RunInfo, code_name, table};
+pub use report::{Latency, Recorder, Report, RunInfo, code_name, table};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Mode {

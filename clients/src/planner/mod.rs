@@ -3,11 +3,11 @@
 //! failover, TLS and bearer tokens, packed clouds, and grasps as base-frame poses.
 
 mod backoff;
-pub mod config;
-pub mod error;
+mod config;
+mod error;
 mod pool;
 mod stream;
-pub mod target;
+mod target;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -17,7 +17,7 @@ use multigrasp_api::v1 as pb;
 use multigrasp_geometry::Point;
 use tokio::time::Instant;
 
-pub use config::{BalancerConfig, BearerToken, ClientConfig, MAX_RESPONSE_BYTES, RetryPolicy, TlsOptions};
+pub use config::{BalancerConfig, BearerToken, ClientConfig, DEFAULT_MAX_ATTEMPTS, MAX_RESPONSE_BYTES, RetryPolicy, TlsOptions};
 pub use error::ClientError;
 /// Grasps and poses between the wire and the geometry types: the API crate's, which the
 /// server writes its plans with.

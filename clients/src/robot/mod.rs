@@ -3,8 +3,8 @@
 //!
 //! Async (tokio) because real controllers are remote: every call is a network round trip
 //! that may time out. Futures are `Send` so cells run on a multi-threaded runtime.
-pub mod error;
-pub mod types;
+mod error;
+mod types;
 
 use std::future::Future;
 

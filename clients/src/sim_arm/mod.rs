@@ -6,10 +6,10 @@
 //! `SimulatedArm` and `SimCamera` are handles on one shared `World`; the physics (grasp
 //! checks, settling, rendering) runs on tokio's blocking pool so async callers stay
 //! responsive. Time is simulated: moves advance the world's clock, nothing sleeps.
-pub mod config;
-pub mod kinematics;
-pub mod motion;
-pub mod world;
+mod config;
+mod kinematics;
+mod motion;
+mod world;
 
 use std::sync::{Arc, Mutex};
 
@@ -17,9 +17,11 @@ use multigrasp_sim::scene::Scene;
 use nalgebra::{Isometry3, Point3};
 
 pub use config::SimArmConfig;
+pub use kinematics::IkConfig;
+pub use motion::MotionConfig;
 pub use world::{AttemptRecord, World, WorldAudit, part_kind};
 
-use crate::cell::layout::CellLayout;
+use crate::cell::CellLayout;
 use crate::robot::*;
 
 /// Shared access to the simulated world.

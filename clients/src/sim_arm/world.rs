@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::SimArmConfig;
 use super::kinematics;
-use crate::cell::layout::CellLayout;
+use crate::cell::CellLayout;
 use crate::robot::*;
 
 /// One grasp attempt as the world saw it: for metrics only, never for control.
