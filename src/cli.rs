@@ -19,6 +19,10 @@ use crate::{export, metrics, server};
 #[cfg(feature = "tools")]
 mod tools;
 
+pub use crate::model_bench::ModelBenchArgs;
+#[cfg(feature = "tools")]
+pub use tools::{DemoArgs, PredictArgs, SelectorArgs, ToolCommand};
+
 #[derive(Parser, Debug)]
 #[command(name = "multigrasp", version, about = "Grasp planning for a dual-gripper (parallel + vacuum) robot cell")]
 pub struct Cli {

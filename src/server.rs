@@ -17,7 +17,8 @@ use tonic::transport::Server;
 use multigrasp_api::v1::grasp_planner_server::GraspPlannerServer;
 
 use crate::api::PlannerService;
-use crate::auth::{AuthLayer, TokenLoadError, TokenTable};
+pub use crate::auth::TokenLoadError;
+use crate::auth::{AuthLayer, TokenTable};
 use crate::batcher::Batcher;
 use crate::config::Config;
 use crate::planner::Planner;
