@@ -8,7 +8,7 @@ use burn::tensor::{Device, Tensor};
 use crate::config::{BLOCK_KERNEL, BackboneConfig, INPUT_CHANNELS, NUM_LEVELS, STEM_KERNEL};
 use crate::error::Result;
 use crate::geometry::SparseGeometry;
-use crate::sparse::{DeviceKernelMap, SparseBatchNorm, SparseConv3d, SparseConvConfig};
+use crate::sparse::{ConvOps, DeviceKernelMap, SparseBatchNorm, SparseConv3d, SparseConvConfig};
 use crate::state::{ParamSource, StateDict};
 
 /// Kernel size and stride of the down- and up-sampling convolutions.
@@ -25,13 +25,15 @@ pub struct DeviceGeometry {
 }
 
 impl DeviceGeometry {
-    pub fn new(g: &SparseGeometry, device: &Device) -> Self {
+    /// The maps for the convolutions `ops` runs on `device`.
+    pub fn new(g: &SparseGeometry, device: &Device, ops: ConvOps) -> Self {
+        let map = |m| DeviceKernelMap::with_ops(m, device, ops);
         Self {
             level_sizes: g.level_sizes.clone(),
-            stem: DeviceKernelMap::new(&g.stem, device),
-            sub: g.sub.iter().map(|m| DeviceKernelMap::new(m, device)).collect(),
-            down: g.down.iter().map(|m| DeviceKernelMap::new(m, device)).collect(),
-            up: g.up.iter().map(|m| DeviceKernelMap::new(m, device)).collect(),
+            stem: map(&g.stem),
+            sub: g.sub.iter().map(map).collect(),
+            down: g.down.iter().map(map).collect(),
+            up: g.up.iter().map(map).collect(),
         }
     }
 }

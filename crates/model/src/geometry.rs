@@ -2,6 +2,8 @@
 //! kernel map the U-Net needs, built once and shared by all layers and by both the burn and
 //! the fast inference paths.
 
+use std::sync::Arc;
+
 use multigrasp_geometry::Point;
 use multigrasp_geometry::kernel_map::{CoordinatePyramid, KernelMap};
 use multigrasp_geometry::voxel::Voxelization;
@@ -9,19 +11,20 @@ use multigrasp_geometry::voxel::Voxelization;
 use crate::config::{BLOCK_KERNEL, NUM_LEVELS, STEM_KERNEL};
 use crate::error::{ModelError, Result};
 
-/// Kernel maps of MinkUNet14 over one coordinate pyramid.
+/// Kernel maps of MinkUNet14 over one coordinate pyramid (shared, so the trainer's fast
+/// operations hold them into the backward without a copy).
 #[derive(Debug, Clone)]
 pub struct SparseGeometry {
     /// Voxels per level (strides 1, 2, 4, 8, 16).
     pub level_sizes: Vec<usize>,
     /// Submanifold kernel-5 map of level 0 (stem convolution).
-    pub stem: KernelMap,
+    pub stem: Arc<KernelMap>,
     /// Submanifold kernel-3 map of every level (residual blocks).
-    pub sub: Vec<KernelMap>,
+    pub sub: Vec<Arc<KernelMap>>,
     /// Strided kernel-2 maps, level `l` → `l + 1`.
-    pub down: Vec<KernelMap>,
+    pub down: Vec<Arc<KernelMap>>,
     /// Transposed maps, level `l + 1` → `l` (index `l`).
-    pub up: Vec<KernelMap>,
+    pub up: Vec<Arc<KernelMap>>,
 }
 
 impl SparseGeometry {
@@ -33,16 +36,16 @@ impl SparseGeometry {
         for l in 0..NUM_LEVELS {
             let level = pyramid.level(l).ok_or_else(|| missing("level", l))?;
             level_sizes.push(level.len());
-            sub.push(level.submanifold_map(BLOCK_KERNEL)?);
+            sub.push(Arc::new(level.submanifold_map(BLOCK_KERNEL)?));
         }
         let base = pyramid.level(0).ok_or_else(|| missing("level", 0))?;
-        let stem = base.submanifold_map(STEM_KERNEL)?;
+        let stem = Arc::new(base.submanifold_map(STEM_KERNEL)?);
         let mut down = Vec::with_capacity(NUM_LEVELS - 1);
         let mut up = Vec::with_capacity(NUM_LEVELS - 1);
         for l in 0..NUM_LEVELS - 1 {
             let m = pyramid.down_map(l).ok_or_else(|| missing("down map", l))?;
-            up.push(m.transposed());
-            down.push(m.clone());
+            up.push(Arc::new(m.transposed()));
+            down.push(Arc::new(m.clone()));
         }
         Ok(Self { level_sizes, stem, sub, down, up })
     }

@@ -14,6 +14,7 @@ pub mod decode;
 pub mod engine;
 pub mod error;
 pub mod fast;
+pub mod fast_ops;
 pub mod geometry;
 pub mod heads;
 pub mod mat;

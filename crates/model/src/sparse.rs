@@ -7,6 +7,7 @@
 //! (MinkowskiEngine semantics, SPEC §3), written with burn's `select`, `matmul` and
 //! `select_assign(Add)` so autodiff derives the backward pass.
 
+use burn::backend::DispatchDevice;
 use burn::module::{Module, Param, RunningState};
 use burn::nn::BatchNorm;
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
@@ -14,6 +15,7 @@ use multigrasp_geometry::kernel_map::KernelMap;
 
 use crate::config::{BN_EPSILON, BN_MOMENTUM};
 use crate::error::{ModelError, Result};
+use crate::fast_ops::{SharedKernelMap, fast_sparse_conv};
 use crate::state::{Init, ParamSource, ParamTensor, StateDict};
 
 /// Reads a float tensor back into a row-major `Vec<f32>`.
@@ -33,18 +35,59 @@ pub fn indices(idx: &[u32], device: &Device) -> Tensor<1, Int> {
     Tensor::from_data(TensorData::new(v, [n]), device)
 }
 
-/// A kernel map uploaded to a device: all pairs concatenated in offset order.
+/// How the burn modules run a sparse convolution.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ConvOps {
+    /// Composed from burn's `select`, `matmul` and `select_assign` (any backend; autodiff
+    /// derives the backward): the reference definition.
+    #[default]
+    Composed,
+    /// One operation on the fast path's kernels with a hand-written backward
+    /// ([`crate::fast_ops`]); on the CPU (`Flex`) backend only, others fall back to
+    /// [`ConvOps::Composed`].
+    Fast,
+}
+
+impl ConvOps {
+    /// What runs on `device`: [`ConvOps::Fast`] needs the CPU backend.
+    pub fn on(self, device: &Device) -> Self {
+        match (self, device.clone().inner().as_dispatch()) {
+            (ConvOps::Fast, DispatchDevice::Flex(_)) => ConvOps::Fast,
+            _ => ConvOps::Composed,
+        }
+    }
+}
+
+/// All pairs of a kernel map concatenated in offset order, as index tensors on the device.
 #[derive(Debug, Clone)]
-pub struct DeviceKernelMap {
+struct IndexPairs {
     in_rows: Tensor<1, Int>,
     out_rows: Tensor<1, Int>,
     /// Pairs per kernel offset.
     counts: Vec<usize>,
+}
+
+/// A kernel map where a convolution's operation reads it.
+#[derive(Debug, Clone)]
+enum MapPairs {
+    /// For the composed operation.
+    Indices(Box<IndexPairs>),
+    /// The host map the fast operation runs on.
+    Host(SharedKernelMap),
+}
+
+/// A kernel map prepared for the convolutions on one device.
+#[derive(Debug, Clone)]
+pub struct DeviceKernelMap {
+    pairs: MapPairs,
+    volume: usize,
+    num_pairs: usize,
     num_in: usize,
     num_out: usize,
 }
 
 impl DeviceKernelMap {
+    /// The map for the composed operation.
     pub fn new(map: &KernelMap, device: &Device) -> Self {
         let mut ins = Vec::with_capacity(map.num_pairs());
         let mut outs = Vec::with_capacity(map.num_pairs());
@@ -55,11 +98,26 @@ impl DeviceKernelMap {
             outs.extend_from_slice(o);
             counts.push(i.len());
         }
-        Self { in_rows: indices(&ins, device), out_rows: indices(&outs, device), counts, num_in: map.num_in(), num_out: map.num_out() }
+        let pairs = MapPairs::Indices(Box::new(IndexPairs { in_rows: indices(&ins, device), out_rows: indices(&outs, device), counts }));
+        Self { pairs, volume: map.volume(), num_pairs: map.num_pairs(), num_in: map.num_in(), num_out: map.num_out() }
+    }
+
+    /// The map for the operations `ops` runs on `device`.
+    pub fn with_ops(map: &SharedKernelMap, device: &Device, ops: ConvOps) -> Self {
+        match ops.on(device) {
+            ConvOps::Composed => Self::new(map, device),
+            ConvOps::Fast => Self {
+                pairs: MapPairs::Host(map.clone()),
+                volume: map.volume(),
+                num_pairs: map.num_pairs(),
+                num_in: map.num_in(),
+                num_out: map.num_out(),
+            },
+        }
     }
 
     pub fn volume(&self) -> usize {
-        self.counts.len()
+        self.volume
     }
 
     pub fn num_out(&self) -> usize {
@@ -71,7 +129,7 @@ impl DeviceKernelMap {
     }
 
     pub fn num_pairs(&self) -> usize {
-        self.counts.iter().sum()
+        self.num_pairs
     }
 }
 
@@ -144,14 +202,27 @@ impl SparseConv3d {
     pub fn forward(&self, x: Tensor<2>, map: &DeviceKernelMap) -> Tensor<2> {
         debug_assert_eq!(map.volume(), self.kernel_volume, "kernel map / kernel volume");
         debug_assert_eq!(x.dims()[0], map.num_in, "kernel map / input rows");
+        let out = match &map.pairs {
+            MapPairs::Host(host) => fast_sparse_conv(x, self.kernel.val(), host.clone()),
+            MapPairs::Indices(pairs) => self.composed(x, map.num_out, pairs),
+        };
+        match &self.bias {
+            Some(b) => out + b.val(),
+            None => out,
+        }
+    }
+
+    /// `Σ_k scatter(gather(x, in_k) · W_k, out_k)` from burn's differentiable operations.
+    fn composed(&self, x: Tensor<2>, num_out: usize, pairs: &IndexPairs) -> Tensor<2> {
+        let IndexPairs { in_rows, out_rows, counts } = pairs;
         let device = x.device();
-        let mut out = Tensor::<2>::zeros([map.num_out, self.out_channels], &device);
-        if map.num_pairs() > 0 {
-            let gathered = x.select(0, map.in_rows.clone());
+        let mut out = Tensor::<2>::zeros([num_out, self.out_channels], &device);
+        if counts.iter().any(|&n| n > 0) {
+            let gathered = x.select(0, in_rows.clone());
             let weight = self.kernel.val();
-            let mut parts = Vec::with_capacity(map.volume());
+            let mut parts = Vec::with_capacity(counts.len());
             let mut start = 0;
-            for (k, &n) in map.counts.iter().enumerate() {
+            for (k, &n) in counts.iter().enumerate() {
                 if n == 0 {
                     continue;
                 }
@@ -161,12 +232,9 @@ impl SparseConv3d {
                 start += n;
             }
             let products = Tensor::cat(parts, 0);
-            out = out.select_assign(0, map.out_rows.clone(), products, IndexingUpdateOp::Add);
+            out = out.select_assign(0, out_rows.clone(), products, IndexingUpdateOp::Add);
         }
-        match &self.bias {
-            Some(b) => out + b.val(),
-            None => out,
-        }
+        out
     }
 
     pub fn export(&self, prefix: &str, out: &mut StateDict) -> Result<()> {

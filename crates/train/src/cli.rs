@@ -63,6 +63,10 @@ pub struct TrainArgs {
     /// Stop after this many steps of this invocation (resume later with `--resume`).
     #[arg(long)]
     pub stop_after: Option<usize>,
+    /// Compose the sparse convolutions from burn's operations (the reference) instead of the
+    /// fast CPU operation with its hand-written backward.
+    #[arg(long)]
+    pub no_fast_ops: bool,
     /// No progress bar (logs still go to `<output>/train_log.jsonl`).
     #[arg(long)]
     pub quiet: bool,
@@ -101,6 +105,9 @@ impl TrainArgs {
         }
         if let Some(t) = self.selector_target {
             cfg.selector_target = t;
+        }
+        if self.no_fast_ops {
+            cfg.fast_ops = false;
         }
         cfg.validate()?;
         Ok(cfg)

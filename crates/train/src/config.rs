@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use multigrasp_model::MultiGraspNetConfig;
+use multigrasp_model::sparse::ConvOps;
 use serde::{Deserialize, Serialize};
 
 use crate::balance::GradientBalance;
@@ -247,6 +248,10 @@ pub struct TrainConfig {
     /// its grasp labels takes ≈ 20 MB (the scene's collision masks are packed bits, ≈ 7 MB
     /// with 7 mm label points), so the default holds ≈ 2.5 GB.
     pub frame_cache: usize,
+    /// Run the backbone's sparse convolutions as one operation on the fast CPU kernels with a
+    /// hand-written backward (`multigrasp_model::fast_ops`); `false` composes them from
+    /// burn's operations, the reference (`--no-fast-ops`). Same results up to f32 rounding.
+    pub fast_ops: bool,
 }
 
 impl Default for TrainConfig {
@@ -273,6 +278,7 @@ impl Default for TrainConfig {
             frame_cache: 128,
             checkpoint_every: 100,
             max_scenes: None,
+            fast_ops: true,
         }
     }
 }
@@ -282,6 +288,11 @@ fn invalid(field: &'static str, reason: impl Into<String>) -> TrainError {
 }
 
 impl TrainConfig {
+    /// How the backbone's sparse convolutions run.
+    pub fn conv_ops(&self) -> ConvOps {
+        if self.fast_ops { ConvOps::Fast } else { ConvOps::Composed }
+    }
+
     pub fn frame_cache_capacity(&self) -> Result<std::num::NonZeroUsize> {
         std::num::NonZeroUsize::new(self.frame_cache).ok_or_else(|| invalid("frame_cache", "keep at least one frame"))
     }

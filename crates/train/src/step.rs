@@ -15,6 +15,7 @@ use multigrasp_model::pipeline::group_seeds;
 use multigrasp_model::sparse::to_vec;
 use rand::Rng;
 use serde::Serialize;
+use std::time::Instant;
 
 use crate::balance::{norm, scales};
 use crate::config::{SeedView, TrainConfig, ViewLoss};
@@ -46,10 +47,42 @@ pub struct StepLosses {
     pub surgery: Option<Surgery>,
 }
 
+/// Wall time of the phases of one step, seconds (the step log's `profile`; the table in
+/// `crates/train/BENCHMARKS.md` is their mean over a run).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct StepProfile {
+    /// Drawing the batch's frames: decoding, point sampling, augmentation, targets.
+    pub data: f64,
+    /// Voxels and kernel maps of the batch.
+    pub voxelize: f64,
+    /// The backbone's forward in the autodiff graph.
+    pub backbone_forward: f64,
+    /// The heads' forwards, losses and backwards down to the backbone features.
+    pub heads: f64,
+    /// The combined feature gradient through the backbone.
+    pub backbone_backward: f64,
+    /// Summing the gradient sets and the optimiser's update.
+    pub optimizer: f64,
+}
+
+impl StepProfile {
+    /// The whole step.
+    pub fn total(&self) -> f64 {
+        self.data + self.voxelize + self.backbone_forward + self.heads + self.backbone_backward + self.optimizer
+    }
+}
+
+/// Seconds since `t`.
+pub(crate) fn seconds_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64()
+}
+
 /// Gradients of one step, ready for the optimiser.
 pub struct StepGradients {
     pub grads: GradientsParams,
     pub losses: StepLosses,
+    /// The phases this step has run so far (the trainer adds data and optimiser time).
+    pub profile: StepProfile,
 }
 
 /// Sums several gradient sets parameter by parameter.
@@ -109,11 +142,21 @@ struct StepInputs<'a> {
 
 impl<'a> StepInputs<'a> {
     /// Voxelises the batch and runs the backbone once.
-    fn forward(model: &'a MultiGraspNet, samples: &'a [TrainSample], cfg: &'a TrainConfig, device: &'a Device) -> Result<Self> {
+    fn forward(
+        model: &'a MultiGraspNet,
+        samples: &'a [TrainSample],
+        cfg: &'a TrainConfig,
+        device: &'a Device,
+        profile: &mut StepProfile,
+    ) -> Result<Self> {
+        let t = Instant::now();
         let batch = prepare(samples, cfg)?;
+        profile.voxelize = seconds_since(t);
+        let t = Instant::now();
         let p2v: Vec<u32> = batch.voxels.point_to_voxel().to_vec();
         let point_rows = index(&p2v, device);
-        let features = model.backbone_forward(&batch, device);
+        let features = model.backbone_forward_with(&batch, device, cfg.conv_ops());
+        profile.backbone_forward = seconds_since(t);
         let objectness: Vec<u8> = samples.iter().flat_map(|s| s.objectness.iter().copied()).collect();
         let object_mask = column(&objectness.iter().map(|&o| f32::from(o)).collect::<Vec<_>>(), device);
         Ok(Self { model, samples, cfg, device, batch, p2v, point_rows, features, objectness, object_mask })
@@ -153,23 +196,30 @@ pub fn compute_gradients(
     rng: &mut impl Rng,
     device: &Device,
 ) -> Result<StepGradients> {
-    let inputs = StepInputs::forward(model, samples, cfg, device)?;
+    let mut profile = StepProfile::default();
+    let inputs = StepInputs::forward(model, samples, cfg, device, &mut profile)?;
+    let t = Instant::now();
     let mut losses = StepLosses { voxels: inputs.features.dims()[0], ..StepLosses::default() };
     let mut sources = Vec::new();
     let grad_parallel = if cfg.task.trains_parallel() { Some(parallel_task(&inputs, &mut losses, &mut sources, rng)?) } else { None };
     let grad_vacuum = if cfg.task.trains_vacuum() { Some(vacuum_task(&inputs, &mut losses, &mut sources)) } else { None };
     let grad_shared = shared_terms(&inputs, &mut losses, &mut sources);
     let upstream = upstream_gradient(&inputs, &mut losses, grad_parallel, grad_vacuum, grad_shared);
+    profile.heads = seconds_since(t);
+    let t = Instant::now();
     let grads = (inputs.features * upstream).sum().backward();
     sources.push(GradientsParams::from_grads(grads, model));
+    profile.backbone_backward = seconds_since(t);
 
     losses.total = weighted_total(cfg, &losses);
     if !losses.total.is_finite() {
         return Err(TrainError::NoData(format!("loss is not finite: {losses:?}")));
     }
+    let t = Instant::now();
     let mut merge = MergeGrads { sources, out: GradientsParams::new() };
     model.visit(&mut merge);
-    Ok(StepGradients { grads: merge.out, losses })
+    profile.optimizer = seconds_since(t);
+    Ok(StepGradients { grads: merge.out, losses, profile })
 }
 
 /// Parallel task: graspness map and refiner. Returns its gradient at the features.
@@ -309,19 +359,27 @@ pub fn selector_gradients(
     cfg: &TrainConfig,
     device: &Device,
 ) -> Result<StepGradients> {
+    let mut profile = StepProfile::default();
+    let t = Instant::now();
     let batch = prepare(samples, cfg)?;
+    profile.voxelize = seconds_since(t);
+    let t = Instant::now();
     let point_rows = index(batch.voxels.point_to_voxel(), device);
     let features = plain(frozen.backbone_forward(&batch, &Device::flex()), device);
+    profile.backbone_forward = seconds_since(t);
+    let t = Instant::now();
     let num_voxels = features.dims()[0];
     let switch = switch_loss(model, features, point_rows, samples, cfg, device);
     let value = scalar(switch.clone());
     if !value.is_finite() {
         return Err(TrainError::NoData(format!("selector loss is not finite: {value}")));
     }
-    let grads = (switch * cfg.losses.switch).backward();
+    let grads = GradientsParams::from_grads((switch * cfg.losses.switch).backward(), model);
+    profile.heads = seconds_since(t);
     Ok(StepGradients {
-        grads: GradientsParams::from_grads(grads, model),
+        grads,
         losses: StepLosses { total: cfg.losses.switch * value, switch: value, voxels: num_voxels, ..StepLosses::default() },
+        profile,
     })
 }
 

@@ -21,7 +21,7 @@ use crate::config::{DataSource, Task, TrainConfig};
 use crate::data::{RefinerShape, SimTrainingSet, TrainSample};
 use crate::error::{Result, TrainError};
 use crate::graspnet::{GraspNetLayout, GraspNetTrainingSet};
-use crate::step::{StepGradients, StepLosses, compute_gradients, selector_gradients};
+use crate::step::{StepGradients, StepLosses, StepProfile, compute_gradients, seconds_since, selector_gradients};
 
 /// File names inside the output directory.
 pub const FINAL_WEIGHTS: &str = "model.safetensors";
@@ -77,6 +77,7 @@ pub struct LogLine {
     pub seconds: f64,
     #[serde(flatten)]
     pub losses: StepLosses,
+    pub profile: StepProfile,
 }
 
 /// What a finished run produced.
@@ -308,8 +309,9 @@ impl Run {
         let state_path = resume_dir.join(RESUME_STATE);
         let text = std::fs::read_to_string(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
         let state: ResumeState = serde_json::from_str(&text).map_err(|e| TrainError::format(&state_path, e.to_string()))?;
-        // The cache size does not change the run, so it may differ on resume.
-        let saved = TrainConfig { frame_cache: cfg.frame_cache, ..state.config.clone() };
+        // The cache size and the convolutions' implementation do not change the run (beyond
+        // f32 rounding), so they may differ on resume.
+        let saved = TrainConfig { frame_cache: cfg.frame_cache, fast_ops: cfg.fast_ops, ..state.config.clone() };
         if saved != *cfg {
             return Err(TrainError::Config {
                 field: "resume",
@@ -328,16 +330,20 @@ impl Run {
     /// The gradients of step `step` on `n` frames: its batch, drawn with the step's own RNG
     /// stream (which the step's refiner views continue).
     fn gradients(&self, cfg: &TrainConfig, n: usize, step: usize) -> Result<StepGradients> {
+        let t = Instant::now();
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_da7a);
         rng.set_stream(step as u64);
         let samples: Vec<TrainSample> = batch_frames(n, cfg.batch_size, cfg.seed, step)
             .into_iter()
             .map(|f| self.data.sample(f, cfg, &mut rng))
             .collect::<Result<_>>()?;
-        match &self.frozen {
+        let data = seconds_since(t);
+        let mut g = match &self.frozen {
             Some(frozen) => selector_gradients(&self.model, frozen, &samples, cfg, &self.device),
             None => compute_gradients(&self.model, &samples, cfg, &mut rng, &self.device),
-        }
+        }?;
+        g.profile.data = data;
+        Ok(g)
     }
 }
 
@@ -376,8 +382,8 @@ impl StepLog {
     }
 
     /// Appends step `step`'s line and advances the bar.
-    fn record(&mut self, step: usize, learning_rate: f64, losses: StepLosses) -> Result<()> {
-        let line = LogLine { step, learning_rate, seconds: self.elapsed(), losses };
+    fn record(&mut self, step: usize, learning_rate: f64, losses: StepLosses, profile: StepProfile) -> Result<()> {
+        let line = LogLine { step, learning_rate, seconds: self.elapsed(), losses, profile };
         let json = serde_json::to_string(&line).map_err(|e| TrainError::format(&self.path, e.to_string()))?;
         writeln!(self.file, "{json}").map_err(|e| TrainError::io(&self.path, e))?;
         self.bar.set_message(format!("loss {:.3}", losses.total));
@@ -470,12 +476,14 @@ fn run_steps(
     for step in run.start..end {
         let g = run.gradients(cfg, n, step)?;
         let lr = cfg.learning_rate_at(step);
+        let t = Instant::now();
         run.model = run.optim.step(lr, run.model, g.grads);
+        let profile = StepProfile { optimizer: g.profile.optimizer + seconds_since(t), ..g.profile };
         last = g.losses;
         if first.is_none() {
             first = Some(g.losses);
         }
-        log.record(step, lr, g.losses)?;
+        log.record(step, lr, g.losses, profile)?;
         let done = step + 1;
         if done % cfg.checkpoint_every == 0 && done < cfg.steps {
             resume.save(&run.model, &run.optim, done, log.elapsed())?;

@@ -69,3 +69,40 @@ pub(super) fn gemm_with(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: 
         )
     }
 }
+
+/// `dst (m×n) = aᵀ · b` for `a` (k×m) and `b` (k×n), all row-major: the weight gradient's
+/// product of gathered rows, the transpose read through strides.
+pub(super) fn gemm_at_b(dst: &mut [f32], a: &[f32], b: &[f32], k: usize, m: usize, n: usize, par: Parallelism) {
+    assert!(dst.len() >= m * n && a.len() >= k * m && b.len() >= k * n, "gemm operand sizes");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        dst[..m * n].fill(0.0);
+        return;
+    }
+    // SAFETY: the asserts above bound every access: `aᵀ`'s element (i, j) is `a[j·m + i]`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            m as isize,
+            1,
+            b.as_ptr(),
+            1,
+            n as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+}
