@@ -11,7 +11,7 @@ pub mod v1 {
 }
 
 pub mod cloud;
-pub mod error;
+mod error;
 pub mod frame;
 pub mod grasps;
 pub mod limits;

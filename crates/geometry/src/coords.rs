@@ -155,13 +155,9 @@ impl CoordHashMap {
     }
 
     /// Number of keys stored.
+    #[cfg(test)]
     pub fn len(&self) -> usize {
         self.len
-    }
-
-    /// Whether no key is stored.
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
     }
 }
 

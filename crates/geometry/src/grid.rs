@@ -77,21 +77,6 @@ impl RadiusGrid {
         Ok(grid)
     }
 
-    /// The query radius the grid was built for, metres.
-    pub fn radius(&self) -> f32 {
-        self.radius
-    }
-
-    /// Number of indexed points.
-    pub fn len(&self) -> usize {
-        self.original.len()
-    }
-
-    /// Always false: an empty cloud is rejected at construction.
-    pub fn is_empty(&self) -> bool {
-        self.original.is_empty()
-    }
-
     fn cell_of(&self, p: &Point) -> [i64; 3] {
         [0, 1, 2].map(|a| ((p[a] as f64 - self.origin[a]) / self.radius as f64).floor() as i64)
     }

@@ -101,7 +101,7 @@ impl CoordinateSet {
         self.keys.iter().map(|&k| unpack_row(k))
     }
 
-    /// Packed keys in voxel order (see [`crate::coords`]).
+    /// Packed keys in voxel order, ascending: `batch << 48 | (z + 2^15) << 32 | (y + 2^15) << 16 | (x + 2^15)`.
     pub fn keys(&self) -> &[u64] {
         &self.keys
     }

@@ -4,13 +4,13 @@
 pub use nalgebra;
 
 pub mod camera;
-pub mod coords;
+mod coords;
 pub mod cylinder;
 pub mod depth;
-pub mod error;
+mod error;
 pub mod fps;
 pub mod grasp;
-pub mod grid;
+mod grid;
 pub mod gripper;
 pub mod instances;
 pub mod io;
