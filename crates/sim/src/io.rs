@@ -89,7 +89,7 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 }
 
 /// ASCII PLY of a triangle mesh (metres).
-pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
+pub(crate) fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
     let mut w = create(path)?;
     let io = |e| SimError::io(path, e);
     writeln!(w, "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z", mesh.vertices.len())

@@ -1,6 +1,6 @@
 //! Conversions between nalgebra (the project's public types) and glam (parry/rapier's types),
 //! and small frame helpers.
-use nalgebra::{Isometry3, Matrix3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use rapier3d::math::{Pose, Rotation, Vector as GVec};
 
 pub fn to_glam(v: &Vector3<f32>) -> GVec {
@@ -31,17 +31,4 @@ pub fn pose_to_iso(pose: &Pose) -> Isometry3<f32> {
 pub fn any_orthogonal(n: &Vector3<f32>) -> Vector3<f32> {
     let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     n.cross(&helper).normalize()
-}
-
-/// Rotation whose columns are (x, y, z) = (`x`, an orthonormal y, x × y) with y in the plane
-/// spanned by `x` and `y_hint`.
-pub fn frame_from_x(x: &Vector3<f32>, y_hint: &Vector3<f32>) -> Matrix3<f32> {
-    let x = x.normalize();
-    let mut y = y_hint - x * x.dot(y_hint);
-    if y.norm() < 1e-6 {
-        y = any_orthogonal(&x);
-    }
-    let y = y.normalize();
-    let z = x.cross(&y);
-    Matrix3::from_columns(&[x, y, z])
 }

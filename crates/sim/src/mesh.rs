@@ -149,16 +149,6 @@ impl Mesh {
         (vol as f32, Point3::from((c / vol).cast::<f32>()))
     }
 
-    pub fn bounds(&self) -> (Point3<f32>, Point3<f32>) {
-        let mut lo = Point3::new(f32::MAX, f32::MAX, f32::MAX);
-        let mut hi = Point3::new(f32::MIN, f32::MIN, f32::MIN);
-        for v in &self.vertices {
-            lo = lo.inf(v);
-            hi = hi.sup(v);
-        }
-        (lo, hi)
-    }
-
     /// Area-weighted uniform samples on the surface with their geometric normals.
     pub fn sample_surface<R: Rng>(&self, n: usize, rng: &mut R) -> Vec<(Point3<f32>, Vector3<f32>)> {
         let mut cdf = Vec::with_capacity(self.triangles.len());

@@ -1,7 +1,7 @@
 //! Procedural object library: families, parameters, materials, splits, and the per-object
 //! data every other module needs (ray mesh, collision samples, mass properties, gripper class).
 use crate::error::{Result, SimError};
-use crate::materials::Material;
+pub use crate::materials::Material;
 use crate::mesh::{Mesh, RayMesh};
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -110,10 +110,10 @@ pub struct ObjectModel {
     pub split: ObjectSplit,
     pub material: Material,
     /// Render / ray-cast mesh in the object frame (may be a union of touching convex parts).
-    pub mesh: Mesh,
+    pub(crate) mesh: Mesh,
     /// Convex pieces (vertex sets) used as rapier colliders.
-    pub convex_parts: Vec<Vec<Point3<f32>>>,
-    pub ray: RayMesh,
+    pub(crate) convex_parts: Vec<Vec<Point3<f32>>>,
+    pub(crate) ray: RayMesh,
     /// Surface samples (object frame) used as collision points and label anchors.
     pub surface_points: Vec<Point3<f32>>,
     pub surface_normals: Vec<Vector3<f32>>,

@@ -14,7 +14,6 @@ pub enum HitTarget {
 #[derive(Clone, Copy, Debug)]
 pub struct SceneHit {
     pub toi: f32,
-    pub point: Point3<f32>,
     /// World-frame outward unit normal.
     pub normal: Vector3<f32>,
     pub target: HitTarget,
@@ -59,14 +58,14 @@ impl<'a> SceneRaycaster<'a> {
                 let p = origin + dir * t;
                 if p.x.abs() <= self.table_half_extent && p.y.abs() <= self.table_half_extent {
                     let n = if dir.z < 0.0 { Vector3::z() } else { -Vector3::z() };
-                    best = Some(SceneHit { toi: t, point: p, normal: n, target: HitTarget::Table });
+                    best = Some(SceneHit { toi: t, normal: n, target: HitTarget::Table });
                 }
             }
         }
         for k in 0..self.scene.objects.len() {
             let limit = best.map_or(max_toi, |b| b.toi);
             if let Some(h) = self.cast_object(k, origin, dir, limit).filter(|h| best.is_none_or(|b| h.toi < b.toi)) {
-                best = Some(SceneHit { toi: h.toi, point: origin + dir * h.toi, normal: h.normal, target: HitTarget::Object(k) });
+                best = Some(SceneHit { toi: h.toi, normal: h.normal, target: HitTarget::Object(k) });
             }
         }
         best

@@ -2,7 +2,8 @@
 //! dropping and settling, and re-settled after a pick.
 use crate::error::{Result, SimError};
 use crate::objects::{ObjectLibrary, ObjectModel, ObjectSplit};
-use crate::physics::{self, Body, PhysicsConfig, SettleSetup};
+pub use crate::physics::PhysicsConfig;
+use crate::physics::{self, Body, SettleSetup};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
