@@ -13,6 +13,7 @@ use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_geometry::gripper::GripperGeometry;
 use multigrasp_geometry::nalgebra::{Isometry3, Point3, Vector3};
 use multigrasp_sim::camera::{CameraKind, CameraNoiseModel, look_at, render};
+use multigrasp_sim::grasp_physics::ScenePoints;
 use multigrasp_sim::objects::{Family, ObjectLibrary};
 use multigrasp_sim::scene::{Scene, SceneConfig};
 
@@ -128,17 +129,10 @@ fn grasps_on_boxes_cylinders_and_a_flat_pack_stay_off_the_table() {
     let pack = pick(Family::FlatPack);
     let ids = [pick(Family::Box), pick(Family::Cylinder), pack];
     let scene = Scene::generate_with(&lib, &ids, &scene_config(), 3).expect("scene");
-    let (surface, owners) = scene.surface_points();
-    let owner_of = |p: &Point3<f32>| {
-        surface
-            .iter()
-            .zip(&owners)
-            .map(|(q, o)| ((q - p).norm(), *o))
-            .min_by(|a, b| a.0.total_cmp(&b.0))
-            .filter(|(d, _)| *d < 0.01)
-            .map(|(_, o)| o)
-    };
-    let pack_index = scene.objects.iter().position(|o| o.model.id == pack).expect("the pack is in the scene") as u32;
+    // The object a contact lies on, as the evaluator assigns grasps to objects.
+    let surface = ScenePoints::new(&scene);
+    let owner_of = |p: &Point3<f32>| surface.nearest_object(p, 0.01);
+    let pack_index = scene.objects.iter().position(|o| o.model.id == pack).expect("the pack is in the scene");
     for mut planner in planners() {
         let name = planner.info().name;
         let mut pack_cups = 0;

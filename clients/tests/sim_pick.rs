@@ -21,7 +21,7 @@ async fn vacuum_pick_of_a_box_lands_in_the_bin() {
         .iter()
         .zip(&obj.model.surface_normals)
         .filter(|(_, n)| (obj.pose.rotation * *n).z > 0.98)
-        .map(|(p, _)| obj.pose * p)
+        .map(|(&p, _)| obj.pose * Point3::from(p))
         .collect();
     assert!(up.len() > 10, "the box rests on a face");
     let top = Point3::from(up.iter().map(|p| p.coords).sum::<nalgebra::Vector3<f32>>() / up.len() as f32);
@@ -75,7 +75,7 @@ async fn parallel_picks_of_a_box_hold_at_every_planned_depth() {
     for obj_id in lib.objects.iter().filter(|o| o.family == Family::Box).map(|o| o.id) {
         let scene = Scene::generate_with(&lib, &[obj_id], &config, 4).unwrap();
         let obj = &scene.objects[0];
-        let world: Vec<Point3<f32>> = obj.model.surface_points.iter().map(|p| obj.pose * p).collect();
+        let world: Vec<Point3<f32>> = obj.model.surface_points.iter().map(|&p| obj.pose * Point3::from(p)).collect();
         let top = world.iter().map(|p| p.z).fold(f32::MIN, f32::max);
         // The box's narrower horizontal axis and its extent along it.
         let axes = [obj.pose.rotation * Vector3::x(), obj.pose.rotation * Vector3::y(), obj.pose.rotation * Vector3::z()];

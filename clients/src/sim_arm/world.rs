@@ -6,7 +6,7 @@ use std::time::Duration;
 use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud};
 use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp};
 use multigrasp_sim::camera::{look_at, render};
-use multigrasp_sim::grasp_physics::{ParallelFailure, ScenePoints, nearest_object};
+use multigrasp_sim::grasp_physics::{ParallelFailure, ScenePoints};
 use multigrasp_sim::scene::{Scene, SceneObject};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -569,7 +569,7 @@ impl World {
             .iter()
             .map(|p| {
                 let w = (self.layout.base_in_world * p).cast::<f32>();
-                nearest_object(&sp.points, &sp.owners, &w, self.config.cup.assign_distance).map(|k| self.scene.objects[k].instance)
+                sp.nearest_object(&w, self.config.cup.assign_distance).map(|k| self.scene.objects[k].instance)
             })
             .collect()
     }

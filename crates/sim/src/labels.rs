@@ -172,8 +172,8 @@ pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLa
     let area = model.mesh.area();
     let views = fibonacci_views(cfg.num_views);
     let n_par = count_for(area, cfg.parallel_point_spacing, cfg.min_parallel_points, cfg.max_parallel_points);
-    let points: Vec<Point3<f32>> =
-        farthest_points(&model.surface_points, n_par).into_iter().map(|i| model.surface_points[i as usize]).collect();
+    let surface: Vec<Point3<f32>> = model.surface_points.iter().map(|&p| Point3::from(p)).collect();
+    let points: Vec<Point3<f32>> = farthest_points(&surface, n_par).into_iter().map(|i| surface[i as usize]).collect();
     let cast = |o: &Point3<f32>, d: &Vector3<f32>, t: f32| model.ray.cast(o, d, t);
     let (na, nd) = (cfg.num_angles, cfg.depths.len());
     let g = &cfg.gripper;
@@ -206,8 +206,8 @@ pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLa
         (s, w)
     });
     let n_vac = count_for(area, cfg.vacuum_point_spacing, cfg.min_vacuum_points, cfg.max_vacuum_points);
-    let vidx = farthest_points(&model.surface_points, n_vac);
-    let vacuum_points: Vec<Point3<f32>> = vidx.iter().map(|&i| model.surface_points[i as usize]).collect();
+    let vidx = farthest_points(&surface, n_vac);
+    let vacuum_points: Vec<Point3<f32>> = vidx.iter().map(|&i| surface[i as usize]).collect();
     let vacuum_normals: Vec<Vector3<f32>> = vidx.iter().map(|&i| model.surface_normals[i as usize]).collect();
     let seal =
         vacuum_points.par_iter().zip(&vacuum_normals).map(|(p, n)| seal_score(&cast, p, n, model.material.porosity, &cfg.cup)).collect();

@@ -3,6 +3,7 @@
 use crate::error::{Result, SimError};
 pub use crate::materials::Material;
 use crate::mesh::{Mesh, RayMesh};
+use multigrasp_geometry::Point;
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -115,7 +116,7 @@ pub struct ObjectModel {
     pub(crate) convex_parts: Vec<Vec<Point3<f32>>>,
     pub(crate) ray: RayMesh,
     /// Surface samples (object frame) used as collision points and label anchors.
-    pub surface_points: Vec<Point3<f32>>,
+    pub surface_points: Vec<Point>,
     pub surface_normals: Vec<Vector3<f32>>,
     pub mass: f32,
     pub center_of_mass: Point3<f32>,
@@ -428,7 +429,7 @@ fn build_model(id: u32, family: Family, split: ObjectSplit, index: usize, cfg: &
         if part_shapes.len() > 1 && inside_count > 1 {
             continue;
         }
-        surface_points.push(p);
+        surface_points.push([p.x, p.y, p.z]);
         surface_normals.push(n);
     }
     let flatness = flatness(&mesh, cfg.flat_face_min_area);

@@ -192,11 +192,11 @@ impl Scene {
 
     /// All objects' surface samples in the world frame, with the index of their object in
     /// `objects`: the collision points of grasp physics.
-    pub fn surface_points(&self) -> (Vec<Point3<f32>>, Vec<u32>) {
+    pub(crate) fn surface_points(&self) -> (Vec<Point3<f32>>, Vec<u32>) {
         let mut pts = Vec::new();
         let mut owner = Vec::new();
         for (k, o) in self.objects.iter().enumerate() {
-            pts.extend(o.model.surface_points.iter().map(|p| o.pose * p));
+            pts.extend(o.model.surface_points.iter().map(|&p| o.pose * Point3::from(p)));
             owner.extend(std::iter::repeat_n(k as u32, o.model.surface_points.len()));
         }
         (pts, owner)

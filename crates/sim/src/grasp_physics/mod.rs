@@ -14,7 +14,7 @@ use nalgebra::Point3;
 /// Index into `Scene::objects` of the object whose surface sample is nearest to `p`, if any
 /// lies within `max_distance` (graspnetAPI / suctionnetAPI assign each grasp to its nearest
 /// object).
-pub fn nearest_object(scene_points: &[Point3<f32>], owners: &[u32], p: &Point3<f32>, max_distance: f32) -> Option<usize> {
+pub(crate) fn nearest_object(scene_points: &[Point3<f32>], owners: &[u32], p: &Point3<f32>, max_distance: f32) -> Option<usize> {
     let mut best = (max_distance * max_distance, None);
     for (q, &o) in scene_points.iter().zip(owners) {
         let d = (q - p).norm_squared();
@@ -41,14 +41,20 @@ impl Scene {
 
 /// The scene's collision points with their owners, computed once and reused by many grasps.
 pub struct ScenePoints {
-    pub points: Vec<Point3<f32>>,
-    pub owners: Vec<u32>,
+    pub(crate) points: Vec<Point3<f32>>,
+    pub(crate) owners: Vec<u32>,
 }
 
 impl ScenePoints {
     pub fn new(scene: &Scene) -> Self {
         let (points, owners) = scene.surface_points();
         ScenePoints { points, owners }
+    }
+
+    /// Index into `Scene::objects` of the object nearest to `p` (world frame) within
+    /// `max_distance`, as grasps are assigned to objects (`nearest_object`).
+    pub fn nearest_object(&self, p: &Point3<f32>, max_distance: f32) -> Option<usize> {
+        nearest_object(&self.points, &self.owners, p, max_distance)
     }
 }
 
@@ -72,7 +78,7 @@ mod tests {
             .model
             .surface_points
             .iter()
-            .map(|p| obj.pose * p)
+            .map(|&p| obj.pose * Point3::from(p))
             .fold(Point3::new(0.0, 0.0, f32::MIN), |a, b| if b.z > a.z { b } else { a });
         let v = scene
             .execute_vacuum(&VacuumGrasp { contact: top, normal: Vector3::z(), score: 1.0, object_id: None }, &SuctionCupModel::default());
