@@ -13,6 +13,7 @@ use crate::grasp_physics::{GripperModel, SuctionCupModel, check_volume, cup_coll
 use crate::objects::{GripperClass, ObjectModel};
 use crate::scene::{Scene, SceneObject};
 use crate::spatial::{PointGrid, farthest_points, voxel_downsample};
+use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{fibonacci_views, viewpoint_to_matrix};
 
 /// Cell of the scene-point grid, m (about half the gripper's reach keeps lookups few).
@@ -152,12 +153,13 @@ pub struct ObjectLabels {
     pub num_views: usize,
     pub num_angles: usize,
     pub num_depths: usize,
-    pub points: Vec<Point3<f32>>,
+    /// Label points (object frame).
+    pub points: Vec<Point>,
     /// Per (point, view, angle, depth), row-major: μ level (0 = no force-closed grasp).
     pub scores: Vec<u8>,
     /// Opening of each label grasp, m (0 where the score is 0).
     pub widths: Vec<f32>,
-    pub vacuum_points: Vec<Point3<f32>>,
+    pub vacuum_points: Vec<Point>,
     pub vacuum_normals: Vec<Vector3<f32>>,
     /// Seal score of the cup at each vacuum point (porosity included).
     pub seal: Vec<f32>,
@@ -216,10 +218,10 @@ pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLa
         num_views: cfg.num_views,
         num_angles: na,
         num_depths: nd,
-        points,
+        points: points.iter().map(|p| [p.x, p.y, p.z]).collect(),
         scores,
         widths,
-        vacuum_points,
+        vacuum_points: vacuum_points.iter().map(|p| [p.x, p.y, p.z]).collect(),
         vacuum_normals,
         seal,
     }
@@ -376,11 +378,11 @@ impl<'c> GraspSweep<'c> {
             .par_iter()
             .zip(&labels.vacuum_normals)
             .zip(&labels.seal)
-            .map(|((p, n), &seal)| {
+            .map(|((&p, n), &seal)| {
                 if seal <= 0.0 {
                     return 0.0;
                 }
-                let pw = obj.pose * p;
+                let pw = obj.pose * Point3::from(p);
                 let nw = obj.pose.rotation * n;
                 let near = self.grid.within(&self.points, &pw, cup.body_end + cup.body_radius);
                 if cup_collides(near.iter().map(|&i| self.points[i as usize]), &pw, &nw, cup) {
@@ -406,8 +408,12 @@ pub fn compute_scene_labels<'a>(
         .filter_map(|(k, obj)| object_labels(obj.model.id).map(|l| (k, obj, l)))
         .map(|(k, obj, labels)| {
             let r_obj: Matrix3<f32> = *obj.pose.rotation.to_rotation_matrix().matrix();
-            let per_point: Vec<(Vec<bool>, f32)> =
-                labels.points.par_iter().enumerate().map(|(pi, p)| sweep.point_labels(&obj.pose, &r_obj, labels, pi, p)).collect();
+            let per_point: Vec<(Vec<bool>, f32)> = labels
+                .points
+                .par_iter()
+                .enumerate()
+                .map(|(pi, &p)| sweep.point_labels(&obj.pose, &r_obj, labels, pi, &Point3::from(p)))
+                .collect();
             let mut collision_free = Vec::with_capacity(labels.scores.len());
             let mut point_graspness = Vec::with_capacity(labels.points.len());
             for (f, gr) in per_point {
@@ -522,7 +528,10 @@ fn pixel_labels<'a>(
         .map(|inst| {
             let obj = &scene.objects[inst.object_index];
             object_labels(inst.object_id).map_or((Vec::new(), Vec::new()), |l| {
-                (l.points.iter().map(|p| obj.pose * p).collect(), l.vacuum_points.iter().map(|p| obj.pose * p).collect())
+                (
+                    l.points.iter().map(|&p| obj.pose * Point3::from(p)).collect(),
+                    l.vacuum_points.iter().map(|&p| obj.pose * Point3::from(p)).collect(),
+                )
             })
         })
         .collect();

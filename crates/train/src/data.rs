@@ -415,8 +415,8 @@ fn seed_candidates(
         let tree = match label_trees.entry(k) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
             std::collections::hash_map::Entry::Vacant(e) => {
-                let pts: Vec<Point> = instances[k].labels.points.iter().map(|p| [p.x, p.y, p.z]).collect();
-                e.insert(if pts.is_empty() { None } else { Some(KdTree::new(&pts)?) })
+                let pts = &instances[k].labels.points;
+                e.insert(if pts.is_empty() { None } else { Some(KdTree::new(pts)?) })
             }
         };
         let Some(tree) = tree else { continue };
@@ -534,7 +534,7 @@ mod tests {
             num_views: shape.num_views,
             num_angles: shape.num_angles,
             num_depths: shape.num_depths,
-            points: vec![point],
+            points: vec![[point.x, point.y, point.z]],
             scores,
             widths,
             vacuum_points: Vec::new(),

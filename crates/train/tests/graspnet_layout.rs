@@ -103,7 +103,7 @@ fn reads_grasp_labels_in_both_forms_and_collision_labels() {
     // GSNet's simplified form (uncompressed .npz, float64 points), found under its own folder.
     let s = read_object_labels(&root, 4, 0.1).unwrap();
     assert_eq!(s.points.len(), 1);
-    assert!((s.points[0].y - 0.01).abs() < 1e-7);
+    assert!((s.points[0][1] - 0.01).abs() < 1e-7);
     assert_eq!(s.scores[grasp(0, 3, 2, 3)], 3);
     assert!((s.widths[grasp(0, 3, 2, 3)] - 0.02).abs() < 1e-7);
     // A missing object names its file.

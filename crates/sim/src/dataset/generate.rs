@@ -6,7 +6,7 @@ use crate::labels::{ObjectLabels, compute_frame_labels, compute_object_labels, c
 use crate::objects::{ObjectInfo, ObjectLibrary};
 use crate::scene::{Scene, SceneSplit};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
-use nalgebra::Point3;
+use multigrasp_geometry::Point;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -20,7 +20,7 @@ use super::*;
 fn write_object_labels(dir: &Path, l: &ObjectLabels) -> Result<()> {
     let p = l.points.len() as u64;
     let (v, a, d) = (l.num_views as u64, l.num_angles as u64, l.num_depths as u64);
-    let flat = |pts: &[Point3<f32>]| pts.iter().flat_map(|p| [p.x, p.y, p.z]).collect::<Vec<f32>>();
+    let flat = |pts: &[Point]| pts.iter().flatten().copied().collect::<Vec<f32>>();
     write_npy(&dir.join("parallel_points.npy"), &[p, 3], &flat(&l.points))?;
     write_npy(&dir.join("parallel_scores.npy"), &[p, v, a, d], &l.scores)?;
     write_npy(&dir.join("parallel_widths.npy"), &[p, v, a, d], &l.widths)?;

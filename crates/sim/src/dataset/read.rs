@@ -6,19 +6,19 @@ use crate::labels::ObjectLabels;
 use crate::objects::ObjectLibrary;
 use crate::scene::{Scene, SceneObject, SceneSplit};
 use multigrasp_geometry::Point;
-use nalgebra::{Point3, Vector3};
+use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
 
 use super::*;
 
 pub(super) fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLabels> {
-    let pts = |name: &str| -> Result<Vec<Point3<f32>>> {
+    let pts = |name: &str| -> Result<Vec<Point>> {
         let path = dir.join(name);
         let (shape, data) = read_npy::<f32>(&path)?;
         if shape.len() != 2 || shape[1] != 3 {
             return Err(SimError::format(path, format!("expected (N, 3), found {shape:?}")));
         }
-        Ok(data.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect())
+        Ok(data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
     };
     let points = pts("parallel_points.npy")?;
     let scores_path = dir.join("parallel_scores.npy");
@@ -28,7 +28,7 @@ pub(super) fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLab
     }
     let (_, widths) = read_npy::<f32>(&dir.join("parallel_widths.npy"))?;
     let vacuum_points = pts("vacuum_points.npy")?;
-    let vacuum_normals = pts("vacuum_normals.npy")?.into_iter().map(|p| p.coords).collect::<Vec<Vector3<f32>>>();
+    let vacuum_normals = pts("vacuum_normals.npy")?.into_iter().map(Vector3::from).collect::<Vec<Vector3<f32>>>();
     let (_, seal) = read_npy::<f32>(&dir.join("vacuum_seal.npy"))?;
     if widths.len() != scores.len() || seal.len() != vacuum_points.len() || vacuum_normals.len() != vacuum_points.len() {
         return Err(SimError::format(dir, "label arrays disagree in length"));

@@ -6,6 +6,7 @@ use crate::error::Result;
 use crate::labels::{LabelConfig, ObjectLabels};
 use crate::scene::SceneObject;
 use multigrasp_geometry::grasp::{ParallelGrasp, VacuumGrasp, fibonacci_views};
+use nalgebra::Point3;
 
 /// Ground-truth candidates per object and gripper handed to the evaluator's NMS.
 const GT_CANDIDATES_PER_OBJECT: usize = 200;
@@ -45,7 +46,7 @@ pub fn object_ground_truth(
         let v = (i / (nd * na)) % lc.num_views;
         let p = i / (nd * na * lc.num_views);
         let g = ParallelGrasp {
-            center: labels.points[p],
+            center: Point3::from(labels.points[p]),
             approach: -views[v],
             angle: lc.angle(a),
             width: labels.widths[i],
@@ -64,7 +65,7 @@ pub fn object_ground_truth(
         .zip(&labels.vacuum_normals)
         .zip(vacuum_quality)
         .filter(|(_, q)| **q > 0.0)
-        .map(|((p, n), &q)| VacuumGrasp { contact: obj.pose * p, normal: obj.pose.rotation * n, score: q, object_id: None })
+        .map(|((&p, n), &q)| VacuumGrasp { contact: obj.pose * Point3::from(p), normal: obj.pose.rotation * n, score: q, object_id: None })
         .collect();
     vacuum.sort_by(|a, b| b.score.total_cmp(&a.score));
     vacuum.truncate(GT_CANDIDATES_PER_OBJECT);
@@ -122,10 +123,10 @@ mod tests {
             num_views: nv,
             num_angles: na,
             num_depths: nd,
-            points: vec![Point3::new(0.0, 0.0, 0.01), Point3::new(0.02, 0.0, 0.01)],
+            points: vec![[0.0, 0.0, 0.01], [0.02, 0.0, 0.01]],
             scores,
             widths,
-            vacuum_points: vec![Point3::new(0.0, 0.0, 0.02), Point3::new(0.01, 0.0, 0.02), Point3::new(0.02, 0.0, 0.02)],
+            vacuum_points: vec![[0.0, 0.0, 0.02], [0.01, 0.0, 0.02], [0.02, 0.0, 0.02]],
             vacuum_normals: vec![Vector3::z(); 3],
             seal: vec![1.0; 3],
         };

@@ -8,7 +8,6 @@ use std::path::Path;
 use std::sync::{Arc, Mutex, OnceLock};
 
 use lru::LruCache;
-use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::fibonacci_views;
 use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_sim::labels::{GRIPPER_BACKGROUND, GRIPPER_PARALLEL, ObjectLabels};
@@ -81,7 +80,7 @@ pub fn read_object_labels(root: &Path, object: u32, max_width_m: f32) -> Result<
         num_views: v as usize,
         num_angles: a as usize,
         num_depths: d as usize,
-        points: flat.chunks_exact(3).map(|c| nalgebra::Point3::new(c[0], c[1], c[2])).collect(),
+        points: flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         scores,
         widths,
         vacuum_points: Vec::new(),
@@ -244,11 +243,11 @@ impl GraspNetTrainingSet {
         };
         let mut out = vec![0.0f32; frame.points.len()];
         for (k, inst) in instances.iter().enumerate() {
-            let pts: Vec<Point> = inst.labels.points.iter().map(|p| [p.x, p.y, p.z]).collect();
+            let pts = &inst.labels.points;
             if pts.is_empty() {
                 continue;
             }
-            let tree = KdTree::new(&pts)?;
+            let tree = KdTree::new(pts)?;
             for (i, p) in frame.points.iter().enumerate() {
                 if frame.object[i] != inst.object_id as i32 {
                     continue;
