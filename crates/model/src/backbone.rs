@@ -8,7 +8,7 @@ use burn::tensor::{Device, Tensor};
 use crate::config::{BLOCK_KERNEL, BackboneConfig, INPUT_CHANNELS, NUM_LEVELS, STEM_KERNEL};
 use crate::error::Result;
 use crate::geometry::SparseGeometry;
-use crate::sparse::{ConvOps, DeviceKernelMap, SparseBatchNorm, SparseConv3d, SparseConvConfig};
+use crate::sparse::{BackboneOps, DeviceKernelMap, SparseBatchNorm, SparseConv3d, SparseConvConfig};
 use crate::state::{ParamSource, StateDict};
 
 /// Kernel size and stride of the down- and up-sampling convolutions.
@@ -18,6 +18,8 @@ pub const RESAMPLE_KERNEL: u32 = 2;
 #[derive(Debug, Clone)]
 pub struct DeviceGeometry {
     pub level_sizes: Vec<usize>,
+    /// The operations the stages run (resolved for the device).
+    pub ops: BackboneOps,
     pub stem: DeviceKernelMap,
     pub sub: Vec<DeviceKernelMap>,
     pub down: Vec<DeviceKernelMap>,
@@ -26,10 +28,11 @@ pub struct DeviceGeometry {
 
 impl DeviceGeometry {
     /// The maps for the convolutions `ops` runs on `device`.
-    pub fn new(g: &SparseGeometry, device: &Device, ops: ConvOps) -> Self {
+    pub fn new(g: &SparseGeometry, device: &Device, ops: BackboneOps) -> Self {
         let map = |m| DeviceKernelMap::with_ops(m, device, ops);
         Self {
             level_sizes: g.level_sizes.clone(),
+            ops: ops.on(device),
             stem: map(&g.stem),
             sub: g.sub.iter().map(map).collect(),
             down: g.down.iter().map(map).collect(),
@@ -75,12 +78,13 @@ impl BasicBlock {
 
     /// `sub` is the kernel-3 map of the block's level (the 1×1 residual projection needs none).
     pub fn forward(&self, x: Tensor<2>, sub: &DeviceKernelMap) -> Tensor<2> {
+        let ops = sub.ops();
         let residual = match &self.downsample {
-            Some(d) => d.norm.forward(pointwise_sparse(&d.conv, x.clone())),
+            Some(d) => d.norm.forward_with(pointwise_sparse(&d.conv, x.clone()), ops),
             None => x.clone(),
         };
-        let h = relu(self.norm1.forward(self.conv1.forward(x, sub)));
-        let h = self.norm2.forward(self.conv2.forward(h, sub));
+        let h = relu(self.norm1.forward_with(self.conv1.forward(x, sub), ops));
+        let h = self.norm2.forward_with(self.conv2.forward(h, sub), ops);
         relu(h + residual)
     }
 
@@ -327,7 +331,7 @@ impl MinkUNet14D {
                 StageMap::Pointwise => pointwise_sparse(&m.conv, h),
             };
             if let Some(n) = &m.norm {
-                h = relu(n.forward(h));
+                h = relu(n.forward_with(h, g.ops));
             }
             if let Some(skip) = s.concat_skip.and_then(|l| skips[l].clone()) {
                 h = Tensor::cat(vec![h, skip], 1);

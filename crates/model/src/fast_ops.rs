@@ -1,11 +1,13 @@
-//! The sparse convolution as one burn operation with a hand-written backward, on the fast
-//! path's kernels ([`crate::fast`]): the trainer's alternative to composing it from `select`,
-//! `matmul` and `select_assign` (whose autodiff backward scatters and gathers every offset's
-//! rows through generic tensor ops).
+//! The backbone's sparse convolution and batch norm as burn operations with hand-written
+//! backwards, on the fast path's kernels ([`crate::fast`]): the trainer's alternative to
+//! composing them from `select`, `matmul` and `select_assign` (whose autodiff backward
+//! scatters and gathers every offset's rows through generic tensor ops) and from burn's
+//! `batch_norm_train` (which transposes the activations to channel-major and back).
 //!
-//! - forward: `y = x ⊛ W`, the fused gather → GEMM → scatter-add per kernel offset;
-//! - input gradient: the kernel map run backwards with each offset's kernel transposed;
-//! - kernel gradient: `dW_k = gather(x, in_k)ᵀ · gather(dy, out_k)`.
+//! - convolution forward: `y = x ⊛ W`, the fused gather → GEMM → scatter-add per offset;
+//! - its input gradient: the kernel map run backwards with each offset's kernel transposed;
+//! - its kernel gradient: `dW_k = gather(x, in_k)ᵀ · gather(dy, out_k)`;
+//! - batch norm with batch statistics over the voxel rows, and its gradient in one pass.
 //!
 //! burn stays the framework: the operation is a backend extension (`#[backend_extension]`)
 //! of the CPU backend (`Flex`) and its autodiff wrapper, so modules, records, optimiser and
@@ -24,13 +26,13 @@ use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_e
 use burn::tensor::{Tensor, TensorData};
 use multigrasp_geometry::kernel_map::KernelMap;
 
-use crate::fast::{sparse_conv, sparse_conv_input_grad, sparse_conv_weight_grad};
+use crate::fast::{norm, sparse_conv, sparse_conv_input_grad, sparse_conv_weight_grad};
 
 /// A kernel map on the host, shared by the forward and the backward of every convolution
 /// that runs on it.
 pub type SharedKernelMap = Arc<KernelMap>;
 
-/// The three kernels of a sparse convolution on one backend's tensors.
+/// The kernels of the sparse convolution and the batch norm on one backend's tensors.
 pub trait SparseConvKernels: Backend {
     /// `x` `[num_in, cin]`, `weight` `[volume, cin, cout]` → `[num_out, cout]`.
     fn conv_forward(x: FloatTensor<Self>, weight: FloatTensor<Self>, map: &KernelMap) -> FloatTensor<Self>;
@@ -38,6 +40,24 @@ pub trait SparseConvKernels: Backend {
     fn conv_input_grad(dy: FloatTensor<Self>, weight: FloatTensor<Self>, map: &KernelMap) -> FloatTensor<Self>;
     /// `x`, `dy` → `dW` `[volume, cin, cout]`.
     fn conv_weight_grad(x: FloatTensor<Self>, dy: FloatTensor<Self>, map: &KernelMap) -> FloatTensor<Self>;
+    /// `x` `[rows, c]` → `[2, c]`: the batch mean and biased variance per channel.
+    fn moments(x: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// `(x − μ) · γ / sqrt(σ² + ε) + β` with `moments` `[2, c]` = (μ, σ²).
+    fn norm_forward(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self>;
+    /// `(dx, dγ, dβ)` of [`Self::norm_forward`] when `moments` are `x`'s batch statistics.
+    fn norm_backward(
+        x: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> [FloatTensor<Self>; 3];
 }
 
 /// A contiguous f32 view of a CPU tensor (a copy only when it is strided).
@@ -75,18 +95,77 @@ impl SparseConvKernels for Flex {
         let dw = sparse_conv_weight_grad(&host(&x), &host(&dy), cin, cout, map);
         flex_tensor(dw, &[map.volume(), cin, cout])
     }
+
+    fn moments(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let c = x.shape()[1];
+        let (mut mean, variance) = norm::row_moments(&host(&x), c);
+        mean.extend(variance);
+        flex_tensor(mean, &[2, c])
+    }
+
+    fn norm_forward(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let c = x.shape()[1];
+        let m = host(&moments);
+        let inv_std = norm::inverse_std(&m[c..], epsilon);
+        flex_tensor(norm::normalize(&host(&x), &m[..c], &inv_std, &host(&gamma), &host(&beta)), &[x.shape()[0], c])
+    }
+
+    fn norm_backward(
+        x: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> [FloatTensor<Self>; 3] {
+        let (rows, c) = (x.shape()[0], x.shape()[1]);
+        let m = host(&moments);
+        let inv_std = norm::inverse_std(&m[c..], epsilon);
+        let (dx, dgamma, dbeta) = norm::normalize_grad(&host(&x), &host(&dy), &m[..c], &inv_std, &host(&gamma));
+        [flex_tensor(dx, &[rows, c]), flex_tensor(dgamma, &[c]), flex_tensor(dbeta, &[c])]
+    }
 }
 
-/// The sparse convolution as a backend operation (routed by burn's dispatch).
+/// The sparse convolution and batch norm as backend operations (routed by burn's dispatch).
 #[backend_extension(Flex, Autodiff)]
 pub trait SparseConvBackend: Backend {
     /// `x` `[num_in, cin]` ⊛ `weight` `[volume, cin, cout]` over `map` → `[num_out, cout]`.
     fn sparse_conv(x: FloatTensor<Self>, weight: FloatTensor<Self>, map: SharedKernelMap) -> FloatTensor<Self>;
+    /// Batch mean and biased variance of `x`'s columns, `[2, c]`; not differentiated.
+    fn batch_moments(x: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// Batch norm of `x` `[rows, c]` with its own batch statistics `moments` (from
+    /// [`Self::batch_moments`]); differentiable in `x`, `gamma` and `beta`.
+    fn batch_norm_rows(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self>;
 }
 
 impl SparseConvBackend for Flex {
     fn sparse_conv(x: FloatTensor<Self>, weight: FloatTensor<Self>, map: SharedKernelMap) -> FloatTensor<Self> {
         Self::conv_forward(x, weight, &map)
+    }
+
+    fn batch_moments(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        Self::moments(x)
+    }
+
+    fn batch_norm_rows(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        Self::norm_forward(x, gamma, beta, moments, epsilon)
     }
 }
 
@@ -111,6 +190,27 @@ impl<B: SparseConvKernels> Backward<B, 2> for SparseConvBackward {
     }
 }
 
+/// The backward step of [`SparseConvBackend::batch_norm_rows`].
+#[derive(Debug)]
+struct BatchNormBackward;
+
+impl<B: SparseConvKernels> Backward<B, 3> for BatchNormBackward {
+    /// The forward's input, scale, batch statistics and ε.
+    type State = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, f64);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x, node_gamma, node_beta] = ops.parents;
+        let dy = grads.consume::<B>(&ops.node);
+        let (x, gamma, moments, epsilon) = ops.state;
+        let [dx, dgamma, dbeta] = B::norm_backward(x, dy, gamma, moments, epsilon);
+        for (node, grad) in [(node_x, dx), (node_gamma, dgamma), (node_beta, dbeta)] {
+            if let Some(node) = node {
+                grads.register::<B>(node.id, grad);
+            }
+        }
+    }
+}
+
 impl<B: SparseConvKernels, C: CheckpointStrategy> SparseConvBackend for Autodiff<B, C> {
     fn sparse_conv(x: FloatTensor<Self>, weight: FloatTensor<Self>, map: SharedKernelMap) -> FloatTensor<Self> {
         match SparseConvBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
@@ -122,6 +222,48 @@ impl<B: SparseConvKernels, C: CheckpointStrategy> SparseConvBackend for Autodiff
             OpsKind::UnTracked(prep) => prep.finish(B::conv_forward(x.into_primitive(), weight.into_primitive(), &map)),
         }
     }
+
+    fn batch_moments(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        FloatTensor::<Self>::new(B::moments(x.into_primitive()))
+    }
+
+    fn batch_norm_rows(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let m = moments.into_primitive();
+        match BatchNormBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let (xp, gp) = (x.primitive().clone(), gamma.primitive().clone());
+                let y = B::norm_forward(xp.clone(), gp.clone(), beta.into_primitive(), m.clone(), epsilon);
+                prep.finish((xp, gp, m, epsilon), y)
+            }
+            OpsKind::UnTracked(prep) => {
+                prep.finish(B::norm_forward(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), m, epsilon))
+            }
+        }
+    }
+}
+
+/// Batch norm of `x` `[rows, c]` with its batch statistics, on the fast kernels, in the
+/// autodiff graph when the tensors are (the gradient includes the statistics' dependence on
+/// `x`); also the statistics, `[c]` mean and biased variance, outside the graph (for the
+/// running averages). The tensors must live on the CPU (`Flex`) backend.
+pub fn fast_batch_norm(x: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> (Tensor<2>, Tensor<1>, Tensor<1>) {
+    let c = x.dims()[1];
+    let moments = <Dispatch as SparseConvBackend>::batch_moments(x.clone().into_dispatch());
+    let stats = Tensor::<2>::from_dispatch(moments.clone());
+    let y = Tensor::from_dispatch(<Dispatch as SparseConvBackend>::batch_norm_rows(
+        x.into_dispatch(),
+        gamma.into_dispatch(),
+        beta.into_dispatch(),
+        moments,
+        epsilon,
+    ));
+    (y, stats.clone().narrow(0, 0, 1).reshape([c]), stats.narrow(0, 1, 1).reshape([c]))
 }
 
 /// `x` `[num_in, cin]` ⊛ `weight` `[volume, cin, cout]` over `map` on the fast kernels, in the

@@ -11,7 +11,7 @@ use crate::heads::PointHeads;
 use crate::mat::Mat;
 use crate::parallel_refiner::ParallelRefiner;
 use crate::pipeline::{Groups, NetStages};
-use crate::sparse::{ConvOps, indices, matrix, to_vec};
+use crate::sparse::{BackboneOps, indices, matrix, to_vec};
 use crate::state::{ParamSource, StateDict};
 
 /// Backbone, per-point heads and parallel refiner, with GSNet's parameter names.
@@ -55,11 +55,11 @@ impl MultiGraspNet {
     /// Per-voxel features of a prepared batch, on `device`, with the composed (reference)
     /// sparse convolutions.
     pub fn backbone_forward(&self, batch: &PreparedBatch, device: &Device) -> Tensor<2> {
-        self.backbone_forward_with(batch, device, ConvOps::Composed)
+        self.backbone_forward_with(batch, device, BackboneOps::Composed)
     }
 
     /// [`Self::backbone_forward`] with the sparse convolutions `ops` says.
-    pub fn backbone_forward_with(&self, batch: &PreparedBatch, device: &Device, ops: ConvOps) -> Tensor<2> {
+    pub fn backbone_forward_with(&self, batch: &PreparedBatch, device: &Device, ops: BackboneOps) -> Tensor<2> {
         let g = DeviceGeometry::new(&batch.geometry, device, ops);
         let v = batch.geometry.level_sizes[0];
         let x = Tensor::<2>::ones([v, INPUT_CHANNELS], device);

@@ -15,7 +15,7 @@ use multigrasp_geometry::kernel_map::KernelMap;
 
 use crate::config::{BN_EPSILON, BN_MOMENTUM};
 use crate::error::{ModelError, Result};
-use crate::fast_ops::{SharedKernelMap, fast_sparse_conv};
+use crate::fast_ops::{SharedKernelMap, fast_batch_norm, fast_sparse_conv};
 use crate::state::{Init, ParamSource, ParamTensor, StateDict};
 
 /// Reads a float tensor back into a row-major `Vec<f32>`.
@@ -35,25 +35,26 @@ pub fn indices(idx: &[u32], device: &Device) -> Tensor<1, Int> {
     Tensor::from_data(TensorData::new(v, [n]), device)
 }
 
-/// How the burn modules run a sparse convolution.
+/// How the burn modules run the backbone's sparse convolutions and (in training mode) its
+/// batch norms.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum ConvOps {
-    /// Composed from burn's `select`, `matmul` and `select_assign` (any backend; autodiff
-    /// derives the backward): the reference definition.
+pub enum BackboneOps {
+    /// Composed from burn's `select`, `matmul` and `select_assign`, and burn's batch norm
+    /// (any backend; autodiff derives the backward): the reference definition.
     #[default]
     Composed,
-    /// One operation on the fast path's kernels with a hand-written backward
+    /// Operations on the fast path's kernels with hand-written backwards
     /// ([`crate::fast_ops`]); on the CPU (`Flex`) backend only, others fall back to
-    /// [`ConvOps::Composed`].
+    /// [`BackboneOps::Composed`].
     Fast,
 }
 
-impl ConvOps {
-    /// What runs on `device`: [`ConvOps::Fast`] needs the CPU backend.
+impl BackboneOps {
+    /// What runs on `device`: [`BackboneOps::Fast`] needs the CPU backend.
     pub fn on(self, device: &Device) -> Self {
         match (self, device.clone().inner().as_dispatch()) {
-            (ConvOps::Fast, DispatchDevice::Flex(_)) => ConvOps::Fast,
-            _ => ConvOps::Composed,
+            (BackboneOps::Fast, DispatchDevice::Flex(_)) => BackboneOps::Fast,
+            _ => BackboneOps::Composed,
         }
     }
 }
@@ -103,10 +104,10 @@ impl DeviceKernelMap {
     }
 
     /// The map for the operations `ops` runs on `device`.
-    pub fn with_ops(map: &SharedKernelMap, device: &Device, ops: ConvOps) -> Self {
+    pub fn with_ops(map: &SharedKernelMap, device: &Device, ops: BackboneOps) -> Self {
         match ops.on(device) {
-            ConvOps::Composed => Self::new(map, device),
-            ConvOps::Fast => Self {
+            BackboneOps::Composed => Self::new(map, device),
+            BackboneOps::Fast => Self {
                 pairs: MapPairs::Host(map.clone()),
                 volume: map.volume(),
                 num_pairs: map.num_pairs(),
@@ -130,6 +131,14 @@ impl DeviceKernelMap {
 
     pub fn num_pairs(&self) -> usize {
         self.num_pairs
+    }
+
+    /// The operations this map was prepared for.
+    pub fn ops(&self) -> BackboneOps {
+        match self.pairs {
+            MapPairs::Indices(_) => BackboneOps::Composed,
+            MapPairs::Host(_) => BackboneOps::Fast,
+        }
     }
 }
 
@@ -287,6 +296,24 @@ impl SparseBatchNorm {
     /// running statistics otherwise.
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         self.bn.forward(x)
+    }
+
+    /// [`Self::forward`] with the batch-statistics path on the fast kernels when `ops` says
+    /// so (`ops` already resolved for the device, [`BackboneOps::on`]); the running statistics
+    /// are updated as burn's `BatchNorm` updates them.
+    pub fn forward_with(&self, x: Tensor<2>, ops: BackboneOps) -> Tensor<2> {
+        if ops != BackboneOps::Fast || !x.device().is_autodiff() || !self.bn.training.is_enabled() {
+            return self.bn.forward(x);
+        }
+        let (y, mean, variance) = fast_batch_norm(x, self.bn.gamma.val(), self.bn.beta.val(), self.bn.epsilon);
+        let device = y.device();
+        let m = self.bn.momentum;
+        let running = |state: &RunningState<Tensor<1>>, batch: Tensor<1>| {
+            state.value_sync().to_device(&device).mul_scalar(1.0 - m).add(batch.detach().mul_scalar(m)).detach()
+        };
+        self.bn.running_mean.update(running(&self.bn.running_mean, mean));
+        self.bn.running_var.update(running(&self.bn.running_var, variance));
+        y
     }
 
     pub fn channels(&self) -> usize {

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use burn::tensor::{Device, Tensor, TensorData};
 use multigrasp_geometry::kernel_map::{CoordinatePyramid, CoordinateSet, KernelMap};
 use multigrasp_model::fast_ops::fast_sparse_conv;
-use multigrasp_model::sparse::{ConvOps, DeviceKernelMap, SparseConvConfig, to_vec};
+use multigrasp_model::sparse::{BackboneOps, DeviceKernelMap, SparseConvConfig, to_vec};
 use multigrasp_model::state::{ParamSource, ParamTensor, StateDict};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -91,7 +91,7 @@ fn assert_grads_close(got: &[f32], want: &[f64], what: &str) {
 }
 
 /// Output, input gradient and kernel gradient of `Σ R ⊙ conv(x)` with the given operation.
-fn run(map: &KernelMap, ops: ConvOps, x: &[f32], w: &[f32], r: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+fn run(map: &KernelMap, ops: BackboneOps, x: &[f32], w: &[f32], r: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let device = Device::flex().autodiff();
     let volume = map.volume();
     let kernel_size = (volume as f64).cbrt().round() as u32;
@@ -116,8 +116,8 @@ fn fast_conv_matches_composed_and_finite_differences() {
         let x = random_vec(&mut rng, map.num_in() * CIN);
         let w = random_vec(&mut rng, map.volume() * CIN * COUT);
         let r = random_vec(&mut rng, map.num_out() * COUT);
-        let (y_fast, gx_fast, gw_fast) = run(&map, ConvOps::Fast, &x, &w, &r);
-        let (y_ref, gx_ref, gw_ref) = run(&map, ConvOps::Composed, &x, &w, &r);
+        let (y_fast, gx_fast, gw_fast) = run(&map, BackboneOps::Fast, &x, &w, &r);
+        let (y_ref, gx_ref, gw_ref) = run(&map, BackboneOps::Composed, &x, &w, &r);
 
         let y_ref64: Vec<f64> = y_ref.iter().map(|&v| v as f64).collect();
         assert_grads_close(&y_fast, &y_ref64, &format!("{name}: forward"));
@@ -150,7 +150,7 @@ fn fast_conv_runs_untracked_and_on_constant_inputs() {
         shared.clone(),
     );
     let r = vec![1.0f32; map.num_out() * COUT];
-    let (y_ref, _, _) = run(&map, ConvOps::Composed, &x, &w, &r);
+    let (y_ref, _, _) = run(&map, BackboneOps::Composed, &x, &w, &r);
     let y_ref64: Vec<f64> = y_ref.iter().map(|&v| v as f64).collect();
     assert_grads_close(&to_vec(y).unwrap(), &y_ref64, "untracked forward");
 
@@ -160,4 +160,68 @@ fn fast_conv_runs_untracked_and_on_constant_inputs() {
     let grads = fast_sparse_conv(xt.clone(), wt.clone(), shared).sum().backward();
     assert!(xt.grad(&grads).is_none(), "a constant input has no gradient");
     assert_eq!(to_vec(wt.grad(&grads).unwrap()).unwrap().len(), 27 * CIN * COUT);
+}
+
+/// `Σ R ⊙ bn(x)` with batch statistics, in f64.
+fn bn_loss_f64(x: &[f64], gamma: &[f64], beta: &[f64], r: &[f32], c: usize, eps: f64) -> f64 {
+    let n = x.len() / c;
+    let mut total = 0.0;
+    for j in 0..c {
+        let mean = (0..n).map(|i| x[i * c + j]).sum::<f64>() / n as f64;
+        let var = (0..n).map(|i| (x[i * c + j] - mean).powi(2)).sum::<f64>() / n as f64;
+        for i in 0..n {
+            total += r[i * c + j] as f64 * ((x[i * c + j] - mean) / (var + eps).sqrt() * gamma[j] + beta[j]);
+        }
+    }
+    total
+}
+
+/// The fast batch norm (training mode) against burn's and against central differences, and
+/// its running statistics against burn's.
+#[test]
+fn fast_batch_norm_matches_burn_and_finite_differences() {
+    use multigrasp_model::sparse::SparseBatchNorm;
+    let (rows, c) = (300, 6);
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    // Channels of different scales and offsets, as activations have.
+    let x: Vec<f32> = (0..rows * c).map(|i| rng.random_range(-1.0f32..1.0) * (1 + i % c) as f32 + (i % c) as f32).collect();
+    let r = random_vec(&mut rng, rows * c);
+    let gamma0 = random_vec(&mut rng, c);
+    let beta0 = random_vec(&mut rng, c);
+    let device = Device::flex().autodiff();
+    let run = |ops: BackboneOps| {
+        let mut state = StateDict::new();
+        state.insert("n.bn.weight", ParamTensor::new(vec![c], gamma0.clone()).unwrap());
+        state.insert("n.bn.bias", ParamTensor::new(vec![c], beta0.clone()).unwrap());
+        state.insert("n.bn.running_mean", ParamTensor::new(vec![c], vec![0.5; c]).unwrap());
+        state.insert("n.bn.running_var", ParamTensor::new(vec![c], vec![2.0; c]).unwrap());
+        let bn = SparseBatchNorm::init(c, "n", &mut ParamSource::state(&state), &device).unwrap();
+        let xt = Tensor::<2>::from_data(TensorData::new(x.clone(), [rows, c]), &device).require_grad();
+        let rt = Tensor::<2>::from_data(TensorData::new(r.clone(), [rows, c]), &device);
+        let y = bn.forward_with(xt.clone(), ops);
+        let grads = (y.clone() * rt).sum().backward();
+        let g = |t: Tensor<1>| to_vec(t.grad(&grads).unwrap()).unwrap();
+        let gx = to_vec(xt.grad(&grads).unwrap()).unwrap();
+        let (gg, gb) = (g(bn.bn.gamma.val()), g(bn.bn.beta.val()));
+        let running = (to_vec(bn.bn.running_mean.value()).unwrap(), to_vec(bn.bn.running_var.value()).unwrap());
+        (to_vec(y).unwrap(), gx, gg, gb, running)
+    };
+    let fast = run(BackboneOps::Fast);
+    let composed = run(BackboneOps::Composed);
+    let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<_>>();
+    assert_grads_close(&fast.0, &to64(&composed.0), "batch norm forward");
+    assert_grads_close(&fast.1, &to64(&composed.1), "batch norm dx against burn");
+    assert_grads_close(&fast.2, &to64(&composed.2), "batch norm dγ against burn");
+    assert_grads_close(&fast.3, &to64(&composed.3), "batch norm dβ against burn");
+    assert_grads_close(&fast.4.0, &to64(&composed.4.0), "running mean");
+    assert_grads_close(&fast.4.1, &to64(&composed.4.1), "running variance");
+
+    let eps = multigrasp_model::config::BN_EPSILON;
+    let (g64, b64, x64) = (to64(&gamma0), to64(&beta0), to64(&x));
+    let fd_x = finite_differences(|xv| bn_loss_f64(xv, &g64, &b64, &r, c, eps), &x);
+    let fd_g = finite_differences(|gv| bn_loss_f64(&x64, gv, &b64, &r, c, eps), &gamma0);
+    let fd_b = finite_differences(|bv| bn_loss_f64(&x64, &g64, bv, &r, c, eps), &beta0);
+    assert_grads_close(&fast.1, &fd_x, "batch norm dx against finite differences");
+    assert_grads_close(&fast.2, &fd_g, "batch norm dγ against finite differences");
+    assert_grads_close(&fast.3, &fd_b, "batch norm dβ against finite differences");
 }

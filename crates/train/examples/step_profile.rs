@@ -21,13 +21,15 @@ struct Cli {
 }
 
 /// The phases of `StepProfile`, in the order a step runs them.
-const PHASES: [(&str, &str); 6] = [
+const PHASES: [(&str, &str); 8] = [
     ("data", "data: frames, sampling, augmentation, targets"),
     ("voxelize", "voxels and kernel maps"),
+    ("wait", "waiting for the prefetched batch"),
     ("backbone_forward", "backbone forward"),
     ("heads", "heads: forward, losses, backward to the features"),
     ("backbone_backward", "backbone backward"),
     ("optimizer", "gradient merge and Adam"),
+    ("wall", "**step (wall)**"),
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -57,22 +59,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         counted += 1;
     }
-    let total: f64 = sums.iter().sum::<f64>() / counted as f64;
+    let mean = |i: usize| sums[i] / counted as f64;
+    let wall = mean(PHASES.len() - 1);
     println!(
-        "{} threads, {} steps of batch {} ({} points, width ×{}), mean of the last {counted}\n",
+        "{} threads, {} steps of batch {} ({} points, width ×{}, fast ops {}, prefetch {}), mean of the last {counted}\n",
         rayon::current_num_threads(),
         steps,
         cfg.batch_size,
         cfg.model.num_points,
-        cfg.model.backbone.width_multiplier
+        cfg.model.backbone.width_multiplier,
+        if cfg.fast_ops { "on" } else { "off" },
+        if cfg.prefetch { "on" } else { "off" },
     );
-    println!("| phase | ms / step | share |");
+    println!("| phase | ms / step | share of the step |");
     println!("|---|---:|---:|");
-    for (sum, (_, label)) in sums.iter().zip(PHASES) {
-        let ms = 1e3 * sum / counted as f64;
-        println!("| {label} | {ms:.1} | {:.0} % |", 100.0 * ms / (1e3 * total));
+    for (i, (key, label)) in PHASES.iter().enumerate() {
+        let ms = 1e3 * mean(i);
+        let share = if *key == "wall" {
+            String::new()
+        } else if cfg.prefetch && matches!(*key, "data" | "voxelize") {
+            "(prefetch thread)".to_string()
+        } else {
+            format!("{:.0} %", 100.0 * mean(i) / wall)
+        };
+        println!("| {label} | {ms:.1} | {share} |");
     }
-    println!("| **step** | **{:.1}** | |", 1e3 * total);
-    println!("\n{:.2} frames / s", cfg.batch_size as f64 / total);
+    println!("\n{:.2} frames / s", cfg.batch_size as f64 / wall);
     Ok(())
 }

@@ -67,6 +67,9 @@ pub struct TrainArgs {
     /// fast CPU operation with its hand-written backward.
     #[arg(long)]
     pub no_fast_ops: bool,
+    /// Draw each batch inline before its step instead of in a prefetch thread.
+    #[arg(long)]
+    pub no_prefetch: bool,
     /// No progress bar (logs still go to `<output>/train_log.jsonl`).
     #[arg(long)]
     pub quiet: bool,
@@ -108,6 +111,9 @@ impl TrainArgs {
         }
         if self.no_fast_ops {
             cfg.fast_ops = false;
+        }
+        if self.no_prefetch {
+            cfg.prefetch = false;
         }
         cfg.validate()?;
         Ok(cfg)

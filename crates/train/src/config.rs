@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use multigrasp_model::MultiGraspNetConfig;
-use multigrasp_model::sparse::ConvOps;
+use multigrasp_model::sparse::BackboneOps;
 use serde::{Deserialize, Serialize};
 
 use crate::balance::GradientBalance;
@@ -244,14 +244,20 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     /// Use at most this many training scenes (None: all), for the small-data table.
     pub max_scenes: Option<usize>,
-    /// Decoded frames kept in memory (least recently used evicted). A simulated frame with
-    /// its grasp labels takes ≈ 20 MB (the scene's collision masks are packed bits, ≈ 7 MB
-    /// with 7 mm label points), so the default holds ≈ 2.5 GB.
+    /// Decoded frames kept in memory (least recently used evicted): points and per-point
+    /// labels, ≈ 6 MB for a 640×360 frame, so the default holds ≈ 0.8 GB.
     pub frame_cache: usize,
+    /// Scenes whose collision masks stay decoded (least recently used evicted), shared by
+    /// the scene's frames: ≈ 7 MB per scene with 7 mm label points (packed bits), so the
+    /// default (the whole 240-scene training split) holds ≈ 1.7 GB.
+    pub scene_cache: usize,
     /// Run the backbone's sparse convolutions as one operation on the fast CPU kernels with a
     /// hand-written backward (`multigrasp_model::fast_ops`); `false` composes them from
     /// burn's operations, the reference (`--no-fast-ops`). Same results up to f32 rounding.
     pub fast_ops: bool,
+    /// Draw and voxelise the next batches in a second thread while a step runs
+    /// (`--no-prefetch`: inline, before each step). The batches are the same either way.
+    pub prefetch: bool,
 }
 
 impl Default for TrainConfig {
@@ -276,9 +282,11 @@ impl Default for TrainConfig {
             min_learning_rate: 0.0,
             seed: 0,
             frame_cache: 128,
+            scene_cache: crate::data::DEFAULT_SCENE_CACHE.get(),
             checkpoint_every: 100,
             max_scenes: None,
             fast_ops: true,
+            prefetch: true,
         }
     }
 }
@@ -289,12 +297,16 @@ fn invalid(field: &'static str, reason: impl Into<String>) -> TrainError {
 
 impl TrainConfig {
     /// How the backbone's sparse convolutions run.
-    pub fn conv_ops(&self) -> ConvOps {
-        if self.fast_ops { ConvOps::Fast } else { ConvOps::Composed }
+    pub fn conv_ops(&self) -> BackboneOps {
+        if self.fast_ops { BackboneOps::Fast } else { BackboneOps::Composed }
     }
 
     pub fn frame_cache_capacity(&self) -> Result<std::num::NonZeroUsize> {
         std::num::NonZeroUsize::new(self.frame_cache).ok_or_else(|| invalid("frame_cache", "keep at least one frame"))
+    }
+
+    pub fn scene_cache_capacity(&self) -> Result<std::num::NonZeroUsize> {
+        std::num::NonZeroUsize::new(self.scene_cache).ok_or_else(|| invalid("scene_cache", "keep at least one scene"))
     }
 
     /// Reads a TOML file; missing keys take the defaults.
@@ -309,6 +321,7 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         self.model.validate()?;
         self.frame_cache_capacity()?;
+        self.scene_cache_capacity()?;
         if self.steps == 0 {
             return Err(invalid("steps", "must be at least 1"));
         }

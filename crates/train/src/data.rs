@@ -175,10 +175,9 @@ pub(crate) struct BitMask {
 
 impl BitMask {
     pub(crate) fn from_bools(bits: &[bool]) -> Self {
-        let mut words = vec![0u64; bits.len().div_ceil(64)];
-        for (i, _) in bits.iter().enumerate().filter(|(_, b)| **b) {
-            words[i / 64] |= 1 << (i % 64);
-        }
+        // Whole words at a time, without branches: this runs over tens of millions of flags
+        // per scene.
+        let words = bits.chunks(64).map(|chunk| chunk.iter().enumerate().fold(0u64, |w, (j, &b)| w | (u64::from(b) << j))).collect();
         BitMask { words, len: bits.len() }
     }
 
@@ -218,8 +217,15 @@ pub struct SimTrainingSet {
     templates: Arc<Vec<Vector3<f32>>>,
     loaded: Mutex<LruCache<FrameKey, Arc<LoadedFrame>>>,
     object_labels: Mutex<HashMap<u32, Arc<ObjectLabels>>>,
+    /// Collision masks by scene and object: a scene's views share them (they are most of a
+    /// frame's decoding and memory).
+    scene_masks: Mutex<LruCache<u32, HashMap<u32, Arc<BitMask>>>>,
     selector_target: SelectorTarget,
 }
+
+/// Scenes whose collision masks stay decoded by default (≈ 7 MB each with 7 mm label points):
+/// the 240-scene training split of the default model, ≈ 1.7 GB.
+pub const DEFAULT_SCENE_CACHE: NonZeroUsize = NonZeroUsize::new(256).unwrap();
 
 impl SimTrainingSet {
     /// Opens `root` and lists the frames of the scenes of `split` (the first `max_scenes`),
@@ -254,8 +260,15 @@ impl SimTrainingSet {
             shape,
             loaded: Mutex::new(LruCache::new(cache_frames)),
             object_labels: Mutex::new(HashMap::new()),
+            scene_masks: Mutex::new(LruCache::new(DEFAULT_SCENE_CACHE)),
             selector_target: SelectorTarget::ObjectClass,
         })
+    }
+
+    /// Keep the collision masks of up to `scenes` scenes decoded.
+    pub fn with_scene_cache(mut self, scenes: NonZeroUsize) -> Self {
+        self.scene_masks = Mutex::new(LruCache::new(scenes));
+        self
     }
 
     /// Teach the selector `target` instead of the labelled object class.
@@ -287,14 +300,23 @@ impl SimTrainingSet {
         Ok(l)
     }
 
+    /// The collision mask of `object_id` in scene `scene_id`, decoded once per scene.
+    fn collision_free(&self, scene_id: u32, object_id: u32) -> Result<Arc<BitMask>> {
+        let poisoned = || TrainError::NoData("collision mask cache poisoned".into());
+        if let Some(m) = self.scene_masks.lock().map_err(|_| poisoned())?.get(&scene_id).and_then(|s| s.get(&object_id)) {
+            return Ok(m.clone());
+        }
+        let mask = Arc::new(BitMask::from_bools(&self.dataset.collision_free(scene_id, object_id)?));
+        self.scene_masks.lock().map_err(|_| poisoned())?.get_or_insert_mut(scene_id, HashMap::new).insert(object_id, mask.clone());
+        Ok(mask)
+    }
+
     fn load(&self, key: FrameKey) -> Result<Arc<LoadedFrame>> {
         if let Some(f) = self.loaded.lock().map_err(|_| TrainError::NoData("frame cache poisoned".into()))?.get(&key) {
             return Ok(f.clone());
         }
         let tf = self.dataset.training_frame(key.scene_id, key.camera, key.view)?;
-        let instances = frame_instances(&tf.meta, |id| {
-            Ok((self.labels_of(id)?, Arc::new(BitMask::from_bools(&self.dataset.collision_free(key.scene_id, id)?))))
-        })?;
+        let instances = frame_instances(&tf.meta, |id| Ok((self.labels_of(id)?, self.collision_free(key.scene_id, id)?)))?;
         let gripper = match self.selector_target {
             SelectorTarget::ObjectClass => tf.gripper,
             SelectorTarget::VisibleSeal => visible_seal_gripper(&tf.object_id, &tf.vacuum_graspness),

@@ -14,6 +14,7 @@ use multigrasp_model::model::group_input;
 use multigrasp_model::pipeline::group_seeds;
 use multigrasp_model::sparse::to_vec;
 use rand::Rng;
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::time::Instant;
 
@@ -51,10 +52,13 @@ pub struct StepLosses {
 /// `crates/train/BENCHMARKS.md` is their mean over a run).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct StepProfile {
-    /// Drawing the batch's frames: decoding, point sampling, augmentation, targets.
+    /// Drawing the batch's frames: decoding, point sampling, augmentation, targets (in the
+    /// prefetch thread when `prefetch` is on, overlapping the previous step).
     pub data: f64,
-    /// Voxels and kernel maps of the batch.
+    /// Voxels and kernel maps of the batch (where `data` runs).
     pub voxelize: f64,
+    /// The training thread waiting for the prefetched batch.
+    pub wait: f64,
     /// The backbone's forward in the autodiff graph.
     pub backbone_forward: f64,
     /// The heads' forwards, losses and backwards down to the backbone features.
@@ -63,13 +67,8 @@ pub struct StepProfile {
     pub backbone_backward: f64,
     /// Summing the gradient sets and the optimiser's update.
     pub optimizer: f64,
-}
-
-impl StepProfile {
-    /// The whole step.
-    pub fn total(&self) -> f64 {
-        self.data + self.voxelize + self.backbone_forward + self.heads + self.backbone_backward + self.optimizer
-    }
+    /// The step's wall time on the training thread (the phases there, plus logging).
+    pub wall: f64,
 }
 
 /// Seconds since `t`.
@@ -112,13 +111,29 @@ fn plain(t: Tensor<2>, device: &Device) -> Tensor<2> {
     Tensor::from_data(t.into_data(), device)
 }
 
-/// The batch's frames voxelised together (one sparse tensor for the backbone).
-fn prepare(samples: &[TrainSample], cfg: &TrainConfig) -> Result<PreparedBatch> {
-    if samples.is_empty() {
-        return Err(TrainError::NoData("empty batch".into()));
+/// One step's input: its frames drawn and voxelised together (one sparse tensor for the
+/// backbone), made by the prefetch thread while the previous step runs, or inline.
+pub struct PreparedStep {
+    pub samples: Vec<TrainSample>,
+    pub batch: PreparedBatch,
+    /// The step's random stream after drawing the frames; the refiner's views continue it.
+    pub rng: ChaCha8Rng,
+    /// `data` and `voxelize` filled in.
+    pub profile: StepProfile,
+}
+
+impl PreparedStep {
+    /// Voxelises `samples` (drawn in `data_seconds` with `rng`).
+    pub fn new(samples: Vec<TrainSample>, rng: ChaCha8Rng, data_seconds: f64, cfg: &TrainConfig) -> Result<Self> {
+        if samples.is_empty() {
+            return Err(TrainError::NoData("empty batch".into()));
+        }
+        let t = Instant::now();
+        let frames: Vec<&[Point]> = samples.iter().map(|s| s.points.as_slice()).collect();
+        let batch = PreparedBatch::new(&frames, cfg.model.voxel_size_m)?;
+        let profile = StepProfile { data: data_seconds, voxelize: seconds_since(t), ..StepProfile::default() };
+        Ok(Self { samples, batch, rng, profile })
     }
-    let frames: Vec<&[Point]> = samples.iter().map(|s| s.points.as_slice()).collect();
-    Ok(PreparedBatch::new(&frames, cfg.model.voxel_size_m)?)
 }
 
 /// What every loss of a step reads: the batch, the backbone's features of it and the
@@ -145,13 +160,11 @@ impl<'a> StepInputs<'a> {
     fn forward(
         model: &'a MultiGraspNet,
         samples: &'a [TrainSample],
+        batch: PreparedBatch,
         cfg: &'a TrainConfig,
         device: &'a Device,
         profile: &mut StepProfile,
     ) -> Result<Self> {
-        let t = Instant::now();
-        let batch = prepare(samples, cfg)?;
-        profile.voxelize = seconds_since(t);
         let t = Instant::now();
         let p2v: Vec<u32> = batch.voxels.point_to_voxel().to_vec();
         let point_rows = index(&p2v, device);
@@ -187,17 +200,12 @@ impl<'a> StepInputs<'a> {
     }
 }
 
-/// Forward and backward of one batch on an autodiff `device`.
-/// `rng` draws the refiner's training views (`cfg.seeds.view`).
-pub fn compute_gradients(
-    model: &MultiGraspNet,
-    samples: &[TrainSample],
-    cfg: &TrainConfig,
-    rng: &mut impl Rng,
-    device: &Device,
-) -> Result<StepGradients> {
-    let mut profile = StepProfile::default();
-    let inputs = StepInputs::forward(model, samples, cfg, device, &mut profile)?;
+/// Forward and backward of one batch on an autodiff `device`; the step's random stream
+/// draws the refiner's training views (`cfg.seeds.view`).
+pub fn compute_gradients(model: &MultiGraspNet, step: PreparedStep, cfg: &TrainConfig, device: &Device) -> Result<StepGradients> {
+    let PreparedStep { samples, batch, mut rng, mut profile } = step;
+    let rng = &mut rng;
+    let inputs = StepInputs::forward(model, &samples, batch, cfg, device, &mut profile)?;
     let t = Instant::now();
     let mut losses = StepLosses { voxels: inputs.features.dims()[0], ..StepLosses::default() };
     let mut sources = Vec::new();
@@ -355,14 +363,12 @@ fn switch_loss(
 pub fn selector_gradients(
     model: &MultiGraspNet,
     frozen: &MultiGraspNet,
-    samples: &[TrainSample],
+    step: PreparedStep,
     cfg: &TrainConfig,
     device: &Device,
 ) -> Result<StepGradients> {
-    let mut profile = StepProfile::default();
-    let t = Instant::now();
-    let batch = prepare(samples, cfg)?;
-    profile.voxelize = seconds_since(t);
+    let PreparedStep { samples, batch, mut profile, .. } = step;
+    let samples = samples.as_slice();
     let t = Instant::now();
     let point_rows = index(batch.voxels.point_to_voxel(), device);
     let features = plain(frozen.backbone_forward(&batch, &Device::flex()), device);

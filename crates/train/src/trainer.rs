@@ -3,6 +3,7 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
@@ -21,7 +22,7 @@ use crate::config::{DataSource, Task, TrainConfig};
 use crate::data::{RefinerShape, SimTrainingSet, TrainSample};
 use crate::error::{Result, TrainError};
 use crate::graspnet::{GraspNetLayout, GraspNetTrainingSet};
-use crate::step::{StepGradients, StepLosses, StepProfile, compute_gradients, seconds_since, selector_gradients};
+use crate::step::{PreparedStep, StepGradients, StepLosses, StepProfile, compute_gradients, seconds_since, selector_gradients};
 
 /// File names inside the output directory.
 pub const FINAL_WEIGHTS: &str = "model.safetensors";
@@ -30,6 +31,8 @@ pub const RESUME_DIR: &str = "resume";
 const RESUME_WEIGHTS: &str = "model.safetensors";
 const RESUME_OPTIMIZER: &str = "optimizer.bpk";
 const RESUME_STATE: &str = "state.json";
+/// Batches the prefetch thread may have ready ahead of the training thread.
+const PREFETCH_DEPTH: usize = 2;
 
 /// Keeps the log lines of steps before `start`: a run resumed from an older checkpoint (or
 /// started afresh in the same directory) must not leave two records of one step.
@@ -212,6 +215,7 @@ impl Frames {
         match &cfg.source {
             DataSource::Sim => {
                 let data = SimTrainingSet::open(&cfg.data, SceneSplit::Train, cfg.max_scenes, cfg.frame_cache_capacity()?)?
+                    .with_scene_cache(cfg.scene_cache_capacity()?)
                     .with_selector_target(cfg.selector_target);
                 let shape = data.shape();
                 if shape.num_views != cfg.model.parallel.num_views
@@ -248,6 +252,17 @@ impl Frames {
         }
     }
 
+    /// Draws and voxelises the batch of `step` (of `n` frames): a function of (seed, step)
+    /// only, so the prefetch thread, a resumed run and an uninterrupted one draw the same.
+    fn draw(&self, cfg: &TrainConfig, n: usize, step: usize) -> Result<PreparedStep> {
+        let t = Instant::now();
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_da7a);
+        rng.set_stream(step as u64);
+        let samples: Vec<TrainSample> =
+            batch_frames(n, cfg.batch_size, cfg.seed, step).into_iter().map(|f| self.sample(f, cfg, &mut rng)).collect::<Result<_>>()?;
+        PreparedStep::new(samples, rng, seconds_since(t), cfg)
+    }
+
     fn sample(&self, index: usize, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Result<TrainSample> {
         match self {
             Frames::Sim(d) => d.sample(index, cfg.model.num_points, &cfg.augment, &cfg.seeds, rng),
@@ -259,7 +274,7 @@ impl Frames {
 /// A run's frames, network and optimiser, and where it starts: step 0, or the step of the
 /// resume state it continues from.
 struct Run {
-    data: Frames,
+    data: Arc<Frames>,
     device: Device,
     model: MultiGraspNet,
     optim: ModuleOptimizer,
@@ -275,7 +290,7 @@ impl Run {
     /// continuing from `output/resume/` when `opts.resume` and it exists.
     fn open(cfg: &TrainConfig, opts: &RunOptions) -> Result<Self> {
         cfg.validate()?;
-        let data = Frames::open(cfg)?;
+        let data = Arc::new(Frames::open(cfg)?);
         std::fs::create_dir_all(&cfg.output).map_err(|e| TrainError::io(&cfg.output, e))?;
         let resume_dir = cfg.output.join(RESUME_DIR);
         let device = Device::flex().autodiff();
@@ -309,9 +324,15 @@ impl Run {
         let state_path = resume_dir.join(RESUME_STATE);
         let text = std::fs::read_to_string(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
         let state: ResumeState = serde_json::from_str(&text).map_err(|e| TrainError::format(&state_path, e.to_string()))?;
-        // The cache size and the convolutions' implementation do not change the run (beyond
-        // f32 rounding), so they may differ on resume.
-        let saved = TrainConfig { frame_cache: cfg.frame_cache, fast_ops: cfg.fast_ops, ..state.config.clone() };
+        // The cache sizes, the prefetch and the convolutions' implementation do not change the
+        // run (beyond f32 rounding), so they may differ on resume.
+        let saved = TrainConfig {
+            frame_cache: cfg.frame_cache,
+            scene_cache: cfg.scene_cache,
+            fast_ops: cfg.fast_ops,
+            prefetch: cfg.prefetch,
+            ..state.config.clone()
+        };
         if saved != *cfg {
             return Err(TrainError::Config {
                 field: "resume",
@@ -329,21 +350,12 @@ impl Run {
 
     /// The gradients of step `step` on `n` frames: its batch, drawn with the step's own RNG
     /// stream (which the step's refiner views continue).
-    fn gradients(&self, cfg: &TrainConfig, n: usize, step: usize) -> Result<StepGradients> {
-        let t = Instant::now();
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_da7a);
-        rng.set_stream(step as u64);
-        let samples: Vec<TrainSample> = batch_frames(n, cfg.batch_size, cfg.seed, step)
-            .into_iter()
-            .map(|f| self.data.sample(f, cfg, &mut rng))
-            .collect::<Result<_>>()?;
-        let data = seconds_since(t);
-        let mut g = match &self.frozen {
-            Some(frozen) => selector_gradients(&self.model, frozen, &samples, cfg, &self.device),
-            None => compute_gradients(&self.model, &samples, cfg, &mut rng, &self.device),
-        }?;
-        g.profile.data = data;
-        Ok(g)
+    /// The gradients of one prepared step.
+    fn gradients(&self, cfg: &TrainConfig, step: PreparedStep) -> Result<StepGradients> {
+        match &self.frozen {
+            Some(frozen) => selector_gradients(&self.model, frozen, step, cfg, &self.device),
+            None => compute_gradients(&self.model, step, cfg, &self.device),
+        }
     }
 }
 
@@ -473,16 +485,22 @@ fn run_steps(
 ) -> Result<(Run, Option<StepLosses>, StepLosses)> {
     let mut first = None;
     let mut last = StepLosses::default();
+    let batches = cfg.prefetch.then(|| Prefetch::start(run.data.clone(), cfg.clone(), n, run.start..end));
     for step in run.start..end {
-        let g = run.gradients(cfg, n, step)?;
+        let t_step = Instant::now();
+        let prepared = match &batches {
+            Some(p) => p.next()?,
+            None => run.data.draw(cfg, n, step)?,
+        };
+        let g = run.gradients(cfg, prepared)?;
         let lr = cfg.learning_rate_at(step);
         let t = Instant::now();
         run.model = run.optim.step(lr, run.model, g.grads);
-        let profile = StepProfile { optimizer: g.profile.optimizer + seconds_since(t), ..g.profile };
         last = g.losses;
         if first.is_none() {
             first = Some(g.losses);
         }
+        let profile = StepProfile { optimizer: g.profile.optimizer + seconds_since(t), wall: seconds_since(t_step), ..g.profile };
         log.record(step, lr, g.losses, profile)?;
         let done = step + 1;
         if done % cfg.checkpoint_every == 0 && done < cfg.steps {
@@ -490,6 +508,48 @@ fn run_steps(
         }
     }
     Ok((run, first, last))
+}
+
+/// The thread that draws and voxelises the next batches while the steps run.
+struct Prefetch {
+    batches: Option<std::sync::mpsc::Receiver<Result<PreparedStep>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Prefetch {
+    fn start(data: Arc<Frames>, cfg: TrainConfig, n: usize, steps: std::ops::Range<usize>) -> Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<PreparedStep>>(PREFETCH_DEPTH);
+        let thread = std::thread::spawn(move || {
+            for step in steps {
+                let batch = data.draw(&cfg, n, step);
+                let failed = batch.is_err();
+                // A closed channel means the training thread stopped (it reports why).
+                if tx.send(batch).is_err() || failed {
+                    break;
+                }
+            }
+        });
+        Self { batches: Some(rx), thread: Some(thread) }
+    }
+
+    /// The next step's batch, with the time the training thread waited for it.
+    fn next(&self) -> Result<PreparedStep> {
+        let t = Instant::now();
+        let stopped = || TrainError::NoData("the prefetch thread stopped".into());
+        let mut p = self.batches.as_ref().ok_or_else(stopped)?.recv().map_err(|_| stopped())??;
+        p.profile.wait = seconds_since(t);
+        Ok(p)
+    }
+}
+
+impl Drop for Prefetch {
+    /// Closes the channel first, so a thread blocked on a full one ends, then joins it.
+    fn drop(&mut self) {
+        drop(self.batches.take());
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 /// How the steps of an invocation went.

@@ -13,6 +13,7 @@ mod conv;
 mod fold;
 mod gemm;
 mod macs;
+pub mod norm;
 mod ops;
 
 use std::time::Instant;
