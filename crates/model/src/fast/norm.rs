@@ -2,9 +2,9 @@
 //! gradient: the trainer's fused alternative to burn's composed `batch_norm_train` (which
 //! transposes the activations to channel-major and back on every call).
 //!
-//! Statistics are accumulated in f64 per channel (mean first, then the centred second moment,
-//! as burn computes them); the variance is the biased one, which is what burn's running
-//! statistics average.
+//! Statistics are accumulated per channel in f32 within chunks of rows and in f64 across
+//! them (mean first, then the centred second moment, as burn computes them); the variance is
+//! the biased one, which is what burn's running statistics average.
 
 use rayon::prelude::*;
 
@@ -16,27 +16,26 @@ pub fn row_moments(x: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
     if rows == 0 {
         return (vec![0.0; c], vec![0.0; c]);
     }
-    let sums = column_sums(x, c, |_, v| v as f64);
+    let sums = column_sums(x, c, |acc, row| acc.iter_mut().zip(row).for_each(|(a, &v)| *a += v));
     let mean: Vec<f32> = sums.iter().map(|s| (s / rows as f64) as f32).collect();
-    let squares = column_sums(x, c, |j, v| {
-        let d = v as f64 - mean[j] as f64;
-        d * d
+    let squares = column_sums(x, c, |acc, row| {
+        acc.iter_mut().zip(row).zip(&mean).for_each(|((a, &v), &m)| {
+            let d = v - m;
+            *a += d * d;
+        })
     });
     let variance = squares.iter().map(|s| (s / rows as f64) as f32).collect();
     (mean, variance)
 }
 
-/// `Σ_rows f(channel, x[row][channel])` per channel, over row chunks in parallel.
-fn column_sums(x: &[f32], c: usize, f: impl Fn(usize, f32) -> f64 + Sync) -> Vec<f64> {
-    let partials: Vec<Vec<f64>> = x
+/// Per-channel sums of `add(acc, row)` over the rows: f32 within a chunk of
+/// [`ROWS_PER_TASK`] rows (the inner loop vectorises), f64 across chunks, in chunk order.
+fn column_sums(x: &[f32], c: usize, add: impl Fn(&mut [f32], &[f32]) + Sync) -> Vec<f64> {
+    let partials: Vec<Vec<f32>> = x
         .par_chunks(ROWS_PER_TASK * c)
         .map(|chunk| {
-            let mut acc = vec![0.0f64; c];
-            for row in chunk.chunks(c) {
-                for (j, (a, &v)) in acc.iter_mut().zip(row).enumerate() {
-                    *a += f(j, v);
-                }
-            }
+            let mut acc = vec![0.0f32; c];
+            chunk.chunks_exact(c).for_each(|row| add(&mut acc, row));
             acc
         })
         .collect();
@@ -45,9 +44,9 @@ fn column_sums(x: &[f32], c: usize, f: impl Fn(usize, f32) -> f64 + Sync) -> Vec
 
 /// The chunks' partial sums added in chunk order: the same result whatever thread ran
 /// which chunk (a resumed training run repeats the uninterrupted one bit for bit).
-fn sum_in_order(partials: Vec<Vec<f64>>, c: usize) -> Vec<f64> {
+fn sum_in_order(partials: Vec<Vec<f32>>, c: usize) -> Vec<f64> {
     partials.into_iter().fold(vec![0.0f64; c], |mut a, b| {
-        a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+        a.iter_mut().zip(b).for_each(|(x, y)| *x += y as f64);
         a
     })
 }
@@ -66,9 +65,9 @@ pub fn normalize(x: &[f32], mean: &[f32], inv_std: &[f32], gamma: &[f32], beta: 
         return y;
     }
     y.par_chunks_mut(ROWS_PER_TASK * c).zip(x.par_chunks(ROWS_PER_TASK * c)).for_each(|(yc, xc)| {
-        for (yr, xr) in yc.chunks_mut(c).zip(xc.chunks(c)) {
-            for j in 0..c {
-                yr[j] = (xr[j] - mean[j]) * scale[j] + beta[j];
+        for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
+            for ((((y, &x), &m), &k), &b) in yr.iter_mut().zip(xr).zip(mean).zip(&scale).zip(beta) {
+                *y = (x - m) * k + b;
             }
         }
     });
@@ -83,15 +82,15 @@ pub fn normalize_grad(x: &[f32], dy: &[f32], mean: &[f32], inv_std: &[f32], gamm
     if rows == 0 {
         return (vec![0.0; x.len()], vec![0.0; c], vec![0.0; c]);
     }
-    let pairs = x.par_chunks(ROWS_PER_TASK * c).zip(dy.par_chunks(ROWS_PER_TASK * c));
-    let partials: Vec<(Vec<f64>, Vec<f64>)> = pairs
+    let partials: Vec<(Vec<f32>, Vec<f32>)> = x
+        .par_chunks(ROWS_PER_TASK * c)
+        .zip(dy.par_chunks(ROWS_PER_TASK * c))
         .map(|(xc, gc)| {
-            let (mut a, mut b) = (vec![0.0f64; c], vec![0.0f64; c]);
-            for (xr, gr) in xc.chunks(c).zip(gc.chunks(c)) {
-                for j in 0..c {
-                    let g = gr[j] as f64;
-                    a[j] += g;
-                    b[j] += g * ((xr[j] - mean[j]) * inv_std[j]) as f64;
+            let (mut a, mut b) = (vec![0.0f32; c], vec![0.0f32; c]);
+            for (xr, gr) in xc.chunks_exact(c).zip(gc.chunks_exact(c)) {
+                for (((((a, b), &x), &g), &m), &s) in a.iter_mut().zip(b.iter_mut()).zip(xr).zip(gr).zip(mean).zip(inv_std) {
+                    *a += g;
+                    *b += g * ((x - m) * s);
                 }
             }
             (a, b)
@@ -106,10 +105,10 @@ pub fn normalize_grad(x: &[f32], dy: &[f32], mean: &[f32], inv_std: &[f32], gamm
     let mut dx = vec![0.0f32; x.len()];
     dx.par_chunks_mut(ROWS_PER_TASK * c).zip(x.par_chunks(ROWS_PER_TASK * c)).zip(dy.par_chunks(ROWS_PER_TASK * c)).for_each(
         |((dc, xc), gc)| {
-            for ((dr, xr), gr) in dc.chunks_mut(c).zip(xc.chunks(c)).zip(gc.chunks(c)) {
-                for j in 0..c {
-                    let xhat = (xr[j] - mean[j]) * inv_std[j];
-                    dr[j] = scale[j] * (gr[j] - mean_dy[j] - xhat * mean_dy_xhat[j]);
+            for ((dr, xr), gr) in dc.chunks_exact_mut(c).zip(xc.chunks_exact(c)).zip(gc.chunks_exact(c)) {
+                let per_channel = mean.iter().zip(inv_std).zip(&scale).zip(&mean_dy).zip(&mean_dy_xhat);
+                for (((d, &x), &g), ((((&m, &s), &k), &mdy), &mdx)) in dr.iter_mut().zip(xr).zip(gr).zip(per_channel) {
+                    *d = k * (g - mdy - (x - m) * s * mdx);
                 }
             }
         },
