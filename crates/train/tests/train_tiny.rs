@@ -1,6 +1,7 @@
 //! A short training run on a one-frame dataset lowers the loss, writes a loadable checkpoint,
 //! and resumes exactly where it stopped; the selector task fine-tunes nothing but the
-//! selector of a pretrained checkpoint; the sampled crop views train the refiner too.
+//! selector of a pretrained checkpoint; the sampled crop views train the refiner too; the
+//! fast operations and the prefetch thread follow the reference path.
 
 use multigrasp_model::checkpoint;
 use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, MultiGraspNetConfig, WeightsOrigin};
@@ -155,5 +156,44 @@ fn sampled_crop_views_train_the_refiner() {
         }
         // Some crop on some step carries a grasp target (score loss above zero).
         assert!(lines.iter().any(|v| v["score"].as_f64().unwrap() > 0.0), "{view:?}");
+    }
+}
+
+/// The prefetch thread draws the very batches of the inline path (the same losses, bit for
+/// bit), and the fast operations follow the reference path (burn's composed operations): the
+/// same first-step loss within 1e-5 and every later step within 2 % (Adam's first steps
+/// move each weight by about the learning rate whatever the gradient's size, so rounding
+/// differences of 1e-6 in a gradient become differences of 1e-3 in the loss within a few
+/// steps, and stay there), at batch 1 and 2.
+#[test]
+fn fast_ops_and_prefetch_follow_the_reference_path() {
+    let data = tempfile::tempdir().unwrap();
+    let labels = tiny_dataset(data.path());
+    for batch_size in [1, 2] {
+        let curve = |fast_ops: bool, prefetch: bool| {
+            let out = tempfile::tempdir().unwrap();
+            let cfg = TrainConfig {
+                steps: 8,
+                checkpoint_every: 8,
+                batch_size,
+                fast_ops,
+                prefetch,
+                ..tiny_config(data.path(), out.path(), &labels)
+            };
+            train(&cfg, &RunOptions::default()).unwrap();
+            log_lines(&out.path().join("train_log.jsonl"))
+                .iter()
+                .map(|v| (v["voxels"].as_u64().unwrap(), v["total"].as_f64().unwrap()))
+                .collect::<Vec<_>>()
+        };
+        let reference = curve(false, false);
+        assert_eq!(curve(false, true), reference, "batch {batch_size}: prefetched batches differ");
+        let fast = curve(true, true);
+        assert_eq!(fast.len(), 8);
+        for (step, (f, r)) in fast.iter().zip(&reference).enumerate() {
+            assert_eq!(f.0, r.0, "batch {batch_size}, step {step}: voxels");
+            let tolerance = if step == 0 { 1e-5 } else { 2e-2 };
+            assert!((f.1 - r.1).abs() <= tolerance * r.1.abs(), "batch {batch_size}, step {step}: loss {} vs {}", f.1, r.1);
+        }
     }
 }
