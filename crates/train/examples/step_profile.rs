@@ -1,15 +1,17 @@
 //! Where a training step's time goes: runs the trainer for `--steps` steps into a scratch
 //! directory and prints the mean of each phase of the step log's `profile` (after
-//! `--warmup` steps) as the Markdown table of `crates/train/BENCHMARKS.md`.
+//! `--warmup` steps) as the Markdown table of `crates/train/BENCHMARKS.md`; with
+//! `--compare-reference`, then the same steps on the reference path (burn's composed
+//! operations, batches drawn inline: `--no-fast-ops --no-prefetch`) and the ratio of the two.
 //!
 //! `cargo run --release -p multigrasp-train --example step_profile -- --config
-//! configs/train/default.toml --data data/sim-10 --steps 23 --warmup 3` (the other
-//! `multigrasp train` flags apply too).
+//! configs/train/default.toml --data data/sim-train40 --steps 60 --warmup 10
+//! --compare-reference` (the other `multigrasp train` flags apply too).
 
 use std::io::BufRead;
 
 use clap::Parser;
-use multigrasp_train::{RunOptions, train};
+use multigrasp_train::{RunOptions, TrainConfig, train};
 
 #[derive(Parser)]
 struct Cli {
@@ -18,6 +20,9 @@ struct Cli {
     /// Steps left out of the means (allocator and cache warm-up).
     #[arg(long, default_value_t = 3)]
     warmup: usize,
+    /// Also run the reference path and print the speed-up.
+    #[arg(long)]
+    compare_reference: bool,
 }
 
 /// The phases of `StepProfile`, in the order a step runs them.
@@ -32,26 +37,18 @@ const PHASES: [(&str, &str); 8] = [
     ("wall", "**step (wall)**"),
 ];
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let cli = Cli::parse();
-    let mut cfg = cli.args.config()?;
+/// Runs `steps` steps of `cfg` in a scratch directory; the mean seconds of each phase.
+fn profile(cfg: &TrainConfig, steps: usize, warmup: usize, progress: bool) -> Result<[f64; PHASES.len()], Box<dyn std::error::Error>> {
     let scratch = tempfile::tempdir()?;
-    if cli.args.output.is_none() {
-        cfg.output = scratch.path().to_path_buf();
-    }
-    let steps = cli.args.steps.unwrap_or(cfg.steps).min(cfg.steps);
-    if steps <= cli.warmup {
-        return Err(format!("--steps ({steps}) must exceed --warmup ({})", cli.warmup).into());
-    }
-    let opts = RunOptions { resume: false, progress: !cli.args.quiet, command: "step_profile".into(), stop_after: Some(steps) };
+    let cfg = TrainConfig { output: scratch.path().to_path_buf(), ..cfg.clone() };
+    let opts = RunOptions { resume: false, progress, command: "step_profile".into(), stop_after: Some(steps) };
     train(&cfg, &opts)?;
-
     let log = std::fs::File::open(cfg.output.join(multigrasp_train::trainer::LOG_FILE))?;
     let mut sums = [0.0f64; PHASES.len()];
     let mut counted = 0usize;
     for line in std::io::BufReader::new(log).lines() {
         let v: serde_json::Value = serde_json::from_str(&line?)?;
-        if v["step"].as_u64().is_some_and(|s| (s as usize) < cli.warmup) {
+        if v["step"].as_u64().is_some_and(|s| (s as usize) < warmup) {
             continue;
         }
         for (sum, (key, _)) in sums.iter_mut().zip(PHASES) {
@@ -59,12 +56,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         counted += 1;
     }
-    let mean = |i: usize| sums[i] / counted as f64;
-    let wall = mean(PHASES.len() - 1);
+    Ok(sums.map(|s| s / counted.max(1) as f64))
+}
+
+fn print_table(cfg: &TrainConfig, steps: usize, warmup: usize, means: &[f64; PHASES.len()]) {
+    let wall = means[PHASES.len() - 1];
     println!(
-        "{} threads, {} steps of batch {} ({} points, width ×{}, fast ops {}, prefetch {}), mean of the last {counted}\n",
+        "{} threads, {steps} steps of batch {} ({} points, width ×{}, fast ops {}, prefetch {}), mean of steps {warmup}..{steps}\n",
         rayon::current_num_threads(),
-        steps,
         cfg.batch_size,
         cfg.model.num_points,
         cfg.model.backbone.width_multiplier,
@@ -73,17 +72,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     println!("| phase | ms / step | share of the step |");
     println!("|---|---:|---:|");
-    for (i, (key, label)) in PHASES.iter().enumerate() {
-        let ms = 1e3 * mean(i);
+    for ((key, label), mean) in PHASES.iter().zip(means) {
         let share = if *key == "wall" {
             String::new()
         } else if cfg.prefetch && matches!(*key, "data" | "voxelize") {
             "(prefetch thread)".to_string()
         } else {
-            format!("{:.0} %", 100.0 * mean(i) / wall)
+            format!("{:.0} %", 100.0 * mean / wall)
         };
-        println!("| {label} | {ms:.1} | {share} |");
+        println!("| {label} | {:.1} | {share} |", 1e3 * mean);
     }
-    println!("\n{:.2} frames / s", cfg.batch_size as f64 / wall);
+    println!("\n{:.2} frames / s\n", cfg.batch_size as f64 / wall);
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let cli = Cli::parse();
+    let cfg = cli.args.config()?;
+    let steps = cli.args.steps.unwrap_or(cfg.steps).min(cfg.steps);
+    if steps <= cli.warmup {
+        return Err(format!("--steps ({steps}) must exceed --warmup ({})", cli.warmup).into());
+    }
+    let means = profile(&cfg, steps, cli.warmup, !cli.args.quiet)?;
+    print_table(&cfg, steps, cli.warmup, &means);
+    if cli.compare_reference {
+        let reference_cfg = TrainConfig { fast_ops: false, prefetch: false, ..cfg.clone() };
+        let reference = profile(&reference_cfg, steps, cli.warmup, !cli.args.quiet)?;
+        print_table(&reference_cfg, steps, cli.warmup, &reference);
+        let wall = PHASES.len() - 1;
+        println!("speed-up, frames / s: {:.2}×", reference[wall] / means[wall]);
+    }
     Ok(())
 }

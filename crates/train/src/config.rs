@@ -381,6 +381,20 @@ mod tests {
     use super::*;
 
     #[test]
+    fn every_shipped_config_reads_and_validates() {
+        let dir = crate::test_support::manifest_dir().join("../../configs/train");
+        let mut read = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                TrainConfig::from_toml_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                read += 1;
+            }
+        }
+        assert!(read >= 5, "{read} configs in {}", dir.display());
+    }
+
+    #[test]
     fn cosine_schedule_ends() {
         let c = TrainConfig { steps: 100, learning_rate: 1e-3, min_learning_rate: 1e-5, ..TrainConfig::default() };
         assert!((c.learning_rate_at(0) - 1e-3).abs() < 1e-12);
