@@ -122,72 +122,10 @@ impl CoordinateSet {
     pub fn downsample(&self) -> Result<(CoordinateSet, KernelMap)> {
         let coarse_stride =
             self.stride.checked_mul(2).ok_or(GeometryError::InvalidStride { stride: self.stride, reason: "stride overflow" })?;
-        // Parent key and kernel offset of every fine voxel. Key fields are coordinates plus
-        // 2^15, so while the step divides 2^15, flooring to the step clears the fields' low
-        // bits; past that (strides of 2^15 and more) the coordinates are unpacked.
-        let shift = self.stride.trailing_zeros();
-        let (pkeys, ks): (Vec<u64>, Vec<u8>) = if coarse_stride <= 1 << 15 {
-            let low = (coarse_stride - 1) as u64;
-            let mask = !(low | low << 16 | low << 32);
-            let bit = |key: u64, a: u32| ((key >> (16 * a + shift)) & 1) as u8;
-            self.keys.iter().map(|&key| (key & mask, bit(key, 0) | bit(key, 1) << 1 | bit(key, 2) << 2)).unzip()
-        } else {
-            let (s, step) = (self.stride as i64, 2 * self.stride as i64);
-            let mut pkeys = Vec::with_capacity(self.len());
-            let mut ks = Vec::with_capacity(self.len());
-            for &key in &self.keys {
-                let (b, xyz) = unpack(key);
-                let p = xyz.map(|c| (c as i64).div_euclid(step) * step);
-                let d = [0, 1, 2].map(|a| ((xyz[a] as i64 - p[a]) / s) as u8);
-                // Only a coordinate below −2^15 floors out of the packable range.
-                let packed = p.map(|c| i32::try_from(c).ok());
-                let Some(pkey) = (match packed {
-                    [Some(x), Some(y), Some(z)] => pack(b, [x, y, z]),
-                    _ => None,
-                }) else {
-                    return Err(GeometryError::InvalidStride {
-                        stride: coarse_stride,
-                        reason: "a coarser coordinate leaves the packable range",
-                    });
-                };
-                pkeys.push(pkey);
-                ks.push(d[0] | d[1] << 1 | d[2] << 2);
-            }
-            (pkeys, ks)
-        };
-        // Fine voxels ordered by parent: consecutive runs are one coarse voxel each.
-        let order = sorted_order(&pkeys);
-        let mut coarse_keys: Vec<u64> = Vec::new();
-        let mut parent_of = vec![0u32; self.len()];
-        for &i in &order {
-            let pkey = pkeys[i as usize];
-            if coarse_keys.last() != Some(&pkey) {
-                coarse_keys.push(pkey);
-            }
-            parent_of[i as usize] = (coarse_keys.len() - 1) as u32;
-        }
+        let (pkeys, ks) = self.parent_keys(coarse_stride)?;
+        let (coarse_keys, parent_of) = group_by_parent(&pkeys);
         let coarse = CoordinateSet::from_sorted_unique_keys(coarse_keys, coarse_stride);
-
-        // Counting sort by offset. Within one offset the fine voxel is parent + offset, so
-        // visiting fine voxels in order visits their parents in order: every offset comes out
-        // sorted by output without a sort.
-        const VOLUME: usize = 8;
-        let mut ranges = vec![0usize; VOLUME + 1];
-        for &k in &ks {
-            ranges[k as usize + 1] += 1;
-        }
-        for k in 0..VOLUME {
-            ranges[k + 1] += ranges[k];
-        }
-        let mut cursor: [usize; VOLUME] = [0, 1, 2, 3, 4, 5, 6, 7].map(|k| ranges[k]);
-        let mut in_indices = vec![0u32; self.len()];
-        let mut out_indices = vec![0u32; self.len()];
-        for (i, (&k, &out)) in ks.iter().zip(&parent_of).enumerate() {
-            let slot = &mut cursor[k as usize];
-            in_indices[*slot] = i as u32;
-            out_indices[*slot] = out;
-            *slot += 1;
-        }
+        let (ranges, in_indices, out_indices) = strided_pairs(&ks, &parent_of);
         let map = KernelMap {
             kind: KernelMapKind::Strided,
             kernel_size: 2,
@@ -201,6 +139,41 @@ impl CoordinateSet {
             out_indices,
         };
         Ok((coarse, map))
+    }
+
+    /// Parent key (at `coarse_stride`) and kernel offset of every fine voxel. Key fields are
+    /// coordinates plus 2^15, so while the step divides 2^15, flooring to the step clears the
+    /// fields' low bits; past that (strides of 2^15 and more) the coordinates are unpacked.
+    fn parent_keys(&self, coarse_stride: u32) -> Result<(Vec<u64>, Vec<u8>)> {
+        let shift = self.stride.trailing_zeros();
+        if coarse_stride <= 1 << 15 {
+            let low = (coarse_stride - 1) as u64;
+            let mask = !(low | low << 16 | low << 32);
+            let bit = |key: u64, a: u32| ((key >> (16 * a + shift)) & 1) as u8;
+            return Ok(self.keys.iter().map(|&key| (key & mask, bit(key, 0) | bit(key, 1) << 1 | bit(key, 2) << 2)).unzip());
+        }
+        let (s, step) = (self.stride as i64, 2 * self.stride as i64);
+        let mut pkeys = Vec::with_capacity(self.len());
+        let mut ks = Vec::with_capacity(self.len());
+        for &key in &self.keys {
+            let (b, xyz) = unpack(key);
+            let p = xyz.map(|c| (c as i64).div_euclid(step) * step);
+            let d = [0, 1, 2].map(|a| ((xyz[a] as i64 - p[a]) / s) as u8);
+            // Only a coordinate below −2^15 floors out of the packable range.
+            let packed = p.map(|c| i32::try_from(c).ok());
+            let Some(pkey) = (match packed {
+                [Some(x), Some(y), Some(z)] => pack(b, [x, y, z]),
+                _ => None,
+            }) else {
+                return Err(GeometryError::InvalidStride {
+                    stride: coarse_stride,
+                    reason: "a coarser coordinate leaves the packable range",
+                });
+            };
+            pkeys.push(pkey);
+            ks.push(d[0] | d[1] << 1 | d[2] << 2);
+        }
+        Ok((pkeys, ks))
     }
 
     /// The submanifold kernel map of odd kernel size `kernel_size` (input set = output set).
@@ -219,88 +192,9 @@ impl CoordinateSet {
                 reason: "submanifold kernels are odd and at most MAX_KERNEL_SIZE",
             });
         }
-        let kk = kernel_size as usize;
-        let volume = kk * kk * kk;
-        let centre = volume / 2;
-        let offsets = kernel_offsets(kernel_size, self.stride);
-        let xs: Vec<i32> = self.keys.iter().map(|&k| key_x(k)).collect();
-        // Group g = i_y + K·i_z is one neighbour row; it holds the offsets K·g .. K·g + K
-        // (one per i_x). The groups below the centre group are searched in full, the centre
-        // group for i_x < K/2; all other offsets are mirrors or the centre.
-        let centre_group = centre / kk;
-        let searched: Vec<(usize, usize)> = (0..=centre_group).map(|g| (g, if g == centre_group { kk / 2 } else { kk })).collect();
-
-        let parallel = self.len() >= PARALLEL_MIN_VOXELS;
-        let count_group = |&(g, nx): &(usize, usize)| {
-            let mut count = vec![0usize; nx];
-            self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, _, _| count[ix] += 1);
-            count
-        };
-        let counts: Vec<Vec<usize>> =
-            if parallel { searched.par_iter().map(count_group).collect() } else { searched.iter().map(count_group).collect() };
-        let mut sizes = vec![0usize; volume];
-        for (&(g, _), count) in searched.iter().zip(&counts) {
-            for (ix, &n) in count.iter().enumerate() {
-                sizes[kk * g + ix] = n;
-                sizes[volume - 1 - (kk * g + ix)] = n;
-            }
-        }
-        sizes[centre] = self.len();
-        let mut ranges = Vec::with_capacity(volume + 1);
-        ranges.push(0);
-        for n in sizes {
-            ranges.push(ranges[ranges.len() - 1] + n);
-        }
-        let total = ranges[volume];
-        let mut in_indices = vec![0u32; total];
-        let mut out_indices = vec![0u32; total];
-
-        // Disjoint pieces: groups 0 .. centre_group, then the centre group split at the centre
-        // offset into (below, centre, above), then the remaining groups. The mirror of group
-        // g < centre_group is group K² − 1 − g, i.e. piece K² + 1 − g; the mirror of the lower
-        // centre piece (centre_group) is the upper one (centre_group + 2), by the same formula.
-        let mut bounds: Vec<usize> = (0..=centre_group).map(|g| ranges[kk * g]).collect();
-        bounds.extend([ranges[centre], ranges[centre + 1]]);
-        bounds.extend((centre_group + 1..=kk * kk).map(|g| ranges[kk * g]));
-        let mut in_pieces = split_at_bounds(&mut in_indices, &bounds);
-        let mut out_pieces = split_at_bounds(&mut out_indices, &bounds);
-        let mut tasks = Vec::with_capacity(searched.len());
-        for &(g, nx) in &searched {
-            let mirror = kk * kk + 1 - g;
-            let pieces = (in_pieces[g].take(), out_pieces[g].take(), in_pieces[mirror].take(), out_pieces[mirror].take());
-            if let (Some(own_in), Some(own_out), Some(mir_in), Some(mir_out)) = pieces {
-                tasks.push((g, nx, own_in, own_out, mir_in, mir_out));
-            }
-        }
-        if let (Some(ids_in), Some(ids_out)) = (in_pieces[centre_group + 1].take(), out_pieces[centre_group + 1].take()) {
-            for (v, (a, b)) in ids_in.iter_mut().zip(ids_out.iter_mut()).enumerate() {
-                (*a, *b) = (v as u32, v as u32);
-            }
-        }
-        let write_group = |(g, nx, own_in, own_out, mir_in, mir_out): WriteTask| {
-            // Write cursors, relative to the piece starts: offset K·g + i_x in the own
-            // piece, its mirror V − 1 − K·g − i_x in the mirror piece.
-            let own_start = ranges[kk * g];
-            let mir_start = ranges[volume - kk * g - nx];
-            let mut own: Vec<usize> = (0..nx).map(|ix| ranges[kk * g + ix] - own_start).collect();
-            let mut mir: Vec<usize> = (0..nx).map(|ix| ranges[volume - 1 - kk * g - ix] - mir_start).collect();
-            // The counting pass ran the same deterministic merge, so every cursor stays
-            // inside its offset's range.
-            self.merge_neighbour_row(g, nx, kk, &offsets, &xs, |ix, i, j| {
-                own_in[own[ix]] = j;
-                own_out[own[ix]] = i;
-                own[ix] += 1;
-                mir_in[mir[ix]] = i;
-                mir_out[mir[ix]] = j;
-                mir[ix] += 1;
-            });
-        };
-        if parallel {
-            tasks.into_par_iter().for_each(write_group);
-        } else {
-            tasks.into_iter().for_each(write_group);
-        }
-
+        let search = SubmanifoldSearch::new(self, kernel_size);
+        let ranges = search.ranges(self);
+        let (in_indices, out_indices) = search.write_pairs(self, &ranges);
         Ok(KernelMap {
             kind: KernelMapKind::Submanifold,
             kernel_size,
@@ -308,7 +202,7 @@ impl CoordinateSet {
             out_stride: self.stride,
             num_in: self.len(),
             num_out: self.len(),
-            offsets,
+            offsets: search.offsets,
             ranges,
             in_indices,
             out_indices,
@@ -377,6 +271,171 @@ impl CoordinateSet {
                 }
             }
         }
+    }
+}
+
+/// Fine voxels grouped by parent: the coarse keys, ascending, and the index of each fine
+/// voxel's parent among them (sorted by parent, consecutive runs are one coarse voxel each).
+fn group_by_parent(pkeys: &[u64]) -> (Vec<u64>, Vec<u32>) {
+    let order = sorted_order(pkeys);
+    let mut coarse_keys: Vec<u64> = Vec::new();
+    let mut parent_of = vec![0u32; pkeys.len()];
+    for &i in &order {
+        let pkey = pkeys[i as usize];
+        if coarse_keys.last() != Some(&pkey) {
+            coarse_keys.push(pkey);
+        }
+        parent_of[i as usize] = (coarse_keys.len() - 1) as u32;
+    }
+    (coarse_keys, parent_of)
+}
+
+/// The strided map's `(ranges, in, out)` from each fine voxel's offset `ks` and parent, by a
+/// counting sort by offset. Within one offset the fine voxel is parent + offset, so visiting
+/// fine voxels in order visits their parents in order: every offset comes out sorted by
+/// output without a sort.
+fn strided_pairs(ks: &[u8], parent_of: &[u32]) -> (Vec<usize>, Vec<u32>, Vec<u32>) {
+    const VOLUME: usize = 8;
+    let mut ranges = vec![0usize; VOLUME + 1];
+    for &k in ks {
+        ranges[k as usize + 1] += 1;
+    }
+    for k in 0..VOLUME {
+        ranges[k + 1] += ranges[k];
+    }
+    let mut cursor: [usize; VOLUME] = [0, 1, 2, 3, 4, 5, 6, 7].map(|k| ranges[k]);
+    let mut in_indices = vec![0u32; ks.len()];
+    let mut out_indices = vec![0u32; ks.len()];
+    for (i, (&k, &out)) in ks.iter().zip(parent_of).enumerate() {
+        let slot = &mut cursor[k as usize];
+        in_indices[*slot] = i as u32;
+        out_indices[*slot] = out;
+        *slot += 1;
+    }
+    (ranges, in_indices, out_indices)
+}
+
+/// What the two passes of a submanifold map share: the kernel's shape, its offsets, the
+/// searched offsets and the voxels' x coordinates.
+struct SubmanifoldSearch {
+    /// Kernel size K.
+    kk: usize,
+    /// K³ offsets.
+    volume: usize,
+    /// The identity offset, V / 2.
+    centre: usize,
+    /// Group g = i_y + K·i_z is one neighbour row; it holds the offsets K·g .. K·g + K (one
+    /// per i_x). The groups below the centre group are searched in full, the centre group
+    /// for i_x < K/2; all other offsets are mirrors or the centre.
+    centre_group: usize,
+    offsets: Vec<[i32; 3]>,
+    xs: Vec<i32>,
+    /// (group, searched i_x count) of every searched group.
+    searched: Vec<(usize, usize)>,
+    parallel: bool,
+}
+
+impl SubmanifoldSearch {
+    fn new(set: &CoordinateSet, kernel_size: u32) -> Self {
+        let kk = kernel_size as usize;
+        let volume = kk * kk * kk;
+        let centre = volume / 2;
+        let centre_group = centre / kk;
+        SubmanifoldSearch {
+            kk,
+            volume,
+            centre,
+            centre_group,
+            offsets: kernel_offsets(kernel_size, set.stride),
+            xs: set.keys.iter().map(|&k| key_x(k)).collect(),
+            searched: (0..=centre_group).map(|g| (g, if g == centre_group { kk / 2 } else { kk })).collect(),
+            parallel: set.len() >= PARALLEL_MIN_VOXELS,
+        }
+    }
+
+    /// Counting pass: the start of every offset's pairs, plus the total.
+    fn ranges(&self, set: &CoordinateSet) -> Vec<usize> {
+        let (kk, volume) = (self.kk, self.volume);
+        let count_group = |&(g, nx): &(usize, usize)| {
+            let mut count = vec![0usize; nx];
+            set.merge_neighbour_row(g, nx, kk, &self.offsets, &self.xs, |ix, _, _| count[ix] += 1);
+            count
+        };
+        let counts: Vec<Vec<usize>> = if self.parallel {
+            self.searched.par_iter().map(count_group).collect()
+        } else {
+            self.searched.iter().map(count_group).collect()
+        };
+        let mut sizes = vec![0usize; volume];
+        for (&(g, _), count) in self.searched.iter().zip(&counts) {
+            for (ix, &n) in count.iter().enumerate() {
+                sizes[kk * g + ix] = n;
+                sizes[volume - 1 - (kk * g + ix)] = n;
+            }
+        }
+        sizes[self.centre] = set.len();
+        let mut ranges = Vec::with_capacity(volume + 1);
+        ranges.push(0);
+        for n in sizes {
+            ranges.push(ranges[ranges.len() - 1] + n);
+        }
+        ranges
+    }
+
+    /// Writing pass: every searched pair and its mirror, and the centre's identity, into
+    /// `(in, out)` arrays laid out by `ranges`.
+    fn write_pairs(&self, set: &CoordinateSet, ranges: &[usize]) -> (Vec<u32>, Vec<u32>) {
+        let (kk, volume, centre_group) = (self.kk, self.volume, self.centre_group);
+        let total = ranges[volume];
+        let mut in_indices = vec![0u32; total];
+        let mut out_indices = vec![0u32; total];
+
+        // Disjoint pieces: groups 0 .. centre_group, then the centre group split at the centre
+        // offset into (below, centre, above), then the remaining groups. The mirror of group
+        // g < centre_group is group K² − 1 − g, i.e. piece K² + 1 − g; the mirror of the lower
+        // centre piece (centre_group) is the upper one (centre_group + 2), by the same formula.
+        let mut bounds: Vec<usize> = (0..=centre_group).map(|g| ranges[kk * g]).collect();
+        bounds.extend([ranges[self.centre], ranges[self.centre + 1]]);
+        bounds.extend((centre_group + 1..=kk * kk).map(|g| ranges[kk * g]));
+        let mut in_pieces = split_at_bounds(&mut in_indices, &bounds);
+        let mut out_pieces = split_at_bounds(&mut out_indices, &bounds);
+        let mut tasks = Vec::with_capacity(self.searched.len());
+        for &(g, nx) in &self.searched {
+            let mirror = kk * kk + 1 - g;
+            let pieces = (in_pieces[g].take(), out_pieces[g].take(), in_pieces[mirror].take(), out_pieces[mirror].take());
+            if let (Some(own_in), Some(own_out), Some(mir_in), Some(mir_out)) = pieces {
+                tasks.push((g, nx, own_in, own_out, mir_in, mir_out));
+            }
+        }
+        if let (Some(ids_in), Some(ids_out)) = (in_pieces[centre_group + 1].take(), out_pieces[centre_group + 1].take()) {
+            for (v, (a, b)) in ids_in.iter_mut().zip(ids_out.iter_mut()).enumerate() {
+                (*a, *b) = (v as u32, v as u32);
+            }
+        }
+        let write_group = |(g, nx, own_in, own_out, mir_in, mir_out): WriteTask| {
+            // Write cursors, relative to the piece starts: offset K·g + i_x in the own
+            // piece, its mirror V − 1 − K·g − i_x in the mirror piece.
+            let own_start = ranges[kk * g];
+            let mir_start = ranges[volume - kk * g - nx];
+            let mut own: Vec<usize> = (0..nx).map(|ix| ranges[kk * g + ix] - own_start).collect();
+            let mut mir: Vec<usize> = (0..nx).map(|ix| ranges[volume - 1 - kk * g - ix] - mir_start).collect();
+            // The counting pass ran the same deterministic merge, so every cursor stays
+            // inside its offset's range.
+            set.merge_neighbour_row(g, nx, kk, &self.offsets, &self.xs, |ix, i, j| {
+                own_in[own[ix]] = j;
+                own_out[own[ix]] = i;
+                own[ix] += 1;
+                mir_in[mir[ix]] = i;
+                mir_out[mir[ix]] = j;
+                mir[ix] += 1;
+            });
+        };
+        if self.parallel {
+            tasks.into_par_iter().for_each(write_group);
+        } else {
+            tasks.into_iter().for_each(write_group);
+        }
+        (in_indices, out_indices)
     }
 }
 
