@@ -12,7 +12,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TARGET=${CARGO_TARGET_DIR:-target}
-ALL=(serving memory binaries seal collision safety zbuffer replicas batcher batcher-learned forward forward-default kernels scene model-bench)
+ALL=(serving memory binaries seal collision safety zbuffer replicas batcher batcher-learned forward forward-default kernels scene model-bench train train-kernels)
 SECTIONS=("$@")
 [[ ${#SECTIONS[@]} -eq 0 ]] && SECTIONS=("${ALL[@]}")
 
@@ -101,6 +101,18 @@ for s in "${SECTIONS[@]}"; do
       section "The forward and the served pipeline on one cloud" multigrasp model bench --input CLOUD
       "$TARGET/release/multigrasp" synthetic-cloud --output "$work/s20k.ply" --points 20000 >/dev/null
       "$TARGET/release/multigrasp" model bench --input "$work/s20k.ply" ;;
+    train)
+      # A 40-scene training set (≈ 20 min on 2 cores the first time), then both configurations.
+      data="${TRAIN_DATA:-data/sim-train40}"
+      [ -f "$data/dataset.json" ] || cargo run -q --release -- dataset generate --scenes 40 --split train --out "$data"
+      cargo build -q --release --workspace --example step_profile
+      section "A training step, fast path against the reference" step_profile --config configs/train/default.toml --data "$data" --steps 220 --warmup 160 --compare-reference
+      "$TARGET/release/examples/step_profile" --config configs/train/default.toml --data "$data" --steps 220 --warmup 160 --quiet --compare-reference
+      section "A training step, full width" step_profile --config configs/train/full-width.toml --data "$data" --steps 30 --warmup 8 --compare-reference
+      "$TARGET/release/examples/step_profile" --config configs/train/full-width.toml --data "$data" --steps 30 --warmup 8 --quiet --compare-reference ;;
+    train-kernels)
+      section "Training kernels (criterion)" cargo bench --workspace --bench train_ops
+      cargo bench -q --workspace --bench train_ops 2>&1 | grep -E -B1 'time:' | grep -v -E '^(--|Benchmarking)' ;;
     *)
       echo "unknown section '$s' (one of: ${ALL[*]})" >&2
       exit 2 ;;

@@ -13,7 +13,7 @@ use multigrasp_geometry::io::read_point_cloud;
 use crate::config::{Config, PlannerKind};
 use crate::frame::{Frame, GripperSet, PlanOptions, SwitchingPolicy};
 use crate::plan::{EventSink, Pick, PlanOutcome};
-use crate::planner::{BatchItem, PlannerInfo, build_planner};
+use crate::planner::{BatchItem, ModelBackend, PlannerInfo, build_planner};
 use crate::{export, metrics, server};
 
 #[cfg(feature = "tools")]
@@ -132,6 +132,9 @@ pub struct ServeArgs {
     /// Planner to serve (overrides planner.kind).
     #[arg(long, value_enum)]
     pub planner: Option<PlannerKind>,
+    /// Where the learned planner's network runs (overrides planner.multigraspnet.backend).
+    #[arg(long, value_enum)]
+    pub backend: Option<ModelBackend>,
 }
 
 #[derive(Args, Debug)]
@@ -273,6 +276,9 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             if let Some(p) = args.planner {
                 config.planner.kind = p;
+            }
+            if let Some(b) = args.backend {
+                config.planner.multigraspnet.backend = b;
             }
             serve(config)
         }

@@ -18,7 +18,7 @@ use multigrasp_model::{InferenceEngine, ModelInput};
 use crate::config::Config;
 use crate::frame::{Frame, PlanOptions};
 use crate::plan::EventSink;
-use crate::planner::{BatchItem, MultiGraspNetPlanner, MultiGraspNetPlannerConfig, Planner, crop_and_sample, load_engine};
+use crate::planner::{BatchItem, ModelBackend, MultiGraspNetPlanner, MultiGraspNetPlannerConfig, Planner, crop_and_sample, load_engine};
 
 #[derive(Args, Debug)]
 pub struct ModelBenchArgs {
@@ -39,6 +39,10 @@ pub struct ModelBenchArgs {
     /// Timed runs of each measurement; medians are printed.
     #[arg(long, default_value_t = 10)]
     pub iters: usize,
+    /// Where the network runs (overrides planner.multigraspnet.backend; `wgpu` needs a build
+    /// with `--features wgpu`).
+    #[arg(long, value_enum)]
+    pub backend: Option<ModelBackend>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -65,6 +69,9 @@ fn planner_config(config: &Config, args: &ModelBenchArgs) -> MultiGraspNetPlanne
     if let Some(width) = args.width {
         c.random_init = true;
         c.width_multiplier = width;
+    }
+    if let Some(b) = args.backend {
+        c.backend = b;
     }
     c
 }
@@ -197,8 +204,9 @@ pub fn run(args: ModelBenchArgs) -> Result<()> {
     let (voxels, flops) = engine.flops_report(&sampled)?;
     println!("{}", machine());
     println!(
-        "model: width {} · {} parameters · weights {} · cloud {} ({} points, {} sampled, {voxels} voxels) · batch {batch} · {iters} runs · {} rayon threads",
+        "model: width {} · backend {:?} · {} parameters · weights {} · cloud {} ({} points, {} sampled, {voxels} voxels) · batch {batch} · {iters} runs · {} rayon threads",
         engine.config().backbone.width_multiplier,
+        planner_cfg.backend,
         engine.parameter_count(),
         &engine.weights_sha256()[..12],
         frame.frame_id,
@@ -211,7 +219,10 @@ pub fn run(args: ModelBenchArgs) -> Result<()> {
     println!();
     let bench = BenchRun { engine: &engine, iters, batch, flops, gemm_gflops };
     let forward_ms = bench.forward_table(&sampled)?;
-    bench.backbone_table(&sampled)?;
+    // The per-stage profile is the fast path's; on a burn backend the forward table stands alone.
+    if planner_cfg.backend == ModelBackend::Fast {
+        bench.backbone_table(&sampled)?;
+    }
     let mut planner = MultiGraspNetPlanner::new(planner_cfg, config.limits.min_points as usize).context("loading the planner")?;
     let served_model = served_table(&mut planner, &frame, iters)?;
     if batch == 1 {

@@ -6,7 +6,7 @@ mod prepare;
 
 pub use analytic::{AnalyticConfig, AnalyticPlanner, AntipodalConfig, VacuumConfig};
 pub use multigraspnet::{
-    DEFAULT_MANIFEST, DEFAULT_WEIGHTS, DEFAULT_WEIGHTS_LABEL, MultiGraspNetPlanner, MultiGraspNetPlannerConfig, load_engine,
+    DEFAULT_MANIFEST, DEFAULT_WEIGHTS, DEFAULT_WEIGHTS_LABEL, ModelBackend, MultiGraspNetPlanner, MultiGraspNetPlannerConfig, load_engine,
 };
 pub(crate) use prepare::crop_and_sample;
 

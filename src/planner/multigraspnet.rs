@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::instances::{ClusterConfig, euclidean_clusters};
-use multigrasp_model::{ComputePath, InferenceEngine, ModelInput, ModelOutput, MultiGraspNetConfig, WeightsOrigin};
+use multigrasp_model::{BurnBackend, ComputePath, InferenceEngine, ModelInput, ModelOutput, MultiGraspNetConfig, WeightsOrigin};
 use serde::{Deserialize, Serialize};
 
 use crate::error::PlanError;
@@ -25,9 +25,35 @@ pub const DEFAULT_MANIFEST: &str = include_str!("../../models/multigraspnet-defa
 /// How the embedded model is named in `GetModelInfo`.
 pub const DEFAULT_WEIGHTS_LABEL: &str = "embedded:models/multigraspnet-default.safetensors";
 
+/// Where the network runs when serving (`planner.multigraspnet.backend`, `serve --backend`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelBackend {
+    /// The fused CPU path (plain buffers, batch norm folded into the convolutions): the
+    /// fastest on a CPU.
+    #[default]
+    Fast,
+    /// The burn modules on burn's CPU backend (the reference definition).
+    Cpu,
+    /// The burn modules on wgpu's default adapter (builds with `--features wgpu`).
+    Wgpu,
+}
+
+impl ModelBackend {
+    fn compute_path(self) -> Result<ComputePath, multigrasp_model::ModelError> {
+        Ok(match self {
+            ModelBackend::Fast => ComputePath::Fast,
+            ModelBackend::Cpu => ComputePath::Burn(BurnBackend::Cpu.device()?),
+            ModelBackend::Wgpu => ComputePath::Burn(BurnBackend::Wgpu.device()?),
+        })
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MultiGraspNetPlannerConfig {
+    /// Where the network runs.
+    pub backend: ModelBackend,
     /// Checkpoint (`.safetensors` with its manifest). Without one the embedded default
     /// model serves.
     pub weights: Option<PathBuf>,
@@ -47,6 +73,7 @@ pub struct MultiGraspNetPlannerConfig {
 impl Default for MultiGraspNetPlannerConfig {
     fn default() -> Self {
         MultiGraspNetPlannerConfig {
+            backend: ModelBackend::Fast,
             weights: None,
             random_init: false,
             width_multiplier: 1.0,
@@ -61,12 +88,11 @@ impl Default for MultiGraspNetPlannerConfig {
 
 /// The network `config` names: random, a checkpoint, or the embedded default model.
 pub fn load_engine(config: &MultiGraspNetPlannerConfig) -> Result<InferenceEngine, multigrasp_model::ModelError> {
+    let path = config.backend.compute_path()?;
     match (&config.weights, config.random_init) {
-        (_, true) => InferenceEngine::random(MultiGraspNetConfig::small(config.width_multiplier), config.random_seed, ComputePath::Fast),
-        (Some(path), false) => InferenceEngine::from_checkpoint(path, ComputePath::Fast),
-        (None, false) => {
-            InferenceEngine::from_checkpoint_bytes(DEFAULT_WEIGHTS, DEFAULT_MANIFEST, DEFAULT_WEIGHTS_LABEL, ComputePath::Fast)
-        }
+        (_, true) => InferenceEngine::random(MultiGraspNetConfig::small(config.width_multiplier), config.random_seed, path),
+        (Some(weights), false) => InferenceEngine::from_checkpoint(weights, path),
+        (None, false) => InferenceEngine::from_checkpoint_bytes(DEFAULT_WEIGHTS, DEFAULT_MANIFEST, DEFAULT_WEIGHTS_LABEL, path),
     }
 }
 

@@ -60,7 +60,8 @@ pub trait SparseConvKernels: Backend {
     ) -> [FloatTensor<Self>; 3];
 }
 
-/// A contiguous f32 view of a CPU tensor (a copy only when it is strided).
+/// A contiguous f32 view of a CPU tensor (a copy only when it is strided). The model's float
+/// tensors are all f32; another dtype would read as empty and fail the kernels' size checks.
 fn host(t: &FlexTensor) -> Cow<'_, [f32]> {
     match t.as_slice::<f32>() {
         Some(s) => Cow::Borrowed(s),

@@ -8,6 +8,7 @@
 //! ([`fast::FastNet`], plain f32 buffers, fused gather–GEMM–scatter) with the same numerics.
 
 pub mod backbone;
+pub mod backend;
 pub mod checkpoint;
 pub mod config;
 pub mod decode;
@@ -27,6 +28,7 @@ pub mod scene;
 pub mod sparse;
 pub mod state;
 
+pub use backend::BurnBackend;
 pub use config::MultiGraspNetConfig;
 pub use engine::{BatchSchedule, ComputePath, InferenceEngine, Provenance, WeightsOrigin};
 pub use error::{ModelError, Result};

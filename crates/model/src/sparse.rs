@@ -5,7 +5,9 @@
 //! the voxel order of a [`multigrasp_geometry::kernel_map::CoordinateSet`]. A convolution is a
 //! gather–GEMM–scatter over a [`KernelMap`]: `out[out_k[j]] += in[in_k[j]] · W[k]`
 //! (MinkowskiEngine semantics, SPEC §3), written with burn's `select`, `matmul` and
-//! `select_assign(Add)` so autodiff derives the backward pass.
+//! `select_assign(Add)` so autodiff derives the backward pass ([`BackboneOps::Composed`], the
+//! reference); the trainer runs it, and batch norm with batch statistics, as the fast
+//! operations of [`crate::fast_ops`] instead ([`BackboneOps::Fast`]).
 
 use burn::backend::DispatchDevice;
 use burn::module::{Module, Param, RunningState};

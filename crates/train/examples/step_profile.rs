@@ -37,8 +37,16 @@ const PHASES: [(&str, &str); 8] = [
     ("wall", "**step (wall)**"),
 ];
 
-/// Runs `steps` steps of `cfg` in a scratch directory; the mean seconds of each phase.
-fn profile(cfg: &TrainConfig, steps: usize, warmup: usize, progress: bool) -> Result<[f64; PHASES.len()], Box<dyn std::error::Error>> {
+/// What a profiled run measured.
+struct Profile {
+    /// Mean seconds of each phase after the warm-up.
+    means: [f64; PHASES.len()],
+    /// The weighted total loss of every step.
+    totals: Vec<f64>,
+}
+
+/// Runs `steps` steps of `cfg` in a scratch directory.
+fn profile(cfg: &TrainConfig, steps: usize, warmup: usize, progress: bool) -> Result<Profile, Box<dyn std::error::Error>> {
     let scratch = tempfile::tempdir()?;
     let cfg = TrainConfig { output: scratch.path().to_path_buf(), ..cfg.clone() };
     let opts = RunOptions { resume: false, progress, command: "step_profile".into(), stop_after: Some(steps) };
@@ -46,8 +54,10 @@ fn profile(cfg: &TrainConfig, steps: usize, warmup: usize, progress: bool) -> Re
     let log = std::fs::File::open(cfg.output.join(multigrasp_train::trainer::LOG_FILE))?;
     let mut sums = [0.0f64; PHASES.len()];
     let mut counted = 0usize;
+    let mut totals = Vec::new();
     for line in std::io::BufReader::new(log).lines() {
         let v: serde_json::Value = serde_json::from_str(&line?)?;
+        totals.push(v["total"].as_f64().ok_or("log line without total")?);
         if v["step"].as_u64().is_some_and(|s| (s as usize) < warmup) {
             continue;
         }
@@ -56,7 +66,7 @@ fn profile(cfg: &TrainConfig, steps: usize, warmup: usize, progress: bool) -> Re
         }
         counted += 1;
     }
-    Ok(sums.map(|s| s / counted.max(1) as f64))
+    Ok(Profile { means: sums.map(|s| s / counted.max(1) as f64), totals })
 }
 
 fn print_table(cfg: &TrainConfig, steps: usize, warmup: usize, means: &[f64; PHASES.len()]) {
@@ -92,14 +102,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if steps <= cli.warmup {
         return Err(format!("--steps ({steps}) must exceed --warmup ({})", cli.warmup).into());
     }
-    let means = profile(&cfg, steps, cli.warmup, !cli.args.quiet)?;
-    print_table(&cfg, steps, cli.warmup, &means);
+    let run = profile(&cfg, steps, cli.warmup, !cli.args.quiet)?;
+    print_table(&cfg, steps, cli.warmup, &run.means);
     if cli.compare_reference {
         let reference_cfg = TrainConfig { fast_ops: false, prefetch: false, ..cfg.clone() };
         let reference = profile(&reference_cfg, steps, cli.warmup, !cli.args.quiet)?;
-        print_table(&reference_cfg, steps, cli.warmup, &reference);
+        print_table(&reference_cfg, steps, cli.warmup, &reference.means);
         let wall = PHASES.len() - 1;
-        println!("speed-up, frames / s: {:.2}×", reference[wall] / means[wall]);
+        println!("speed-up, frames / s: {:.2}×", reference.means[wall] / run.means[wall]);
+        // The two loss curves, step by step.
+        let relative: Vec<f64> = run.totals.iter().zip(&reference.totals).map(|(a, b)| (a - b).abs() / b.abs()).collect();
+        let max = relative.iter().copied().fold(0.0f64, f64::max);
+        let mean = relative.iter().sum::<f64>() / relative.len().max(1) as f64;
+        let (last_new, last_ref) = (run.totals.last().copied().unwrap_or(f64::NAN), reference.totals.last().copied().unwrap_or(f64::NAN));
+        println!(
+            "loss curves over {} steps: relative difference per step mean {mean:.2e}, max {max:.2e}; first step {:.2e}; last step {last_new:.4} vs {last_ref:.4}",
+            relative.len(),
+            relative.first().copied().unwrap_or(f64::NAN)
+        );
     }
     Ok(())
 }

@@ -4,9 +4,29 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 
+use multigrasp_model::BurnBackend;
+
 use crate::config::{Task, TrainConfig};
 use crate::error::Result;
 use crate::trainer::{RunOptions, train};
+
+/// The burn backend of `--backend`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum BackendArg {
+    /// burn's CPU backend (with the fast operations).
+    Cpu,
+    /// wgpu's default adapter (builds with the `wgpu` feature).
+    Wgpu,
+}
+
+impl From<BackendArg> for BurnBackend {
+    fn from(b: BackendArg) -> Self {
+        match b {
+            BackendArg::Cpu => BurnBackend::Cpu,
+            BackendArg::Wgpu => BurnBackend::Wgpu,
+        }
+    }
+}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum TaskArg {
@@ -70,6 +90,9 @@ pub struct TrainArgs {
     /// Draw each batch inline before its step instead of in a prefetch thread.
     #[arg(long)]
     pub no_prefetch: bool,
+    /// The burn backend the steps run on (overrides `backend`).
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendArg>,
     /// No progress bar (logs still go to `<output>/train_log.jsonl`).
     #[arg(long)]
     pub quiet: bool,
@@ -114,6 +137,9 @@ impl TrainArgs {
         }
         if self.no_prefetch {
             cfg.prefetch = false;
+        }
+        if let Some(b) = self.backend {
+            cfg.backend = b.into();
         }
         cfg.validate()?;
         Ok(cfg)

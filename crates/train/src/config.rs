@@ -3,8 +3,8 @@
 
 use std::path::PathBuf;
 
-use multigrasp_model::MultiGraspNetConfig;
 use multigrasp_model::sparse::BackboneOps;
+use multigrasp_model::{BurnBackend, MultiGraspNetConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::balance::GradientBalance;
@@ -258,6 +258,10 @@ pub struct TrainConfig {
     /// Draw and voxelise the next batches in a second thread while a step runs
     /// (`--no-prefetch`: inline, before each step). The batches are the same either way.
     pub prefetch: bool,
+    /// The burn backend the steps run on (`--backend`): the CPU, or a wgpu device in builds
+    /// with the `wgpu` feature (the fast operations are CPU-only; on wgpu the composed ones
+    /// run).
+    pub backend: BurnBackend,
 }
 
 impl Default for TrainConfig {
@@ -287,6 +291,7 @@ impl Default for TrainConfig {
             max_scenes: None,
             fast_ops: true,
             prefetch: true,
+            backend: BurnBackend::Cpu,
         }
     }
 }

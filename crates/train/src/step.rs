@@ -371,7 +371,7 @@ pub fn selector_gradients(
     let samples = samples.as_slice();
     let t = Instant::now();
     let point_rows = index(batch.voxels.point_to_voxel(), device);
-    let features = plain(frozen.backbone_forward(&batch, &Device::flex()), device);
+    let features = plain(frozen.backbone_forward(&batch, &device.clone().inner()), device);
     profile.backbone_forward = seconds_since(t);
     let t = Instant::now();
     let num_voxels = features.dims()[0];

@@ -293,7 +293,7 @@ impl Run {
         let data = Arc::new(Frames::open(cfg)?);
         std::fs::create_dir_all(&cfg.output).map_err(|e| TrainError::io(&cfg.output, e))?;
         let resume_dir = cfg.output.join(RESUME_DIR);
-        let device = Device::flex().autodiff();
+        let device = cfg.backend.device()?.autodiff();
 
         let optim = AdamConfig::new().init();
         let init = initial_weights(cfg)?;
@@ -303,7 +303,7 @@ impl Run {
         };
         // The selector task reads features from an inference-mode copy of the pretrained network.
         let frozen = match (&init, cfg.task) {
-            (Some(dict), Task::Selector) => Some(MultiGraspNet::from_state(&cfg.model, dict, &Device::flex())?),
+            (Some(dict), Task::Selector) => Some(MultiGraspNet::from_state(&cfg.model, dict, &cfg.backend.device()?)?),
             _ => None,
         };
         let mut run = Run { data, device, model, optim, frozen, start: 0, elapsed_before: 0.0 };
@@ -324,13 +324,14 @@ impl Run {
         let state_path = resume_dir.join(RESUME_STATE);
         let text = std::fs::read_to_string(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
         let state: ResumeState = serde_json::from_str(&text).map_err(|e| TrainError::format(&state_path, e.to_string()))?;
-        // The cache sizes, the prefetch and the convolutions' implementation do not change the
-        // run (beyond f32 rounding), so they may differ on resume.
+        // The cache sizes, the prefetch, the backend and the operations' implementation do not
+        // change the run (beyond f32 rounding), so they may differ on resume.
         let saved = TrainConfig {
             frame_cache: cfg.frame_cache,
             scene_cache: cfg.scene_cache,
             fast_ops: cfg.fast_ops,
             prefetch: cfg.prefetch,
+            backend: cfg.backend,
             ..state.config.clone()
         };
         if saved != *cfg {
