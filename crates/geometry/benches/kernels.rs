@@ -90,8 +90,16 @@ fn benches(c: &mut Criterion) {
     let (frame, _) = depth_to_cloud(&depth, &k, &DepthConfig::default()).unwrap_or_else(|e| panic!("{e}")).valid_points();
     let stride = frame.len() as f64 / 300_000.0;
     let frame: Vec<Point> = (0..300_000.min(frame.len())).map(|i| frame[(i as f64 * stride) as usize]).collect();
+    // On all threads (the server's pool) and, for the comparison in the same run, on one.
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap_or_else(|e| panic!("{e}"));
     c.bench_function("range_image_intrinsics_300k", |b| b.iter(|| RangeImage::from_points(black_box(&frame), camera)));
+    c.bench_function("range_image_intrinsics_300k_one_thread", |b| {
+        b.iter(|| one.install(|| RangeImage::from_points(black_box(&frame), camera)))
+    });
     c.bench_function("range_image_fitted_300k", |b| b.iter(|| RangeImage::fitted(black_box(&frame), &FittedGrid::default())));
+    c.bench_function("range_image_fitted_300k_one_thread", |b| {
+        b.iter(|| one.install(|| RangeImage::fitted(black_box(&frame), &FittedGrid::default())))
+    });
 }
 
 criterion_group! {

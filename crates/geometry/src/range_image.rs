@@ -7,6 +7,8 @@
 //! for a bare cloud, from a pinhole grid fitted to the cloud's directions (x/z, y/z) with a
 //! pitch from its density. The camera is the frame's origin, looking along +z.
 
+use rayon::prelude::*;
+
 use crate::Point;
 use crate::camera::CameraIntrinsics;
 
@@ -48,6 +50,49 @@ const MIN_DEPTH_M: f32 = 1e-3;
 const BOUNDS_STRIDE: usize = 16;
 const BOUNDS_MARGIN: f32 = 0.02;
 
+/// Clouds of at least this many points are binned on all threads, each into its own buffer,
+/// merged cell by cell; below it one thread is faster than the second buffer and the merge.
+const PARALLEL_MIN_POINTS: usize = 1 << 16;
+/// Cells per task of the merge.
+const MERGE_CELLS_PER_TASK: usize = 1 << 15;
+
+/// A point the grid cannot hold: a fitted grid's bounds missed it.
+struct OutsideGrid;
+
+/// The z-buffer of `points` over `cells` cells: `bin` gives a point's cell (`Ok(None)` to
+/// leave it out). Keeping the nearer depth is independent of the order, so the buffer is the
+/// same on any number of `threads`.
+fn zbuffer(
+    points: &[Point],
+    cells: usize,
+    threads: usize,
+    bin: impl Fn(&Point) -> Result<Option<usize>, OutsideGrid> + Sync,
+) -> Result<Vec<f32>, OutsideGrid> {
+    let serial = |points: &[Point]| {
+        let mut depth = vec![f32::INFINITY; cells];
+        for p in points {
+            if let Some(i) = bin(p)? {
+                nearer(&mut depth[i], p[2]);
+            }
+        }
+        Ok(depth)
+    };
+    if threads < 2 || points.len() < PARALLEL_MIN_POINTS {
+        return serial(points);
+    }
+    let parts = points.par_chunks(points.len().div_ceil(threads)).map(serial).collect::<Result<Vec<_>, _>>()?;
+    let mut parts = parts.into_iter();
+    let mut depth = parts.next().unwrap_or_else(|| vec![f32::INFINITY; cells]);
+    for other in parts {
+        depth.par_chunks_mut(MERGE_CELLS_PER_TASK).zip(other.par_chunks(MERGE_CELLS_PER_TASK)).for_each(|(d, o)| {
+            for (d, &o) in d.iter_mut().zip(o) {
+                nearer(d, o);
+            }
+        });
+    }
+    Ok(depth)
+}
+
 /// Keeps the nearer depth in `cell`; `z` is finite and positive here, so a plain comparison
 /// does what `f32::min` does without its NaN handling, in the loop over every point.
 #[inline(always)]
@@ -55,6 +100,11 @@ fn nearer(cell: &mut f32, z: f32) {
     if z < *cell {
         *cell = z;
     }
+}
+
+/// Whether a fitted grid bins `p`: in front of the camera, with finite directions.
+fn projectable(p: &Point) -> bool {
+    p[2] > MIN_DEPTH_M && p[0].is_finite() && p[1].is_finite()
 }
 
 /// The bounds of x/z and y/z over the points in front of the camera (the camera at the
@@ -79,14 +129,14 @@ impl RangeImage {
     /// The z-buffer of `points` seen through `camera`: points outside the image or behind the
     /// camera are left out.
     pub fn from_points(points: &[Point], camera: CameraIntrinsics) -> RangeImage {
-        let mut depth = vec![f32::INFINITY; camera.width as usize * camera.height as usize];
+        Self::from_points_on(points, camera, rayon::current_num_threads())
+    }
+
+    fn from_points_on(points: &[Point], camera: CameraIntrinsics, threads: usize) -> RangeImage {
         let mut image = RangeImage { camera, depth: Vec::new(), fill_gaps: false };
-        for p in points {
-            if let Some(i) = image.pixel(p) {
-                nearer(&mut depth[i], p[2]);
-            }
-        }
-        image.depth = depth;
+        let cells = camera.width as usize * camera.height as usize;
+        let depth = zbuffer(points, cells, threads, |p| Ok(image.pixel(p)));
+        image.depth = depth.unwrap_or_else(|OutsideGrid| vec![f32::INFINITY; cells]);
         image
     }
 
@@ -96,23 +146,31 @@ impl RangeImage {
         // The grid's bounds from every `BOUNDS_STRIDE`-th point, widened by a margin: one
         // division per point in all, in the binning pass. A point outside those bounds (an
         // extreme direction the stride skipped) sends the fit round again on exact bounds.
-        let count = points.iter().filter(|p| p[2] > MIN_DEPTH_M && p[0].is_finite() && p[1].is_finite()).count();
+        Self::fitted_on(points, grid, rayon::current_num_threads())
+    }
+
+    fn fitted_on(points: &[Point], grid: &FittedGrid, threads: usize) -> Option<RangeImage> {
+        let count = if threads > 1 && points.len() >= PARALLEL_MIN_POINTS {
+            points.par_iter().filter(|p| projectable(p)).count()
+        } else {
+            points.iter().filter(|p| projectable(p)).count()
+        };
         if count == 0 {
             return None;
         }
         let (lo, hi) = tangent_bounds(points.iter().step_by(BOUNDS_STRIDE)).or_else(|| tangent_bounds(points.iter()))?;
         let margin = BOUNDS_MARGIN * (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-6);
         let widened = ([lo[0] - margin, lo[1] - margin], [hi[0] + margin, hi[1] + margin]);
-        if let Some(image) = Self::binned(points, count, widened, grid) {
+        if let Some(image) = Self::binned(points, count, widened, grid, threads) {
             return Some(image);
         }
         let exact = tangent_bounds(points.iter())?;
-        Self::binned(points, count, exact, grid)
+        Self::binned(points, count, exact, grid, threads)
     }
 
     /// The z-buffer on a grid over the directions `lo..hi` with the pitch `grid` gives
     /// `count` points; `None` when a point falls outside.
-    fn binned(points: &[Point], count: usize, (lo, hi): ([f32; 2], [f32; 2]), grid: &FittedGrid) -> Option<RangeImage> {
+    fn binned(points: &[Point], count: usize, (lo, hi): ([f32; 2], [f32; 2]), grid: &FittedGrid, threads: usize) -> Option<RangeImage> {
         let (span_u, span_v) = ((hi[0] - lo[0]).max(1e-6), (hi[1] - lo[1]).max(1e-6));
         let spacing = (span_u * span_v / count as f32).sqrt();
         let mut pitch = (grid.pitch_factor * spacing).clamp(grid.min_pitch, grid.max_pitch);
@@ -129,11 +187,10 @@ impl RangeImage {
             cx: -lo[0] / pitch,
             cy: -lo[1] / pitch,
         };
-        let mut image = RangeImage { camera, depth: vec![f32::INFINITY; camera.width as usize * camera.height as usize], fill_gaps: true };
-        for p in points.iter().filter(|p| p[2] > MIN_DEPTH_M && p[0].is_finite() && p[1].is_finite()) {
-            let i = image.pixel(p)?;
-            nearer(&mut image.depth[i], p[2]);
-        }
+        let mut image = RangeImage { camera, depth: Vec::new(), fill_gaps: true };
+        let cells = camera.width as usize * camera.height as usize;
+        let bin = |p: &Point| if projectable(p) { image.pixel(p).map(Some).ok_or(OutsideGrid) } else { Ok(None) };
+        image.depth = zbuffer(points, cells, threads, bin).ok()?;
         Some(image)
     }
 
@@ -308,5 +365,28 @@ mod tests {
             assert!(around == f32::INFINITY || (around - 0.6).abs() < 1e-3 || (around - 0.7).abs() < 1e-3, "{around}");
         }
         assert!(RangeImage::fitted(&[[0.0, 0.0, -1.0]], &FittedGrid::default()).is_none());
+    }
+
+    #[test]
+    fn every_thread_count_builds_the_same_buffer() {
+        use rand::{Rng, SeedableRng};
+        // Above the parallel threshold: a noisy slanted surface, repeated pixels and points
+        // outside the view, behind the camera and non-finite.
+        let k = CameraIntrinsics { width: 320, height: 240, fx: 300.0, fy: 300.0, cx: 159.5, cy: 119.5 };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut points: Vec<Point> = (0..3 * PARALLEL_MIN_POINTS)
+            .map(|_| {
+                let (u, v) = (rng.random_range(-20.0..340.0f32), rng.random_range(-20.0..260.0f32));
+                let p = k.unproject(u, v, 0.5 + 0.001 * u + rng.random_range(0.0..0.05f32));
+                [p.x, p.y, p.z]
+            })
+            .collect();
+        points.extend([[0.0, 0.0, -0.3], [f32::NAN, 0.0, 0.5], [0.0, f32::INFINITY, 0.5]]);
+        let serial = RangeImage::from_points_on(&points, k, 1);
+        assert!(serial.observed_pixels() > 60_000);
+        for threads in [2, 3, 8] {
+            assert_eq!(RangeImage::from_points_on(&points, k, threads), serial, "{threads} threads");
+            assert_eq!(RangeImage::fitted_on(&points, &FittedGrid::default(), threads), RangeImage::fitted_on(&points, &FittedGrid::default(), 1));
+        }
     }
 }
