@@ -47,6 +47,11 @@ pub enum GeometryError {
     #[error("{format} parse error: {reason}")]
     Parse { format: &'static str, reason: String },
 
+    /// A file's header claims more elements than the bytes after it can hold: refused
+    /// before anything of the claimed size is allocated or read.
+    #[error("{format} parse error: {what} claims {count}, which needs at least {needed} bytes, but {available} follow the header")]
+    CountExceedsData { format: &'static str, what: String, count: u64, needed: u128, available: usize },
+
     /// A picture or file could not be encoded.
     #[error("{format} encode error: {reason}")]
     Encode { format: &'static str, reason: String },

@@ -9,6 +9,8 @@ pub mod cylinder;
 pub mod depth;
 mod error;
 pub mod fps;
+#[doc(hidden)]
+pub mod fuzz_targets;
 pub mod grasp;
 mod grid;
 pub mod gripper;

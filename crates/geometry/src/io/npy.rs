@@ -134,8 +134,18 @@ fn parse(bytes: &[u8]) -> Result<(NpyHeader, &[u8])> {
         return Err(cur.error(format!("shape {shape_text} in Fortran order (at most two dimensions are read)")));
     }
     let count = shape.iter().try_fold(1u64, |a, &d| a.checked_mul(d)).ok_or_else(|| cur.error("shape overflows"))?;
-    let body_len = usize::try_from(count).ok().and_then(|n| n.checked_mul(size)).ok_or_else(|| cur.error("shape overflows"))?;
-    let body = cur.take(body_len)?;
+    let needed = count as u128 * size as u128;
+    let available = cur.rest().len();
+    if needed > available as u128 {
+        return Err(GeometryError::CountExceedsData {
+            format: FORMAT,
+            what: format!("shape {shape_text} of {kind}{size} elements"),
+            count,
+            needed,
+            available,
+        });
+    }
+    let body = cur.take(needed as usize)?;
     Ok((NpyHeader { shape, kind, size, little_endian, fortran_order }, body))
 }
 
@@ -268,7 +278,7 @@ mod tests {
             npy("<f4", false, "(1000000000000, 3)", &body),
             b"\x93NUMPX".to_vec(),
         ] {
-            assert!(matches!(read_npy(&bad), Err(GeometryError::Parse { .. })));
+            assert!(matches!(read_npy(&bad), Err(GeometryError::Parse { .. } | GeometryError::CountExceedsData { .. })));
         }
     }
 

@@ -1,7 +1,7 @@
 //! PCD (Point Cloud Library) reading: `DATA ascii`, `binary` and `binary_compressed` (LZF).
 
 use super::{Cursor, PointCloudData, Scalar, bounded_capacity};
-use crate::error::Result;
+use crate::error::{GeometryError, Result};
 
 const FORMAT: &str = "PCD";
 
@@ -77,6 +77,11 @@ impl PcdHeader {
                 scalar(ty, size).map(|ty| Field { name, ty, count }).ok_or_else(|| cur.error(format!("unsupported TYPE {ty} SIZE {size}")))
             })
             .collect::<Result<_>>()?;
+        // A field of no values would make rows of no bytes: a huge POINTS then costs nothing to
+        // claim, and the x/y/z columns would point past the row.
+        if let Some(f) = fields.iter().find(|f| f.count == 0) {
+            return Err(cur.error(format!("COUNT of field `{}` is 0; every field holds at least one value", f.name)));
+        }
         let points = match (points_n, width, height) {
             (Some(n), _, _) => n,
             (None, Some(w), Some(h)) => w.checked_mul(h).ok_or_else(|| cur.error("WIDTH × HEIGHT overflows"))?,
@@ -98,15 +103,31 @@ impl PcdHeader {
         Ok(PcdHeader { fields, column, values_per_row: acc, row_bytes, points, data })
     }
 
+    /// The header's POINTS need `needed` bytes but `available` follow it.
+    fn exceeds(&self, needed: u128, available: usize) -> GeometryError {
+        GeometryError::CountExceedsData {
+            format: FORMAT,
+            what: format!("POINTS ({} values of {} bytes a row)", self.values_per_row, self.row_bytes),
+            count: self.points as u64,
+            needed,
+            available,
+        }
+    }
+
     fn find(&self, name: &str) -> Option<usize> {
         self.fields.iter().position(|f| f.name == name)
     }
 
     /// Row-major values of an `ascii` body.
     fn ascii_rows(&self, cur: &Cursor, rest: &[u8], rows: &mut Vec<f64>) -> Result<()> {
+        let values = self.points * self.values_per_row;
+        // Every value takes at least one byte of text.
+        if values > rest.len() {
+            return Err(self.exceeds(values as u128, rest.len()));
+        }
         let text = std::str::from_utf8(rest).map_err(|_| cur.error("ascii body is not UTF-8"))?;
         let mut tokens = text.split_ascii_whitespace();
-        for _ in 0..self.points * self.values_per_row {
+        for _ in 0..values {
             let t = tokens.next().ok_or_else(|| cur.error("unexpected end of ascii data"))?;
             rows.push(t.parse::<f64>().map_err(|_| cur.error(format!("bad number `{t}`")))?);
         }
@@ -114,12 +135,12 @@ impl PcdHeader {
     }
 
     /// Row-major values of a `binary` body (rows of little-endian fields).
-    fn binary_rows(&self, cur: &Cursor, rest: &[u8], rows: &mut Vec<f64>) -> Result<()> {
-        let body = self
-            .points
-            .checked_mul(self.row_bytes)
-            .filter(|&b| b <= rest.len())
-            .ok_or_else(|| cur.error("binary body shorter than POINTS × row size"))?;
+    fn binary_rows(&self, rest: &[u8], rows: &mut Vec<f64>) -> Result<()> {
+        let needed = self.points as u128 * self.row_bytes as u128;
+        if needed > rest.len() as u128 {
+            return Err(self.exceeds(needed, rest.len()));
+        }
+        let body = needed as usize;
         let mut c = Cursor::new(&rest[..body], FORMAT);
         for _ in 0..self.points {
             for f in &self.fields {
@@ -181,7 +202,7 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
     let mut rows: Vec<f64> = Vec::with_capacity(bounded_capacity(n, header.row_bytes.max(1), rest.len()) * header.values_per_row);
     match header.data.as_str() {
         "ascii" => header.ascii_rows(&cur, rest, &mut rows)?,
-        "binary" => header.binary_rows(&cur, rest, &mut rows)?,
+        "binary" => header.binary_rows(rest, &mut rows)?,
         "binary_compressed" => header.compressed_rows(&cur, rest, &mut rows)?,
         other => return Err(cur.error(format!("unknown DATA `{other}`"))),
     }
@@ -288,7 +309,7 @@ mod tests {
             "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 9223372036854775807\nDATA ascii\n1 2 3\n".to_string(),
             "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 18446744073709551615\nPOINTS 1\nDATA binary\n".to_string(),
         ] {
-            assert!(matches!(read_pcd(bad.as_bytes()), Err(GeometryError::Parse { .. })), "{bad}");
+            assert!(matches!(read_pcd(bad.as_bytes()), Err(GeometryError::Parse { .. } | GeometryError::CountExceedsData { .. })), "{bad}");
         }
         // A compressed body that claims 1.6 GB from one byte is refused before allocating it.
         let mut huge = b"FIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nPOINTS 100000000\nDATA binary_compressed\n".to_vec();

@@ -129,11 +129,43 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
     };
     let mut values = Values::new(&cur, encoding)?;
     let available = bytes.len();
+    let body_len = cur.rest().len();
     let mut points = Vec::new();
     let mut normals = Vec::new();
     // Faces and the like after the vertices are not needed.
     for (e_idx, element) in elements.iter().enumerate().take(vertex_pos + 1) {
         let is_vertex = e_idx == vertex_pos;
+        // Rows of no properties occupy no bytes: nothing to skip (and a huge count of them
+        // would otherwise loop for ever).
+        if element.properties.is_empty() {
+            continue;
+        }
+        // Checked before reserving or reading: each row needs at least its fixed-size values
+        // (binary) or one byte per value (ascii) from what follows the header.
+        let (min_row, left) = match encoding {
+            Encoding::Binary { .. } => (
+                element
+                    .properties
+                    .iter()
+                    .map(|p| match p {
+                        Property::Scalar { ty, .. } => ty.size(),
+                        Property::List { count, .. } => count.size(),
+                    })
+                    .sum(),
+                cur.rest().len(),
+            ),
+            Encoding::Ascii => (element.properties.len(), body_len),
+        };
+        let needed = element.count as u128 * min_row as u128;
+        if needed > left as u128 {
+            return Err(GeometryError::CountExceedsData {
+                format: FORMAT,
+                what: format!("element `{}` ({} rows of at least {min_row} bytes)", element.name, element.count),
+                count: element.count as u64,
+                needed,
+                available: left,
+            });
+        }
         if is_vertex {
             points.reserve(bounded_capacity(element.count, 3, available));
         }
@@ -236,7 +268,11 @@ mod tests {
             b"ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
             b"ply\nformat ascii 1.0\nelement vertex 1\nproperty foo x\nend_header\n",
         ] {
-            assert!(matches!(read_ply(bad), Err(GeometryError::Parse { .. })), "{:?}", std::str::from_utf8(bad));
+            assert!(
+                matches!(read_ply(bad), Err(GeometryError::Parse { .. } | GeometryError::CountExceedsData { .. })),
+                "{:?}",
+                std::str::from_utf8(bad)
+            );
         }
         assert!(write_ply(&[[0.0; 3]], Some(&[])).is_err());
     }
