@@ -13,6 +13,8 @@ pub mod v1 {
 pub mod cloud;
 mod error;
 pub mod frame;
+#[doc(hidden)]
+pub mod fuzz_targets;
 pub mod grasps;
 pub mod limits;
 pub mod pose;

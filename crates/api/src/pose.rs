@@ -52,15 +52,17 @@ pub fn vector(field: &str, v: Option<&pb::Vec3>) -> Result<Vector3<f32>, PoseErr
 /// A wire quaternion, finite and long enough to normalise (it need not be unit).
 pub fn rotation(field: &str, q: Option<&pb::Quaternion>) -> Result<UnitQuaternion<f32>, PoseError> {
     let q = q.ok_or_else(|| PoseError::Missing { field: field.into() })?;
-    let raw = Quaternion::new(q.w, q.x, q.y, q.z);
+    // In f64: the squares of finite f32 components near 1e20 and above overflow f32, and a
+    // quaternion "normalised" by an infinite norm is all zeros (found by fuzzing).
+    let raw = Quaternion::new(q.w as f64, q.x as f64, q.y as f64, q.z as f64);
     if !raw.coords.iter().all(|c| c.is_finite()) {
         return Err(PoseError::NonFinite { field: field.into() });
     }
     let norm = raw.norm();
-    if norm < MIN_QUATERNION_NORM {
-        return Err(PoseError::ZeroQuaternion { field: field.into(), norm });
+    if norm < MIN_QUATERNION_NORM as f64 {
+        return Err(PoseError::ZeroQuaternion { field: field.into(), norm: norm as f32 });
     }
-    Ok(UnitQuaternion::from_quaternion(raw))
+    Ok(UnitQuaternion::from_quaternion(raw).cast::<f32>())
 }
 
 /// Wire pose `field` as an isometry (`p_target = R · p_source + t`); errors name
@@ -176,6 +178,10 @@ mod tests {
         let mut p = to_pb(&iso);
         p.rotation = Some(pb::Quaternion { x: 2.0, y: 0.0, z: 0.0, w: 0.0 });
         assert!((from_pb(&p).unwrap().rotation.angle() - std::f32::consts::PI).abs() < 1e-6);
+        // Components whose squares overflow f32 still normalise (they made a zero rotation).
+        p.rotation = Some(pb::Quaternion { x: 3e30, y: 0.0, z: 0.0, w: 3e30 });
+        let q = from_pb(&p).unwrap().rotation;
+        assert!((q.angle() - std::f32::consts::FRAC_PI_2).abs() < 1e-6, "{q:?}");
     }
 
     #[test]

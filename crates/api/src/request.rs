@@ -34,13 +34,26 @@ pub fn frame_from_request(req: pb::PlanRequest, limits: &Limits, served: &Served
         ));
     }
     let camera_to_base = req.camera_to_base.as_ref().map(|p| pose::parse("camera_to_base", p)).transpose()?;
+    // A camera farther from the base than any accepted point is from the camera is a corrupt
+    // pose; bounding it keeps every base-frame coordinate (crop, supports) finite.
+    if let Some(t) = camera_to_base.as_ref().map(|t| t.translation.vector)
+        && t.iter().any(|v| v.abs() > limits.max_coordinate_m)
+    {
+        return Err(RequestError::invalid(
+            "camera_to_base.translation",
+            format!(
+                "({}, {}, {}) m: every component must be within ±{} m (limits.max_coordinate_m)",
+                t.x, t.y, t.z, limits.max_coordinate_m
+            ),
+        ));
+    }
     let workspace = req.workspace.as_ref().map(|w| workspace(w, camera_to_base.as_ref())).transpose()?;
     let options = options(req.options.as_ref(), limits, served)?;
-    let known_supports = known_supports(&req.known_supports, camera_to_base.as_ref())?;
+    let known_supports = known_supports(&req.known_supports, camera_to_base.as_ref(), limits)?;
     let ((points, input_points), field, camera) = match req.input {
         None => return Err(RequestError::invalid("input", "exactly one of `cloud` or `depth` must be set")),
         Some(pb::plan_request::Input::Cloud(c)) => {
-            let camera = cloud_camera(&c)?;
+            let camera = cloud_camera(&c, limits)?;
             (cloud_points(&c.xyz_le_f32, limits)?, "cloud.xyz_le_f32", camera)
         }
         Some(pb::plan_request::Input::Depth(d)) => {
@@ -90,7 +103,11 @@ pub fn frame_from_request(req: pb::PlanRequest, limits: &Limits, served: &Served
 const MAX_KNOWN_SUPPORTS: usize = 8;
 
 /// The request's known supports, moved from the base frame into the camera frame.
-fn known_supports(planes: &[pb::SupportPlane], camera_to_base: Option<&Isometry3<f32>>) -> Result<Vec<Plane>, RequestError> {
+fn known_supports(
+    planes: &[pb::SupportPlane],
+    camera_to_base: Option<&Isometry3<f32>>,
+    limits: &Limits,
+) -> Result<Vec<Plane>, RequestError> {
     if planes.is_empty() {
         return Ok(Vec::new());
     }
@@ -107,6 +124,14 @@ fn known_supports(planes: &[pb::SupportPlane], camera_to_base: Option<&Isometry3
         .map(|(i, p)| {
             let field = format!("known_supports[{i}]");
             let normal = pose::vector(&format!("{field}.normal"), p.normal.as_ref())?;
+            // Within the coordinate range, so that the plane moved into the camera frame keeps
+            // a finite offset.
+            if !(p.offset.abs() <= limits.max_coordinate_m) {
+                return Err(RequestError::invalid(
+                    format!("{field}.offset"),
+                    format!("{} m must be within ±{} m (limits.max_coordinate_m)", p.offset, limits.max_coordinate_m),
+                ));
+            }
             let plane = Plane::new(normal, p.offset)
                 .ok_or_else(|| RequestError::invalid(format!("{field}.normal"), "must be non-zero, with a finite offset"))?;
             let in_camera = plane.transformed(&base_to_camera);
@@ -127,7 +152,7 @@ fn known_supports(planes: &[pb::SupportPlane], camera_to_base: Option<&Isometry3
 }
 
 /// The pinhole camera of a cloud, when the request names one.
-fn cloud_camera(c: &pb::PointCloud) -> Result<Option<CameraIntrinsics>, RequestError> {
+fn cloud_camera(c: &pb::PointCloud, limits: &Limits) -> Result<Option<CameraIntrinsics>, RequestError> {
     let Some(k) = c.intrinsics.as_ref() else {
         if c.image_width != 0 || c.image_height != 0 {
             return Err(RequestError::invalid("cloud.intrinsics", "must be set when image_width or image_height is"));
@@ -139,6 +164,17 @@ fn cloud_camera(c: &pb::PointCloud) -> Result<Option<CameraIntrinsics>, RequestE
     }
     if c.image_height == 0 {
         return Err(RequestError::invalid("cloud.image_height", "must be > 0 when intrinsics are set"));
+    }
+    // The free-space check allocates a z-buffer of this many pixels: the depth image's limit.
+    let pixels = c.image_width as u64 * c.image_height as u64;
+    if pixels > limits.max_depth_pixels {
+        return Err(RequestError::too_large(
+            "cloud.image_width",
+            format!(
+                "{}x{} = {pixels} pixels exceed the limit of {} (limits.max_depth_pixels)",
+                c.image_width, c.image_height, limits.max_depth_pixels
+            ),
+        ));
     }
     intrinsics("cloud.intrinsics", k)?;
     Ok(Some(CameraIntrinsics { width: c.image_width, height: c.image_height, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy }))

@@ -204,7 +204,9 @@ fn known_supports_are_checked_and_moved_into_the_camera_frame() {
     req.known_supports = vec![support(0.0, 0.0, 0.0, 0.0)];
     assert_eq!(err(req.clone()).field(), "known_supports[0].normal");
     req.known_supports = vec![support(0.0, 0.0, 1.0, f32::NAN)];
-    assert_eq!(err(req.clone()).field(), "known_supports[0].normal");
+    assert_eq!(err(req.clone()).field(), "known_supports[0].offset");
+    req.known_supports = vec![support(0.0, 0.0, 1.0, 1e30)];
+    assert_eq!(err(req.clone()).field(), "known_supports[0].offset");
     req.known_supports = vec![support(0.0, 0.0, 1.0, -0.9)];
     assert_eq!(err(req.clone()).field(), "known_supports[0]", "the camera is below a table at 0.9 m");
     req.known_supports = vec![support(0.0, 0.0, 1.0, 0.0); 9];
