@@ -14,6 +14,8 @@ pub mod cli;
 pub mod config;
 pub mod error;
 mod export;
+#[doc(hidden)]
+pub mod fuzz_targets;
 mod metrics;
 mod model_bench;
 pub mod plan;

@@ -4,5 +4,5 @@ mod convert;
 mod service;
 mod status;
 
-pub use service::{PlannerService, STREAM_PIPELINE_DEPTH};
+pub use service::{PlannerService, STREAM_PIPELINE_DEPTH, parse_grpc_timeout};
 pub(crate) use status::{auth_status, code_name};

@@ -116,6 +116,11 @@ impl TokenTable {
                         })
                     })
                     .collect::<Result<Vec<_>, _>>()?;
+                // The header check accepts visible ASCII only: any other token could never
+                // be presented (found by fuzzing: a control byte loaded silently).
+                if !secret.bytes().all(|b| b.is_ascii_graphic()) {
+                    return Err(line_err(format!("token `{name}`: must be visible ASCII, as the authorization header carries it")));
+                }
                 if secret.len() < min_token_bytes {
                     return Err(TokenLoadError::TooShort {
                         source_name: source_name.to_string(),
@@ -227,6 +232,7 @@ mod tests {
             ("x plan", "found 2 fields"),
             ("x admin secret-secret-secret", "unknown role `admin`"),
             ("x plan tiny", "shorter than auth.min_token_bytes = 16"),
+            ("x plan secret-secret-\u{10}-secret", "must be visible ASCII"),
         ];
         for (text, want) in cases {
             let err = TokenTable::default().add_text("f", text, 16).unwrap_err().to_string();
