@@ -101,6 +101,10 @@ pub fn state_from_pb(s: &pb::RobotState) -> RobotResult<RobotState> {
     let comms = |what: &str| RobotError::Comms { reason: format!("controller sent a state without {what}") };
     let joints = joints_from_pb("joints", s.joints.as_ref().ok_or_else(|| comms("joints"))?)
         .map_err(|e| RobotError::Comms { reason: e.to_string() })?;
+    // A NaN joint would reach the cell's motion checks as if it were an angle.
+    if let Some(i) = joints.iter().position(|v| !v.is_finite()) {
+        return Err(RobotError::Comms { reason: format!("controller sent a non-finite joints[{i}] = {}", joints[i]) });
+    }
     let tcp = pose_from_pb("tcp", s.tcp.as_ref()).map_err(|e| RobotError::Comms { reason: e.to_string() })?;
     let safety = match pb::SafetyState::try_from(s.safety) {
         Ok(pb::SafetyState::ProtectiveStop) => SafetyState::ProtectiveStop { reason: s.safety_reason.clone() },
@@ -123,6 +127,17 @@ pub fn points_to_le(points: &[[f32; 3]]) -> Vec<u8> {
 pub fn points_from_le(bytes: &[u8]) -> RobotResult<Vec<[f32; 3]>> {
     crate::planner::unpack_xyz(bytes)
         .ok_or_else(|| RobotError::Comms { reason: format!("cloud of {} bytes is not a multiple of 12", bytes.len()) })
+}
+
+/// A controller's captured frame as the client reads it.
+pub fn captured_from_pb(f: &pb::CapturedFrame) -> RobotResult<CameraFrame> {
+    Ok(CameraFrame {
+        points: points_from_le(&f.xyz_le_f32)?,
+        camera_to_base: pose_from_pb("camera_to_base", f.camera_to_base.as_ref())
+            .map_err(|e| RobotError::Comms { reason: e.to_string() })?,
+        controller_time: Duration::try_from_secs_f64(f.controller_time_ms / 1e3)
+            .map_err(|_| RobotError::Comms { reason: "bad controller_time_ms".into() })?,
+    })
 }
 
 /// A typed error as a gRPC status (code per the robot.proto header, kind in metadata).

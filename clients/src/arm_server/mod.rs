@@ -2,6 +2,8 @@
 //! `RobotController` + `DepthCamera` (the simulated arm in practice), and `RemoteArm`, the
 //! client a PLC-style program drives it with, itself a `RobotController`.
 mod convert;
+#[doc(hidden)]
+pub mod fuzz_targets;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -294,12 +296,6 @@ impl DepthCamera for RemoteArm {
     async fn capture(&mut self) -> RobotResult<CameraFrame> {
         let r = self.request(pb::CaptureRequest {});
         let f = self.inner.clone().capture(r).await.map_err(self.fail("Capture"))?.into_inner();
-        Ok(CameraFrame {
-            points: points_from_le(&f.xyz_le_f32)?,
-            camera_to_base: pose_from_pb("camera_to_base", f.camera_to_base.as_ref())
-                .map_err(|e| RobotError::Comms { reason: e.to_string() })?,
-            controller_time: Duration::try_from_secs_f64(f.controller_time_ms / 1e3)
-                .map_err(|_| RobotError::Comms { reason: "bad controller_time_ms".into() })?,
-        })
+        captured_from_pb(&f)
     }
 }
