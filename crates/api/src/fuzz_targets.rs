@@ -202,11 +202,11 @@ impl<'a> ByteSource<'a> {
     }
 
     fn vec3(&mut self, lo: f32, hi: f32) -> Option<pb::Vec3> {
-        (self.byte() % 32 != 0).then(|| pb::Vec3 { x: self.f32_in(lo, hi), y: self.f32_in(lo, hi), z: self.f32_in(lo, hi) })
+        (!self.byte().is_multiple_of(32)).then(|| pb::Vec3 { x: self.f32_in(lo, hi), y: self.f32_in(lo, hi), z: self.f32_in(lo, hi) })
     }
 
     fn quaternion(&mut self) -> Option<pb::Quaternion> {
-        (self.byte() % 32 != 0).then(|| pb::Quaternion {
+        (!self.byte().is_multiple_of(32)).then(|| pb::Quaternion {
             x: self.f32_in(-1.0, 1.0),
             y: self.f32_in(-1.0, 1.0),
             z: self.f32_in(-1.0, 1.0),
@@ -246,10 +246,10 @@ pub fn structured_request(s: &mut ByteSource<'_>) -> pb::PlanRequest {
             vacuum_max_angle: s.f32_in(-0.5, 3.5),
         }),
     });
-    let supports = if s.byte() % 4 == 0 { s.count(2).min(12) } else { 0 };
+    let supports = if s.byte().is_multiple_of(4) { s.count(2).min(12) } else { 0 };
     let known_supports = (0..supports).map(|_| pb::SupportPlane { normal: s.vec3(-1.0, 1.0), offset: s.f32_in(-1.0, 1.0) }).collect();
     let intrinsics = |s: &mut ByteSource<'_>| {
-        (s.byte() % 32 != 0).then(|| pb::CameraIntrinsics {
+        (!s.byte().is_multiple_of(32)).then(|| pb::CameraIntrinsics {
             fx: s.f32_in(-10.0, 900.0),
             fy: s.f32_in(-10.0, 900.0),
             cx: s.f32_in(-10.0, 64.0),
@@ -262,7 +262,7 @@ pub fn structured_request(s: &mut ByteSource<'_>) -> pb::PlanRequest {
             let n = s.count(160) as usize % 2_000;
             let mut xyz: Vec<u8> =
                 (0..n).flat_map(|_| [s.f32_in(-0.3, 0.3), s.f32_in(-0.3, 0.3), s.f32_in(0.2, 1.2)]).flat_map(f32::to_le_bytes).collect();
-            if s.byte() % 8 == 0 {
+            if s.byte().is_multiple_of(8) {
                 let cut = s.below(12).min(xyz.len());
                 xyz.truncate(xyz.len() - cut);
             }
@@ -271,7 +271,7 @@ pub fn structured_request(s: &mut ByteSource<'_>) -> pb::PlanRequest {
                 xyz_le_f32: xyz,
                 image_width: if sized { s.count(64) } else { 0 },
                 image_height: if sized { s.count(48) } else { 0 },
-                intrinsics: if sized || s.byte() % 8 == 0 { intrinsics(s) } else { None },
+                intrinsics: if sized || s.byte().is_multiple_of(8) { intrinsics(s) } else { None },
             }))
         }
         _ => {
@@ -284,7 +284,7 @@ pub fn structured_request(s: &mut ByteSource<'_>) -> pb::PlanRequest {
                 _ => pixels * 2,
             };
             let raw = s.pick(&[0u16, 1, 500, 800, 1200, 65_535]);
-            let depth_le_u16 = (0..len).map(|i| if s.byte() % 4 == 0 { s.byte() } else { raw.to_le_bytes()[i % 2] }).collect();
+            let depth_le_u16 = (0..len).map(|i| if s.byte().is_multiple_of(4) { s.byte() } else { raw.to_le_bytes()[i % 2] }).collect();
             Some(pb::plan_request::Input::Depth(pb::DepthImage {
                 width,
                 height,
@@ -397,9 +397,9 @@ pub mod seeds {
         let (pw, vw) = (crate::grasps::parallel_to_wire(&p, None), crate::grasps::vacuum_to_wire(&v, None));
         let plan = pb::FramePlan {
             frame_id: "seed".into(),
-            parallel_grasps: vec![pw.clone()],
-            vacuum_grasps: vec![vw.clone()],
-            recommended_pick: Some(pw.clone()),
+            parallel_grasps: vec![pw],
+            vacuum_grasps: vec![vw],
+            recommended_pick: Some(pw),
             switching: Some(pb::SwitchingResult { ranked_picks: vec![pw, vw], ..Default::default() }),
             ..Default::default()
         };
