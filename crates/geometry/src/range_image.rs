@@ -386,7 +386,10 @@ mod tests {
         assert!(serial.observed_pixels() > 60_000);
         for threads in [2, 3, 8] {
             assert_eq!(RangeImage::from_points_on(&points, k, threads), serial, "{threads} threads");
-            assert_eq!(RangeImage::fitted_on(&points, &FittedGrid::default(), threads), RangeImage::fitted_on(&points, &FittedGrid::default(), 1));
+            assert_eq!(
+                RangeImage::fitted_on(&points, &FittedGrid::default(), threads),
+                RangeImage::fitted_on(&points, &FittedGrid::default(), 1)
+            );
         }
     }
 }
