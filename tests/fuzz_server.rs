@@ -4,8 +4,6 @@
 //! analytic planner and the embedded MultiGraspNet. Entry points in
 //! `multigrasp::fuzz_targets`, shared with the libFuzzer targets in `fuzz/`.
 
-use std::path::PathBuf;
-
 use multigrasp::fuzz_targets as ft;
 use multigrasp::planner::{AnalyticConfig, AnalyticPlanner, MultiGraspNetPlanner, MultiGraspNetPlannerConfig, Planner};
 use multigrasp_geometry::fuzz_targets::{self as gft, CappedAlloc, Mutator, Run};
@@ -15,10 +13,6 @@ static ALLOC: CappedAlloc = CappedAlloc;
 
 /// Mutated cases per header or file target.
 const ITERATIONS: usize = 50_000;
-
-fn corpus_dir(target: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus").join(target)
-}
 
 fn texts(seeds: &[&str]) -> Vec<Vec<u8>> {
     seeds.iter().map(|s| s.as_bytes().to_vec()).collect()
@@ -31,21 +25,21 @@ fn fuzz_auth_tokens() {
         "a plan 0123456789abcdef; b info fedcba9876543210;",
         "x plan,info,plan 00000000000000000000 # repeated role\r\n\n\t  \n",
     ]);
-    let corpus = gft::load_corpus(&corpus_dir("auth_tokens"), seeds);
+    let corpus = gft::load_corpus(&gft::corpus_dir("auth_tokens"), seeds);
     gft::run("auth_tokens", &corpus, Run::new(ITERATIONS, 0x544f4b), ft::auth_tokens);
 }
 
 #[test]
 fn fuzz_auth_header() {
     let seeds = texts(&["Bearer plan-token-0123456789", "bearer   ops-token-0123456789  ", "Basic dXNlcjpwYXNz", "Bearer "]);
-    let corpus = gft::load_corpus(&corpus_dir("auth_header"), seeds);
+    let corpus = gft::load_corpus(&gft::corpus_dir("auth_header"), seeds);
     gft::run("auth_header", &corpus, Run::new(ITERATIONS, 0x415548), ft::auth_header);
 }
 
 #[test]
 fn fuzz_grpc_timeout() {
     let seeds = texts(&["100m", "2S", "99999999H", "5u", "1n", "5µ"]);
-    let corpus = gft::load_corpus(&corpus_dir("grpc_timeout"), seeds);
+    let corpus = gft::load_corpus(&gft::corpus_dir("grpc_timeout"), seeds);
     gft::run("grpc_timeout", &corpus, Run::new(ITERATIONS, 0x544d4f), ft::grpc_timeout);
 }
 

@@ -4,20 +4,14 @@
 //! statuses read the way `RemoteArm` reads them. Entry points in
 //! `multigrasp_clients::arm_server::fuzz_targets`, shared with the libFuzzer targets in `fuzz/`.
 
-use std::path::PathBuf;
-
 use multigrasp_api::v1 as pb;
 use multigrasp_clients::arm_server::fuzz_targets::{self as ft, encode_command, seeds};
 use multigrasp_geometry::fuzz_targets::{self as gft, Run};
 use prost::Message;
 
-fn corpus_dir(target: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus").join(target)
-}
-
 #[test]
 fn fuzz_arm_commands() {
-    let corpus = gft::load_corpus(&corpus_dir("arm_commands"), seeds::arm_commands());
+    let corpus = gft::load_corpus(&gft::corpus_dir("arm_commands"), seeds::arm_commands());
     // The simulated world allocates its own state: no per-input allocation bound here.
     let run = Run { max_len: 4_096, alloc_per_byte: None, ..Run::new(3_000, 0x41524d) };
     gft::run("arm_commands", &corpus, run, ft::arm_commands);
@@ -25,7 +19,7 @@ fn fuzz_arm_commands() {
 
 #[test]
 fn fuzz_arm_responses() {
-    let corpus = gft::load_corpus(&corpus_dir("arm_responses"), seeds::arm_responses());
+    let corpus = gft::load_corpus(&gft::corpus_dir("arm_responses"), seeds::arm_responses());
     gft::run("arm_responses", &corpus, Run { alloc_per_byte: None, ..Run::new(50_000, 0x525350) }, ft::arm_responses);
 }
 
@@ -53,7 +47,7 @@ fn regressions() {
 #[ignore]
 fn write_seed_corpus() {
     for (target, seeds) in [("arm_commands", seeds::arm_commands()), ("arm_responses", seeds::arm_responses())] {
-        let dir = corpus_dir(target);
+        let dir = gft::corpus_dir(target);
         std::fs::create_dir_all(&dir).unwrap();
         for (i, s) in seeds.iter().enumerate() {
             std::fs::write(dir.join(format!("seed-{i}")), s).unwrap();

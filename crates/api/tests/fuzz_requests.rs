@@ -4,8 +4,6 @@
 //! its field with a client-error code (`multigrasp_api::fuzz_targets`, shared with the
 //! libFuzzer targets in `fuzz/`).
 
-use std::path::PathBuf;
-
 use multigrasp_api::fuzz_targets::{self as ft, seeds};
 use multigrasp_api::v1 as pb;
 use multigrasp_api::{Limits, RequestError, Served, frame_from_request};
@@ -19,13 +17,9 @@ static ALLOC: CappedAlloc = CappedAlloc;
 /// Mutated cases per target (each validated under two limit sets and two planners).
 const ITERATIONS: usize = 50_000;
 
-fn corpus_dir(target: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus").join(target)
-}
-
 #[test]
 fn fuzz_plan_request_bytes() {
-    let corpus = gft::load_corpus(&corpus_dir("plan_request_bytes"), seeds::plan_request_bytes());
+    let corpus = gft::load_corpus(&gft::corpus_dir("plan_request_bytes"), seeds::plan_request_bytes());
     gft::run("plan_request_bytes", &corpus, Run::new(ITERATIONS, 0x5052), ft::plan_request_bytes);
 }
 
@@ -33,13 +27,13 @@ fn fuzz_plan_request_bytes() {
 fn fuzz_plan_request_structured() {
     let mut m = Mutator::new(0x5354);
     let generated = (0..64).map(|_| m.bytes(2_048)).collect();
-    let corpus = gft::load_corpus(&corpus_dir("plan_request_structured"), generated);
+    let corpus = gft::load_corpus(&gft::corpus_dir("plan_request_structured"), generated);
     gft::run("plan_request_structured", &corpus, Run::new(ITERATIONS, 0x5355), ft::plan_request_structured);
 }
 
 #[test]
 fn fuzz_frame_plan_bytes() {
-    let corpus = gft::load_corpus(&corpus_dir("frame_plan_bytes"), seeds::frame_plan_bytes());
+    let corpus = gft::load_corpus(&gft::corpus_dir("frame_plan_bytes"), seeds::frame_plan_bytes());
     gft::run("frame_plan_bytes", &corpus, Run::new(ITERATIONS, 0x4650), ft::frame_plan_bytes);
 }
 
@@ -107,7 +101,7 @@ fn write_seed_corpus() {
         ("frame_plan_bytes", seeds::frame_plan_bytes()),
         ("plan_request_structured", (0..4).map(|_| m.bytes(512)).collect()),
     ] {
-        let dir = corpus_dir(target);
+        let dir = gft::corpus_dir(target);
         std::fs::create_dir_all(&dir).unwrap();
         for (i, s) in seeds.iter().enumerate() {
             std::fs::write(dir.join(format!("seed-{i}")), s).unwrap();

@@ -10,7 +10,7 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -272,6 +272,14 @@ pub fn with_alloc_limit(limit: usize, f: impl FnOnce()) -> Option<usize> {
     ALLOC_LIMIT.with(|l| l.set(previous));
     let over = ALLOC_OVER.with(|o| o.replace(0));
     (over > 0).then_some(over)
+}
+
+/// `fuzz/corpus/<target>` of the workspace: a target's seeds and regression inputs. Panics when
+/// the corpus root is missing, so a wrong path cannot silently skip every regression input.
+pub fn corpus_dir(target: &str) -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus");
+    assert!(root.is_dir(), "the fuzz corpus root {} is missing", root.display());
+    root.join(target)
 }
 
 /// The seed corpus of a target: every file in `dir` (sorted, so runs are reproducible), then

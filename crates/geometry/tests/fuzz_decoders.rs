@@ -3,8 +3,6 @@
 //! then thousands of fixed-seed mutations each. The same checks run unbounded as the
 //! libFuzzer targets in `fuzz/` (`multigrasp_geometry::fuzz_targets`).
 
-use std::path::PathBuf;
-
 use multigrasp_geometry::GeometryError;
 use multigrasp_geometry::fuzz_targets::{self as ft, CappedAlloc, Run, seeds};
 use multigrasp_geometry::io::{read_npy, read_pcd, read_ply};
@@ -15,25 +13,21 @@ static ALLOC: CappedAlloc = CappedAlloc;
 /// Mutated cases per reader.
 const ITERATIONS: usize = 50_000;
 
-fn corpus_dir(target: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus").join(target)
-}
-
 #[test]
 fn fuzz_ply() {
-    let corpus = ft::load_corpus(&corpus_dir("ply"), seeds::ply());
+    let corpus = ft::load_corpus(&ft::corpus_dir("ply"), seeds::ply());
     ft::run("ply", &corpus, Run::new(ITERATIONS, 0x504c59), ft::ply);
 }
 
 #[test]
 fn fuzz_pcd() {
-    let corpus = ft::load_corpus(&corpus_dir("pcd"), seeds::pcd());
+    let corpus = ft::load_corpus(&ft::corpus_dir("pcd"), seeds::pcd());
     ft::run("pcd", &corpus, Run::new(ITERATIONS, 0x504344), ft::pcd);
 }
 
 #[test]
 fn fuzz_npy() {
-    let corpus = ft::load_corpus(&corpus_dir("npy"), seeds::npy());
+    let corpus = ft::load_corpus(&ft::corpus_dir("npy"), seeds::npy());
     ft::run("npy", &corpus, Run::new(ITERATIONS, 0x4e5059), ft::npy);
 }
 
@@ -116,7 +110,7 @@ fn regressions() {
 #[ignore]
 fn write_seed_corpus() {
     for (target, seeds) in [("ply", seeds::ply()), ("pcd", seeds::pcd()), ("npy", seeds::npy())] {
-        let dir = corpus_dir(target);
+        let dir = ft::corpus_dir(target);
         std::fs::create_dir_all(&dir).unwrap();
         for (i, s) in seeds.iter().enumerate() {
             std::fs::write(dir.join(format!("seed-{i}")), s).unwrap();
