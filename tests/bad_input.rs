@@ -12,6 +12,29 @@ use multigrasp_api::v1::grasp_planner_client::GraspPlannerClient;
 use tonic::Code;
 use tonic::transport::Channel;
 
+/// The raw HTTP/2 service under [`deadline_blind_client`].
+type RawService = tower::util::BoxCloneService<
+    tonic::codegen::http::Request<tonic::body::Body>,
+    tonic::codegen::http::Response<tonic::body::Body>,
+    hyper_util::client::legacy::Error,
+>;
+
+/// A planner client that sends `grpc-timeout` but does not enforce it itself (tonic's
+/// `Channel` does, racing the server's answer with CANCELLED "Timeout expired"), so a test
+/// sees the status the server gives a frame whose deadline passed.
+fn deadline_blind_client(addr: std::net::SocketAddr) -> GraspPlannerClient<RawService> {
+    use hyper_util::client::legacy::Client;
+    use hyper_util::rt::TokioExecutor;
+    let http2 = Client::builder(TokioExecutor::new()).http2_only(true).build_http();
+    let svc = tower::service_fn(move |mut req: tonic::codegen::http::Request<tonic::body::Body>| {
+        let uri = format!("http://{addr}{}", req.uri().path());
+        *req.uri_mut() = uri.parse().expect("a socket address and a path form a URI");
+        let answer = http2.request(req);
+        async move { Ok::<_, hyper_util::client::legacy::Error>(answer.await?.map(tonic::body::Body::new)) }
+    });
+    GraspPlannerClient::new(tower::util::BoxCloneService::new(svc)).max_decoding_message_size(64 << 20).max_encoding_message_size(64 << 20)
+}
+
 /// First status of a `Plan` call that must fail: the call itself or the first stream item.
 async fn plan_status(c: &mut GraspPlannerClient<Channel>, req: tonic::Request<pb::PlanRequest>) -> tonic::Status {
     plan_status_or_ok(c, req).await.expect("the request succeeded")
@@ -148,10 +171,14 @@ async fn bad_inputs_get_the_right_status_and_the_server_keeps_serving() {
         assert!(info.is_ok(), "{name}: server stopped serving");
     }
 
-    // A deadline already past when the frame arrives.
+    // A deadline already past when the frame arrives, sent by a client that leaves the
+    // verdict to the server.
     let mut req = tonic::Request::new(cloud_request("late", 0, &good));
     req.set_timeout(Duration::from_nanos(1));
-    let status = plan_status(&mut c, req).await;
+    let status = match deadline_blind_client(server.addr).plan(req).await {
+        Err(status) => status,
+        Ok(answer) => answer.into_inner().next().await.expect("an answer").expect_err("a late frame is refused"),
+    };
     // The server answers DEADLINE_EXCEEDED: its transport's timeout layer at once (tonic's
     // CANCELLED "Timeout expired", rewritten), or the batcher for a frame already late.
     assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
