@@ -35,6 +35,15 @@ fn deadline_blind_client(addr: std::net::SocketAddr) -> GraspPlannerClient<RawSe
     GraspPlannerClient::new(tower::util::BoxCloneService::new(svc)).max_decoding_message_size(64 << 20).max_encoding_message_size(64 << 20)
 }
 
+/// The status the server gives a `Plan` call that must fail on its deadline, sent through
+/// [`deadline_blind_client`].
+async fn late_frame_status(addr: std::net::SocketAddr, req: tonic::Request<pb::PlanRequest>) -> tonic::Status {
+    match deadline_blind_client(addr).plan(req).await {
+        Err(status) => status,
+        Ok(answer) => answer.into_inner().next().await.expect("an answer").expect_err("the late frame is refused"),
+    }
+}
+
 /// First status of a `Plan` call that must fail: the call itself or the first stream item.
 async fn plan_status(c: &mut GraspPlannerClient<Channel>, req: tonic::Request<pb::PlanRequest>) -> tonic::Status {
     plan_status_or_ok(c, req).await.expect("the request succeeded")
@@ -175,10 +184,7 @@ async fn bad_inputs_get_the_right_status_and_the_server_keeps_serving() {
     // verdict to the server.
     let mut req = tonic::Request::new(cloud_request("late", 0, &good));
     req.set_timeout(Duration::from_nanos(1));
-    let status = match deadline_blind_client(server.addr).plan(req).await {
-        Err(status) => status,
-        Ok(answer) => answer.into_inner().next().await.expect("an answer").expect_err("a late frame is refused"),
-    };
+    let status = late_frame_status(server.addr, req).await;
     // The server answers DEADLINE_EXCEEDED: its transport's timeout layer at once (tonic's
     // CANCELLED "Timeout expired", rewritten), or the batcher for a frame already late.
     assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
@@ -211,13 +217,17 @@ async fn a_bad_frame_in_a_stream_gets_its_own_error_and_the_stream_goes_on() {
     server.shutdown().await.unwrap();
 }
 
-/// The analytic planner behind a test double: each batch takes `delay` longer, and only the
-/// `grippers` listed are advertised.
+/// The analytic planner behind a test double: each batch takes `delay` longer, only the
+/// `grippers` listed are advertised, and the id of every frame that reaches it is recorded.
 struct Throttled {
     inner: Box<dyn multigrasp::planner::Planner>,
     delay: Duration,
     grippers: Vec<multigrasp_geometry::grasp::GripperKind>,
+    planned: PlannedIds,
 }
+
+/// Frame ids in the order the planner saw them.
+type PlannedIds = std::sync::Arc<std::sync::Mutex<Vec<String>>>;
 
 impl multigrasp::planner::Planner for Throttled {
     fn info(&self) -> multigrasp::planner::PlannerInfo {
@@ -229,21 +239,28 @@ impl multigrasp::planner::Planner for Throttled {
         batch: &[multigrasp::planner::BatchItem<'_>],
     ) -> Vec<Result<multigrasp::plan::PlanOutcome, multigrasp::error::PlanError>> {
         std::thread::sleep(self.delay);
+        self.planned.lock().unwrap().extend(batch.iter().map(|item| item.frame.frame_id.clone()));
         self.inner.plan_batch(batch)
     }
 }
 
-async fn throttled_server(delay: Duration, grippers: Vec<multigrasp_geometry::grasp::GripperKind>) -> multigrasp::server::ServerHandle {
+async fn throttled_server(
+    delay: Duration,
+    grippers: Vec<multigrasp_geometry::grasp::GripperKind>,
+) -> (multigrasp::server::ServerHandle, PlannedIds) {
     let mut config = test_config();
     config.batcher.max_batch_size = 1;
     let inner = multigrasp::planner::build_planner(&config).expect("planner");
-    multigrasp::server::start(&config, Box::new(Throttled { inner, delay, grippers })).await.expect("server starts")
+    let planned = PlannedIds::default();
+    let planner = Throttled { inner, delay, grippers, planned: planned.clone() };
+    let server = multigrasp::server::start(&config, Box::new(planner)).await.expect("server starts");
+    (server, planned)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_gripper_the_planner_does_not_serve_is_a_failed_precondition() {
     use multigrasp_geometry::grasp::GripperKind;
-    let server = throttled_server(Duration::ZERO, vec![GripperKind::Parallel]).await;
+    let (server, _) = throttled_server(Duration::ZERO, vec![GripperKind::Parallel]).await;
     let mut c = client(server.addr).await;
     let mut req = cloud_request("cup", 0, &scene_points(2_000, 5));
     req.options = Some(pb::PlanOptions { grippers: vec![pb::GripperType::Vacuum as i32], ..Default::default() });
@@ -254,14 +271,15 @@ async fn a_gripper_the_planner_does_not_serve_is_a_failed_precondition() {
 }
 
 /// The server's own deadline handling, over gRPC: the client sends a deadline in
-/// `grpc-timeout` but keeps no timer of its own (tonic's client only forwards the header), so
-/// whatever answers DEADLINE_EXCEEDED is the server. A frame queued behind a slow one cannot
-/// be computed in time and is refused by the batcher before its deadline passes.
+/// `grpc-timeout` but keeps no timer of its own ([`deadline_blind_client`]), so whatever
+/// answers DEADLINE_EXCEEDED is the server. A frame queued behind a slow one cannot be
+/// computed in time: the batcher refuses it before its deadline passes and it never reaches
+/// the planner.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_server_answers_deadline_exceeded_for_a_frame_that_cannot_make_its_deadline() {
     use multigrasp_geometry::grasp::GripperKind;
     let delay = Duration::from_millis(1000);
-    let server = throttled_server(delay, GripperKind::ALL.to_vec()).await;
+    let (server, planned) = throttled_server(delay, GripperKind::ALL.to_vec()).await;
     let points = scene_points(2_000, 5);
     // One frame without a deadline teaches the batcher the compute time (≈ 1 s).
     let mut c = client(server.addr).await;
@@ -277,12 +295,13 @@ async fn the_server_answers_deadline_exceeded_for_a_frame_that_cannot_make_its_d
     tokio::time::sleep(Duration::from_millis(100)).await;
     let mut req = tonic::Request::new(cloud_request("late", 2, &points));
     req.set_timeout(Duration::from_millis(1500));
-    let status = plan_status_or_ok(&mut c, req).await.expect("the late frame is refused");
+    let status = late_frame_status(server.addr, req).await;
     assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
     // The batcher's own answer, before the deadline (it names the queue), not the transport's
     // timeout layer at the deadline.
     assert!(status.message().contains("in the queue"), "{status:?}");
     assert!(blocker.await.unwrap().is_none(), "the slow frame is planned");
+    assert_eq!(*planned.lock().unwrap(), ["warm", "busy"], "the late frame never reached the planner");
     server.shutdown().await.unwrap();
 }
 
