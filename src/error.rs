@@ -46,6 +46,13 @@ impl PlanError {
         ))
     }
 
+    pub fn deadline_while_planning(elapsed: Duration) -> Self {
+        PlanError::DeadlineExceeded(format!(
+            "the deadline passed {:.1} ms into the call, while the frame was being planned",
+            elapsed.as_secs_f64() * 1e3
+        ))
+    }
+
     /// The request field at fault, when there is one.
     pub fn field(&self) -> Option<&str> {
         match self {

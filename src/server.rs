@@ -16,7 +16,7 @@ use tonic::transport::Server;
 
 use multigrasp_api::v1::grasp_planner_server::GraspPlannerServer;
 
-use crate::api::PlannerService;
+use crate::api::{DeadlineLayer, PlannerService};
 pub use crate::auth::TokenLoadError;
 use crate::auth::{AuthLayer, TokenTable};
 use crate::batcher::Batcher;
@@ -75,16 +75,15 @@ impl ServerHandle {
     }
 }
 
-/// Two answers tonic's transport gives before any handler runs, rewritten to gRPC's
-/// conventions (SPEC §6): an oversized request (tonic: OUT_OF_RANGE) is RESOURCE_EXHAUSTED,
-/// and an expired `grpc-timeout` (tonic's timeout layer: CANCELLED "Timeout expired") is
-/// DEADLINE_EXCEEDED.
+/// An answer tonic gives before any handler runs, rewritten to gRPC's conventions (SPEC §6):
+/// an oversized request (tonic: OUT_OF_RANGE) is RESOURCE_EXHAUSTED. (An expired
+/// `grpc-timeout` is answered by [`DeadlineLayer`] before tonic's own timeout layer, whose
+/// CANCELLED answer no layer can rewrite.)
 fn remap_transport_status<B>(mut resp: http::Response<B>) -> http::Response<B> {
     let h = resp.headers_mut();
     let message = h.get("grpc-message").and_then(|v| v.to_str().ok()).unwrap_or_default();
     let replacement = match h.get("grpc-status").and_then(|v| v.to_str().ok()) {
         Some("11") if message.contains("too%20large") || message.contains("too large") => Some("8"),
-        Some("1") if message.contains("Timeout%20expired") || message.contains("Timeout expired") => Some("4"),
         _ => None,
     };
     if let Some(code) = replacement {
@@ -196,6 +195,7 @@ pub async fn start(config: &Config, planner: Box<dyn Planner>) -> Result<ServerH
         .http2_keepalive_interval(Some(keepalive))
         .layer(tower::util::MapResponseLayer::new(remap_transport_status))
         .layer(AuthLayer::new(tokens))
+        .layer(DeadlineLayer)
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_alpha)

@@ -305,6 +305,31 @@ async fn the_server_answers_deadline_exceeded_for_a_frame_that_cannot_make_its_d
     server.shutdown().await.unwrap();
 }
 
+/// A frame admitted in time whose deadline passes while it is computed: the server ends the
+/// streamed answer with DEADLINE_EXCEEDED at the deadline (not after the compute), and keeps
+/// serving.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deadline_that_passes_during_compute_is_deadline_exceeded_at_the_deadline() {
+    use multigrasp_geometry::grasp::GripperKind;
+    let delay = Duration::from_millis(1500);
+    let (server, planned) = throttled_server(delay, GripperKind::ALL.to_vec()).await;
+    let points = scene_points(2_000, 5);
+    // No frame has been computed yet, so the batcher has no estimate and admits it.
+    let mut req = tonic::Request::new(cloud_request("slow", 0, &points));
+    req.set_timeout(Duration::from_millis(300));
+    let sent = std::time::Instant::now();
+    let status = late_frame_status(server.addr, req).await;
+    let waited = sent.elapsed();
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    assert!(status.message().contains("while the frame was being planned"), "{status:?}");
+    assert!(waited < delay, "answered after {waited:?}, at the end of the compute rather than at the deadline");
+    // The server keeps serving: the next frame plans once the slow one is done.
+    let mut c = client(server.addr).await;
+    assert!(plan_status_or_ok(&mut c, tonic::Request::new(cloud_request("next", 1, &points))).await.is_none());
+    assert_eq!(*planned.lock().unwrap(), ["slow", "next"]);
+    server.shutdown().await.unwrap();
+}
+
 /// `None` when the `Plan` call streams to its end, else its first error.
 async fn plan_status_or_ok(c: &mut GraspPlannerClient<Channel>, req: tonic::Request<pb::PlanRequest>) -> Option<tonic::Status> {
     match c.plan(req).await {

@@ -134,9 +134,19 @@ impl GraspPlanner for PlannerService {
                 let (ev_tx, mut ev_rx) = mpsc::unbounded_channel();
                 let submit = svc.batcher.submit(frame.clone(), deadline, EventSink::new(ev_tx));
                 tokio::pin!(submit);
+                // The deadline bounds the whole call, the streamed answer included (tonic's
+                // timeout covers only the response headers, sent at once here).
+                let expired = async move {
+                    match deadline {
+                        Some(d) => tokio::time::sleep_until(d.into()).await,
+                        None => std::future::pending().await,
+                    }
+                };
+                tokio::pin!(expired);
                 let result = loop {
                     tokio::select! {
                         r = &mut submit => break Some(r),
+                        () = &mut expired => break Some(Err(PlanError::deadline_while_planning(started.elapsed()))),
                         Some(e) = ev_rx.recv() => {
                             if tx.send(Ok(stage_event(&frame, e))).await.is_err() { break None; }
                         }

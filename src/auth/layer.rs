@@ -52,7 +52,7 @@ fn split_path(path: &str) -> (&str, &str) {
 }
 
 /// Metric label of a path: the planner's methods by name, anything else `other`.
-fn method_label(path: &str) -> &'static str {
+pub(crate) fn method_label(path: &str) -> &'static str {
     match split_path(path) {
         (s, "Plan") if s == PLANNER_SERVICE => "Plan",
         (s, "PlanStream") if s == PLANNER_SERVICE => "PlanStream",

@@ -6,6 +6,7 @@ mod layer;
 mod tokens;
 
 pub use layer::AuthLayer;
+pub(crate) use layer::method_label;
 pub use tokens::{TokenLoadError, TokenTable};
 
 /// What a token may do. A request needs the role of its method (`access_of` in `layer.rs`).
