@@ -5,7 +5,6 @@
 mod common;
 
 use std::net::SocketAddr;
-use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -15,12 +14,6 @@ use multigrasp_clients::planner::pose::{BaseGrasp, from_pb, to_pb};
 use multigrasp_clients::planner::{ClientConfig, PlannerClient, RetryPolicy};
 use multigrasp_geometry::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use tonic::Code;
-
-/// A loopback port nobody listens on right now.
-fn free_port() -> SocketAddr {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
-    l.local_addr().expect("addr")
-}
 
 fn fast_retries(max_attempts: u32) -> RetryPolicy {
     RetryPolicy {
@@ -154,32 +147,10 @@ async fn a_drained_replica_hands_its_stream_to_another_in_order() {
     b.shutdown().await.unwrap();
 }
 
-/// Waits (at most a minute) for a server process to answer on `addr`.
-async fn wait_until_serving(addr: SocketAddr) {
-    let client = PlannerClient::with_config(config([format!("http://{addr}")])).await.unwrap();
-    let give_up = Instant::now() + Duration::from_secs(60);
-    while let Err(e) = client.model_info().await {
-        assert!(Instant::now() < give_up, "{addr} did not start: {e}");
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-}
-
-/// A `multigrasp serve` process on `addr`.
-fn spawn_server_process(addr: SocketAddr) -> tokio::process::Child {
-    tokio::process::Command::new(env!("CARGO_BIN_EXE_multigrasp"))
-        .args(["serve", "--no-metrics", "--planner", "analytic", "--listen", &addr.to_string()])
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .kill_on_drop(true)
-        .spawn()
-        .expect("start multigrasp serve")
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replica_killed_mid_run_loses_no_frame() {
     let addrs: Vec<SocketAddr> = (0..3).map(|_| free_port()).collect();
-    let mut procs: Vec<_> = addrs.iter().map(|&a| spawn_server_process(a)).collect();
+    let mut procs: Vec<_> = addrs.iter().map(|&a| spawn_server_process(a, &[])).collect();
     let client = PlannerClient::with_config(config(addrs.iter().map(|a| format!("http://{a}")))).await.unwrap();
     for &a in &addrs {
         wait_until_serving(a).await;

@@ -6,7 +6,7 @@ use multigrasp_api::v1 as pb;
 use multigrasp_geometry::grasp::{GripperKind, ParallelGrasp, VacuumGrasp};
 use multigrasp_geometry::nalgebra::Isometry3;
 
-use crate::config::Limits;
+use crate::config::{BatcherConfig, Limits};
 use crate::frame::{Frame, SwitchingPolicy};
 use crate::plan::{GraspMaps, InstanceDecision, Pick, PlanOutcome, Switching};
 use crate::planner::PlannerInfo;
@@ -165,7 +165,7 @@ pub fn frame_plan(frame: &Frame, outcome: &PlanOutcome, facts: &SummaryFacts<'_>
     }
 }
 
-pub fn model_info(info: &PlannerInfo, limits: &Limits, max_batch_size: usize) -> pb::ModelInfo {
+pub fn model_info(info: &PlannerInfo, limits: &Limits, batcher: &BatcherConfig) -> pb::ModelInfo {
     pb::ModelInfo {
         planner: info.name.clone(),
         version: info.version.clone(),
@@ -184,6 +184,7 @@ pub fn model_info(info: &PlannerInfo, limits: &Limits, max_batch_size: usize) ->
         has_selector: info.has_selector,
         provenance: info.provenance.clone(),
         default_switching: switching_policy(info.default_switching) as i32,
-        max_batch_size: max_batch_size as u32,
+        max_batch_size: batcher.max_batch_size as u32,
+        queue_capacity: batcher.queue_capacity as u32,
     }
 }

@@ -235,7 +235,7 @@ impl GraspPlanner for PlannerService {
 
     async fn get_model_info(&self, _request: Request<pb::GetModelInfoRequest>) -> Result<Response<pb::ModelInfo>, Status> {
         m::request("GetModelInfo", "OK");
-        Ok(Response::new(convert::model_info(self.batcher.info(), &self.limits, self.batcher.config().max_batch_size)))
+        Ok(Response::new(convert::model_info(self.batcher.info(), &self.limits, self.batcher.config())))
     }
 }
 

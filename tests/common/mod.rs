@@ -64,3 +64,40 @@ pub async fn plan_stream_all(c: &mut GraspPlannerClient<Channel>, frames: Vec<pb
         .collect()
         .await
 }
+
+/// A loopback port nobody listens on right now.
+pub fn free_port() -> SocketAddr {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    l.local_addr().expect("addr")
+}
+
+/// A `multigrasp serve` process (analytic planner, no metrics port) on `addr`, with extra
+/// environment (configuration overrides such as `MULTIGRASP_BATCHER__QUEUE_CAPACITY`).
+pub fn spawn_server_process(addr: SocketAddr, env: &[(&str, &str)]) -> tokio::process::Child {
+    tokio::process::Command::new(env!("CARGO_BIN_EXE_multigrasp"))
+        .args(["serve", "--no-metrics", "--planner", "analytic", "--listen", &addr.to_string()])
+        .env_remove("MULTIGRASP_CONFIG")
+        .envs(env.iter().copied())
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .kill_on_drop(true)
+        .spawn()
+        .expect("start multigrasp serve")
+}
+
+/// Waits (at most a minute) for a server process to answer on `addr`.
+pub async fn wait_until_serving(addr: SocketAddr) {
+    let give_up = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        let answered = match GraspPlannerClient::connect(format!("http://{addr}")).await {
+            Ok(mut c) => c.get_model_info(pb::GetModelInfoRequest {}).await.map(|_| ()).map_err(|e| e.to_string()),
+            Err(e) => Err(e.to_string()),
+        };
+        match answered {
+            Ok(()) => return,
+            Err(e) => assert!(std::time::Instant::now() < give_up, "{addr} did not start: {e}"),
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+}

@@ -84,6 +84,24 @@ struct Args {
     /// Print the reports as a JSON array instead of a table.
     #[arg(long)]
     json: bool,
+    /// Soak with overload for this many seconds in all (after a capacity measurement of
+    /// --soak-warmup-s): open-loop and PlanStream load at each --soak-factors multiple of the
+    /// measured capacity; exits 1 when a requirement breaks. Against the first --target.
+    #[arg(long, conflicts_with_all = ["concurrency", "rate", "sweep_replicas", "each_target"])]
+    soak: Option<f64>,
+    /// Load factors of the soak, multiples of the measured capacity.
+    #[arg(long, value_delimiter = ',', default_value = "2,4")]
+    soak_factors: Vec<f64>,
+    /// Seconds of the soak's capacity measurement (also its warm-up).
+    #[arg(long, default_value_t = 10.0)]
+    soak_warmup_s: f64,
+    /// PID of the server on this machine: the soak then checks its resident memory.
+    #[arg(long)]
+    server_pid: Option<u32>,
+    /// Accepted frames' p99 may reach this many times (queue + batch) / capacity; raise it
+    /// when the load generator shares the server's cores.
+    #[arg(long, default_value_t = loadgen::ACCEPTED_P99_MARGIN)]
+    soak_p99_margin: f64,
 }
 
 fn client_config(args: &Args, targets: &[String]) -> Result<ClientConfig> {
@@ -107,18 +125,53 @@ fn client_config(args: &Args, targets: &[String]) -> Result<ClientConfig> {
     Ok(c)
 }
 
+/// `--soak`: the whole soak against the first target, a table or JSON, exit 1 on a violation.
+async fn soak(args: &Args, request: pb::PlanRequest, points: usize, total_s: f64) -> Result<()> {
+    if !(total_s.is_finite() && total_s > 0.0) || !(args.soak_warmup_s.is_finite() && args.soak_warmup_s > 0.0) {
+        bail!("--soak and --soak-warmup-s must be > 0 seconds");
+    }
+    let target = args.targets.first().context("--soak needs a --target")?;
+    let mut config = client_config(args, std::slice::from_ref(target))?;
+    config.stream_window = loadgen::SOAK_STREAM_WINDOW;
+    let client = PlannerClient::with_config(config).await?;
+    // Two phases (open loop, streams) per factor share the total.
+    let phases = 2 * args.soak_factors.len().max(1);
+    let spec = loadgen::SoakSpec {
+        warmup: Duration::from_secs_f64(args.soak_warmup_s),
+        phase: Duration::from_secs_f64(total_s / phases as f64),
+        factors: args.soak_factors.clone(),
+        request,
+        points,
+        server_pid: args.server_pid,
+        accepted_p99_margin: args.soak_p99_margin,
+    };
+    let report = loadgen::soak(&client, &spec).await?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", loadgen::soak_table(&report));
+    }
+    if !report.violations.is_empty() {
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
 #[tokio::main]
 async fn main() -> Result<()> {
     let args = Args::parse();
     tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).with_writer(std::io::stderr).init();
-    if args.frames.is_none() && args.duration_s.is_none() {
-        bail!("give --frames, --duration-s or both");
+    if args.soak.is_none() && args.frames.is_none() && args.duration_s.is_none() {
+        bail!("give --frames, --duration-s or both (or --soak)");
     }
     let points = match &args.input {
         Some(p) => read_point_cloud(p).with_context(|| format!("reading {}", p.display()))?.points,
         None => tabletop_scene(args.points, SYNTHETIC_NOISE_M, 0)?.points,
     };
     let request = cloud_request("loadgen", 0, &points, pb::PlanOptions::default());
+    if let Some(total_s) = args.soak {
+        return soak(&args, request, points.len(), total_s).await;
+    }
     let modes: Vec<Mode> = if !args.rate.is_empty() {
         args.rate.iter().map(|&rate_hz| Mode::Open { rate_hz, max_in_flight: args.max_in_flight }).collect()
     } else if !args.concurrency.is_empty() {

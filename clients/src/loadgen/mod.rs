@@ -4,6 +4,7 @@
 //! omission). Runs end after a number of frames or a duration, whichever comes first.
 
 mod report;
+mod soak;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -16,6 +17,10 @@ use tokio::time::Instant;
 
 use crate::planner::{ClientError, PlannerClient};
 pub use report::{Latency, Recorder, Report, RunInfo, code_name, table};
+pub use soak::{
+    ACCEPTED_P99_MARGIN, RSS_GROWTH_LIMIT, SOAK_STREAM_WINDOW, SoakPhase, SoakReport, SoakSpec, StreamCheck, resident_mib, soak,
+    soak_table, violations,
+};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Mode {
@@ -137,7 +142,7 @@ async fn closed_loop(client: &PlannerClient, spec: &LoadSpec, concurrency: usize
                 }
                 match answers.next().await {
                     Some(Ok(_)) => rec.lock().await.ok(sent.elapsed()),
-                    Some(Err(e)) => rec.lock().await.error(e.code()),
+                    Some(Err(e)) => rec.lock().await.error(e.code(), sent.elapsed()),
                     None => break,
                 }
             }
@@ -176,7 +181,7 @@ async fn open_loop(
             drop(permit);
             match result {
                 Ok(_) => rec.lock().await.ok(latency),
-                Err(e) => rec.lock().await.error(e.code()),
+                Err(e) => rec.lock().await.error(e.code(), latency),
             }
         });
         while tasks.try_join_next().is_some() {}

@@ -17,8 +17,25 @@ pub use multigrasp_api::code_name;
 /// Latencies and outcomes as they come in.
 pub struct Recorder {
     latency_us: Histogram<u64>,
+    /// Time to a RESOURCE_EXHAUSTED answer: load shedding must be quick.
+    refused_us: Histogram<u64>,
     ok: u64,
     errors: BTreeMap<String, u64>,
+}
+
+fn histogram() -> Histogram<u64> {
+    // Constant bounds within hdrhistogram's limits (low ≥ 1, high ≥ 2·low, sigfigs ≤ 5): no
+    // input reaches this.
+    Histogram::new_with_bounds(1, MAX_TRACKED_LATENCY_US, HISTOGRAM_SIGFIGS).expect("constant histogram bounds are valid")
+}
+
+fn record(h: &mut Histogram<u64>, latency: Duration) {
+    h.saturating_record((latency.as_micros() as u64).clamp(1, MAX_TRACKED_LATENCY_US));
+}
+
+fn latency(h: &Histogram<u64>) -> Latency {
+    let q = |p: f64| h.value_at_quantile(p) as f64 / 1e3;
+    Latency { p50: q(0.50), p90: q(0.90), p99: q(0.99), max: h.max() as f64 / 1e3, mean: h.mean() / 1e3 }
 }
 
 impl Default for Recorder {
@@ -29,27 +46,24 @@ impl Default for Recorder {
 
 impl Recorder {
     pub fn new() -> Self {
-        // Constant bounds within hdrhistogram's limits (low ≥ 1, high ≥ 2·low, sigfigs ≤ 5):
-        // no input reaches this.
-        let latency_us =
-            Histogram::new_with_bounds(1, MAX_TRACKED_LATENCY_US, HISTOGRAM_SIGFIGS).expect("constant histogram bounds are valid");
-        Recorder { latency_us, ok: 0, errors: BTreeMap::new() }
+        Recorder { latency_us: histogram(), refused_us: histogram(), ok: 0, errors: BTreeMap::new() }
     }
 
     pub fn ok(&mut self, latency: Duration) {
         self.ok += 1;
-        let us = (latency.as_micros() as u64).clamp(1, MAX_TRACKED_LATENCY_US);
-        self.latency_us.saturating_record(us);
+        record(&mut self.latency_us, latency);
     }
 
-    /// A failed frame; `None` = no gRPC code (a local error).
-    pub fn error(&mut self, code: Option<Code>) {
+    /// A failed frame answered after `latency`; `None` = no gRPC code (a local error).
+    pub fn error(&mut self, code: Option<Code>, latency: Duration) {
         let name = code.map_or("CLIENT", code_name);
         *self.errors.entry(name.to_string()).or_default() += 1;
+        if code == Some(Code::ResourceExhausted) {
+            record(&mut self.refused_us, latency);
+        }
     }
 
     pub fn finish(&self, run: RunInfo, elapsed: Duration) -> Report {
-        let q = |p: f64| self.latency_us.value_at_quantile(p) as f64 / 1e3;
         let secs = elapsed.as_secs_f64();
         Report {
             run,
@@ -58,13 +72,8 @@ impl Recorder {
             errors: self.errors.clone(),
             elapsed_s: secs,
             throughput_fps: if secs > 0.0 { self.ok as f64 / secs } else { 0.0 },
-            latency_ms: Latency {
-                p50: q(0.50),
-                p90: q(0.90),
-                p99: q(0.99),
-                max: self.latency_us.max() as f64 / 1e3,
-                mean: self.latency_us.mean() / 1e3,
-            },
+            latency_ms: latency(&self.latency_us),
+            refused_latency_ms: (!self.refused_us.is_empty()).then(|| latency(&self.refused_us)),
         }
     }
 }
@@ -99,14 +108,17 @@ pub struct Report {
     pub errors: BTreeMap<String, u64>,
     pub elapsed_s: f64,
     pub throughput_fps: f64,
+    /// Answered frames.
     pub latency_ms: Latency,
+    /// Frames refused with RESOURCE_EXHAUSTED, if any were.
+    pub refused_latency_ms: Option<Latency>,
 }
 
 /// A table of runs; throughput and p99 also as ratios to the first row.
 pub fn table(reports: &[Report]) -> String {
     let mut s = format!(
-        "{:<24} {:>6} {:>5} {:>7} {:>8} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7}  errors\n",
-        "run", "mode", "conc", "rate/s", "ok", "frames/s", "p50 ms", "p90 ms", "p99 ms", "max ms", "×thrpt", "×p99"
+        "{:<24} {:>6} {:>5} {:>7} {:>8} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>11}  errors\n",
+        "run", "mode", "conc", "rate/s", "ok", "frames/s", "p50 ms", "p90 ms", "p99 ms", "max ms", "×thrpt", "×p99", "refused p99"
     );
     let base = reports.first();
     for r in reports {
@@ -117,7 +129,7 @@ pub fn table(reports: &[Report]) -> String {
             r.errors.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(",")
         };
         s += &format!(
-            "{:<24} {:>6} {:>5} {:>7} {:>8} {:>9.2} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8} {:>7}  {}\n",
+            "{:<24} {:>6} {:>5} {:>7} {:>8} {:>9.2} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8} {:>7} {:>11}  {}\n",
             r.run.label,
             r.run.mode,
             r.run.concurrency.map_or("-".into(), |c| c.to_string()),
@@ -130,6 +142,7 @@ pub fn table(reports: &[Report]) -> String {
             r.latency_ms.max,
             base.map_or("-".into(), |b| ratio(r.throughput_fps, b.throughput_fps)),
             base.map_or("-".into(), |b| ratio(r.latency_ms.p99, b.latency_ms.p99)),
+            r.refused_latency_ms.as_ref().map_or("-".into(), |l| format!("{:.1}", l.p99)),
             errors
         );
     }
@@ -151,9 +164,12 @@ mod tests {
         for ms in 1..=100u64 {
             r.ok(Duration::from_millis(ms));
         }
-        r.error(Some(Code::Unavailable));
-        r.error(Some(Code::Unavailable));
-        r.error(None);
+        r.error(Some(Code::Unavailable), Duration::from_millis(5));
+        r.error(Some(Code::Unavailable), Duration::from_millis(5));
+        r.error(None, Duration::from_millis(5));
+        for ms in [1u64, 2, 3] {
+            r.error(Some(Code::ResourceExhausted), Duration::from_millis(ms));
+        }
         let rep = r.finish(info(), Duration::from_secs(4));
         let near = |a: f64, b: f64| (a - b).abs() <= b * 1e-3 + 1e-9;
         assert!(near(rep.latency_ms.p50, 50.0), "{}", rep.latency_ms.p50);
@@ -162,7 +178,10 @@ mod tests {
         assert!(near(rep.latency_ms.max, 100.0));
         assert!(near(rep.latency_ms.mean, 50.5));
         assert_eq!(rep.throughput_fps, 25.0);
-        assert_eq!(rep.frames_failed, 3);
+        assert_eq!(rep.frames_failed, 6);
+        // Only refusals are in the refusal histogram.
+        let refused = rep.refused_latency_ms.as_ref().unwrap();
+        assert!(near(refused.max, 3.0) && near(refused.mean, 2.0), "{refused:?}");
         assert_eq!(rep.errors.get("UNAVAILABLE"), Some(&2));
         assert_eq!(rep.errors.get("CLIENT"), Some(&1));
         let json = serde_json::to_value(&rep).unwrap();

@@ -76,6 +76,11 @@ impl PlannerClient {
         self.pool.endpoints().into_iter().map(|(uri, healthy)| EndpointStatus { uri, healthy }).collect()
     }
 
+    /// Health-checks every endpoint now; `healthy` is whether it answered SERVING.
+    pub async fn probe_endpoints(&self) -> Vec<EndpointStatus> {
+        self.pool.probe_all().await.into_iter().map(|(uri, healthy)| EndpointStatus { uri, healthy }).collect()
+    }
+
     fn settings(&self, wire: WireDeadline) -> StreamSettings {
         StreamSettings { deadline: self.config.deadline, wire, window: self.config.stream_window, retry: self.config.retry.clone() }
     }

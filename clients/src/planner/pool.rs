@@ -193,6 +193,13 @@ impl Pool {
         self.snapshot().iter().map(|r| (r.uri.clone(), r.is_healthy())).collect()
     }
 
+    /// Every endpoint's answer to a health check made now (SERVING or not).
+    pub async fn probe_all(&self) -> Vec<(String, bool)> {
+        let replicas = self.snapshot();
+        let serving = futures::future::join_all(replicas.iter().map(|r| self.probe(r))).await;
+        replicas.iter().map(|r| r.uri.clone()).zip(serving).collect()
+    }
+
     /// A request with the bearer token and, if given, a `grpc-timeout`.
     pub fn request<T>(&self, msg: T, timeout: Option<Duration>) -> tonic::Request<T> {
         let mut req = tonic::Request::new(msg);
