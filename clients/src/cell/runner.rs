@@ -137,6 +137,8 @@ pub enum StopReason {
     NothingToPick,
     ConsecutiveFailures,
     AttemptLimit,
+    /// The link to the robot controller failed mid-trial (`TrialLog::interruption` says how).
+    Interrupted,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -170,6 +172,9 @@ pub struct TrialLog {
     /// Wall time waiting for the planner.
     pub planning_time: Duration,
     pub stop: Option<StopReason>,
+    /// Why the trial was interrupted (`StopReason::Interrupted`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interruption: Option<String>,
 }
 
 /// Makes sure `tool` is mounted; returns whether a tool change happened.
@@ -453,46 +458,64 @@ where
     let mut misses = Misses::default();
     let mut options = trial.policy.plan_options(cfg.max_grasps_per_gripper);
     options.max_grasps_per_object = cfg.max_grasps_per_object;
-    let stop = loop {
-        if log.attempts.len() as u32 >= cfg.max_attempts {
-            break StopReason::AttemptLimit;
-        }
-        let frame = camera.capture().await?;
-        log.captures += 1;
-        let points = crop_to_workspace(&frame.points, &frame.camera_to_base, &layout.workspace);
-        if let Some(limit) = approach_limit(&frame.camera_to_base, cfg) {
-            options.approach_limit = Some(limit);
-        }
-        // The deferrals tell parts apart by the planner's per-point instance labels.
-        let to_place = misses.to_place(cfg);
-        options.return_maps = !to_place.is_empty() || cfg.pictures.is_some();
-        let plan = plan_capture(planner, &points, &options, &mut log, cfg).await?;
-        let planned = planned_picks(&plan, &frame.camera_to_base)?;
-        on_plan(&planned);
-        let after_fallback = log.attempts.last().is_some_and(|a| a.fallback);
-        let (pick, is_fallback) = match misses.choose(&plan, planned, &frame.camera_to_base, &to_place, after_fallback, trial)? {
-            Choice::Fallback(f) => (f, true),
-            Choice::Ranked(ranked) if ranked.is_empty() => break StopReason::NothingToPick,
-            Choice::Ranked(mut ranked) => {
-                let mounted = robot.state().await?.tool;
-                let i = trial.ordering.choose(&ranked, mounted, misses.consecutive, cfg.switch_after_failures);
-                (ranked.swap_remove(i), false)
+    // The trial's loop; a failure of the controller link ends it as interrupted (below).
+    let run = async {
+        let stop = loop {
+            if log.attempts.len() as u32 >= cfg.max_attempts {
+                break StopReason::AttemptLimit;
+            }
+            let frame = camera.capture().await?;
+            log.captures += 1;
+            let points = crop_to_workspace(&frame.points, &frame.camera_to_base, &layout.workspace);
+            if let Some(limit) = approach_limit(&frame.camera_to_base, cfg) {
+                options.approach_limit = Some(limit);
+            }
+            // The deferrals tell parts apart by the planner's per-point instance labels.
+            let to_place = misses.to_place(cfg);
+            options.return_maps = !to_place.is_empty() || cfg.pictures.is_some();
+            let plan = plan_capture(planner, &points, &options, &mut log, cfg).await?;
+            let planned = planned_picks(&plan, &frame.camera_to_base)?;
+            on_plan(&planned);
+            let after_fallback = log.attempts.last().is_some_and(|a| a.fallback);
+            let (pick, is_fallback) = match misses.choose(&plan, planned, &frame.camera_to_base, &to_place, after_fallback, trial)? {
+                Choice::Fallback(f) => (f, true),
+                Choice::Ranked(ranked) if ranked.is_empty() => break StopReason::NothingToPick,
+                Choice::Ranked(mut ranked) => {
+                    let mounted = robot.state().await?.tool;
+                    let i = trial.ordering.choose(&ranked, mounted, misses.consecutive, cfg.switch_after_failures);
+                    (ranked.swap_remove(i), false)
+                }
+            };
+            if ensure_tool(robot, layout, pick.tool).await? {
+                log.tool_changes += 1;
+            }
+            let PickReport { outcome, vacuum_kpa } = execute_pick_sensed(robot, layout, cfg, &pick).await?;
+            tracing::debug!(tool = pick.tool.name(), score = pick.score, ?outcome, "pick attempt");
+            log.attempts.push(AttemptLog { tool: pick.tool, score: pick.score, outcome, fallback: is_fallback });
+            misses.record(&pick, outcome, vacuum_kpa);
+            if outcome != AttemptOutcome::Picked && misses.consecutive >= cfg.max_consecutive_failures {
+                break StopReason::ConsecutiveFailures;
             }
         };
-        if ensure_tool(robot, layout, pick.tool).await? {
-            log.tool_changes += 1;
-        }
-        let PickReport { outcome, vacuum_kpa } = execute_pick_sensed(robot, layout, cfg, &pick).await?;
-        tracing::debug!(tool = pick.tool.name(), score = pick.score, ?outcome, "pick attempt");
-        log.attempts.push(AttemptLog { tool: pick.tool, score: pick.score, outcome, fallback: is_fallback });
-        misses.record(&pick, outcome, vacuum_kpa);
-        if outcome != AttemptOutcome::Picked && misses.consecutive >= cfg.max_consecutive_failures {
-            break StopReason::ConsecutiveFailures;
-        }
+        let end = robot.state().await?.controller_time;
+        Ok::<_, CellError>((stop, end))
     };
-    log.stop = Some(stop);
-    log.controller_time = robot.state().await?.controller_time.saturating_sub(start);
-    Ok(log)
+    match run.await {
+        Ok((stop, end)) => {
+            log.stop = Some(stop);
+            log.controller_time = end.saturating_sub(start);
+            Ok(log)
+        }
+        // The controller is out of reach: the cell sends nothing more (a real controller's
+        // own watchdog stops the arm) and the trial reports what it did up to the fault.
+        Err(CellError::Robot(e @ (RobotError::Comms { .. } | RobotError::Timeout { .. }))) => {
+            tracing::warn!(error = %e, attempts = log.attempts.len(), "the controller link failed; the trial stops");
+            log.stop = Some(StopReason::Interrupted);
+            log.interruption = Some(e.to_string());
+            Ok(log)
+        }
+        Err(e) => Err(e),
+    }
 }
 
 /// Whether a missed cup pick's sensor reading says the part leaks (`RunnerConfig::
