@@ -127,7 +127,8 @@ fn client_config(args: &Args, targets: &[String]) -> Result<ClientConfig> {
 
 /// `--soak`: the whole soak against the first target, a table or JSON, exit 1 on a violation.
 async fn soak(args: &Args, request: pb::PlanRequest, points: usize, total_s: f64) -> Result<()> {
-    if !(total_s.is_finite() && total_s > 0.0) || !(args.soak_warmup_s.is_finite() && args.soak_warmup_s > 0.0) {
+    let positive = |s: f64| s.is_finite() && s > 0.0;
+    if !positive(total_s) || !positive(args.soak_warmup_s) {
         bail!("--soak and --soak-warmup-s must be > 0 seconds");
     }
     let target = args.targets.first().context("--soak needs a --target")?;

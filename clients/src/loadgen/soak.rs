@@ -195,10 +195,10 @@ pub fn violations(r: &SoakReport) -> Vec<String> {
                 refused.p99, p.load.latency_ms.max
             ));
         }
-        if let Some(s) = &p.streams {
-            if s.lost + s.duplicated + s.out_of_order > 0 {
-                v.push(format!("{name}: {} lost, {} duplicated, {} out of order of {} sent", s.lost, s.duplicated, s.out_of_order, s.sent));
-            }
+        if let Some(s) = &p.streams
+            && s.lost + s.duplicated + s.out_of_order > 0
+        {
+            v.push(format!("{name}: {} lost, {} duplicated, {} out of order of {} sent", s.lost, s.duplicated, s.out_of_order, s.sent));
         }
     }
     let top = r.phases.iter().map(|p| p.factor).fold(0.0, f64::max);
