@@ -11,6 +11,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -292,6 +293,20 @@ pub fn load_corpus(dir: &Path, generated: Vec<Vec<u8>>) -> Vec<Vec<u8>> {
     corpus
 }
 
+/// Longest one input of a stable fuzz run may take before the run fails as a hang (debug
+/// builds on a loaded 2-core machine included); `MULTIGRASP_FUZZ_CASE_TIMEOUT_S` overrides it.
+pub const CASE_TIMEOUT: Duration = Duration::from_secs(20);
+
+/// The per-input time limit: [`CASE_TIMEOUT`] unless `MULTIGRASP_FUZZ_CASE_TIMEOUT_S` says
+/// otherwise.
+pub fn case_timeout() -> Duration {
+    std::env::var("MULTIGRASP_FUZZ_CASE_TIMEOUT_S")
+        .ok()
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .map_or(CASE_TIMEOUT, Duration::from_secs_f64)
+}
+
 /// Settings of one bounded stable fuzz run.
 #[derive(Clone, Copy, Debug)]
 pub struct Run {
@@ -304,19 +319,97 @@ pub struct Run {
     /// bytes; `None` skips the check (targets that build large fixed state).
     pub alloc_per_byte: Option<usize>,
     pub alloc_slack: usize,
+    /// Longest one input may take: the hang watchdog of [`run`].
+    pub case_timeout: Duration,
 }
 
 impl Run {
     pub fn new(iterations: usize, seed: u64) -> Self {
-        Run { iterations, seed, max_len: 1 << 16, alloc_per_byte: Some(32), alloc_slack: 1 << 20 }
+        Run { iterations, seed, max_len: 1 << 16, alloc_per_byte: Some(32), alloc_slack: 1 << 20, case_timeout: case_timeout() }
     }
+}
+
+/// What the fuzz worker of [`run`] tells the watchdog.
+enum Progress {
+    /// Case `index` starts with this input.
+    Case { index: usize, input: Vec<u8> },
+    /// The run ended: `Err` with the failure's report.
+    Done(Result<(), String>),
+}
+
+/// Writes a failing input where the report says, for adding it to the corpus.
+fn save_input(name: &str, index: usize, input: &[u8]) -> PathBuf {
+    let path = std::env::temp_dir().join(format!("multigrasp-fuzz-{name}-case-{index}.bin"));
+    let _ = std::fs::write(&path, input);
+    path
+}
+
+fn report(name: &str, index: usize, seed: u64, input: &[u8], failure: &str) -> String {
+    let path = save_input(name, index, input);
+    let preview: String = input.iter().take(96).map(|b| format!("{b:02x}")).collect();
+    format!(
+        "{name}: case {index} (run seed {seed:#x}) failed: {failure}\ninput ({} bytes) written to {}\nfirst bytes: {preview}",
+        input.len(),
+        path.display()
+    )
 }
 
 /// Feeds the corpus, then `run.iterations` deterministic mutations of it, to `target`. A panic
 /// or an allocation over the bound fails with the case's index and the input written to the
 /// temporary directory, so it can be added to the corpus as a regression case.
-pub fn run(name: &str, corpus: &[Vec<u8>], run: Run, mut target: impl FnMut(&[u8])) {
+///
+/// The hang watchdog: the cases run on a worker thread that reports each one as it starts; a
+/// case that takes longer than `run.case_timeout` fails the run at once, naming the case, the
+/// run's seed and the input's size (the input is written out too). The stuck worker is left
+/// behind, detached: a test cannot stop a thread, and the test binary exits without it.
+pub fn run<F>(name: &str, corpus: &[Vec<u8>], run: Run, target: F)
+where
+    F: FnMut(&[u8]) + Send + 'static,
+{
     assert!(!corpus.is_empty(), "{name}: empty seed corpus");
+    let (tx, rx) = std::sync::mpsc::channel::<Progress>();
+    let (worker_name, corpus) = (name.to_string(), corpus.to_vec());
+    let worker = std::thread::Builder::new()
+        .name(format!("fuzz-{name}"))
+        .spawn(move || {
+            let outcome = run_cases(&worker_name, &corpus, run, target, |index, input| {
+                let _ = tx.send(Progress::Case { index, input: input.to_vec() });
+            });
+            let _ = tx.send(Progress::Done(outcome));
+        })
+        .unwrap_or_else(|e| panic!("{name}: cannot start the fuzz worker: {e}"));
+    let mut current: Option<(usize, Vec<u8>)> = None;
+    loop {
+        match rx.recv_timeout(run.case_timeout) {
+            Ok(Progress::Case { index, input }) => current = Some((index, input)),
+            Ok(Progress::Done(outcome)) => {
+                let _ = worker.join();
+                if let Err(report) = outcome {
+                    panic!("{report}");
+                }
+                return;
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                let (index, input) = current.unwrap_or_default();
+                let failure = format!("hang: one input took longer than {:?} (the case timeout)", run.case_timeout);
+                panic!("{}", report(name, index, run.seed, &input, &failure));
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                let _ = worker.join();
+                panic!("{name}: the fuzz worker ended without a result");
+            }
+        }
+    }
+}
+
+/// The cases of [`run`], on the worker thread; `started` is called before each.
+fn run_cases(
+    name: &str,
+    corpus: &[Vec<u8>],
+    run: Run,
+    mut target: impl FnMut(&[u8]),
+    mut started: impl FnMut(usize, &[u8]),
+) -> Result<(), String> {
     let mut m = Mutator::new(run.seed);
     for i in 0..corpus.len() + run.iterations {
         let input = if i < corpus.len() {
@@ -325,6 +418,7 @@ pub fn run(name: &str, corpus: &[Vec<u8>], run: Run, mut target: impl FnMut(&[u8
             let base = &corpus[m.pos(corpus.len())];
             m.mutate(base, corpus, run.max_len)
         };
+        started(i, &input);
         let limit = run.alloc_per_byte.map_or(usize::MAX, |k| input.len().saturating_mul(k).saturating_add(run.alloc_slack));
         let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| with_alloc_limit(limit, || target(&input))));
         let failure = match outcome {
@@ -336,11 +430,24 @@ pub fn run(name: &str, corpus: &[Vec<u8>], run: Run, mut target: impl FnMut(&[u8
                 .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
                 .unwrap_or_else(|| "panic".into()),
         };
-        let path = std::env::temp_dir().join(format!("multigrasp-fuzz-{name}-case-{i}.bin"));
-        let _ = std::fs::write(&path, &input);
-        let preview: String = input.iter().take(96).map(|b| format!("{b:02x}")).collect();
-        panic!("{name}: case {i} failed: {failure}\ninput ({} bytes) written to {}\nfirst bytes: {preview}", input.len(), path.display());
+        return Err(report(name, i, run.seed, &input, &failure));
     }
+    Ok(())
+}
+
+/// LZF data on its own (the body of a `binary_compressed` PCD): the first four bytes are the
+/// uncompressed size (little-endian u32), the rest the compressed stream. Decompression must
+/// give exactly that many bytes or `None`, and allocate nothing the input cannot expand to.
+pub fn pcd_lzf(data: &[u8]) {
+    let Some((size, body)) = data.split_first_chunk::<4>() else { return };
+    let out_len = u32::from_le_bytes(*size) as usize;
+    if let Some(out) = crate::io::lzf_decompress(body, out_len) {
+        assert_eq!(out.len(), out_len, "LZF: {} bytes out, {out_len} announced", out.len());
+        assert!(out_len <= body.len() * crate::io::LZF_MAX_EXPANSION, "LZF: {out_len} bytes from {} compressed", body.len());
+    }
+    // The same bytes as literal runs (the simplest valid LZF) decompress to themselves.
+    let literals: Vec<u8> = body.chunks(32).flat_map(|c| std::iter::once(c.len() as u8 - 1).chain(c.iter().copied())).collect();
+    assert_eq!(crate::io::lzf_decompress(&literals, body.len()).as_deref(), Some(body), "LZF: literal runs do not round-trip");
 }
 
 /// Seed inputs of the point-cloud readers: small valid files of every encoding.
@@ -404,6 +511,19 @@ pub mod seeds {
         compressed.extend_from_slice(&lzf);
         let organised = "VERSION 0.7\nFIELDS x y z normal_x normal_y normal_z\nSIZE 8 8 8 4 4 4\nTYPE F F F F F F\nWIDTH 2\nHEIGHT 1\nDATA ascii\n0.1 0.2 0.5 0 0 1\nnan nan nan 0 0 1\n";
         vec![ascii.into_bytes(), binary, compressed, organised.as_bytes().to_vec()]
+    }
+
+    /// LZF streams with their uncompressed size in front ([`super::pcd_lzf`]): literals, a
+    /// short back reference, the longest one (264 bytes from 3), and an empty stream.
+    pub fn pcd_lzf() -> Vec<Vec<u8>> {
+        let with_size = |size: u32, body: &[u8]| [size.to_le_bytes().as_slice(), body].concat();
+        let raw: Vec<u8> = POINTS.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        vec![
+            with_size(32, &[&[31u8][..], &raw[..32]].concat()),
+            with_size(40, &[&[31u8][..], &raw[..32], &[6 << 5, 7]].concat()),
+            with_size(265, &[0x00, b'a', 0xE0, 0xFF, 0x00]),
+            with_size(0, &[]),
+        ]
     }
 
     pub fn npy() -> Vec<Vec<u8>> {

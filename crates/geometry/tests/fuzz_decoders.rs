@@ -26,6 +26,13 @@ fn fuzz_pcd() {
 }
 
 #[test]
+fn fuzz_pcd_lzf() {
+    let corpus = ft::load_corpus(&ft::corpus_dir("pcd_lzf"), seeds::pcd_lzf());
+    // LZF legitimately expands a byte to 88: the allocation bound allows that much.
+    ft::run("pcd_lzf", &corpus, Run { alloc_per_byte: Some(96), ..Run::new(ITERATIONS, 0x4c5a46) }, ft::pcd_lzf);
+}
+
+#[test]
 fn fuzz_npy() {
     let corpus = ft::load_corpus(&ft::corpus_dir("npy"), seeds::npy());
     ft::run("npy", &corpus, Run::new(ITERATIONS, 0x4e5059), ft::npy);
@@ -102,6 +109,34 @@ fn regressions() {
     // PLY: an element without properties and a huge count looped for ever.
     let ply = "ply\nformat binary_little_endian 1.0\nelement nothing 18446744073709551615\nelement vertex 1\nproperty uchar x\nproperty uchar y\nproperty uchar z\nend_header\n\x01\x02\x03";
     assert_eq!(read_ply(ply.as_bytes()).unwrap().points, vec![[1.0, 2.0, 3.0]]);
+    // LZF on its own: an uncompressed size of 4 GiB from one byte reserved that much before
+    // reading a byte; now refused before any allocation.
+    let over = ft::with_alloc_limit(1 << 20, || ft::pcd_lzf(&[[0xff; 4].as_slice(), &[0]].concat()));
+    assert_eq!(over, None, "LZF reserved its announced size");
+}
+
+/// The hang watchdog: an input that takes longer than the case timeout fails the run at once,
+/// naming the case, the run's seed and the input's size, instead of stalling the test.
+#[test]
+fn a_hanging_input_fails_the_run_by_name() {
+    let corpus = vec![b"fine".to_vec(), b"hang".to_vec()];
+    let run = Run { case_timeout: std::time::Duration::from_millis(300), ..Run::new(0, 0x4841) };
+    let started = std::time::Instant::now();
+    let result = std::panic::catch_unwind(|| {
+        ft::run("watchdog", &corpus, run, |data| {
+            if data == b"hang" {
+                std::thread::sleep(std::time::Duration::from_secs(3));
+            }
+        })
+    });
+    let message = result.expect_err("the hang must fail the run");
+    let message = message.downcast_ref::<String>().cloned().unwrap_or_default();
+    assert!(started.elapsed() < std::time::Duration::from_secs(2), "the watchdog waited {:?}", started.elapsed());
+    assert!(message.contains("case 1 (run seed 0x4841)") && message.contains("hang") && message.contains("(4 bytes)"), "{message}");
+    // A panic in the worker still fails the run with its message.
+    let result = std::panic::catch_unwind(|| ft::run("watchdog-panic", &corpus, Run::new(0, 1), |d| assert_ne!(d, b"hang", "boom")));
+    let message = result.expect_err("a panic must fail the run");
+    assert!(message.downcast_ref::<String>().is_some_and(|m| m.contains("case 1") && m.contains("boom")));
 }
 
 /// Writes the generated seeds to `fuzz/corpus/<target>/` for libFuzzer (run by hand:
@@ -109,7 +144,7 @@ fn regressions() {
 #[test]
 #[ignore]
 fn write_seed_corpus() {
-    for (target, seeds) in [("ply", seeds::ply()), ("pcd", seeds::pcd()), ("npy", seeds::npy())] {
+    for (target, seeds) in [("ply", seeds::ply()), ("pcd", seeds::pcd()), ("npy", seeds::npy()), ("pcd_lzf", seeds::pcd_lzf())] {
         let dir = ft::corpus_dir(target);
         std::fs::create_dir_all(&dir).unwrap();
         for (i, s) in seeds.iter().enumerate() {

@@ -15,6 +15,7 @@ use crate::error::{GeometryError, Result};
 
 pub use npy::{NpyElement, decode_npy, decode_npy_f32, encode_npy, read_npy};
 pub use pcd::read_pcd;
+pub(crate) use pcd::{LZF_MAX_EXPANSION, lzf_decompress};
 pub use ply::{read_ply, write_ply};
 
 /// A cloud read from a file.

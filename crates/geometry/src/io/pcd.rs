@@ -213,10 +213,14 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloudData> {
 }
 
 /// Most output bytes one input byte of LZF yields: a 3-byte back reference copies 264 bytes.
-const LZF_MAX_EXPANSION: usize = 88;
+pub(crate) const LZF_MAX_EXPANSION: usize = 88;
 
-/// LZF decompression (liblzf format, as PCL writes it); `None` on corrupt input.
-fn lzf_decompress(input: &[u8], out_len: usize) -> Option<Vec<u8>> {
+/// LZF decompression (liblzf format, as PCL writes it); `None` on corrupt input, and on an
+/// `out_len` more than `input` can expand to (checked before anything that size is allocated).
+pub(crate) fn lzf_decompress(input: &[u8], out_len: usize) -> Option<Vec<u8>> {
+    if out_len > input.len().saturating_mul(LZF_MAX_EXPANSION) {
+        return None;
+    }
     let mut out = Vec::with_capacity(out_len);
     let mut i = 0;
     while i < input.len() {
