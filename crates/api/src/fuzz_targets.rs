@@ -143,6 +143,36 @@ pub fn frame_plan_bytes(data: &[u8]) {
     }
 }
 
+/// Camera-to-base poses of the [`base_grasp`] target: none, an overhead camera (a half turn
+/// about x, 0.6 m up), and a tilted one off to the side.
+fn camera_poses() -> [multigrasp_geometry::nalgebra::Isometry3<f32>; 3] {
+    use multigrasp_geometry::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    [
+        Isometry3::identity(),
+        Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.6), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI)),
+        Isometry3::from_parts(Translation3::new(0.4, -0.3, 0.8), UnitQuaternion::from_euler_angles(2.5, 0.3, -0.7)),
+    ]
+}
+
+/// One grasp of a planner answer (`Grasp` bytes after a selector byte picking the camera pose)
+/// as a client turns it into a robot target (`pose::BaseGrasp::from_grasp`): a finite
+/// base-frame pose with a unit rotation and a finite opening, or an error naming the field.
+pub fn base_grasp(data: &[u8]) {
+    let Some((&sel, body)) = data.split_first() else { return };
+    let Ok(g) = pb::Grasp::decode(body) else { return };
+    let camera = camera_poses()[sel as usize % 3];
+    match crate::pose::BaseGrasp::from_grasp(&g, &camera) {
+        Ok(b) => {
+            let (t, q) = (b.pose.translation.vector, b.pose.rotation.coords);
+            assert!(finite3(t.as_slice()) && q.iter().all(|v| v.is_finite()), "non-finite base pose {:?} from {g:?}", b.pose);
+            assert!((q.norm() - 1.0).abs() < 1e-3, "rotation {q:?} is not unit");
+            assert!(finite3(b.approach().as_slice()));
+            assert!(b.width.is_none_or(f32::is_finite), "opening {:?} from {g:?}", b.width);
+        }
+        Err(e) => assert!(!e.field().is_empty() && !e.to_string().is_empty()),
+    }
+}
+
 /// Reads choices from fuzz bytes, like `arbitrary::Unstructured`: zeros once they run out,
 /// so every input (even an empty one) builds a request.
 pub struct ByteSource<'a> {
@@ -378,6 +408,13 @@ pub mod seeds {
 
     pub fn plan_request_bytes() -> Vec<Vec<u8>> {
         plan_requests().iter().map(Message::encode_to_vec).collect()
+    }
+
+    /// Grasps as the server writes them, behind each camera-pose selector byte.
+    pub fn base_grasp() -> Vec<Vec<u8>> {
+        let frame_plan = pb::FramePlan::decode(frame_plan_bytes()[0].as_slice()).unwrap_or_default();
+        let grasps = frame_plan.parallel_grasps.iter().chain(&frame_plan.vacuum_grasps);
+        grasps.enumerate().map(|(i, g)| [vec![i as u8 + 1], g.encode_to_vec()].concat()).chain([vec![0]]).collect()
     }
 
     /// A FramePlan as the server writes one: grasps of both kinds and ranked picks.

@@ -92,9 +92,16 @@ pub fn grasp_in_camera(g: &pb::Grasp) -> Result<Isometry3<f32>, PoseError> {
     Ok(Isometry3::from_parts(Translation3::from(t), r))
 }
 
-/// The grasp's tool pose in the robot base frame: `camera_to_base · grasp_in_camera`.
+/// The grasp's tool pose in the robot base frame: `camera_to_base · grasp_in_camera`. A finite
+/// position that leaves the f32 range once moved into the base frame (e.g. 1.7e38 under a
+/// rotated camera, found by fuzzing) is refused as non-finite, not passed on as inf/NaN.
 pub fn grasp_in_base(g: &pb::Grasp, camera_to_base: &Isometry3<f32>) -> Result<Isometry3<f32>, PoseError> {
-    Ok(camera_to_base * grasp_in_camera(g)?)
+    let pose = camera_to_base * grasp_in_camera(g)?;
+    if pose.translation.vector.iter().chain(pose.rotation.coords.iter()).all(|v| v.is_finite()) {
+        Ok(pose)
+    } else {
+        Err(PoseError::NonFinite { field: "grasp.position".into() })
+    }
 }
 
 /// A grasp ready for the arm: base-frame pose and what the gripper needs.
@@ -118,6 +125,9 @@ impl BaseGrasp {
             pose: grasp_in_base(g, camera_to_base)?,
             object_id: u32::try_from(g.object_id).ok(),
             width: match &g.params {
+                Some(pb::grasp::Params::Parallel(p)) if !p.width.is_finite() => {
+                    return Err(PoseError::NonFinite { field: "grasp.parallel.width".into() });
+                }
                 Some(pb::grasp::Params::Parallel(p)) => Some(p.width),
                 _ => None,
             },

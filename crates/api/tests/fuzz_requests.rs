@@ -9,6 +9,7 @@ use multigrasp_api::v1 as pb;
 use multigrasp_api::{Limits, RequestError, Served, frame_from_request};
 use multigrasp_geometry::fuzz_targets::{self as gft, CappedAlloc, Mutator, Run};
 use multigrasp_geometry::grasp::GripperKind;
+use prost::Message;
 use tonic::Code;
 
 #[global_allocator]
@@ -35,6 +36,12 @@ fn fuzz_plan_request_structured() {
 fn fuzz_frame_plan_bytes() {
     let corpus = gft::load_corpus(&gft::corpus_dir("frame_plan_bytes"), seeds::frame_plan_bytes());
     gft::run("frame_plan_bytes", &corpus, Run::new(ITERATIONS, 0x4650), ft::frame_plan_bytes);
+}
+
+#[test]
+fn fuzz_base_grasp() {
+    let corpus = gft::load_corpus(&gft::corpus_dir("base_grasp"), seeds::base_grasp());
+    gft::run("base_grasp", &corpus, Run::new(ITERATIONS, 0x4247), ft::base_grasp);
 }
 
 #[test]
@@ -89,6 +96,23 @@ fn regressions() {
     let e = refusal(req);
     assert_eq!((e.code(), e.field()), (Code::InvalidArgument, "cloud.xyz_le_f32"), "{e}");
     assert!(e.to_string().contains("point 0"), "{e}");
+    // A grasp at a finite 3e38 m under a rotated camera became an inf/NaN base-frame pose for
+    // the robot; a NaN opening passed as the finger width. Both are refused by field now.
+    let mut g = pb::Grasp::decode(&seeds::base_grasp()[0][1..]).unwrap();
+    g.position = Some(pb::Vec3 { x: 3e38, y: 3e38, z: 3e38 });
+    let camera = multigrasp_geometry::nalgebra::Isometry3::from_parts(
+        multigrasp_geometry::nalgebra::Translation3::new(0.0, 0.0, 0.6),
+        multigrasp_geometry::nalgebra::UnitQuaternion::from_euler_angles(2.5, 0.3, -0.7),
+    );
+    let e = multigrasp_api::pose::BaseGrasp::from_grasp(&g, &camera).unwrap_err();
+    assert_eq!(e.field(), "grasp.position", "{e}");
+    ft::base_grasp(&[[2u8].as_slice(), &g.encode_to_vec()].concat());
+    let mut g = pb::Grasp::decode(&seeds::base_grasp()[0][1..]).unwrap();
+    if let Some(pb::grasp::Params::Parallel(p)) = &mut g.params {
+        p.width = f32::NAN;
+    }
+    let e = multigrasp_api::pose::BaseGrasp::from_grasp(&g, &camera).unwrap_err();
+    assert_eq!(e.field(), "grasp.parallel.width", "{e}");
 }
 
 /// Writes the seeds to `fuzz/corpus/<target>/` for libFuzzer (run by hand with `--ignored`).
@@ -99,6 +123,7 @@ fn write_seed_corpus() {
     for (target, seeds) in [
         ("plan_request_bytes", seeds::plan_request_bytes()),
         ("frame_plan_bytes", seeds::frame_plan_bytes()),
+        ("base_grasp", seeds::base_grasp()),
         ("plan_request_structured", (0..4).map(|_| m.bytes(512)).collect()),
     ] {
         let dir = gft::corpus_dir(target);
