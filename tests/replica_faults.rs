@@ -1,7 +1,7 @@
 //! Faults under traffic: three `multigrasp serve` replicas behind the client's balancer,
-//! PlanStream and single-frame traffic, and for a minute a loop that SIGKILLs a random
-//! replica every few seconds and restarts it on the same port, with a SIGTERM drain in the
-//! middle. Every frame must be answered exactly once, in order; the balancer must take each
+//! PlanStream and single-frame traffic, and for about a minute a loop that SIGKILLs a random
+//! replica every second or two and restarts it on the same port (32 kills; more with
+//! `MULTIGRASP_FAULT_KILLS=N`), with a SIGTERM drain in the middle. Every frame must be answered exactly once, in order; the balancer must take each
 //! restarted replica back; and a replica that answers slowly (a delaying proxy in front of
 //! it) must not starve its streams into timeouts.
 
@@ -20,12 +20,12 @@ use rand::{Rng, SeedableRng};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 
-/// How long the kill loop runs.
-const CHAOS: Duration = Duration::from_secs(60);
-/// Time between faults.
-const FAULT_EVERY: Duration = Duration::from_secs(3);
+/// SIGKILLs in one run, unless `MULTIGRASP_FAULT_KILLS` says otherwise.
+const KILLS: usize = 32;
+/// Time between a replica's restart and the next fault.
+const FAULT_EVERY: Duration = Duration::from_millis(1000);
 /// Time a killed replica stays down before it is restarted.
-const DOWN_FOR: Duration = Duration::from_millis(800);
+const DOWN_FOR: Duration = Duration::from_millis(500);
 /// One-way delay the slow replica's proxy adds to every chunk it forwards.
 const SLOW_DELAY: Duration = Duration::from_millis(60);
 /// Seed of the choice of replica to kill (printed, so a failure can be replayed).
@@ -136,14 +136,15 @@ async fn kills_restarts_and_a_drain_lose_no_frame_and_every_replica_comes_back()
 
     // The fault loop: SIGKILL a random replica and restart it; halfway, SIGTERM one instead
     // and check it drains and exits cleanly.
+    let kills_wanted = std::env::var("MULTIGRASP_FAULT_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(KILLS);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(SEED);
     let started = Instant::now();
     let (mut kills, mut drained) = (0, false);
-    while started.elapsed() < CHAOS {
+    while kills < kills_wanted || !drained {
         tokio::time::sleep(FAULT_EVERY).await;
         let victim = rng.random_range(0..addrs.len());
         let mut child = procs[victim].take().expect("every replica runs between faults");
-        if !drained && started.elapsed() >= CHAOS / 2 {
+        if !drained && kills >= kills_wanted / 2 {
             let pid = child.id().expect("running").to_string();
             let term = std::process::Command::new("kill").args(["-TERM", &pid]).status().expect("run kill");
             assert!(term.success(), "kill -TERM {pid}");
@@ -160,7 +161,7 @@ async fn kills_restarts_and_a_drain_lose_no_frame_and_every_replica_comes_back()
     }
     stop.store(true, Ordering::Relaxed);
     eprintln!("seed {SEED}: {kills} kills and one drain in {:?}", started.elapsed());
-    assert!(kills >= 10 && drained, "{kills} kills, drained {drained}");
+    assert!(kills >= kills_wanted && drained, "{kills} kills, drained {drained}");
 
     let all = tokio::time::timeout(
         Duration::from_secs(120),
@@ -172,7 +173,7 @@ async fn kills_restarts_and_a_drain_lose_no_frame_and_every_replica_comes_back()
         let answers = answers.unwrap();
         let sent = sent.load(Ordering::Relaxed);
         assert_eq!(answers.len() as u64, sent, "stream {i}: one answer per frame sent");
-        assert!(sent >= 100, "stream {i}: only {sent} frames in a minute of faults");
+        assert!(sent >= 100, "stream {i}: only {sent} frames through {kills} faults");
         for (s, a) in answers.iter().enumerate() {
             let plan = a.as_ref().unwrap_or_else(|e| panic!("stream {i} frame {s}: {e}"));
             assert_eq!((plan.sequence, plan.frame_id.as_str()), (s as u64, format!("s{i}-{s}").as_str()), "stream {i}: in order");

@@ -1,6 +1,7 @@
 //! The soak with overload, short: a `multigrasp serve` process (small queue, so overload is
 //! cheap to reach) under open-loop and `PlanStream` load at 2× and 4× its measured capacity.
-//! `multigrasp-loadgen --soak SECONDS --server-pid PID` runs the same harness for longer.
+//! `MULTIGRASP_SOAK_PHASE_S=N` makes each phase N seconds (3 by default);
+//! `multigrasp-loadgen --soak SECONDS --server-pid PID` runs the same harness against any server.
 
 mod common;
 
@@ -22,7 +23,7 @@ async fn overload_is_refused_quickly_and_breaks_nothing() {
     let client = PlannerClient::with_config(config).await.unwrap();
     let spec = SoakSpec {
         warmup: Duration::from_secs(4),
-        phase: Duration::from_secs(3),
+        phase: Duration::from_secs_f64(std::env::var("MULTIGRASP_SOAK_PHASE_S").ok().and_then(|v| v.parse().ok()).unwrap_or(3.0)),
         factors: vec![2.0, 4.0],
         request: cloud_request("soak", 0, &scene_points(2_000, 21)),
         points: 2_000,
