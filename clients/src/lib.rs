@@ -3,6 +3,8 @@
 
 pub mod arm_server;
 pub mod cell;
+#[doc(hidden)]
+pub mod fuzz_targets;
 pub mod loadgen;
 pub mod planner;
 pub mod robot;

@@ -1,6 +1,6 @@
 //! The robot cell: layout, planner answers as robot targets, switching policies and picking
 //! order, the clear-the-table runner, its metrics and the Table III experiment.
-mod candidates;
+pub(crate) mod candidates;
 mod cli;
 mod experiment;
 mod layout;

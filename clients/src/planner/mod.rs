@@ -7,7 +7,7 @@ mod config;
 mod error;
 mod pool;
 mod stream;
-mod target;
+pub(crate) mod target;
 
 use std::future::Future;
 use std::sync::Arc;
