@@ -204,6 +204,15 @@ impl Config {
         Ok(config)
     }
 
+    /// Defaults, then the TOML `text`, without the environment: what a configuration file
+    /// alone gives (the fuzz target of the file format; [`Config::load`] adds the environment).
+    pub fn from_toml_str(text: &str) -> Result<Config, ConfigError> {
+        let fig = Figment::from(Serialized::defaults(Config::default())).merge(Toml::string(text));
+        let config: Config = fig.extract().map_err(Box::new)?;
+        config.validate()?;
+        Ok(config)
+    }
+
     /// Range checks serde cannot express (so a bad value stops the server at start-up instead
     /// of silently changing its grasps).
     pub fn validate(&self) -> Result<(), ConfigError> {

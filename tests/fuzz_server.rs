@@ -1,8 +1,10 @@
 //! Bounded, deterministic fuzzing of the server's own decoders (the token file, the
-//! `authorization` and `grpc-timeout` headers) and of the promise that a planner never fails
-//! on a frame validation let through: structured arbitrary requests, validated, planned by the
-//! analytic planner and the embedded MultiGraspNet. Entry points in
-//! `multigrasp::fuzz_targets`, shared with the libFuzzer targets in `fuzz/`.
+//! `authorization` and `grpc-timeout` headers, the configuration file, the checkpoint's
+//! safetensors weights and JSON manifest), of `PlanStream` request streams through the service,
+//! and of the promise that a planner never fails on a frame validation let through: structured
+//! arbitrary requests, validated, planned by the analytic planner and the embedded
+//! MultiGraspNet. Entry points in `multigrasp::fuzz_targets`, shared with the libFuzzer targets
+//! in `fuzz/`.
 
 use multigrasp::fuzz_targets as ft;
 use multigrasp::planner::{AnalyticConfig, AnalyticPlanner, MultiGraspNetPlanner, MultiGraspNetPlannerConfig, Planner};
@@ -41,6 +43,78 @@ fn fuzz_grpc_timeout() {
     let seeds = texts(&["100m", "2S", "99999999H", "5u", "1n", "5µ"]);
     let corpus = gft::load_corpus(&gft::corpus_dir("grpc_timeout"), seeds);
     gft::run("grpc_timeout", &corpus, Run::new(ITERATIONS, 0x544d4f), ft::grpc_timeout);
+}
+
+#[test]
+fn fuzz_server_config() {
+    let corpus = gft::load_corpus(&gft::corpus_dir("server_config"), ft::seeds::server_config());
+    gft::run("server_config", &corpus, Run { max_len: 1 << 14, ..Run::new(4_000, 0x434647) }, ft::server_config);
+}
+
+#[test]
+fn fuzz_checkpoint_safetensors() {
+    let corpus = gft::load_corpus(&gft::corpus_dir("checkpoint_safetensors"), ft::seeds::checkpoint_safetensors());
+    gft::run("checkpoint_safetensors", &corpus, Run::new(ITERATIONS, 0x5354), ft::checkpoint_safetensors);
+}
+
+#[test]
+fn fuzz_checkpoint_manifest() {
+    let corpus = gft::load_corpus(&gft::corpus_dir("checkpoint_manifest"), ft::seeds::checkpoint_manifest());
+    // A manifest that validates builds the whole network from the embedded weights (megabytes):
+    // no per-input allocation bound here.
+    let run = Run { max_len: 1 << 13, alloc_per_byte: None, ..Run::new(1_500, 0x4d4e46) };
+    gft::run("checkpoint_manifest", &corpus, run, ft::checkpoint_manifest);
+}
+
+#[test]
+fn fuzz_plan_stream() {
+    let mut m = Mutator::new(0x5053);
+    let generated = (0..16).map(|_| m.bytes(4_096)).collect();
+    let corpus = gft::load_corpus(&gft::corpus_dir("plan_stream"), generated);
+    // The transport buffers the body and reserves each message's declared length up to the
+    // server's message limit (tonic, checked against that limit first): no per-input bound
+    // here; the request decoders' own bounds are the plan_request targets'.
+    let run = Run { max_len: 1 << 13, alloc_per_byte: None, ..Run::new(1_000, 0x505354) };
+    gft::run("plan_stream", &corpus, run, ft::plan_stream);
+}
+
+/// The seeds reach past the parsers: every configuration seed loads, every manifest seed fits
+/// the embedded weights, every weights seed reads (a seed that failed to parse would leave its
+/// target testing only the parser's refusals).
+#[test]
+fn the_config_and_checkpoint_seeds_load() {
+    for (i, text) in ft::seeds::server_config().iter().enumerate() {
+        let text = std::str::from_utf8(text).unwrap();
+        multigrasp::Config::from_toml_str(text).unwrap_or_else(|e| panic!("config seed {i}: {e}\n{text}"));
+    }
+    let (state, _) = multigrasp_model::checkpoint::from_safetensors(multigrasp::planner::DEFAULT_WEIGHTS).unwrap();
+    for (i, json) in ft::seeds::checkpoint_manifest().iter().enumerate() {
+        let m: multigrasp_model::checkpoint::Manifest = serde_json::from_slice(json).unwrap_or_else(|e| panic!("manifest seed {i}: {e}"));
+        multigrasp_model::checkpoint::check_complete(&m.config, &state).unwrap_or_else(|e| panic!("manifest seed {i}: {e}"));
+    }
+    for (i, st) in ft::seeds::checkpoint_safetensors().iter().enumerate() {
+        multigrasp_model::checkpoint::from_safetensors(st).unwrap_or_else(|e| panic!("weights seed {i}: {e}"));
+    }
+}
+
+/// Writes the seeds of the configuration, checkpoint and stream targets to
+/// `fuzz/corpus/<target>/` for libFuzzer (run by hand with `--ignored`).
+#[test]
+#[ignore]
+fn write_seed_corpus() {
+    let mut m = Mutator::new(0x5053);
+    for (target, seeds) in [
+        ("server_config", ft::seeds::server_config()),
+        ("checkpoint_safetensors", ft::seeds::checkpoint_safetensors()),
+        ("checkpoint_manifest", ft::seeds::checkpoint_manifest()),
+        ("plan_stream", (0..4).map(|_| m.bytes(1_024)).collect()),
+    ] {
+        let dir = gft::corpus_dir(target);
+        std::fs::create_dir_all(&dir).unwrap();
+        for (i, s) in seeds.iter().enumerate() {
+            std::fs::write(dir.join(format!("seed-{i}")), s).unwrap();
+        }
+    }
 }
 
 /// Structured requests that validate, planned: the analytic planner on many frames, the
