@@ -35,23 +35,39 @@ pub fn write_png_u8(path: &Path, width: u32, height: u32, data: &[u8]) -> Result
     write_png(path, width, height, data, png::BitDepth::Eight)
 }
 
+/// Most output bytes one byte of zlib-compressed image data can stand for (deflate's best
+/// ratio is about 1032:1).
+const MAX_DEFLATE_RATIO: usize = 1032;
+/// Largest decoded image accepted, bytes: a 4096 × 4096 16-bit depth image is 32 MiB.
+pub const MAX_PNG_BYTES: usize = 64 << 20;
+
 /// Reads a grey PNG as (width, height, samples widened to u16).
 pub fn read_png_grey(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
-    let f = File::open(path).map_err(|e| SimError::io(path, e))?;
-    let fmt = |e: png::DecodingError| SimError::format(path, e.to_string());
-    let mut reader = png::Decoder::new(BufReader::new(f)).read_info().map_err(fmt)?;
-    let size = reader.output_buffer_size().ok_or_else(|| SimError::format(path, "image too large"))?;
+    let bytes = std::fs::read(path).map_err(|e| SimError::io(path, e))?;
+    decode_png_grey(&bytes).map_err(|reason| SimError::format(path, reason))
+}
+
+/// Decodes a grey PNG held in memory as (width, height, samples widened to u16); the error
+/// says why. The image size in the header is checked against [`MAX_PNG_BYTES`] and against
+/// what the file's bytes can decompress to before the image buffer is allocated.
+pub fn decode_png_grey(bytes: &[u8]) -> std::result::Result<(u32, u32, Vec<u16>), String> {
+    let fmt = |e: png::DecodingError| e.to_string();
+    let limits = png::Limits { bytes: MAX_PNG_BYTES };
+    let mut reader = png::Decoder::new_with_limits(std::io::Cursor::new(bytes), limits).read_info().map_err(fmt)?;
+    let size = reader.output_buffer_size().ok_or("image too large")?;
+    if size > MAX_PNG_BYTES || size > bytes.len().saturating_mul(MAX_DEFLATE_RATIO) {
+        let info = reader.info();
+        return Err(format!("a {}x{} image is more than {} bytes of PNG can hold", info.width, info.height, bytes.len()));
+    }
     let mut buf = vec![0u8; size];
     let info = reader.next_frame(&mut buf).map_err(fmt)?;
     if info.color_type != png::ColorType::Grayscale {
-        return Err(SimError::format(path, format!("expected a grey image, found {:?}", info.color_type)));
+        return Err(format!("expected a grey image, found {:?}", info.color_type));
     }
     let data = match info.bit_depth {
         png::BitDepth::Sixteen => buf[..info.buffer_size()].chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect(),
         png::BitDepth::Eight => buf[..info.buffer_size()].iter().map(|&b| u16::from(b)).collect(),
-        d => {
-            return Err(SimError::format(path, format!("unsupported bit depth {d:?}")));
-        }
+        d => return Err(format!("unsupported bit depth {d:?}")),
     };
     Ok((info.width, info.height, data))
 }
@@ -118,7 +134,15 @@ pub fn packbits(bits: &[bool], n: usize) -> Vec<u8> {
     out
 }
 
-pub fn unpackbits(bytes: &[u8], n: usize) -> Vec<bool> {
+/// The inverse of [`packbits`]: rows of `n` bits, `None` unless `bytes` holds whole rows (a
+/// truncated label file read past its last row).
+pub fn unpackbits(bytes: &[u8], n: usize) -> Option<Vec<bool>> {
     let bytes_per_row = n.div_ceil(8);
-    bytes.chunks(bytes_per_row.max(1)).flat_map(|row| (0..n).map(move |k| row[k / 8] & (0x80 >> (k % 8)) != 0)).collect()
+    if bytes_per_row == 0 {
+        return bytes.is_empty().then(Vec::new);
+    }
+    if !bytes.len().is_multiple_of(bytes_per_row) {
+        return None;
+    }
+    Some(bytes.chunks_exact(bytes_per_row).flat_map(|row| (0..n).map(move |k| row[k / 8] & (0x80 >> (k % 8)) != 0)).collect())
 }

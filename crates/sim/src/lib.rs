@@ -7,6 +7,8 @@ pub mod cli;
 pub mod dataset;
 pub mod error;
 pub mod eval;
+#[doc(hidden)]
+pub mod fuzz_targets;
 pub mod grasp_physics;
 pub mod io;
 pub mod labels;

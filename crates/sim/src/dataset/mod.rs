@@ -197,6 +197,8 @@ mod tests {
         let ol = ds.object_labels(scene.objects[0].model.id).unwrap();
         let cf = ds.collision_free(0, scene.objects[0].model.id).unwrap();
         assert_eq!(cf.len(), ol.scores.len());
-        assert_eq!(packbits(&unpackbits(&[0b1010_0000, 0xff], 12), 12), vec![0b1010_0000, 0xf0]);
+        assert_eq!(packbits(&unpackbits(&[0b1010_0000, 0xff], 12).unwrap(), 12), vec![0b1010_0000, 0xf0]);
+        // Half a row (a truncated label file) indexed past the row's end: now refused.
+        assert_eq!(unpackbits(&[0xff, 0xff, 0xff], 12), None);
     }
 }

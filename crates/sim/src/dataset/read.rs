@@ -218,6 +218,7 @@ impl Dataset {
         let path = scene_dir(&self.root, id).join("labels").join(format!("collision_free_{object_id:03}.npy"));
         let (_, bytes) = read_npy::<u8>(&path)?;
         let lc = &self.config.labels;
-        Ok(unpackbits(&bytes, lc.num_angles * lc.depths.len()))
+        let bits = lc.num_angles * lc.depths.len();
+        unpackbits(&bytes, bits).ok_or_else(|| SimError::format(path, format!("{} bytes are not whole rows of {bits} bits", bytes.len())))
     }
 }
