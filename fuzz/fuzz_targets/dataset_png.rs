@@ -1,0 +1,4 @@
+#![no_main]
+// The checks live in `multigrasp_sim::fuzz_targets::dataset_png`, shared with the stable test
+// crates/sim/tests/fuzz_dataset.rs.
+libfuzzer_sys::fuzz_target!(|data: &[u8]| multigrasp_sim::fuzz_targets::dataset_png(data));

@@ -1,0 +1,4 @@
+#![no_main]
+// The checks live in `multigrasp::fuzz_targets::plan_stream`, shared with the stable test
+// tests/fuzz_server.rs.
+libfuzzer_sys::fuzz_target!(|data: &[u8]| multigrasp::fuzz_targets::plan_stream(data));
