@@ -241,6 +241,10 @@ impl Config {
         }
         self.planner
             .analytic
+            .validate(l.max_coordinate_m)
+            .map_err(|(field, reason)| invalid(format!("planner.analytic.{field}"), reason))?;
+        self.planner
+            .analytic
             .postprocess
             .validate()
             .map_err(|(field, reason)| invalid(format!("planner.analytic.postprocess.{field}"), reason))?;

@@ -140,3 +140,29 @@ fn validated_frames_never_fail_a_planner() {
         assert_eq!(planned, *frames, "{}: too few valid frames generated", planner.info().name);
     }
 }
+
+/// Regression cases of the configuration file: each loaded, then failed every frame of the
+/// analytic planner as INTERNAL (or, for 2^32 RANSAC iterations, stalled it); each is now
+/// refused at load by its dotted key.
+#[test]
+fn config_regressions() {
+    let base = String::from_utf8(ft::seeds::server_config().remove(2)).unwrap();
+    for (section, key, value) in [
+        ("[planner.analytic]", "normal_radius_m", "0"),
+        ("[planner.analytic]", "normal_radius_m", "1e-30"),
+        ("[planner.analytic]", "sample_points", "0"),
+        ("[planner.analytic.instances]", "tolerance_m", "0"),
+        ("[planner.analytic.instances]", "tolerance_m", "nan"),
+        ("[planner.analytic.parallel]", "seeds", "0"),
+        ("[planner.analytic.postprocess.support.fit]", "iterations", "4294967296"),
+    ] {
+        let at = base.find(section).unwrap() + section.len();
+        let line = base[at..].find(&format!("\n{key} = ")).unwrap() + at + 1;
+        let end = base[line..].find('\n').unwrap() + line;
+        let text = format!("{}{key} = {value}{}", &base[..line], &base[end..]);
+        let e = multigrasp::Config::from_toml_str(&text).expect_err(&format!("{section} {key} = {value}"));
+        let field = format!("{}.{key}", section.trim_matches(['[', ']']));
+        assert!(e.to_string().contains(&field), "{key} = {value}: {e}");
+        ft::server_config(text.as_bytes());
+    }
+}

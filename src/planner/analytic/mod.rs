@@ -63,6 +63,52 @@ impl Default for AnalyticConfig {
     }
 }
 
+/// Most cells a neighbour grid spans per axis (`multigrasp_geometry::grid`, `instances`).
+const MAX_GRID_CELLS_PER_AXIS: f32 = 65_000.0;
+
+impl AnalyticConfig {
+    /// Range checks of the planner's own parameters, for clouds within `max_coordinate_m` of
+    /// the camera: `Err((field, reason))` names the first bad one. Each of these, out of range,
+    /// used to load and then fail every frame as INTERNAL (found by fuzzing the configuration
+    /// file); `postprocess` has its own [`PostprocessConfig::validate`].
+    pub fn validate(&self, max_coordinate_m: f32) -> Result<(), (&'static str, String)> {
+        use crate::postprocess::positive;
+        if self.sample_points == 0 {
+            return Err(("sample_points", "must be at least 1".into()));
+        }
+        if !self.object_clearance_m.is_finite() {
+            return Err(("object_clearance_m", format!("must be finite, got {}", self.object_clearance_m)));
+        }
+        // A radius the neighbour grids can cover for the largest cloud the limits let in.
+        let smallest = 2.0 * max_coordinate_m / MAX_GRID_CELLS_PER_AXIS;
+        for (field, v) in [("normal_radius_m", self.normal_radius_m), ("instances.tolerance_m", self.instances.tolerance_m)] {
+            positive(field, v)?;
+            if v < smallest {
+                return Err((field, format!("{v} is below {smallest} m, the finest a cloud of ±limits.max_coordinate_m allows")));
+            }
+        }
+        if self.parallel.seeds == 0 {
+            return Err(("parallel.seeds", "must be at least 1".into()));
+        }
+        positive("parallel.max_width_m", self.parallel.max_width_m)?;
+        positive("parallel.max_friction", self.parallel.max_friction)?;
+        for (field, v) in [
+            ("parallel.finger_clearance_m", self.parallel.finger_clearance_m),
+            ("parallel.depth_m", self.parallel.depth_m),
+            ("parallel.min_contact_distance_m", self.parallel.min_contact_distance_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((field, format!("must be finite and not negative, got {v}")));
+            }
+        }
+        positive("vacuum.max_curvature", self.vacuum.max_curvature)?;
+        if !(self.vacuum.max_tilt_deg.is_finite() && self.vacuum.max_tilt_deg > 0.0 && self.vacuum.max_tilt_deg <= 180.0) {
+            return Err(("vacuum.max_tilt_deg", format!("must be within (0, 180], got {}", self.vacuum.max_tilt_deg)));
+        }
+        Ok(())
+    }
+}
+
 pub struct AnalyticPlanner {
     config: AnalyticConfig,
     min_points: usize,
