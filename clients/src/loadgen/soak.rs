@@ -169,9 +169,10 @@ pub async fn soak(client: &PlannerClient, spec: &SoakSpec) -> Result<SoakReport,
     Ok(report)
 }
 
-/// What the report breaks. Refusals must come back faster than the slowest accepted frame
-/// of the same phase (a relative bound: the machines are noisy), accepted frames within the
-/// queueing bound, only RESOURCE_EXHAUSTED may fail, and the top factor must refuse some.
+/// What the report breaks. Open-loop refusals must come back faster than the slowest
+/// accepted frame of the same phase (a relative bound: the machines are noisy), accepted
+/// frames within the queueing bound, only RESOURCE_EXHAUSTED may fail, and the top factor
+/// must refuse some.
 pub fn violations(r: &SoakReport) -> Vec<String> {
     let mut v = Vec::new();
     for p in &r.phases {
@@ -186,7 +187,10 @@ pub fn violations(r: &SoakReport) -> Vec<String> {
         } else if p.load.latency_ms.p99 > p.accepted_p99_bound_ms {
             v.push(format!("{name}: accepted p99 {:.1} ms over the bound {:.1} ms", p.load.latency_ms.p99, p.accepted_p99_bound_ms));
         }
+        // On a stream a refusal waits for the frames ahead of it (answers are in order), so
+        // only single-frame calls show how fast the server refuses.
         if let Some(refused) = &p.load.refused_latency_ms
+            && p.streams.is_none()
             && p.load.frames_ok > 0
             && refused.p99 >= p.load.latency_ms.max
         {
@@ -334,4 +338,71 @@ pub fn soak_table(r: &SoakReport) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tonic::Code;
+
+    fn load(label: &str, ok_ms: &[u64], refused_ms: &[u64]) -> Report {
+        let mut r = Recorder::new();
+        for &ms in ok_ms {
+            r.ok(Duration::from_millis(ms));
+        }
+        for &ms in refused_ms {
+            r.error(Some(Code::ResourceExhausted), Duration::from_millis(ms));
+        }
+        let info = RunInfo { label: label.into(), mode: "open".into(), concurrency: None, rate_hz: None, targets: vec![], points: 1 };
+        r.finish(info, Duration::from_secs(1))
+    }
+
+    fn report(phases: Vec<SoakPhase>, rss: (f64, f64)) -> SoakReport {
+        SoakReport {
+            capacity: load("capacity", &[10], &[]),
+            capacity_fps: 10.0,
+            max_batch_size: 1,
+            queue_capacity: 4,
+            phases,
+            rss_after_warmup_mib: Some(rss.0),
+            rss_after_mib: Some(rss.1),
+            serving_after: true,
+            violations: Vec::new(),
+        }
+    }
+
+    fn phase(load: Report, streams: Option<StreamCheck>) -> SoakPhase {
+        SoakPhase { factor: 4.0, load, accepted_p99_bound_ms: 500.0, streams }
+    }
+
+    #[test]
+    fn a_clean_overload_passes() {
+        let open = phase(load("open", &[100, 200], &[5, 6]), None);
+        // A stream's refusals wait behind its earlier frames: slow, and allowed.
+        let streams = phase(load("streams", &[100, 200], &[300]), Some(StreamCheck { sent: 3, answered: 3, ..StreamCheck::default() }));
+        assert_eq!(violations(&report(vec![open, streams], (100.0, 109.0))), Vec::<String>::new());
+    }
+
+    #[test]
+    fn each_broken_requirement_is_named() {
+        let slow_refusal = phase(load("open", &[100, 200], &[250]), None);
+        let over_bound = phase(load("late", &[600], &[1]), None);
+        let lossy = phase(load("streams", &[100], &[1]), Some(StreamCheck { sent: 5, answered: 4, lost: 1, ..StreamCheck::default() }));
+        let mut r = report(vec![slow_refusal, over_bound, lossy], (100.0, 111.0));
+        r.serving_after = false;
+        let v = violations(&r);
+        let has = |needle: &str| v.iter().any(|m| m.contains(needle));
+        assert!(has("open: refusal p99"), "{v:?}");
+        assert!(has("late: accepted p99"), "{v:?}");
+        assert!(has("streams: 1 lost"), "{v:?}");
+        assert!(has("resident memory"), "{v:?}");
+        assert!(has("not SERVING"), "{v:?}");
+        assert_eq!(v.len(), 5, "{v:?}");
+    }
+
+    #[test]
+    fn an_overload_that_refuses_nothing_is_not_one() {
+        let v = violations(&report(vec![phase(load("open", &[100], &[]), None)], (100.0, 100.0)));
+        assert!(v.iter().any(|m| m.contains("nothing was refused")), "{v:?}");
+    }
 }
