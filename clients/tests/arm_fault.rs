@@ -4,24 +4,26 @@
 //! changer never holds a tool unlocked outside its stand, and a clear-the-table trial reports
 //! the interruption with what it did up to it.
 
+mod common;
+
 use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicUsize, Ordering as AtomicOrdering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use common::box_with_top_pick;
 use multigrasp_api::v1 as pb;
 use multigrasp_clients::arm_server::{RemoteArm, serve};
 use multigrasp_clients::cell::{
     AttemptOutcome, CellError, CellLayout, CellParts, Ordering, PickCandidate, PlanSource, Policy, RunnerConfig, StopReason, Trial,
-    clear_table, ensure_tool, execute_pick, pointing_down,
+    clear_table, ensure_tool, execute_pick,
 };
 use multigrasp_clients::planner::ClientError;
 use multigrasp_clients::robot::*;
 use multigrasp_clients::sim_arm::{SimArmConfig, SimCell};
-use multigrasp_sim::objects::{Family, ObjectLibrary};
-use multigrasp_sim::scene::{Scene, SceneConfig};
-use nalgebra::{Isometry3, Point3, Translation3};
+use multigrasp_sim::scene::Scene;
+use nalgebra::Isometry3;
 use tokio::io::AsyncWriteExt;
 use tokio::net::{TcpListener, TcpStream};
 use tokio::task::AbortHandle;
@@ -118,35 +120,6 @@ impl<R: RobotController> RobotController for Severing<R> {
     }
 }
 
-/// One box on the table and a straight-down cup grasp on the middle of its top face
-/// (test-only ground truth, so the pick is a real one).
-fn box_scene() -> (Scene, PickCandidate) {
-    let lib = ObjectLibrary::standard().unwrap();
-    let boxes: Vec<u32> = lib.objects.iter().filter(|o| o.family == Family::Box && o.material.porosity == 0.0).map(|o| o.id).collect();
-    let config = SceneConfig { min_objects: 1, max_objects: 1, ..SceneConfig::default() };
-    let scene = Scene::generate_with(&lib, &boxes[..1], &config, 4).unwrap();
-    let obj = &scene.objects[0];
-    let up: Vec<Point3<f32>> = obj
-        .model
-        .surface_points
-        .iter()
-        .zip(&obj.model.surface_normals)
-        .filter(|(_, n)| (obj.pose.rotation * *n).z > 0.98)
-        .map(|(&p, _)| obj.pose * Point3::from(p))
-        .collect();
-    let top = Point3::from(up.iter().map(|p| p.coords).sum::<nalgebra::Vector3<f32>>() / up.len() as f32);
-    let top_base = CellLayout::default().base_in_world.inverse() * top.cast::<f64>();
-    let pick = PickCandidate {
-        tool: ToolId::Vacuum,
-        score: 1.0,
-        tcp: Isometry3::from_parts(Translation3::from(top_base.coords), pointing_down()),
-        width: 0.0,
-        object_id: 0,
-        point: top_base,
-    };
-    (scene, pick)
-}
-
 /// A simulated cell served through a cuttable link; the arm is cut after `cut_after`
 /// executed commands (`usize::MAX`: never).
 async fn severable_cell(scene: Scene, cut_after: usize) -> (SimCell, Arc<AtomicUsize>, RemoteArm) {
@@ -173,7 +146,7 @@ async fn change_tool_and_pick(arm: &mut RemoteArm, pick: &PickCandidate) -> Resu
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_link_cut_anywhere_in_a_tool_change_and_pick_stops_the_cell_safely() {
-    let (scene, pick) = box_scene();
+    let (scene, _, pick) = box_with_top_pick();
     // Uncut, the sequence picks the box: it is a real pick, and it counts the commands.
     let (_cell, executed, mut arm) = severable_cell(scene.clone(), usize::MAX).await;
     assert_eq!(change_tool_and_pick(&mut arm, &pick).await.unwrap(), AttemptOutcome::Picked);
@@ -226,7 +199,7 @@ impl PlanSource for CuttingPlanner {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_trial_whose_controller_goes_away_reports_the_interruption() {
-    let (scene, _) = box_scene();
+    let (scene, _, _) = box_with_top_pick();
     let arm_cfg = SimArmConfig { position_noise: 0.0, rotation_noise: 0.0, ..SimArmConfig::default() };
     let cell = SimCell::new(scene, CellLayout::default(), arm_cfg).unwrap();
     let server = serve("127.0.0.1:0".parse().unwrap(), cell.arm(), cell.camera()).await.unwrap();
