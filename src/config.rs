@@ -16,6 +16,33 @@ use crate::planner::{AnalyticConfig, MultiGraspNetPlannerConfig};
 
 /// Environment variable prefix for overrides.
 pub const ENV_PREFIX: &str = "MULTIGRASP_";
+/// Separates the segments of a key in an environment variable name (`SERVER__TLS__CERT`).
+pub const ENV_SEPARATOR: &str = "__";
+/// The top-level sections of [`Config`]: the first segment of every environment key.
+const SECTIONS: [&str; 5] = ["server", "limits", "batcher", "planner", "auth"];
+
+/// A `MULTIGRASP_SECTION_KEY` variable (one underscore where the key needs two) would be
+/// ignored as a tool's variable and silently leave the default in force: refuse it by name.
+fn refuse_misspelt_env_keys(names: impl IntoIterator<Item = String>) -> Result<(), ConfigError> {
+    for name in names {
+        let Some(rest) = name.strip_prefix(ENV_PREFIX) else { continue };
+        if rest.contains(ENV_SEPARATOR) {
+            continue;
+        }
+        let lower = rest.to_ascii_lowercase();
+        if let Some(section) = SECTIONS.iter().find(|s| lower.strip_prefix(**s).is_some_and(|r| r.starts_with('_'))) {
+            let key = &rest[section.len() + 1..];
+            return Err(invalid(
+                name.clone(),
+                format!(
+                    "looks like a key of [{section}] but has one underscore after the section; write {ENV_PREFIX}{}{ENV_SEPARATOR}{key}",
+                    section.to_ascii_uppercase()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
@@ -197,8 +224,11 @@ impl Config {
         if let Some(path) = file {
             fig = fig.merge(Toml::file_exact(path));
         }
-        // MULTIGRASP_CONFIG names the file (the CLI reads it); it is not a key.
-        fig = fig.merge(Env::prefixed(ENV_PREFIX).ignore(&["CONFIG"]).split("__"));
+        refuse_misspelt_env_keys(std::env::vars_os().filter_map(|(k, _)| k.into_string().ok()))?;
+        // A key names a section and a field (`SECTION__KEY`); single-segment names
+        // (MULTIGRASP_CONFIG, which the CLI reads, and tools' own variables such as
+        // MULTIGRASP_IMAGE) are not keys.
+        fig = fig.merge(Env::prefixed(ENV_PREFIX).filter(|key| key.as_str().contains(ENV_SEPARATOR)).split(ENV_SEPARATOR));
         let config: Config = fig.extract().map_err(Box::new)?;
         config.validate()?;
         Ok(config)
@@ -293,6 +323,27 @@ mod tests {
             jail.set_env("MULTIGRASP_LIMITS__DEFAULT_MAX_GRASPS", "2000");
             let e = Config::load(None).expect_err("a default above the maximum");
             assert!(e.to_string().contains("limits.default_max_grasps"), "{e}");
+            Ok(())
+        });
+    }
+
+    #[test]
+    fn single_segment_variables_are_not_keys_but_misspelt_keys_are_refused() {
+        figment::Jail::expect_with(|jail| {
+            // Tools' own variables share the prefix; they are not configuration.
+            jail.set_env("MULTIGRASP_REQUIRE_CONTAINER_TEST", "1");
+            jail.set_env("MULTIGRASP_IMAGE", "multigrasp:dev");
+            jail.set_env("MULTIGRASP_BATCHER__QUEUE_CAPACITY", "9");
+            let c = Config::load(None).map_err(|e| e.to_string())?;
+            assert_eq!(c.batcher.queue_capacity, 9);
+            // One underscore after a section name is a typo of a key, not a tool's variable.
+            jail.set_env("MULTIGRASP_SERVER_LISTEN", "0.0.0.0:6000");
+            let e = Config::load(None).expect_err("a misspelt key");
+            assert!(e.to_string().contains("MULTIGRASP_SERVER_LISTEN") && e.to_string().contains("MULTIGRASP_SERVER__LISTEN"), "{e}");
+            jail.clear_env();
+            // An unknown field of a section is still refused.
+            jail.set_env("MULTIGRASP_SERVER__LISTN", "0.0.0.0:6000");
+            assert!(Config::load(None).is_err());
             Ok(())
         });
     }
