@@ -280,6 +280,10 @@ impl Config {
             .map_err(|(field, reason)| invalid(format!("planner.analytic.postprocess.{field}"), reason))?;
         self.planner
             .multigraspnet
+            .validate(l.max_coordinate_m)
+            .map_err(|(field, reason)| invalid(format!("planner.multigraspnet.{field}"), reason))?;
+        self.planner
+            .multigraspnet
             .postprocess
             .validate()
             .map_err(|(field, reason)| invalid(format!("planner.multigraspnet.postprocess.{field}"), reason))
@@ -316,6 +320,12 @@ mod tests {
             let e = Config::load(None).expect_err("a lip band wider than the cup");
             assert!(e.to_string().contains("planner.analytic.postprocess.vacuum_seal.lip_inside_m"), "{e}");
             jail.clear_env();
+            for (key, value) in [("OBJECTNESS_THRESHOLD", "1"), ("WIDTH_MULTIPLIER", "NaN"), ("INSTANCES__TOLERANCE_M", "0")] {
+                jail.set_env(format!("MULTIGRASP_PLANNER__MULTIGRASPNET__{key}"), value);
+                let e = Config::load(None).expect_err("an out-of-range learned-planner value");
+                assert!(e.to_string().contains(&format!("planner.multigraspnet.{}", key.to_ascii_lowercase().replace("__", "."))), "{e}");
+                jail.clear_env();
+            }
             jail.set_env("MULTIGRASP_BATCHER__MAX_BATCH_SIZE", "0");
             let e = Config::load(None).expect_err("an empty batch");
             assert!(e.to_string().contains("batcher.max_batch_size"), "{e}");

@@ -86,6 +86,24 @@ impl Default for MultiGraspNetPlannerConfig {
     }
 }
 
+impl MultiGraspNetPlannerConfig {
+    /// Range checks of the planner's own parameters (the network's come with its manifest),
+    /// for clouds within `max_coordinate_m`: `Err((field, reason))` names the first bad one;
+    /// `postprocess` has its own [`PostprocessConfig::validate`].
+    pub fn validate(&self, max_coordinate_m: f32) -> Result<(), (&'static str, String)> {
+        let t = self.objectness_threshold;
+        if !(t.is_finite() && (0.0..1.0).contains(&t)) {
+            // At 1 or above no point is an object and every frame plans nothing.
+            return Err(("objectness_threshold", format!("must be within [0, 1), got {t}")));
+        }
+        let w = self.width_multiplier;
+        if !(w.is_finite() && w > 0.0 && w <= 8.0) {
+            return Err(("width_multiplier", format!("must be within (0, 8], got {w}")));
+        }
+        super::analytic::grid_radius("instances.tolerance_m", self.instances.tolerance_m, max_coordinate_m)
+    }
+}
+
 /// The network `config` names: random, a checkpoint, or the embedded default model.
 pub fn load_engine(config: &MultiGraspNetPlannerConfig) -> Result<InferenceEngine, multigrasp_model::ModelError> {
     let path = config.backend.compute_path()?;

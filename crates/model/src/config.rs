@@ -198,6 +198,26 @@ impl Default for MultiGraspNetConfig {
     }
 }
 
+/// Upper bounds of the size fields a manifest may carry. A weights file comes from the
+/// operator, not the network, but a mistyped or corrupt manifest must fail at load with the
+/// field's name instead of allocating for it frame by frame. Each bound is far above any
+/// configuration this model trains (the paper's: 20 000 points, 1 024 seeds, 300 views,
+/// 12 angles, 4 depths, 64 samples per cylinder).
+pub const SIZE_LIMITS: [(&str, usize); 8] = [
+    ("num_points", 1_000_000),
+    ("backbone.out_channels", 4_096),
+    ("sampling.num_seeds", 65_536),
+    ("parallel.num_views", 10_000),
+    ("parallel.num_angles", 360),
+    ("parallel.num_depths", 64),
+    ("parallel.cylinder.num_samples", 1_024),
+    ("vacuum.normal_max_neighbours", 1_024),
+];
+
+fn size_limit(field: &str) -> usize {
+    SIZE_LIMITS.iter().find(|(f, _)| *f == field).map_or(usize::MAX, |(_, limit)| *limit)
+}
+
 fn invalid(field: &'static str, reason: impl Into<String>) -> ModelError {
     ModelError::InvalidConfig { field, reason: reason.into() }
 }
@@ -216,7 +236,14 @@ impl MultiGraspNetConfig {
             if v.is_finite() && v > 0.0 { Ok(()) } else { Err(invalid(field, format!("must be finite and positive, got {v}"))) }
         };
         let nonzero = |field: &'static str, v: usize| {
-            if v > 0 { Ok(()) } else { Err(invalid(field, "must be at least 1")) }
+            let max = size_limit(field);
+            if v == 0 {
+                Err(invalid(field, "must be at least 1"))
+            } else if v > max {
+                Err(invalid(field, format!("{v} is above the limit of {max}")))
+            } else {
+                Ok(())
+            }
         };
         nonzero("num_points", self.num_points)?;
         pos("voxel_size_m", self.voxel_size_m)?;
@@ -252,6 +279,10 @@ impl MultiGraspNetConfig {
         nonzero("vacuum.normal_max_neighbours", self.vacuum.normal_max_neighbours)?;
         if self.vacuum.normal_min_neighbours < 3 {
             return Err(invalid("vacuum.normal_min_neighbours", "a plane needs at least 3 points"));
+        }
+        if self.vacuum.normal_min_neighbours > self.vacuum.normal_max_neighbours {
+            // No neighbourhood could ever be large enough: no normals, no cup grasps.
+            return Err(invalid("vacuum.normal_min_neighbours", "must be at most vacuum.normal_max_neighbours"));
         }
         Ok(())
     }
@@ -293,5 +324,34 @@ mod tests {
         let mut c = MultiGraspNetConfig::default();
         c.parallel.cylinder.hmin_m = 0.01;
         assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn sizes_above_their_limits_are_refused_by_name() {
+        let defaults = MultiGraspNetConfig::default();
+        let set = |field: &str, c: &mut MultiGraspNetConfig, v: usize| match field {
+            "num_points" => c.num_points = v,
+            "backbone.out_channels" => c.backbone.out_channels = v,
+            "sampling.num_seeds" => c.sampling.num_seeds = v,
+            "parallel.num_views" => c.parallel.num_views = v,
+            "parallel.num_angles" => c.parallel.num_angles = v,
+            "parallel.num_depths" => c.parallel.num_depths = v,
+            "parallel.cylinder.num_samples" => c.parallel.cylinder.num_samples = v,
+            "vacuum.normal_max_neighbours" => c.vacuum.normal_max_neighbours = v,
+            other => panic!("no setter for {other}"),
+        };
+        for (field, limit) in SIZE_LIMITS {
+            let mut c = defaults.clone();
+            set(field, &mut c, limit);
+            assert!(c.validate().is_ok(), "{field} at its limit");
+            set(field, &mut c, limit + 1);
+            match c.validate() {
+                Err(ModelError::InvalidConfig { field: f, reason }) => assert!(f == field && reason.contains("limit"), "{f}: {reason}"),
+                other => panic!("{field} above its limit: {other:?}"),
+            }
+        }
+        let mut c = defaults.clone();
+        c.vacuum.normal_min_neighbours = c.vacuum.normal_max_neighbours + 1;
+        assert!(matches!(c.validate(), Err(ModelError::InvalidConfig { field: "vacuum.normal_min_neighbours", .. })));
     }
 }

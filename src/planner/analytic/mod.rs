@@ -66,6 +66,16 @@ impl Default for AnalyticConfig {
 /// Most cells a neighbour grid spans per axis (`multigrasp_geometry::grid`, `instances`).
 const MAX_GRID_CELLS_PER_AXIS: f32 = 65_000.0;
 
+/// A neighbour radius the grids can cover for the largest cloud the limits let in.
+pub(crate) fn grid_radius(field: &'static str, v: f32, max_coordinate_m: f32) -> Result<(), (&'static str, String)> {
+    crate::postprocess::positive(field, v)?;
+    let smallest = 2.0 * max_coordinate_m / MAX_GRID_CELLS_PER_AXIS;
+    if v < smallest {
+        return Err((field, format!("{v} is below {smallest} m, the finest a cloud of ±limits.max_coordinate_m allows")));
+    }
+    Ok(())
+}
+
 impl AnalyticConfig {
     /// Range checks of the planner's own parameters, for clouds within `max_coordinate_m` of
     /// the camera: `Err((field, reason))` names the first bad one. Each of these, out of range,
@@ -79,13 +89,8 @@ impl AnalyticConfig {
         if !self.object_clearance_m.is_finite() {
             return Err(("object_clearance_m", format!("must be finite, got {}", self.object_clearance_m)));
         }
-        // A radius the neighbour grids can cover for the largest cloud the limits let in.
-        let smallest = 2.0 * max_coordinate_m / MAX_GRID_CELLS_PER_AXIS;
         for (field, v) in [("normal_radius_m", self.normal_radius_m), ("instances.tolerance_m", self.instances.tolerance_m)] {
-            positive(field, v)?;
-            if v < smallest {
-                return Err((field, format!("{v} is below {smallest} m, the finest a cloud of ±limits.max_coordinate_m allows")));
-            }
+            grid_radius(field, v, max_coordinate_m)?;
         }
         if self.parallel.seeds == 0 {
             return Err(("parallel.seeds", "must be at least 1".into()));
