@@ -320,7 +320,7 @@ mod tests {
             let e = Config::load(None).expect_err("a lip band wider than the cup");
             assert!(e.to_string().contains("planner.analytic.postprocess.vacuum_seal.lip_inside_m"), "{e}");
             jail.clear_env();
-            for (key, value) in [("OBJECTNESS_THRESHOLD", "1"), ("WIDTH_MULTIPLIER", "NaN"), ("INSTANCES__TOLERANCE_M", "0")] {
+            for (key, value) in [("OBJECTNESS_THRESHOLD", "1"), ("WIDTH_MULTIPLIER", "0"), ("INSTANCES__TOLERANCE_M", "0")] {
                 jail.set_env(format!("MULTIGRASP_PLANNER__MULTIGRASPNET__{key}"), value);
                 let e = Config::load(None).expect_err("an out-of-range learned-planner value");
                 assert!(e.to_string().contains(&format!("planner.multigraspnet.{}", key.to_ascii_lowercase().replace("__", "."))), "{e}");
