@@ -2,10 +2,11 @@
 # the load generator's tables, 2-core VM): one frame already uses both cores (more streams
 # or more replicas on the same two cores add little throughput), so a replica is given
 # 2 CPUs and scaled out, not up. Memory: BENCHMARKS.md
-# ("Memory of one frame"): the learned planner's peak RSS is 78 MiB for a 20 000-point
-# frame and 108 MiB for a 921 600-point (1280×720) one; the queue holds at most 64 frames of
+# ("Memory of one frame"): the learned planner's peak RSS is 85 MiB for a 20 000-point
+# frame and 109 MiB for a 921 600-point (1280×720) one; the queue holds at most 64 frames of
 # at most 16 MiB, and a batch holds up to 4 frames' activations, so 1 GiB is requested and
-# 2 GiB is the limit. A server's resident memory under sustained load is not yet measured.
+# 2 GiB is the limit. Under 10 minutes of 2-4x overload ("Overload: the soak", analytic
+# planner, 20 000-point frames) a server's resident set stayed at 108-118 MiB.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
