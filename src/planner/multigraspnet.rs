@@ -193,8 +193,8 @@ impl Planner for MultiGraspNetPlanner {
 }
 
 impl MultiGraspNetPlanner {
-    /// One frame after the model: supports, instances, the grasps seeded on an instance
-    /// (never on a support), then the shared post-processing.
+    /// One frame after the model: supports, instances, the grasps that are not seeded on a
+    /// support (each on its seed's instance), then the shared post-processing.
     fn finish_frame(
         &self,
         item: &BatchItem<'_>,
@@ -205,11 +205,9 @@ impl MultiGraspNetPlanner {
         let frame = item.frame;
         let supports = t.time("support", || Supports::of_frame(&points, &frame.known_supports, &self.config.postprocess.support));
         let instance = t.time("instances", || self.instances(&points, &out.objectness, &supports))?;
-        // Grasps seeded on a support are the model planning on the table; grasps seeded on
-        // no instance are planning on nothing (a few noisy depth pixels above the table, too
-        // few for an object), whatever the switching policy: both are dropped.
+        // Grasps seeded on a support are the model planning on the table.
         let on_support = |s: u32| points.get(s as usize).is_some_and(|p| supports.holds_point(p));
-        let keep = |s: u32| if on_support(s) { None } else { instance.get(s as usize).copied().flatten().map(Some) };
+        let keep = |s: u32| (!on_support(s)).then(|| instance.get(s as usize).copied().flatten());
         let parallel: Vec<_> = out
             .parallel
             .into_iter()
