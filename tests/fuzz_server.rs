@@ -109,11 +109,7 @@ fn write_seed_corpus() {
         ("checkpoint_manifest", ft::seeds::checkpoint_manifest()),
         ("plan_stream", (0..4).map(|_| m.bytes(1_024)).collect()),
     ] {
-        let dir = gft::corpus_dir(target);
-        std::fs::create_dir_all(&dir).unwrap();
-        for (i, s) in seeds.iter().enumerate() {
-            std::fs::write(dir.join(format!("seed-{i}")), s).unwrap();
-        }
+        gft::write_seed_corpus(target, &seeds).unwrap();
     }
 }
 

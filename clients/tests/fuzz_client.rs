@@ -35,10 +35,6 @@ fn write_seed_corpus() {
     for (target, seeds) in
         [("client_target", seeds::client_target()), ("client_token", seeds::client_token()), ("pick_candidates", seeds::pick_candidates())]
     {
-        let dir = gft::corpus_dir(target);
-        std::fs::create_dir_all(&dir).unwrap();
-        for (i, s) in seeds.iter().enumerate() {
-            std::fs::write(dir.join(format!("seed-{i}")), s).unwrap();
-        }
+        gft::write_seed_corpus(target, &seeds).unwrap();
     }
 }

@@ -126,11 +126,7 @@ fn write_seed_corpus() {
         ("base_grasp", seeds::base_grasp()),
         ("plan_request_structured", (0..4).map(|_| m.bytes(512)).collect()),
     ] {
-        let dir = gft::corpus_dir(target);
-        std::fs::create_dir_all(&dir).unwrap();
-        for (i, s) in seeds.iter().enumerate() {
-            std::fs::write(dir.join(format!("seed-{i}")), s).unwrap();
-        }
+        gft::write_seed_corpus(target, &seeds).unwrap();
     }
 }
 

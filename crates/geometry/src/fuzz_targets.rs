@@ -283,6 +283,17 @@ pub fn corpus_dir(target: &str) -> PathBuf {
     root.join(target)
 }
 
+/// Writes `seeds` as `fuzz/corpus/<target>/seed-<i>` for libFuzzer (the test suites'
+/// ignored `write_seed_corpus` tests, run by hand).
+pub fn write_seed_corpus(target: &str, seeds: &[Vec<u8>]) -> std::io::Result<()> {
+    let dir = corpus_dir(target);
+    std::fs::create_dir_all(&dir)?;
+    for (i, s) in seeds.iter().enumerate() {
+        std::fs::write(dir.join(format!("seed-{i}")), s)?;
+    }
+    Ok(())
+}
+
 /// The seed corpus of a target: every file in `dir` (sorted, so runs are reproducible), then
 /// `generated`.
 pub fn load_corpus(dir: &Path, generated: Vec<Vec<u8>>) -> Vec<Vec<u8>> {

@@ -145,10 +145,6 @@ fn a_hanging_input_fails_the_run_by_name() {
 #[ignore]
 fn write_seed_corpus() {
     for (target, seeds) in [("ply", seeds::ply()), ("pcd", seeds::pcd()), ("npy", seeds::npy()), ("pcd_lzf", seeds::pcd_lzf())] {
-        let dir = ft::corpus_dir(target);
-        std::fs::create_dir_all(&dir).unwrap();
-        for (i, s) in seeds.iter().enumerate() {
-            std::fs::write(dir.join(format!("seed-{i}")), s).unwrap();
-        }
+        ft::write_seed_corpus(target, &seeds).unwrap();
     }
 }

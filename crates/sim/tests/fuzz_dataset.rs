@@ -46,10 +46,6 @@ fn regressions() {
 #[ignore]
 fn write_seed_corpus() {
     for (target, seeds) in [("dataset_png", seeds::dataset_png()), ("dataset_packbits", seeds::dataset_packbits())] {
-        let dir = gft::corpus_dir(target);
-        std::fs::create_dir_all(&dir).unwrap();
-        for (i, s) in seeds.iter().enumerate() {
-            std::fs::write(dir.join(format!("seed-{i}")), s).unwrap();
-        }
+        gft::write_seed_corpus(target, &seeds).unwrap();
     }
 }
