@@ -44,17 +44,9 @@ impl SupportConfig {
         super::positive("support.point_tolerance_m", self.point_tolerance_m)?;
         super::positive("support.noise_sigmas", self.noise_sigmas)?;
         super::positive("support.gripper_tolerance_m", self.gripper_tolerance_m)?;
-        // RANSAC hypotheses per plane, per frame: 2^32 of them stalled every frame (found by
-        // fuzzing the configuration file); the default is 200.
-        if self.fit.iterations > MAX_FIT_ITERATIONS {
-            return Err(("support.fit.iterations", format!("{} is over {MAX_FIT_ITERATIONS}", self.fit.iterations)));
-        }
         self.fit.validate().map_err(|(field, reason)| (support_fit_field(field), reason))
     }
 }
-
-/// Most RANSAC hypotheses per plane a configuration may ask for.
-pub const MAX_FIT_ITERATIONS: usize = 10_000;
 
 /// `support.fit.<field>` for the fit's own field names.
 fn support_fit_field(field: &'static str) -> &'static str {

@@ -11,6 +11,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::Point;
 
+/// Most RANSAC hypotheses per plane a configuration may ask for (the default is 200).
+pub const MAX_FIT_ITERATIONS: usize = 10_000;
+
 /// The plane `normal · p + offset = 0`; `normal` has unit length.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Plane {
@@ -110,8 +113,9 @@ impl PlaneFitConfig {
         if !(self.inlier_distance_m.is_finite() && self.inlier_distance_m > 0.0) {
             return Err(("inlier_distance_m", format!("must be finite and positive, got {}", self.inlier_distance_m)));
         }
-        if self.iterations == 0 {
-            return Err(("iterations", "must be at least 1".into()));
+        if self.iterations == 0 || self.iterations > MAX_FIT_ITERATIONS {
+            // 2^32 hypotheses loaded from a configuration file stalled every frame.
+            return Err(("iterations", format!("must be within [1, {MAX_FIT_ITERATIONS}], got {}", self.iterations)));
         }
         if self.max_scored_points < 3 {
             return Err(("max_scored_points", format!("must be at least 3, got {}", self.max_scored_points)));
@@ -235,6 +239,15 @@ fn refit(points: &[Point], plane: Plane, tol: f32) -> FoundPlane {
 mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    fn fit_iterations_are_bounded_by_name() {
+        let with = |iterations| PlaneFitConfig { iterations, ..PlaneFitConfig::default() }.validate();
+        assert!(with(1).is_ok() && with(MAX_FIT_ITERATIONS).is_ok());
+        for bad in [0, MAX_FIT_ITERATIONS + 1, 1 << 32] {
+            assert!(matches!(with(bad), Err(("iterations", _))), "{bad} iterations");
+        }
+    }
 
     /// A grid of points on `z = z0 + sx·x + sy·y` over `[x0, x1] × [y0, y1]`.
     fn sheet(x: (f32, f32), y: (f32, f32), step: f32, z: impl Fn(f32, f32) -> f32) -> Vec<Point> {

@@ -4,18 +4,6 @@
 
 use crate::io::{MAX_PNG_BYTES, decode_png_grey, packbits, unpackbits};
 
-/// CRC-32 (PNG's, of a chunk's type and data).
-pub fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = 0xffff_ffffu32;
-    for &b in bytes {
-        crc ^= b as u32;
-        for _ in 0..8 {
-            crc = if crc & 1 == 1 { (crc >> 1) ^ 0xedb8_8320 } else { crc >> 1 };
-        }
-    }
-    !crc
-}
-
 /// Rewrites the CRC of every whole chunk after the 8-byte signature, so that mutated bytes
 /// reach the decoder's checks past the checksum (a file with a bad CRC is refused first).
 pub fn fix_png_crcs(png: &mut [u8]) {
@@ -25,7 +13,7 @@ pub fn fix_png_crcs(png: &mut [u8]) {
         if end + 4 > png.len() {
             return;
         }
-        let crc = crc32(&png[at + 4..end]);
+        let crc = crc32fast::hash(&png[at + 4..end]);
         png[end..end + 4].copy_from_slice(&crc.to_be_bytes());
         at = end + 4;
     }
