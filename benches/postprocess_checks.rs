@@ -9,7 +9,7 @@
 //! `--check collision`: the parallel collision check against the whole input cloud (the
 //! default) against only the model's sampled points (`collision.cloud = "sampled"`).
 //! `--check safety`: the support and free-space checks (`postprocess::support`,
-//! `postprocess::safety`: stages `support` and `free_space`) on against both off.
+//! `postprocess::safety`: stages `support`, `seed_patches` and `free_space`) on against both off.
 //! `--points N`: render at 1280×720 and keep N points of each frame (evenly strided).
 //!
 //! cargo bench -p multigrasp --bench postprocess_checks [-- --check seal|collision|safety --frames N --repeats N --points N]
@@ -120,7 +120,7 @@ fn main() {
         "safety" => {
             post.support.enabled = false;
             post.free_space.enabled = false;
-            (&["support", "free_space"][..], false, ["support and free-space checks on (default)", "both off"])
+            (&["support", "seed_patches", "free_space"][..], false, ["support and free-space checks on (default)", "both off"])
         }
         other => panic!("--check {other}: expected seal, collision or safety"),
     };

@@ -110,14 +110,21 @@ fn a_bare_table_gets_no_grasps_from_any_view() {
         let name = planner.info().name;
         for (i, (distance, tilt)) in VIEWS.iter().enumerate() {
             let pose = camera_pose(*distance, *tilt, 0.7 * i as f32);
-            let (_, outcome) = plan(planner.as_mut(), depth_request(&scene, &pose, i as u64));
-            assert!(
-                outcome.parallel.is_empty() && outcome.vacuum.is_empty(),
-                "{name} at {distance} m, {tilt} deg: {} parallel, {} vacuum grasps on a bare table",
-                outcome.parallel.len(),
-                outcome.vacuum.len()
-            );
-            assert!(!outcome.safety.supports.is_empty(), "{name} at {distance} m, {tilt} deg: no support found");
+            let request = depth_request(&scene, &pose, i as u64);
+            // Without switching too (the one-gripper policies and the evaluator ask for none):
+            // a grasp must lie on an object, not on a few noisy pixels above the table.
+            let mut unswitched = request.clone();
+            unswitched.options.as_mut().expect("options").switching = pb::SwitchingPolicy::None as i32;
+            for (switching, req) in [("default", request), ("none", unswitched)] {
+                let (_, outcome) = plan(planner.as_mut(), req);
+                assert!(
+                    outcome.parallel.is_empty() && outcome.vacuum.is_empty(),
+                    "{name} at {distance} m, {tilt} deg, switching {switching}: {} parallel, {} vacuum grasps on a bare table",
+                    outcome.parallel.len(),
+                    outcome.vacuum.len()
+                );
+                assert!(!outcome.safety.supports.is_empty(), "{name} at {distance} m, {tilt} deg: no support found");
+            }
         }
     }
 }

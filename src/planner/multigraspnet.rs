@@ -194,7 +194,8 @@ impl Planner for MultiGraspNetPlanner {
 
 impl MultiGraspNetPlanner {
     /// One frame after the model: supports, instances, the grasps that are not seeded on a
-    /// support (each on its seed's instance), then the shared post-processing.
+    /// support (each on its seed's instance, or on a surface off the supports where the
+    /// seed has none), then the shared post-processing.
     fn finish_frame(
         &self,
         item: &BatchItem<'_>,
@@ -205,9 +206,27 @@ impl MultiGraspNetPlanner {
         let frame = item.frame;
         let supports = t.time("support", || Supports::of_frame(&points, &frame.known_supports, &self.config.postprocess.support));
         let instance = t.time("instances", || self.instances(&points, &out.objectness, &supports))?;
-        // Grasps seeded on a support are the model planning on the table.
-        let on_support = |s: u32| points.get(s as usize).is_some_and(|p| supports.holds_point(p));
-        let keep = |s: u32| (!on_support(s)).then(|| instance.get(s as usize).copied().flatten());
+        // Grasps seeded on a support are the model planning on the table; a seed of no
+        // instance needs an object's surface around it in the full cloud (not a few noisy
+        // pixels above the table).
+        let on_support = |s: u32| points.get(s as usize).is_none_or(|p| supports.holds_point(p));
+        let unclustered: Vec<u32> = {
+            let mut seeds: Vec<u32> = out.parallel_seeds.iter().chain(&out.vacuum_seeds).copied().collect();
+            seeds.sort_unstable();
+            seeds.dedup();
+            seeds.retain(|&s| !on_support(s) && instance.get(s as usize).copied().flatten().is_none());
+            seeds
+        };
+        let on_surface = t.time("seed_patches", || {
+            let at: Vec<Point> = unclustered.iter().map(|&s| points[s as usize]).collect();
+            supports.seeds_on_surfaces(&frame.points, &at)
+        });
+        let kept_unclustered = |s: u32| unclustered.binary_search(&s).is_ok_and(|k| on_surface[k]);
+        let keep = |s: u32| match instance.get(s as usize).copied().flatten() {
+            _ if on_support(s) => None,
+            Some(id) => Some(Some(id)),
+            None => kept_unclustered(s).then_some(None),
+        };
         let parallel: Vec<_> = out
             .parallel
             .into_iter()

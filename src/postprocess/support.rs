@@ -5,7 +5,8 @@
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::gripper::Disc;
-use multigrasp_geometry::plane::{FoundPlane, Plane, PlaneFitConfig, support_planes};
+use multigrasp_geometry::neighbors::visit_near_queries;
+use multigrasp_geometry::plane::{FoundPlane, Plane, PlaneFitConfig, depth_noise_per_m2, support_planes};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -25,7 +26,34 @@ pub struct SupportConfig {
     pub noise_sigmas: f32,
     /// A gripper part may reach this far below a support (plane fit and depth noise), m.
     pub gripper_tolerance_m: f32,
+    /// What a grasp seeded on no object instance needs around its seed.
+    pub seed_patch: SeedPatchConfig,
 }
+
+/// A grasp seeded on a point of no object instance (a far object keeps too few of the
+/// sampled points to form one) is kept only where the frame's full cloud shows a surface
+/// standing off the supports around the seed: a far object does, a few noisy depth pixels
+/// above a bare table do not (3 σ of a depth camera's noise is 12 mm at 1.3 m, and one
+/// table pixel in a thousand lies above that). The analytic planner seeds only on instances.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SeedPatchConfig {
+    /// Radius of the patch around the seed, metres.
+    pub radius_m: f32,
+    /// Fewest cloud points off the supports in the patch (the seed counts).
+    pub min_points: u32,
+    /// Smallest share of the patch's cloud points that are off the supports.
+    pub min_fraction: f32,
+}
+
+impl Default for SeedPatchConfig {
+    fn default() -> Self {
+        SeedPatchConfig { radius_m: 0.01, min_points: 4, min_fraction: 0.2 }
+    }
+}
+
+/// Largest seed patch: wider than this it would take in the objects beside the seed, m.
+const MAX_SEED_PATCH_RADIUS_M: f32 = 0.1;
 
 impl Default for SupportConfig {
     fn default() -> Self {
@@ -35,6 +63,7 @@ impl Default for SupportConfig {
             point_tolerance_m: 0.006,
             noise_sigmas: 3.0,
             gripper_tolerance_m: 0.002,
+            seed_patch: SeedPatchConfig::default(),
         }
     }
 }
@@ -44,6 +73,17 @@ impl SupportConfig {
         super::positive("support.point_tolerance_m", self.point_tolerance_m)?;
         super::positive("support.noise_sigmas", self.noise_sigmas)?;
         super::positive("support.gripper_tolerance_m", self.gripper_tolerance_m)?;
+        let patch = &self.seed_patch;
+        super::positive("support.seed_patch.radius_m", patch.radius_m)?;
+        if patch.radius_m > MAX_SEED_PATCH_RADIUS_M {
+            return Err(("support.seed_patch.radius_m", format!("must be <= {MAX_SEED_PATCH_RADIUS_M} m, got {}", patch.radius_m)));
+        }
+        if patch.min_points == 0 {
+            return Err(("support.seed_patch.min_points", "must be >= 1 (the seed itself)".into()));
+        }
+        if !(patch.min_fraction.is_finite() && (0.0..=1.0).contains(&patch.min_fraction)) {
+            return Err(("support.seed_patch.min_fraction", format!("must be within [0, 1], got {}", patch.min_fraction)));
+        }
         self.fit.validate().map_err(|(field, reason)| (support_fit_field(field), reason))
     }
 }
@@ -57,6 +97,7 @@ fn support_fit_field(field: &'static str) -> &'static str {
         "min_inlier_fraction" => "support.fit.min_inlier_fraction",
         "secondary_inlier_fraction" => "support.fit.secondary_inlier_fraction",
         "bounding_fraction" => "support.fit.bounding_fraction",
+        "noise_sigmas" => "support.fit.noise_sigmas",
         _ => "support.fit",
     }
 }
@@ -91,16 +132,13 @@ pub struct Supports {
     point_tolerance_m: f32,
     gripper_tolerance_m: f32,
     noise_sigmas: f32,
+    seed_patch: SeedPatchConfig,
     /// The supports' measured depth noise σ(z) = `noise_per_m2` · z², 1/m.
     pub noise_per_m2: f32,
 }
 
-/// Fewest points near the supports for their noise to be measured.
-const NOISE_MIN_SAMPLES: usize = 30;
 /// Points within this many point tolerances of a support are its noise samples.
 const NOISE_BAND: f32 = 3.0;
-/// Median absolute deviation to standard deviation, for Gaussian noise.
-const MAD_TO_SIGMA: f32 = 1.4826;
 
 impl Default for Supports {
     fn default() -> Self {
@@ -117,6 +155,7 @@ impl Supports {
             point_tolerance_m: 0.0,
             gripper_tolerance_m: 0.0,
             noise_sigmas: 0.0,
+            seed_patch: SeedPatchConfig::default(),
             noise_per_m2: 0.0,
         }
     }
@@ -139,6 +178,7 @@ impl Supports {
             point_tolerance_m: config.point_tolerance_m,
             gripper_tolerance_m: config.gripper_tolerance_m,
             noise_sigmas: config.noise_sigmas,
+            seed_patch: config.seed_patch,
             noise_per_m2: 0.0,
         };
         supports.noise_per_m2 = supports.measure_noise(points);
@@ -151,26 +191,10 @@ impl Supports {
         supports
     }
 
-    /// The depth noise of the supports as `σ(z) = c·z²` (a stereo depth camera's axial
-    /// error grows with the square of the distance): `c` from the median of `|h| / z²` over
-    /// the points near a support, so that objects standing on it (a minority of those
-    /// points) do not move it.
+    /// The depth noise of the supports as `σ(z) = c·z²`, measured on the points near a
+    /// support ([`depth_noise_per_m2`]).
     fn measure_noise(&self, points: &[Point]) -> f32 {
-        let band = NOISE_BAND * self.point_tolerance_m;
-        let mut ratios: Vec<f32> = points
-            .iter()
-            .filter(|p| p[2] > 0.0)
-            .filter_map(|p| {
-                let h = self.height(p);
-                (h.abs() < band).then(|| h.abs() / (p[2] * p[2]))
-            })
-            .collect();
-        if ratios.len() < NOISE_MIN_SAMPLES {
-            return 0.0;
-        }
-        let mid = ratios.len() / 2;
-        let (_, median, _) = ratios.select_nth_unstable_by(mid, f32::total_cmp);
-        MAD_TO_SIGMA * *median
+        depth_noise_per_m2(points.iter().map(|p| (self.height(p), p[2])), NOISE_BAND * self.point_tolerance_m)
     }
 
     /// The support-point tolerance at `p`'s depth.
@@ -206,6 +230,30 @@ impl Supports {
         })
     }
 
+    /// For each seed, whether `cloud` (the frame's full cloud, denser than the sampled points)
+    /// shows a surface off the supports around it ([`SeedPatchConfig`]). Without supports
+    /// every seed passes: there is nothing to tell an object from.
+    pub fn seeds_on_surfaces(&self, cloud: &[Point], seeds: &[Point]) -> Vec<bool> {
+        if self.is_empty() {
+            return vec![true; seeds.len()];
+        }
+        let patch = &self.seed_patch;
+        let mut counts = vec![(0u32, 0u32); seeds.len()];
+        let visited = visit_near_queries(seeds, cloud, patch.radius_m, |q, c, _| {
+            let (all, off) = &mut counts[q as usize];
+            *all += 1;
+            if !self.holds_point(&cloud[c as usize]) {
+                *off += 1;
+            }
+        });
+        if visited.is_err() {
+            // Seeds are the planner's finite points and the radius is range-checked: only
+            // seeds spread over more than 650 m could get here, and none is kept then.
+            return vec![false; seeds.len()];
+        }
+        counts.iter().map(|&(all, off)| off >= patch.min_points && off as f32 >= patch.min_fraction * all as f32).collect()
+    }
+
     /// Index of the support each point belongs to (the nearest one it is within the
     /// tolerance of), for the maps.
     pub fn labels(&self, points: &[Point]) -> Vec<Option<u8>> {
@@ -238,6 +286,27 @@ mod tests {
             }
         }
         pts
+    }
+
+    #[test]
+    fn a_seed_needs_a_surface_off_the_table_around_it() {
+        let mut cloud = table_with_a_flat_pack();
+        // Two noisy pixels 8 mm above bare table (beyond the 6 mm tolerance), 5 cm apart;
+        // and a far object, sparse (points 5 mm apart): a 2 cm square 3 cm above the table.
+        let (noise_a, noise_b) = ([0.1, -0.1, 0.592], [0.1, -0.05, 0.592]);
+        cloud.extend([noise_a, noise_b]);
+        for i in 0..5 {
+            for j in 0..5 {
+                cloud.push([-0.15 + i as f32 * 0.005, 0.1 + j as f32 * 0.005, 0.57]);
+            }
+        }
+        let s = Supports::of_frame(&cloud, &[], &SupportConfig::default());
+        assert!(!s.is_empty());
+        let object = [-0.14, 0.11, 0.57];
+        let pack = [0.04, 0.03, 0.59];
+        assert_eq!(s.seeds_on_surfaces(&cloud, &[noise_a, object, noise_b, pack]), [false, true, false, true]);
+        // Nothing to tell objects from without supports.
+        assert_eq!(Supports::none().seeds_on_surfaces(&cloud, &[noise_a]), [true]);
     }
 
     #[test]

@@ -121,6 +121,85 @@ impl RadiusGrid {
     }
 }
 
+/// Calls `visit(query_index, cloud_index, dist_sq)` for every pair with `|c − q| ≤ radius`,
+/// in cloud order. Made for a few queries against a large cloud (a frame's 300 000 points)
+/// that is searched once: each query goes into the 27 cells around its own, so a cloud point
+/// costs one lookup, and no structure over the cloud is built. Non-finite cloud points are
+/// skipped; the queries must be finite, the radius positive and not so small that the
+/// queries span more than 65 000 cells on an axis.
+pub fn visit_near_queries<F: FnMut(u32, u32, f32)>(queries: &[Point], cloud: &[Point], radius: f32, mut visit: F) -> Result<()> {
+    if queries.is_empty() {
+        return Ok(());
+    }
+    check_cloud(queries, "queries")?;
+    check_positive("radius", radius as f64)?;
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for q in queries {
+        for a in 0..3 {
+            lo[a] = lo[a].min(q[a] as f64 - radius as f64);
+            hi[a] = hi[a].max(q[a] as f64 + radius as f64);
+        }
+    }
+    if (0..3).any(|a| (hi[a] - lo[a]) / radius as f64 > MAX_CELLS_PER_AXIS) {
+        return Err(GeometryError::InvalidParameter {
+            name: "radius",
+            value: radius as f64,
+            reason: "too small for the queries' extent (over 65 000 cells per axis)",
+        });
+    }
+    // Cells are counted from `lo`, so every index of the box is non-negative and fits a key.
+    let index = |p: &Point| [0, 1, 2].map(|a| ((p[a] as f64 - lo[a]) / radius as f64).floor() as i64);
+    let key = |c: [i64; 3]| -> Option<u64> {
+        let field = |v: i64| i32::try_from(v + COORD_MIN as i64).ok();
+        pack(0, [field(c[0])?, field(c[1])?, field(c[2])?])
+    };
+    let mut keyed: Vec<(u64, u32)> = Vec::with_capacity(queries.len() * 27);
+    for (i, q) in queries.iter().enumerate() {
+        let c = index(q);
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if let Some(k) = key([c[0] + dx, c[1] + dy, c[2] + dz]) {
+                        keyed.push((k, i as u32));
+                    }
+                }
+            }
+        }
+    }
+    keyed.sort_unstable();
+    keyed.dedup();
+    let mut cells = CoordHashMap::with_capacity(keyed.len());
+    let mut ranges: Vec<(u32, u32)> = Vec::new();
+    for (n, &(key, _)) in keyed.iter().enumerate() {
+        if n == 0 || keyed[n - 1].0 != key {
+            cells.insert_if_absent(key, ranges.len() as u32);
+            ranges.push((n as u32, n as u32));
+        }
+        if let Some(last) = ranges.last_mut() {
+            last.1 = n as u32 + 1;
+        }
+    }
+    let r2 = radius * radius;
+    for (ci, c) in cloud.iter().enumerate() {
+        if !(0..3).all(|a| (c[a] as f64) >= lo[a] && (c[a] as f64) <= hi[a]) {
+            continue;
+        }
+        let Some((s, e)) = key(index(c)).and_then(|k| cells.get(k)).map(|r| ranges[r as usize]) else {
+            continue;
+        };
+        for &(_, qi) in &keyed[s as usize..e as usize] {
+            let q = queries[qi as usize];
+            let (dx, dy, dz) = (c[0] - q[0], c[1] - q[1], c[2] - q[2]);
+            let d2 = dx * dx + dy * dy + dz * dz;
+            if d2 <= r2 {
+                visit(qi, ci as u32, d2);
+            }
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -151,5 +230,43 @@ mod tests {
             }).map(|(i, _)| i as u32).collect();
             prop_assert_eq!(got, expect);
         }
+    }
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn near_queries_equal_brute_force(
+            queries in proptest::collection::vec(prop::array::uniform3(-0.2f32..0.2), 0..20),
+            cloud in proptest::collection::vec(prop::array::uniform3(-0.3f32..0.3), 0..400),
+            r in 0.01f32..0.2,
+        ) {
+            let mut got = Vec::new();
+            visit_near_queries(&queries, &cloud, r, |q, c, d2| got.push((q, c, d2))).unwrap();
+            got.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+            let mut expect = Vec::new();
+            for (qi, q) in queries.iter().enumerate() {
+                for (ci, c) in cloud.iter().enumerate() {
+                    let (dx, dy, dz) = (c[0] - q[0], c[1] - q[1], c[2] - q[2]);
+                    let d2 = dx * dx + dy * dy + dz * dz;
+                    if d2 <= r * r {
+                        expect.push((qi as u32, ci as u32, d2));
+                    }
+                }
+            }
+            prop_assert_eq!(got, expect);
+        }
+    }
+
+    #[test]
+    fn near_queries_skip_bad_cloud_points_and_refuse_bad_queries() {
+        let mut n = 0;
+        visit_near_queries(&[[0.0; 3]], &[[f32::NAN, 0.0, 0.0], [0.0, 0.0, 0.01]], 0.05, |_, c, _| {
+            assert_eq!(c, 1);
+            n += 1;
+        })
+        .unwrap();
+        assert_eq!(n, 1);
+        assert!(visit_near_queries(&[[f32::INFINITY, 0.0, 0.0]], &[], 0.05, |_, _, _| {}).is_err());
+        assert!(visit_near_queries(&[[0.0; 3]], &[], 0.0, |_, _, _| {}).is_err());
+        assert!(visit_near_queries(&[[0.0; 3], [1.0e3, 0.0, 0.0]], &[], 1.0e-4, |_, _, _| {}).is_err());
     }
 }

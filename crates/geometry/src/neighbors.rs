@@ -1,5 +1,6 @@
 //! Nearest-neighbour search on an immutable kd-tree (kiddo 6): kNN, radius and hybrid queries,
-//! single and batched (parallel over queries).
+//! single and batched (parallel over queries); and, for a few queries against a large cloud
+//! searched once, [`visit_near_queries`] (a grid of the queries, one pass over the cloud).
 
 use std::num::NonZeroUsize;
 
@@ -8,6 +9,7 @@ use rayon::prelude::*;
 
 use crate::Point;
 use crate::error::{GeometryError, Result, check_cloud, check_finite, check_positive};
+pub use crate::grid::visit_near_queries;
 
 /// One neighbour: index into the indexed cloud and squared distance (m²).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -86,6 +86,11 @@ pub struct PlaneFitConfig {
     /// support has nothing large below it, so a carton's top (the table lies below it) or
     /// side (the table extends on both sides) is no support.
     pub bounding_fraction: f32,
+    /// A plane's inliers lie within the larger of `inlier_distance_m` and this many standard
+    /// deviations of the depth noise measured on the plane at the point's depth: a depth
+    /// camera's axial noise grows with z² (5 mm σ at 1.5 m), and a fixed band would leave a
+    /// far table's noise tails as planes of their own, below the table.
+    pub noise_sigmas: f32,
     pub seed: u64,
 }
 
@@ -99,6 +104,7 @@ impl Default for PlaneFitConfig {
             secondary_inlier_fraction: 0.05,
             max_planes: 4,
             bounding_fraction: 0.95,
+            noise_sigmas: 3.0,
             seed: 0,
         }
     }
@@ -123,6 +129,9 @@ impl PlaneFitConfig {
         fraction("min_inlier_fraction", self.min_inlier_fraction)?;
         fraction("secondary_inlier_fraction", self.secondary_inlier_fraction)?;
         fraction("bounding_fraction", self.bounding_fraction)?;
+        if !(self.noise_sigmas.is_finite() && self.noise_sigmas > 0.0) {
+            return Err(("noise_sigmas", format!("must be finite and positive, got {}", self.noise_sigmas)));
+        }
         Ok(())
     }
 }
@@ -142,7 +151,8 @@ pub fn dominant_plane(points: &[Point], config: &PlaneFitConfig) -> Option<Found
     if (count as f32) < config.min_inlier_fraction * scored.len() as f32 {
         return None;
     }
-    Some(refit(points, plane, config.inlier_distance_m))
+    let tol = config.inlier_distance_m;
+    Some(refit(points, plane, |_| tol))
 }
 
 /// The support surfaces of a frame: every large plane that has (almost) nothing large on
@@ -152,33 +162,69 @@ pub fn support_planes(points: &[Point], config: &PlaneFitConfig) -> Vec<FoundPla
     let mut remaining = scored_subset(points, config);
     let total = remaining.len();
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let tol = config.inlier_distance_m;
+    // Each plane with its inliers among the searched points.
     let mut found: Vec<(FoundPlane, Vec<Point>)> = Vec::new();
+    // `noise_sigmas` × the depth noise's `c` (σ = c·z²).
+    let mut noise: Option<f32> = None;
     while found.len() < config.max_planes {
         let Some((plane, count)) = ransac(&remaining, config, &mut rng) else { break };
         let share = if found.is_empty() { config.min_inlier_fraction } else { config.secondary_inlier_fraction };
         if (count as f32) < share * total as f32 || count < 3 {
             break;
         }
-        let fitted = refit(points, plane, config.inlier_distance_m);
-        let tol = config.inlier_distance_m;
-        let (inliers, rest): (Vec<Point>, Vec<Point>) = remaining.iter().partition(|p| fitted.plane.distance(p).abs() < tol);
+        let first = refit(points, plane, |_| tol);
+        // The noise is the camera's: measured on the largest plane (the table, mostly), it
+        // holds for the others (on a carton's face it would take the table beside it in).
+        let noise = *noise.get_or_insert_with(|| {
+            config.noise_sigmas * depth_noise_per_m2(points.iter().map(|p| (first.plane.distance(p), p[2])), NOISE_BAND * tol)
+        });
+        let band = |p: &Point| noise_band(tol, noise, p);
+        let fitted = refit(points, first.plane, band);
+        let (inliers, rest): (Vec<Point>, Vec<Point>) = remaining.iter().partition(|p| fitted.plane.distance(p).abs() < band(p));
         if inliers.is_empty() {
             break;
         }
         remaining = rest;
         found.push((fitted, inliers));
     }
-    let tol = config.inlier_distance_m;
+    let noise = noise.unwrap_or(0.0);
     (0..found.len())
         .filter(|&i| {
             let support = &found[i].0.plane;
             found.iter().enumerate().filter(|(j, _)| *j != i).all(|(_, (_, others))| {
-                let free = others.iter().filter(|p| support.distance(p) > -tol).count();
+                let free = others.iter().filter(|p| support.distance(p) > -noise_band(tol, noise, p)).count();
                 free as f32 >= config.bounding_fraction * others.len() as f32
             })
         })
         .map(|i| found[i].0)
         .collect()
+}
+
+/// Points within this many inlier distances of a plane are its noise samples.
+const NOISE_BAND: f32 = 3.0;
+/// Fewest noise samples for the noise to be measured.
+const NOISE_MIN_SAMPLES: usize = 30;
+/// Median absolute deviation to standard deviation, for Gaussian noise.
+const MAD_TO_SIGMA: f32 = 1.4826;
+
+/// The depth noise of points on a surface as `σ(z) = c·z²` (a stereo depth camera's axial
+/// error grows with the square of the distance): `c` from the median of `|h| / z²` over the
+/// `(h, z)` pairs (height above the surface, depth) with `|h| < band`, so that objects
+/// standing on it (a minority of those points) do not move it; 0 with fewer than 30 pairs.
+pub fn depth_noise_per_m2(heights: impl Iterator<Item = (f32, f32)>, band: f32) -> f32 {
+    let mut ratios: Vec<f32> = heights.filter(|&(h, z)| z > 0.0 && h.abs() < band).map(|(h, z)| h.abs() / (z * z)).collect();
+    if ratios.len() < NOISE_MIN_SAMPLES {
+        return 0.0;
+    }
+    let mid = ratios.len() / 2;
+    let (_, median, _) = ratios.select_nth_unstable_by(mid, f32::total_cmp);
+    MAD_TO_SIGMA * *median
+}
+
+/// `max(tol, k·z²)` at `p`: the half-width of a plane's inlier band with `k` sigmas of noise.
+fn noise_band(tol: f32, k: f32, p: &Point) -> f32 {
+    tol.max(k * p[2] * p[2])
 }
 
 /// At most `max_scored_points` of `points`, a seeded random subset.
@@ -210,10 +256,11 @@ fn ransac(points: &[Point], config: &PlaneFitConfig, rng: &mut ChaCha8Rng) -> Op
 
 /// Least-squares plane of `plane`'s inliers among `points` (smallest eigenvector of their
 /// covariance), with its inlier count; `plane` itself when fewer than three are inliers.
-fn refit(points: &[Point], plane: Plane, tol: f32) -> FoundPlane {
+/// A point is an inlier within `tol(p)` of the plane.
+fn refit(points: &[Point], plane: Plane, tol: impl Fn(&Point) -> f32) -> FoundPlane {
     let inliers: Vec<Vector3<f64>> =
-        points.iter().filter(|p| plane.distance(p).abs() < tol).map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)).collect();
-    let count = |pl: &Plane| points.iter().filter(|p| pl.distance(p).abs() < tol).count();
+        points.iter().filter(|p| plane.distance(p).abs() < tol(p)).map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)).collect();
+    let count = |pl: &Plane| points.iter().filter(|p| pl.distance(p).abs() < tol(p)).count();
     if inliers.len() < 3 {
         return FoundPlane { plane, inliers: inliers.len() };
     }
@@ -282,6 +329,58 @@ mod tests {
         let supports = support_planes(&pts, &PlaneFitConfig::default());
         assert_eq!(supports.len(), 1, "{supports:?}");
         assert!(supports[0].plane.normal.dot(&expected) > 0.999);
+    }
+
+    /// A table filling a depth camera's frame from 1.25 m at 25° tilt (depths 1.25–1.8 m),
+    /// seen along a 128 × 72 grid of rays over 70° × 42°, with the axial noise of a stereo
+    /// camera, σ(z) = 0.5 mm + 2 mm/m² · z² (3.6–7 mm).
+    fn far_noisy_table(seed: u64) -> (Vec<Point>, Vector3<f32>) {
+        use rand_distr::{Distribution, Normal};
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let tilt = 25f32.to_radians();
+        let n = Vector3::new(0.0, -tilt.sin(), -tilt.cos());
+        let mut pts = Vec::new();
+        for i in 0..128 {
+            for j in 0..72 {
+                let (ax, ay) = ((-35.0 + i as f32 * 70.0 / 127.0).to_radians(), (-21.0 + j as f32 * 42.0 / 71.0).to_radians());
+                let d = Vector3::new(ax.tan(), ay.tan(), 1.0);
+                let s = -1.25 / n.dot(&d);
+                let z = s * d.z;
+                let sigma = 0.0005 + 0.002 * z * z;
+                let zn = z + Normal::new(0.0, sigma).unwrap().sample(&mut rng);
+                pts.push([d.x * zn, d.y * zn, zn]);
+            }
+        }
+        (pts, n)
+    }
+
+    #[test]
+    fn a_far_noisy_table_filling_the_frame_is_one_support() {
+        for seed in 0..4 {
+            let (pts, n) = far_noisy_table(seed);
+            let supports = support_planes(&pts, &PlaneFitConfig::default());
+            assert_eq!(supports.len(), 1, "seed {seed}: {supports:?}");
+            assert!(supports[0].plane.normal.dot(&n) > 0.999, "seed {seed}: {:?}", supports[0].plane.normal);
+            // Nearly every table point within 3 σ of its depth's noise.
+            assert!(supports[0].inliers as f32 > 0.97 * pts.len() as f32, "seed {seed}: {} of {}", supports[0].inliers, pts.len());
+        }
+    }
+
+    #[test]
+    fn depth_noise_is_measured_from_the_heights() {
+        // |h| / z² of a Gaussian σ = c·z²: median |h| = 0.6745 σ.
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let normal = rand_distr::Normal::new(0.0f32, 1.0).unwrap();
+        let c = 0.002;
+        let pairs: Vec<(f32, f32)> = (0..20_000)
+            .map(|i| {
+                let z = 0.5 + (i % 100) as f32 * 0.01;
+                (rand_distr::Distribution::sample(&normal, &mut rng) * c * z * z, z)
+            })
+            .collect();
+        let measured = depth_noise_per_m2(pairs.iter().copied(), 1.0);
+        assert!((measured - c).abs() < 0.03 * c, "{measured}");
+        assert_eq!(depth_noise_per_m2(pairs.iter().take(29).copied(), 1.0), 0.0);
     }
 
     #[test]
