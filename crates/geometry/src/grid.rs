@@ -241,7 +241,7 @@ mod tests {
         ) {
             let mut got = Vec::new();
             visit_near_queries(&queries, &cloud, r, |q, c, d2| got.push((q, c, d2))).unwrap();
-            got.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+            got.sort_by_key(|a| (a.0, a.1));
             let mut expect = Vec::new();
             for (qi, q) in queries.iter().enumerate() {
                 for (ci, c) in cloud.iter().enumerate() {
