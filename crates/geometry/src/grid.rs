@@ -32,14 +32,7 @@ impl RadiusGrid {
     pub fn new(points: &[Point], radius: f32) -> Result<Self> {
         check_cloud(points, "indexed cloud")?;
         check_positive("radius", radius as f64)?;
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in points {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a] as f64);
-                hi[a] = hi[a].max(p[a] as f64);
-            }
-        }
+        let (lo, hi) = bounds(points, 0.0);
         if (0..3).any(|a| (hi[a] - lo[a]) / radius as f64 > MAX_CELLS_PER_AXIS) {
             return Err(GeometryError::InvalidParameter {
                 name: "radius",
@@ -82,8 +75,7 @@ impl RadiusGrid {
     }
 
     fn cell_key(&self, c: &[i64; 3]) -> Option<u64> {
-        let field = |v: i64| i32::try_from(v + COORD_MIN as i64).ok();
-        pack(0, [field(c[0])?, field(c[1])?, field(c[2])?])
+        packed_cell(c)
     }
 
     fn range(&self, c: [i64; 3]) -> Option<(u32, u32)> {
@@ -121,6 +113,25 @@ impl RadiusGrid {
     }
 }
 
+/// The axis-aligned bounds of `points`, grown by `pad` on every side.
+fn bounds(points: &[Point], pad: f64) -> ([f64; 3], [f64; 3]) {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in points {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a] as f64 - pad);
+            hi[a] = hi[a].max(p[a] as f64 + pad);
+        }
+    }
+    (lo, hi)
+}
+
+/// The packed key of a non-negative cell index (cells counted from a grid's origin).
+fn packed_cell(c: &[i64; 3]) -> Option<u64> {
+    let field = |v: i64| i32::try_from(v + COORD_MIN as i64).ok();
+    pack(0, [field(c[0])?, field(c[1])?, field(c[2])?])
+}
+
 /// Calls `visit(query_index, cloud_index, dist_sq)` for every pair with `|c − q| ≤ radius`,
 /// in cloud order. Made for a few queries against a large cloud (a frame's 300 000 points)
 /// that is searched once: each query goes into the 27 cells around its own, so a cloud point
@@ -133,14 +144,7 @@ pub fn visit_near_queries<F: FnMut(u32, u32, f32)>(queries: &[Point], cloud: &[P
     }
     check_cloud(queries, "queries")?;
     check_positive("radius", radius as f64)?;
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for q in queries {
-        for a in 0..3 {
-            lo[a] = lo[a].min(q[a] as f64 - radius as f64);
-            hi[a] = hi[a].max(q[a] as f64 + radius as f64);
-        }
-    }
+    let (lo, hi) = bounds(queries, radius as f64);
     if (0..3).any(|a| (hi[a] - lo[a]) / radius as f64 > MAX_CELLS_PER_AXIS) {
         return Err(GeometryError::InvalidParameter {
             name: "radius",
@@ -150,10 +154,7 @@ pub fn visit_near_queries<F: FnMut(u32, u32, f32)>(queries: &[Point], cloud: &[P
     }
     // Cells are counted from `lo`, so every index of the box is non-negative and fits a key.
     let index = |p: &Point| [0, 1, 2].map(|a| ((p[a] as f64 - lo[a]) / radius as f64).floor() as i64);
-    let key = |c: [i64; 3]| -> Option<u64> {
-        let field = |v: i64| i32::try_from(v + COORD_MIN as i64).ok();
-        pack(0, [field(c[0])?, field(c[1])?, field(c[2])?])
-    };
+    let key = |c: [i64; 3]| packed_cell(&c);
     let mut keyed: Vec<(u64, u32)> = Vec::with_capacity(queries.len() * 27);
     for (i, q) in queries.iter().enumerate() {
         let c = index(q);
