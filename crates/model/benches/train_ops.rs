@@ -7,7 +7,7 @@
 
 use criterion::{Criterion, Throughput};
 use multigrasp_model::fast::norm::{inverse_std, normalize, normalize_grad, row_moments};
-use multigrasp_model::fast::{FoldedConv, sparse_conv, sparse_conv_input_grad, sparse_conv_weight_grad};
+use multigrasp_model::fast::{ConvGrads, FoldedConv, sparse_conv, sparse_conv_backward};
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::mat::Mat;
 use multigrasp_model::scene::table_top_scene;
@@ -35,8 +35,12 @@ fn conv_passes(c: &mut Criterion) {
         group.throughput(Throughput::Elements(2 * (map.num_pairs() * cin * cout) as u64));
         group.bench_function("inference_forward", |b| b.iter(|| folded.sparse_forward(&xm, map)));
         group.bench_function("train_forward", |b| b.iter(|| sparse_conv(&x, &weight, cin, cout, map)));
-        group.bench_function("train_input_grad", |b| b.iter(|| sparse_conv_input_grad(&dy, &weight, cin, cout, map)));
-        group.bench_function("train_weight_grad", |b| b.iter(|| sparse_conv_weight_grad(&x, &dy, cin, cout, map)));
+        for (name, input, kernel) in
+            [("train_input_grad", true, false), ("train_weight_grad", false, true), ("train_both_grads", true, true)]
+        {
+            let want = ConvGrads { input, kernel };
+            group.bench_function(name, |b| b.iter(|| sparse_conv_backward(&x, &dy, &weight, cin, cout, map, want)));
+        }
         group.finish();
     }
 }

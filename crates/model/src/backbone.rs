@@ -2,7 +2,6 @@
 //! layer plan and state-dict names of GSNet's `backbone` (MinkowskiEngine `minkunet.py`).
 
 use burn::module::Module;
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use crate::config::{BLOCK_KERNEL, BackboneConfig, INPUT_CHANNELS, NUM_LEVELS, STEM_KERNEL};
@@ -83,9 +82,8 @@ impl BasicBlock {
             Some(d) => d.norm.forward_with(pointwise_sparse(&d.conv, x.clone()), ops),
             None => x.clone(),
         };
-        let h = relu(self.norm1.forward_with(self.conv1.forward(x, sub), ops));
-        let h = self.norm2.forward_with(self.conv2.forward(h, sub), ops);
-        relu(h + residual)
+        let h = self.norm1.forward_relu_with(self.conv1.forward(x, sub), None, ops);
+        self.norm2.forward_relu_with(self.conv2.forward(h, sub), Some(residual), ops)
     }
 
     pub fn export(&self, prefix: &str, out: &mut StateDict) -> Result<()> {
@@ -331,7 +329,7 @@ impl MinkUNet14D {
                 StageMap::Pointwise => pointwise_sparse(&m.conv, h),
             };
             if let Some(n) = &m.norm {
-                h = relu(n.forward_with(h, g.ops));
+                h = n.forward_relu_with(h, None, g.ops);
             }
             if let Some(skip) = s.concat_skip.and_then(|l| skips[l].clone()) {
                 h = Tensor::cat(vec![h, skip], 1);

@@ -5,9 +5,13 @@
 //! `batch_norm_train` (which transposes the activations to channel-major and back).
 //!
 //! - convolution forward: `y = x ⊛ W`, the fused gather → GEMM → scatter-add per offset;
-//! - its input gradient: the kernel map run backwards with each offset's kernel transposed;
-//! - its kernel gradient: `dW_k = gather(x, in_k)ᵀ · gather(dy, out_k)`;
-//! - batch norm with batch statistics over the voxel rows, and its gradient in one pass.
+//! - its input gradient: the kernel map run backwards with each offset's kernel transposed,
+//!   and its kernel gradient `dW_k = gather(x, in_k)ᵀ · gather(dy, out_k)`, in one pass that
+//!   gathers each offset's `dy` rows once for both;
+//! - batch norm with batch statistics over the voxel rows, and its gradient in one pass;
+//! - batch norm, the residual add of a block's end and the ReLU after them as one operation
+//!   (one pass forward, the ReLU's mask and the norm's gradient backward), so the graph holds
+//!   one node where burn's composed ops hold three, each with its own pass and buffer.
 //!
 //! burn stays the framework: the operation is a backend extension (`#[backend_extension]`)
 //! of the CPU backend (`Flex`) and its autodiff wrapper, so modules, records, optimiser and
@@ -19,14 +23,14 @@ use std::sync::Arc;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, NodeGuard, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::{Tensor, TensorData};
 use multigrasp_geometry::kernel_map::KernelMap;
 
-use crate::fast::{norm, sparse_conv, sparse_conv_input_grad, sparse_conv_weight_grad};
+use crate::fast::{ConvGrads, norm, sparse_conv, sparse_conv_backward};
 
 /// A kernel map on the host, shared by the forward and the backward of every convolution
 /// that runs on it.
@@ -36,10 +40,15 @@ pub type SharedKernelMap = Arc<KernelMap>;
 pub trait SparseConvKernels: Backend {
     /// `x` `[num_in, cin]`, `weight` `[volume, cin, cout]` → `[num_out, cout]`.
     fn conv_forward(x: FloatTensor<Self>, weight: FloatTensor<Self>, map: &KernelMap) -> FloatTensor<Self>;
-    /// `dy` `[num_out, cout]` → `dx` `[num_in, cin]`.
-    fn conv_input_grad(dy: FloatTensor<Self>, weight: FloatTensor<Self>, map: &KernelMap) -> FloatTensor<Self>;
-    /// `x`, `dy` → `dW` `[volume, cin, cout]`.
-    fn conv_weight_grad(x: FloatTensor<Self>, dy: FloatTensor<Self>, map: &KernelMap) -> FloatTensor<Self>;
+    /// `dy` `[num_out, cout]` → (`dx` `[num_in, cin]`, `dW` `[volume, cin, cout]`), each
+    /// where `want` asks for it.
+    fn conv_backward(
+        x: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        map: &KernelMap,
+        want: ConvGrads,
+    ) -> (Option<FloatTensor<Self>>, Option<FloatTensor<Self>>);
     /// `x` `[rows, c]` → `[2, c]`: the batch mean and biased variance per channel.
     fn moments(x: FloatTensor<Self>) -> FloatTensor<Self>;
     /// `(x − μ) · γ / sqrt(σ² + ε) + β` with `moments` `[2, c]` = (μ, σ²).
@@ -50,6 +59,17 @@ pub trait SparseConvKernels: Backend {
         moments: FloatTensor<Self>,
         epsilon: f64,
     ) -> FloatTensor<Self>;
+    /// `max(0, norm_forward(x, …) [+ residual])`.
+    fn norm_relu_forward(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        residual: Option<FloatTensor<Self>>,
+        epsilon: f64,
+    ) -> FloatTensor<Self>;
+    /// `dy` where the ReLU's output `y` is positive, 0 elsewhere.
+    fn relu_grad(y: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self>;
     /// `(dx, dγ, dβ)` of [`Self::norm_forward`] when `moments` are `x`'s batch statistics.
     fn norm_backward(
         x: FloatTensor<Self>,
@@ -85,16 +105,16 @@ impl SparseConvKernels for Flex {
         flex_tensor(y, &[map.num_out(), cout])
     }
 
-    fn conv_input_grad(dy: FloatTensor<Self>, weight: FloatTensor<Self>, map: &KernelMap) -> FloatTensor<Self> {
-        let [_, cin, cout] = kernel_dims(&weight);
-        let dx = sparse_conv_input_grad(&host(&dy), &host(&weight), cin, cout, map);
-        flex_tensor(dx, &[map.num_in(), cin])
-    }
-
-    fn conv_weight_grad(x: FloatTensor<Self>, dy: FloatTensor<Self>, map: &KernelMap) -> FloatTensor<Self> {
-        let (cin, cout) = (x.shape()[1], dy.shape()[1]);
-        let dw = sparse_conv_weight_grad(&host(&x), &host(&dy), cin, cout, map);
-        flex_tensor(dw, &[map.volume(), cin, cout])
+    fn conv_backward(
+        x: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        map: &KernelMap,
+        want: ConvGrads,
+    ) -> (Option<FloatTensor<Self>>, Option<FloatTensor<Self>>) {
+        let [volume, cin, cout] = kernel_dims(&weight);
+        let (dx, dw) = sparse_conv_backward(&host(&x), &host(&dy), &host(&weight), cin, cout, map, want);
+        (want.input.then(|| flex_tensor(dx, &[map.num_in(), cin])), want.kernel.then(|| flex_tensor(dw, &[volume, cin, cout])))
     }
 
     fn moments(x: FloatTensor<Self>) -> FloatTensor<Self> {
@@ -115,6 +135,27 @@ impl SparseConvKernels for Flex {
         let m = host(&moments);
         let inv_std = norm::inverse_std(&m[c..], epsilon);
         flex_tensor(norm::normalize(&host(&x), &m[..c], &inv_std, &host(&gamma), &host(&beta)), &[x.shape()[0], c])
+    }
+
+    fn norm_relu_forward(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        residual: Option<FloatTensor<Self>>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let c = x.shape()[1];
+        let m = host(&moments);
+        let inv_std = norm::inverse_std(&m[c..], epsilon);
+        let r = residual.as_ref().map(host);
+        let y = norm::normalize_relu(&host(&x), &m[..c], &inv_std, &host(&gamma), &host(&beta), r.as_deref());
+        flex_tensor(y, &[x.shape()[0], c])
+    }
+
+    fn relu_grad(y: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self> {
+        let dims = dy.shape().dims::<2>();
+        flex_tensor(norm::relu_grad(&host(&y), &host(&dy)), &dims)
     }
 
     fn norm_backward(
@@ -148,6 +189,25 @@ pub trait SparseConvBackend: Backend {
         moments: FloatTensor<Self>,
         epsilon: f64,
     ) -> FloatTensor<Self>;
+    /// `max(0, batch_norm_rows(x, …))`: a batch norm followed by a ReLU; differentiable in
+    /// `x`, `gamma` and `beta`.
+    fn batch_norm_relu_rows(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self>;
+    /// `max(0, batch_norm_rows(x, …) + residual)`: a residual block's end; differentiable in
+    /// `x`, `gamma`, `beta` and `residual`.
+    fn batch_norm_add_relu_rows(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        residual: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self>;
 }
 
 impl SparseConvBackend for Flex {
@@ -168,6 +228,27 @@ impl SparseConvBackend for Flex {
     ) -> FloatTensor<Self> {
         Self::norm_forward(x, gamma, beta, moments, epsilon)
     }
+
+    fn batch_norm_relu_rows(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        Self::norm_relu_forward(x, gamma, beta, moments, None, epsilon)
+    }
+
+    fn batch_norm_add_relu_rows(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        residual: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        Self::norm_relu_forward(x, gamma, beta, moments, Some(residual), epsilon)
+    }
 }
 
 /// The backward step of [`SparseConvBackend::sparse_conv`].
@@ -182,11 +263,12 @@ impl<B: SparseConvKernels> Backward<B, 2> for SparseConvBackward {
         let [node_x, node_w] = ops.parents;
         let dy = grads.consume::<B>(&ops.node);
         let (x, weight, map) = ops.state;
-        if let Some(node) = node_w {
-            grads.register::<B>(node.id, B::conv_weight_grad(x, dy.clone(), &map));
-        }
-        if let Some(node) = node_x {
-            grads.register::<B>(node.id, B::conv_input_grad(dy, weight, &map));
+        let want = ConvGrads { input: node_x.is_some(), kernel: node_w.is_some() };
+        let (dx, dw) = B::conv_backward(x, dy, weight, &map, want);
+        for (node, grad) in [(node_x, dx), (node_w, dw)] {
+            if let (Some(node), Some(grad)) = (node, grad) {
+                grads.register::<B>(node.id, grad);
+            }
         }
     }
 }
@@ -209,6 +291,45 @@ impl<B: SparseConvKernels> Backward<B, 3> for BatchNormBackward {
                 grads.register::<B>(node.id, grad);
             }
         }
+    }
+}
+
+/// The backward step of [`SparseConvBackend::batch_norm_relu_rows`]: parents `x`, `γ`, `β`
+/// (`N` = 3) and the residual (`N` = 4), whose gradient is the ReLU's input gradient.
+#[derive(Debug)]
+struct BatchNormReluBackward;
+
+impl<B: SparseConvKernels, const N: usize> Backward<B, N> for BatchNormReluBackward {
+    /// The forward's input, scale, batch statistics, output and ε.
+    type State = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, f64);
+
+    fn backward(self, ops: Ops<Self::State, N>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let dy = grads.consume::<B>(&ops.node);
+        let (x, gamma, moments, y, epsilon) = ops.state;
+        let g = B::relu_grad(y, dy);
+        let [dx, dgamma, dbeta] = B::norm_backward(x, g.clone(), gamma, moments, epsilon);
+        for (node, grad) in ops.parents.into_iter().zip([dx, dgamma, dbeta, g]) {
+            if let Some(node) = node {
+                grads.register::<B>(node.id, grad);
+            }
+        }
+    }
+}
+
+/// [`SparseConvBackend::batch_norm_relu_rows`] in the graph of `nodes` (`x`, `γ`, `β` and the
+/// residual's when there is one).
+fn norm_relu_node<B: SparseConvKernels, C: CheckpointStrategy, const N: usize>(
+    nodes: [NodeGuard; N],
+    [x, gamma, beta, moments]: [FloatTensor<B>; 4],
+    residual: Option<FloatTensor<B>>,
+    epsilon: f64,
+) -> FloatTensor<Autodiff<B, C>> {
+    match BatchNormReluBackward.prepare::<C>(nodes).compute_bound().stateful() {
+        OpsKind::Tracked(prep) => {
+            let y = B::norm_relu_forward(x.clone(), gamma.clone(), beta, moments.clone(), residual, epsilon);
+            prep.finish((x, gamma, moments, y.clone(), epsilon), y)
+        }
+        OpsKind::UnTracked(prep) => prep.finish(B::norm_relu_forward(x, gamma, beta, moments, residual, epsilon)),
     }
 }
 
@@ -247,6 +368,40 @@ impl<B: SparseConvKernels, C: CheckpointStrategy> SparseConvBackend for Autodiff
             }
         }
     }
+
+    fn batch_norm_relu_rows(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), gamma.node(), beta.node()];
+        let inputs = [x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), moments.into_primitive()];
+        norm_relu_node::<B, C, 3>(nodes, inputs, None, epsilon)
+    }
+
+    fn batch_norm_add_relu_rows(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        moments: FloatTensor<Self>,
+        residual: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), gamma.node(), beta.node(), residual.node()];
+        let inputs = [x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), moments.into_primitive()];
+        norm_relu_node::<B, C, 4>(nodes, inputs, Some(residual.into_primitive()), epsilon)
+    }
+}
+
+/// The batch mean and biased variance of `x`'s columns, `[c]` each, outside the graph (for
+/// the running averages), and as the `[2, c]` tensor the operations take.
+fn batch_statistics(x: &Tensor<2>) -> (FloatTensor<Dispatch>, Tensor<1>, Tensor<1>) {
+    let c = x.dims()[1];
+    let moments = <Dispatch as SparseConvBackend>::batch_moments(x.clone().into_dispatch());
+    let stats = Tensor::<2>::from_dispatch(moments.clone());
+    (moments, stats.clone().narrow(0, 0, 1).reshape([c]), stats.narrow(0, 1, 1).reshape([c]))
 }
 
 /// Batch norm of `x` `[rows, c]` with its batch statistics, on the fast kernels, in the
@@ -254,9 +409,7 @@ impl<B: SparseConvKernels, C: CheckpointStrategy> SparseConvBackend for Autodiff
 /// `x`); also the statistics, `[c]` mean and biased variance, outside the graph (for the
 /// running averages). The tensors must live on the CPU (`Flex`) backend.
 pub fn fast_batch_norm(x: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> (Tensor<2>, Tensor<1>, Tensor<1>) {
-    let c = x.dims()[1];
-    let moments = <Dispatch as SparseConvBackend>::batch_moments(x.clone().into_dispatch());
-    let stats = Tensor::<2>::from_dispatch(moments.clone());
+    let (moments, mean, variance) = batch_statistics(&x);
     let y = Tensor::from_dispatch(<Dispatch as SparseConvBackend>::batch_norm_rows(
         x.into_dispatch(),
         gamma.into_dispatch(),
@@ -264,7 +417,25 @@ pub fn fast_batch_norm(x: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon:
         moments,
         epsilon,
     ));
-    (y, stats.clone().narrow(0, 0, 1).reshape([c]), stats.narrow(0, 1, 1).reshape([c]))
+    (y, mean, variance)
+}
+
+/// `max(0, bn(x) [+ residual])` as one operation ([`fast_batch_norm`], then the residual and
+/// the ReLU), with the batch statistics for the running averages.
+pub fn fast_batch_norm_relu(
+    x: Tensor<2>,
+    gamma: Tensor<1>,
+    beta: Tensor<1>,
+    residual: Option<Tensor<2>>,
+    epsilon: f64,
+) -> (Tensor<2>, Tensor<1>, Tensor<1>) {
+    let (moments, mean, variance) = batch_statistics(&x);
+    let (x, gamma, beta) = (x.into_dispatch(), gamma.into_dispatch(), beta.into_dispatch());
+    let y = match residual {
+        None => <Dispatch as SparseConvBackend>::batch_norm_relu_rows(x, gamma, beta, moments, epsilon),
+        Some(r) => <Dispatch as SparseConvBackend>::batch_norm_add_relu_rows(x, gamma, beta, moments, r.into_dispatch(), epsilon),
+    };
+    (Tensor::from_dispatch(y), mean, variance)
 }
 
 /// `x` `[num_in, cin]` ⊛ `weight` `[volume, cin, cout]` over `map` on the fast kernels, in the

@@ -13,7 +13,8 @@ use burn::tensor::{Device, Tensor};
 
 use crate::config::{CROP_MLP_WIDTH, GROUP_XYZ_CHANNELS, MultiGraspNetConfig};
 use crate::error::Result;
-use crate::sparse::{Pointwise, SparseBatchNorm};
+use crate::model::group_input;
+use crate::sparse::{BackboneOps, Pointwise, SparseBatchNorm, indices};
 use crate::state::{ParamSource, StateDict};
 
 /// ViewNet / GSNet `ApproachNet`: conv C→C, ReLU (the residual features), conv C→views.
@@ -62,6 +63,11 @@ impl MlpLayer {
         relu(self.bn.forward(self.conv.forward(x)))
     }
 
+    /// [`Self::forward`] from the layer's pre-activation, the norm and ReLU as `ops` says.
+    fn activate(&self, pre: Tensor<2>, ops: BackboneOps) -> Tensor<2> {
+        self.bn.forward_relu_with(pre, None, ops)
+    }
+
     fn export(&self, prefix: &str, out: &mut StateDict) -> Result<()> {
         self.conv.export(&format!("{prefix}.conv"), out)?;
         self.bn.export(&format!("{prefix}.bn"), out)
@@ -87,7 +93,36 @@ impl CloudCrop {
 
     /// Grouped `[S·samples, 3 + C]` (normalised local xyz first) → `[S, 256]`.
     pub fn forward(&self, grouped: Tensor<2>) -> Tensor<2> {
-        let h = self.layer1.forward(self.layer0.forward(grouped));
+        self.max_pool(self.layer1.forward(self.layer0.forward(grouped)))
+    }
+
+    /// [`Self::forward`] of the grouped input [`group_input`] makes of `seed_features`
+    /// `[S, C]`, `local_xyz` `[S·samples, 3]` and `members` (each sample's seed), for
+    /// training. With [`BackboneOps::Fast`] the first layer is split by linearity,
+    /// `[xyz, f]·W = xyz·W_xyz + (f·W_f)[seed]` (the fast inference path's form: `f·W_f` once
+    /// per seed instead of once per sample), and the norms and ReLUs are the fused fast
+    /// operations; [`BackboneOps::Composed`] runs [`Self::forward`] on the grouped rows.
+    pub fn forward_seeds(&self, seed_features: Tensor<2>, local_xyz: Tensor<2>, members: &[u32], ops: BackboneOps) -> Tensor<2> {
+        let device = seed_features.device();
+        if ops == BackboneOps::Composed {
+            return self.forward(group_input(seed_features, local_xyz, members, &device));
+        }
+        let conv = &self.layer0.conv;
+        let w = conv.weight.val();
+        let [_, cols] = w.dims();
+        let w_xyz = w.clone().narrow(1, 0, GROUP_XYZ_CHANNELS).transpose();
+        let w_f = w.narrow(1, GROUP_XYZ_CHANNELS, cols - GROUP_XYZ_CHANNELS).transpose();
+        let mut pre = local_xyz.matmul(w_xyz) + seed_features.matmul(w_f).select(0, indices(members, &device));
+        if let Some(b) = &conv.bias {
+            pre = pre + b.val().unsqueeze::<2>();
+        }
+        let h = self.layer0.activate(pre, ops);
+        let h = self.layer1.activate(self.layer1.conv.forward(h), ops);
+        self.max_pool(h)
+    }
+
+    /// The max over each seed's samples: `[S·samples, c]` → `[S, c]`.
+    fn max_pool(&self, h: Tensor<2>) -> Tensor<2> {
         let [rows, c] = h.dims();
         let seeds = rows / self.num_samples;
         h.reshape([seeds, self.num_samples, c]).max_dim(1).reshape([seeds, c])

@@ -12,12 +12,13 @@
 use burn::backend::DispatchDevice;
 use burn::module::{Module, Param, RunningState};
 use burn::nn::BatchNorm;
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use multigrasp_geometry::kernel_map::KernelMap;
 
 use crate::config::{BN_EPSILON, BN_MOMENTUM};
 use crate::error::{ModelError, Result};
-use crate::fast_ops::{SharedKernelMap, fast_batch_norm, fast_sparse_conv};
+use crate::fast_ops::{SharedKernelMap, fast_batch_norm, fast_batch_norm_relu, fast_sparse_conv};
 use crate::state::{Init, ParamSource, ParamTensor, StateDict};
 
 /// Reads a float tensor back into a row-major `Vec<f32>`.
@@ -300,22 +301,46 @@ impl SparseBatchNorm {
         self.bn.forward(x)
     }
 
+    /// Whether `ops` puts this norm's forward on `x` on the fast kernels: in training mode
+    /// on an autodiff device (`ops` already resolved for the device, [`BackboneOps::on`]).
+    fn on_fast_kernels(&self, x: &Tensor<2>, ops: BackboneOps) -> bool {
+        ops == BackboneOps::Fast && x.device().is_autodiff() && self.bn.training.is_enabled()
+    }
+
     /// [`Self::forward`] with the batch-statistics path on the fast kernels when `ops` says
-    /// so (`ops` already resolved for the device, [`BackboneOps::on`]); the running statistics
-    /// are updated as burn's `BatchNorm` updates them.
+    /// so; the running statistics are updated as burn's `BatchNorm` updates them.
     pub fn forward_with(&self, x: Tensor<2>, ops: BackboneOps) -> Tensor<2> {
-        if ops != BackboneOps::Fast || !x.device().is_autodiff() || !self.bn.training.is_enabled() {
+        if !self.on_fast_kernels(&x, ops) {
             return self.bn.forward(x);
         }
         let (y, mean, variance) = fast_batch_norm(x, self.bn.gamma.val(), self.bn.beta.val(), self.bn.epsilon);
-        let device = y.device();
+        self.update_running(mean, variance, &y.device());
+        y
+    }
+
+    /// `relu(forward(x) [+ residual])`: a norm followed by a ReLU, or a residual block's end;
+    /// one operation on the fast kernels when `ops` says so ([`Self::forward_with`]).
+    pub fn forward_relu_with(&self, x: Tensor<2>, residual: Option<Tensor<2>>, ops: BackboneOps) -> Tensor<2> {
+        if !self.on_fast_kernels(&x, ops) {
+            let y = self.bn.forward(x);
+            return relu(match residual {
+                Some(r) => y + r,
+                None => y,
+            });
+        }
+        let (y, mean, variance) = fast_batch_norm_relu(x, self.bn.gamma.val(), self.bn.beta.val(), residual, self.bn.epsilon);
+        self.update_running(mean, variance, &y.device());
+        y
+    }
+
+    /// Moves the running statistics towards a batch's, as burn's `BatchNorm` does.
+    fn update_running(&self, mean: Tensor<1>, variance: Tensor<1>, device: &Device) {
         let m = self.bn.momentum;
         let running = |state: &RunningState<Tensor<1>>, batch: Tensor<1>| {
-            state.value_sync().to_device(&device).mul_scalar(1.0 - m).add(batch.detach().mul_scalar(m)).detach()
+            state.value_sync().to_device(device).mul_scalar(1.0 - m).add(batch.detach().mul_scalar(m)).detach()
         };
         self.bn.running_mean.update(running(&self.bn.running_mean, mean));
         self.bn.running_var.update(running(&self.bn.running_var, variance));
-        y
     }
 
     pub fn channels(&self) -> usize {

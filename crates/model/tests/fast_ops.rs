@@ -70,7 +70,11 @@ fn loss_f64(map: &KernelMap, x: &[f64], w: &[f64], r: &[f32]) -> f64 {
 /// Central differences of [`loss_f64`] at `at` (the loss is bilinear, so they are exact up to
 /// f64 rounding).
 fn finite_differences(f: impl Fn(&[f64]) -> f64, at: &[f32]) -> Vec<f64> {
-    let eps = 1e-3;
+    finite_differences_with(f, at, 1e-3)
+}
+
+/// Central differences with step `eps`.
+fn finite_differences_with(f: impl Fn(&[f64]) -> f64, at: &[f32], eps: f64) -> Vec<f64> {
     let base: Vec<f64> = at.iter().map(|&v| v as f64).collect();
     (0..at.len())
         .map(|i| {
@@ -224,4 +228,132 @@ fn fast_batch_norm_matches_burn_and_finite_differences() {
     assert_grads_close(&fast.1, &fd_x, "batch norm dx against finite differences");
     assert_grads_close(&fast.2, &fd_g, "batch norm dγ against finite differences");
     assert_grads_close(&fast.3, &fd_b, "batch norm dβ against finite differences");
+}
+
+/// `Σ R ⊙ max(0, bn(x) + res)` in f64, and the pre-activations (to keep finite differences
+/// off the ReLU's kink).
+fn bn_relu_loss_f64(x: &[f64], gamma: &[f64], beta: &[f64], res: Option<&[f64]>, r: &[f32], c: usize, eps: f64) -> (f64, Vec<f64>) {
+    let n = x.len() / c;
+    let mut pre = vec![0.0; x.len()];
+    let mut total = 0.0;
+    for j in 0..c {
+        let mean = (0..n).map(|i| x[i * c + j]).sum::<f64>() / n as f64;
+        let var = (0..n).map(|i| (x[i * c + j] - mean).powi(2)).sum::<f64>() / n as f64;
+        for i in 0..n {
+            let k = i * c + j;
+            pre[k] = (x[k] - mean) / (var + eps).sqrt() * gamma[j] + beta[j] + res.map_or(0.0, |res| res[k]);
+            total += r[k] as f64 * pre[k].max(0.0);
+        }
+    }
+    (total, pre)
+}
+
+/// A small difference step, so that few outputs cross the ReLU's kink within it.
+const KINK_SAFE_STEP: f64 = 1e-5;
+
+/// The fused batch norm + ReLU (and + residual, a block's end) against burn's composed
+/// `relu(bn(x) + res)` and against central differences, with the running statistics.
+#[test]
+fn fast_batch_norm_relu_matches_burn_and_finite_differences() {
+    use multigrasp_model::sparse::SparseBatchNorm;
+    let (rows, c) = (200, 5);
+    let mut rng = ChaCha8Rng::seed_from_u64(33);
+    let x: Vec<f32> = (0..rows * c).map(|i| rng.random_range(-1.0f32..1.0) * (1 + i % c) as f32 - (i % c) as f32).collect();
+    let res0 = random_vec(&mut rng, rows * c);
+    let r = random_vec(&mut rng, rows * c);
+    let gamma0 = random_vec(&mut rng, c);
+    let beta0 = random_vec(&mut rng, c);
+    let device = Device::flex().autodiff();
+    let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<_>>();
+    for with_residual in [false, true] {
+        let run = |ops: BackboneOps| {
+            let mut state = StateDict::new();
+            state.insert("n.bn.weight", ParamTensor::new(vec![c], gamma0.clone()).unwrap());
+            state.insert("n.bn.bias", ParamTensor::new(vec![c], beta0.clone()).unwrap());
+            state.insert("n.bn.running_mean", ParamTensor::new(vec![c], vec![0.5; c]).unwrap());
+            state.insert("n.bn.running_var", ParamTensor::new(vec![c], vec![2.0; c]).unwrap());
+            let bn = SparseBatchNorm::init(c, "n", &mut ParamSource::state(&state), &device).unwrap();
+            let xt = Tensor::<2>::from_data(TensorData::new(x.clone(), [rows, c]), &device).require_grad();
+            let rest = Tensor::<2>::from_data(TensorData::new(res0.clone(), [rows, c]), &device).require_grad();
+            let rt = Tensor::<2>::from_data(TensorData::new(r.clone(), [rows, c]), &device);
+            let y = bn.forward_relu_with(xt.clone(), with_residual.then(|| rest.clone()), ops);
+            let grads = (y.clone() * rt).sum().backward();
+            let g = |t: Tensor<1>| to_vec(t.grad(&grads).unwrap()).unwrap();
+            let gres = rest.grad(&grads).map(|t| to_vec(t).unwrap());
+            let running = (to_vec(bn.bn.running_mean.value()).unwrap(), to_vec(bn.bn.running_var.value()).unwrap());
+            (to_vec(y).unwrap(), to_vec(xt.grad(&grads).unwrap()).unwrap(), g(bn.bn.gamma.val()), g(bn.bn.beta.val()), gres, running)
+        };
+        let what = if with_residual { "bn + residual + relu" } else { "bn + relu" };
+        let fast = run(BackboneOps::Fast);
+        let composed = run(BackboneOps::Composed);
+        assert_grads_close(&fast.0, &to64(&composed.0), &format!("{what}: forward"));
+        assert_grads_close(&fast.1, &to64(&composed.1), &format!("{what}: dx against burn"));
+        assert_grads_close(&fast.2, &to64(&composed.2), &format!("{what}: dγ against burn"));
+        assert_grads_close(&fast.3, &to64(&composed.3), &format!("{what}: dβ against burn"));
+        assert_eq!(fast.4.is_some(), with_residual, "{what}: residual gradient");
+        if let (Some(f), Some(b)) = (&fast.4, &composed.4) {
+            assert_grads_close(f, &to64(b), &format!("{what}: d residual against burn"));
+        }
+        assert_grads_close(&fast.5.0, &to64(&composed.5.0), &format!("{what}: running mean"));
+        assert_grads_close(&fast.5.1, &to64(&composed.5.1), &format!("{what}: running variance"));
+
+        let eps = multigrasp_model::config::BN_EPSILON;
+        let (g64, b64, x64, res64) = (to64(&gamma0), to64(&beta0), to64(&x), to64(&res0));
+        let res = with_residual.then_some(res64.as_slice());
+        let loss = |xv: &[f64], gv: &[f64], bv: &[f64], rv: Option<&[f64]>| bn_relu_loss_f64(xv, gv, bv, rv, &r, c, eps).0;
+        let (_, pre) = bn_relu_loss_f64(&x64, &g64, &b64, res, &r, c, eps);
+        // An input whose own output sits at the kink has no derivative to compare with.
+        let smooth = |i: usize| pre[i].abs() > 1e-2;
+        let fd_x = finite_differences_with(|xv| loss(xv, &g64, &b64, res), &x, KINK_SAFE_STEP);
+        let keep = |got: &[f32], want: &[f64]| -> (Vec<f32>, Vec<f64>) {
+            (0..got.len()).filter(|&i| smooth(i)).map(|i| (got[i], want[i])).unzip()
+        };
+        let (gx, fx) = keep(&fast.1, &fd_x);
+        assert!(gx.len() > rows * c * 9 / 10, "{what}: most inputs are off the kink");
+        assert_grads_close(&gx, &fx, &format!("{what}: dx against finite differences"));
+        let fd_g = finite_differences_with(|gv| loss(&x64, gv, &b64, res), &gamma0, KINK_SAFE_STEP);
+        let fd_b = finite_differences_with(|bv| loss(&x64, &g64, bv, res), &beta0, KINK_SAFE_STEP);
+        assert_grads_close(&fast.2, &fd_g, &format!("{what}: dγ against finite differences"));
+        assert_grads_close(&fast.3, &fd_b, &format!("{what}: dβ against finite differences"));
+        if let Some(gres) = &fast.4 {
+            let fd_r = finite_differences_with(|rv| loss(&x64, &g64, &b64, Some(rv)), &res0, KINK_SAFE_STEP);
+            let (gr, fr) = keep(gres, &fd_r);
+            assert_grads_close(&gr, &fr, &format!("{what}: d residual against finite differences"));
+        }
+    }
+}
+
+/// The crop MLP's training form (first layer split by linearity, fused norms) against the
+/// grouped rows through burn's composed layers: output and the gradients at the seed
+/// features, the local coordinates and the first layer's weight.
+#[test]
+fn crop_split_by_linearity_matches_the_grouped_rows() {
+    use multigrasp_model::parallel_refiner::CloudCrop;
+    use multigrasp_model::state::ParamSource;
+    let (seeds, samples, c) = (6, 4, 9);
+    let mut rng = ChaCha8Rng::seed_from_u64(41);
+    let feats = random_vec(&mut rng, seeds * c);
+    let xyz = random_vec(&mut rng, seeds * samples * 3);
+    // Each seed's samples are consecutive rows, as the grouping lays them out.
+    let members: Vec<u32> = (0..seeds * samples).map(|j| (j / samples) as u32).collect();
+    let r = random_vec(&mut rng, seeds * 256);
+    let device = Device::flex().autodiff();
+    let run = |ops: BackboneOps| {
+        let crop = CloudCrop::init(c, samples, &mut ParamSource::random(3), &device).unwrap();
+        let ft = Tensor::<2>::from_data(TensorData::new(feats.clone(), [seeds, c]), &device).require_grad();
+        let xt = Tensor::<2>::from_data(TensorData::new(xyz.clone(), [seeds * samples, 3]), &device).require_grad();
+        let rt = Tensor::<2>::from_data(TensorData::new(r.clone(), [seeds, 256]), &device);
+        let y = crop.forward_seeds(ft.clone(), xt.clone(), &members, ops);
+        let grads = (y.clone() * rt).sum().backward();
+        let g = |t: Tensor<2>| to_vec(t.grad(&grads).unwrap()).unwrap();
+        (to_vec(y).unwrap(), g(ft), g(xt), g(crop.layer0.conv.weight.val()), g(crop.layer1.conv.weight.val()))
+    };
+    let fast = run(BackboneOps::Fast);
+    let composed = run(BackboneOps::Composed);
+    let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<_>>();
+    assert_grads_close(&fast.0, &to64(&composed.0), "crop forward");
+    assert_grads_close(&fast.1, &to64(&composed.1), "crop d seed features");
+    assert_grads_close(&fast.2, &to64(&composed.2), "crop d local xyz");
+    assert_grads_close(&fast.3, &to64(&composed.3), "crop d layer-0 weight");
+    assert_grads_close(&fast.4, &to64(&composed.4), "crop d layer-1 weight");
 }

@@ -10,7 +10,6 @@ use multigrasp_geometry::Point;
 use multigrasp_model::MultiGraspNet;
 use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::heads::{ROW_OBJECTNESS_BG, ROW_PARALLEL_GRASPNESS, ROW_VACUUM_GRASPNESS};
-use multigrasp_model::model::group_input;
 use multigrasp_model::pipeline::group_seeds;
 use multigrasp_model::sparse::to_vec;
 use rand::Rng;
@@ -492,8 +491,9 @@ fn refiner_losses(inputs: &StepInputs, features: &Tensor<2>, rng: &mut impl Rng)
         local_xyz.extend(g.local_xyz.iter().flatten());
         start += t.len();
     }
-    let grouped = group_input(seed_features + residual, matrix(local_xyz, members.len(), 3, device), &members, device);
-    let swad = r.swad.forward(r.crop.forward(grouped));
+    let local_xyz = matrix(local_xyz, members.len(), 3, device);
+    let cropped = r.crop.forward_seeds(seed_features + residual, local_xyz, &members, cfg.conv_ops().on(device));
+    let swad = r.swad.forward(cropped);
     let score_pred = swad.clone().narrow(1, 0, bins);
     let width_pred = swad.narrow(1, bins, bins);
     let width_mask: Vec<f32> = score_labels.iter().map(|&x| if x > 0.0 { 1.0 } else { 0.0 }).collect();

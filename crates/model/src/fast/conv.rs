@@ -6,7 +6,7 @@ use multigrasp_geometry::kernel_map::KernelMap;
 use rayon::prelude::*;
 
 use super::ROWS_PER_TASK;
-use super::gemm::{gemm_at_b, gemm_into, gemm_with, parallelism};
+use super::gemm::{gemm_a_bt, gemm_at_b, gemm_into, gemm_with, parallelism};
 use super::ops::add_inplace;
 use crate::mat::Mat;
 
@@ -34,35 +34,7 @@ fn balance_offsets(map: &KernelMap, groups: usize) -> Vec<Vec<usize>> {
     sets
 }
 
-/// Which way a convolution runs over its kernel map.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Pass {
-    /// Rows gathered at each offset's input rows, scattered to its output rows.
-    Forward,
-    /// Rows gathered at the output rows, scattered to the input rows: the input gradient.
-    Transposed,
-}
-
-impl Pass {
-    /// Offset `k`'s (gathered, scattered) rows.
-    fn pairs(self, map: &KernelMap, k: usize) -> (&[u32], &[u32]) {
-        let (ins, outs) = map.pairs(k);
-        match self {
-            Pass::Forward => (ins, outs),
-            Pass::Transposed => (outs, ins),
-        }
-    }
-
-    /// Rows of the result.
-    fn rows(self, map: &KernelMap) -> usize {
-        match self {
-            Pass::Forward => map.num_out(),
-            Pass::Transposed => map.num_in(),
-        }
-    }
-}
-
-/// The kernels a pass multiplies by: `[volume][rows][cols]`, row-major.
+/// The kernels of a convolution: `[volume][rows][cols]`, row-major.
 #[derive(Clone, Copy)]
 struct Kernels<'a> {
     data: &'a [f32],
@@ -94,10 +66,9 @@ impl<'a> Rows<'a> {
     }
 }
 
-/// `out += Σ_k scatter(gather(x, src_k) · K_k, dst_k)` with the rows of `pass`, spread over
-/// threads as `strategy` says.
-fn convolve(x: Rows<'_>, map: &KernelMap, pass: Pass, kernels: Kernels<'_>, out: &mut Mat, strategy: ConvStrategy) {
-    debug_assert_eq!((x.cols, out.cols, out.rows), (kernels.rows, kernels.cols, pass.rows(map)));
+/// `out += Σ_k scatter(gather(x, in_k) · K_k, out_k)`, spread over threads as `strategy` says.
+fn convolve(x: Rows<'_>, map: &KernelMap, kernels: Kernels<'_>, out: &mut Mat, strategy: ConvStrategy) {
+    debug_assert_eq!((x.cols, out.cols, out.rows), (kernels.rows, kernels.cols, map.num_out()));
     let threads = rayon::current_num_threads().max(1);
     match strategy {
         ConvStrategy::OffsetParallel if threads > 1 && map.volume() > 1 => {
@@ -107,12 +78,12 @@ fn convolve(x: Rows<'_>, map: &KernelMap, pass: Pass, kernels: Kernels<'_>, out:
                 // into private buffers, all at once.
                 let (rows, cols) = (out.rows, out.cols);
                 let (_, partials) = rayon::join(
-                    || accumulate(x, map, pass, kernels, first, out, Parallelism::None),
+                    || accumulate(x, map, kernels, first, out, Parallelism::None),
                     || {
                         rest.par_iter()
                             .map(|offsets| {
                                 let mut acc = Mat::zeros(rows, cols);
-                                accumulate(x, map, pass, kernels, offsets, &mut acc, Parallelism::None);
+                                accumulate(x, map, kernels, offsets, &mut acc, Parallelism::None);
                                 acc
                             })
                             .collect::<Vec<Mat>>()
@@ -125,20 +96,20 @@ fn convolve(x: Rows<'_>, map: &KernelMap, pass: Pass, kernels: Kernels<'_>, out:
         }
         _ => {
             let all: Vec<usize> = (0..map.volume()).collect();
-            accumulate(x, map, pass, kernels, &all, out, parallelism());
+            accumulate(x, map, kernels, &all, out, parallelism());
         }
     }
 }
 
-/// `out += Σ_{k ∈ offsets} scatter(gather(x, src_k) · K_k, dst_k)`, one GEMM per offset.
-fn accumulate(x: Rows<'_>, map: &KernelMap, pass: Pass, kernels: Kernels<'_>, offsets: &[usize], out: &mut Mat, par: Parallelism) {
+/// `out += Σ_{k ∈ offsets} scatter(gather(x, in_k) · K_k, out_k)`, one GEMM per offset.
+fn accumulate(x: Rows<'_>, map: &KernelMap, kernels: Kernels<'_>, offsets: &[usize], out: &mut Mat, par: Parallelism) {
     let (cin, cout) = (kernels.rows, kernels.cols);
     let max_pairs = offsets.iter().map(|&k| map.pairs(k).0.len()).max().unwrap_or(0);
     let mut gathered = vec![0.0f32; max_pairs * cin];
     let mut product = vec![0.0f32; max_pairs * cout];
     let serial = matches!(par, Parallelism::None);
     for &k in offsets {
-        let (src, dst) = pass.pairs(map, k);
+        let (src, dst) = map.pairs(k);
         let n = src.len();
         if n == 0 {
             continue;
@@ -211,7 +182,7 @@ impl FoldedConv {
         debug_assert_eq!(map.volume(), self.volume);
         let mut out = Mat::zeros(map.num_out(), self.cout);
         fill_bias(&mut out, &self.bias);
-        convolve(Rows::of(x), map, Pass::Forward, self.kernels(), &mut out, strategy);
+        convolve(Rows::of(x), map, self.kernels(), &mut out, strategy);
         out
     }
 
@@ -231,56 +202,114 @@ pub fn sparse_conv(x: &[f32], weight: &[f32], cin: usize, cout: usize, map: &Ker
     debug_assert_eq!((x.len(), weight.len()), (map.num_in() * cin, map.volume() * cin * cout));
     let mut out = Mat::zeros(map.num_out(), cout);
     let kernels = Kernels { data: weight, rows: cin, cols: cout };
-    convolve(Rows { data: x, cols: cin }, map, Pass::Forward, kernels, &mut out, ConvStrategy::OffsetParallel);
+    convolve(Rows { data: x, cols: cin }, map, kernels, &mut out, ConvStrategy::OffsetParallel);
     out.data
 }
 
-/// Gradient of [`sparse_conv`] at its input, `[num_in][cin]` from `gy` `[num_out][cout]`:
-/// the map run backwards with each offset's kernel transposed. Within one offset an input
-/// row occurs at most once too, so the scatter stays race-free.
-pub fn sparse_conv_input_grad(gy: &[f32], weight: &[f32], cin: usize, cout: usize, map: &KernelMap) -> Vec<f32> {
-    debug_assert_eq!((gy.len(), weight.len()), (map.num_out() * cout, map.volume() * cin * cout));
-    let mut transposed = vec![0.0f32; weight.len()];
-    for (w, t) in weight.chunks(cin * cout).zip(transposed.chunks_mut(cin * cout)) {
-        for i in 0..cin {
-            for o in 0..cout {
-                t[o * cin + i] = w[i * cout + o];
-            }
-        }
-    }
-    let mut gx = Mat::zeros(map.num_in(), cin);
-    let kernels = Kernels { data: &transposed, rows: cout, cols: cin };
-    convolve(Rows { data: gy, cols: cout }, map, Pass::Transposed, kernels, &mut gx, ConvStrategy::OffsetParallel);
-    gx.data
+/// Which gradients [`sparse_conv_backward`] computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvGrads {
+    /// At the input rows.
+    pub input: bool,
+    /// At the kernel.
+    pub kernel: bool,
 }
 
-/// Gradient of [`sparse_conv`] at its kernel, `[volume][cin][cout]`:
-/// `dW_k = gather(x, in_k)ᵀ · gather(gy, out_k)`; the offsets run in parallel, each on one
-/// thread.
-pub fn sparse_conv_weight_grad(x: &[f32], gy: &[f32], cin: usize, cout: usize, map: &KernelMap) -> Vec<f32> {
-    debug_assert_eq!((x.len(), gy.len()), (map.num_in() * cin, map.num_out() * cout));
+/// Gradients of [`sparse_conv`] from `gy` `[num_out][cout]`: at its input, `[num_in][cin]`
+/// (the map run backwards, each offset's kernel transposed, read through strides), and at its
+/// kernel, `[volume][cin][cout]` (`dW_k = gather(x, in_k)ᵀ · gather(gy, out_k)`); empty where
+/// `want` says no. One pass over the offsets gathers each offset's `gy` rows once for both.
+/// The offsets are split into one balanced group per thread; a group sums its input gradient
+/// in a private buffer (within one offset an input row occurs at most once), and the buffers
+/// are added at the end.
+#[allow(clippy::too_many_arguments)]
+pub fn sparse_conv_backward(
+    x: &[f32],
+    gy: &[f32],
+    weight: &[f32],
+    cin: usize,
+    cout: usize,
+    map: &KernelMap,
+    want: ConvGrads,
+) -> (Vec<f32>, Vec<f32>) {
+    debug_assert_eq!((x.len(), gy.len(), weight.len()), (map.num_in() * cin, map.num_out() * cout, map.volume() * cin * cout));
     let (x, gy) = (Rows { data: x, cols: cin }, Rows { data: gy, cols: cout });
-    let mut grad = vec![0.0f32; map.volume() * cin * cout];
-    if cin * cout == 0 {
-        return grad;
+    let kernels = Kernels { data: weight, rows: cin, cols: cout };
+    let groups: Vec<Vec<usize>> = balance_offsets(map, rayon::current_num_threads().max(1)).into_iter().filter(|g| !g.is_empty()).collect();
+    let parts: Vec<OffsetGrads> = groups.par_iter().map(|offsets| backward_offsets(x, gy, kernels, map, offsets, want)).collect();
+    let mut dx: Option<Mat> = None;
+    let mut dw = vec![0.0f32; if want.kernel { map.volume() * cin * cout } else { 0 }];
+    for part in parts {
+        if let Some(p) = part.dx {
+            match dx.as_mut() {
+                Some(sum) => add_inplace(sum, &p),
+                None => dx = Some(p),
+            }
+        }
+        for (k, g) in part.dw {
+            dw[k * cin * cout..(k + 1) * cin * cout].copy_from_slice(&g);
+        }
     }
-    grad.par_chunks_mut(cin * cout).enumerate().for_each(|(k, dw)| {
+    let dx = match (want.input, dx) {
+        (true, Some(m)) => m.data,
+        (true, None) => vec![0.0; map.num_in() * cin],
+        (false, _) => Vec::new(),
+    };
+    (dx, dw)
+}
+
+/// One thread's share of [`sparse_conv_backward`].
+struct OffsetGrads {
+    /// The input gradient of the group's offsets.
+    dx: Option<Mat>,
+    /// `(offset, dW_k)`.
+    dw: Vec<(usize, Vec<f32>)>,
+}
+
+fn backward_offsets(x: Rows<'_>, gy: Rows<'_>, kernels: Kernels<'_>, map: &KernelMap, offsets: &[usize], want: ConvGrads) -> OffsetGrads {
+    let (cin, cout) = (kernels.rows, kernels.cols);
+    let mut dx = want.input.then(|| Mat::zeros(map.num_in(), cin));
+    let mut dw = Vec::new();
+    let (mut gx_rows, mut gy_rows, mut product) = (Vec::new(), Vec::new(), Vec::new());
+    for &k in offsets {
         let (ins, outs) = map.pairs(k);
         let n = ins.len();
         if n == 0 {
-            return;
+            continue;
         }
-        if map.num_in() == map.num_out() && is_identity(ins, outs, map.num_out()) {
-            gemm_at_b(dw, x.data, gy.data, n, cin, cout, Parallelism::None);
-            return;
+        // The centre offset of a submanifold map reads and writes the rows in place.
+        let identity = map.num_in() == map.num_out() && is_identity(ins, outs, map.num_out());
+        let g = if identity { gy.data } else { gather_rows(&mut gy_rows, gy, outs) };
+        if want.kernel {
+            let xk = if identity { x.data } else { gather_rows(&mut gx_rows, x, ins) };
+            let mut dw_k = vec![0.0f32; cin * cout];
+            gemm_at_b(&mut dw_k, xk, g, n, cin, cout, Parallelism::None);
+            dw.push((k, dw_k));
         }
-        let mut gx = vec![0.0f32; n * cin];
-        let mut gg = vec![0.0f32; n * cout];
-        gather(x, ins, &mut gx, true);
-        gather(gy, outs, &mut gg, true);
-        gemm_at_b(dw, &gx, &gg, n, cin, cout, Parallelism::None);
-    });
-    grad
+        let Some(dx) = dx.as_mut() else { continue };
+        if identity {
+            gemm_a_bt(&mut dx.data, g, kernels.get(k), n, cout, cin, true, Parallelism::None);
+            continue;
+        }
+        product.resize(n * cin, 0.0);
+        gemm_a_bt(&mut product, g, kernels.get(k), n, cout, cin, false, Parallelism::None);
+        for (p, &i) in product.chunks(cin).zip(ins) {
+            for (d, v) in dx.row_mut(i as usize).iter_mut().zip(p) {
+                *d += v;
+            }
+        }
+    }
+    OffsetGrads { dx, dw }
+}
+
+/// Rows `rows` of `src`, in order, in `buf` (reused between offsets, not zeroed first).
+fn gather_rows<'a>(buf: &'a mut Vec<f32>, src: Rows<'_>, rows: &[u32]) -> &'a [f32] {
+    buf.clear();
+    buf.reserve(rows.len() * src.cols);
+    for &r in rows {
+        buf.extend_from_slice(src.row(r as usize));
+    }
+    buf
 }
 
 fn is_identity(ins: &[u32], outs: &[u32], n: usize) -> bool {

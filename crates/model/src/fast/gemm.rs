@@ -32,8 +32,32 @@ pub fn gemm_into(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, 
     gemm_with(dst, lhs, rhs, m, k, n, accumulate, parallelism())
 }
 
+/// Element strides of a matrix operand: (column, row).
+type Strides = (isize, isize);
+
+/// Row-major `rows × cols`.
+fn row_major(cols: usize) -> Strides {
+    (1, cols as isize)
+}
+
+/// The transpose of a row-major `cols × rows` matrix, read in place.
+fn transposed(rows: usize) -> Strides {
+    (rows as isize, 1)
+}
+
+/// `dst (m×n) (+)= lhs (m×k) · rhs (k×n)` with the operands read through `lhs_s` / `rhs_s`;
+/// `dst` row-major. The caller bounds every access of both operands.
 #[allow(clippy::too_many_arguments)]
-pub(super) fn gemm_with(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool, par: Parallelism) {
+fn gemm_strided(
+    dst: &mut [f32],
+    (lhs, lhs_s): (&[f32], Strides),
+    (rhs, rhs_s): (&[f32], Strides),
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+    par: Parallelism,
+) {
     assert!(dst.len() >= m * n && lhs.len() >= m * k && rhs.len() >= k * n, "gemm operand sizes");
     if m == 0 || n == 0 {
         return;
@@ -44,7 +68,8 @@ pub(super) fn gemm_with(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: 
         }
         return;
     }
-    // SAFETY: the asserts above bound every access of the row-major operands.
+    // SAFETY: each operand holds m·k (k·n) elements and its strides, row-major or the
+    // transpose of a row-major matrix of that size, address only inside it.
     unsafe {
         gemm::gemm(
             m,
@@ -55,11 +80,11 @@ pub(super) fn gemm_with(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: 
             n as isize,
             accumulate,
             lhs.as_ptr(),
-            1,
-            k as isize,
+            lhs_s.0,
+            lhs_s.1,
             rhs.as_ptr(),
-            1,
-            n as isize,
+            rhs_s.0,
+            rhs_s.1,
             1.0,
             1.0,
             false,
@@ -70,39 +95,20 @@ pub(super) fn gemm_with(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: 
     }
 }
 
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gemm_with(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize, accumulate: bool, par: Parallelism) {
+    gemm_strided(dst, (lhs, row_major(k)), (rhs, row_major(n)), m, k, n, accumulate, par)
+}
+
 /// `dst (m×n) = aᵀ · b` for `a` (k×m) and `b` (k×n), all row-major: the weight gradient's
 /// product of gathered rows, the transpose read through strides.
 pub(super) fn gemm_at_b(dst: &mut [f32], a: &[f32], b: &[f32], k: usize, m: usize, n: usize, par: Parallelism) {
-    assert!(dst.len() >= m * n && a.len() >= k * m && b.len() >= k * n, "gemm operand sizes");
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        dst[..m * n].fill(0.0);
-        return;
-    }
-    // SAFETY: the asserts above bound every access: `aᵀ`'s element (i, j) is `a[j·m + i]`.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            a.as_ptr(),
-            m as isize,
-            1,
-            b.as_ptr(),
-            1,
-            n as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            par,
-        )
-    }
+    gemm_strided(dst, (a, transposed(m)), (b, row_major(n)), m, k, n, false, par)
+}
+
+/// `dst (m×n) (+)= a · bᵀ` for `a` (m×k) and `b` (n×k), all row-major: the input gradient's
+/// product with a kernel's transpose, read through strides.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gemm_a_bt(dst: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: usize, accumulate: bool, par: Parallelism) {
+    gemm_strided(dst, (a, row_major(k)), (b, transposed(k)), m, k, n, accumulate, par)
 }

@@ -34,7 +34,7 @@ use crate::mat::Mat;
 use crate::pipeline::{Groups, NetStages};
 use crate::state::StateDict;
 
-pub use self::conv::{ConvStrategy, FoldedConv, sparse_conv, sparse_conv_input_grad, sparse_conv_weight_grad};
+pub use self::conv::{ConvGrads, ConvStrategy, FoldedConv, sparse_conv, sparse_conv_backward};
 pub use self::gemm::{REFERENCE_GEMM, gemm_into, reference_gemm_gflops};
 
 /// Rows per rayon task in gathers, scatters and elementwise epilogues.

@@ -58,20 +58,51 @@ pub fn inverse_std(variance: &[f32], epsilon: f64) -> Vec<f32> {
 
 /// `y = (x − μ) · γ / σ + β` row by row.
 pub fn normalize(x: &[f32], mean: &[f32], inv_std: &[f32], gamma: &[f32], beta: &[f32]) -> Vec<f32> {
+    affine_rows(x, mean, inv_std, gamma, beta, None, false)
+}
+
+/// `y = max(0, (x − μ) · γ / σ + β [+ r])` row by row: [`normalize`] with the ReLU (and the
+/// residual `r` of a block's end) in the same pass.
+pub fn normalize_relu(x: &[f32], mean: &[f32], inv_std: &[f32], gamma: &[f32], beta: &[f32], residual: Option<&[f32]>) -> Vec<f32> {
+    affine_rows(x, mean, inv_std, gamma, beta, residual, true)
+}
+
+/// The normalisation's affine map per row, then `+ residual` and the ReLU where asked.
+fn affine_rows(x: &[f32], mean: &[f32], inv_std: &[f32], gamma: &[f32], beta: &[f32], residual: Option<&[f32]>, relu: bool) -> Vec<f32> {
     let c = mean.len();
     let scale: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
     let mut y = vec![0.0f32; x.len()];
     if c == 0 {
         return y;
     }
-    y.par_chunks_mut(ROWS_PER_TASK * c).zip(x.par_chunks(ROWS_PER_TASK * c)).for_each(|(yc, xc)| {
-        for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
+    let chunk = ROWS_PER_TASK * c;
+    y.par_chunks_mut(chunk).zip(x.par_chunks(chunk)).enumerate().for_each(|(i, (yc, xc))| {
+        let rc = residual.map(|r| &r[i * chunk..i * chunk + xc.len()]);
+        for (row, (yr, xr)) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)).enumerate() {
             for ((((y, &x), &m), &k), &b) in yr.iter_mut().zip(xr).zip(mean).zip(&scale).zip(beta) {
                 *y = (x - m) * k + b;
+            }
+            if let Some(rc) = rc {
+                yr.iter_mut().zip(&rc[row * c..(row + 1) * c]).for_each(|(y, &r)| *y += r);
+            }
+            if relu {
+                yr.iter_mut().for_each(|y| *y = y.max(0.0));
             }
         }
     });
     y
+}
+
+/// `dy` where the ReLU's output `y` is positive, 0 elsewhere: the gradient at the ReLU's input.
+pub fn relu_grad(y: &[f32], dy: &[f32]) -> Vec<f32> {
+    let mut g = vec![0.0f32; dy.len()];
+    let chunk = ROWS_PER_TASK * 64;
+    g.par_chunks_mut(chunk).zip(y.par_chunks(chunk).zip(dy.par_chunks(chunk))).for_each(|(g, (y, dy))| {
+        for ((g, &y), &d) in g.iter_mut().zip(y).zip(dy) {
+            *g = if y > 0.0 { d } else { 0.0 };
+        }
+    });
+    g
 }
 
 /// Gradients of [`normalize`] with batch statistics: `(dx, dγ, dβ)` from `dy`, with
