@@ -5,9 +5,13 @@
 
 use multigrasp_geometry::Point;
 use multigrasp_geometry::gripper::Disc;
-use multigrasp_geometry::neighbors::visit_near_queries;
+use multigrasp_geometry::neighbors::NearQueries;
 use multigrasp_geometry::plane::{FoundPlane, Plane, PlaneFitConfig, depth_noise_per_m2, support_planes};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+
+/// Cloud points per task of the seed-patch count.
+const SEED_PATCH_CHUNK: usize = 32_768;
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -238,19 +242,34 @@ impl Supports {
             return vec![true; seeds.len()];
         }
         let patch = &self.seed_patch;
-        let mut counts = vec![(0u32, 0u32); seeds.len()];
-        let visited = visit_near_queries(seeds, cloud, patch.radius_m, |q, c, _| {
-            let (all, off) = &mut counts[q as usize];
-            *all += 1;
-            if !self.holds_point(&cloud[c as usize]) {
-                *off += 1;
-            }
-        });
-        if visited.is_err() {
+        if seeds.is_empty() {
+            return Vec::new();
+        }
+        let Ok(near) = NearQueries::new(seeds, patch.radius_m) else {
             // Seeds are the planner's finite points and the radius is range-checked: only
             // seeds spread over more than 650 m could get here, and none is kept then.
             return vec![false; seeds.len()];
-        }
+        };
+        // (points within the radius, of them off every support) per seed, chunks of the
+        // cloud on all threads.
+        let count = |(i, chunk): (usize, &[Point])| {
+            let mut counts = vec![(0u32, 0u32); seeds.len()];
+            near.visit(chunk, (i * SEED_PATCH_CHUNK) as u32, |q, c, _| {
+                let (all, off) = &mut counts[q as usize];
+                *all += 1;
+                if !self.holds_point(&cloud[c as usize]) {
+                    *off += 1;
+                }
+            });
+            counts
+        };
+        let counts = cloud.par_chunks(SEED_PATCH_CHUNK).enumerate().map(count).reduce(
+            || vec![(0, 0); seeds.len()],
+            |mut a, b| {
+                a.iter_mut().zip(b).for_each(|(a, b)| *a = (a.0 + b.0, a.1 + b.1));
+                a
+            },
+        );
         counts.iter().map(|&(all, off)| off >= patch.min_points && off as f32 >= patch.min_fraction * all as f32).collect()
     }
 

@@ -137,68 +137,111 @@ fn packed_cell(c: &[i64; 3]) -> Option<u64> {
 /// that is searched once: each query goes into the 27 cells around its own, so a cloud point
 /// costs one lookup, and no structure over the cloud is built. Non-finite cloud points are
 /// skipped; the queries must be finite, the radius positive and not so small that the
-/// queries span more than 65 000 cells on an axis.
-pub fn visit_near_queries<F: FnMut(u32, u32, f32)>(queries: &[Point], cloud: &[Point], radius: f32, mut visit: F) -> Result<()> {
+/// queries span more than 65 000 cells on an axis. [`NearQueries`] is the same search for a
+/// cloud taken in chunks (on several threads).
+pub fn visit_near_queries<F: FnMut(u32, u32, f32)>(queries: &[Point], cloud: &[Point], radius: f32, visit: F) -> Result<()> {
     if queries.is_empty() {
         return Ok(());
     }
-    check_cloud(queries, "queries")?;
-    check_positive("radius", radius as f64)?;
-    let (lo, hi) = bounds(queries, radius as f64);
-    if (0..3).any(|a| (hi[a] - lo[a]) / radius as f64 > MAX_CELLS_PER_AXIS) {
-        return Err(GeometryError::InvalidParameter {
-            name: "radius",
-            value: radius as f64,
-            reason: "too small for the queries' extent (over 65 000 cells per axis)",
-        });
-    }
-    // Cells are counted from `lo`, so every index of the box is non-negative and fits a key.
-    let index = |p: &Point| [0, 1, 2].map(|a| ((p[a] as f64 - lo[a]) / radius as f64).floor() as i64);
-    let key = |c: [i64; 3]| packed_cell(&c);
-    let mut keyed: Vec<(u64, u32)> = Vec::with_capacity(queries.len() * 27);
-    for (i, q) in queries.iter().enumerate() {
-        let c = index(q);
-        for dz in -1..=1 {
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    if let Some(k) = key([c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        keyed.push((k, i as u32));
+    NearQueries::new(queries, radius)?.visit(cloud, 0, visit);
+    Ok(())
+}
+
+/// The grid of [`visit_near_queries`]: built once over the queries, then searched by chunks of
+/// a cloud, each with its own visitor.
+#[derive(Debug, Clone)]
+pub struct NearQueries<'a> {
+    queries: &'a [Point],
+    radius: f32,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    /// Cells per metre, a hair under `1 / radius`: cells a hair over the radius, so two points
+    /// within the radius are never two cells apart, whatever the rounding.
+    cells_per_m: f64,
+    /// `(cell key, query)`, sorted: each cell's queries are one slice.
+    keyed: Vec<(u64, u32)>,
+    cells: CoordHashMap,
+    ranges: Vec<(u32, u32)>,
+}
+
+impl<'a> NearQueries<'a> {
+    /// The grid over `queries` (finite) for `radius` (positive, and not so small that the
+    /// queries span over 65 000 cells on an axis).
+    pub fn new(queries: &'a [Point], radius: f32) -> Result<Self> {
+        check_cloud(queries, "queries")?;
+        check_positive("radius", radius as f64)?;
+        let (lo, hi) = bounds(queries, radius as f64);
+        if (0..3).any(|a| (hi[a] - lo[a]) / radius as f64 > MAX_CELLS_PER_AXIS) {
+            return Err(GeometryError::InvalidParameter {
+                name: "radius",
+                value: radius as f64,
+                reason: "too small for the queries' extent (over 65 000 cells per axis)",
+            });
+        }
+        let mut grid = Self {
+            queries,
+            radius,
+            lo,
+            hi,
+            cells_per_m: (1.0 - 1e-6) / radius as f64,
+            keyed: Vec::with_capacity(queries.len() * 27),
+            cells: CoordHashMap::with_capacity(queries.len() * 27),
+            ranges: Vec::new(),
+        };
+        for (i, q) in queries.iter().enumerate() {
+            let c = grid.cell(q);
+            for dz in -1..=1 {
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        if let Some(k) = packed_cell(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                            grid.keyed.push((k, i as u32));
+                        }
                     }
                 }
             }
         }
+        grid.keyed.sort_unstable();
+        grid.keyed.dedup();
+        for (n, &(key, _)) in grid.keyed.iter().enumerate() {
+            if n == 0 || grid.keyed[n - 1].0 != key {
+                grid.cells.insert_if_absent(key, grid.ranges.len() as u32);
+                grid.ranges.push((n as u32, n as u32));
+            }
+            if let Some(last) = grid.ranges.last_mut() {
+                last.1 = n as u32 + 1;
+            }
+        }
+        Ok(grid)
     }
-    keyed.sort_unstable();
-    keyed.dedup();
-    let mut cells = CoordHashMap::with_capacity(keyed.len());
-    let mut ranges: Vec<(u32, u32)> = Vec::new();
-    for (n, &(key, _)) in keyed.iter().enumerate() {
-        if n == 0 || keyed[n - 1].0 != key {
-            cells.insert_if_absent(key, ranges.len() as u32);
-            ranges.push((n as u32, n as u32));
-        }
-        if let Some(last) = ranges.last_mut() {
-            last.1 = n as u32 + 1;
-        }
+
+    /// Cell of a point, counted from `lo` (so every index of the box is non-negative and fits
+    /// a key).
+    fn cell(&self, p: &Point) -> [i64; 3] {
+        [0, 1, 2].map(|a| ((p[a] as f64 - self.lo[a]) * self.cells_per_m).floor() as i64)
     }
-    let r2 = radius * radius;
-    for (ci, c) in cloud.iter().enumerate() {
-        if !(0..3).all(|a| (c[a] as f64) >= lo[a] && (c[a] as f64) <= hi[a]) {
-            continue;
-        }
-        let Some((s, e)) = key(index(c)).and_then(|k| cells.get(k)).map(|r| ranges[r as usize]) else {
-            continue;
-        };
-        for &(_, qi) in &keyed[s as usize..e as usize] {
-            let q = queries[qi as usize];
-            let (dx, dy, dz) = (c[0] - q[0], c[1] - q[1], c[2] - q[2]);
-            let d2 = dx * dx + dy * dy + dz * dz;
-            if d2 <= r2 {
-                visit(qi, ci as u32, d2);
+
+    /// [`visit_near_queries`] over `cloud`, whose first point has index `first` in the
+    /// whole cloud (the index `visit` is given).
+    pub fn visit<F: FnMut(u32, u32, f32)>(&self, cloud: &[Point], first: u32, mut visit: F) {
+        let (lo, hi) = (self.lo, self.hi);
+        let r2 = self.radius * self.radius;
+        for (ci, c) in cloud.iter().enumerate() {
+            if !(0..3).all(|a| (c[a] as f64) >= lo[a] && (c[a] as f64) <= hi[a]) {
+                continue;
+            }
+            let Some((s, e)) = packed_cell(&self.cell(c)).and_then(|k| self.cells.get(k)).map(|r| self.ranges[r as usize]) else {
+                continue;
+            };
+            for &(_, qi) in &self.keyed[s as usize..e as usize] {
+                let q = self.queries[qi as usize];
+                let (dx, dy, dz) = (c[0] - q[0], c[1] - q[1], c[2] - q[2]);
+                let d2 = dx * dx + dy * dy + dz * dz;
+                if d2 <= r2 {
+                    visit(qi, first + ci as u32, d2);
+                }
             }
         }
     }
-    Ok(())
 }
 
 #[cfg(test)]

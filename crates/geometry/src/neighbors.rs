@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::Point;
 use crate::error::{GeometryError, Result, check_cloud, check_finite, check_positive};
-pub use crate::grid::visit_near_queries;
+pub use crate::grid::{NearQueries, visit_near_queries};
 
 /// One neighbour: index into the indexed cloud and squared distance (m²).
 #[derive(Debug, Clone, Copy, PartialEq)]
