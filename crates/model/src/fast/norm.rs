@@ -10,6 +10,9 @@ use rayon::prelude::*;
 
 use super::ROWS_PER_TASK;
 
+/// Elements per rayon task of a pass that does not need rows (256 rows of 64 channels).
+const ELEMENTS_PER_TASK: usize = ROWS_PER_TASK * 64;
+
 /// Per-channel batch mean and biased variance of `x` `[rows][c]`.
 pub fn row_moments(x: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
     let rows = x.len().checked_div(c).unwrap_or(0);
@@ -96,7 +99,7 @@ fn affine_rows(x: &[f32], mean: &[f32], inv_std: &[f32], gamma: &[f32], beta: &[
 /// `dy` where the ReLU's output `y` is positive, 0 elsewhere: the gradient at the ReLU's input.
 pub fn relu_grad(y: &[f32], dy: &[f32]) -> Vec<f32> {
     let mut g = vec![0.0f32; dy.len()];
-    let chunk = ROWS_PER_TASK * 64;
+    let chunk = ELEMENTS_PER_TASK;
     g.par_chunks_mut(chunk).zip(y.par_chunks(chunk).zip(dy.par_chunks(chunk))).for_each(|(g, (y, dy))| {
         for ((g, &y), &d) in g.iter_mut().zip(y).zip(dy) {
             *g = if y > 0.0 { d } else { 0.0 };
