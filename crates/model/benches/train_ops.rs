@@ -1,5 +1,6 @@
-//! The trainer's fast sparse-convolution passes (forward, input gradient, kernel gradient:
-//! `fast_ops`) on a level-0 submanifold map of a 10 000-point table-top frame, beside the
+//! The trainer's fast sparse-convolution passes (forward; input gradient, kernel gradient and
+//! both in the one pass the trainer runs: `fast_ops`) on a level-0 submanifold map of a
+//! 10 000-point table-top frame, beside the
 //! inference forward with the same shapes (`FoldedConv`, the rate the training passes can
 //! reach), in FLOP per second; and the fused batch norm's forward and gradient.
 //!
