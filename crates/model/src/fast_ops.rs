@@ -70,10 +70,13 @@ pub trait SparseConvKernels: Backend {
     ) -> FloatTensor<Self>;
     /// `dy` where the ReLU's output `y` is positive, 0 elsewhere.
     fn relu_grad(y: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self>;
-    /// `(dx, dγ, dβ)` of [`Self::norm_forward`] when `moments` are `x`'s batch statistics.
+    /// `(dx, dγ, dβ)` of [`Self::norm_forward`] when `moments` are `x`'s batch statistics;
+    /// with `relu_out`, of the ReLU after it ([`Self::norm_relu_forward`] without a residual),
+    /// `dy` being the gradient at the ReLU's output `relu_out`.
     fn norm_backward(
         x: FloatTensor<Self>,
         dy: FloatTensor<Self>,
+        relu_out: Option<FloatTensor<Self>>,
         gamma: FloatTensor<Self>,
         moments: FloatTensor<Self>,
         epsilon: f64,
@@ -161,6 +164,7 @@ impl SparseConvKernels for Flex {
     fn norm_backward(
         x: FloatTensor<Self>,
         dy: FloatTensor<Self>,
+        relu_out: Option<FloatTensor<Self>>,
         gamma: FloatTensor<Self>,
         moments: FloatTensor<Self>,
         epsilon: f64,
@@ -168,7 +172,11 @@ impl SparseConvKernels for Flex {
         let (rows, c) = (x.shape()[0], x.shape()[1]);
         let m = host(&moments);
         let inv_std = norm::inverse_std(&m[c..], epsilon);
-        let (dx, dgamma, dbeta) = norm::normalize_grad(&host(&x), &host(&dy), &m[..c], &inv_std, &host(&gamma));
+        let (x, dy, gamma) = (host(&x), host(&dy), host(&gamma));
+        let (dx, dgamma, dbeta) = match relu_out.as_ref().map(host) {
+            Some(y) => norm::normalize_relu_grad(&x, &y, &dy, &m[..c], &inv_std, &gamma),
+            None => norm::normalize_grad(&x, &dy, &m[..c], &inv_std, &gamma),
+        };
         [flex_tensor(dx, &[rows, c]), flex_tensor(dgamma, &[c]), flex_tensor(dbeta, &[c])]
     }
 }
@@ -285,7 +293,7 @@ impl<B: SparseConvKernels> Backward<B, 3> for BatchNormBackward {
         let [node_x, node_gamma, node_beta] = ops.parents;
         let dy = grads.consume::<B>(&ops.node);
         let (x, gamma, moments, epsilon) = ops.state;
-        let [dx, dgamma, dbeta] = B::norm_backward(x, dy, gamma, moments, epsilon);
+        let [dx, dgamma, dbeta] = B::norm_backward(x, dy, None, gamma, moments, epsilon);
         for (node, grad) in [(node_x, dx), (node_gamma, dgamma), (node_beta, dbeta)] {
             if let Some(node) = node {
                 grads.register::<B>(node.id, grad);
@@ -306,10 +314,17 @@ impl<B: SparseConvKernels, const N: usize> Backward<B, N> for BatchNormReluBackw
     fn backward(self, ops: Ops<Self::State, N>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
         let dy = grads.consume::<B>(&ops.node);
         let (x, gamma, moments, y, epsilon) = ops.state;
-        let g = B::relu_grad(y, dy);
-        let [dx, dgamma, dbeta] = B::norm_backward(x, g.clone(), gamma, moments, epsilon);
-        for (node, grad) in ops.parents.into_iter().zip([dx, dgamma, dbeta, g]) {
-            if let Some(node) = node {
+        // With a residual its gradient is the ReLU's input gradient, so that one is made;
+        // without, the norm's gradient applies the ReLU's mask as it reads `dy`.
+        let (norm_grads, residual) = if N > 3 {
+            let g = B::relu_grad(y, dy);
+            (B::norm_backward(x, g.clone(), None, gamma, moments, epsilon), Some(g))
+        } else {
+            (B::norm_backward(x, dy, Some(y), gamma, moments, epsilon), None)
+        };
+        let [dx, dgamma, dbeta] = norm_grads;
+        for (node, grad) in ops.parents.into_iter().zip([Some(dx), Some(dgamma), Some(dbeta), residual]) {
+            if let (Some(node), Some(grad)) = (node, grad) {
                 grads.register::<B>(node.id, grad);
             }
         }

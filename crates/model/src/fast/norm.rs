@@ -111,18 +111,50 @@ pub fn relu_grad(y: &[f32], dy: &[f32]) -> Vec<f32> {
 /// Gradients of [`normalize`] with batch statistics: `(dx, dγ, dβ)` from `dy`, with
 /// `x̂ = (x − μ)/σ`: `dβ = Σ dy`, `dγ = Σ dy·x̂`, `dx = γ/σ · (dy − dβ/N − x̂·dγ/N)`.
 pub fn normalize_grad(x: &[f32], dy: &[f32], mean: &[f32], inv_std: &[f32], gamma: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    grad_rows(x, dy, dy, |d, _| d, mean, inv_std, gamma)
+}
+
+/// [`normalize_grad`] of [`normalize_relu`] without a residual, from the ReLU's output `y`
+/// and its gradient `dy`: the ReLU's mask applied as the rows are read, not as a pass of its
+/// own.
+pub fn normalize_relu_grad(
+    x: &[f32],
+    y: &[f32],
+    dy: &[f32],
+    mean: &[f32],
+    inv_std: &[f32],
+    gamma: &[f32],
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    grad_rows(x, dy, y, |d, y| if y > 0.0 { d } else { 0.0 }, mean, inv_std, gamma)
+}
+
+/// [`normalize_grad`] with the output gradient `grad(dy, at)` per element.
+#[allow(clippy::too_many_arguments)]
+fn grad_rows(
+    x: &[f32],
+    dy: &[f32],
+    at: &[f32],
+    grad: impl Fn(f32, f32) -> f32 + Sync,
+    mean: &[f32],
+    inv_std: &[f32],
+    gamma: &[f32],
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let c = mean.len();
     let rows = x.len().checked_div(c).unwrap_or(0);
     if rows == 0 {
         return (vec![0.0; x.len()], vec![0.0; c], vec![0.0; c]);
     }
+    let chunk = ROWS_PER_TASK * c;
     let partials: Vec<(Vec<f32>, Vec<f32>)> = x
-        .par_chunks(ROWS_PER_TASK * c)
-        .zip(dy.par_chunks(ROWS_PER_TASK * c))
-        .map(|(xc, gc)| {
+        .par_chunks(chunk)
+        .zip(dy.par_chunks(chunk).zip(at.par_chunks(chunk)))
+        .map(|(xc, (gc, ac))| {
             let (mut a, mut b) = (vec![0.0f32; c], vec![0.0f32; c]);
-            for (xr, gr) in xc.chunks_exact(c).zip(gc.chunks_exact(c)) {
-                for (((((a, b), &x), &g), &m), &s) in a.iter_mut().zip(b.iter_mut()).zip(xr).zip(gr).zip(mean).zip(inv_std) {
+            for ((xr, gr), ar) in xc.chunks_exact(c).zip(gc.chunks_exact(c)).zip(ac.chunks_exact(c)) {
+                let per_channel = mean.iter().zip(inv_std);
+                for ((((a, b), (&x, (&m, &s))), &g), &at) in a.iter_mut().zip(b.iter_mut()).zip(xr.iter().zip(per_channel)).zip(gr).zip(ar)
+                {
+                    let g = grad(g, at);
                     *a += g;
                     *b += g * ((x - m) * s);
                 }
@@ -137,12 +169,12 @@ pub fn normalize_grad(x: &[f32], dy: &[f32], mean: &[f32], inv_std: &[f32], gamm
     let mean_dy_xhat: Vec<f32> = sum_dy_xhat.iter().map(|s| (s / n) as f32).collect();
     let scale: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
     let mut dx = vec![0.0f32; x.len()];
-    dx.par_chunks_mut(ROWS_PER_TASK * c).zip(x.par_chunks(ROWS_PER_TASK * c)).zip(dy.par_chunks(ROWS_PER_TASK * c)).for_each(
-        |((dc, xc), gc)| {
-            for ((dr, xr), gr) in dc.chunks_exact_mut(c).zip(xc.chunks_exact(c)).zip(gc.chunks_exact(c)) {
+    dx.par_chunks_mut(chunk).zip(x.par_chunks(chunk)).zip(dy.par_chunks(chunk).zip(at.par_chunks(chunk))).for_each(
+        |((dc, xc), (gc, ac))| {
+            for (((dr, xr), gr), ar) in dc.chunks_exact_mut(c).zip(xc.chunks_exact(c)).zip(gc.chunks_exact(c)).zip(ac.chunks_exact(c)) {
                 let per_channel = mean.iter().zip(inv_std).zip(&scale).zip(&mean_dy).zip(&mean_dy_xhat);
-                for (((d, &x), &g), ((((&m, &s), &k), &mdy), &mdx)) in dr.iter_mut().zip(xr).zip(gr).zip(per_channel) {
-                    *d = k * (g - mdy - (x - m) * s * mdx);
+                for ((((d, &x), &g), &at), ((((&m, &s), &k), &mdy), &mdx)) in dr.iter_mut().zip(xr).zip(gr).zip(ar).zip(per_channel) {
+                    *d = k * (grad(g, at) - mdy - (x - m) * s * mdx);
                 }
             }
         },
