@@ -30,16 +30,7 @@ impl RadiusGrid {
     /// Builds the grid; the cloud must be non-empty and finite, the radius positive and not so
     /// small that the cloud spans more than 65 000 cells on an axis.
     pub fn new(points: &[Point], radius: f32) -> Result<Self> {
-        check_cloud(points, "indexed cloud")?;
-        check_positive("radius", radius as f64)?;
-        let (lo, hi) = bounds(points, 0.0);
-        if (0..3).any(|a| (hi[a] - lo[a]) / radius as f64 > MAX_CELLS_PER_AXIS) {
-            return Err(GeometryError::InvalidParameter {
-                name: "radius",
-                value: radius as f64,
-                reason: "too small for the cloud's extent (over 65 000 cells per axis)",
-            });
-        }
+        let (lo, _) = grid_bounds(points, "indexed cloud", radius, 0.0)?;
         let mut grid = Self {
             radius,
             origin: lo,
@@ -126,6 +117,22 @@ fn bounds(points: &[Point], pad: f64) -> ([f64; 3], [f64; 3]) {
     (lo, hi)
 }
 
+/// The bounds of `points` (the cloud `what`, finite) padded by `pad`, for a grid of cell
+/// edge `radius` (positive, and not so small that the bounds span over 65 000 cells on an axis).
+fn grid_bounds(points: &[Point], what: &'static str, radius: f32, pad: f64) -> Result<([f64; 3], [f64; 3])> {
+    check_cloud(points, what)?;
+    check_positive("radius", radius as f64)?;
+    let (lo, hi) = bounds(points, pad);
+    if (0..3).any(|a| (hi[a] - lo[a]) / radius as f64 > MAX_CELLS_PER_AXIS) {
+        return Err(GeometryError::InvalidParameter {
+            name: "radius",
+            value: radius as f64,
+            reason: "too small for the points' extent (over 65 000 cells per axis)",
+        });
+    }
+    Ok((lo, hi))
+}
+
 /// The packed key of a non-negative cell index (cells counted from a grid's origin).
 fn packed_cell(c: &[i64; 3]) -> Option<u64> {
     let field = |v: i64| i32::try_from(v + COORD_MIN as i64).ok();
@@ -168,16 +175,7 @@ impl<'a> NearQueries<'a> {
     /// The grid over `queries` (finite) for `radius` (positive, and not so small that the
     /// queries span over 65 000 cells on an axis).
     pub fn new(queries: &'a [Point], radius: f32) -> Result<Self> {
-        check_cloud(queries, "queries")?;
-        check_positive("radius", radius as f64)?;
-        let (lo, hi) = bounds(queries, radius as f64);
-        if (0..3).any(|a| (hi[a] - lo[a]) / radius as f64 > MAX_CELLS_PER_AXIS) {
-            return Err(GeometryError::InvalidParameter {
-                name: "radius",
-                value: radius as f64,
-                reason: "too small for the queries' extent (over 65 000 cells per axis)",
-            });
-        }
+        let (lo, hi) = grid_bounds(queries, "queries", radius, radius as f64)?;
         let mut grid = Self {
             queries,
             radius,

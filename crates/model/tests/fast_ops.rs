@@ -7,7 +7,7 @@ use std::sync::Arc;
 use burn::tensor::{Device, Tensor, TensorData};
 use multigrasp_geometry::kernel_map::{CoordinatePyramid, CoordinateSet, KernelMap};
 use multigrasp_model::fast_ops::fast_sparse_conv;
-use multigrasp_model::sparse::{BackboneOps, DeviceKernelMap, SparseConvConfig, to_vec};
+use multigrasp_model::sparse::{BackboneOps, DeviceKernelMap, SparseBatchNorm, SparseConvConfig, to_vec};
 use multigrasp_model::state::{ParamSource, ParamTensor, StateDict};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -166,6 +166,18 @@ fn fast_conv_runs_untracked_and_on_constant_inputs() {
     assert_eq!(to_vec(wt.grad(&grads).unwrap()).unwrap().len(), 27 * CIN * COUT);
 }
 
+/// A batch norm in training mode with scale `gamma`, shift `beta` and running statistics
+/// (0.5, 2.0) per channel.
+fn batch_norm(gamma: &[f32], beta: &[f32], device: &Device) -> SparseBatchNorm {
+    let c = gamma.len();
+    let mut state = StateDict::new();
+    state.insert("n.bn.weight", ParamTensor::new(vec![c], gamma.to_vec()).unwrap());
+    state.insert("n.bn.bias", ParamTensor::new(vec![c], beta.to_vec()).unwrap());
+    state.insert("n.bn.running_mean", ParamTensor::new(vec![c], vec![0.5; c]).unwrap());
+    state.insert("n.bn.running_var", ParamTensor::new(vec![c], vec![2.0; c]).unwrap());
+    SparseBatchNorm::init(c, "n", &mut ParamSource::state(&state), device).unwrap()
+}
+
 /// `Σ R ⊙ bn(x)` with batch statistics, in f64.
 fn bn_loss_f64(x: &[f64], gamma: &[f64], beta: &[f64], r: &[f32], c: usize, eps: f64) -> f64 {
     let n = x.len() / c;
@@ -184,7 +196,6 @@ fn bn_loss_f64(x: &[f64], gamma: &[f64], beta: &[f64], r: &[f32], c: usize, eps:
 /// its running statistics against burn's.
 #[test]
 fn fast_batch_norm_matches_burn_and_finite_differences() {
-    use multigrasp_model::sparse::SparseBatchNorm;
     let (rows, c) = (300, 6);
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     // Channels of different scales and offsets, as activations have.
@@ -194,12 +205,7 @@ fn fast_batch_norm_matches_burn_and_finite_differences() {
     let beta0 = random_vec(&mut rng, c);
     let device = Device::flex().autodiff();
     let run = |ops: BackboneOps| {
-        let mut state = StateDict::new();
-        state.insert("n.bn.weight", ParamTensor::new(vec![c], gamma0.clone()).unwrap());
-        state.insert("n.bn.bias", ParamTensor::new(vec![c], beta0.clone()).unwrap());
-        state.insert("n.bn.running_mean", ParamTensor::new(vec![c], vec![0.5; c]).unwrap());
-        state.insert("n.bn.running_var", ParamTensor::new(vec![c], vec![2.0; c]).unwrap());
-        let bn = SparseBatchNorm::init(c, "n", &mut ParamSource::state(&state), &device).unwrap();
+        let bn = batch_norm(&gamma0, &beta0, &device);
         let xt = Tensor::<2>::from_data(TensorData::new(x.clone(), [rows, c]), &device).require_grad();
         let rt = Tensor::<2>::from_data(TensorData::new(r.clone(), [rows, c]), &device);
         let y = bn.forward_with(xt.clone(), ops);
@@ -255,7 +261,6 @@ const KINK_SAFE_STEP: f64 = 1e-5;
 /// `relu(bn(x) + res)` and against central differences, with the running statistics.
 #[test]
 fn fast_batch_norm_relu_matches_burn_and_finite_differences() {
-    use multigrasp_model::sparse::SparseBatchNorm;
     let (rows, c) = (200, 5);
     let mut rng = ChaCha8Rng::seed_from_u64(33);
     let x: Vec<f32> = (0..rows * c).map(|i| rng.random_range(-1.0f32..1.0) * (1 + i % c) as f32 - (i % c) as f32).collect();
@@ -267,12 +272,7 @@ fn fast_batch_norm_relu_matches_burn_and_finite_differences() {
     let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<_>>();
     for with_residual in [false, true] {
         let run = |ops: BackboneOps| {
-            let mut state = StateDict::new();
-            state.insert("n.bn.weight", ParamTensor::new(vec![c], gamma0.clone()).unwrap());
-            state.insert("n.bn.bias", ParamTensor::new(vec![c], beta0.clone()).unwrap());
-            state.insert("n.bn.running_mean", ParamTensor::new(vec![c], vec![0.5; c]).unwrap());
-            state.insert("n.bn.running_var", ParamTensor::new(vec![c], vec![2.0; c]).unwrap());
-            let bn = SparseBatchNorm::init(c, "n", &mut ParamSource::state(&state), &device).unwrap();
+            let bn = batch_norm(&gamma0, &beta0, &device);
             let xt = Tensor::<2>::from_data(TensorData::new(x.clone(), [rows, c]), &device).require_grad();
             let rest = Tensor::<2>::from_data(TensorData::new(res0.clone(), [rows, c]), &device).require_grad();
             let rt = Tensor::<2>::from_data(TensorData::new(r.clone(), [rows, c]), &device);
