@@ -14,7 +14,7 @@ use multigrasp_geometry::depth::{DepthConfig, Intrinsics, depth_to_cloud, sample
 use multigrasp_geometry::fps::farthest_point_sampling;
 use multigrasp_geometry::instances::{ClusterConfig, euclidean_clusters};
 use multigrasp_geometry::kernel_map::CoordinatePyramid;
-use multigrasp_geometry::nalgebra::Matrix3;
+use multigrasp_geometry::nalgebra::{Matrix3, Point3};
 use multigrasp_geometry::neighbors::KdTree;
 use multigrasp_geometry::normals::{NeighbourhoodSearch, NormalConfig, estimate_normals, estimate_normals_at};
 use multigrasp_geometry::range_image::{FittedGrid, RangeImage};
@@ -90,16 +90,25 @@ fn benches(c: &mut Criterion) {
     let (frame, _) = depth_to_cloud(&depth, &k, &DepthConfig::default()).unwrap_or_else(|e| panic!("{e}")).valid_points();
     let stride = frame.len() as f64 / 300_000.0;
     let frame: Vec<Point> = (0..300_000.min(frame.len())).map(|i| frame[(i as f64 * stride) as usize]).collect();
-    // On all threads (the server's pool) and, for the comparison in the same run, on one.
-    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap_or_else(|e| panic!("{e}"));
+    // For the comparison in the same run: the same buffer by a plain per-point loop over
+    // the camera's projection (what the vectorised binning replaces).
+    let plain = |points: &[Point]| {
+        let mut depth = vec![f32::INFINITY; (camera.width * camera.height) as usize];
+        for p in points {
+            if let Some((u, v)) = camera.project(&Point3::new(p[0], p[1], p[2])) {
+                let (u, v) = (u + 0.5, v + 0.5);
+                if u >= 0.0 && v >= 0.0 && u < camera.width as f32 && v < camera.height as f32 {
+                    let (u, v) = (u as usize, v as usize);
+                    let d = &mut depth[v * camera.width as usize + u];
+                    *d = d.min(p[2]);
+                }
+            }
+        }
+        depth
+    };
     c.bench_function("range_image_intrinsics_300k", |b| b.iter(|| RangeImage::from_points(black_box(&frame), camera)));
-    c.bench_function("range_image_intrinsics_300k_one_thread", |b| {
-        b.iter(|| one.install(|| RangeImage::from_points(black_box(&frame), camera)))
-    });
+    c.bench_function("range_image_intrinsics_300k_plain_loop", |b| b.iter(|| plain(black_box(&frame))));
     c.bench_function("range_image_fitted_300k", |b| b.iter(|| RangeImage::fitted(black_box(&frame), &FittedGrid::default())));
-    c.bench_function("range_image_fitted_300k_one_thread", |b| {
-        b.iter(|| one.install(|| RangeImage::fitted(black_box(&frame), &FittedGrid::default())))
-    });
 }
 
 criterion_group! {

@@ -7,8 +7,6 @@
 //! for a bare cloud, from a pinhole grid fitted to the cloud's directions (x/z, y/z) with a
 //! pitch from its density. The camera is the frame's origin, looking along +z.
 
-use rayon::prelude::*;
-
 use crate::Point;
 use crate::camera::CameraIntrinsics;
 
@@ -50,45 +48,103 @@ const MIN_DEPTH_M: f32 = 1e-3;
 const BOUNDS_STRIDE: usize = 16;
 const BOUNDS_MARGIN: f32 = 0.02;
 
-/// Clouds of at least this many points are binned on all threads, each into its own buffer,
-/// merged cell by cell; below it one thread is faster than the second buffer and the merge.
-const PARALLEL_MIN_POINTS: usize = 1 << 16;
-/// Cells per task of the merge.
-const MERGE_CELLS_PER_TASK: usize = 1 << 15;
-
 /// A point the grid cannot hold: a fitted grid's bounds missed it.
 struct OutsideGrid;
 
-/// The z-buffer of `points` over `cells` cells: `bin` gives a point's cell (`Ok(None)` to
-/// leave it out). Keeping the nearer depth is independent of the order, so the buffer is the
-/// same on any number of `threads`.
-fn zbuffer(
-    points: &[Point],
-    cells: usize,
-    threads: usize,
-    bin: impl Fn(&Point) -> Result<Option<usize>, OutsideGrid> + Sync,
-) -> Result<Vec<f32>, OutsideGrid> {
-    let serial = |points: &[Point]| {
-        let mut depth = vec![f32::INFINITY; cells];
-        for p in points {
-            if let Some(i) = bin(p)? {
-                nearer(&mut depth[i], p[2]);
+/// Points projected per block: the projection of a block is one branch-free
+/// loop the compiler vectorises, the depth comparisons a second, scalar one.
+const BIN_BLOCK: usize = 64;
+/// A block's cell for a point left out (behind the camera, non-finite, or outside a depth
+/// camera's image).
+const SKIP: u32 = u32::MAX;
+/// A block's cell for a point outside a fitted grid.
+const OUTSIDE: u32 = u32::MAX - 1;
+/// The largest f32 below 2^31 (i32's range).
+const I32_MAX_F32: f32 = 2_147_483_520.0;
+
+/// How points find their cell: the camera's projection, and what a point that projects
+/// outside the image means.
+#[derive(Clone, Copy)]
+struct Binning {
+    camera: CameraIntrinsics,
+    /// A fitted grid covers every projectable point: one outside it is an error (the bounds
+    /// were sampled and missed it), where a depth camera's image just leaves it out.
+    outside_is_error: bool,
+}
+
+impl Binning {
+    /// Each point's row-major cell into `index` (as long as `points`), [`SKIP`] for one left
+    /// out; an error for a point outside a fitted grid.
+    fn project(&self, points: &[Point], index: &mut [u32]) -> Result<(), OutsideGrid> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of
+            // `project_avx2`; the code is `project_portable`'s, compiled for wider vectors
+            // (no FMA: a point's pixel rounds as in `RangeImage::pixel_uv`).
+            unsafe { self.project_avx2(points, index) };
+        } else {
+            self.project_portable(points, index);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        self.project_portable(points, index);
+        if self.outside_is_error && index.contains(&OUTSIDE) { Err(OutsideGrid) } else { Ok(()) }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn project_avx2(&self, points: &[Point], index: &mut [u32]) {
+        self.project_portable(points, index)
+    }
+
+    /// The same rounding as [`RangeImage::pixel_uv`], branch-free, so that it vectorises.
+    #[inline(always)]
+    fn project_portable(&self, points: &[Point], index: &mut [u32]) {
+        let c = &self.camera;
+        let (w, h) = (c.width as f32, c.height as f32);
+        let outside = if self.outside_is_error { OUTSIDE } else { SKIP };
+        // The last column and row as floats, and below 2^31.
+        let last = |n: u32| (n.saturating_sub(1) as f32).min(I32_MAX_F32);
+        let (last_col, last_row) = (last(c.width), last(c.height));
+        for (p, cell) in points.iter().zip(index.iter_mut()) {
+            let inv_z = 1.0 / p[2];
+            let u = c.fx * p[0] * inv_z + c.cx + 0.5;
+            let v = c.fy * p[1] * inv_z + c.cy + 0.5;
+            let inside = u >= 0.0 && v >= 0.0 && u < w && v < h;
+            // The column and row clamped into the image before the conversion (`inside`
+            // says whether they were there): a width beyond f32's integers could round
+            // `u < w` up to the edge, and a clamped finite value converts without the
+            // saturating cast's per-lane fix-ups. Below 2^32 pixels (the API allows far
+            // fewer) the index cannot wrap.
+            // SAFETY: `max` turns NaN into 0 and `min` bounds the value by `last_*`, which is
+            // below 2^31: finite and within i32, all `to_int_unchecked` needs.
+            let col = unsafe { u.max(0.0).min(last_col).to_int_unchecked::<i32>() } as u32;
+            let row = unsafe { v.max(0.0).min(last_row).to_int_unchecked::<i32>() } as u32;
+            *cell = if !projectable(p) {
+                SKIP
+            } else if inside {
+                row.wrapping_mul(c.width).wrapping_add(col)
+            } else {
+                outside
+            };
+        }
+    }
+}
+
+/// The z-buffer of `points` over the camera's pixels, on one thread: a second one gained
+/// nothing at 300 000 points (BENCHMARKS.md, z-buffers), the pass being bound by memory.
+fn zbuffer(points: &[Point], binning: Binning) -> Result<Vec<f32>, OutsideGrid> {
+    let cells = binning.camera.width as usize * binning.camera.height as usize;
+    let mut depth = vec![f32::INFINITY; cells];
+    let mut block = [SKIP; BIN_BLOCK];
+    for chunk in points.chunks(BIN_BLOCK) {
+        let block = &mut block[..chunk.len()];
+        binning.project(chunk, block)?;
+        for (p, &cell) in chunk.iter().zip(block.iter()) {
+            // `SKIP` lies past any image the API allows (2^32 - 1 pixels and more).
+            if let Some(d) = depth.get_mut(cell as usize) {
+                nearer(d, p[2]);
             }
         }
-        Ok(depth)
-    };
-    if threads < 2 || points.len() < PARALLEL_MIN_POINTS {
-        return serial(points);
-    }
-    let parts = points.par_chunks(points.len().div_ceil(threads)).map(serial).collect::<Result<Vec<_>, _>>()?;
-    let mut parts = parts.into_iter();
-    let mut depth = parts.next().unwrap_or_else(|| vec![f32::INFINITY; cells]);
-    for other in parts {
-        depth.par_chunks_mut(MERGE_CELLS_PER_TASK).zip(other.par_chunks(MERGE_CELLS_PER_TASK)).for_each(|(d, o)| {
-            for (d, &o) in d.iter_mut().zip(o) {
-                nearer(d, o);
-            }
-        });
     }
     Ok(depth)
 }
@@ -102,42 +158,46 @@ fn nearer(cell: &mut f32, z: f32) {
     }
 }
 
-/// Whether a fitted grid bins `p`: in front of the camera, with finite directions.
+/// Whether a fitted grid bins `p`: in front of the camera, with finite directions. `&`, not
+/// `&&`: branch-free, in the binning loop the compiler vectorises.
+#[inline(always)]
 fn projectable(p: &Point) -> bool {
-    p[2] > MIN_DEPTH_M && p[0].is_finite() && p[1].is_finite()
+    (p[2] > MIN_DEPTH_M) & p[0].is_finite() & p[1].is_finite()
 }
 
 /// The bounds of x/z and y/z over the points in front of the camera (the camera at the
 /// origin looking along +z); `None` without any.
 pub fn tangent_bounds<'a>(points: impl Iterator<Item = &'a Point>) -> Option<([f32; 2], [f32; 2])> {
-    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    counted_tangent_bounds(points).map(|(lo, hi, _)| (lo, hi))
+}
+
+/// [`tangent_bounds`] and the number of points they cover.
+fn counted_tangent_bounds<'a>(points: impl Iterator<Item = &'a Point>) -> Option<([f32; 2], [f32; 2], usize)> {
+    let (mut lo, mut hi, mut count) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2], 0);
     for p in points.filter(|p| p[2] > MIN_DEPTH_M) {
         let inv_z = 1.0 / p[2];
         let t = [p[0] * inv_z, p[1] * inv_z];
         if !(t[0].is_finite() && t[1].is_finite()) {
             continue;
         }
+        count += 1;
         for a in 0..2 {
             lo[a] = lo[a].min(t[a]);
             hi[a] = hi[a].max(t[a]);
         }
     }
-    (lo[0] <= hi[0]).then_some((lo, hi))
+    (count > 0).then_some((lo, hi, count))
 }
 
 impl RangeImage {
     /// The z-buffer of `points` seen through `camera`: points outside the image or behind the
     /// camera are left out.
     pub fn from_points(points: &[Point], camera: CameraIntrinsics) -> RangeImage {
-        Self::from_points_on(points, camera, rayon::current_num_threads())
-    }
-
-    fn from_points_on(points: &[Point], camera: CameraIntrinsics, threads: usize) -> RangeImage {
-        let mut image = RangeImage { camera, depth: Vec::new(), fill_gaps: false };
         let cells = camera.width as usize * camera.height as usize;
-        let depth = zbuffer(points, cells, threads, |p| Ok(image.pixel(p)));
-        image.depth = depth.unwrap_or_else(|OutsideGrid| vec![f32::INFINITY; cells]);
-        image
+        let depth = zbuffer(points, Binning { camera, outside_is_error: false });
+        // Never an error: a depth camera's image leaves out what falls outside it.
+        let depth = depth.unwrap_or_else(|OutsideGrid| vec![f32::INFINITY; cells]);
+        RangeImage { camera, depth, fill_gaps: false }
     }
 
     /// The z-buffer of a cloud without intrinsics, on a grid fitted to it; `None` when no
@@ -146,31 +206,26 @@ impl RangeImage {
         // The grid's bounds from every `BOUNDS_STRIDE`-th point, widened by a margin: one
         // division per point in all, in the binning pass. A point outside those bounds (an
         // extreme direction the stride skipped) sends the fit round again on exact bounds.
-        Self::fitted_on(points, grid, rayon::current_num_threads())
-    }
-
-    fn fitted_on(points: &[Point], grid: &FittedGrid, threads: usize) -> Option<RangeImage> {
-        let count = if threads > 1 && points.len() >= PARALLEL_MIN_POINTS {
-            points.par_iter().filter(|p| projectable(p)).count()
-        } else {
-            points.iter().filter(|p| projectable(p)).count()
+        // The number of points binned, which sets the pitch, is estimated from the same
+        // sample (a pass over the whole cloud costs a third of the binning); a sample
+        // without any point in front of the camera falls back on the whole cloud, exactly.
+        let sampled = points.len().div_ceil(BOUNDS_STRIDE);
+        let (lo, hi, count) = match counted_tangent_bounds(points.iter().step_by(BOUNDS_STRIDE)) {
+            Some((lo, hi, seen)) => (lo, hi, (seen * points.len()).div_ceil(sampled)),
+            None => counted_tangent_bounds(points.iter())?,
         };
-        if count == 0 {
-            return None;
-        }
-        let (lo, hi) = tangent_bounds(points.iter().step_by(BOUNDS_STRIDE)).or_else(|| tangent_bounds(points.iter()))?;
         let margin = BOUNDS_MARGIN * (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-6);
         let widened = ([lo[0] - margin, lo[1] - margin], [hi[0] + margin, hi[1] + margin]);
-        if let Some(image) = Self::binned(points, count, widened, grid, threads) {
+        if let Some(image) = Self::binned(points, count, widened, grid) {
             return Some(image);
         }
         let exact = tangent_bounds(points.iter())?;
-        Self::binned(points, count, exact, grid, threads)
+        Self::binned(points, count, exact, grid)
     }
 
     /// The z-buffer on a grid over the directions `lo..hi` with the pitch `grid` gives
     /// `count` points; `None` when a point falls outside.
-    fn binned(points: &[Point], count: usize, (lo, hi): ([f32; 2], [f32; 2]), grid: &FittedGrid, threads: usize) -> Option<RangeImage> {
+    fn binned(points: &[Point], count: usize, (lo, hi): ([f32; 2], [f32; 2]), grid: &FittedGrid) -> Option<RangeImage> {
         let (span_u, span_v) = ((hi[0] - lo[0]).max(1e-6), (hi[1] - lo[1]).max(1e-6));
         let spacing = (span_u * span_v / count as f32).sqrt();
         let mut pitch = (grid.pitch_factor * spacing).clamp(grid.min_pitch, grid.max_pitch);
@@ -187,17 +242,8 @@ impl RangeImage {
             cx: -lo[0] / pitch,
             cy: -lo[1] / pitch,
         };
-        let mut image = RangeImage { camera, depth: Vec::new(), fill_gaps: true };
-        let cells = camera.width as usize * camera.height as usize;
-        let bin = |p: &Point| if projectable(p) { image.pixel(p).map(Some).ok_or(OutsideGrid) } else { Ok(None) };
-        image.depth = zbuffer(points, cells, threads, bin).ok()?;
-        Some(image)
-    }
-
-    /// Row-major index of the pixel `p` projects onto (nearest pixel centre).
-    #[inline]
-    fn pixel(&self, p: &Point) -> Option<usize> {
-        self.pixel_uv(p).map(|(u, v)| v * self.camera.width as usize + u)
+        let depth = zbuffer(points, Binning { camera, outside_is_error: true }).ok()?;
+        Some(RangeImage { camera, depth, fill_gaps: true })
     }
 
     /// The column and row of the pixel `p` projects onto. Rounds by truncating `+ 0.5` (the
@@ -367,29 +413,43 @@ mod tests {
         assert!(RangeImage::fitted(&[[0.0, 0.0, -1.0]], &FittedGrid::default()).is_none());
     }
 
-    #[test]
-    fn every_thread_count_builds_the_same_buffer() {
-        use rand::{Rng, SeedableRng};
-        // Above the parallel threshold: a noisy slanted surface, repeated pixels and points
-        // outside the view, behind the camera and non-finite.
-        let k = CameraIntrinsics { width: 320, height: 240, fx: 300.0, fy: 300.0, cx: 159.5, cy: 119.5 };
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let mut points: Vec<Point> = (0..3 * PARALLEL_MIN_POINTS)
-            .map(|_| {
-                let (u, v) = (rng.random_range(-20.0..340.0f32), rng.random_range(-20.0..260.0f32));
-                let p = k.unproject(u, v, 0.5 + 0.001 * u + rng.random_range(0.0..0.05f32));
-                [p.x, p.y, p.z]
-            })
-            .collect();
-        points.extend([[0.0, 0.0, -0.3], [f32::NAN, 0.0, 0.5], [0.0, f32::INFINITY, 0.5]]);
-        let serial = RangeImage::from_points_on(&points, k, 1);
-        assert!(serial.observed_pixels() > 60_000);
-        for threads in [2, 3, 8] {
-            assert_eq!(RangeImage::from_points_on(&points, k, threads), serial, "{threads} threads");
-            assert_eq!(
-                RangeImage::fitted_on(&points, &FittedGrid::default(), threads),
-                RangeImage::fitted_on(&points, &FittedGrid::default(), 1)
-            );
+    /// The buffer of the vectorised binning, against a plain loop over `pixel_uv` (the rule
+    /// every query uses), on both kinds of grid.
+    fn reference_buffer(image: &RangeImage, points: &[Point]) -> Vec<f32> {
+        let mut depth = vec![f32::INFINITY; image.depth.len()];
+        for p in points {
+            if let Some((u, v)) = image.pixel_uv(p) {
+                let d = &mut depth[v * image.camera.width as usize + u];
+                *d = d.min(p[2]);
+            }
+        }
+        depth
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn binning_puts_each_point_on_its_query_pixel(
+            raw in proptest::collection::vec((-1.2f32..1.2, -1.0f32..1.0, -0.2f32..2.0), 1..400),
+            width in 1u32..50, height in 1u32..40, f in 5.0f32..80.0,
+        ) {
+            let mut points: Vec<Point> = raw.iter().map(|&(x, y, z)| [x, y, z]).collect();
+            // Points on pixel borders (u + 0.5 an integer) and off the image's edges.
+            let k = CameraIntrinsics { width, height, fx: f, fy: f, cx: (width as f32 - 1.0) / 2.0, cy: (height as f32 - 1.0) / 2.0 };
+            for u in [-1.0f32, -0.5, 0.0, width as f32 - 0.5, width as f32] {
+                let p = k.unproject(u, 0.5, 0.7);
+                points.push([p.x, p.y, p.z]);
+            }
+            points.extend([[f32::NAN, 0.0, 0.5], [0.0, f32::INFINITY, 0.5], [0.0, 0.0, f32::NAN]]);
+            let exact = RangeImage::from_points(&points, k);
+            proptest::prop_assert_eq!(&exact.depth, &reference_buffer(&exact, &points));
+            if let Some(fitted) = RangeImage::fitted(&points, &FittedGrid::default()) {
+                proptest::prop_assert_eq!(&fitted.depth, &reference_buffer(&fitted, &points));
+                // A fitted grid covers every projectable point: each reads its own surface
+                // or a nearer one.
+                for p in points.iter().filter(|p| projectable(p)) {
+                    proptest::prop_assert!(fitted.depth_behind(p).is_some_and(|d| d >= 0.0));
+                }
+            }
         }
     }
 }
