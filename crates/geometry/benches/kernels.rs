@@ -15,7 +15,7 @@ use multigrasp_geometry::fps::farthest_point_sampling;
 use multigrasp_geometry::instances::{ClusterConfig, euclidean_clusters};
 use multigrasp_geometry::kernel_map::CoordinatePyramid;
 use multigrasp_geometry::nalgebra::{Matrix3, Point3};
-use multigrasp_geometry::neighbors::KdTree;
+use multigrasp_geometry::neighbors::{KdTree, NearQueries};
 use multigrasp_geometry::normals::{NeighbourhoodSearch, NormalConfig, estimate_normals, estimate_normals_at};
 use multigrasp_geometry::range_image::{FittedGrid, RangeImage};
 use multigrasp_geometry::synthetic::tabletop_scene;
@@ -108,6 +108,17 @@ fn benches(c: &mut Criterion) {
     };
     c.bench_function("range_image_intrinsics_300k", |b| b.iter(|| RangeImage::from_points(black_box(&frame), camera)));
     c.bench_function("range_image_intrinsics_300k_plain_loop", |b| b.iter(|| plain(black_box(&frame))));
+    // The seed-patch count of the support check: 80 seeds of a frame, a 1 cm radius, the
+    // whole 300 000-point frame searched.
+    let seeds: Vec<Point> = (0..80).map(|i| frame[i * frame.len() / 80]).collect();
+    c.bench_function("near_queries_80_seeds_300k", |b| {
+        b.iter(|| {
+            let near = NearQueries::new(black_box(&seeds), 0.01).unwrap_or_else(|e| panic!("{e}"));
+            let mut n = 0u32;
+            near.visit(&frame, 0, |_, _, _| n += 1);
+            n
+        })
+    });
     c.bench_function("range_image_fitted_300k", |b| b.iter(|| RangeImage::fitted(black_box(&frame), &FittedGrid::default())));
 }
 
