@@ -73,8 +73,8 @@ for s in "${SECTIONS[@]}"; do
       section "The support and free-space checks at 300 000 points" cargo bench --workspace --bench postprocess_checks -- --check safety --frames 6 --repeats 5 --points 300000
       cargo bench -q --workspace --bench postprocess_checks -- --check safety --frames 6 --repeats 5 --points 300000 ;;
     zbuffer)
-      section "z-buffers of 300 000 points" cargo bench -p multigrasp-geometry --bench kernels -- range_image
-      cargo bench -q -p multigrasp-geometry --bench kernels -- range_image 2>&1 | grep -E -B1 'time:' | grep -v -E '^(--|Benchmarking)' ;;
+      section "z-buffers and seed patches of 300 000 points" cargo bench -p multigrasp-geometry --bench kernels -- 'range_image|near_queries'
+      cargo bench -q -p multigrasp-geometry --bench kernels -- 'range_image|near_queries' 2>&1 | grep -E -B1 'time:' | grep -v -E '^(--|Benchmarking)' ;;
     replicas)
       section "Client-side balancing over replicas" clients/bench/replicas.sh --concurrency 6 --frames 300
       clients/bench/replicas.sh --concurrency 6 --frames 300 ;;

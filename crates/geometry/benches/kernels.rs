@@ -119,6 +119,19 @@ fn benches(c: &mut Criterion) {
             n
         })
     });
+    // The comparison in the same run: every seed against every point.
+    c.bench_function("near_queries_80_seeds_300k_brute_force", |b| {
+        b.iter(|| {
+            let mut n = 0u32;
+            for c in black_box(&frame) {
+                for q in &seeds {
+                    let (dx, dy, dz) = (c[0] - q[0], c[1] - q[1], c[2] - q[2]);
+                    n += (dx * dx + dy * dy + dz * dz <= 0.01 * 0.01) as u32;
+                }
+            }
+            n
+        })
+    });
     c.bench_function("range_image_fitted_300k", |b| b.iter(|| RangeImage::fitted(black_box(&frame), &FittedGrid::default())));
 }
 
