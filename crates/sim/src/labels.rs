@@ -15,6 +15,7 @@ use crate::scene::{Scene, SceneObject};
 use crate::spatial::{PointGrid, farthest_points, voxel_downsample};
 use multigrasp_geometry::Point;
 use multigrasp_geometry::grasp::{fibonacci_views, viewpoint_to_matrix};
+use multigrasp_geometry::neighbors::KdTree;
 
 /// Cell of the scene-point grid, m (about half the gripper's reach keeps lookups few).
 const GRID_CELL: f32 = 0.05;
@@ -467,17 +468,67 @@ fn minmax_normalise(values: &mut [f32], mask: &[bool]) {
     }
 }
 
-/// Index and distance of the point of `pts` nearest to `q` (brute force: label point sets
-/// are small).
+/// Index and distance of the point of `pts` nearest to `q`, the first of equals (brute
+/// force: the reference for [`LabelPoints::nearest`]).
 fn nearest_point(pts: &[Point3<f32>], q: &Point3<f32>) -> (usize, f32) {
+    nearest_of(pts, q, 0..pts.len())
+}
+
+/// [`nearest_point`] over the points `candidates` (ascending) of `pts`.
+fn nearest_of(pts: &[Point3<f32>], q: &Point3<f32>, candidates: impl Iterator<Item = usize>) -> (usize, f32) {
     let mut best = (0usize, f32::MAX);
-    for (j, p) in pts.iter().enumerate() {
-        let d = (p - q).norm_squared();
+    for j in candidates {
+        let d = (pts[j] - q).norm_squared();
         if d < best.1 {
             best = (j, d);
         }
     }
     (best.0, best.1.sqrt())
+}
+
+/// An instance's label points in the world frame with a kd-tree over them: every object
+/// pixel of every frame asks for its nearest label point, and a brute-force pass over a
+/// thousand points per pixel was most of a scene's labelling time.
+struct LabelPoints {
+    points: Vec<Point3<f32>>,
+    /// `None` for an empty set (or one the tree refuses: the brute force answers then).
+    tree: Option<KdTree>,
+}
+
+/// The candidate radius over the tree's nearest distance: the tree's squared distances may
+/// round differently from [`nearest_point`]'s, and the exact answer must be among the
+/// candidates.
+const NEAREST_RADIUS_SLACK: f32 = 1e-4;
+const NEAREST_RADIUS_FLOOR_M: f32 = 1e-6;
+
+impl LabelPoints {
+    fn new(points: Vec<Point3<f32>>) -> Self {
+        let raw: Vec<Point> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let tree = if raw.is_empty() { None } else { KdTree::new(&raw).ok() };
+        LabelPoints { points, tree }
+    }
+
+    fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Exactly [`nearest_point`]'s answer: the tree's nearest distance bounds a radius, and
+    /// the points within it are compared as the brute force compares them, ties to the
+    /// lowest index.
+    fn nearest(&self, q: &Point3<f32>) -> (usize, f32) {
+        let query = [q.x, q.y, q.z];
+        let Some(nearest) = self.tree.as_ref().and_then(|t| t.knn(&query, 1).ok()).and_then(|n| n.first().copied()) else {
+            return nearest_point(&self.points, q);
+        };
+        let radius = nearest.dist_sq.sqrt() * (1.0 + NEAREST_RADIUS_SLACK) + NEAREST_RADIUS_FLOOR_M;
+        let mut candidates = Vec::new();
+        let visited = self.tree.as_ref().map(|t| t.radius_visit(&query, radius, |i, _| candidates.push(i as usize)));
+        if !matches!(visited, Some(Ok(()))) {
+            return nearest_point(&self.points, q);
+        }
+        candidates.sort_unstable();
+        nearest_of(&self.points, q, candidates.into_iter())
+    }
 }
 
 /// Labels of one pixel: parallel graspness, vacuum quality, gripper class and, when the
@@ -521,18 +572,14 @@ fn pixel_labels<'a>(
     world: &[Option<(usize, Point3<f32>)>],
 ) -> Vec<PixelLabel> {
     // Per instance: (parallel label points, vacuum label points) in the world frame.
-    type WorldPoints = (Vec<Point3<f32>>, Vec<Point3<f32>>);
-    let inst_world: Vec<WorldPoints> = scene_labels
+    let empty = || LabelPoints::new(Vec::new());
+    let inst_world: Vec<(LabelPoints, LabelPoints)> = scene_labels
         .instances
         .iter()
         .map(|inst| {
             let obj = &scene.objects[inst.object_index];
-            object_labels(inst.object_id).map_or((Vec::new(), Vec::new()), |l| {
-                (
-                    l.points.iter().map(|&p| obj.pose * Point3::from(p)).collect(),
-                    l.vacuum_points.iter().map(|&p| obj.pose * Point3::from(p)).collect(),
-                )
-            })
+            let world = |pts: &[Point]| LabelPoints::new(pts.iter().map(|&p| obj.pose * Point3::from(p)).collect());
+            object_labels(inst.object_id).map_or_else(|| (empty(), empty()), |l| (world(&l.points), world(&l.vacuum_points)))
         })
         .collect();
     world
@@ -551,10 +598,10 @@ fn pixel_labels<'a>(
             let (parallel, nearest) = if par_pts.is_empty() {
                 (0.0, None)
             } else {
-                let (j, d) = nearest_point(par_pts, q);
+                let (j, d) = par_pts.nearest(q);
                 (inst.point_graspness[j], (frame.depth_mm[i] > 0).then_some((*li as u32, j as u32, d)))
             };
-            let vacuum = if vac_pts.is_empty() { 0.0 } else { inst.vacuum_quality[nearest_point(vac_pts, q).0] };
+            let vacuum = if vac_pts.is_empty() { 0.0 } else { inst.vacuum_quality[vac_pts.nearest(q).0] };
             PixelLabel { parallel, vacuum, gripper, nearest }
         })
         .collect()
@@ -681,6 +728,36 @@ mod tests {
             visible_seal_gripper(&object_id, &vacuum),
             vec![GRIPPER_VACUUM, GRIPPER_VACUUM, GRIPPER_PARALLEL, GRIPPER_PARALLEL, GRIPPER_BACKGROUND, GRIPPER_VACUUM]
         );
+    }
+
+    #[test]
+    fn the_label_point_tree_answers_as_the_brute_force() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for n in [1usize, 2, 7, 300, 1024] {
+            // Points on a coarse lattice, with repeats, so that equal distances happen.
+            let mut pts: Vec<Point3<f32>> = (0..n)
+                .map(|_| {
+                    Point3::new(
+                        rng.random_range(0..6) as f32 * 0.01,
+                        rng.random_range(0..6) as f32 * 0.01,
+                        rng.random_range(-0.05..0.05f32),
+                    )
+                })
+                .collect();
+            let repeats = pts[..n / 3].to_vec();
+            pts.extend(repeats);
+            let labels = LabelPoints::new(pts.clone());
+            for k in 0..500 {
+                let q = if k % 5 == 0 {
+                    pts[k % pts.len()]
+                } else {
+                    Point3::new(rng.random_range(-0.02..0.08f32), rng.random_range(-0.02..0.08f32), rng.random_range(-0.1..0.1f32))
+                };
+                assert_eq!(labels.nearest(&q), nearest_point(&pts, &q), "{n} points, query {q:?}");
+            }
+        }
+        assert!(LabelPoints::new(Vec::new()).is_empty());
     }
 
     #[test]
