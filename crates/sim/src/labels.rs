@@ -307,12 +307,11 @@ impl<'c> GraspSweep<'c> {
         let g = &cfg.gripper;
         let (na, nd) = (cfg.num_angles, cfg.depths.len());
         let pw = pose * p;
-        let offsets: Vec<Vector3<f32>> =
-            self.grid.within(&self.points, &pw, self.reach).into_iter().map(|i| self.points[i as usize] - pw).collect();
+        let offsets = Offsets::new(self.grid.within(&self.points, &pw, self.reach).into_iter().map(|i| self.points[i as usize] - pw));
         let mut free = vec![false; cfg.num_views * na * nd];
         let mut good = 0usize;
-        let mut local: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
-        let mut rotated: Vec<[f32; 3]> = Vec::with_capacity(offsets.len());
+        let mut local: Vec<[f32; 3]> = Vec::with_capacity(offsets.x.len());
+        let mut rotated: Vec<[f32; 3]> = Vec::with_capacity(offsets.x.len());
         let mut table_ok = vec![false; na * nd];
         for (v, view) in self.views.iter().enumerate() {
             let base = (pi * cfg.num_views + v) * na * nd;
@@ -334,18 +333,9 @@ impl<'c> GraspSweep<'c> {
             if !any {
                 continue;
             }
-            let (ax, ay, az): (Vector3<f32>, Vector3<f32>, Vector3<f32>) = (r0.column(0).into(), r0.column(1).into(), r0.column(2).into());
+            let axes = [r0.column(0).into(), r0.column(1).into(), r0.column(2).into()];
             local.clear();
-            for o in &offsets {
-                let x = o.dot(&ax);
-                // Outside the swept volume of every angle and depth: irrelevant.
-                if x > self.x_back && x < self.max_depth {
-                    let (y, z) = (o.dot(&ay), o.dot(&az));
-                    if y * y + z * z < self.lim2 {
-                        local.push([x, y, z]);
-                    }
-                }
-            }
+            offsets.within_sweep(&axes, self, &mut local);
             for (a, &(sa, ca)) in self.angles.iter().enumerate() {
                 if table_ok[a * nd..(a + 1) * nd].iter().all(|&x| !x) {
                     continue;
@@ -392,6 +382,75 @@ impl<'c> GraspSweep<'c> {
                 seal * wrench_score(&pw, &com, obj.model.mass, cup)
             })
             .collect()
+    }
+}
+
+/// The scene points within reach of a label point, as offsets from it, one array per axis:
+/// each of the 300 views projects all of them onto its axes, the bulk of a scene's labelling.
+struct Offsets {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+}
+
+/// Offsets projected per block: one branch-free loop the compiler vectorises, then the kept
+/// ones copied out in order.
+const SWEEP_BLOCK: usize = 64;
+
+impl Offsets {
+    fn new(offsets: impl Iterator<Item = Vector3<f32>>) -> Self {
+        let (mut x, mut y, mut z) = (Vec::new(), Vec::new(), Vec::new());
+        for o in offsets {
+            x.push(o.x);
+            y.push(o.y);
+            z.push(o.z);
+        }
+        Offsets { x, y, z }
+    }
+
+    /// Appends to `out`, in offset order, the offsets inside the volume every angle and depth
+    /// of a view sweeps (`sweep`'s bounds), in the view's frame (`axes`: approach, binormal,
+    /// and the third). Each coordinate is `o.dot(&axis)` exactly as nalgebra rounds it,
+    /// `(a.x·b.x + a.y·b.y) + a.z·b.z`, so the labels do not change.
+    fn within_sweep(&self, axes: &[Vector3<f32>; 3], sweep: &GraspSweep, out: &mut Vec<[f32; 3]>) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of
+            // `within_sweep_avx2`; the code is `within_sweep_portable`'s, compiled for wider
+            // vectors (no FMA: the same roundings).
+            unsafe { self.within_sweep_avx2(axes, sweep, out) };
+            return;
+        }
+        self.within_sweep_portable(axes, sweep, out);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn within_sweep_avx2(&self, axes: &[Vector3<f32>; 3], sweep: &GraspSweep, out: &mut Vec<[f32; 3]>) {
+        self.within_sweep_portable(axes, sweep, out)
+    }
+
+    #[inline(always)]
+    fn within_sweep_portable(&self, axes: &[Vector3<f32>; 3], sweep: &GraspSweep, out: &mut Vec<[f32; 3]>) {
+        let (x_back, max_depth, lim2) = (sweep.x_back, sweep.max_depth, sweep.lim2);
+        let mut local = [[0.0f32; SWEEP_BLOCK]; 3];
+        let mut keep = [false; SWEEP_BLOCK];
+        for start in (0..self.x.len()).step_by(SWEEP_BLOCK) {
+            let end = (start + SWEEP_BLOCK).min(self.x.len());
+            let (ox, oy, oz) = (&self.x[start..end], &self.y[start..end], &self.z[start..end]);
+            for k in 0..end - start {
+                let dot = |a: &Vector3<f32>| ox[k] * a.x + oy[k] * a.y + oz[k] * a.z;
+                let (x, y, z) = (dot(&axes[0]), dot(&axes[1]), dot(&axes[2]));
+                local[0][k] = x;
+                local[1][k] = y;
+                local[2][k] = z;
+                // Outside the swept volume of every angle and depth: irrelevant.
+                keep[k] = (x > x_back) & (x < max_depth) & (y * y + z * z < lim2);
+            }
+            for k in (0..end - start).filter(|&k| keep[k]) {
+                out.push([local[0][k], local[1][k], local[2][k]]);
+            }
+        }
     }
 }
 
@@ -728,6 +787,39 @@ mod tests {
             visible_seal_gripper(&object_id, &vacuum),
             vec![GRIPPER_VACUUM, GRIPPER_VACUUM, GRIPPER_PARALLEL, GRIPPER_PARALLEL, GRIPPER_BACKGROUND, GRIPPER_VACUUM]
         );
+    }
+
+    #[test]
+    fn the_vectorised_sweep_keeps_what_the_scalar_loop_keeps() {
+        use rand::{Rng, SeedableRng};
+        let lib = ObjectLibrary::standard().unwrap();
+        let scene = Scene::generate(&lib, SceneSplit::Train, &SceneConfig::default(), 3).unwrap();
+        let cfg = LabelConfig::default();
+        let sweep = GraspSweep::new(&scene, &cfg);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let raw: Vec<Vector3<f32>> = (0..777)
+            .map(|_| Vector3::new(rng.random_range(-0.15..0.15), rng.random_range(-0.15..0.15), rng.random_range(-0.15..0.15)))
+            .collect();
+        let offsets = Offsets::new(raw.iter().copied());
+        for view in fibonacci_views(40) {
+            let r = viewpoint_to_matrix(&-view, rng.random_range(0.0..3.0)).into_inner();
+            let axes: [Vector3<f32>; 3] = [r.column(0).into(), r.column(1).into(), r.column(2).into()];
+            // The loop the labels were made with: nalgebra's dot, x tested first.
+            let mut expect = Vec::new();
+            for o in &raw {
+                let x = o.dot(&axes[0]);
+                if x > sweep.x_back && x < sweep.max_depth {
+                    let (y, z) = (o.dot(&axes[1]), o.dot(&axes[2]));
+                    if y * y + z * z < sweep.lim2 {
+                        expect.push([x, y, z]);
+                    }
+                }
+            }
+            let mut got = Vec::new();
+            offsets.within_sweep(&axes, &sweep, &mut got);
+            assert!(!expect.is_empty());
+            assert_eq!(got, expect);
+        }
     }
 
     #[test]
