@@ -409,8 +409,8 @@ impl Offsets {
     }
 
     /// Appends to `out`, in offset order, the offsets inside the volume every angle and depth
-    /// of a view sweeps (`sweep`'s bounds), in the view's frame (`axes`: approach, binormal,
-    /// and the third). Each coordinate is `o.dot(&axis)` exactly as nalgebra rounds it,
+    /// of a view sweeps (`sweep`'s bounds), in the view's frame (`axes`, x along the
+    /// approach). Each coordinate is `o.dot(&axis)` exactly as nalgebra rounds it,
     /// `(a.x·b.x + a.y·b.y) + a.z·b.z`, so the labels do not change.
     fn within_sweep(&self, axes: &[Vector3<f32>; 3], sweep: &GraspSweep, out: &mut Vec<[f32; 3]>) {
         #[cfg(target_arch = "x86_64")]
@@ -546,8 +546,8 @@ fn nearest_of(pts: &[Point3<f32>], q: &Point3<f32>, candidates: impl Iterator<It
 }
 
 /// An instance's label points in the world frame with a kd-tree over them: every object
-/// pixel of every frame asks for its nearest label point, and a brute-force pass over a
-/// thousand points per pixel was most of a scene's labelling time.
+/// pixel of every frame asks for its nearest label point (a brute-force pass over up to a
+/// thousand points per pixel took about a tenth of a scene's labelling).
 struct LabelPoints {
     points: Vec<Point3<f32>>,
     /// `None` for an empty set (or one the tree refuses: the brute force answers then).
