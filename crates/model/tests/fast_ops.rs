@@ -86,6 +86,11 @@ fn finite_differences_with(f: impl Fn(&[f64]) -> f64, at: &[f32], eps: f64) -> V
         .collect()
 }
 
+/// `v` widened to f64, for the f64 references.
+fn to64(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&a| a as f64).collect()
+}
+
 fn assert_grads_close(got: &[f32], want: &[f64], what: &str) {
     assert_eq!(got.len(), want.len(), "{what}: length");
     let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-6);
@@ -125,7 +130,6 @@ fn fast_conv_matches_composed_and_finite_differences() {
 
         let y_ref64: Vec<f64> = y_ref.iter().map(|&v| v as f64).collect();
         assert_grads_close(&y_fast, &y_ref64, &format!("{name}: forward"));
-        let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<_>>();
         assert_grads_close(&gx_fast, &to64(&gx_ref), &format!("{name}: dx against burn"));
         assert_grads_close(&gw_fast, &to64(&gw_ref), &format!("{name}: dW against burn"));
 
@@ -218,7 +222,6 @@ fn fast_batch_norm_matches_burn_and_finite_differences() {
     };
     let fast = run(BackboneOps::Fast);
     let composed = run(BackboneOps::Composed);
-    let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<_>>();
     assert_grads_close(&fast.0, &to64(&composed.0), "batch norm forward");
     assert_grads_close(&fast.1, &to64(&composed.1), "batch norm dx against burn");
     assert_grads_close(&fast.2, &to64(&composed.2), "batch norm dγ against burn");
@@ -269,7 +272,6 @@ fn fast_batch_norm_relu_matches_burn_and_finite_differences() {
     let gamma0 = random_vec(&mut rng, c);
     let beta0 = random_vec(&mut rng, c);
     let device = Device::flex().autodiff();
-    let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<_>>();
     for with_residual in [false, true] {
         let run = |ops: BackboneOps| {
             let bn = batch_norm(&gamma0, &beta0, &device);
@@ -350,7 +352,6 @@ fn crop_split_by_linearity_matches_the_grouped_rows() {
     };
     let fast = run(BackboneOps::Fast);
     let composed = run(BackboneOps::Composed);
-    let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<_>>();
     assert_grads_close(&fast.0, &to64(&composed.0), "crop forward");
     assert_grads_close(&fast.1, &to64(&composed.1), "crop d seed features");
     assert_grads_close(&fast.2, &to64(&composed.2), "crop d local xyz");
