@@ -13,6 +13,15 @@ use std::io::BufRead;
 use clap::Parser;
 use multigrasp_train::{RunOptions, TrainConfig, train};
 
+// The allocator of the `multigrasp` binary, whose `train` this times, with its options
+// (src/main.rs says why `thp:always`).
+#[cfg(all(unix, not(target_env = "musl")))]
+#[global_allocator]
+static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
+#[cfg(all(unix, not(target_env = "musl")))]
+#[unsafe(export_name = "_rjem_malloc_conf")]
+static MALLOC_CONF: &u8 = &b"thp:always\0"[0];
+
 #[derive(Parser)]
 struct Cli {
     #[command(flatten)]
