@@ -8,10 +8,7 @@
 //! every task moves the backbone equally hard while the total step size stays the same; the
 //! heads' own parameter gradients are untouched.
 
-use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
-
-use crate::loss::scalar;
 
 /// How the per-task gradients at the features are weighed against each other.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -22,11 +19,6 @@ pub enum GradientBalance {
     Sum,
     /// Each source scaled to the mean L2 norm of the sources.
     EqualNorm,
-}
-
-/// L2 norm of a gradient.
-pub fn norm(g: &Tensor<2>) -> f32 {
-    scalar(g.clone().powf_scalar(2.0).sum()).sqrt()
 }
 
 /// The factor each source is multiplied by, from the sources' norms (zero norms keep 1 and
@@ -47,8 +39,6 @@ pub fn scales<const N: usize>(balance: GradientBalance, norms: &[f32; N]) -> [f3
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::loss::matrix;
-    use burn::tensor::Device;
 
     #[test]
     fn equal_norm_keeps_the_total_and_evens_the_sources() {
@@ -67,11 +57,5 @@ mod tests {
         assert_eq!(scales(GradientBalance::EqualNorm, &[0.0, 2.0]), [1.0, 1.0]);
         assert_eq!(scales(GradientBalance::EqualNorm, &[0.0, 0.0]), [1.0, 1.0]);
         assert_eq!(scales(GradientBalance::Sum, &[1.0, 9.0]), [1.0, 1.0]);
-    }
-
-    #[test]
-    fn norm_of_a_matrix() {
-        let d = Device::flex();
-        assert!((norm(&matrix(vec![3.0, 0.0, 0.0, 4.0], 2, 2, &d)) - 5.0).abs() < 1e-6);
     }
 }

@@ -1,6 +1,6 @@
 //! Training of MultiGraspNet (SPEC §4) on the project's simulated dual-gripper dataset:
 //! labelled, augmented samples with the refiner's per-seed targets ([`data`]), the loss
-//! functions ([`loss`]), task-gradient balancing ([`balance`]) and PCGrad between the two grippers' tasks ([`pcgrad`]), one step's
+//! functions ([`loss`]), task gradients at the features in factored form ([`feature_grad`]), their balancing ([`balance`]) and PCGrad between the two grippers' tasks ([`pcgrad`]), one step's
 //! forward and backward ([`step`]) and the loop with checkpoints and resumption
 //! ([`trainer`]).
 
@@ -9,6 +9,7 @@ pub mod cli;
 pub mod config;
 pub mod data;
 pub mod error;
+pub mod feature_grad;
 pub mod graspnet;
 pub mod loss;
 pub mod pcgrad;

@@ -1,7 +1,9 @@
-//! One optimisation step's forward and backward: the backbone once, then three cheap head
-//! passes on detached copies of its features (parallel task, vacuum task, shared terms), the
-//! task gradients at the features combined by PCGrad (or summed), and the result pushed
-//! through the backbone in one backward.
+//! One optimisation step's forward and backward: the backbone once and the point heads once
+//! on its detached features, then three cheap backwards from the losses to the heads'
+//! logits and the refiner's seed rows (parallel task, vacuum task, shared terms), the task
+//! gradients at the features balanced and combined by PCGrad (or summed) in their factored
+//! form ([`crate::feature_grad`]), and the result pushed through the backbone in one
+//! backward.
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
@@ -9,7 +11,8 @@ use burn::tensor::{Device, Int, Tensor};
 use multigrasp_geometry::Point;
 use multigrasp_model::MultiGraspNet;
 use multigrasp_model::geometry::PreparedBatch;
-use multigrasp_model::heads::{ROW_OBJECTNESS_BG, ROW_PARALLEL_GRASPNESS, ROW_VACUUM_GRASPNESS};
+use multigrasp_model::config::SELECTOR_CLASSES;
+use multigrasp_model::heads::{GRASPABLE_ROWS, ROW_OBJECTNESS_BG, ROW_PARALLEL_GRASPNESS, ROW_VACUUM_GRASPNESS};
 use multigrasp_model::pipeline::group_seeds;
 use multigrasp_model::sparse::to_vec;
 use rand::Rng;
@@ -17,15 +20,16 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::time::Instant;
 
-use crate::balance::{norm, scales};
+use crate::balance::scales;
 use crate::config::{SeedView, TrainConfig, ViewLoss};
 use crate::data::TrainSample;
 use crate::error::{Result, TrainError};
+use crate::feature_grad::{FeatureGrad, HeadWeights, SeedRows, combine as combine_terms};
 use crate::loss::{
     balanced_class_weights, column, cross_entropy, index, masked_smooth_l1, matrix, scalar, smooth_l1, soft_cross_entropy,
     weighted_bce_with_logits, weighted_cross_entropy,
 };
-use crate::pcgrad::{Surgery, combine};
+use crate::pcgrad::{Surgery, combine as pcgrad_combine};
 
 /// Loss terms of one step (unweighted) and the weighted total.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
@@ -135,8 +139,12 @@ impl PreparedStep {
     }
 }
 
-/// What every loss of a step reads: the batch, the backbone's features of it and the
-/// per-point objectness targets.
+/// Logit columns of a task's gradient at the point heads: the map predictor's rows, then
+/// the selector's.
+const HEAD_LOGITS: usize = GRASPABLE_ROWS + SELECTOR_CLASSES;
+
+/// What every loss of a step reads: the batch, the backbone's features of it, the point
+/// heads' logits on them and the per-point objectness targets.
 struct StepInputs<'a> {
     model: &'a MultiGraspNet,
     samples: &'a [TrainSample],
@@ -149,19 +157,77 @@ struct StepInputs<'a> {
     point_rows: Tensor<1, Int>,
     /// The backbone's output, in the autodiff graph.
     features: Tensor<2>,
+    /// The heads' logits on the detached features, in the graph of the heads' parameters
+    /// only (the factored path).
+    logits: Option<HeadLogits>,
+    /// Both heads' weights, for the factored feature gradients.
+    heads: HeadWeights,
     objectness: Vec<u8>,
     /// `objectness` as a column of 0.0 / 1.0.
     object_mask: Tensor<2>,
 }
 
+/// Where the tasks' backwards stop, and so how their gradients at the features are kept.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeadsPath {
+    /// At the heads' logits and the seed rows; the gradients stay factored
+    /// ([`FeatureGrad::Factored`]).
+    Factored,
+    /// At a copy of the features per task, through burn's graph of the heads; the gradients
+    /// are formed (the reference path, `--no-fast-ops`).
+    Dense,
+}
+
+impl HeadsPath {
+    /// The factored path with the fast operations, the dense one on the reference path.
+    pub fn of(cfg: &TrainConfig) -> Self {
+        if cfg.fast_ops { Self::Factored } else { Self::Dense }
+    }
+}
+
+/// The point heads' logits on the detached features.
+struct HeadLogits {
+    /// The map predictor's, `[voxels, 4]`.
+    graspable: Tensor<2>,
+    /// The selector's, `[voxels, 3]`.
+    selector: Tensor<2>,
+}
+
+/// One task's leaves: what its loss is computed from and where its backward stops.
+struct TaskLeaves {
+    /// The map predictor's logits `[voxels, 4]`.
+    graspable: Tensor<2>,
+    /// The dense path: the copy of the features the logits were computed from.
+    features: Option<Tensor<2>>,
+}
+
+/// The sum over the tasks of their gradients at the heads' logits (unscaled, as each task's
+/// loss gives it): what the heads' own parameters are trained with.
+struct HeadLogitGrads {
+    graspable: Vec<f32>,
+    selector: Vec<f32>,
+}
+
+impl HeadLogitGrads {
+    fn add(acc: &mut Vec<f32>, g: &[f32]) {
+        if acc.is_empty() {
+            acc.extend_from_slice(g);
+        } else {
+            acc.iter_mut().zip(g).for_each(|(a, b)| *a += b);
+        }
+    }
+}
+
 impl<'a> StepInputs<'a> {
-    /// Voxelises the batch and runs the backbone once.
+    /// Voxelises the batch and runs the backbone, and on the factored path the point heads
+    /// once.
     fn forward(
         model: &'a MultiGraspNet,
         samples: &'a [TrainSample],
         batch: PreparedBatch,
         cfg: &'a TrainConfig,
         device: &'a Device,
+        path: HeadsPath,
         profile: &mut StepProfile,
     ) -> Result<Self> {
         let t = Instant::now();
@@ -169,9 +235,29 @@ impl<'a> StepInputs<'a> {
         let point_rows = index(&p2v, device);
         let features = model.backbone_forward_with(&batch, device, cfg.conv_ops());
         profile.backbone_forward = seconds_since(t);
+        let logits = (path == HeadsPath::Factored).then(|| {
+            let detached = features.clone().detach();
+            HeadLogits { graspable: model.heads.graspable.forward(detached.clone()), selector: model.heads.selector.forward(detached) }
+        });
+        let mut w = to_vec(model.heads.graspable.weight.val())?;
+        w.extend(to_vec(model.heads.selector.weight.val())?);
+        let heads = HeadWeights::new(w, HEAD_LOGITS, features.dims()[1]);
         let objectness: Vec<u8> = samples.iter().flat_map(|s| s.objectness.iter().copied()).collect();
         let object_mask = column(&objectness.iter().map(|&o| f32::from(o)).collect::<Vec<_>>(), device);
-        Ok(Self { model, samples, cfg, device, batch, p2v, point_rows, features, objectness, object_mask })
+        Ok(Self {
+            model,
+            samples,
+            cfg,
+            device,
+            batch,
+            p2v,
+            point_rows,
+            features,
+            logits,
+            heads,
+            objectness,
+            object_mask,
+        })
     }
 
     /// A per-point target of every sample, concatenated.
@@ -179,39 +265,142 @@ impl<'a> StepInputs<'a> {
         self.samples.iter().flat_map(|s| f(s).iter().copied()).collect()
     }
 
-    /// A detached copy of the features that collects its own gradient.
-    fn leaf(&self) -> Tensor<2> {
-        self.features.clone().detach().require_grad()
+    /// A task's leaves: a detached copy of the map predictor's logits that collects its own
+    /// gradient (factored), or of the features with the head run on it (dense).
+    fn leaves(&self) -> TaskLeaves {
+        match &self.logits {
+            Some(l) => TaskLeaves { graspable: l.graspable.clone().detach().require_grad(), features: None },
+            None => {
+                let features = self.features.clone().detach().require_grad();
+                TaskLeaves { graspable: self.model.heads.graspable.forward(features.clone()), features: Some(features) }
+            }
+        }
     }
 
-    /// A zero gradient at the features.
-    fn zero_grad(&self) -> Tensor<2> {
-        Tensor::<2>::zeros(self.features.dims(), self.device)
+    /// The selector's logits for a task with `leaves`: a leaf of its own (factored), or the
+    /// head on the task's copy of the features when `reaches_features`, on detached ones
+    /// otherwise (dense).
+    fn selector_logits(&self, leaves: &TaskLeaves, reaches_features: bool) -> Tensor<2> {
+        match (&self.logits, &leaves.features) {
+            (Some(l), _) => l.selector.clone().detach().require_grad(),
+            (None, Some(f)) if reaches_features => self.model.heads.selector.forward(f.clone()),
+            (None, _) => self.model.heads.selector.forward(self.features.clone().detach()),
+        }
     }
 
-    /// Backward of `loss`: its gradient at `leaf` (zero when it does not reach it), with the
-    /// parameter gradients pushed onto `sources`.
-    fn backward(&self, loss: Tensor<1>, leaf: &Tensor<2>, sources: &mut Vec<GradientsParams>) -> Tensor<2> {
+    /// The features of the feature rows `rows` for a task with `leaves`: a leaf of their own
+    /// (factored), or rows of the task's copy of the features (dense).
+    fn seed_features(&self, leaves: &TaskLeaves, rows: Tensor<1, Int>) -> Tensor<2> {
+        match &leaves.features {
+            Some(f) => f.clone().select(0, rows),
+            None => self.features.clone().detach().select(0, rows).require_grad(),
+        }
+    }
+
+    /// A leaf's gradient as row-major values (zeros where the loss does not reach it).
+    fn leaf_grad(&self, leaf: &Tensor<2>, grads: &burn::tensor::Gradients) -> Result<Vec<f32>> {
+        match leaf.grad(grads) {
+            Some(g) => Ok(to_vec(g)?),
+            None => Ok(vec![0.0; leaf.dims().iter().product()]),
+        }
+    }
+
+    /// Backward of one task's `loss` down to its `leaves`: the parameter gradients behind
+    /// them go onto `sources`, and its gradient at the features is returned. On the factored
+    /// path the backward stops at the heads' logits (`leaves.graspable`, and `selector` where
+    /// the task has a selector term) and the refiner's seed rows, the logit gradients go onto
+    /// `head_grads`, and the selector's part counts at the features only when it
+    /// `reaches_features`.
+    fn task_backward(
+        &self,
+        loss: Tensor<1>,
+        leaves: &TaskLeaves,
+        selector: Option<(&Tensor<2>, bool)>,
+        seeds: Option<(&Tensor<2>, &[u32])>,
+        sources: &mut Vec<GradientsParams>,
+        head_grads: &mut HeadLogitGrads,
+    ) -> Result<FeatureGrad> {
         let grads = loss.backward();
-        let g = leaf.grad(&grads).map_or_else(|| self.zero_grad(), |g| plain(g, self.device));
+        if let Some(features) = &leaves.features {
+            let g = self.leaf_grad(features, &grads)?;
+            sources.push(GradientsParams::from_grads(grads, self.model));
+            return Ok(FeatureGrad::Dense(g));
+        }
+        let dg = self.leaf_grad(&leaves.graspable, &grads)?;
+        HeadLogitGrads::add(&mut head_grads.graspable, &dg);
+        let rows = dg.len() / GRASPABLE_ROWS;
+        let mut logits = vec![0.0f32; rows * HEAD_LOGITS];
+        for (l, g) in logits.chunks_exact_mut(HEAD_LOGITS).zip(dg.chunks_exact(GRASPABLE_ROWS)) {
+            l[..GRASPABLE_ROWS].copy_from_slice(g);
+        }
+        if let Some((leaf, reaches_features)) = selector {
+            let ds = self.leaf_grad(leaf, &grads)?;
+            HeadLogitGrads::add(&mut head_grads.selector, &ds);
+            if reaches_features {
+                for (l, g) in logits.chunks_exact_mut(HEAD_LOGITS).zip(ds.chunks_exact(SELECTOR_CLASSES)) {
+                    l[GRASPABLE_ROWS..].copy_from_slice(g);
+                }
+            }
+        }
+        let seeds = match seeds {
+            Some((leaf, rows)) => Some(SeedRows::new(rows, &self.leaf_grad(leaf, &grads)?, &self.heads)),
+            None => None,
+        };
         sources.push(GradientsParams::from_grads(grads, self.model));
-        g
+        Ok(FeatureGrad::factored(logits, seeds, &self.heads))
+    }
+
+    /// The heads' parameter gradients from the tasks' summed logit gradients on the
+    /// factored path: one backward through the two 1×1 convolutions (none on the dense
+    /// path, whose task backwards ran through the heads).
+    fn head_parameter_gradients(&self, head_grads: HeadLogitGrads) -> GradientsParams {
+        let Some(l) = &self.logits else { return GradientsParams::new() };
+        let mut loss: Option<Tensor<1>> = None;
+        for (logits, g, cols) in
+            [(&l.graspable, head_grads.graspable, GRASPABLE_ROWS), (&l.selector, head_grads.selector, SELECTOR_CLASSES)]
+        {
+            if g.is_empty() {
+                continue;
+            }
+            let rows = g.len() / cols;
+            let term = (logits.clone() * matrix(g, rows, cols, self.device)).sum();
+            loss = Some(match loss {
+                Some(l) => l + term,
+                None => term,
+            });
+        }
+        loss.map_or_else(GradientsParams::new, |l| GradientsParams::from_grads(l.backward(), self.model))
     }
 }
 
 /// Forward and backward of one batch on an autodiff `device`; the step's random stream
 /// draws the refiner's training views (`cfg.seeds.view`).
 pub fn compute_gradients(model: &MultiGraspNet, step: PreparedStep, cfg: &TrainConfig, device: &Device) -> Result<StepGradients> {
+    compute_gradients_on(model, step, cfg, device, HeadsPath::of(cfg))
+}
+
+/// [`compute_gradients`] on the given heads path.
+pub fn compute_gradients_on(
+    model: &MultiGraspNet,
+    step: PreparedStep,
+    cfg: &TrainConfig,
+    device: &Device,
+    path: HeadsPath,
+) -> Result<StepGradients> {
     let PreparedStep { samples, batch, mut rng, mut profile } = step;
     let rng = &mut rng;
-    let inputs = StepInputs::forward(model, &samples, batch, cfg, device, &mut profile)?;
+    let inputs = StepInputs::forward(model, &samples, batch, cfg, device, path, &mut profile)?;
     let t = Instant::now();
     let mut losses = StepLosses { voxels: inputs.features.dims()[0], ..StepLosses::default() };
     let mut sources = Vec::new();
-    let grad_parallel = if cfg.task.trains_parallel() { Some(parallel_task(&inputs, &mut losses, &mut sources, rng)?) } else { None };
-    let grad_vacuum = if cfg.task.trains_vacuum() { Some(vacuum_task(&inputs, &mut losses, &mut sources)) } else { None };
-    let grad_shared = shared_terms(&inputs, &mut losses, &mut sources);
+    let mut head_grads = HeadLogitGrads { graspable: Vec::new(), selector: Vec::new() };
+    let grad_parallel =
+        if cfg.task.trains_parallel() { Some(parallel_task(&inputs, &mut losses, &mut sources, &mut head_grads, rng)?) } else { None };
+    let grad_vacuum =
+        if cfg.task.trains_vacuum() { Some(vacuum_task(&inputs, &mut losses, &mut sources, &mut head_grads)?) } else { None };
+    let grad_shared = shared_terms(&inputs, &mut losses, &mut sources, &mut head_grads)?;
     let upstream = upstream_gradient(&inputs, &mut losses, grad_parallel, grad_vacuum, grad_shared);
+    sources.push(inputs.head_parameter_gradients(head_grads));
     profile.heads = seconds_since(t);
     let t = Instant::now();
     let grads = (inputs.features * upstream).sum().backward();
@@ -234,12 +423,12 @@ fn parallel_task(
     inputs: &StepInputs,
     losses: &mut StepLosses,
     sources: &mut Vec<GradientsParams>,
+    head_grads: &mut HeadLogitGrads,
     rng: &mut impl Rng,
-) -> Result<Tensor<2>> {
+) -> Result<FeatureGrad> {
     let (w, device) = (&inputs.cfg.losses, inputs.device);
-    let leaf = inputs.leaf();
-    let logits = inputs.model.heads.graspable.forward(leaf.clone()).select(0, inputs.point_rows.clone());
-    let z = logits.narrow(1, ROW_PARALLEL_GRASPNESS, 1);
+    let leaves = inputs.leaves();
+    let z = leaves.graspable.clone().select(0, inputs.point_rows.clone()).narrow(1, ROW_PARALLEL_GRASPNESS, 1);
     let graspness = weighted_bce_with_logits(
         z,
         column(&inputs.cat(|s| &s.parallel_graspness), device),
@@ -248,22 +437,29 @@ fn parallel_task(
     );
     losses.parallel_graspness = scalar(graspness.clone());
     let mut task = graspness * w.parallel_graspness;
-    if let Some(r) = refiner_losses(inputs, &leaf, rng)? {
+    let refiner = refiner_losses(inputs, &leaves, rng)?;
+    if let Some(r) = &refiner {
         losses.view = scalar(r.view.clone());
         losses.score = scalar(r.score.clone());
         losses.width = scalar(r.width.clone());
         losses.seeds = r.seeds;
-        task = task + r.view * w.view_weight() + r.score * w.score + r.width * w.width;
+        task = task + r.view.clone() * w.view_weight() + r.score.clone() * w.score + r.width.clone() * w.width;
     }
-    Ok(inputs.backward(task, &leaf, sources))
+    let seeds = refiner.as_ref().map(|r| (&r.features, r.rows.as_slice()));
+    inputs.task_backward(task, &leaves, None, seeds, sources, head_grads)
 }
 
 /// Vacuum task: graspness map (the refiner is the geometric normal estimate). Returns its
 /// gradient at the features.
-fn vacuum_task(inputs: &StepInputs, losses: &mut StepLosses, sources: &mut Vec<GradientsParams>) -> Tensor<2> {
+fn vacuum_task(
+    inputs: &StepInputs,
+    losses: &mut StepLosses,
+    sources: &mut Vec<GradientsParams>,
+    head_grads: &mut HeadLogitGrads,
+) -> Result<FeatureGrad> {
     let (w, device) = (&inputs.cfg.losses, inputs.device);
-    let leaf = inputs.leaf();
-    let z = inputs.model.heads.graspable.forward(leaf.clone()).select(0, inputs.point_rows.clone()).narrow(1, ROW_VACUUM_GRASPNESS, 1);
+    let leaves = inputs.leaves();
+    let z = leaves.graspable.clone().select(0, inputs.point_rows.clone()).narrow(1, ROW_VACUUM_GRASPNESS, 1);
     let graspness = weighted_bce_with_logits(
         z,
         column(&inputs.cat(|s| &s.vacuum_graspness), device),
@@ -271,23 +467,28 @@ fn vacuum_task(inputs: &StepInputs, losses: &mut StepLosses, sources: &mut Vec<G
         w.vacuum_positive_weight,
     );
     losses.vacuum_graspness = scalar(graspness.clone());
-    inputs.backward(graspness * w.vacuum_graspness, &leaf, sources)
+    inputs.task_backward(graspness * w.vacuum_graspness, &leaves, None, None, sources, head_grads)
 }
 
 /// Shared terms: objectness through the backbone; the selector on detached features
 /// (SPEC §4 trains it on the backbone's features without changing them) unless
 /// `selector_trains_backbone`. Returns their gradient at the features.
-fn shared_terms(inputs: &StepInputs, losses: &mut StepLosses, sources: &mut Vec<GradientsParams>) -> Tensor<2> {
+fn shared_terms(
+    inputs: &StepInputs,
+    losses: &mut StepLosses,
+    sources: &mut Vec<GradientsParams>,
+    head_grads: &mut HeadLogitGrads,
+) -> Result<FeatureGrad> {
     let (w, cfg, device) = (&inputs.cfg.losses, inputs.cfg, inputs.device);
-    let leaf = inputs.leaf();
-    let obj_logits =
-        inputs.model.heads.graspable.forward(leaf.clone()).select(0, inputs.point_rows.clone()).narrow(1, ROW_OBJECTNESS_BG, 2);
+    let leaves = inputs.leaves();
+    let obj_logits = leaves.graspable.clone().select(0, inputs.point_rows.clone()).narrow(1, ROW_OBJECTNESS_BG, 2);
     let obj = cross_entropy(obj_logits, &inputs.objectness, device);
-    let selector_input = if cfg.selector_trains_backbone { leaf.clone() } else { inputs.features.clone().detach() };
-    let switch = switch_loss(inputs.model, selector_input, inputs.point_rows.clone(), inputs.samples, cfg, device);
+    let selector = inputs.selector_logits(&leaves, cfg.selector_trains_backbone);
+    let switch = switch_loss(selector.clone(), inputs.point_rows.clone(), inputs.samples, cfg, device);
     losses.objectness = scalar(obj.clone());
     losses.switch = scalar(switch.clone());
-    inputs.backward(obj * w.objectness + switch * w.switch, &leaf, sources)
+    let loss = obj * w.objectness + switch * w.switch;
+    inputs.task_backward(loss, &leaves, Some((&selector, cfg.selector_trains_backbone)), None, sources, head_grads)
 }
 
 /// The gradient pushed through the backbone: the task gradients at the features, balanced
@@ -295,28 +496,31 @@ fn shared_terms(inputs: &StepInputs, losses: &mut StepLosses, sources: &mut Vec<
 fn upstream_gradient(
     inputs: &StepInputs,
     losses: &mut StepLosses,
-    grad_parallel: Option<Tensor<2>>,
-    grad_vacuum: Option<Tensor<2>>,
-    grad_shared: Tensor<2>,
+    grad_parallel: Option<FeatureGrad>,
+    grad_vacuum: Option<FeatureGrad>,
+    grad_shared: FeatureGrad,
 ) -> Tensor<2> {
-    let cfg = inputs.cfg;
-    let grad_norms = [grad_parallel.as_ref().map_or(0.0, norm), grad_vacuum.as_ref().map_or(0.0, norm), norm(&grad_shared)];
+    let (cfg, heads) = (inputs.cfg, &inputs.heads);
+    let norm = |g: &Option<FeatureGrad>| g.as_ref().map_or(0.0, |g| g.norm(heads));
+    let norms64 = [norm(&grad_parallel), norm(&grad_vacuum), grad_shared.norm(heads)];
+    let grad_norms = norms64.map(|n| n as f32);
     losses.feature_grad_norms = grad_norms;
     let [k_parallel, k_vacuum, k_shared] = scales(cfg.gradient_balance, &grad_norms);
-    let grad_parallel = grad_parallel.map(|g| g * k_parallel);
-    let grad_vacuum = grad_vacuum.map(|g| g * k_vacuum);
-    let grad_shared = grad_shared * k_shared;
-    let task_grad = match (grad_parallel, grad_vacuum) {
+    let (c_parallel, c_vacuum) = match (&grad_parallel, &grad_vacuum) {
         (Some(p), Some(v)) if cfg.pcgrad => {
-            let (g, s) = combine(p, v);
+            let (kp, kv) = (f64::from(k_parallel), f64::from(k_vacuum));
+            let dot = p.dot(v, heads) * kp * kv;
+            let ([a, b], s) = pcgrad_combine(dot, (norms64[0] * kp).powi(2), (norms64[1] * kv).powi(2));
             losses.surgery = Some(s);
-            g
+            ((a * kp) as f32, (b * kv) as f32)
         }
-        (Some(p), Some(v)) => p + v,
-        (Some(g), None) | (None, Some(g)) => g,
-        (None, None) => inputs.zero_grad(),
+        _ => (k_parallel, k_vacuum),
     };
-    task_grad + grad_shared
+    let mut terms = vec![(k_shared, &grad_shared)];
+    terms.extend(grad_parallel.as_ref().map(|g| (c_parallel, g)));
+    terms.extend(grad_vacuum.as_ref().map(|g| (c_vacuum, g)));
+    let dims = inputs.features.dims();
+    matrix(combine_terms(&terms, heads), dims[0], dims[1], inputs.device)
 }
 
 /// The weighted total of the terms of the tasks that train.
@@ -335,18 +539,16 @@ fn weighted_total(cfg: &TrainConfig, losses: &StepLosses) -> f32 {
         + if cfg.task.trains_vacuum() { w.vacuum_graspness * losses.vacuum_graspness } else { 0.0 }
 }
 
-/// The selector's cross-entropy on `features` (detached or not, as the caller decides),
-/// class-balanced when configured.
+/// The selector's cross-entropy on its per-voxel `logits`, class-balanced when configured.
 fn switch_loss(
-    model: &MultiGraspNet,
-    features: Tensor<2>,
+    logits: Tensor<2>,
     point_rows: Tensor<1, burn::tensor::Int>,
     samples: &[TrainSample],
     cfg: &TrainConfig,
     device: &Device,
 ) -> Tensor<1> {
     let gripper: Vec<u8> = samples.iter().flat_map(|s| s.gripper.iter().copied()).collect();
-    let logits = model.heads.selector.forward(features).select(0, point_rows);
+    let logits = logits.select(0, point_rows);
     if cfg.losses.balance_switch_classes {
         let weights = balanced_class_weights(&gripper, logits.dims()[1]);
         weighted_cross_entropy(logits, &gripper, &weights, device)
@@ -374,7 +576,7 @@ pub fn selector_gradients(
     profile.backbone_forward = seconds_since(t);
     let t = Instant::now();
     let num_voxels = features.dims()[0];
-    let switch = switch_loss(model, features, point_rows, samples, cfg, device);
+    let switch = switch_loss(model.heads.selector.forward(features), point_rows, samples, cfg, device);
     let value = scalar(switch.clone());
     if !value.is_finite() {
         return Err(TrainError::NoData(format!("selector loss is not finite: {value}")));
@@ -393,6 +595,10 @@ struct RefinerLosses {
     score: Tensor<1>,
     width: Tensor<1>,
     seeds: usize,
+    /// The seeds' features (a leaf of their own on the factored path).
+    features: Tensor<2>,
+    /// The feature row of each seed.
+    rows: Vec<u32>,
 }
 
 /// Draws a view index with probability proportional to the min-max normalised `scores`
@@ -438,8 +644,8 @@ fn seed_rows(inputs: &StepInputs) -> Result<(Vec<u32>, Vec<f32>)> {
 }
 
 /// View, score and width losses of the seeds of every frame, each grouped along the view
-/// `cfg.seeds.view` chooses; `features` are the refiner's input features.
-fn refiner_losses(inputs: &StepInputs, features: &Tensor<2>, rng: &mut impl Rng) -> Result<Option<RefinerLosses>> {
+/// `cfg.seeds.view` chooses, on the seeds' features from the task's `leaves`.
+fn refiner_losses(inputs: &StepInputs, leaves: &TaskLeaves, rng: &mut impl Rng) -> Result<Option<RefinerLosses>> {
     let (cfg, device) = (inputs.cfg, inputs.device);
     let pc = &cfg.model.parallel;
     let (nv, bins) = (pc.num_views, pc.num_angles * pc.num_depths);
@@ -449,7 +655,8 @@ fn refiner_losses(inputs: &StepInputs, features: &Tensor<2>, rng: &mut impl Rng)
     if s == 0 {
         return Ok(None);
     }
-    let seed_features = features.clone().select(0, index(&rows, device));
+    let leaf = inputs.seed_features(leaves, index(&rows, device));
+    let seed_features = leaf.clone();
     let r = &inputs.model.refiner;
     let (view_logits, residual) = r.rotation.forward(seed_features.clone());
     let predicted = match cfg.seeds.view {
@@ -499,7 +706,7 @@ fn refiner_losses(inputs: &StepInputs, features: &Tensor<2>, rng: &mut impl Rng)
     let width_mask: Vec<f32> = score_labels.iter().map(|&x| if x > 0.0 { 1.0 } else { 0.0 }).collect();
     let score = smooth_l1(score_pred, matrix(score_labels, s, bins, device));
     let width = masked_smooth_l1(width_pred, matrix(width_labels, s, bins, device), matrix(width_mask, s, bins, device));
-    Ok(Some(RefinerLosses { view, score, width, seeds: s }))
+    Ok(Some(RefinerLosses { view, score, width, seeds: s, features: leaf, rows }))
 }
 
 #[cfg(test)]

@@ -197,3 +197,68 @@ fn fast_ops_and_prefetch_follow_the_reference_path() {
         }
     }
 }
+
+/// Every parameter gradient of one step, by parameter.
+struct CollectGrads<'a> {
+    grads: &'a burn::optim::GradientsParams,
+    out: Vec<(String, Vec<f32>)>,
+}
+
+impl burn::module::ModuleVisitor for CollectGrads<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<burn::tensor::Tensor<D>>) {
+        let values = self.grads.get::<D>(param.id).map(|g| g.into_data().try_into_vec::<f32>().unwrap()).unwrap_or_default();
+        self.out.push((param.id.to_string(), values));
+    }
+}
+
+/// The fast path's heads (backwards stopped at the heads' logits and the seed rows, the
+/// task gradients at the features kept factored) give the reference path's gradients (a
+/// copy of the features per task, burn's graph through the heads): every parameter's
+/// gradient and the task gradients' norms, on one batch of two frames, with PCGrad, with
+/// and without the balance, and with the selector reaching the backbone or not.
+#[test]
+fn factored_head_gradients_match_the_dense_ones() {
+    use burn::module::Module;
+    use multigrasp_train::data::SimTrainingSet;
+    use multigrasp_train::step::{HeadsPath, PreparedStep, compute_gradients_on};
+    use rand::SeedableRng;
+
+    let data = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let labels = tiny_dataset(data.path());
+    for (selector_trains_backbone, gradient_balance) in [(false, GradientBalance::Sum), (true, GradientBalance::EqualNorm)] {
+        let cfg = TrainConfig { batch_size: 2, selector_trains_backbone, gradient_balance, ..tiny_config(data.path(), out.path(), &labels) };
+        let set = SimTrainingSet::open(&cfg.data, SceneSplit::Train, None, std::num::NonZeroUsize::new(4).unwrap()).unwrap();
+        let device = cfg.backend.device().unwrap().autodiff();
+        let model = multigrasp_model::MultiGraspNet::random(&cfg.model, 7, &device).unwrap();
+        let step = || {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            let samples = (0..2)
+                .map(|i| set.sample(i % set.frames().len(), cfg.model.num_points, &cfg.augment, &cfg.seeds, &mut rng).unwrap())
+                .collect();
+            PreparedStep::new(samples, rng, 0.0, &cfg).unwrap()
+        };
+        let factored = compute_gradients_on(&model, step(), &cfg, &device, HeadsPath::Factored).unwrap();
+        let dense = compute_gradients_on(&model, step(), &cfg, &device, HeadsPath::Dense).unwrap();
+        let (f, d) = (&factored.losses, &dense.losses);
+        assert!((f.total - d.total).abs() <= 1e-6 * d.total.abs(), "loss {} vs {}", f.total, d.total);
+        assert!(d.seeds > 0 && d.feature_grad_norms.iter().all(|&n| n > 0.0), "{d:?}");
+        for (a, b) in f.feature_grad_norms.iter().zip(&d.feature_grad_norms) {
+            assert!((a - b).abs() <= 1e-4 * b, "feature gradient norms {:?} vs {:?}", f.feature_grad_norms, d.feature_grad_norms);
+        }
+        assert_eq!(f.surgery.map(|s| s.projected), d.surgery.map(|s| s.projected));
+        let collect = |g| {
+            let mut c = CollectGrads { grads: g, out: Vec::new() };
+            model.visit(&mut c);
+            c.out
+        };
+        let (gf, gd) = (collect(&factored.grads), collect(&dense.grads));
+        assert_eq!(gf.len(), gd.len());
+        for ((id, a), (_, b)) in gf.iter().zip(&gd) {
+            assert_eq!(a.len(), b.len(), "parameter {id}: one path has no gradient");
+            let scale = b.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+            let err = a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+            assert!(err <= 1e-4 * scale + 1e-9, "parameter {id} (selector trains backbone {selector_trains_backbone}): {err} of {scale}");
+        }
+    }
+}
