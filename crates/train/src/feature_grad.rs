@@ -82,10 +82,7 @@ impl SeedRows {
         }
         let rows: Vec<u32> = unique.keys().copied().collect();
         let values: Vec<f32> = unique.into_values().flatten().collect();
-        let proj = values
-            .chunks_exact(f)
-            .flat_map(|v| (0..heads.k).map(move |k| dot64(v, &heads.w[k * f..(k + 1) * f])))
-            .collect();
+        let proj = values.chunks_exact(f).flat_map(|v| (0..heads.k).map(move |k| dot64(v, &heads.w[k * f..(k + 1) * f]))).collect();
         Self { rows, values, proj }
     }
 }

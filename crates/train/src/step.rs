@@ -10,8 +10,8 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Device, Int, Tensor};
 use multigrasp_geometry::Point;
 use multigrasp_model::MultiGraspNet;
-use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::config::SELECTOR_CLASSES;
+use multigrasp_model::geometry::PreparedBatch;
 use multigrasp_model::heads::{GRASPABLE_ROWS, ROW_OBJECTNESS_BG, ROW_PARALLEL_GRASPNESS, ROW_VACUUM_GRASPNESS};
 use multigrasp_model::pipeline::group_seeds;
 use multigrasp_model::sparse::to_vec;
@@ -244,20 +244,7 @@ impl<'a> StepInputs<'a> {
         let heads = HeadWeights::new(w, HEAD_LOGITS, features.dims()[1]);
         let objectness: Vec<u8> = samples.iter().flat_map(|s| s.objectness.iter().copied()).collect();
         let object_mask = column(&objectness.iter().map(|&o| f32::from(o)).collect::<Vec<_>>(), device);
-        Ok(Self {
-            model,
-            samples,
-            cfg,
-            device,
-            batch,
-            p2v,
-            point_rows,
-            features,
-            logits,
-            heads,
-            objectness,
-            object_mask,
-        })
+        Ok(Self { model, samples, cfg, device, batch, p2v, point_rows, features, logits, heads, objectness, object_mask })
     }
 
     /// A per-point target of every sample, concatenated.
@@ -396,8 +383,7 @@ pub fn compute_gradients_on(
     let mut head_grads = HeadLogitGrads { graspable: Vec::new(), selector: Vec::new() };
     let grad_parallel =
         if cfg.task.trains_parallel() { Some(parallel_task(&inputs, &mut losses, &mut sources, &mut head_grads, rng)?) } else { None };
-    let grad_vacuum =
-        if cfg.task.trains_vacuum() { Some(vacuum_task(&inputs, &mut losses, &mut sources, &mut head_grads)?) } else { None };
+    let grad_vacuum = if cfg.task.trains_vacuum() { Some(vacuum_task(&inputs, &mut losses, &mut sources, &mut head_grads)?) } else { None };
     let grad_shared = shared_terms(&inputs, &mut losses, &mut sources, &mut head_grads)?;
     let upstream = upstream_gradient(&inputs, &mut losses, grad_parallel, grad_vacuum, grad_shared);
     sources.push(inputs.head_parameter_gradients(head_grads));

@@ -227,7 +227,8 @@ fn factored_head_gradients_match_the_dense_ones() {
     let out = tempfile::tempdir().unwrap();
     let labels = tiny_dataset(data.path());
     for (selector_trains_backbone, gradient_balance) in [(false, GradientBalance::Sum), (true, GradientBalance::EqualNorm)] {
-        let cfg = TrainConfig { batch_size: 2, selector_trains_backbone, gradient_balance, ..tiny_config(data.path(), out.path(), &labels) };
+        let cfg =
+            TrainConfig { batch_size: 2, selector_trains_backbone, gradient_balance, ..tiny_config(data.path(), out.path(), &labels) };
         let set = SimTrainingSet::open(&cfg.data, SceneSplit::Train, None, std::num::NonZeroUsize::new(4).unwrap()).unwrap();
         let device = cfg.backend.device().unwrap().autodiff();
         let model = multigrasp_model::MultiGraspNet::random(&cfg.model, 7, &device).unwrap();
