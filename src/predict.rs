@@ -32,7 +32,7 @@ pub(crate) struct View {
     pub view: usize,
     pub points: Vec<Point>,
     /// Per point, the label image's value: library object id + 1, 0 for table and background.
-    pub labels: Vec<u8>,
+    pub labels: Vec<u16>,
     /// The camera that took the view.
     pub camera: CameraIntrinsics,
 }

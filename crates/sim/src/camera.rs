@@ -156,7 +156,7 @@ pub struct Frame {
     pub depth_mm: Vec<u16>,
     /// Segmentation: 0 = table/background, otherwise library object id + 1 (GraspNet
     /// convention). Rendered without noise, so dropped pixels keep their label.
-    pub label: Vec<u8>,
+    pub label: Vec<u16>,
     /// Noise-free depth in metres (0 = miss), for labels.
     pub clean_depth: Vec<f32>,
 }
@@ -176,7 +176,7 @@ pub fn render(scene: &Scene, camera: CameraKind, camera_pose: &Isometry3<f32>, n
     let caster = SceneRaycaster::new(scene);
     let origin = Point3::from(camera_pose.translation.vector);
     // Per pixel: clean depth, label, cosine of incidence.
-    let rows: Vec<Vec<(f32, u8, f32)>> = (0..h)
+    let rows: Vec<Vec<(f32, u16, f32)>> = (0..h)
         .into_par_iter()
         .map(|v| {
             (0..w)
@@ -189,7 +189,7 @@ pub fn render(scene: &Scene, camera: CameraKind, camera_pose: &Isometry3<f32>, n
                             let z = hit.toi / scale;
                             let label = match hit.target {
                                 HitTarget::Table => 0,
-                                HitTarget::Object(i) => (scene.objects[i].model.id + 1).min(255) as u8,
+                                HitTarget::Object(i) => u16::try_from(scene.objects[i].model.id + 1).unwrap_or(u16::MAX),
                             };
                             (z, label, hit.normal.dot(&-dir).abs())
                         }
@@ -200,7 +200,7 @@ pub fn render(scene: &Scene, camera: CameraKind, camera_pose: &Isometry3<f32>, n
         })
         .collect();
     let clean: Vec<f32> = rows.iter().flat_map(|r| r.iter().map(|p| p.0)).collect();
-    let label: Vec<u8> = rows.iter().flat_map(|r| r.iter().map(|p| p.1)).collect();
+    let label: Vec<u16> = rows.iter().flat_map(|r| r.iter().map(|p| p.1)).collect();
     let cos_inc: Vec<f32> = rows.iter().flat_map(|r| r.iter().map(|p| p.2)).collect();
     let cos_start = noise.grazing_start_deg.to_radians().cos();
     let cos_full = noise.grazing_full_deg.to_radians().cos();

@@ -4,6 +4,7 @@ use crate::camera::CameraKind;
 use crate::dataset::{Dataset, DatasetConfig, DatasetWriter};
 use crate::eval::{EvalConfig, evaluate_dataset};
 use crate::labels::LabelConfig;
+use crate::objects::World;
 use crate::scene::SceneSplit;
 use anyhow::Context;
 use std::path::PathBuf;
@@ -52,6 +53,9 @@ pub struct GenerateArgs {
     /// Output directory (git-ignored `data/` by default).
     #[arg(long, default_value = "data/sim")]
     pub out: PathBuf,
+    /// Object world: `standard` (9 families, 50 objects) or `wide` (27 families, 1 164 objects).
+    #[arg(long, value_enum, default_value_t = World::Standard)]
+    pub world: World,
     /// Camera modes to render (repeat for several).
     #[arg(long = "camera", value_enum, default_values_t = vec![CameraKind::Realsense640x360])]
     pub cameras: Vec<CameraKind>,
@@ -145,7 +149,7 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
                 labels.max_parallel_points = n;
             }
             let mut config =
-                DatasetConfig { seed: a.seed, cameras: a.cameras.clone(), views_per_scene: a.views, labels, ..DatasetConfig::default() };
+                DatasetConfig { seed: a.seed, cameras: a.cameras.clone(), views_per_scene: a.views, labels, ..DatasetConfig::of(a.world) };
             let placement = &mut config.placement;
             placement.min_distance = a.min_camera_distance.unwrap_or(placement.min_distance);
             placement.max_distance = a.max_camera_distance.unwrap_or(placement.max_distance);

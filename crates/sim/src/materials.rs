@@ -40,6 +40,33 @@ impl Material {
     pub fn foam() -> Self {
         Self::new("foam", 0.8, 1.0, 40.0)
     }
+    /// Solid steel (nuts, bolts, pins): ISO 683 carbon steel, 7 850 kg/m³; dry steel on a
+    /// rubber pad ~0.3 when oiled.
+    pub fn steel() -> Self {
+        Self::new("steel", 0.3, 0.0, 7850.0)
+    }
+    /// Glass jars and bottles, closed mesh volume with contents: effective 400-900 kg/m³.
+    pub fn glass() -> Self {
+        Self::new("glass", 0.35, 0.0, 600.0)
+    }
+    /// Paper and paperboard walls (cups): 700-900 kg/m³, slightly porous.
+    pub fn paper() -> Self {
+        Self::new("paper", 0.45, 0.2, 800.0)
+    }
+    /// Solid moulded polypropylene walls (trays, bins, cups): 900-910 kg/m³.
+    pub fn polypropylene() -> Self {
+        Self::new("polypropylene", 0.35, 0.0, 905.0)
+    }
+    /// Plastic film pouches with contents: sealable, 300-600 kg/m³ effective.
+    pub fn film() -> Self {
+        Self::new("film", 0.4, 0.05, 450.0)
+    }
+    /// The same material with its effective density scaled (goods of one material differ in
+    /// fill and wall thickness).
+    pub fn with_density_scale(mut self, scale: f32) -> Self {
+        self.density *= scale;
+        self
+    }
     /// Woven fabric or mesh bags: mostly leaks.
     pub fn fabric() -> Self {
         Self::new("fabric", 0.7, 0.85, 120.0)

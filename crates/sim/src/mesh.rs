@@ -110,6 +110,57 @@ impl Mesh {
         Mesh { vertices, triangles }
     }
 
+    /// Surface through rings stacked bottom to top, each a single point (a pole, closing the
+    /// surface there) or a loop of `n` points counter-clockwise seen from above (every loop has
+    /// the same `n`). Triangulated as `revolve` is, so a star-shaped loop or a revolved one
+    /// gives a closed, outward-wound surface.
+    pub fn loft(rings: &[Ring]) -> Mesh {
+        let n = rings.iter().find_map(|r| if let Ring::Loop(p) = r { Some(p.len()) } else { None }).unwrap_or(0);
+        let mut vertices = Vec::new();
+        let mut starts: Vec<(u32, bool)> = Vec::with_capacity(rings.len());
+        for ring in rings {
+            let start = vertices.len() as u32;
+            match ring {
+                Ring::Pole(p) => {
+                    vertices.push(*p);
+                    starts.push((start, true));
+                }
+                Ring::Loop(points) => {
+                    debug_assert_eq!(points.len(), n, "every loop of a loft has the same length");
+                    vertices.extend_from_slice(points);
+                    starts.push((start, false));
+                }
+            }
+        }
+        let idx = |ring: (u32, bool), s: usize| -> u32 { if ring.1 { ring.0 } else { ring.0 + (s % n) as u32 } };
+        let mut triangles = Vec::new();
+        for pair in starts.windows(2) {
+            let (a, b) = (pair[0], pair[1]);
+            for s in 0..n {
+                let (a0, a1, b0, b1) = (idx(a, s), idx(a, s + 1), idx(b, s), idx(b, s + 1));
+                if a0 != a1 {
+                    triangles.push([a0, a1, b1]);
+                }
+                if b0 != b1 {
+                    triangles.push([a0, b1, b0]);
+                }
+            }
+        }
+        Mesh { vertices, triangles }
+    }
+
+    /// True when every edge is shared by exactly two triangles that traverse it in opposite
+    /// directions (closed, consistently oriented, no T-junctions).
+    pub fn is_closed(&self) -> bool {
+        let mut directed = std::collections::HashMap::<(u32, u32), u32>::new();
+        for t in &self.triangles {
+            for k in 0..3 {
+                *directed.entry((t[k], t[(k + 1) % 3])).or_default() += 1;
+            }
+        }
+        directed.iter().all(|(&(a, b), &n)| a != b && n == 1 && directed.get(&(b, a)) == Some(&1))
+    }
+
     /// Convex hull of points (parry's quickhull).
     pub fn convex_hull(points: &[Point3<f32>]) -> Mesh {
         let pts: Vec<_> = points.iter().map(pt_to_glam).collect();
@@ -184,6 +235,13 @@ impl Mesh {
     }
 }
 
+/// One ring of `Mesh::loft`.
+#[derive(Clone, Debug)]
+pub enum Ring {
+    Pole(Point3<f32>),
+    Loop(Vec<Point3<f32>>),
+}
+
 /// A mesh prepared for ray queries (parry BVH), shared by camera, grasp physics and labels.
 pub struct RayMesh {
     shape: ParryTriMesh,
@@ -245,6 +303,25 @@ mod tests {
         let (v, _) = m.volume_and_centroid();
         let exact = std::f32::consts::PI * r * r * h;
         assert!(v > 0.0 && (v - exact).abs() / exact < 0.01, "{v} vs {exact}");
+    }
+
+    #[test]
+    fn loft_of_a_square_prism_is_closed_with_the_prism_volume() {
+        let square = |z: f32| {
+            Ring::Loop(vec![Point3::new(-1.0, -1.0, z), Point3::new(1.0, -1.0, z), Point3::new(1.0, 1.0, z), Point3::new(-1.0, 1.0, z)])
+        };
+        let m = Mesh::loft(&[Ring::Pole(Point3::new(0.0, 0.0, 0.0)), square(0.0), square(0.5), Ring::Pole(Point3::new(0.0, 0.0, 0.5))]);
+        assert!(m.is_closed());
+        let (v, c) = m.volume_and_centroid();
+        assert!((v - 2.0).abs() < 1e-5, "{v}");
+        assert!((c - Point3::new(0.0, 0.0, 0.25)).norm() < 1e-5);
+        assert!(Mesh::cuboid(Vector3::new(0.1, 0.2, 0.3)).is_closed());
+        let mut open = Mesh::cuboid(Vector3::new(0.1, 0.2, 0.3));
+        open.triangles.pop();
+        assert!(!open.is_closed());
+        let mut flipped = Mesh::cuboid(Vector3::new(0.1, 0.2, 0.3));
+        flipped.triangles[0].swap(0, 1);
+        assert!(!flipped.is_closed());
     }
 
     #[test]

@@ -53,6 +53,23 @@ pub struct SceneConfig {
     /// Clearance above the current pile at which the next object is released, m.
     pub drop_clearance: f32,
     pub physics: PhysicsConfig,
+    /// A settled scene whose objects interpenetrate deeper than this (m) is dropped again
+    /// from new release poses, up to `redrops` times; the shallowest result is kept. The
+    /// solver now and then lets objects sink into each other: 7 of the 30 test scenes of a
+    /// standard 10-scene dataset go past 5 mm (up to 1.8 cm), two pouches of the wide world
+    /// 1.7 cm. The standard world keeps 0 so its datasets regenerate as they were written.
+    #[serde(default = "default_max_penetration")]
+    pub max_penetration: f32,
+    #[serde(default = "default_redrops")]
+    pub redrops: u32,
+}
+
+fn default_max_penetration() -> f32 {
+    0.005
+}
+
+fn default_redrops() -> u32 {
+    0
 }
 
 impl Default for SceneConfig {
@@ -64,11 +81,18 @@ impl Default for SceneConfig {
             table_half_extent: 0.5,
             drop_clearance: 0.03,
             physics: PhysicsConfig::default(),
+            max_penetration: default_max_penetration(),
+            redrops: default_redrops(),
         }
     }
 }
 
 impl SceneConfig {
+    /// Scenes of the wide world: dropped again while objects interpenetrate.
+    pub fn wide() -> Self {
+        SceneConfig { redrops: 3, ..SceneConfig::default() }
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |field, reason: &str| Err(SimError::InvalidConfig { field, reason: reason.into() });
         if self.min_objects == 0 || self.min_objects > self.max_objects {
@@ -118,12 +142,29 @@ impl Scene {
     /// Like `generate`, with the objects given.
     pub fn generate_with(library: &ObjectLibrary, ids: &[u32], config: &SceneConfig, seed: u64) -> Result<Scene> {
         config.validate()?;
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5CE4E);
         let models = ids.iter().map(|&id| library.get(id).cloned()).collect::<Result<Vec<_>>>()?;
+        let mut best = Self::drop_and_settle(&models, config, seed, 0);
+        let mut depth = best.max_penetration();
+        for attempt in 1..=config.redrops {
+            if depth <= config.max_penetration {
+                break;
+            }
+            let scene = Self::drop_and_settle(&models, config, seed, attempt);
+            let d = scene.max_penetration();
+            if d < depth {
+                (best, depth) = (scene, d);
+            }
+        }
+        Ok(best)
+    }
+
+    /// One drop of `models` (release poses from `seed` and `attempt`) and settling.
+    fn drop_and_settle(models: &[Arc<ObjectModel>], config: &SceneConfig, seed: u64, attempt: u32) -> Scene {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5CE4E ^ u64::from(attempt).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         // Release heights stack bounding spheres so no two objects start interpenetrating.
         let mut z = 0.0f32;
         let mut poses = Vec::with_capacity(models.len());
-        for m in &models {
+        for m in models {
             let half = config.drop_half_extent - m.radius.min(config.drop_half_extent * 0.5);
             let x = rng.random_range(-half..=half);
             let y = rng.random_range(-half..=half);
@@ -142,7 +183,8 @@ impl Scene {
         let mut scene = Scene {
             seed,
             objects: models
-                .into_iter()
+                .iter()
+                .cloned()
                 .zip(settled)
                 .enumerate()
                 .map(|(instance, (model, pose))| SceneObject { instance, model, pose })
@@ -150,7 +192,7 @@ impl Scene {
             config: config.clone(),
         };
         scene.drop_fallen();
-        Ok(scene)
+        scene
     }
 
     /// Removes objects that fell off the table during settling.
@@ -251,5 +293,24 @@ mod tests {
         c.remove_object(first).unwrap();
         c.settle();
         assert!(c.object(first).is_err());
+    }
+
+    #[test]
+    fn wide_world_scenes_settle_on_the_table() {
+        let lib = ObjectLibrary::new(crate::objects::LibraryConfig::wide()).unwrap();
+        let cfg = SceneConfig::wide();
+        // Seed 4 of the novel split is one where the solver let two pouches sink 1.7 cm into
+        // each other on the first drop.
+        for (split, seed) in [(SceneSplit::Train, 3), (SceneSplit::TestNovel, 4), (SceneSplit::TestSimilar, 5)] {
+            let scene = Scene::generate(&lib, split, &cfg, seed).unwrap();
+            assert!(scene.objects.len() >= cfg.min_objects.min(4), "{split:?}: {}", scene.objects.len());
+            let pen = scene.max_penetration();
+            assert!(pen < 0.005, "{split:?}: penetration {pen}");
+            for o in &scene.objects {
+                assert_eq!(o.model.split, split.object_split());
+                let low = o.model.mesh.vertices.iter().map(|v| (o.pose * v).z).fold(f32::MAX, f32::min);
+                assert!(low > -0.005 && low < 0.4, "{split:?}: {} low {low}", o.model.name);
+            }
+        }
     }
 }

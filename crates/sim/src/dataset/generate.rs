@@ -31,6 +31,17 @@ fn write_object_labels(dir: &Path, l: &ObjectLabels) -> Result<()> {
     write_npy(&dir.join("vacuum_seal.npy"), &[q], &l.seal)
 }
 
+/// GraspNet's 8-bit label image while every object id + 1 fits a byte, 16-bit beyond (both
+/// read back the same way).
+fn write_label_png(path: &Path, width: u32, height: u32, label: &[u16], library_len: usize) -> Result<()> {
+    if library_len < usize::from(u8::MAX) {
+        let bytes: Vec<u8> = label.iter().map(|&l| u8::try_from(l).unwrap_or(u8::MAX)).collect();
+        write_png_u8(path, width, height, &bytes)
+    } else {
+        write_png_u16(path, width, height, label)
+    }
+}
+
 fn bar(multi: &MultiProgress, len: u64, msg: &'static str) -> ProgressBar {
     let pb = multi.add(ProgressBar::new(len));
     if let Ok(style) = ProgressStyle::with_template("{msg:>16} [{elapsed_precise}] {wide_bar} {pos}/{len} (eta {eta})") {
@@ -156,7 +167,7 @@ impl DatasetWriter {
                 let (w, h) = (frame.intrinsics.width, frame.intrinsics.height);
                 let stem = format!("{view:04}");
                 write_png_u16(&cd.join("depth").join(format!("{stem}.png")), w, h, &frame.depth_mm)?;
-                write_png_u8(&cd.join("label").join(format!("{stem}.png")), w, h, &frame.label)?;
+                write_label_png(&cd.join("label").join(format!("{stem}.png")), w, h, &frame.label, self.library.objects.len())?;
                 let cam_inv = pose.inverse();
                 let meta = FrameMeta {
                     camera: cam,

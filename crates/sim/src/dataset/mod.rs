@@ -8,7 +8,7 @@ pub use read::{Dataset, FrameData, FrameLabelData, TrainingFrame};
 
 use crate::camera::{CameraIntrinsics, CameraKind, CameraNoiseModel, CameraPlacement};
 use crate::labels::LabelConfig;
-use crate::objects::{LibraryConfig, ObjectModel};
+use crate::objects::{LibraryConfig, ObjectModel, World};
 use crate::scene::{SceneConfig, SceneSplit};
 use nalgebra::{Isometry3, Matrix4};
 use serde::{Deserialize, Serialize};
@@ -48,6 +48,14 @@ impl Default for DatasetConfig {
 }
 
 impl DatasetConfig {
+    /// The default dataset of `world`.
+    pub fn of(world: World) -> Self {
+        match world {
+            World::Standard => DatasetConfig::default(),
+            World::Wide => DatasetConfig { library: LibraryConfig::wide(), scene: SceneConfig::wide(), ..DatasetConfig::default() },
+        }
+    }
+
     /// A preview dataset for smoke tests and trying the pipeline in seconds: one object per
     /// family and split, 4–5 objects per scene, one view, the coarse label grid.
     pub fn preview() -> Self {

@@ -52,7 +52,8 @@ pub(super) fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLab
 pub struct FrameData {
     pub meta: FrameMeta,
     pub depth_mm: Vec<u16>,
-    pub label: Vec<u8>,
+    /// Library object id + 1 per pixel, 0 = table / background.
+    pub label: Vec<u16>,
 }
 
 /// Frame labels read back from disk.
@@ -146,7 +147,7 @@ impl Dataset {
         if (w, h) != (meta.intrinsics.width, meta.intrinsics.height) || (lw, lh) != (w, h) {
             return Err(SimError::format(label_path, "image size disagrees with the intrinsics"));
         }
-        Ok(FrameData { meta, depth_mm: depth, label: label.into_iter().map(|v| v.min(255) as u8).collect() })
+        Ok(FrameData { meta, depth_mm: depth, label })
     }
 
     pub fn read_frame_labels(&self, id: u32, camera: CameraKind, view: usize) -> Result<FrameLabelData> {

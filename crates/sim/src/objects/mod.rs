@@ -1,5 +1,9 @@
 //! Procedural object library: families, parameters, materials, splits, and the per-object
 //! data every other module needs (ray mesh, collision samples, mass properties, gripper class).
+mod shape;
+mod standard;
+mod wide;
+
 use crate::error::{Result, SimError};
 pub use crate::materials::Material;
 use crate::mesh::{Mesh, RayMesh};
@@ -9,10 +13,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::parry::shape::SharedShape;
 use serde::{Deserialize, Serialize};
-use std::f32::consts::{PI, TAU};
+use shape::{Body, Shape};
 use std::sync::Arc;
 
-/// Object families of the issue. The last two are never used for training (novel split).
+/// Object families. The standard world uses the first nine; the wide world all of them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Family {
@@ -25,10 +29,29 @@ pub enum Family {
     IrregularHull,
     Torus,
     ThinTool,
+    TeeBlock,
+    CrossBlock,
+    UChannel,
+    Stacked,
+    HandledBox,
+    Dumbbell,
+    Superquadric,
+    Pouch,
+    ConvexPrism,
+    StarPrism,
+    Cup,
+    Tray,
+    SmallBin,
+    Lathe,
+    DentedHull,
+    SmallPart,
+    LargeCarton,
+    Pipe,
 }
 
 impl Family {
-    pub const ALL: [Family; 9] = [
+    /// The standard world's families, in library order.
+    pub const STANDARD: [Family; 9] = [
         Family::Box,
         Family::FlatPack,
         Family::Cylinder,
@@ -39,9 +62,67 @@ impl Family {
         Family::Torus,
         Family::ThinTool,
     ];
-    /// Families the model trains on; the others make the novel split.
-    pub fn is_trained(self) -> bool {
-        !matches!(self, Family::Torus | Family::ThinTool)
+    /// Every family, in the wide library's order.
+    pub const ALL: [Family; 27] = [
+        Family::Box,
+        Family::FlatPack,
+        Family::Cylinder,
+        Family::Sphere,
+        Family::Revolved,
+        Family::LBracket,
+        Family::IrregularHull,
+        Family::Torus,
+        Family::ThinTool,
+        Family::TeeBlock,
+        Family::CrossBlock,
+        Family::UChannel,
+        Family::Stacked,
+        Family::HandledBox,
+        Family::Dumbbell,
+        Family::Superquadric,
+        Family::Pouch,
+        Family::ConvexPrism,
+        Family::StarPrism,
+        Family::Cup,
+        Family::Tray,
+        Family::SmallBin,
+        Family::Lathe,
+        Family::DentedHull,
+        Family::SmallPart,
+        Family::LargeCarton,
+        Family::Pipe,
+    ];
+}
+
+/// Which object world a library is drawn from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum World {
+    /// Nine families, 50 objects: the world the shipped model was trained in.
+    #[default]
+    Standard,
+    /// All 27 families: unions of primitives, superquadrics, extruded convex and concave
+    /// polygons, open containers, revolved profiles, dented meshes, 1 cm parts to 30 cm cartons.
+    Wide,
+}
+
+impl World {
+    pub fn families(self) -> &'static [Family] {
+        match self {
+            World::Standard => &Family::STANDARD,
+            World::Wide => &Family::ALL,
+        }
+    }
+
+    /// Families the model trains on; the others make the novel split (families never seen in
+    /// training).
+    pub fn trains_on(self, family: Family) -> bool {
+        use Family as F;
+        match self {
+            World::Standard => !matches!(family, F::Torus | F::ThinTool),
+            World::Wide => !matches!(family, F::Torus | F::ThinTool | F::CrossBlock | F::DentedHull | F::Pouch | F::Dumbbell),
+        }
     }
 }
 
@@ -65,6 +146,9 @@ pub enum GripperClass {
 /// Library composition and sampling densities.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct LibraryConfig {
+    /// The families to draw from (absent in datasets written before the wide world: standard).
+    #[serde(default)]
+    pub world: World,
     /// Objects per trained family with seen parameters.
     pub seen_per_family: usize,
     /// Objects per trained family with unseen parameters (similar split).
@@ -89,6 +173,7 @@ pub struct LibraryConfig {
 impl Default for LibraryConfig {
     fn default() -> Self {
         LibraryConfig {
+            world: World::Standard,
             seen_per_family: 4,
             similar_per_family: 2,
             novel_per_family: 4,
@@ -99,6 +184,49 @@ impl Default for LibraryConfig {
             vacuum_max_porosity: 0.5,
             flat_face_min_area: 1.0e-3,
         }
+    }
+}
+
+impl LibraryConfig {
+    /// The wide world: 21 trained families of 36 seen and 8 similar objects, 6 novel families
+    /// of 40 (1 164 objects).
+    pub fn wide() -> Self {
+        LibraryConfig { world: World::Wide, seen_per_family: 36, similar_per_family: 8, novel_per_family: 40, ..LibraryConfig::default() }
+    }
+}
+
+/// One object of `family` (the `index`-th of its family selects variants such as can or bottle),
+/// with `seg` segments around revolved parts; draws its dimensions and material from `rng`.
+fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R) -> Shape {
+    use Family as F;
+    match family {
+        F::Box => standard::box_shape(rng),
+        F::FlatPack => standard::flat_pack(rng),
+        F::Cylinder => standard::can_or_bottle(index, seg, rng),
+        F::Sphere => standard::ball(seg, rng),
+        F::Revolved => standard::revolved(index, seg, rng),
+        F::LBracket => standard::l_bracket(rng),
+        F::IrregularHull => standard::rock(rng),
+        F::Torus => standard::ring(seg, rng),
+        F::ThinTool => standard::thin_tool(seg, rng),
+        F::TeeBlock => wide::tee_block(rng),
+        F::CrossBlock => wide::cross_block(rng),
+        F::UChannel => wide::u_channel(rng),
+        F::Stacked => wide::stacked(seg, rng),
+        F::HandledBox => wide::handled_box(rng),
+        F::Dumbbell => wide::dumbbell(seg, rng),
+        F::Superquadric => wide::superquadric(seg, rng),
+        F::Pouch => wide::pouch(seg, rng),
+        F::ConvexPrism => wide::convex_prism(rng),
+        F::StarPrism => wide::star_prism(rng),
+        F::Cup => wide::cup(seg, rng),
+        F::Tray => wide::tray(rng),
+        F::SmallBin => wide::small_bin(rng),
+        F::Lathe => wide::lathe(seg, rng),
+        F::DentedHull => wide::dented_hull(seg, rng),
+        F::SmallPart => wide::small_part(index, seg, rng),
+        F::LargeCarton => wide::large_carton(rng),
+        F::Pipe => wide::pipe(seg, rng),
     }
 }
 
@@ -157,194 +285,6 @@ impl ObjectModel {
     }
 }
 
-/// Geometry produced by a family generator before derived data is computed.
-struct Shape {
-    kind: String,
-    /// Convex parts that together form the object; touching but not overlapping.
-    parts: Vec<Mesh>,
-    /// A shell (mug, bowl) whose mesh is one non-convex closed surface; physics uses its hull.
-    shell: Option<Mesh>,
-    material: Material,
-}
-
-fn pick<R: Rng>(rng: &mut R, options: &[fn() -> Material]) -> Material {
-    options[rng.random_range(0..options.len())]()
-}
-
-fn range<R: Rng>(rng: &mut R, lo: f32, hi: f32) -> f32 {
-    lo + (hi - lo) * rng.random::<f32>()
-}
-
-fn cylinder(r: f32, h: f32, seg: usize) -> Mesh {
-    Mesh::revolve(&[(0.0, -h / 2.0), (r, -h / 2.0), (r, h / 2.0), (0.0, h / 2.0)], seg, false)
-}
-
-/// One object of `family` (the `index`-th of its family selects variants such as can or bottle),
-/// with `seg` segments around revolved parts; draws its dimensions and material from `rng`.
-fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R) -> Shape {
-    match family {
-        Family::Box => box_shape(rng),
-        Family::FlatPack => flat_pack(rng),
-        Family::Cylinder => can_or_bottle(index, seg, rng),
-        Family::Sphere => ball(seg, rng),
-        Family::Revolved => revolved(index, seg, rng),
-        Family::LBracket => l_bracket(rng),
-        Family::IrregularHull => rock(rng),
-        Family::Torus => ring(seg, rng),
-        Family::ThinTool => thin_tool(seg, rng),
-    }
-}
-
-/// A shape of one part.
-fn single(kind: &str, mesh: Mesh, material: Material) -> Shape {
-    Shape { kind: kind.to_string(), parts: vec![mesh], shell: None, material }
-}
-
-fn box_shape<R: Rng>(rng: &mut R) -> Shape {
-    use Material as M;
-    let h = Vector3::new(range(rng, 0.02, 0.08), range(rng, 0.02, 0.06), range(rng, 0.015, 0.05));
-    let mat = pick(rng, &[M::cardboard, M::cardboard, M::plastic, M::foam]);
-    single("box", Mesh::cuboid(h), mat)
-}
-
-fn flat_pack<R: Rng>(rng: &mut R) -> Shape {
-    use Material as M;
-    let h = Vector3::new(range(rng, 0.04, 0.10), range(rng, 0.03, 0.08), range(rng, 0.004, 0.0125));
-    let mat = pick(rng, &[M::cardboard, M::plastic, M::fabric]);
-    single("flat_pack", Mesh::cuboid(h), mat)
-}
-
-fn can_or_bottle<R: Rng>(index: usize, seg: usize, rng: &mut R) -> Shape {
-    use Material as M;
-    let r = range(rng, 0.022, 0.042);
-    let h = range(rng, 0.06, 0.16);
-    if index.is_multiple_of(2) {
-        single("can", cylinder(r, h, seg), pick(rng, &[M::metal, M::plastic]))
-    } else {
-        // Bottle: body, shoulder and neck.
-        let neck = r * range(rng, 0.3, 0.45);
-        let body = h * 0.6;
-        let z0 = -h / 2.0;
-        let profile = [(0.0, z0), (r, z0), (r, z0 + body), (neck, z0 + body + 0.25 * h), (neck, h / 2.0), (0.0, h / 2.0)];
-        single("bottle", Mesh::revolve(&profile, seg, false), M::plastic())
-    }
-}
-
-fn ball<R: Rng>(seg: usize, rng: &mut R) -> Shape {
-    use Material as M;
-    let r = range(rng, 0.02, 0.045);
-    let rings = 16;
-    let profile: Vec<(f32, f32)> = (0..=rings)
-        .map(|i| {
-            let a = -PI / 2.0 + PI * i as f32 / rings as f32;
-            (r * a.cos(), r * a.sin())
-        })
-        .collect();
-    let mat = pick(rng, &[M::rubber, M::plastic, M::foam]);
-    single("ball", Mesh::revolve(&profile, seg, false), mat)
-}
-
-fn revolved<R: Rng>(index: usize, seg: usize, rng: &mut R) -> Shape {
-    use Material as M;
-    let mat = pick(rng, &[M::ceramic, M::plastic]);
-    let (kind, profile): (&str, Vec<(f32, f32)>) = match index % 3 {
-        0 => {
-            let (r, h, t) = (range(rng, 0.03, 0.045), range(rng, 0.07, 0.11), 0.005);
-            let z0 = -h / 2.0;
-            ("mug", vec![(0.0, z0), (r, z0), (r, -z0), (r - t, -z0), (r - t, z0 + t), (0.0, z0 + t)])
-        }
-        1 => {
-            let (r, h, t) = (range(rng, 0.05, 0.08), range(rng, 0.035, 0.06), 0.005);
-            let z0 = -h / 2.0;
-            let foot = r * 0.5;
-            let mut p = vec![(0.0, z0), (foot, z0)];
-            // Outer wall: quarter-ellipse from the foot to the rim.
-            let steps = 8;
-            for i in 1..=steps {
-                let a = (PI / 2.0) * i as f32 / steps as f32;
-                p.push((foot + (r - foot) * a.sin(), z0 + h * (1.0 - a.cos())));
-            }
-            for i in (0..=steps).rev() {
-                let a = (PI / 2.0) * i as f32 / steps as f32;
-                p.push(((foot - t) + (r - t - foot + t) * a.sin(), z0 + t + (h - t) * (1.0 - a.cos())));
-            }
-            p.push((0.0, z0 + t));
-            ("bowl", p)
-        }
-        _ => {
-            let (r, h) = (range(rng, 0.03, 0.045), range(rng, 0.10, 0.16));
-            let z0 = -h / 2.0;
-            let steps = 10;
-            let mut p = vec![(0.0, z0)];
-            for i in 0..=steps {
-                let s = i as f32 / steps as f32;
-                let radius = r * (0.55 + 0.45 * (PI * (s * 0.85 + 0.1)).sin());
-                p.push((radius, z0 + h * s));
-            }
-            p.push((0.0, h / 2.0));
-            ("vase", p)
-        }
-    };
-    let mesh = Mesh::revolve(&profile, seg, false);
-    if kind == "vase" { single(kind, mesh, mat) } else { Shape { kind: kind.to_string(), parts: vec![], shell: Some(mesh), material: mat } }
-}
-
-fn l_bracket<R: Rng>(rng: &mut R) -> Shape {
-    use Material as M;
-    let (l1, l2) = (range(rng, 0.05, 0.10), range(rng, 0.03, 0.07));
-    let (w, t) = (range(rng, 0.02, 0.05), range(rng, 0.006, 0.015));
-    let base = Mesh::cuboid(Vector3::new(l1 / 2.0, w / 2.0, t / 2.0));
-    let leg = Mesh::cuboid(Vector3::new(t / 2.0, w / 2.0, l2 / 2.0)).translated(Vector3::new(l1 / 2.0 - t / 2.0, 0.0, t / 2.0 + l2 / 2.0));
-    Shape { kind: "l_bracket".into(), parts: vec![base, leg], shell: None, material: pick(rng, &[M::wood, M::metal, M::plastic]) }
-}
-
-fn rock<R: Rng>(rng: &mut R) -> Shape {
-    use Material as M;
-    let axes = Vector3::new(range(rng, 0.02, 0.05), range(rng, 0.02, 0.04), range(rng, 0.015, 0.035));
-    let n = rng.random_range(14..28);
-    let pts: Vec<Point3<f32>> = (0..n)
-        .map(|_| {
-            let z = range(rng, -1.0, 1.0);
-            let a = range(rng, 0.0, TAU);
-            let s = (1.0 - z * z).sqrt();
-            let k = range(rng, 0.8, 1.0);
-            Point3::new(axes.x * s * a.cos() * k, axes.y * s * a.sin() * k, axes.z * z * k)
-        })
-        .collect();
-    single("rock", Mesh::convex_hull(&pts), pick(rng, &[M::plastic, M::wood, M::rubber]))
-}
-
-fn ring<R: Rng>(seg: usize, rng: &mut R) -> Shape {
-    use Material as M;
-    let big = range(rng, 0.028, 0.045);
-    let small = range(rng, 0.007, 0.014);
-    let steps = 16;
-    let profile: Vec<(f32, f32)> = (0..steps)
-        .map(|i| {
-            let a = -PI / 2.0 + TAU * i as f32 / steps as f32;
-            (big + small * a.cos(), small * a.sin())
-        })
-        .collect();
-    let mesh = Mesh::revolve(&profile, seg, true);
-    Shape { kind: "ring".into(), parts: vec![], shell: Some(mesh), material: pick(rng, &[M::rubber, M::plastic, M::metal]) }
-}
-
-fn thin_tool<R: Rng>(seg: usize, rng: &mut R) -> Shape {
-    use Material as M;
-    let hr = range(rng, 0.007, 0.012);
-    let hl = range(rng, 0.09, 0.15);
-    // Handle along x, head box at the +x end.
-    let handle = cylinder(hr, hl, seg / 2);
-    let handle = Mesh {
-        vertices: handle.vertices.iter().map(|p| Point3::new(p.z - hl / 2.0, p.y, p.x)).collect(),
-        // The axis swap (x,y,z) -> (z,y,x) mirrors: flip winding to keep faces outward.
-        triangles: handle.triangles.iter().map(|t| [t[0], t[2], t[1]]).collect(),
-    };
-    let head_h = Vector3::new(range(rng, 0.015, 0.04), range(rng, 0.012, 0.035), range(rng, 0.003, 0.012));
-    let head = Mesh::cuboid(head_h).translated(Vector3::new(head_h.x, 0.0, 0.0));
-    Shape { kind: "tool".into(), parts: vec![handle, head], shell: None, material: pick(rng, &[M::wood, M::metal, M::plastic]) }
-}
-
 /// Area fraction on planar faces of at least `min_area` (coplanar triangle clusters).
 fn flatness(mesh: &Mesh, min_area: f32) -> f32 {
     const NORMAL_COS: f32 = 0.996; // 5°
@@ -389,22 +329,36 @@ fn build_model(id: u32, family: Family, split: ObjectSplit, index: usize, cfg: &
     let mut mesh = Mesh::default();
     let mut convex_parts = Vec::new();
     let mut part_shapes = Vec::new();
-    if let Some(shell) = &shape.shell {
-        mesh.append(shell);
-        convex_parts.push(shell.vertices.clone());
-    }
-    for part in &shape.parts {
-        mesh.append(part);
-        convex_parts.push(part.vertices.clone());
-        let pts: Vec<_> = part.vertices.iter().map(crate::math::pt_to_glam).collect();
-        part_shapes.push(SharedShape::convex_hull(&pts).ok_or_else(|| degenerate("convex part"))?);
+    let surfaces: &[Mesh] = match &shape.body {
+        Body::Shell { surface, convex } => {
+            mesh.append(surface);
+            if convex.is_empty() {
+                convex_parts.push(surface.vertices.clone());
+            } else {
+                convex_parts.extend(convex.iter().cloned());
+            }
+            std::slice::from_ref(surface)
+        }
+        Body::Parts(parts) => {
+            for part in parts {
+                mesh.append(part);
+                convex_parts.push(part.vertices.clone());
+                let pts: Vec<_> = part.vertices.iter().map(crate::math::pt_to_glam).collect();
+                part_shapes.push(SharedShape::convex_hull(&pts).ok_or_else(|| degenerate("convex part"))?);
+            }
+            parts
+        }
+    };
+    // Volumes, inside tests and the label rules all need closed, outward-wound surfaces.
+    if let Some(k) = surfaces.iter().position(|m| !m.is_closed()) {
+        return Err(degenerate(&format!("surface {k} is open or inconsistently wound")));
     }
     let ray = RayMesh::new(&mesh).ok_or_else(|| degenerate("triangle mesh rejected by parry"))?;
 
     // Mass properties: parts are disjoint closed meshes, so volumes add.
     let mut volume = 0.0;
     let mut moment = Vector3::zeros();
-    for m in shape.shell.iter().chain(shape.parts.iter()) {
+    for m in surfaces {
         let (v, c) = m.volume_and_centroid();
         volume += v;
         moment += c.coords * v;
@@ -468,8 +422,8 @@ pub struct ObjectLibrary {
 impl ObjectLibrary {
     pub fn new(config: LibraryConfig) -> Result<Self> {
         let mut plan = Vec::new();
-        for family in Family::ALL {
-            if family.is_trained() {
+        for &family in config.world.families() {
+            if config.world.trains_on(family) {
                 for i in 0..config.seen_per_family {
                     plan.push((family, ObjectSplit::Seen, i));
                 }
@@ -482,10 +436,10 @@ impl ObjectLibrary {
                 }
             }
         }
-        if plan.len() > 254 {
+        if plan.len() >= usize::from(u16::MAX) {
             return Err(SimError::InvalidConfig {
                 field: "library",
-                reason: format!("{} objects do not fit the 8-bit label image", plan.len()),
+                reason: format!("{} objects do not fit the 16-bit label image", plan.len()),
             });
         }
         use rayon::prelude::*;
@@ -518,13 +472,13 @@ mod tests {
     fn library_has_all_families_and_splits() {
         let lib = ObjectLibrary::standard().unwrap();
         assert!(lib.objects.len() >= 40);
-        for f in Family::ALL {
+        for f in Family::STANDARD {
             assert!(lib.objects.iter().any(|o| o.family == f), "{f:?}");
         }
         for o in &lib.objects {
             assert!(o.mass > 0.0 && o.mass < 3.0, "{} mass {}", o.name, o.mass);
             assert!(o.surface_points.len() >= 64, "{}", o.name);
-            assert_eq!(o.split == ObjectSplit::Novel, !o.family.is_trained());
+            assert_eq!(o.split == ObjectSplit::Novel, !World::Standard.trains_on(o.family));
         }
         assert!(!lib.ids_in(ObjectSplit::Similar).is_empty());
         // The flatness rule sends boxes to vacuum and balls to parallel.
@@ -542,5 +496,101 @@ mod tests {
             assert_eq!(x.mesh.vertices, y.mesh.vertices);
             assert_eq!(x.surface_points, y.surface_points);
         }
+    }
+
+    fn wide() -> &'static ObjectLibrary {
+        static LIB: std::sync::OnceLock<ObjectLibrary> = std::sync::OnceLock::new();
+        LIB.get_or_init(|| ObjectLibrary::new(LibraryConfig::wide()).unwrap())
+    }
+
+    #[test]
+    fn wide_library_has_a_thousand_distinct_shapes_in_twenty_families() {
+        let lib = wide();
+        assert!(lib.objects.len() >= 1000, "{}", lib.objects.len());
+        let families: std::collections::HashSet<Family> = lib.objects.iter().map(|o| o.family).collect();
+        assert!(families.len() >= 20, "{}", families.len());
+        // Distinct: no two objects share volume and area to four significant digits.
+        let signature = |o: &Arc<ObjectModel>| {
+            let round = |x: f32| format!("{x:.3e}");
+            (round(o.mesh.volume_and_centroid().0), round(o.mesh.area()))
+        };
+        let distinct: std::collections::HashSet<_> = lib.objects.iter().map(signature).collect();
+        assert!(distinct.len() >= 1000, "{} distinct of {}", distinct.len(), lib.objects.len());
+        // Sizes from small parts to large cartons.
+        let extent = |o: &Arc<ObjectModel>| {
+            let (mut lo, mut hi) = (Vector3::repeat(f32::INFINITY), Vector3::repeat(f32::NEG_INFINITY));
+            for v in &o.mesh.vertices {
+                lo = lo.inf(&v.coords);
+                hi = hi.sup(&v.coords);
+            }
+            (hi - lo).max()
+        };
+        let smallest = lib.objects.iter().map(extent).fold(f32::INFINITY, f32::min);
+        let largest = lib.objects.iter().map(extent).fold(0.0, f32::max);
+        assert!(smallest <= 0.02 && largest >= 0.28, "extents {smallest} .. {largest} m");
+        for o in &lib.objects {
+            // Real masses: a 6 mm wooden pin weighs a fraction of a gram, a full 30 cm carton kilograms.
+            assert!(o.mass > 1e-4 && o.mass < 8.0, "{} mass {}", o.name, o.mass);
+            // Two-part small parts lose the samples on their shared face.
+            assert!(o.surface_points.len() >= 40, "{} {}", o.name, o.surface_points.len());
+        }
+        for g in [GripperClass::Parallel, GripperClass::Vacuum] {
+            assert!(lib.objects.iter().filter(|o| o.gripper == g).count() > 100, "{g:?}");
+        }
+    }
+
+    #[test]
+    fn wide_novel_split_holds_only_families_never_trained_on() {
+        let lib = wide();
+        let families_of =
+            |split| lib.objects.iter().filter(|o| o.split == split).map(|o| o.family).collect::<std::collections::HashSet<_>>();
+        let (seen, similar, novel) = (families_of(ObjectSplit::Seen), families_of(ObjectSplit::Similar), families_of(ObjectSplit::Novel));
+        assert_eq!(seen, similar);
+        assert!(novel.len() >= 5 && seen.is_disjoint(&novel), "{novel:?}");
+        assert_eq!(seen.len() + novel.len(), Family::ALL.len());
+        for family in novel {
+            assert!(!World::Wide.trains_on(family));
+        }
+    }
+
+    #[test]
+    fn wide_meshes_are_closed_outward_and_match_their_physics_pieces() {
+        let lib = wide();
+        // Families whose physics pieces are the solid itself (touching convex parts, the star
+        // prism's fan); the others use the hull of their shell, which encloses it.
+        let exact = |f: Family| {
+            use Family as F;
+            !matches!(f, F::Revolved | F::Torus | F::Cup | F::Lathe | F::DentedHull | F::Pipe | F::IrregularHull | F::Cylinder | F::Sphere)
+        };
+        for o in &lib.objects {
+            assert!(o.mesh.is_closed(), "{} is not a closed, consistently wound surface", o.name);
+            let (volume, _) = o.mesh.volume_and_centroid();
+            assert!(volume > 0.0, "{} volume {volume}", o.name);
+            // Outward: a ray from outside along -z hits a front face (off the poles' vertices).
+            let top = Point3::new(o.center_of_mass.x + 1.3e-3, o.center_of_mass.y + 0.7e-3, 1.0);
+            if let Some(hit) = o.ray.cast(&top, &-Vector3::z(), 2.0) {
+                assert!(hit.front_facing, "{}", o.name);
+            }
+            let pieces: f32 = o.convex_parts.iter().map(|p| Mesh::convex_hull(p).volume_and_centroid().0).sum();
+            assert!(pieces >= volume * 0.999, "{}: physics {pieces} < mesh {volume}", o.name);
+            if exact(o.family) {
+                assert!((pieces - volume).abs() <= 0.01 * volume, "{}: physics {pieces} vs mesh {volume}", o.name);
+            }
+        }
+    }
+
+    #[test]
+    fn wide_library_is_deterministic_and_keeps_the_standard_one() {
+        let again = ObjectLibrary::new(LibraryConfig::wide()).unwrap();
+        for (x, y) in wide().objects.iter().zip(&again.objects) {
+            assert_eq!(x.mesh.vertices, y.mesh.vertices);
+            assert_eq!(x.surface_points, y.surface_points);
+            assert_eq!(x.material, y.material);
+        }
+        // A dataset.json written before the wide world (no `world` field) is the standard one.
+        let mut old = serde_json::to_value(LibraryConfig::default()).unwrap();
+        old.as_object_mut().unwrap().remove("world");
+        let read: LibraryConfig = serde_json::from_value(old).unwrap();
+        assert_eq!(read.world, World::Standard);
     }
 }
