@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 /// Pinhole intrinsics (OpenCV convention, x = (u − cx) z / fx), shared with the geometry crate.
 pub use multigrasp_geometry::camera::CameraIntrinsics;
 
-/// The two RealSense D435 depth modes the dataset renders.
+/// The RealSense D435 depth modes the dataset renders.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 pub enum CameraKind {
     /// 1280×720, GraspNet-1Billion RealSense calibration.
@@ -23,6 +23,14 @@ pub enum CameraKind {
     #[value(name = "realsense_640x360")]
     #[serde(rename = "realsense_640x360")]
     Realsense640x360,
+    /// 640×480, the 4:3 centre of the same optics.
+    #[value(name = "realsense_640x480")]
+    #[serde(rename = "realsense_640x480")]
+    Realsense640x480,
+    /// 848×480, the same optics resampled.
+    #[value(name = "realsense_848x480")]
+    #[serde(rename = "realsense_848x480")]
+    Realsense848x480,
 }
 
 impl CameraKind {
@@ -30,6 +38,8 @@ impl CameraKind {
         match self {
             CameraKind::Realsense1280x720 => "realsense_1280x720",
             CameraKind::Realsense640x360 => "realsense_640x360",
+            CameraKind::Realsense640x480 => "realsense_640x480",
+            CameraKind::Realsense848x480 => "realsense_848x480",
         }
     }
     /// GraspNet-1Billion's RealSense calibration (the geometry crate's constructors).
@@ -37,6 +47,8 @@ impl CameraKind {
         match self {
             CameraKind::Realsense1280x720 => CameraIntrinsics::realsense_d435_1280x720(),
             CameraKind::Realsense640x360 => CameraIntrinsics::realsense_d435_640x360(),
+            CameraKind::Realsense640x480 => CameraIntrinsics::realsense_d435_640x480(),
+            CameraKind::Realsense848x480 => CameraIntrinsics::realsense_d435_848x480(),
         }
     }
 }
@@ -116,6 +128,11 @@ impl Default for CameraPlacement {
 }
 
 impl CameraPlacement {
+    /// The wide world's viewpoints: 0.35-1.5 m from the look-at point, tilted up to 60°.
+    pub fn wide() -> Self {
+        CameraPlacement { min_distance: 0.35, max_distance: 1.5, max_tilt_deg: 60.0, ..CameraPlacement::default() }
+    }
+
     /// Camera → world pose (OpenCV camera axes: x right, y down, z forward).
     pub fn sample<R: Rng>(&self, rng: &mut R) -> Isometry3<f32> {
         let d = rng.random_range(self.min_distance..=self.max_distance);

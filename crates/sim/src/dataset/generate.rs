@@ -238,3 +238,24 @@ impl DatasetWriter {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn label_images_are_8_bit_for_small_libraries_and_16_bit_beyond() {
+        let dir = tempfile::tempdir().unwrap();
+        let small = [0u16, 1, 50, 254];
+        let large = [0u16, 1, 255, 1164];
+        let (p8, p16) = (dir.path().join("small.png"), dir.path().join("large.png"));
+        write_label_png(&p8, 2, 2, &small, 50).unwrap();
+        write_label_png(&p16, 2, 2, &large, 1164).unwrap();
+        let bit_depth =
+            |p: &Path| png::Decoder::new(std::io::BufReader::new(std::fs::File::open(p).unwrap())).read_info().unwrap().info().bit_depth;
+        assert_eq!(bit_depth(&p8), png::BitDepth::Eight);
+        assert_eq!(bit_depth(&p16), png::BitDepth::Sixteen);
+        assert_eq!(crate::io::read_png_grey(&p8).unwrap(), (2, 2, small.to_vec()));
+        assert_eq!(crate::io::read_png_grey(&p16).unwrap(), (2, 2, large.to_vec()));
+    }
+}

@@ -52,7 +52,12 @@ impl DatasetConfig {
     pub fn of(world: World) -> Self {
         match world {
             World::Standard => DatasetConfig::default(),
-            World::Wide => DatasetConfig { library: LibraryConfig::wide(), scene: SceneConfig::wide(), ..DatasetConfig::default() },
+            World::Wide => DatasetConfig {
+                library: LibraryConfig::wide(),
+                scene: SceneConfig::wide(),
+                placement: CameraPlacement::wide(),
+                ..DatasetConfig::default()
+            },
         }
     }
 
