@@ -232,10 +232,17 @@ mod tests {
             "d",
             "--camera",
             "realsense_1280x720",
+            "--camera",
+            "realsense_848x480",
+            "--world",
+            "wide",
         ]) else {
             panic!("not a generate command");
         };
-        assert_eq!((g.scenes, g.split, g.cameras), (3, SplitArg::TestSeen, vec![CameraKind::Realsense1280x720]));
+        assert_eq!(
+            (g.scenes, g.split, g.cameras, g.world),
+            (3, SplitArg::TestSeen, vec![CameraKind::Realsense1280x720, CameraKind::Realsense848x480], World::Wide)
+        );
         assert!(matches!(Top::parse_from(["x", "evaluate", "--split", "test_novel"]), Top::Evaluate(e) if e.split == SplitArg::TestNovel));
     }
 }
