@@ -1,6 +1,7 @@
 //! Time and disk size of the object labels (the labelling `dataset generate` does once per
 //! library) on every `EVERY`-th object of a world's library, per family, with the totals the
-//! whole library would take at that rate.
+//! whole library would take at that rate, and a checksum of the labels (FNV-1a over scores,
+//! width and seal bits) so two builds can be shown to label alike.
 //!
 //! `cargo run --release -p multigrasp-sim --example label_rate -- standard|wide EVERY`
 
@@ -26,10 +27,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let build_s = start.elapsed().as_secs_f64();
     // Per family: objects timed, seconds, bytes as written (scores u8, widths f32, vacuum rows).
     let mut by_family: BTreeMap<String, (usize, f64, u64)> = BTreeMap::new();
+    let mut checksum = Fnv(0xcbf2_9ce4_8422_2325);
     for o in lib.objects.iter().step_by(every) {
         let t = Instant::now();
         let l = compute_object_labels(o, &config.labels);
         let secs = t.elapsed().as_secs_f64();
+        checksum.bytes(&l.scores);
+        l.widths.iter().chain(&l.seal).for_each(|x| checksum.bytes(&x.to_bits().to_le_bytes()));
         let bytes = (l.scores.len() + 4 * l.widths.len() + 28 * l.vacuum_points.len()) as u64;
         let e = by_family.entry(format!("{:?}", o.family)).or_default();
         *e = (e.0 + 1, e.1 + secs, e.2 + bytes);
@@ -54,5 +58,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         per_object * lib.objects.len() as f64 / 60.0,
         per_bytes * lib.objects.len() as f64 / 1e9
     );
+    println!("label checksum {:016x}", checksum.0);
     Ok(())
+}
+
+struct Fnv(u64);
+
+impl Fnv {
+    fn bytes(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x100_0000_01b3);
+        }
+    }
 }

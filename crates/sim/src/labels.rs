@@ -9,7 +9,7 @@
 //! - per frame (camera image): pixel-aligned objectness, parallel and vacuum graspness, the
 //!   gripper label, and view graspness of the visible label points in camera-frame views.
 use crate::camera::Frame;
-use crate::grasp_physics::{GripperModel, SuctionCupModel, check_volume, cup_collides, find_contacts, lowest_z, seal_score, wrench_score};
+use crate::grasp_physics::{GripperModel, SuctionCupModel, check_volume, cup_collides, find_label_contacts, lowest_z, seal_score, wrench_score};
 use crate::objects::{GripperClass, ObjectModel};
 use crate::scene::{Scene, SceneObject};
 use crate::spatial::{PointGrid, farthest_points, voxel_downsample};
@@ -189,7 +189,7 @@ pub fn compute_object_labels(model: &ObjectModel, cfg: &LabelConfig) -> ObjectLa
                 for a in 0..na {
                     let r = viewpoint_to_matrix(&-view, cfg.angle(a)).into_inner();
                     for (d, &depth) in cfg.depths.iter().enumerate() {
-                        if let Ok(c) = find_contacts(&cast, p, &r, g.max_width, depth) {
+                        if let Some(c) = find_label_contacts(&cast, p, &r, g.max_width, depth) {
                             let width = c.contact_width + g.width_margin;
                             if width <= g.max_width {
                                 let i = (v * na + a) * nd + d;

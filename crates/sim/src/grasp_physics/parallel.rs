@@ -144,6 +144,33 @@ pub fn find_contacts(
     opening: f32,
     depth: f32,
 ) -> Result<Contacts, ParallelFailure> {
+    closing_contacts(cast, center, rotation, opening, depth, JAW_INSIDE_PROBE)
+}
+
+/// `find_contacts` for the labels, which keep only its successes: the same `Ok` values, with
+/// rays that stop at the opening. A jaw starting inside the object whose exit face lies past
+/// the opening then reads as no contact instead of a too-narrow opening; both score 0.
+/// Most label lines miss or start inside, and a ray cut to the opening visits fewer
+/// bounding boxes.
+pub(crate) fn find_label_contacts(
+    cast: &RayCastFn<'_>,
+    center: &Point3<f32>,
+    rotation: &Matrix3<f32>,
+    opening: f32,
+    depth: f32,
+) -> Option<Contacts> {
+    closing_contacts(cast, center, rotation, opening, depth, 0.0).ok()
+}
+
+/// The jaws' rays look `probe` past the opening for an exit face (a jaw that starts inside).
+fn closing_contacts(
+    cast: &RayCastFn<'_>,
+    center: &Point3<f32>,
+    rotation: &Matrix3<f32>,
+    opening: f32,
+    depth: f32,
+    probe: f32,
+) -> Result<Contacts, ParallelFailure> {
     let x: Vector3<f32> = rotation.column(0).into();
     let y: Vector3<f32> = rotation.column(1).into();
     let origin = center + x * (depth * 0.5);
@@ -154,7 +181,7 @@ pub fn find_contacts(
     for (k, dir) in [y, -y].into_iter().enumerate() {
         let start = origin - dir * half;
         // Cast past the opening so a jaw that starts inside the object sees the exit face.
-        let hit = cast(&start, &dir, opening + JAW_INSIDE_PROBE).ok_or(ParallelFailure::NoContact)?;
+        let hit = cast(&start, &dir, opening + probe).ok_or(ParallelFailure::NoContact)?;
         if !hit.front_facing {
             return Err(ParallelFailure::ObjectWiderThanOpening);
         }
@@ -359,6 +386,43 @@ mod tests {
         let x = approach.normalize();
         let y = closing.normalize();
         Matrix3::from_columns(&[x, y, x.cross(&y)])
+    }
+
+    /// The labels' short rays keep every success of the full probe, bit for bit, and nothing
+    /// else: on every standard object, at surface points, along all label views, angles and
+    /// depths of a coarse grid.
+    #[test]
+    fn label_contacts_are_the_successes_of_find_contacts() {
+        let lib = crate::objects::ObjectLibrary::standard().unwrap();
+        let views = multigrasp_geometry::grasp::fibonacci_views(60);
+        let (mut found, mut total) = (0usize, 0usize);
+        for o in lib.objects.iter().step_by(3) {
+            let cast = |p: &Point3<f32>, d: &Vector3<f32>, t: f32| o.ray.cast(p, d, t);
+            for sp in o.surface_points.iter().step_by(97) {
+                let p = Point3::from(*sp);
+                for view in &views {
+                    for a in 0..6 {
+                        let r = viewpoint_to_matrix(&-view, a as f32 * std::f32::consts::PI / 6.0).into_inner();
+                        for depth in [0.01, 0.04] {
+                            let full = find_contacts(&cast, &p, &r, 0.1, depth).ok();
+                            let short = find_label_contacts(&cast, &p, &r, 0.1, depth);
+                            total += 1;
+                            match (full, short) {
+                                (None, None) => {}
+                                (Some(f), Some(s)) => {
+                                    found += 1;
+                                    assert_eq!(f.contact_width.to_bits(), s.contact_width.to_bits());
+                                    assert_eq!(f.mu_min.to_bits(), s.mu_min.to_bits());
+                                    assert_eq!(f.points, s.points);
+                                }
+                                (f, s) => panic!("{}: full {:?} short {:?}", o.name, f.map(|c| c.contact_width), s.map(|c| c.contact_width)),
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(found * 20 > total && found < total, "{found} of {total} lines closed");
     }
 
     #[test]
