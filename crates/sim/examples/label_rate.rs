@@ -25,7 +25,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let start = Instant::now();
     let lib = ObjectLibrary::new(config.library.clone())?;
     let build_s = start.elapsed().as_secs_f64();
-    // Per family: objects timed, seconds, bytes as written (scores u8, widths f32, vacuum rows).
+    // Per family: objects timed, seconds, bytes unpacked (scores u8, widths f32, vacuum rows).
     let mut by_family: BTreeMap<String, (usize, f64, u64)> = BTreeMap::new();
     let mut checksum = Fnv(0xcbf2_9ce4_8422_2325);
     for o in lib.objects.iter().step_by(every) {
@@ -43,7 +43,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "world {world:?}: {} objects, library built in {build_s:.1} s; labels on {threads} threads, every {every}th object",
         lib.objects.len()
     );
-    println!("{:<16} {:>7} {:>10} {:>10}", "family", "objects", "s/object", "MB/object");
+    println!("{:<16} {:>7} {:>10} {:>10}", "family", "objects", "s/object", "MB/object unpacked");
     let (mut n, mut secs, mut bytes) = (0, 0.0, 0);
     for (family, (k, s, b)) in &by_family {
         println!("{family:<16} {k:>7} {:>10.2} {:>10.1}", s / *k as f64, *b as f64 / *k as f64 / 1e6);

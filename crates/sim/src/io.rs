@@ -1,4 +1,5 @@
-//! File formats of the dataset: 8/16-bit grey PNG, .npy arrays, JSON, PLY meshes.
+//! File formats of the dataset: 8/16-bit grey PNG, .npy arrays and .npz archives, JSON, PLY
+//! meshes.
 use crate::error::{Result, SimError};
 use crate::mesh::Mesh;
 use multigrasp_geometry::io::{NpyElement, decode_npy, encode_npy};
@@ -83,6 +84,73 @@ pub fn write_npy<T: NpyElement>(path: &Path, shape: &[u64], data: &[T]) -> Resul
 pub fn read_npy<T: NpyElement>(path: &Path) -> Result<(Vec<u64>, Vec<T>)> {
     let bytes = std::fs::read(path).map_err(|e| SimError::io(path, e))?;
     decode_npy(&bytes).map_err(|e| SimError::format(path, e.to_string()))
+}
+
+/// The largest array member of an `.npz` this reader inflates, bytes (a wide object's label
+/// arrays are ≈ 75 MB at most).
+const MAX_NPZ_MEMBER_BYTES: u64 = 1 << 30;
+
+/// An `.npz` archive being written (numpy's zip of `.npy` members, deflated as
+/// `np.savez_compressed` does); `finish` writes it through a temporary file and a rename.
+pub struct NpzWriter {
+    path: std::path::PathBuf,
+    zip: zip::ZipWriter<BufWriter<File>>,
+}
+
+impl NpzWriter {
+    pub fn create(path: &Path) -> Result<Self> {
+        let tmp = path.with_extension("npz.tmp");
+        Ok(NpzWriter { path: path.to_path_buf(), zip: zip::ZipWriter::new(create(&tmp)?) })
+    }
+
+    /// Adds array `name` (read back by numpy as `np.load(path)[name]`).
+    pub fn add<T: NpyElement>(&mut self, name: &str, shape: &[u64], data: &[T]) -> Result<()> {
+        let bytes = encode_npy(shape, data).map_err(|e| SimError::format(&self.path, e.to_string()))?;
+        // Level 1: about 120 MB/s at 5.6x on label arrays, against 43 MB/s at 6.2x for level 6.
+        let options = zip::write::FileOptions::default()
+            .compression_method(zip::CompressionMethod::Deflated)
+            .compression_level(Some(1))
+            .large_file(bytes.len() as u64 >= u64::from(u32::MAX));
+        let zip_err = |e: zip::result::ZipError| SimError::format(&self.path, e.to_string());
+        self.zip.start_file(format!("{name}.npy"), options).map_err(zip_err)?;
+        self.zip.write_all(&bytes).map_err(|e| SimError::io(&self.path, e))
+    }
+
+    pub fn finish(mut self) -> Result<()> {
+        let mut w = self.zip.finish().map_err(|e| SimError::format(&self.path, e.to_string()))?;
+        w.flush().map_err(|e| SimError::io(&self.path, e))?;
+        drop(w);
+        std::fs::rename(self.path.with_extension("npz.tmp"), &self.path).map_err(|e| SimError::io(&self.path, e))
+    }
+}
+
+/// An `.npz` archive being read, member by member.
+pub struct NpzReader {
+    path: std::path::PathBuf,
+    zip: zip::ZipArchive<BufReader<File>>,
+}
+
+impl NpzReader {
+    pub fn open(path: &Path) -> Result<Self> {
+        let f = File::open(path).map_err(|e| SimError::io(path, e))?;
+        let zip = zip::ZipArchive::new(BufReader::new(f)).map_err(|e| SimError::format(path, format!("not an .npz archive: {e}")))?;
+        Ok(NpzReader { path: path.to_path_buf(), zip })
+    }
+
+    /// Array `name` of `T` with its shape.
+    pub fn read<T: NpyElement>(&mut self, name: &str) -> Result<(Vec<u64>, Vec<T>)> {
+        use std::io::Read;
+        let path = &self.path;
+        let bad = |reason: String| SimError::format(path, format!("array `{name}`: {reason}"));
+        let member = self.zip.by_name(&format!("{name}.npy")).map_err(|e| bad(e.to_string()))?;
+        let size = member.size();
+        if size > MAX_NPZ_MEMBER_BYTES {
+            return Err(bad(format!("{size} bytes unpacked, more than this reader takes")));
+        }
+        let mut bytes = Vec::with_capacity(size as usize);
+        member.take(size).read_to_end(&mut bytes).map_err(|e| bad(e.to_string()))?;
+        decode_npy(&bytes).map_err(|e| bad(e.to_string()))
+    }
 }
 
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {

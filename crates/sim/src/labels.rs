@@ -9,7 +9,9 @@
 //! - per frame (camera image): pixel-aligned objectness, parallel and vacuum graspness, the
 //!   gripper label, and view graspness of the visible label points in camera-frame views.
 use crate::camera::Frame;
-use crate::grasp_physics::{GripperModel, SuctionCupModel, check_volume, cup_collides, find_label_contacts, lowest_z, seal_score, wrench_score};
+use crate::grasp_physics::{
+    GripperModel, SuctionCupModel, check_volume, cup_collides, find_label_contacts, lowest_z, seal_score, wrench_score,
+};
 use crate::objects::{GripperClass, ObjectModel};
 use crate::scene::{Scene, SceneObject};
 use crate::spatial::{PointGrid, farthest_points, voxel_downsample};

@@ -1,7 +1,7 @@
 //! Writing a dataset: object models and labels, then scenes in parallel, resumable.
 use crate::camera::render;
 use crate::error::{Result, SimError};
-use crate::io::{packbits, read_json, write_json, write_json_atomic, write_npy, write_ply, write_png_u8, write_png_u16};
+use crate::io::{NpzWriter, packbits, read_json, write_json, write_json_atomic, write_npy, write_ply, write_png_u8, write_png_u16};
 use crate::labels::{ObjectLabels, compute_frame_labels, compute_object_labels, compute_scene_labels};
 use crate::objects::{ObjectInfo, ObjectLibrary};
 use crate::scene::{Scene, SceneSplit};
@@ -17,18 +17,21 @@ use std::path::{Path, PathBuf};
 use super::read::read_object_labels;
 use super::*;
 
-fn write_object_labels(dir: &Path, l: &ObjectLabels) -> Result<()> {
+/// The object's labels in one deflated archive (`labels.npz`; its arrays are mostly zeros).
+pub(super) fn write_object_labels(dir: &Path, l: &ObjectLabels) -> Result<()> {
     let p = l.points.len() as u64;
     let (v, a, d) = (l.num_views as u64, l.num_angles as u64, l.num_depths as u64);
     let flat = |pts: &[Point]| pts.iter().flatten().copied().collect::<Vec<f32>>();
-    write_npy(&dir.join("parallel_points.npy"), &[p, 3], &flat(&l.points))?;
-    write_npy(&dir.join("parallel_scores.npy"), &[p, v, a, d], &l.scores)?;
-    write_npy(&dir.join("parallel_widths.npy"), &[p, v, a, d], &l.widths)?;
+    let mut npz = NpzWriter::create(&dir.join(OBJECT_LABELS_NPZ))?;
+    npz.add("parallel_points", &[p, 3], &flat(&l.points))?;
+    npz.add("parallel_scores", &[p, v, a, d], &l.scores)?;
+    npz.add("parallel_widths", &[p, v, a, d], &l.widths)?;
     let q = l.vacuum_points.len() as u64;
-    write_npy(&dir.join("vacuum_points.npy"), &[q, 3], &flat(&l.vacuum_points))?;
+    npz.add("vacuum_points", &[q, 3], &flat(&l.vacuum_points))?;
     let normals: Vec<f32> = l.vacuum_normals.iter().flat_map(|n| [n.x, n.y, n.z]).collect();
-    write_npy(&dir.join("vacuum_normals.npy"), &[q, 3], &normals)?;
-    write_npy(&dir.join("vacuum_seal.npy"), &[q], &l.seal)
+    npz.add("vacuum_normals", &[q, 3], &normals)?;
+    npz.add("vacuum_seal", &[q], &l.seal)?;
+    npz.finish()
 }
 
 /// GraspNet's 8-bit label image while every object id + 1 fits a byte, 16-bit beyond (both

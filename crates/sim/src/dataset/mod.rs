@@ -14,8 +14,11 @@ use nalgebra::{Isometry3, Matrix4};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Bumped when the layout changes.
-pub const FORMAT_VERSION: u32 = 1;
+/// Bumped when the layout changes. 2: each object's labels in `labels.npz` (format 1's
+/// separate `.npy` files are still read).
+pub const FORMAT_VERSION: u32 = 2;
+/// An object's label arrays, in its `models/` folder.
+const OBJECT_LABELS_NPZ: &str = "labels.npz";
 /// Depth PNG units per metre (GraspNet `factor_depth`).
 pub const FACTOR_DEPTH: f32 = 1000.0;
 

@@ -1,7 +1,7 @@
 //! Reading a dataset back: scenes, frames, labels and training targets.
 use crate::camera::CameraKind;
 use crate::error::{Result, SimError};
-use crate::io::{read_json, read_npy, read_png_grey, unpackbits};
+use crate::io::{NpzReader, read_json, read_npy, read_png_grey, unpackbits};
 use crate::labels::ObjectLabels;
 use crate::objects::ObjectLibrary;
 use crate::scene::{Scene, SceneObject, SceneSplit};
@@ -11,25 +11,43 @@ use std::path::{Path, PathBuf};
 
 use super::*;
 
+/// An object's labels: `labels.npz`, or the separate `.npy` files of datasets written
+/// before it (format 1).
 pub(super) fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLabels> {
-    let pts = |name: &str| -> Result<Vec<Point>> {
-        let path = dir.join(name);
-        let (shape, data) = read_npy::<f32>(&path)?;
+    let npz_path = dir.join(OBJECT_LABELS_NPZ);
+    let mut npz = if npz_path.exists() { Some(NpzReader::open(&npz_path)?) } else { None };
+    let mut array = |name: &str| -> Result<(PathBuf, Vec<u64>, Vec<f32>)> {
+        match &mut npz {
+            Some(z) => z.read::<f32>(name).map(|(shape, data)| (npz_path.clone(), shape, data)),
+            None => {
+                let path = dir.join(format!("{name}.npy"));
+                read_npy::<f32>(&path).map(|(shape, data)| (path, shape, data))
+            }
+        }
+    };
+    let mut pts = |name: &str| -> Result<Vec<Point>> {
+        let (path, shape, data) = array(name)?;
         if shape.len() != 2 || shape[1] != 3 {
-            return Err(SimError::format(path, format!("expected (N, 3), found {shape:?}")));
+            return Err(SimError::format(path, format!("{name}: expected (N, 3), found {shape:?}")));
         }
         Ok(data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
     };
-    let points = pts("parallel_points.npy")?;
-    let scores_path = dir.join("parallel_scores.npy");
-    let (shape, scores) = read_npy::<u8>(&scores_path)?;
+    let points = pts("parallel_points")?;
+    let vacuum_points = pts("vacuum_points")?;
+    let vacuum_normals = pts("vacuum_normals")?.into_iter().map(Vector3::from).collect::<Vec<Vector3<f32>>>();
+    let (_, _, widths) = array("parallel_widths")?;
+    let (_, _, seal) = array("vacuum_seal")?;
+    let (scores_path, (shape, scores)) = match &mut npz {
+        Some(z) => (npz_path.clone(), z.read::<u8>("parallel_scores")?),
+        None => {
+            let path = dir.join("parallel_scores.npy");
+            let array = read_npy::<u8>(&path)?;
+            (path, array)
+        }
+    };
     if shape.len() != 4 || shape[0] as usize != points.len() {
-        return Err(SimError::format(scores_path, format!("unexpected shape {shape:?}")));
+        return Err(SimError::format(scores_path, format!("parallel_scores: unexpected shape {shape:?}")));
     }
-    let (_, widths) = read_npy::<f32>(&dir.join("parallel_widths.npy"))?;
-    let vacuum_points = pts("vacuum_points.npy")?;
-    let vacuum_normals = pts("vacuum_normals.npy")?.into_iter().map(Vector3::from).collect::<Vec<Vector3<f32>>>();
-    let (_, seal) = read_npy::<f32>(&dir.join("vacuum_seal.npy"))?;
     if widths.len() != scores.len() || seal.len() != vacuum_points.len() || vacuum_normals.len() != vacuum_points.len() {
         return Err(SimError::format(dir, "label arrays disagree in length"));
     }
@@ -221,5 +239,59 @@ impl Dataset {
         let lc = &self.config.labels;
         let bits = lc.num_angles * lc.depths.len();
         unpackbits(&bytes, bits).ok_or_else(|| SimError::format(path, format!("{} bytes are not whole rows of {bits} bits", bytes.len())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::write_npy;
+
+    fn labels() -> ObjectLabels {
+        let (p, v, a, d) = (3, 4, 2, 2);
+        ObjectLabels {
+            object_id: 7,
+            num_views: v,
+            num_angles: a,
+            num_depths: d,
+            points: (0..p).map(|i| [i as f32, 0.5, -1.0]).collect(),
+            scores: (0..p * v * a * d).map(|i| (i % 7) as u8).collect(),
+            widths: (0..p * v * a * d).map(|i| if i % 7 == 0 { 0.0 } else { 0.01 + i as f32 * 1e-4 }).collect(),
+            vacuum_points: vec![[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]],
+            vacuum_normals: vec![Vector3::z(), -Vector3::x()],
+            seal: vec![0.25, 1.0],
+        }
+    }
+
+    fn same(a: &ObjectLabels, b: &ObjectLabels) {
+        assert_eq!((a.object_id, a.num_views, a.num_angles, a.num_depths), (b.object_id, b.num_views, b.num_angles, b.num_depths));
+        assert_eq!((&a.points, &a.scores, &a.widths), (&b.points, &b.scores, &b.widths));
+        assert_eq!((&a.vacuum_points, &a.vacuum_normals, &a.seal), (&b.vacuum_points, &b.vacuum_normals, &b.seal));
+    }
+
+    #[test]
+    fn object_labels_round_trip_through_the_archive_and_the_format_1_files() {
+        let l = labels();
+        let dir = tempfile::tempdir().unwrap();
+        let npz = dir.path().join("npz");
+        super::super::generate::write_object_labels(&npz, &l).unwrap();
+        same(&read_object_labels(&npz, 7).unwrap(), &l);
+        // Format 1: one .npy file per array.
+        let old = dir.path().join("npy");
+        let shape = [3, 4, 2, 2];
+        let flat = |pts: &[Point]| pts.iter().flatten().copied().collect::<Vec<f32>>();
+        write_npy(&old.join("parallel_points.npy"), &[3, 3], &flat(&l.points)).unwrap();
+        write_npy(&old.join("parallel_scores.npy"), &shape, &l.scores).unwrap();
+        write_npy(&old.join("parallel_widths.npy"), &shape, &l.widths).unwrap();
+        write_npy(&old.join("vacuum_points.npy"), &[2, 3], &flat(&l.vacuum_points)).unwrap();
+        let normals: Vec<f32> = l.vacuum_normals.iter().flat_map(|n| [n.x, n.y, n.z]).collect();
+        write_npy(&old.join("vacuum_normals.npy"), &[2, 3], &normals).unwrap();
+        write_npy(&old.join("vacuum_seal.npy"), &[2], &l.seal).unwrap();
+        same(&read_object_labels(&old, 7).unwrap(), &l);
+        // A truncated archive is an error naming the file, not a panic.
+        let bytes = std::fs::read(npz.join(OBJECT_LABELS_NPZ)).unwrap();
+        std::fs::write(npz.join(OBJECT_LABELS_NPZ), &bytes[..bytes.len() / 2]).unwrap();
+        let err = read_object_labels(&npz, 7).unwrap_err().to_string();
+        assert!(err.contains("labels.npz"), "{err}");
     }
 }

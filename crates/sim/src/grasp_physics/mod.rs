@@ -3,7 +3,7 @@ mod parallel;
 mod vacuum;
 
 pub use parallel::{ContactModel, GripperModel, ParallelFailure, ParallelOutcome, execute_parallel};
-pub(crate) use parallel::{check_volume, find_contacts, find_label_contacts, lowest_z};
+pub(crate) use parallel::{check_volume, find_label_contacts, lowest_z};
 pub use vacuum::{SuctionCupModel, VacuumOutcome, execute_vacuum};
 pub(crate) use vacuum::{cup_collides, seal_score, wrench_score};
 

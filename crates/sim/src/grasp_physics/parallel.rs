@@ -415,7 +415,9 @@ mod tests {
                                     assert_eq!(f.mu_min.to_bits(), s.mu_min.to_bits());
                                     assert_eq!(f.points, s.points);
                                 }
-                                (f, s) => panic!("{}: full {:?} short {:?}", o.name, f.map(|c| c.contact_width), s.map(|c| c.contact_width)),
+                                (f, s) => {
+                                    panic!("{}: full {:?} short {:?}", o.name, f.map(|c| c.contact_width), s.map(|c| c.contact_width))
+                                }
                             }
                         }
                     }
