@@ -16,6 +16,9 @@ pub enum ToolCommand {
     /// The simulated dual-gripper dataset: generate, inspect.
     #[command(subcommand)]
     Dataset(multigrasp_sim::cli::DatasetCommand),
+    /// Object libraries: import a user's own meshes, list a library.
+    #[command(subcommand)]
+    Objects(multigrasp_sim::cli::ObjectsCommand),
     /// Run the configured planner over a dataset's test scenes and write its predictions.
     Predict(PredictArgs),
     /// AP of predictions (or of the ground truth) in the paper's Table I layout.
@@ -98,6 +101,7 @@ pub fn run(command: ToolCommand) -> Result<()> {
     match command {
         ToolCommand::Demo(args) => demo(args.config.load()?, args),
         ToolCommand::Dataset(cmd) => multigrasp_sim::cli::run_dataset(cmd),
+        ToolCommand::Objects(cmd) => multigrasp_sim::cli::run_objects(cmd),
         ToolCommand::Evaluate(args) => multigrasp_sim::cli::run_evaluate(args),
         ToolCommand::Train(args) => multigrasp_train::cli::run_train(&args).context("training"),
         ToolCommand::Predict(args) if !args.servers.is_empty() => predict_via_server(args),

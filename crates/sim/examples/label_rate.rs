@@ -43,10 +43,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "world {world:?}: {} objects, library built in {build_s:.1} s; labels on {threads} threads, every {every}th object",
         lib.objects.len()
     );
-    println!("{:<16} {:>7} {:>10} {:>10}", "family", "objects", "s/object", "MB/object unpacked");
+    println!("{:<16} {:>7} {:>10} {:>18}", "family", "objects", "s/object", "MB/object unpacked");
     let (mut n, mut secs, mut bytes) = (0, 0.0, 0);
     for (family, (k, s, b)) in &by_family {
-        println!("{family:<16} {k:>7} {:>10.2} {:>10.1}", s / *k as f64, *b as f64 / *k as f64 / 1e6);
+        println!("{family:<16} {k:>7} {:>10.2} {:>18.1}", s / *k as f64, *b as f64 / *k as f64 / 1e6);
         (n, secs, bytes) = (n + k, secs + s, bytes + b);
     }
     let per_object = secs / n as f64;

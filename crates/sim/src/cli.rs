@@ -1,10 +1,11 @@
 //! Command-line entry points, as clap types the main binary mounts:
-//! `dataset generate|info` and `evaluate`.
+//! `dataset generate|info`, `objects import|list` and `evaluate`.
 use crate::camera::CameraKind;
 use crate::dataset::{Dataset, DatasetConfig, DatasetWriter};
 use crate::eval::{EvalConfig, evaluate_dataset};
 use crate::labels::LabelConfig;
-use crate::objects::World;
+use crate::objects::import::Catalogue;
+use crate::objects::{Family, ObjectLibrary, World};
 use crate::scene::SceneSplit;
 use anyhow::Context;
 use std::path::PathBuf;
@@ -56,6 +57,9 @@ pub struct GenerateArgs {
     /// Object world: `standard` (9 families, 50 objects) or `wide` (27 families, 1 164 objects).
     #[arg(long, value_enum, default_value_t = World::Standard)]
     pub world: World,
+    /// A catalogue of imported items (`objects import --out DIR`) to add to the library.
+    #[arg(long)]
+    pub catalogue: Option<PathBuf>,
     /// Camera modes to render (repeat for several).
     #[arg(long = "camera", value_enum, default_values_t = vec![CameraKind::Realsense640x360])]
     pub cameras: Vec<CameraKind>,
@@ -129,6 +133,90 @@ fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> anyhow::Res
     }
 }
 
+/// `multigrasp objects …`: a user's own items, and what a library holds.
+#[derive(Debug, clap::Subcommand)]
+pub enum ObjectsCommand {
+    /// Import the .obj, .stl and .ply meshes of a directory (scale, material and split per
+    /// file from its manifest.json) into a catalogue that `dataset generate --catalogue` adds.
+    Import(ImportArgs),
+    /// Count a library's objects per family and split, with their mass range.
+    List(ListArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ImportArgs {
+    /// Directory of mesh files (and an optional manifest.json).
+    pub dir: PathBuf,
+    /// Directory the catalogue is written to.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ListArgs {
+    #[arg(long, value_enum, default_value_t = World::Standard)]
+    pub world: World,
+    /// A catalogue of imported items to add.
+    #[arg(long)]
+    pub catalogue: Option<PathBuf>,
+}
+
+pub fn run_objects(cmd: ObjectsCommand) -> anyhow::Result<()> {
+    match cmd {
+        ObjectsCommand::Import(a) => {
+            let catalogue = Catalogue::import_dir(&a.dir).with_context(|| format!("importing {}", a.dir.display()))?;
+            let reference = catalogue.write(&a.out)?;
+            for o in &catalogue.objects {
+                let (volume, _) = o.mesh.volume_and_centroid();
+                println!(
+                    "{:<24} {:>6} triangles {:>3} convex pieces {:>9.1} g  {} {:?}",
+                    o.source,
+                    o.mesh.triangles.len(),
+                    o.convex_parts.len(),
+                    volume * o.material.density * 1e3,
+                    o.material.name,
+                    o.split
+                );
+            }
+            println!("{} objects -> {} (sha256 {})", catalogue.objects.len(), a.out.display(), reference.sha256);
+            Ok(())
+        }
+        ObjectsCommand::List(a) => {
+            let mut config = DatasetConfig::of(a.world).library;
+            if let Some(dir) = &a.catalogue {
+                config.catalogue = Some(Catalogue::reference(dir).with_context(|| format!("--catalogue {}", dir.display()))?);
+            }
+            print!("{}", library_table(&ObjectLibrary::new(config)?));
+            Ok(())
+        }
+    }
+}
+
+/// Objects per family and split with their mass range, one row per family.
+fn library_table(lib: &ObjectLibrary) -> String {
+    use crate::objects::ObjectSplit as S;
+    let mut out = format!("{:<16} {:>5} {:>8} {:>6} {:>9} {:>9}\n", "family", "seen", "similar", "novel", "min g", "max g");
+    for f in Family::ALL.into_iter().chain([Family::Imported]) {
+        let of: Vec<_> = lib.objects.iter().filter(|o| o.family == f).collect();
+        if of.is_empty() {
+            continue;
+        }
+        let count = |s: S| of.iter().filter(|o| o.split == s).count();
+        let (lo, hi) = of.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), o| (lo.min(o.mass), hi.max(o.mass)));
+        let name = format!("{f:?}");
+        out += &format!(
+            "{name:<16} {:>5} {:>8} {:>6} {:>9.1} {:>9.1}\n",
+            count(S::Seen),
+            count(S::Similar),
+            count(S::Novel),
+            lo * 1e3,
+            hi * 1e3
+        );
+    }
+    out += &format!("{} objects\n", lib.objects.len());
+    out
+}
+
 pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
     match cmd {
         DatasetCommand::Generate(a) => with_threads(a.threads, || {
@@ -150,6 +238,9 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
             }
             let mut config =
                 DatasetConfig { seed: a.seed, cameras: a.cameras.clone(), views_per_scene: a.views, labels, ..DatasetConfig::of(a.world) };
+            if let Some(dir) = &a.catalogue {
+                config.library.catalogue = Some(Catalogue::reference(dir).with_context(|| format!("--catalogue {}", dir.display()))?);
+            }
             let placement = &mut config.placement;
             placement.min_distance = a.min_camera_distance.unwrap_or(placement.min_distance);
             placement.max_distance = a.max_camera_distance.unwrap_or(placement.max_distance);
@@ -216,6 +307,16 @@ mod tests {
         #[command(subcommand)]
         Dataset(DatasetCommand),
         Evaluate(EvaluateArgs),
+        #[command(subcommand)]
+        Objects(ObjectsCommand),
+    }
+
+    #[test]
+    fn library_table_counts_families_and_splits() {
+        let table = library_table(&ObjectLibrary::standard().unwrap());
+        assert!(table.contains("Box                  4        2      0"), "{table}");
+        assert!(table.contains("Torus                0        0      4"), "{table}");
+        assert!(table.ends_with("50 objects\n"), "{table}");
     }
 
     #[test]
@@ -244,5 +345,9 @@ mod tests {
             (3, SplitArg::TestSeen, vec![CameraKind::Realsense1280x720, CameraKind::Realsense848x480], World::Wide)
         );
         assert!(matches!(Top::parse_from(["x", "evaluate", "--split", "test_novel"]), Top::Evaluate(e) if e.split == SplitArg::TestNovel));
+        let Top::Objects(ObjectsCommand::Import(i)) = Top::parse_from(["x", "objects", "import", "meshes", "--out", "cat"]) else {
+            panic!("not an import command");
+        };
+        assert_eq!((i.dir, i.out), (PathBuf::from("meshes"), PathBuf::from("cat")));
     }
 }

@@ -15,6 +15,43 @@ pub struct Material {
 }
 
 impl Material {
+    /// Names of the presets, as `preset` takes them.
+    pub const PRESETS: [&'static str; 13] = [
+        "cardboard",
+        "plastic",
+        "metal",
+        "rubber",
+        "ceramic",
+        "wood",
+        "foam",
+        "fabric",
+        "steel",
+        "glass",
+        "paper",
+        "polypropylene",
+        "film",
+    ];
+
+    /// The preset called `name`.
+    pub fn preset(name: &str) -> Option<Material> {
+        Some(match name {
+            "cardboard" => Self::cardboard(),
+            "plastic" => Self::plastic(),
+            "metal" => Self::metal(),
+            "rubber" => Self::rubber(),
+            "ceramic" => Self::ceramic(),
+            "wood" => Self::wood(),
+            "foam" => Self::foam(),
+            "fabric" => Self::fabric(),
+            "steel" => Self::steel(),
+            "glass" => Self::glass(),
+            "paper" => Self::paper(),
+            "polypropylene" => Self::polypropylene(),
+            "film" => Self::film(),
+            _ => return None,
+        })
+    }
+
     fn new(name: &str, friction: f32, porosity: f32, density: f32) -> Self {
         Material { name: name.to_string(), friction, porosity, density }
     }
@@ -70,5 +107,18 @@ impl Material {
     /// Woven fabric or mesh bags: mostly leaks.
     pub fn fabric() -> Self {
         Self::new("fabric", 0.7, 0.85, 120.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_name_gives_its_material() {
+        for name in Material::PRESETS {
+            assert_eq!(Material::preset(name).map(|m| m.name), Some(name.to_string()));
+        }
+        assert!(Material::preset("unobtainium").is_none());
     }
 }

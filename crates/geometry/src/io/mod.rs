@@ -16,7 +16,7 @@ use crate::error::{GeometryError, Result};
 pub use npy::{NpyElement, decode_npy, decode_npy_f32, encode_npy, read_npy};
 pub use pcd::read_pcd;
 pub(crate) use pcd::{LZF_MAX_EXPANSION, lzf_decompress};
-pub use ply::{read_ply, write_ply};
+pub use ply::{read_ply, read_ply_mesh, write_ply};
 
 /// A cloud read from a file.
 #[derive(Debug, Clone, PartialEq, Default)]

@@ -112,6 +112,22 @@ impl<'a> Values<'a> {
 
 /// Reads the `vertex` element's `x y z` (and `nx ny nz` when present) from a PLY file.
 pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
+    read_elements(bytes, false).map(|(cloud, _)| cloud)
+}
+
+/// A triangle mesh from a PLY file: the vertices' `x y z` and the `face` element's vertex
+/// index lists, polygons split into fans.
+pub fn read_ply_mesh(bytes: &[u8]) -> Result<(Vec<Point>, Vec<[u32; 3]>)> {
+    let (cloud, faces) = read_elements(bytes, true)?;
+    let n = cloud.points.len();
+    if let Some(bad) = faces.iter().flatten().find(|&&i| i as usize >= n) {
+        return Err(GeometryError::Parse { format: FORMAT, reason: format!("face index {bad} past the {n} vertices") });
+    }
+    Ok((cloud.points, faces))
+}
+
+/// The vertices and, with `faces`, the `face` element's triangles.
+fn read_elements(bytes: &[u8], faces: bool) -> Result<(PointCloudData, Vec<[u32; 3]>)> {
     let mut cur = Cursor::new(bytes, FORMAT);
     if cur.line()?.trim() != "ply" {
         return Err(cur.error("missing `ply` magic"));
@@ -127,14 +143,20 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
         (Some(a), Some(b), Some(c)) => Some([a, b, c]),
         _ => None,
     };
+    let face_pos =
+        if faces { Some(elements.iter().position(|e| e.name == "face").ok_or_else(|| cur.error("no face element"))?) } else { None };
     let mut values = Values::new(&cur, encoding)?;
     let available = bytes.len();
     let body_len = cur.rest().len();
     let mut points = Vec::new();
     let mut normals = Vec::new();
-    // Faces and the like after the vertices are not needed.
-    for (e_idx, element) in elements.iter().enumerate().take(vertex_pos + 1) {
+    let mut triangles: Vec<[u32; 3]> = Vec::new();
+    let mut polygon: Vec<u32> = Vec::new();
+    // Elements after the last one needed are not read.
+    let last = face_pos.map_or(vertex_pos, |f| f.max(vertex_pos));
+    for (e_idx, element) in elements.iter().enumerate().take(last + 1) {
         let is_vertex = e_idx == vertex_pos;
+        let is_face = Some(e_idx) == face_pos;
         // Rows of no properties occupy no bytes: nothing to skip (and a huge count of them
         // would otherwise loop for ever).
         if element.properties.is_empty() {
@@ -179,8 +201,18 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
                         if !(n >= 0.0 && n <= available as f64) {
                             return Err(cur.error(format!("bad list length {n}")));
                         }
+                        polygon.clear();
                         for _ in 0..n as usize {
-                            values.next(*item, &mut cur)?;
+                            let v = values.next(*item, &mut cur)?;
+                            if is_face {
+                                if !(v >= 0.0 && v < u32::MAX as f64 && v.fract() == 0.0) {
+                                    return Err(cur.error(format!("bad vertex index {v}")));
+                                }
+                                polygon.push(v as u32);
+                            }
+                        }
+                        if is_face {
+                            triangles.extend((2..polygon.len()).map(|k| [polygon[0], polygon[k - 1], polygon[k]]));
                         }
                     }
                 }
@@ -193,7 +225,7 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloudData> {
             }
         }
     }
-    Ok(PointCloudData::from_raw(points, normal_idx.map(|_| normals)))
+    Ok((PointCloudData::from_raw(points, normal_idx.map(|_| normals)), triangles))
 }
 
 /// Encodes a binary little-endian PLY with float `x y z` (and `nx ny nz`).
@@ -230,6 +262,33 @@ pub fn write_ply(points: &[Point], normals: Option<&[Point]>) -> Result<Vec<u8>>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mesh_faces_are_read_as_triangle_fans_in_both_encodings() {
+        let ascii = b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n\
+element face 2\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n3 0 2 1\n";
+        let (points, triangles) = read_ply_mesh(ascii).unwrap();
+        assert_eq!(points.len(), 4);
+        assert_eq!(triangles, vec![[0, 1, 2], [0, 2, 3], [0, 2, 1]]);
+        let mut binary = b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+element face 1\nproperty list uchar uint vertex_indices\nend_header\n"
+            .to_vec();
+        for v in [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+            binary.extend(v.to_le_bytes());
+        }
+        binary.push(3);
+        for i in [0u32, 1, 2] {
+            binary.extend(i.to_le_bytes());
+        }
+        assert_eq!(read_ply_mesh(&binary).unwrap().1, vec![[0, 1, 2]]);
+        // An index past the vertices and a file without faces are errors.
+        let bad = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n\
+element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n3 0 1 2\n";
+        assert!(read_ply_mesh(bad).is_err());
+        let cloud = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n";
+        assert!(read_ply_mesh(cloud).is_err());
+        assert_eq!(read_ply(cloud).unwrap().points.len(), 1);
+    }
 
     #[test]
     fn ascii_with_faces_and_extra_properties() {

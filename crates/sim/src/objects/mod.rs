@@ -1,5 +1,6 @@
 //! Procedural object library: families, parameters, materials, splits, and the per-object
 //! data every other module needs (ray mesh, collision samples, mass properties, gripper class).
+pub mod import;
 mod shape;
 mod standard;
 mod wide;
@@ -47,6 +48,8 @@ pub enum Family {
     SmallPart,
     LargeCarton,
     Pipe,
+    /// A user's own item (`multigrasp objects import`).
+    Imported,
 }
 
 impl Family {
@@ -149,6 +152,9 @@ pub struct LibraryConfig {
     /// The families to draw from (absent in datasets written before the wide world: standard).
     #[serde(default)]
     pub world: World,
+    /// Imported items added after the generated objects (ids continue from them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub catalogue: Option<import::CatalogueRef>,
     /// Objects per trained family with seen parameters.
     pub seen_per_family: usize,
     /// Objects per trained family with unseen parameters (similar split).
@@ -174,6 +180,7 @@ impl Default for LibraryConfig {
     fn default() -> Self {
         LibraryConfig {
             world: World::Standard,
+            catalogue: None,
             seen_per_family: 4,
             similar_per_family: 2,
             novel_per_family: 4,
@@ -227,6 +234,9 @@ fn generate_shape<R: Rng>(family: Family, index: usize, seg: usize, rng: &mut R)
         F::SmallPart => wide::small_part(index, seg, rng),
         F::LargeCarton => wide::large_carton(rng),
         F::Pipe => wide::pipe(seg, rng),
+        // Imported objects are read, not generated (`ObjectLibrary::new`); an empty shell
+        // fails as degenerate if one ever arrives here.
+        F::Imported => Shape::shell("imported", Mesh::default(), Material::plastic()),
     }
 }
 
@@ -319,10 +329,25 @@ fn flatness(mesh: &Mesh, min_area: f32) -> f32 {
     clusters.iter().filter(|c| c.2 >= min_area).map(|c| c.2).sum::<f32>() / total
 }
 
+/// The RNG of object `id`: its shape draws, then its surface samples.
+fn object_rng(id: u32, cfg: &LibraryConfig) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(cfg.seed ^ (u64::from(id) + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
 fn build_model(id: u32, family: Family, split: ObjectSplit, index: usize, cfg: &LibraryConfig) -> Result<ObjectModel> {
-    let seed = cfg.seed ^ (u64::from(id) + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut rng = object_rng(id, cfg);
     let shape = generate_shape(family, index, cfg.revolve_segments, &mut rng);
+    model_from_shape(id, family, split, shape, &mut rng, cfg)
+}
+
+fn model_from_shape(
+    id: u32,
+    family: Family,
+    split: ObjectSplit,
+    shape: Shape,
+    rng: &mut ChaCha8Rng,
+    cfg: &LibraryConfig,
+) -> Result<ObjectModel> {
     let name = format!("{:03}_{}", id, shape.kind);
     let degenerate = |reason: &str| SimError::DegenerateMesh { name: name.clone(), reason: reason.into() };
 
@@ -372,7 +397,7 @@ fn build_model(id: u32, family: Family, split: ObjectSplit, index: usize, cfg: &
     // Surface samples; in multi-part objects drop samples on the faces shared between parts.
     let area = mesh.area();
     let n_samples = ((area * cfg.collision_points_per_m2).ceil() as usize).max(64);
-    let raw = mesh.sample_surface(n_samples, &mut rng);
+    let raw = mesh.sample_surface(n_samples, rng);
     let mut surface_points = Vec::with_capacity(raw.len());
     let mut surface_normals = Vec::with_capacity(raw.len());
     for (p, n) in raw {
@@ -436,18 +461,30 @@ impl ObjectLibrary {
                 }
             }
         }
-        if plan.len() >= usize::from(u16::MAX) {
+        let catalogue = config.catalogue.as_ref().map(import::Catalogue::read).transpose()?.unwrap_or_default();
+        if plan.len() + catalogue.objects.len() >= usize::from(u16::MAX) {
             return Err(SimError::InvalidConfig {
                 field: "library",
-                reason: format!("{} objects do not fit the 16-bit label image", plan.len()),
+                reason: format!("{} objects do not fit the 16-bit label image", plan.len() + catalogue.objects.len()),
             });
         }
         use rayon::prelude::*;
-        let objects = plan
+        let mut objects = plan
             .par_iter()
             .enumerate()
             .map(|(id, &(family, split, index))| build_model(id as u32, family, split, index, &config).map(Arc::new))
             .collect::<Result<Vec<_>>>()?;
+        let first = objects.len();
+        let imported = catalogue
+            .objects
+            .par_iter()
+            .enumerate()
+            .map(|(k, o)| {
+                let id = (first + k) as u32;
+                model_from_shape(id, Family::Imported, o.split, import::shape(o), &mut object_rng(id, &config), &config).map(Arc::new)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        objects.extend(imported);
         Ok(ObjectLibrary { config, objects })
     }
 
