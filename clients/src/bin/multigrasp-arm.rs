@@ -9,7 +9,7 @@ use clap::Parser;
 use multigrasp_clients::arm_server::serve;
 use multigrasp_clients::cell::{CellLayout, SceneSet, make_scene};
 use multigrasp_clients::sim_arm::{SimArmConfig, SimCell};
-use multigrasp_sim::objects::ObjectLibrary;
+use multigrasp_sim::objects::{LibraryConfig, ObjectLibrary, World};
 use multigrasp_sim::scene::SceneSplit;
 
 #[derive(Parser)]
@@ -24,12 +24,18 @@ struct Args {
     /// Seed of the scene and of the arm's noise.
     #[arg(long, default_value_t = 1000)]
     seed: u64,
+    /// Object world the scene draws from.
+    #[arg(long, value_enum, default_value_t = World::Standard)]
+    world: World,
+    /// Imported items to add to the world (`multigrasp objects import MESHES --out DIR`).
+    #[arg(long, value_name = "DIR")]
+    catalogue: Option<std::path::PathBuf>,
 }
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    let library = ObjectLibrary::standard()?;
+    let library = ObjectLibrary::new(LibraryConfig::of(args.world, args.catalogue.as_deref())?)?;
     let set = SceneSet { name: "served".into(), split: args.split, scenes: 1, objects_per_scene: args.objects };
     let scene = make_scene(&library, &set, args.seed)?;
     println!("{} objects on the table", scene.objects.len());

@@ -12,6 +12,7 @@ use super::policy::{Ordering, Policy};
 use super::runner::RunnerConfig;
 use crate::planner::PlannerClient;
 use crate::sim_arm::SimArmConfig;
+use multigrasp_sim::objects::World;
 
 #[derive(Args, Debug, Clone)]
 pub struct CellArgs {
@@ -76,6 +77,12 @@ pub struct CellArgs {
     /// max_grasps_per_object`; 0: no cap).
     #[arg(long, default_value_t = 0)]
     pub max_grasps_per_object: u32,
+    /// Object world of the scenes: `standard` (the 50 objects) or `wide` (1 164 in 27 families).
+    #[arg(long, value_enum, default_value_t = World::Standard)]
+    pub world: World,
+    /// Imported items to add to the world (`multigrasp objects import MESHES --out DIR`).
+    #[arg(long, value_name = "DIR")]
+    pub catalogue: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -88,6 +95,8 @@ impl CellArgs {
             policies: if self.policies.is_empty() { Policy::ALL.to_vec() } else { self.policies.clone() },
             orderings: if self.orderings.is_empty() { vec![Ordering::Greedy, Ordering::SwitchAware] } else { self.orderings.clone() },
             seed: self.seed,
+            world: self.world,
+            catalogue: self.catalogue.clone(),
             layout: CellLayout::default(),
             arm: SimArmConfig::default(),
             runner: RunnerConfig {
@@ -178,5 +187,13 @@ mod tests {
         assert_eq!(clearance(&[]), None);
         assert_eq!(clearance(&["--table-clearance-mm"]), Some(RunnerConfig::TABLE_CLEARANCE_M));
         assert_eq!(clearance(&["--table-clearance-mm", "6"]), Some(0.006));
+    }
+
+    #[test]
+    fn world_and_catalogue_reach_the_experiment() {
+        let cli = Cli::try_parse_from(["cell", "--world", "wide", "--catalogue", "data/items"]).unwrap();
+        let e = cli.cell.experiment();
+        assert_eq!((e.world, e.catalogue), (World::Wide, Some(PathBuf::from("data/items"))));
+        assert_eq!(Cli::try_parse_from(["cell"]).unwrap().cell.experiment().world, World::Standard);
     }
 }

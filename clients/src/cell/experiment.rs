@@ -4,7 +4,7 @@ use std::collections::BTreeSet;
 use std::fmt::Write as _;
 
 use indicatif::{ProgressBar, ProgressStyle};
-use multigrasp_sim::objects::ObjectLibrary;
+use multigrasp_sim::objects::{LibraryConfig, ObjectLibrary, World};
 use multigrasp_sim::scene::{Scene, SceneConfig, SceneSplit};
 use serde::{Deserialize, Serialize};
 
@@ -31,6 +31,10 @@ pub struct ExperimentConfig {
     pub orderings: Vec<Ordering>,
     /// Scene k of a set uses seed `seed + k` (its objects, drop poses and noise).
     pub seed: u64,
+    /// The objects the scenes draw from: a world's library, with a catalogue of imported
+    /// items (`multigrasp objects import`) when given.
+    pub world: World,
+    pub catalogue: Option<std::path::PathBuf>,
     pub layout: CellLayout,
     pub arm: SimArmConfig,
     pub runner: RunnerConfig,
@@ -191,7 +195,7 @@ pub async fn run_scene<P: PlanSource>(
 
 pub async fn run_experiment<P: PlanSource>(planner: &mut P, cfg: &ExperimentConfig) -> Result<ExperimentReport, CellError> {
     let info = planner.model_info().await?;
-    let library = ObjectLibrary::standard()?;
+    let library = ObjectLibrary::new(LibraryConfig::of(cfg.world, cfg.catalogue.as_deref())?)?;
     let total: u64 = cfg.sets.iter().map(|s| s.scenes as u64).sum::<u64>() * (cfg.policies.len() * cfg.orderings.len()) as u64;
     let bar = if cfg.progress {
         let b = ProgressBar::new(total);

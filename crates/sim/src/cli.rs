@@ -5,7 +5,7 @@ use crate::dataset::{Dataset, DatasetConfig, DatasetWriter};
 use crate::eval::{EvalConfig, evaluate_dataset};
 use crate::labels::LabelConfig;
 use crate::objects::import::Catalogue;
-use crate::objects::{Family, ObjectLibrary, World};
+use crate::objects::{Family, LibraryConfig, ObjectLibrary, World};
 use crate::scene::SceneSplit;
 use anyhow::Context;
 use std::path::PathBuf;
@@ -182,10 +182,7 @@ pub fn run_objects(cmd: ObjectsCommand) -> anyhow::Result<()> {
             Ok(())
         }
         ObjectsCommand::List(a) => {
-            let mut config = DatasetConfig::of(a.world).library;
-            if let Some(dir) = &a.catalogue {
-                config.catalogue = Some(Catalogue::reference(dir).with_context(|| format!("--catalogue {}", dir.display()))?);
-            }
+            let config = LibraryConfig::of(a.world, a.catalogue.as_deref()).context("--catalogue")?;
             print!("{}", library_table(&ObjectLibrary::new(config)?));
             Ok(())
         }
@@ -238,9 +235,7 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
             }
             let mut config =
                 DatasetConfig { seed: a.seed, cameras: a.cameras.clone(), views_per_scene: a.views, labels, ..DatasetConfig::of(a.world) };
-            if let Some(dir) = &a.catalogue {
-                config.library.catalogue = Some(Catalogue::reference(dir).with_context(|| format!("--catalogue {}", dir.display()))?);
-            }
+            config.library = LibraryConfig::of(a.world, a.catalogue.as_deref()).context("--catalogue")?;
             let placement = &mut config.placement;
             placement.min_distance = a.min_camera_distance.unwrap_or(placement.min_distance);
             placement.max_distance = a.max_camera_distance.unwrap_or(placement.max_distance);

@@ -67,10 +67,9 @@ impl ImportOptions {
         m.friction = self.friction.unwrap_or(m.friction);
         m.porosity = self.porosity.unwrap_or(m.porosity);
         m.density = self.density.unwrap_or(m.density);
-        if !(m.friction > 0.0 && m.friction.is_finite())
-            || !(0.0..=1.0).contains(&m.porosity)
-            || !(m.density > 0.0 && m.density.is_finite())
-        {
+        let positive = |x: f32| x > 0.0 && x.is_finite();
+        let valid = positive(m.friction) && (0.0..=1.0).contains(&m.porosity) && positive(m.density);
+        if !valid {
             return Err(bad(format!("friction {} must be > 0, porosity {} in [0, 1], density {} > 0", m.friction, m.porosity, m.density)));
         }
         Ok(m)
@@ -98,8 +97,9 @@ pub struct Catalogue {
     pub objects: Vec<CatalogueObject>,
 }
 
-/// A catalogue named by a library: where it is and the digest of its file, so a dataset made
-/// with it refuses to resume on a changed one.
+/// A catalogue named by a library: where it is (absolute, so a dataset reads it from any
+/// working directory) and the digest of its file, so a dataset made with it refuses to
+/// resume on a changed one.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct CatalogueRef {
     pub path: PathBuf,
@@ -140,7 +140,7 @@ impl Catalogue {
     pub fn write(&self, dir: &Path) -> Result<CatalogueRef> {
         let path = dir.join(CATALOGUE_FILE);
         crate::io::write_json_atomic(&path, self)?;
-        Ok(CatalogueRef { path: dir.to_path_buf(), sha256: digest(&path)? })
+        Self::reference(dir)
     }
 
     /// Reads the catalogue `r` names, refusing one whose file changed since.
@@ -155,7 +155,9 @@ impl Catalogue {
 
     /// The reference to the catalogue written in `dir`.
     pub fn reference(dir: &Path) -> Result<CatalogueRef> {
-        Ok(CatalogueRef { path: dir.to_path_buf(), sha256: digest(&dir.join(CATALOGUE_FILE))? })
+        let path = std::fs::canonicalize(dir).map_err(|e| SimError::io(dir, e))?;
+        let sha256 = digest(&path.join(CATALOGUE_FILE))?;
+        Ok(CatalogueRef { path, sha256 })
     }
 }
 

@@ -195,6 +195,16 @@ impl Default for LibraryConfig {
 }
 
 impl LibraryConfig {
+    /// The library of `world`, with the imported items of the catalogue in `catalogue` when
+    /// given (named by its sha256).
+    pub fn of(world: World, catalogue: Option<&std::path::Path>) -> Result<Self> {
+        let base = match world {
+            World::Standard => LibraryConfig::default(),
+            World::Wide => LibraryConfig::wide(),
+        };
+        Ok(LibraryConfig { catalogue: catalogue.map(import::Catalogue::reference).transpose()?, ..base })
+    }
+
     /// The wide world: 21 trained families of 36 seen and 8 similar objects, 6 novel families
     /// of 40 (1 164 objects).
     pub fn wide() -> Self {
