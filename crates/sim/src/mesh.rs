@@ -89,25 +89,7 @@ impl Mesh {
                 rings.push((start, false));
             }
         }
-        let idx = |ring: (u32, bool), s: usize| -> u32 { if ring.1 { ring.0 } else { ring.0 + (s % segments) as u32 } };
-        let mut triangles = Vec::new();
-        let n = profile.len();
-        let pairs = if closed { n } else { n.saturating_sub(1) };
-        for i in 0..pairs {
-            let a = rings[i];
-            let b = rings[(i + 1) % n];
-            for s in 0..segments {
-                let (a0, a1, b0, b1) = (idx(a, s), idx(a, s + 1), idx(b, s), idx(b, s + 1));
-                // Profile runs bottom to top on the outside: (a0, a1, b1) faces outwards.
-                if a0 != a1 {
-                    triangles.push([a0, a1, b1]);
-                }
-                if b0 != b1 {
-                    triangles.push([a0, b1, b0]);
-                }
-            }
-        }
-        Mesh { vertices, triangles }
+        Mesh { vertices, triangles: stitch_rings(&rings, segments, closed) }
     }
 
     /// Surface through rings stacked bottom to top, each a single point (a pole, closing the
@@ -132,21 +114,7 @@ impl Mesh {
                 }
             }
         }
-        let idx = |ring: (u32, bool), s: usize| -> u32 { if ring.1 { ring.0 } else { ring.0 + (s % n) as u32 } };
-        let mut triangles = Vec::new();
-        for pair in starts.windows(2) {
-            let (a, b) = (pair[0], pair[1]);
-            for s in 0..n {
-                let (a0, a1, b0, b1) = (idx(a, s), idx(a, s + 1), idx(b, s), idx(b, s + 1));
-                if a0 != a1 {
-                    triangles.push([a0, a1, b1]);
-                }
-                if b0 != b1 {
-                    triangles.push([a0, b1, b0]);
-                }
-            }
-        }
-        Mesh { vertices, triangles }
+        Mesh { vertices, triangles: stitch_rings(&starts, n, false) }
     }
 
     /// True when every edge is shared by exactly two triangles that traverse it in opposite
@@ -233,6 +201,30 @@ impl Mesh {
         let v: Vec<_> = self.vertices.iter().map(pt_to_glam).collect();
         ParryTriMesh::new(v, self.triangles.clone()).ok()
     }
+}
+
+/// Triangles between consecutive rings, each given by its first vertex and whether it is a
+/// single point (a pole) rather than `segments` points; `closed` joins the last ring to the
+/// first. Rings run bottom to top on the outside, loops counter-clockwise seen from above,
+/// so (a0, a1, b1) faces outwards.
+fn stitch_rings(rings: &[(u32, bool)], segments: usize, closed: bool) -> Vec<[u32; 3]> {
+    let idx = |ring: (u32, bool), s: usize| -> u32 { if ring.1 { ring.0 } else { ring.0 + (s % segments) as u32 } };
+    let mut triangles = Vec::new();
+    let n = rings.len();
+    let pairs = if closed { n } else { n.saturating_sub(1) };
+    for i in 0..pairs {
+        let (a, b) = (rings[i], rings[(i + 1) % n]);
+        for s in 0..segments {
+            let (a0, a1, b0, b1) = (idx(a, s), idx(a, s + 1), idx(b, s), idx(b, s + 1));
+            if a0 != a1 {
+                triangles.push([a0, a1, b1]);
+            }
+            if b0 != b1 {
+                triangles.push([a0, b1, b0]);
+            }
+        }
+    }
+    triangles
 }
 
 /// One ring of `Mesh::loft`.

@@ -53,18 +53,6 @@ pub enum Family {
 }
 
 impl Family {
-    /// The standard world's families, in library order.
-    pub const STANDARD: [Family; 9] = [
-        Family::Box,
-        Family::FlatPack,
-        Family::Cylinder,
-        Family::Sphere,
-        Family::Revolved,
-        Family::LBracket,
-        Family::IrregularHull,
-        Family::Torus,
-        Family::ThinTool,
-    ];
     /// Every family, in the wide library's order.
     pub const ALL: [Family; 27] = [
         Family::Box,
@@ -95,6 +83,8 @@ impl Family {
         Family::LargeCarton,
         Family::Pipe,
     ];
+    /// The standard world's families: the first nine, in library order.
+    pub const STANDARD: &'static [Family] = Family::ALL.as_slice().split_at(9).0;
 }
 
 /// Which object world a library is drawn from.
@@ -113,7 +103,7 @@ pub enum World {
 impl World {
     pub fn families(self) -> &'static [Family] {
         match self {
-            World::Standard => &Family::STANDARD,
+            World::Standard => Family::STANDARD,
             World::Wide => &Family::ALL,
         }
     }
@@ -519,7 +509,7 @@ mod tests {
     fn library_has_all_families_and_splits() {
         let lib = ObjectLibrary::standard().unwrap();
         assert!(lib.objects.len() >= 40);
-        for f in Family::STANDARD {
+        for &f in Family::STANDARD {
             assert!(lib.objects.iter().any(|o| o.family == f), "{f:?}");
         }
         for o in &lib.objects {
