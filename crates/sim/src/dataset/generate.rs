@@ -138,6 +138,12 @@ impl DatasetWriter {
 
     /// Generates one scene unless it is already finished. Returns whether it was generated.
     pub fn generate_scene(&self, split: SceneSplit, index: u32) -> Result<bool> {
+        if index >= MAX_SCENES_PER_SPLIT {
+            return Err(SimError::InvalidConfig {
+                field: "scenes",
+                reason: format!("a split holds at most {MAX_SCENES_PER_SPLIT} scenes"),
+            });
+        }
         let id = scene_id(split, index);
         let dir = scene_dir(&self.root, id);
         let marker = dir.join("scene.json");
@@ -220,6 +226,12 @@ impl DatasetWriter {
 
     /// Generates `scenes` scenes of each split in `splits`, in parallel, skipping finished ones.
     pub fn generate(&self, splits: &[SceneSplit], scenes: u32) -> Result<GenerationReport> {
+        if scenes > MAX_SCENES_PER_SPLIT {
+            return Err(SimError::InvalidConfig {
+                field: "scenes",
+                reason: format!("a split holds at most {MAX_SCENES_PER_SPLIT} scenes, asked for {scenes}"),
+            });
+        }
         let start = std::time::Instant::now();
         let jobs: Vec<(SceneSplit, u32)> = splits.iter().flat_map(|&s| (0..scenes).map(move |i| (s, i))).collect();
         let pb = bar(&self.progress, jobs.len() as u64, "scenes");

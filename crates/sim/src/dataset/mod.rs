@@ -77,25 +77,38 @@ impl DatasetConfig {
     }
 }
 
-/// First scene id of each split: train 0…, test_seen 1000…, test_similar 2000…, test_novel 3000….
-pub fn scene_id(split: SceneSplit, index: u32) -> u32 {
-    let base = match split {
+/// Scenes a split can hold: GraspNet's ids for the first `GRASPNET_RANGE` (train 0…,
+/// test_seen 1000…, test_similar 2000…, test_novel 3000…), then `EXTENDED_BASE` × (split
+/// number + 1) + index (train 11 000…19 999, test_seen 21 000…, …).
+pub const MAX_SCENES_PER_SPLIT: u32 = 10_000;
+const GRASPNET_RANGE: u32 = 1_000;
+const EXTENDED_BASE: u32 = 10_000;
+
+fn split_number(split: SceneSplit) -> u32 {
+    match split {
         SceneSplit::Train => 0,
-        SceneSplit::TestSeen => 1000,
-        SceneSplit::TestSimilar => 2000,
-        SceneSplit::TestNovel => 3000,
-    };
-    base + index
+        SceneSplit::TestSeen => 1,
+        SceneSplit::TestSimilar => 2,
+        SceneSplit::TestNovel => 3,
+    }
+}
+
+/// The id of scene `index` of `split` (`index < MAX_SCENES_PER_SPLIT`).
+pub fn scene_id(split: SceneSplit, index: u32) -> u32 {
+    debug_assert!(index < MAX_SCENES_PER_SPLIT);
+    let k = split_number(split);
+    if index < GRASPNET_RANGE { k * GRASPNET_RANGE + index } else { EXTENDED_BASE * (k + 1) + index }
 }
 
 pub fn split_of(scene_id: u32) -> Option<SceneSplit> {
-    match scene_id / 1000 {
-        0 => Some(SceneSplit::Train),
-        1 => Some(SceneSplit::TestSeen),
-        2 => Some(SceneSplit::TestSimilar),
-        3 => Some(SceneSplit::TestNovel),
-        _ => None,
-    }
+    let k = if scene_id < 4 * GRASPNET_RANGE {
+        scene_id / GRASPNET_RANGE
+    } else if scene_id >= EXTENDED_BASE && scene_id % EXTENDED_BASE >= GRASPNET_RANGE {
+        scene_id / EXTENDED_BASE - 1
+    } else {
+        return None;
+    };
+    SceneSplit::ALL.into_iter().find(|&s| split_number(s) == k)
 }
 
 fn to_mat(iso: &Isometry3<f32>) -> [[f32; 4]; 4] {
@@ -162,6 +175,28 @@ pub fn scene_dir(root: &Path, scene_id: u32) -> PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn scene_ids_of_all_splits_are_distinct_and_map_back() {
+        let mut seen = std::collections::HashSet::new();
+        for split in SceneSplit::ALL {
+            let indices: std::collections::BTreeSet<u32> =
+                (0..MAX_SCENES_PER_SPLIT).step_by(7).chain([999, 1000, 1001, MAX_SCENES_PER_SPLIT - 1]).collect();
+            for index in indices {
+                let id = scene_id(split, index);
+                assert_eq!(split_of(id), Some(split), "{split:?} {index} -> {id}");
+                assert!(seen.insert(id), "{split:?} {index} -> {id} twice");
+            }
+        }
+        assert_eq!(
+            (scene_id(SceneSplit::Train, 0), scene_id(SceneSplit::TestSeen, 5), scene_id(SceneSplit::TestNovel, 999)),
+            (0, 1005, 3999)
+        );
+        assert_eq!((scene_id(SceneSplit::Train, 1000), scene_id(SceneSplit::TestSeen, 1000)), (11_000, 21_000));
+        for id in [4000, 9999, 10_000, 10_999, 50_000] {
+            assert_eq!(split_of(id), None, "{id}");
+        }
+    }
     use crate::camera::render;
     use crate::io::{packbits, unpackbits};
     use crate::scene::Scene;
