@@ -275,6 +275,26 @@ pub fn run_dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
                 println!("{:>12}: {} scenes", s.name(), ds.scene_ids(s)?.len());
             }
             println!("{:>12}: {} objects", "library", ds.library.objects.len());
+            // Settling now and then leaves objects inside each other; say how often.
+            let limit = ds.config.scene.max_penetration;
+            let (mut deep, mut total, mut deepest) = (0, 0, (0.0f32, None));
+            for s in SceneSplit::ALL {
+                for id in ds.scene_ids(s)? {
+                    let d = ds.scene(id)?.max_penetration();
+                    total += 1;
+                    deep += usize::from(d > limit);
+                    if d > deepest.0 {
+                        deepest = (d, Some(id));
+                    }
+                }
+            }
+            let at = deepest.1.map(|id| format!(" (scene {id})")).unwrap_or_default();
+            println!(
+                "{:>12}: {deep} of {total} scenes have objects more than {:.0} mm inside each other; deepest {:.1} mm{at}",
+                "penetration",
+                limit * 1e3,
+                deepest.0 * 1e3
+            );
             Ok(())
         }
     }

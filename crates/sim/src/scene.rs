@@ -144,6 +144,9 @@ impl Scene {
         config.validate()?;
         let models = ids.iter().map(|&id| library.get(id).cloned()).collect::<Result<Vec<_>>>()?;
         let mut best = Self::drop_and_settle(&models, config, seed, 0);
+        if config.redrops == 0 {
+            return Ok(best);
+        }
         let mut depth = best.max_penetration();
         for attempt in 1..=config.redrops {
             if depth <= config.max_penetration {

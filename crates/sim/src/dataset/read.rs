@@ -6,6 +6,7 @@ use crate::labels::ObjectLabels;
 use crate::objects::ObjectLibrary;
 use crate::scene::{Scene, SceneObject, SceneSplit};
 use multigrasp_geometry::Point;
+use multigrasp_geometry::io::NpyElement;
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
 
@@ -16,17 +17,8 @@ use super::*;
 pub(super) fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLabels> {
     let npz_path = dir.join(OBJECT_LABELS_NPZ);
     let mut npz = if npz_path.exists() { Some(NpzReader::open(&npz_path)?) } else { None };
-    let mut array = |name: &str| -> Result<(PathBuf, Vec<u64>, Vec<f32>)> {
-        match &mut npz {
-            Some(z) => z.read::<f32>(name).map(|(shape, data)| (npz_path.clone(), shape, data)),
-            None => {
-                let path = dir.join(format!("{name}.npy"));
-                read_npy::<f32>(&path).map(|(shape, data)| (path, shape, data))
-            }
-        }
-    };
     let mut pts = |name: &str| -> Result<Vec<Point>> {
-        let (path, shape, data) = array(name)?;
+        let (path, shape, data) = label_array::<f32>(&mut npz, dir, name)?;
         if shape.len() != 2 || shape[1] != 3 {
             return Err(SimError::format(path, format!("{name}: expected (N, 3), found {shape:?}")));
         }
@@ -35,16 +27,9 @@ pub(super) fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLab
     let points = pts("parallel_points")?;
     let vacuum_points = pts("vacuum_points")?;
     let vacuum_normals = pts("vacuum_normals")?.into_iter().map(Vector3::from).collect::<Vec<Vector3<f32>>>();
-    let (_, _, widths) = array("parallel_widths")?;
-    let (_, _, seal) = array("vacuum_seal")?;
-    let (scores_path, (shape, scores)) = match &mut npz {
-        Some(z) => (npz_path.clone(), z.read::<u8>("parallel_scores")?),
-        None => {
-            let path = dir.join("parallel_scores.npy");
-            let array = read_npy::<u8>(&path)?;
-            (path, array)
-        }
-    };
+    let (_, _, widths) = label_array::<f32>(&mut npz, dir, "parallel_widths")?;
+    let (_, _, seal) = label_array::<f32>(&mut npz, dir, "vacuum_seal")?;
+    let (scores_path, shape, scores) = label_array::<u8>(&mut npz, dir, "parallel_scores")?;
     if shape.len() != 4 || shape[0] as usize != points.len() {
         return Err(SimError::format(scores_path, format!("parallel_scores: unexpected shape {shape:?}")));
     }
@@ -63,6 +48,18 @@ pub(super) fn read_object_labels(dir: &Path, object_id: u32) -> Result<ObjectLab
         vacuum_normals,
         seal,
     })
+}
+
+/// Object-label array `name`, from the archive when there is one, else from format 1's
+/// `NAME.npy`; with the file it came from, for errors.
+fn label_array<T: NpyElement>(npz: &mut Option<NpzReader>, dir: &Path, name: &str) -> Result<(PathBuf, Vec<u64>, Vec<T>)> {
+    match npz {
+        Some(z) => z.read::<T>(name).map(|(shape, data)| (dir.join(OBJECT_LABELS_NPZ), shape, data)),
+        None => {
+            let path = dir.join(format!("{name}.npy"));
+            read_npy::<T>(&path).map(|(shape, data)| (path, shape, data))
+        }
+    }
 }
 
 /// One frame read back from disk.

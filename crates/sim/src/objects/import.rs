@@ -146,24 +146,25 @@ impl Catalogue {
     /// Reads the catalogue `r` names, refusing one whose file changed since.
     pub fn read(r: &CatalogueRef) -> Result<Catalogue> {
         let path = r.path.join(CATALOGUE_FILE);
-        let found = digest(&path)?;
+        let bytes = std::fs::read(&path).map_err(|e| SimError::io(&path, e))?;
+        let found = digest(&bytes);
         if found != r.sha256 {
             return Err(SimError::format(path, format!("sha256 {found}, the library was made with {}", r.sha256)));
         }
-        crate::io::read_json(&path)
+        serde_json::from_slice(&bytes).map_err(|e| SimError::format(&path, e.to_string()))
     }
 
     /// The reference to the catalogue written in `dir`.
     pub fn reference(dir: &Path) -> Result<CatalogueRef> {
         let path = std::fs::canonicalize(dir).map_err(|e| SimError::io(dir, e))?;
-        let sha256 = digest(&path.join(CATALOGUE_FILE))?;
+        let file = path.join(CATALOGUE_FILE);
+        let sha256 = digest(&std::fs::read(&file).map_err(|e| SimError::io(&file, e))?);
         Ok(CatalogueRef { path, sha256 })
     }
 }
 
-fn digest(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|e| SimError::io(path, e))?;
-    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+fn digest(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// The shape a catalogue object builds in the library.

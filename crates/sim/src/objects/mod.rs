@@ -599,6 +599,7 @@ mod tests {
             use Family as F;
             !matches!(f, F::Revolved | F::Torus | F::Cup | F::Lathe | F::DentedHull | F::Pipe | F::IrregularHull | F::Cylinder | F::Sphere)
         };
+        let mut hits = 0;
         for o in &lib.objects {
             assert!(o.mesh.is_closed(), "{} is not a closed, consistently wound surface", o.name);
             let (volume, _) = o.mesh.volume_and_centroid();
@@ -607,6 +608,7 @@ mod tests {
             let top = Point3::new(o.center_of_mass.x + 1.3e-3, o.center_of_mass.y + 0.7e-3, 1.0);
             if let Some(hit) = o.ray.cast(&top, &-Vector3::z(), 2.0) {
                 assert!(hit.front_facing, "{}", o.name);
+                hits += 1;
             }
             let pieces: f32 = o.convex_parts.iter().map(|p| Mesh::convex_hull(p).volume_and_centroid().0).sum();
             assert!(pieces >= volume * 0.999, "{}: physics {pieces} < mesh {volume}", o.name);
@@ -614,6 +616,8 @@ mod tests {
                 assert!((pieces - volume).abs() <= 0.01 * volume, "{}: physics {pieces} vs mesh {volume}", o.name);
             }
         }
+        // The winding check above is no check unless the rays mostly hit.
+        assert!(hits * 10 >= lib.objects.len() * 9, "{hits} of {} rays hit", lib.objects.len());
     }
 
     #[test]
